@@ -1,0 +1,42 @@
+"""The one place where tensordict key names live.
+
+TorchRL's default key names have changed between releases (``sample_log_prob`` vs
+``action_log_prob``), so reirl_torch pins its own. Every module reads keys from here.
+
+Example:
+    >>> from reirl_torch import keys
+    >>> keys.SAMPLING_LOG_PROB
+    'sampling_log_prob'
+"""
+
+from __future__ import annotations
+
+OBSERVATION = "observation"
+"""Structured float observation ``[..., d]`` (positions, velocities) for neural policies."""
+STATE = "state"
+"""Integer state index ``[...]`` on tabular envs."""
+ACTION = "action"
+"""Action: integer index ``[...]`` on tabular envs, float vector ``[..., a]`` on continuous ones."""
+STEP_COUNT = "step_count"
+"""Time index t of a step, 0 at the first step of a trajectory (read by time-localized features)."""
+SAMPLING_LOG_PROB = "sampling_log_prob"
+"""ln pi(a_t | s_t) of the action actually taken, under the policy that sampled it."""
+BASELINE_LOG_PROB = "baseline_log_prob"
+"""ln U(a_t | s_t) of the same action under the baseline policy U of Eq. (2)."""
+MASK = "mask"
+"""Bool ``[..., T]``: True on the real steps of a (padded) trajectory."""
+FEATURE_INDEX = "feature_index"
+"""Written by tabular envs under ``("next", FEATURE_INDEX)``: row of ``model.feature_table`` for the step."""
+FEATURES = "features"
+"""Per-step reward features ``[..., k]``."""
+REWARD = "reward"
+DONE = "done"
+TERMINATED = "terminated"
+TRUNCATED = "truncated"
+NEXT = "next"
+LEARNED_REWARD = "learned_reward"
+"""theta . f written by :class:`reirl_torch.features.LinearReward`."""
+
+# groups inside the TensorDict consumed by REIRLLoss
+EXPERT = "expert"
+SAMPLED = "sampled"
