@@ -40,3 +40,8 @@ LEARNED_REWARD = "learned_reward"
 # groups inside the TensorDict consumed by REIRLLoss
 EXPERT = "expert"
 SAMPLED = "sampled"
+
+# precomputed inputs of REIRLLoss (used instead of trajectories when the feature map is fixed)
+EXPERT_COUNTS = "expert_counts"
+SAMPLE_COUNTS = "sample_counts"
+LOG_WEIGHTS = "log_weights"

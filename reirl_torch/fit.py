@@ -1,0 +1,101 @@
+"""Plain-torch RE-IRL fit of theta from precomputed feature counts (no Lightning needed).
+
+This is what the reproductions call many times; the Lightning module (``reirl_torch.lightning``)
+minimizes the same ``negative_dual`` and adds learnable feature maps, logging and checkpoints.
+
+Example:
+    >>> import torch
+    >>> from reirl_torch.fit import fit_reirl
+    >>> g = torch.Generator().manual_seed(0)
+    >>> samples = torch.rand(200, 3, generator=g)
+    >>> res = fit_reirl(samples[:10].mean(0) + 0.05, samples, epsilon=0.01)
+    >>> res.theta.shape, bool(res.negative_dual <= 0.0)
+    (torch.Size([3]), True)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from reirl_torch.objectives.functional import negative_dual
+
+__all__ = ["FitResult", "fit_reirl"]
+
+
+@dataclass
+class FitResult:
+    """Outcome of :func:`fit_reirl`.
+
+    Attributes:
+        theta: ``[k]`` fitted reward weights (float64).
+        negative_dual: final ``-g(theta)``.
+        iterations: L-BFGS iterations taken.
+        converged: True when the gradient-norm/step tolerance was met before ``max_iter``.
+    """
+
+    theta: torch.Tensor
+    negative_dual: float
+    iterations: int
+    converged: bool
+
+
+def fit_reirl(
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    epsilon: float | torch.Tensor = 0.0,
+    *,
+    theta_init: torch.Tensor | None = None,
+    max_iter: int = 500,
+    tol: float = 1e-10,
+    l2: float = 0.0,
+) -> FitResult:
+    """Maximize the RE-IRL dual g(theta) (minimize :func:`negative_dual`) with L-BFGS in float64.
+
+    The objective is convex in theta (section 4.2), so the result does not depend on a seed. When the
+    expert's counts lie outside the convex hull of the sampled counts and ``epsilon = 0`` the dual is
+    unbounded and theta grows along the separating direction until ``max_iter``; the loss stays finite
+    (logsumexp) and the reward's direction is what the planner uses. ``epsilon > 0`` (Hoeffding) or
+    ``l2 > 0`` keeps theta bounded.
+
+    Args:
+        expert_counts: ``[k]`` mean expert counts f_hat.
+        sample_counts: ``[N, k]`` sampled counts.
+        log_weights: ``[N]`` ln U/pi, or None for samples from U.
+        epsilon: slack of constraint (3).
+        theta_init: starting point (default zeros).
+        max_iter: L-BFGS iterations.
+        tol: tolerance on gradient and step size.
+        l2: optional ``l2/2 * |theta|^2`` added to the objective (not in the paper; 0 by default).
+
+    Returns:
+        :class:`FitResult`.
+    """
+    dtype = torch.float64
+    fe = expert_counts.detach().to(dtype)
+    fs = sample_counts.detach().to(dtype)
+    lw = None if log_weights is None else log_weights.detach().to(dtype)
+    eps = torch.as_tensor(epsilon, dtype=dtype)
+    theta = torch.zeros(fe.shape[0], dtype=dtype) if theta_init is None else theta_init.detach().to(dtype).clone()
+    theta.requires_grad_(True)
+    opt = torch.optim.LBFGS(
+        [theta], lr=1.0, max_iter=max_iter, tolerance_grad=tol, tolerance_change=tol * 1e-2,
+        history_size=20, line_search_fn="strong_wolfe",
+    )
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        loss = negative_dual(theta, fe, fs, lw, eps)
+        if l2:
+            loss = loss + 0.5 * l2 * (theta * theta).sum()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    state = opt.state[opt._params[0]]
+    iterations = int(state.get("n_iter", 0))
+    with torch.no_grad():
+        final = float(negative_dual(theta, fe, fs, lw, eps))
+    return FitResult(theta=theta.detach(), negative_dual=final, iterations=iterations, converged=iterations < max_iter)

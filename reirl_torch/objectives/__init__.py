@@ -1,0 +1,30 @@
+"""RE-IRL objectives: pure tensor functions and the ``REIRLLoss`` TorchRL loss module."""
+
+from reirl_torch.objectives.functional import (
+    discounted_feature_counts,
+    dual_gradient,
+    effective_sample_size,
+    hoeffding_epsilon,
+    log_importance_weights,
+    negative_dual,
+    normalized_log_weights,
+)
+
+__all__ = [
+    "discounted_feature_counts",
+    "dual_gradient",
+    "effective_sample_size",
+    "hoeffding_epsilon",
+    "log_importance_weights",
+    "negative_dual",
+    "normalized_log_weights",
+    "REIRLLoss",
+]
+
+
+def __getattr__(name):  # lazy: REIRLLoss pulls in torchrl
+    if name == "REIRLLoss":
+        from reirl_torch.objectives.reirl_loss import REIRLLoss
+
+        return REIRLLoss
+    raise AttributeError(name)

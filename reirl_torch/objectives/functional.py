@@ -1,0 +1,321 @@
+"""Pure tensor functions of Relative Entropy IRL (Boularias, Kober, Peters, AISTATS 2011).
+
+Notation follows the paper: ``theta`` are the reward weights, ``f^tau`` the discounted feature counts
+of a trajectory, ``f_hat`` the empirical expert counts, ``epsilon`` the slack of constraint (3), ``U``
+the baseline policy of Q(tau) = D(tau) U(tau) and ``pi`` the policy that sampled the trajectories.
+
+Example:
+    >>> import torch
+    >>> from reirl_torch.objectives import discounted_feature_counts, negative_dual
+    >>> f = torch.rand(20, 40, 3)                      # [N, T, k] per-step features
+    >>> counts = discounted_feature_counts(f, gamma=0.99)
+    >>> loss = negative_dual(torch.zeros(3, requires_grad=True), counts[:5].mean(0), counts)
+    >>> loss.backward()
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = [
+    "discounted_feature_counts",
+    "log_importance_weights",
+    "negative_dual",
+    "dual_gradient",
+    "hoeffding_epsilon",
+    "effective_sample_size",
+    "normalized_log_weights",
+]
+
+
+def _check_finite(name: str, t: torch.Tensor) -> None:
+    if not torch.is_floating_point(t):
+        return
+    if not torch.isfinite(t).all():
+        bad = (~torch.isfinite(t)).nonzero()
+        first = tuple(bad[0].tolist())
+        raise ValueError(
+            f"{name} must be finite, but it has {bad.shape[0]} NaN/inf entries "
+            f"(first at index {first}: {t[first].item()}); clean or drop the offending trajectories."
+        )
+
+
+def _check_mask(name: str, mask: torch.Tensor, shape: torch.Size) -> torch.Tensor:
+    if mask.dtype != torch.bool:
+        raise ValueError(f"{name} must be a bool tensor marking real steps, got dtype {mask.dtype}.")
+    if mask.shape != shape:
+        raise ValueError(f"{name} must have shape {tuple(shape)} (the [..., T] step dims), got {tuple(mask.shape)}.")
+    return mask
+
+
+def discounted_feature_counts(
+    features: torch.Tensor, gamma: float, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Discounted feature counts of each trajectory, section 2.
+
+    ``f^tau = sum_t gamma^t f(s_t, a_t)`` with ``t = 0`` at the first step.
+
+    Args:
+        features: ``[..., T, k]`` per-step features. Must be finite.
+        gamma: discount factor in ``(0, 1]``.
+        mask: optional bool ``[..., T]``; False marks padding steps, which contribute nothing.
+            Padding must still be finite (fill it with zeros).
+
+    Returns:
+        ``[..., k]`` discounted counts.
+
+    Raises:
+        ValueError: on NaN/inf features, a bad ``gamma`` or a mask of the wrong shape/dtype.
+
+    Example:
+        >>> discounted_feature_counts(torch.ones(1, 3, 1), gamma=0.5)
+        tensor([[1.7500]])
+    """
+    if features.ndim < 2:
+        raise ValueError(f"features must be [..., T, k], got shape {tuple(features.shape)}.")
+    if not (0.0 < gamma <= 1.0):
+        raise ValueError(f"gamma must be in (0, 1], got {gamma}.")
+    _check_finite("features", features)
+    T = features.shape[-2]
+    discount = gamma ** torch.arange(T, device=features.device, dtype=features.dtype)
+    if mask is not None:
+        _check_mask("mask", mask, features.shape[:-1])
+        discount = discount * mask.to(features.dtype)
+    else:
+        discount = discount.expand(features.shape[:-1])
+    return torch.einsum("...t,...tk->...k", discount, features)
+
+
+def log_importance_weights(
+    baseline_log_prob: torch.Tensor,
+    sampling_log_prob: torch.Tensor,
+    mask: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Log importance weights ``ln U(tau) / pi(tau)`` of section 4.3 (the dynamics D(tau) cancel).
+
+    ``ln U(tau) - ln pi(tau) = sum_t [ln U(a_t|s_t) - ln pi(a_t|s_t)]``.
+
+    Args:
+        baseline_log_prob: ``[..., T]`` ln U(a_t | s_t) of the taken actions.
+        sampling_log_prob: ``[..., T]`` ln pi(a_t | s_t) of the same actions under the sampling policy.
+            An action that was sampled cannot have probability 0 under pi: ``-inf`` is an error.
+        mask: optional bool ``[..., T]`` marking real steps.
+
+    Returns:
+        ``[...]`` log-weights (finite where U gives the action positive probability; ``-inf`` when U
+        gives it probability 0, which means weight 0).
+
+    Example:
+        >>> log_importance_weights(torch.full((2, 3), -1.0), torch.full((2, 3), -2.0))
+        tensor([3., 3.])
+    """
+    if baseline_log_prob.shape != sampling_log_prob.shape:
+        raise ValueError(
+            f"baseline_log_prob {tuple(baseline_log_prob.shape)} and sampling_log_prob "
+            f"{tuple(sampling_log_prob.shape)} must have the same [..., T] shape."
+        )
+    if baseline_log_prob.ndim < 1:
+        raise ValueError("baseline_log_prob must be [..., T] per-step log-probabilities, got a scalar.")
+    if mask is not None:
+        _check_mask("mask", mask, sampling_log_prob.shape)
+    real = mask if mask is not None else torch.ones_like(sampling_log_prob, dtype=torch.bool)
+    s = sampling_log_prob[real]
+    if torch.isnan(s).any() or (s == float("inf")).any():
+        raise ValueError("sampling_log_prob contains NaN or +inf on real steps; log-probabilities must be <= 0.")
+    if (s == float("-inf")).any():
+        idx = tuple((real & (sampling_log_prob == float("-inf"))).nonzero()[0].tolist())
+        raise ValueError(
+            f"sampling_log_prob is -inf at index {idx}: the sampling policy gives an observed action "
+            "probability 0, so the trajectory could not have been sampled from it. Record the log-probability "
+            "of the policy that actually acted."
+        )
+    b = baseline_log_prob[real]
+    if torch.isnan(b).any() or (b == float("inf")).any():
+        raise ValueError("baseline_log_prob contains NaN or +inf on real steps; log-probabilities must be <= 0.")
+    diff = baseline_log_prob - sampling_log_prob
+    diff = torch.where(real, diff, torch.zeros_like(diff))
+    return diff.sum(-1)
+
+
+def _check_dual_inputs(
+    theta: torch.Tensor,
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None,
+    epsilon: float | torch.Tensor,
+) -> torch.Tensor:
+    if theta.ndim != 1:
+        raise ValueError(f"theta must be a [k] vector, got shape {tuple(theta.shape)}.")
+    k = theta.shape[0]
+    if expert_counts.shape != (k,):
+        raise ValueError(
+            f"expert_counts must be the [k] = [{k}] mean expert feature counts (f_hat) matching theta, "
+            f"got shape {tuple(expert_counts.shape)}."
+        )
+    if sample_counts.ndim != 2 or sample_counts.shape[1] != k:
+        raise ValueError(
+            f"sample_counts must be [N, k] = [N, {k}] discounted counts of the sampled trajectories, "
+            f"got shape {tuple(sample_counts.shape)}."
+        )
+    if sample_counts.shape[0] == 0:
+        raise ValueError("sample_counts is empty (N = 0): ln Z(theta) needs at least one sampled trajectory.")
+    for name, t in (("theta", theta), ("expert_counts", expert_counts)):
+        _check_finite(name, t)
+    # sample_counts can be [10^6, 290]: an elementwise isfinite would allocate a 290M-entry mask, so it is
+    # checked with one reduction (any NaN/inf makes the sum non-finite) and only then located.
+    if not torch.isfinite(sample_counts.sum()):
+        _check_finite("sample_counts", sample_counts)
+    if log_weights is not None:
+        if log_weights.shape != (sample_counts.shape[0],):
+            raise ValueError(
+                f"log_weights must be [N] = [{sample_counts.shape[0]}] (one per sampled trajectory), "
+                f"got shape {tuple(log_weights.shape)}."
+            )
+        if torch.isnan(log_weights).any() or (log_weights == float("inf")).any():
+            raise ValueError("log_weights contains NaN or +inf; compute them with log_importance_weights.")
+        if (log_weights == float("-inf")).all():
+            raise ValueError("every log_weight is -inf: no sampled trajectory has positive probability under U.")
+    eps = torch.as_tensor(epsilon, dtype=theta.dtype, device=theta.device)
+    if eps.ndim not in (0, 1) or (eps.ndim == 1 and eps.shape != (k,)):
+        raise ValueError(f"epsilon must be a scalar or a [k] = [{k}] vector, got shape {tuple(eps.shape)}.")
+    if not torch.isfinite(eps).all() or (eps < 0).any():
+        raise ValueError(f"epsilon must be finite and >= 0, got {eps}.")
+    return eps
+
+
+def _logits(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None) -> torch.Tensor:
+    """``theta . f^tau_j + ln w_j``, ``[N]``."""
+    logits = sample_counts.to(theta.dtype) @ theta
+    if not torch.isfinite(logits).all():
+        raise ValueError(
+            "theta . f^tau overflowed to inf for some sampled trajectories; rescale the features or theta "
+            f"(|theta|_max = {theta.abs().max().item():.3g})."
+        )
+    if log_weights is not None:
+        logits = logits + log_weights.to(logits.dtype)
+    return logits
+
+
+def negative_dual(
+    theta: torch.Tensor,
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    epsilon: float | torch.Tensor = 0.0,
+) -> torch.Tensor:
+    """Negative RE-IRL dual ``-g(theta)`` with the importance-sampled partition function.
+
+    ``g(theta) = theta . f_hat - ln Z(theta) - sum_i |theta_i| epsilon_i`` (section 4.2), where
+    ``ln Z(theta) ~= ln( (1/N) sum_j w_j exp(theta . f^tau_j) )`` with ``w_j = U(tau_j) / pi(tau_j)``
+    (section 4.3), evaluated with ``logsumexp``. Its autograd gradient with respect to ``theta`` is minus the
+    sample-based subgradient of Eq. (8) (self-normalized weights; ``alpha_i = sign(theta_i)``, with
+    torch's convention ``sign(0) = 0`` at the kink).
+
+    Args:
+        theta: ``[k]`` reward weights.
+        expert_counts: ``[k]`` empirical expert feature counts ``f_hat``.
+        sample_counts: ``[N, k]`` discounted counts ``f^tau_j`` of the sampled trajectories.
+        log_weights: ``[N]`` ``ln U(tau_j)/pi(tau_j)`` (see :func:`log_importance_weights`);
+            ``None`` means the trajectories were sampled from ``U`` itself (all weights 1).
+        epsilon: scalar or ``[k]`` thresholds of constraint (3), e.g. :func:`hoeffding_epsilon`.
+
+    Returns:
+        Scalar ``-g(theta)`` (minimize it).
+
+    Example:
+        >>> theta = torch.zeros(2, requires_grad=True)
+        >>> negative_dual(theta, torch.tensor([1.0, 0.0]), torch.eye(2)).backward()
+        >>> theta.grad  # -(f_hat - E_P[f]) = -([1, 0] - [0.5, 0.5])
+        tensor([-0.5000,  0.5000])
+    """
+    eps = _check_dual_inputs(theta, expert_counts, sample_counts, log_weights, epsilon)
+    logits = _logits(theta, sample_counts, log_weights)
+    log_z = torch.logsumexp(logits, dim=0) - math.log(sample_counts.shape[0])
+    g = theta @ expert_counts.to(theta.dtype) - log_z - (theta.abs() * eps).sum()
+    return -g
+
+
+def normalized_log_weights(
+    theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None = None
+) -> torch.Tensor:
+    """``ln P_hat(tau_j | theta)``: self-normalized log-weights of Eq. (8), ``[N]``, summing to 1 in exp."""
+    return torch.log_softmax(_logits(theta, sample_counts, log_weights), dim=0)
+
+
+def dual_gradient(
+    theta: torch.Tensor,
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    epsilon: float | torch.Tensor = 0.0,
+) -> torch.Tensor:
+    """Sample-based subgradient of g, Eq. (8), in closed form (ascent direction).
+
+    ``f_hat_i - sum_j P_hat_j f^tau_ji - alpha_i epsilon_i`` with ``alpha_i = 1`` if ``theta_i >= 0``
+    and ``-1`` otherwise (the paper's convention).
+
+    Example:
+        >>> dual_gradient(torch.zeros(2), torch.tensor([1.0, 0.0]), torch.eye(2))
+        tensor([ 0.5000, -0.5000])
+    """
+    eps = _check_dual_inputs(theta, expert_counts, sample_counts, log_weights, epsilon)
+    p = normalized_log_weights(theta, sample_counts, log_weights).exp()
+    alpha = torch.where(theta >= 0, 1.0, -1.0).to(theta.dtype)
+    return expert_counts.to(theta.dtype) - p @ sample_counts.to(theta.dtype) - alpha * eps
+
+
+def hoeffding_epsilon(
+    num_demos: int,
+    delta: float,
+    gamma: float,
+    horizon: int,
+    feature_min: torch.Tensor | float,
+    feature_max: torch.Tensor | float,
+) -> torch.Tensor:
+    """Thresholds ``epsilon_i`` of constraint (3) from Hoeffding's bound, section 4.1, as written.
+
+    ``epsilon_i = sqrt(-ln(1 - delta) / (2 n)) * (gamma^(H+1) - 1) / (gamma - 1) * (max f_i - min f_i)``.
+
+    Args:
+        num_demos: n, the number of demonstrated trajectories.
+        delta: confidence probability in (0, 1).
+        gamma: discount factor in (0, 1]; ``gamma = 1`` uses the limit ``H + 1``.
+        horizon: H.
+        feature_min: ``min_{s,a} f_i(s, a)`` (scalar or ``[k]``).
+        feature_max: ``max_{s,a} f_i(s, a)`` (scalar or ``[k]``).
+
+    Example:
+        >>> hoeffding_epsilon(10, 0.5, 0.99, 40, 0.0, 1.0).item() > 0
+        True
+    """
+    if num_demos < 1:
+        raise ValueError(f"num_demos must be >= 1, got {num_demos}.")
+    if not (0.0 < delta < 1.0):
+        raise ValueError(f"delta must be in (0, 1), got {delta}.")
+    if not (0.0 < gamma <= 1.0):
+        raise ValueError(f"gamma must be in (0, 1], got {gamma}.")
+    if horizon < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}.")
+    fmin = torch.as_tensor(feature_min, dtype=torch.get_default_dtype())
+    fmax = torch.as_tensor(feature_max, dtype=torch.get_default_dtype())
+    if (fmax < fmin).any():
+        raise ValueError(f"feature_max {fmax} must be >= feature_min {fmin}.")
+    geometric = (horizon + 1) if gamma == 1.0 else (gamma ** (horizon + 1) - 1.0) / (gamma - 1.0)
+    return math.sqrt(-math.log(1.0 - delta) / (2.0 * num_demos)) * geometric * (fmax - fmin)
+
+
+def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
+    """Kish effective sample size of self-normalized weights: ``(sum w)^2 / sum w^2``, in log space.
+
+    Args:
+        log_weights: ``[N]`` unnormalized log-weights (e.g. ``theta . f^tau + ln U/pi``).
+
+    Example:
+        >>> effective_sample_size(torch.zeros(10))
+        tensor(10.)
+    """
+    if log_weights.ndim != 1 or log_weights.shape[0] == 0:
+        raise ValueError(f"log_weights must be a non-empty [N] vector, got shape {tuple(log_weights.shape)}.")
+    return torch.exp(2 * torch.logsumexp(log_weights, 0) - torch.logsumexp(2 * log_weights, 0))

@@ -1,0 +1,147 @@
+"""``REIRLLoss``: the negative RE-IRL dual as a TorchRL ``LossModule``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
+from torch import nn
+from torchrl.objectives import LossModule
+
+from reirl_torch import keys
+from reirl_torch.data import Trajectories
+from reirl_torch.features import FeatureMap
+from reirl_torch.objectives.functional import (
+    effective_sample_size,
+    negative_dual,
+    normalized_log_weights,
+)
+
+__all__ = ["REIRLLoss"]
+
+
+class REIRLLoss(LossModule):
+    """Negative dual ``-g(theta)`` of Relative Entropy IRL (section 4.2, gradient Eq. (8)).
+
+    The input TensorDict holds either trajectories, ``td["expert"]`` ``[M, T]`` and ``td["sampled"]``
+    ``[N, T]`` (features computed here, so gradients reach a learnable feature map), or precomputed
+    counts ``td["expert_counts"]`` ``[k]``, ``td["sample_counts"]`` ``[N, k]`` and optionally
+    ``td["log_weights"]`` ``[N]`` (fast path for fixed feature maps). Importance weights
+    ``ln U(tau)/pi(tau)`` are taken from the sampled trajectories' ``baseline_log_prob`` /
+    ``sampling_log_prob``; without ``baseline_log_prob`` the samples are taken to come from U.
+
+    Args:
+        feature_map: the reward feature map f.
+        gamma: discount of the feature counts.
+        epsilon: slack of constraint (3) (scalar or ``[k]``), e.g. from ``hoeffding_epsilon``.
+        theta_init: initial ``[k]`` reward weights (default zeros).
+
+    Returns (forward):
+        TensorDict with ``loss_dual`` and detached diagnostics ``ess`` (effective sample size of the
+        self-normalized weights), ``feature_gap`` (max_i |f_hat_i - E_P[f_i]|), ``max_weight`` (largest
+        normalized weight) and ``theta_norm``.
+
+    Example:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from reirl_torch.features import TabularFeatures
+        >>> loss = REIRLLoss(TabularFeatures(torch.eye(3), key="state"), gamma=0.9)
+        >>> td = TensorDict({"expert_counts": torch.tensor([1.0, 0.0, 0.0]), "sample_counts": torch.rand(8, 3)}, [])
+        >>> out = loss(td)
+        >>> out["loss_dual"].backward()
+        >>> sorted(out.keys())
+        ['ess', 'feature_gap', 'loss_dual', 'max_weight', 'theta_norm']
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Configurable tensordict keys (``loss.set_keys(expert="demos")``)."""
+
+        expert: NestedKey = keys.EXPERT
+        sampled: NestedKey = keys.SAMPLED
+        expert_counts: NestedKey = keys.EXPERT_COUNTS
+        sample_counts: NestedKey = keys.SAMPLE_COUNTS
+        log_weights: NestedKey = keys.LOG_WEIGHTS
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    out_keys = ["loss_dual", "ess", "feature_gap", "max_weight", "theta_norm"]
+
+    def __init__(
+        self,
+        feature_map: FeatureMap,
+        gamma: float,
+        epsilon: float | torch.Tensor = 0.0,
+        theta_init: torch.Tensor | None = None,
+    ) -> None:
+        super().__init__()
+        self.feature_map = feature_map
+        self.gamma = float(gamma)
+        k = feature_map.num_features
+        theta = torch.zeros(k) if theta_init is None else torch.as_tensor(theta_init, dtype=torch.get_default_dtype()).clone()
+        if theta.shape != (k,):
+            raise ValueError(f"theta_init must have shape ({k},) to match the feature map, got {tuple(theta.shape)}.")
+        self.theta = nn.Parameter(theta)
+        self.register_buffer("epsilon", torch.as_tensor(epsilon, dtype=torch.get_default_dtype()).clone())
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:  # no value estimator in RE-IRL
+        pass
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        return [self.tensor_keys.expert, self.tensor_keys.sampled]
+
+    def counts(self, trajectories: Trajectories | TensorDictBase) -> torch.Tensor:
+        """``[N, k]`` discounted feature counts of a batch of trajectories."""
+        if not isinstance(trajectories, Trajectories):
+            trajectories = Trajectories(trajectories, validate=False)
+        return trajectories.feature_counts(self.feature_map, self.gamma)
+
+    def _inputs(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        k = self.tensor_keys
+        if k.expert_counts in td.keys(include_nested=True):
+            expert_counts = td.get(k.expert_counts)
+        elif k.expert in td.keys():
+            expert_counts = self.counts(td.get(k.expert)).mean(0)
+        else:
+            raise KeyError(
+                f"REIRLLoss needs expert trajectories under {k.expert!r} or their mean counts under "
+                f"{k.expert_counts!r}; the input has {sorted(map(str, td.keys()))}."
+            )
+        if k.sample_counts in td.keys(include_nested=True):
+            sample_counts = td.get(k.sample_counts)
+            log_weights = td.get(k.log_weights) if k.log_weights in td.keys(include_nested=True) else None
+        elif k.sampled in td.keys():
+            sampled = td.get(k.sampled)
+            traj = sampled if isinstance(sampled, Trajectories) else Trajectories(sampled, validate=False)
+            sample_counts = self.counts(traj)
+            log_weights = traj.log_importance_weights()
+        else:
+            raise KeyError(
+                f"REIRLLoss needs sampled trajectories under {k.sampled!r} or their counts under "
+                f"{k.sample_counts!r}; the input has {sorted(map(str, td.keys()))}."
+            )
+        return expert_counts, sample_counts, log_weights
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        expert_counts, sample_counts, log_weights = self._inputs(tensordict)
+        theta = self.theta
+        loss = negative_dual(theta, expert_counts, sample_counts, log_weights, self.epsilon)
+        with torch.no_grad():
+            log_p = normalized_log_weights(theta.detach(), sample_counts.detach(), log_weights)
+            p = log_p.exp()
+            expected = p @ sample_counts.detach().to(p.dtype)
+            gap = (expert_counts.detach().to(p.dtype) - expected).abs().max()
+            ess = effective_sample_size(log_p)
+        return TensorDict(
+            {
+                "loss_dual": loss,
+                "ess": ess,
+                "feature_gap": gap,
+                "max_weight": p.max(),
+                "theta_norm": theta.detach().norm(),
+            },
+            [],
+        )
