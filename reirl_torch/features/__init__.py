@@ -41,13 +41,13 @@ __all__ = [
 
 
 def _get(td: TensorDictBase, key: NestedKey, who: str) -> torch.Tensor:
-    try:
-        return td.get(key)
-    except KeyError:
+    value = td.get(key, None)
+    if value is None:
         raise KeyError(
             f"{who} reads key {key!r}, which the tensordict does not have; its keys are "
             f"{sorted(map(str, td.keys(include_nested=True, leaves_only=True)))}. Pass the right key."
-        ) from None
+        )
+    return value
 
 
 class FeatureMap(nn.Module):
