@@ -60,6 +60,9 @@ class TabularModel:
     goal_states: torch.Tensor | None = None
     goal_feature: int | None = None
     offtrack_feature: int | None = None
+    name: str = ""
+    """Registry name of the env the model belongs to ("racetrack", "gridworld"); selects protocol defaults."""
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         S, A, K = self.next_state.shape
@@ -75,6 +78,40 @@ class TabularModel:
             raise ValueError(
                 f"TabularModel.true_theta must have shape ({self.feature_table.shape[1]},), got {tuple(self.true_theta.shape)}"
             )
+
+    def transition_matrix(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+        """Sparse CSR ``[S * A, S]`` matrix P[(s, a), s'] (duplicate outcomes summed, zero outcomes dropped).
+
+        Cached per dtype; the model is treated as immutable after construction.
+        """
+        key = ("P", dtype)
+        if key not in self._cache:
+            S, A, K = self.next_state.shape
+            rows = torch.arange(S * A).repeat_interleave(K)
+            cols = self.next_state.reshape(-1)
+            vals = self.prob.reshape(-1).to(dtype)
+            keep = vals > 0
+            coo = torch.sparse_coo_tensor(
+                torch.stack([rows[keep], cols[keep]]), vals[keep], (S * A, S)
+            ).coalesce()
+            self._cache[key] = coo.to_sparse_csr()
+        return self._cache[key]
+
+    def check(self, atol: float = 1e-6) -> None:
+        """Raise ValueError unless every ``prob[s, a]`` is a distribution over valid next states."""
+        S = self.num_states
+        tot = self.prob.sum(-1)
+        bad = (tot - 1).abs() > atol
+        if bad.any():
+            s, a = bad.nonzero()[0].tolist()
+            raise ValueError(f"TabularModel.prob[{s}, {a}] sums to {tot[s, a].item()}, expected 1")
+        if (self.prob < 0).any():
+            raise ValueError("TabularModel.prob has negative entries")
+        if self.next_state.min() < 0 or self.next_state.max() >= S:
+            raise ValueError(f"TabularModel.next_state must lie in [0, {S}), got range "
+                             f"[{self.next_state.min().item()}, {self.next_state.max().item()}]")
+        if self.feature_index.min() < 0 or self.feature_index.max() >= self.feature_table.shape[0]:
+            raise ValueError("TabularModel.feature_index must index rows of feature_table")
 
     @property
     def num_states(self) -> int:
