@@ -23,6 +23,7 @@ Example:
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import torch
@@ -91,10 +92,12 @@ class TabularModel:
             cols = self.next_state.reshape(-1)
             vals = self.prob.reshape(-1).to(dtype)
             keep = vals > 0
-            coo = torch.sparse_coo_tensor(
-                torch.stack([rows[keep], cols[keep]]), vals[keep], (S * A, S)
-            ).coalesce()
-            self._cache[key] = coo.to_sparse_csr()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # "sparse CSR is beta" / invariant-check notes
+                coo = torch.sparse_coo_tensor(
+                    torch.stack([rows[keep], cols[keep]]), vals[keep], (S * A, S), check_invariants=True
+                ).coalesce()
+                self._cache[key] = coo.to_sparse_csr()
         return self._cache[key]
 
     def check(self, atol: float = 1e-6) -> None:
