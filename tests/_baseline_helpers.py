@@ -44,10 +44,10 @@ def greedy_policy(model: TabularModel, theta: torch.Tensor | None = None, gamma:
                   iters: int = 3000) -> torch.Tensor:
     """Plain value iteration (test oracle), ``[S]`` greedy actions."""
     gamma = model.gamma if gamma is None else gamma
-    r = model.expected_reward(None if theta is None else theta.double())
+    r = model.expected_reward(None if theta is None else theta.to(model.feature_table.dtype)).double()
     v = torch.zeros(model.num_states, dtype=torch.float64)
     for _ in range(iters):
-        q = r + gamma * (model.prob * v[model.next_state]).sum(-1)
+        q = r + gamma * (model.prob.double() * v[model.next_state]).sum(-1)
         v_new = q.max(-1).values
         if (v_new - v).abs().max() < 1e-10:
             break
@@ -62,10 +62,10 @@ def policy_value(model: TabularModel, actions: torch.Tensor, gamma: float | None
     s = torch.arange(S)
     P = torch.zeros(S, S, dtype=torch.float64)
     P.index_put_((s[:, None].expand_as(model.next_state[s, actions]), model.next_state[s, actions]),
-                 model.prob[s, actions], accumulate=True)
-    r = model.expected_reward()[s, actions]
+                 model.prob[s, actions].double(), accumulate=True)
+    r = model.expected_reward()[s, actions].double()
     v = torch.linalg.solve(torch.eye(S, dtype=torch.float64) - gamma * P, r)
-    return float(model.initial @ v)
+    return float(model.initial.double() @ v)
 
 
 def sample(model: TabularModel, probs: torch.Tensor, n: int, horizon: int, seed: int) -> TensorDict:
