@@ -239,8 +239,8 @@ def evaluate(
 def evaluate_reward(model: Any, theta: Tensor, **kw: Any) -> dict[str, Any]:
     """Plan with the TRUE model under the learned linear reward ``theta`` and :func:`evaluate` it.
 
-    Value iteration on ``model.expected_reward(theta)`` (section 5), greedy policy, then the paper's
-    metrics under the TRUE reward. ``kw`` goes to :func:`evaluate` (num_trials, horizon, seed).
+    Value iteration on ``model.expected_reward(theta / max|theta|)`` (section 5; the positive rescale
+    leaves the greedy policy unchanged), greedy policy, then the paper's metrics under the TRUE reward. ``kw`` goes to :func:`evaluate` (num_trials, horizon, seed).
 
     Example:
         >>> from reirl_torch.envs import make_racetrack_model
@@ -252,7 +252,11 @@ def evaluate_reward(model: Any, theta: Tensor, **kw: Any) -> dict[str, Any]:
     theta = torch.as_tensor(theta).detach().to(torch.float64).reshape(-1)
     if theta.shape != (model.num_features,):
         raise ValueError(f"theta must have shape ({model.num_features},) = model.num_features, got {tuple(theta.shape)}")
-    plan = value_iteration(model, model.expected_reward(theta))
+    # the greedy policy is invariant to a positive rescaling of the reward; normalising keeps the
+    # absolute VI tolerance meaningful when an unregularised dual drove |theta| very large
+    scale = theta.abs().max()
+    theta_plan = theta / scale if scale > 0 and torch.isfinite(scale) else theta
+    plan = value_iteration(model, model.expected_reward(theta_plan))
     pi = TabularPolicy(plan.policy, num_actions=model.num_actions)
     out = evaluate(model, pi, **kw)
     out["theta"] = theta.tolist() if theta.numel() <= 16 else None

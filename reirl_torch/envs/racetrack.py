@@ -26,7 +26,8 @@ Dynamics of one step:
 2. Move by the (new) velocity along a conservative rasterized path: with ``n = max(|vx|, |vy|)`` the
    path visits, for ``i = 1 .. n``, the point ``p + v * i / n``; when a coordinate of that point is
    fractional, *both* neighbouring cells are checked (so cutting a corner diagonally counts as
-   leaving the track). Walking ``i = 1 .. n`` in order: if a checked cell is off the track the car
+   leaving the track; a pure diagonal unit move (1, 1) has no fractional point and only checks its
+   end cell). Walking ``i = 1 .. n`` in order: if a checked cell is off the track the car
    crashes: it stays where it was, its velocity becomes zero, reward -1 (feature "off-track"). Else if
    a checked cell is on the finish line (the column ``x = 28``) the car finished: reward +5 (feature
    "finish") and the car restarts on a uniformly random start-line cell with zero velocity (so the
