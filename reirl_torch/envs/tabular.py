@@ -120,16 +120,29 @@ class TabularEnv(EnvBase):
         self._shape1 = (*batch_size, 1)
         dev = torch.device(device)
         # flat tables --------------------------------------------------------------------------
-        thr, alias = alias_tables(model.prob.reshape(S * A, K))
-        # outcome of env b: column j = floor(K u), kept w.p. thr[j] (via the fractional part of K u),
-        # else its alias; both stored as flat indices (s * A + a) * K + j into the outcome tables
-        self._thr_flat = thr.reshape(-1).to(torch.float32).contiguous().to(dev)
-        base = torch.arange(S * A)[:, None] * K
+        # The outcome tables are padded (probability 0) to Kp = next power of two >= K, so that
+        # x = Kp * u is exact in float32 and floor(x) < Kp always.
+        Kp = 1 << max(0, (K - 1).bit_length())
+        self._Kp = Kp
+
+        def pad(t: torch.Tensor) -> torch.Tensor:
+            if Kp == K:
+                return t
+            return torch.cat([t, t[..., :1].expand(*t.shape[:-1], Kp - K)], -1)
+
+        prob = torch.cat([model.prob, model.prob.new_zeros(S, A, Kp - K)], -1) if Kp > K else model.prob
+        thr, alias = alias_tables(prob.reshape(S * A, Kp))
+        # outcome of env b: column j = floor(x), x = Kp * u, kept iff frac(x) < thr[j], else its alias.
+        # Stored flat over (s * A + a) * Kp + j; the threshold is shifted by j (x < j + thr[j]) so no
+        # subtraction is needed per step: thr = 0 never keeps, thr = 1 always keeps.
+        self._thr_shift = (thr + torch.arange(Kp, dtype=torch.float64)).reshape(-1).to(torch.float32).contiguous().to(dev)
+        base = torch.arange(S * A)[:, None] * Kp
         self._alias_flat = (base + alias).reshape(-1).contiguous().to(dev)
-        self._next_flat = model.next_state.reshape(-1).contiguous().to(dev)
-        self._fidx_flat = model.feature_index.reshape(-1).contiguous().to(dev)
+        self._next_flat = pad(model.next_state).reshape(-1).contiguous().to(dev)
+        fidx = pad(model.feature_index)
+        self._fidx_flat = fidx.reshape(-1).contiguous().to(dev)
         row_reward = model.feature_table.to(torch.float32) @ model.true_theta.to(torch.float32)
-        self._reward_flat = row_reward[model.feature_index].reshape(-1).contiguous().to(dev)
+        self._reward_flat = row_reward[fidx].reshape(-1).contiguous().to(dev)
         if model.observation_table is None:
             obs_table = torch.arange(S, dtype=torch.float32)[:, None]
         else:
@@ -203,11 +216,12 @@ class TabularEnv(EnvBase):
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         s = tensordict.get(keys.STATE)
         a = tensordict.get(keys.ACTION)
-        x = torch.rand(self._shape, generator=self._rng).mul_(self._K)
+        x = torch.rand(self._shape, generator=self._rng).mul_(self._Kp)  # column j = floor(x)
         j = x.long()
-        f = (s * self._A + a.view(self._shape)).mul_(self._K).add_(j)
+        f = torch.add(j, s, alpha=self._A * self._Kp).add_(a.view(self._shape), alpha=self._Kp)
+        # keep column j iff frac(x) < thr[f]  <=>  x < j + thr[f]  (= _thr_shift[f], precomputed)
         flat = torch.where(
-            x.sub_(j) < torch.index_select(self._thr_flat, 0, f), f, torch.index_select(self._alias_flat, 0, f)
+            x < torch.index_select(self._thr_shift, 0, f), f, torch.index_select(self._alias_flat, 0, f)
         )
         nxt = torch.index_select(self._next_flat, 0, flat)
         step = tensordict.get(keys.STEP_COUNT) + 1
@@ -231,6 +245,22 @@ class TabularEnv(EnvBase):
             batch_size=self.batch_size,
             device=self.device,
         )
+
+    def step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Fast path of :meth:`EnvBase.step` for the common case.
+
+        When the input has the env's batch size, no partial-step mask (``"_step"``) and no preset
+        ``"next"``, the result of :meth:`_step` is attached directly (EnvBase's checks and merges are
+        no-ops then); every other case goes through :meth:`EnvBase.step`.
+        """
+        if (
+            tensordict.batch_size == self.batch_size
+            and "_step" not in tensordict.keys()
+            and "next" not in tensordict.keys()
+        ):
+            tensordict.set("next", self._step(tensordict))
+            return tensordict
+        return super().step(tensordict)
 
     def _step_proc_data(self, next_tensordict_out: TensorDictBase) -> TensorDictBase:
         # ``_step`` already writes every reward/done key with its spec shape and dtype, so EnvBase's
