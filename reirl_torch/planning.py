@@ -107,6 +107,21 @@ def _coo_parts(model: TabularModel, dtype: torch.dtype) -> tuple[Tensor, Tensor]
     return model._cache[key]
 
 
+def _P_action_major(model: TabularModel, dtype: torch.dtype) -> Tensor:
+    """Cached ``[A * S, S]`` CSR with rows ordered ``a * S + s``.
+
+    ``(P_am @ v).view(A, S).amax(0)`` reduces over a leading dim of contiguous rows, which is several
+    times faster on CPU than ``amax(-1)`` over the tiny trailing action dim of an ``[S, A]`` layout.
+    """
+    key = ("P_am", dtype)
+    if key not in model._cache:
+        S, A = model.num_states, model.num_actions
+        idx, val = _coo_parts(model, dtype)
+        row = (idx[0] % A) * S + idx[0] // A
+        model._cache[key] = _csr(torch.stack([row, idx[1]]), val, (A * S, S))
+    return model._cache[key]
+
+
 def _PT(model: TabularModel, dtype: torch.dtype) -> Tensor:
     """Cached transpose ``[S, S * A]`` of the transition matrix (forward passes)."""
     key = ("PT", dtype)
@@ -184,8 +199,8 @@ def value_iteration(
     if not 0.0 <= gamma < 1.0:
         raise ValueError(f"value_iteration: gamma must be in [0, 1), got {gamma}; use soft_value_iteration(horizon=H)")
     S, A = model.num_states, model.num_actions
-    R = _reward_sa(model, reward).reshape(-1)
-    P = _P(model, torch.float64)
+    R = _reward_sa(model, reward).T.reshape(-1)  # action-major [A * S]
+    P = _P_action_major(model, torch.float64)
     v = torch.zeros(S, dtype=torch.float64)
     q = R.clone()
     diff = float("inf")
@@ -194,14 +209,14 @@ def value_iteration(
         for it in range(1, max_iter + 1):
             # q = R + gamma * P v   (sparse mat-vec == sum_k prob * v[next_state])
             q = torch.add(R, P @ v, alpha=gamma)
-            v_new = q.view(S, A).amax(-1)
+            v_new = q.view(A, S).amax(0)
             diff = (v_new - v).abs().max().item()
             v = v_new
             if diff < tol:
                 break
     if diff >= tol:
         raise RuntimeError(f"value_iteration did not reach tol={tol} in max_iter={max_iter} (last diff {diff:.3g})")
-    q = q.view(S, A)
+    q = q.view(A, S).T.contiguous()
     return PlanResult(q=q, v=v, policy=q.argmax(-1), iterations=it)
 
 
@@ -299,14 +314,16 @@ def soft_value_iteration(
         if not 0.0 <= gamma < 1.0:
             raise ValueError(f"soft_value_iteration: gamma must be < 1 without a horizon, got {gamma}")
         v = torch.zeros(S, dtype=torch.float64)
-        Rf = R.reshape(-1)
+        Pam = _P_action_major(model, torch.float64)
+        Ram = R.T.reshape(-1)
         with _one_thread():
             for _ in range(max_iter):
-                q = torch.add(Rf, P @ v, alpha=gamma).view(S, A)
-                v_new = torch.logsumexp(q, -1)
+                q = torch.add(Ram, Pam @ v, alpha=gamma).view(A, S)
+                v_new = torch.logsumexp(q, 0)
                 diff = (v_new - v).abs().max().item()
                 v = v_new
                 if diff < tol:
+                    q = q.T.contiguous()
                     return SoftPlanResult(q=q, v=v, log_policy=q - v[:, None])
         raise RuntimeError(f"soft_value_iteration did not reach tol={tol} in max_iter={max_iter} (last {diff:.3g})")
     if horizon < 1:
