@@ -429,8 +429,8 @@ class MaxEntIRL:
         """One MaxEnt gradient evaluation: soft value iteration, occupancy measures, expected counts."""
         soft = self.soft_value_iteration(theta)
         visitation = planning.state_visitation(self.model, soft.log_policy, self.horizon, self.initial)
-        occupancy = torch.einsum("ts,tsa->sa", visitation, soft.log_policy.exp())
-        expected = torch.einsum("sa,sak->k", occupancy, self._fbar)
+        occupancy = (visitation.unsqueeze(-1) * soft.log_policy.exp()).sum(0)  # [S, A], sum over t
+        expected = occupancy.reshape(-1) @ self._fbar.reshape(occupancy.numel(), -1)
         return MaxEntResult(soft.log_policy, soft.v[0], visitation, expected)
 
     # ------------------------------------------------------------------ objective
@@ -470,7 +470,10 @@ class MaxEntIRL:
             history_size=20, line_search_fn="strong_wolfe",
         )
 
+        self.num_evaluations = 0
+
         def closure():
+            self.num_evaluations += 1
             opt.zero_grad()
             with torch.no_grad():
                 res = self.forward_backward(theta)

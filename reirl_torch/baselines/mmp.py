@@ -81,7 +81,6 @@ class MMP:
         if num_trials < 1:
             raise ValueError(f"num_trials must be >= 1, got {num_trials}")
         model = env_or_model.model if hasattr(env_or_model, "model") else env_or_model
-        self._sim = model  # only used to construct env copies; never read for planning
         td = getattr(demonstrations, "td", demonstrations)
         if not isinstance(td, TensorDictBase):
             raise TypeError(f"demonstrations must be Trajectories or a TensorDict, got {type(demonstrations).__name__}")
@@ -99,7 +98,11 @@ class MMP:
         self.feature_table = model.feature_table.to(torch.float64)  # the known feature function
         self.seed = int(seed)
         self._rng = torch.Generator().manual_seed(self.seed)
-        self._envs: dict[int, TabularEnv] = {}
+        # the only use of the simulator: two batched copies of the env (SARSA's B envs, N evaluation envs);
+        # the learner keeps no reference to the model's dynamics
+        self._envs: dict[int, TabularEnv] = {
+            b: TabularEnv(model, batch_size=[b], seed=self.seed + b) for b in {self.num_envs, self.num_trials}
+        }
         mask = td.get(keys.MASK).bool() if keys.MASK in td.keys() else torch.ones(td.batch_size, dtype=torch.bool)
         fidx = td.get((keys.NEXT, keys.FEATURE_INDEX))
         feats = self.feature_table[fidx.clamp_min(0)] * mask[..., None]
@@ -114,8 +117,6 @@ class MMP:
 
     # ------------------------------------------------------------------ env access
     def _env(self, batch: int) -> TabularEnv:
-        if batch not in self._envs:
-            self._envs[batch] = TabularEnv(self._sim, batch_size=[batch], seed=self.seed + batch)
         return self._envs[batch]
 
     def _greedy(self, q: torch.Tensor, s: torch.Tensor, epsilon: float) -> torch.Tensor:
