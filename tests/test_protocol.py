@@ -118,7 +118,7 @@ def test_evaluate_steps_to_goal_counts_horizon_when_never_reached(grid):
     assert ev["goal_reached_fraction"] < 0.05
 
 
-def _reirl_theta(model, demos, samples, steps=300, lr=0.05):
+def _reirl_theta(model, demos, samples, steps=100, lr=0.15):
     from reirl_torch.objectives import discounted_feature_counts, negative_dual
 
     def counts(tr):
