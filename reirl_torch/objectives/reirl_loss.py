@@ -26,7 +26,8 @@ class REIRLLoss(LossModule):
     """Negative dual ``-g(theta)`` of Relative Entropy IRL (section 4.2, gradient Eq. (8)).
 
     The input TensorDict holds either trajectories, ``td["expert"]`` ``[M, T]`` and ``td["sampled"]``
-    ``[N, T]`` (features computed here, so gradients reach a learnable feature map), or precomputed
+    ``[N, T]`` (features computed here, so gradients reach a learnable feature map; ``td["log_weights"]``
+    overrides the per-step log-probabilities, e.g. for a mixture of sampling policies), or precomputed
     counts ``td["expert_counts"]`` ``[k]``, ``td["sample_counts"]`` ``[N, k]`` and optionally
     ``td["log_weights"]`` ``[N]`` (fast path for fixed feature maps). Importance weights
     ``ln U(tau)/pi(tau)`` are taken from the sampled trajectories' ``baseline_log_prob`` /
@@ -117,7 +118,10 @@ class REIRLLoss(LossModule):
             sampled = td.get(k.sampled)
             traj = sampled if isinstance(sampled, Trajectories) else Trajectories(sampled, validate=False)
             sample_counts = self.counts(traj)
-            log_weights = traj.log_importance_weights()
+            if k.log_weights in td.keys(include_nested=True):  # e.g. mixture weights of adaptive sampling
+                log_weights = td.get(k.log_weights)
+            else:
+                log_weights = traj.log_importance_weights()
         else:
             raise KeyError(
                 f"REIRLLoss needs sampled trajectories under {k.sampled!r} or their counts under "

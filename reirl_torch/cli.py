@@ -1,0 +1,163 @@
+"""The ``reirl`` command line.
+
+    reirl fit --config recipes/racetrack.yaml   # LightningCLI: fit theta, checkpoints, CSV/TensorBoard logs
+    reirl fit racetrack                         # the same, by recipe name
+    reirl fit --config ... --ckpt_path runs/racetrack/checkpoints/last.ckpt   # resume an interrupted fit
+    reirl evaluate --ckpt checkpoints/racetrack.ckpt   # the paper's metrics of a fitted reward
+    reirl recover --ckpt checkpoints/racetrack.ckpt    # PPO policy recovery from a fitted reward
+    reirl reproduce racetrack|gridworld|ball_in_cup [--seeds S] [--samples 10,20,...] [--out DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+__all__ = ["main", "recipe_dirs", "resolve_recipe"]
+
+REPRODUCIBLE = ("racetrack", "gridworld", "ball_in_cup")
+
+
+def recipe_dirs() -> list[Path]:
+    """Where recipe YAMLs are looked up: ``./recipes`` and the repository's ``recipes/``."""
+    here = Path(__file__).resolve().parent.parent / "recipes"
+    dirs = [Path.cwd() / "recipes", here]
+    return [d for i, d in enumerate(dirs) if d.is_dir() and d not in dirs[:i]]
+
+
+def known_recipes() -> list[str]:
+    return sorted({p.stem for d in recipe_dirs() for p in d.glob("*.yaml")})
+
+
+def resolve_recipe(name: str) -> Path:
+    """Path of recipe ``name`` (a YAML path or a recipe name).
+
+    Raises:
+        SystemExit: naming the unknown recipe and listing the known ones.
+    """
+    p = Path(name)
+    if p.suffix in (".yaml", ".yml"):
+        if not p.is_file():
+            raise SystemExit(f"reirl: recipe file {name} does not exist; known recipes: {', '.join(known_recipes())}")
+        return p
+    for d in recipe_dirs():
+        if (d / f"{name}.yaml").is_file():
+            return d / f"{name}.yaml"
+    raise SystemExit(f"reirl: unknown recipe {name!r}; known recipes: {', '.join(known_recipes()) or '(none found)'}")
+
+
+def _fit(argv: list[str]) -> int:
+    from lightning.pytorch.cli import LightningCLI
+
+    from reirl_torch.lightning import REIRLDataModule, REIRLModule
+
+    if argv and not argv[0].startswith("-"):  # `reirl fit racetrack ...`
+        argv = ["--config", str(resolve_recipe(argv[0])), *argv[1:]]
+    if "--config" in argv:
+        i = argv.index("--config")
+        if i + 1 < len(argv):
+            argv[i + 1] = str(resolve_recipe(argv[i + 1]))
+    class _CLI(LightningCLI):
+        def add_arguments_to_parser(self, parser):  # one env setting drives data and model
+            parser.link_arguments("data.env", "model.env")
+            parser.link_arguments("data.env_kwargs", "model.env_kwargs")
+
+    _CLI(
+        REIRLModule,
+        REIRLDataModule,
+        args=["fit", *argv],
+        seed_everything_default=0,
+        save_config_kwargs={"overwrite": True},
+        trainer_defaults={"accelerator": "cpu", "devices": 1, "deterministic": True, "log_every_n_steps": 1},
+    )
+    return 0
+
+
+def _evaluate(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="reirl evaluate", description="The paper's metrics of a fitted reward checkpoint.")
+    p.add_argument("--ckpt", required=True)
+    p.add_argument("--trials", type=int, default=None, help="evaluation trials (default: the paper's 1000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print JSON only")
+    a = p.parse_args(argv)
+    from reirl_torch.evaluation import evaluate_checkpoint
+
+    try:
+        res = evaluate_checkpoint(a.ckpt, num_trials=a.trials, seed=a.seed)
+    except ValueError as e:
+        raise SystemExit(f"reirl evaluate: {e}") from None
+    if a.json:
+        print(json.dumps(res))
+    else:
+        for k, v in res.items():
+            print(f"{k:>20}: {v}")
+    return 0
+
+
+def _recover(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="reirl recover", description="Train a PPO policy on a learned reward.")
+    p.add_argument("--ckpt", required=True)
+    p.add_argument("--frames", type=int, default=None, help="PPO budget in env steps (default: the adapter's)")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    from reirl_torch.ppo import recover_from_checkpoint
+
+    kwargs = {"seed": a.seed}
+    if a.frames is not None:
+        kwargs["total_frames"] = a.frames
+    try:
+        res = recover_from_checkpoint(a.ckpt, **kwargs)
+    except ValueError as e:
+        raise SystemExit(f"reirl recover: {e}") from None
+    print(res)
+    return 0
+
+
+def _reproduce(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="reirl reproduce", description="Regenerate the paper's figures.")
+    p.add_argument("benchmark", help=f"one of {', '.join(REPRODUCIBLE)}")
+    p.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 5 tabular, 3 ball_in_cup)")
+    p.add_argument("--samples", type=str, default=None, help="comma-separated numbers of sampled trajectories")
+    p.add_argument("--demos", type=int, default=10, help="expert demonstrations (tabular)")
+    p.add_argument("--seed", type=int, default=0, help="base seed; run i uses BASE + i")
+    p.add_argument("--out", type=str, default=None, help="output folder (default runs/<benchmark>)")
+    p.add_argument("--quick", action="store_true", help="tiny smoke run")
+    a = p.parse_args(argv)
+    if a.benchmark not in REPRODUCIBLE:
+        raise SystemExit(f"reirl reproduce: unknown benchmark {a.benchmark!r}; known: {', '.join(REPRODUCIBLE)}")
+    samples = tuple(int(s) for s in a.samples.split(",")) if a.samples else None
+    out = a.out or f"runs/{a.benchmark}"
+    kw: dict = {"seed": a.seed, "out": out, "quick": a.quick}
+    if a.seeds is not None:
+        kw["seeds"] = a.seeds
+    if samples is not None:
+        kw["samples"] = samples
+    if a.benchmark == "ball_in_cup":
+        from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
+
+        reproduce_ball_in_cup(**kw)
+    else:
+        from reirl_torch.reproduce.tabular import reproduce_tabular
+
+        reproduce_tabular(a.benchmark, demos=a.demos, **kw)
+    return 0
+
+
+COMMANDS = {"fit": _fit, "evaluate": _evaluate, "recover": _recover, "reproduce": _reproduce}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0
+    cmd, rest = argv[0], argv[1:]
+    if cmd not in COMMANDS:
+        raise SystemExit(f"reirl: unknown command {cmd!r}; commands: {', '.join(COMMANDS)}")
+    return COMMANDS[cmd](rest)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

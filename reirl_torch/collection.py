@@ -1,0 +1,135 @@
+"""Fixed-horizon trajectory collection with TorchRL collectors, and importance weights against U.
+
+The sampling policy pi is any TensorDict module that writes ``keys.ACTION`` and, under a key we pin
+ourselves, ``keys.SAMPLING_LOG_PROB`` (ln pi(a_t|s_t) of the action it took). The baseline policy U is
+evaluated on the same actions (``keys.BASELINE_LOG_PROB``) so that ``Trajectories.log_importance_weights``
+gives ln U(tau)/pi(tau) of section 4.3. One process uses ``torchrl.collectors.Collector``; ``num_workers > 1``
+uses ``torchrl.collectors.MultiSyncCollector`` (one env copy per worker process).
+
+Example:
+    >>> from reirl_torch.collection import collect_trajectories
+    >>> from reirl_torch.policies import UniformPolicy
+    >>> from reirl_torch.envs import make
+    >>> traj = collect_trajectories(lambda: make("gridworld", size=5, batch_size=[4]), UniformPolicy(4),
+    ...                             num_trajectories=8, horizon=10, seed=0)
+    >>> traj.num_trajectories, traj.horizon
+    (8, 10)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs import EnvBase, StepCounter, TransformedEnv
+
+from reirl_torch import keys
+from reirl_torch.data import Trajectories
+
+__all__ = ["collect_trajectories", "baseline_log_prob", "BaselinePolicy"]
+
+_HORIZON_KEY = "_reirl_collect_step"
+
+
+class BaselinePolicy(Protocol):
+    """Anything that gives ln U(a | s): ``log_prob(state, action)`` (tabular) or ``log_prob_td(td)``."""
+
+    def log_prob(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
+
+
+def baseline_log_prob(baseline: Any, td: TensorDictBase) -> torch.Tensor:
+    """``[N, T]`` ln U(a_t | s_t) of the recorded actions under ``baseline``.
+
+    Raises:
+        TypeError: when ``baseline`` offers neither ``log_prob_td(td)`` nor ``log_prob(state, action)``.
+    """
+    if hasattr(baseline, "log_prob_td"):
+        out = baseline.log_prob_td(td)
+    elif hasattr(baseline, "log_prob"):
+        out = baseline.log_prob(td.get(keys.STATE), td.get(keys.ACTION))
+    else:
+        raise TypeError(
+            f"baseline {type(baseline).__name__} must define log_prob(state, action) or log_prob_td(td) giving ln U(a|s)."
+        )
+    return out.reshape(td.batch_size)
+
+
+def _with_horizon(env: EnvBase, horizon: int) -> EnvBase:
+    return TransformedEnv(env, StepCounter(max_steps=horizon, step_count_key=_HORIZON_KEY))
+
+
+def collect_trajectories(
+    env_fn: Callable[[], EnvBase],
+    policy: torch.nn.Module,
+    num_trajectories: int,
+    horizon: int,
+    *,
+    baseline: Any | None = None,
+    seed: int = 0,
+    num_workers: int = 1,
+) -> Trajectories:
+    """Collect ``num_trajectories`` trajectories of exactly ``horizon`` steps under ``policy``.
+
+    Args:
+        env_fn: zero-argument env factory (picklable when ``num_workers > 1``, e.g. a
+            ``functools.partial(reirl_torch.envs.make, "racetrack", batch_size=[64])``). The env may be
+            batched; it is truncated at ``horizon`` by a ``StepCounter`` and reset after every trajectory.
+        policy: TensorDict module writing ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB``.
+        num_trajectories: N (extra trajectories of the last batch are dropped).
+        horizon: T.
+        baseline: policy U evaluated on the recorded actions (writes ``keys.BASELINE_LOG_PROB``); None means
+            the samples are themselves from U (weights 1).
+        seed: seeds the env(s) and torch's RNG through the collector.
+        num_workers: processes; > 1 uses ``MultiSyncCollector``.
+
+    Returns:
+        :class:`Trajectories` ``[N, horizon]``.
+    """
+    if num_trajectories < 1 or horizon < 1:
+        raise ValueError(f"num_trajectories and horizon must be >= 1, got {num_trajectories} and {horizon}.")
+    probe = env_fn()
+    envs_per_worker = int(probe.batch_size.numel()) if len(probe.batch_size) else 1
+    traj_per_batch = envs_per_worker * num_workers
+    frames_per_batch = traj_per_batch * horizon
+    num_batches = math.ceil(num_trajectories / traj_per_batch)
+
+    def make_env() -> EnvBase:
+        return _with_horizon(env_fn(), horizon)
+
+    if num_workers == 1:
+        collector = Collector(
+            _with_horizon(probe, horizon),
+            policy,
+            frames_per_batch=frames_per_batch,
+            total_frames=frames_per_batch * num_batches,
+        )
+    else:
+        probe.close()
+        collector = MultiSyncCollector(
+            [make_env] * num_workers,
+            policy,
+            frames_per_batch=frames_per_batch,
+            total_frames=frames_per_batch * num_batches,
+            cat_results="stack",
+        )
+    collector.set_seed(seed)
+    parts: list[Trajectories] = []
+    try:
+        for batch in collector:
+            parts.append(Trajectories.from_collector(batch.exclude(_HORIZON_KEY, ("next", _HORIZON_KEY)), horizon))
+    finally:
+        collector.shutdown()
+    traj = Trajectories.cat(parts)[:num_trajectories]
+    td = traj.td
+    if keys.SAMPLING_LOG_PROB not in td.keys():
+        raise KeyError(
+            f"the sampling policy did not write {keys.SAMPLING_LOG_PROB!r}; RE-IRL needs ln pi(a_t|s_t) of every "
+            "sampled action. Make the policy write it (reirl_torch.policies do)."
+        )
+    if baseline is not None:
+        td.set(keys.BASELINE_LOG_PROB, baseline_log_prob(baseline, td).to(td.get(keys.SAMPLING_LOG_PROB).dtype))
+    return Trajectories(td)

@@ -1,0 +1,70 @@
+"""Evaluate a learned reward by the paper's protocol: plan with the TRUE model, run the greedy policy.
+
+Works for any feature map on a tabular env (the reward is tabulated over every transition outcome by
+:func:`reirl_torch.rewards.outcome_reward_table`).
+
+Example:
+    >>> from reirl_torch.envs import make_gridworld_model
+    >>> from reirl_torch.features.factory import build_feature_map
+    >>> m = make_gridworld_model(size=5)
+    >>> ev = evaluate_learned_reward(m, build_feature_map("model", m), m.true_theta, num_trials=20)
+    >>> sorted(ev)[:3]
+    ['discounted_return', 'goal_reached_fraction', 'horizon']
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from reirl_torch.envs.model import TabularModel
+from reirl_torch.features import FeatureMap
+
+__all__ = ["evaluate_learned_reward", "greedy_policy_of_reward", "evaluate_checkpoint"]
+
+
+def greedy_policy_of_reward(model: TabularModel, feature_map: FeatureMap, theta: torch.Tensor):
+    """Greedy optimal policy of the TRUE dynamics under the learned reward theta . f (section 5)."""
+    from reirl_torch.planning import value_iteration
+    from reirl_torch.policies import TabularPolicy
+    from reirl_torch.rewards import outcome_reward_table
+
+    reward = outcome_reward_table(model, feature_map, theta)
+    scale = reward.abs().max()
+    if scale > 0 and torch.isfinite(scale):  # greedy policy is invariant to positive rescaling
+        reward = reward / scale
+    plan = value_iteration(model, reward)
+    return TabularPolicy(plan.policy, num_actions=model.num_actions)
+
+
+def evaluate_learned_reward(
+    model: TabularModel, feature_map: FeatureMap, theta: torch.Tensor, **evaluate_kwargs: Any
+) -> dict[str, Any]:
+    """The paper's metrics (``protocol.evaluate``) of the greedy policy under the learned reward."""
+    from reirl_torch.protocol import evaluate
+
+    return evaluate(model, greedy_policy_of_reward(model, feature_map, theta), **evaluate_kwargs)
+
+
+def evaluate_checkpoint(path: str | Path, num_trials: int | None = None, seed: int = 0) -> dict[str, Any]:
+    """Metrics of a ``REIRLModule`` checkpoint next to the expert's and the uniform policy's."""
+    from reirl_torch.lightning import load_reirl_checkpoint
+    from reirl_torch.policies import UniformPolicy
+    from reirl_torch.protocol import evaluate, expert_policy
+
+    module = load_reirl_checkpoint(path)
+    model = module.model
+    if model is None:
+        raise ValueError(f"checkpoint {path}: env {module.hparams.env!r} has no tabular model to plan with.")
+    kw = {"num_trials": num_trials, "seed": seed}
+    learned = evaluate_learned_reward(model, module.feature_map, module.theta.detach(), **kw)
+    expert = evaluate(model, expert_policy(model), **kw)
+    rand = evaluate(model, UniformPolicy(model.num_actions), **kw)
+    out = {"env": module.hparams.env, "theta": [round(float(t), 6) for t in module.theta.detach()[:16]]}
+    for name, ev in (("learned", learned), ("expert", expert), ("random", rand)):
+        for k in ("reward_per_step", "steps_to_goal", "offtrack_rate"):
+            out[f"{name}_{k}"] = ev[k]
+    out["learned_over_expert_reward"] = learned["reward_per_step"] / expert["reward_per_step"] if expert["reward_per_step"] else None
+    return out

@@ -1,0 +1,359 @@
+"""Lightning adapter: ``REIRLDataModule`` and ``REIRLModule`` (the only module that imports Lightning).
+
+``__init__`` signatures are the config (LightningCLI); every argument is a plain value, so
+``save_hyperparameters()`` stores a checkpoint that ``REIRLModule.load_from_checkpoint(path)`` rebuilds
+with no other code and loads with ``weights_only=True``.
+
+Example:
+    >>> import lightning.pytorch as L
+    >>> dm = REIRLDataModule(env="gridworld", env_kwargs={"size": 5}, num_demos=4, num_samples=16,
+    ...                      demo_horizon=10, sample_horizon=10, num_envs=8)
+    >>> module = REIRLModule(env="gridworld", env_kwargs={"size": 5}, l2=1.0)
+    >>> trainer = L.Trainer(max_epochs=2, logger=False, enable_checkpointing=False,
+    ...                     enable_progress_bar=False, enable_model_summary=False)
+    >>> trainer.fit(module, datamodule=dm)
+    >>> module.theta.shape
+    torch.Size([3])
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as L
+import torch
+from tensordict import TensorDict
+from torch.utils.data import DataLoader
+
+from reirl_torch import keys
+from reirl_torch.data import Trajectories
+from reirl_torch.envs import make as make_env
+from reirl_torch.features import LinearReward
+from reirl_torch.features.factory import build_feature_map
+from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon
+
+__all__ = ["REIRLDataModule", "REIRLModule", "load_reirl_checkpoint"]
+
+
+def _global_seed(seed: int | None) -> int:
+    """Seeds live in one place: ``seed_everything`` (``PL_GLOBAL_SEED``) unless given explicitly."""
+    if seed is not None:
+        return int(seed)
+    return int(os.environ.get("PL_GLOBAL_SEED", 0))
+
+
+@functools.lru_cache(maxsize=8)
+def _env_model_cached(env: str, frozen_kwargs: tuple) -> Any:
+    return getattr(make_env(env, batch_size=[1], **dict(frozen_kwargs)), "model", None)
+
+
+def env_model(env: str, env_kwargs: dict | None = None) -> Any:
+    """The exact ``TabularModel`` of a registered env (None for envs without one)."""
+    return _env_model_cached(env, tuple(sorted((env_kwargs or {}).items())))
+
+
+class REIRLDataModule(L.LightningDataModule):
+    """Expert demonstrations and trajectories sampled under a policy pi, as one full batch.
+
+    The collector runs in ``setup`` (outside the DataLoader); every epoch yields the same batch
+    ``TensorDict(expert=[M, T], sampled=[N, T], log_weights=[N])``. With ``resample_every > 0``
+    (adaptive sampling, beyond the paper) :class:`REIRLModule` asks for new trajectories from the
+    soft-optimal policy of its current reward; all batches are kept and weighted as a mixture of every
+    sampling policy used: ``w = U(tau) / sum_m (N_m / N) pi_m(tau)``.
+
+    Args:
+        env: registered env name (tabular envs: "racetrack", "gridworld").
+        env_kwargs: env kwargs (e.g. ``{"size": 50, "reward_seed": 0}``).
+        num_demos: expert demonstrations (paper: 10).
+        demo_horizon: their length (default: the paper's protocol for the env).
+        demos_path: load demonstrations from a file written by ``Trajectories.save`` instead.
+        num_samples: N sampled trajectories for the importance-sampled ln Z.
+        sample_horizon: their length (default = demo_horizon).
+        num_envs: batched envs per collector worker.
+        num_workers: collector processes (``MultiSyncCollector`` when > 1).
+        seed: data seed; default: the ``seed_everything`` seed.
+        resample_every: epochs between adaptive re-sampling rounds (0 = off, the paper's setting).
+        resample_size: trajectories per round (default num_samples).
+    """
+
+    def __init__(
+        self,
+        env: str = "racetrack",
+        env_kwargs: dict | None = None,
+        num_demos: int = 10,
+        demo_horizon: int | None = None,
+        demos_path: str | None = None,
+        num_samples: int = 100,
+        sample_horizon: int | None = None,
+        num_envs: int = 64,
+        num_workers: int = 1,
+        seed: int | None = None,
+        resample_every: int = 0,
+        resample_size: int | None = None,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        self.env = env
+        self.env_kwargs = dict(env_kwargs or {})
+        self.num_demos = num_demos
+        self.demos_path = demos_path
+        self.num_samples = num_samples
+        self.num_envs = num_envs
+        self.num_workers = num_workers
+        self.seed = seed
+        self.resample_every = resample_every
+        self.resample_size = resample_size or num_samples
+        from reirl_torch.protocol import PAPER_PROTOCOL
+
+        proto = PAPER_PROTOCOL.get(env, {})
+        self.demo_horizon = demo_horizon or proto.get("demo_horizon")
+        if self.demo_horizon is None:
+            raise ValueError(f"demo_horizon is required for env {env!r} (no paper protocol default).")
+        self.sample_horizon = sample_horizon or self.demo_horizon
+        self.expert: Trajectories | None = None
+        self.sampled: list[Trajectories] = []
+        self.sampling_log_tables: list[torch.Tensor] = []  # ln pi_m(a|s), [S, A] per round
+        self._batch: TensorDict | None = None
+
+    # ------------------------------------------------------------------ data
+    @property
+    def model(self):
+        return env_model(self.env, self.env_kwargs)
+
+    def env_fn(self, batch: int):
+        return functools.partial(make_env, self.env, batch_size=[batch], **self.env_kwargs)
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.expert is not None:
+            return
+        seed = _global_seed(self.seed)
+        from reirl_torch.policies import UniformPolicy
+
+        if self.demos_path:
+            self.expert = Trajectories.load(self.demos_path)
+        else:
+            from reirl_torch.protocol import expert_demonstrations
+
+            self.expert = expert_demonstrations(self.model, num_demos=self.num_demos, horizon=self.demo_horizon, seed=seed)
+        A = self.model.num_actions
+        uniform = torch.full((self.model.num_states, A), -math.log(A))
+        self.add_samples(UniformPolicy(A), uniform, self.num_samples, seed=seed + 1)
+
+    def add_samples(self, policy: torch.nn.Module, log_table: torch.Tensor, num: int, seed: int) -> Trajectories:
+        """Collect ``num`` trajectories under ``policy`` (whose ln pi(a|s) table is ``log_table``) and keep them."""
+        from reirl_torch.collection import collect_trajectories
+
+        traj = collect_trajectories(
+            self.env_fn(min(self.num_envs, num)), policy, num, self.sample_horizon, seed=seed, num_workers=self.num_workers
+        )
+        self.sampled.append(traj)
+        self.sampling_log_tables.append(log_table.to(torch.float64))
+        self._batch = None
+        return traj
+
+    def mixture_log_weights(self) -> torch.Tensor:
+        """``[N]`` ln U(tau) - ln sum_m (N_m/N) pi_m(tau) over all kept batches (U uniform)."""
+        all_traj = Trajectories.cat(self.sampled)
+        s, a, mask = all_traj.td.get(keys.STATE), all_traj.td.get(keys.ACTION), all_traj.mask
+        A = self.model.num_actions
+        log_u = -math.log(A) * mask.sum(-1).to(torch.float64)
+        sizes = torch.tensor([len(t) for t in self.sampled], dtype=torch.float64)
+        log_pis = torch.stack([(tab[s, a] * mask).sum(-1) for tab in self.sampling_log_tables])  # [M, N]
+        log_mix = torch.logsumexp(log_pis + (sizes / sizes.sum()).log().unsqueeze(-1), 0)
+        return log_u - log_mix
+
+    def batch(self) -> TensorDict:
+        if self._batch is None:
+            sampled = Trajectories.cat(self.sampled)
+            content = {keys.EXPERT: self.expert.td, keys.SAMPLED: sampled.td}
+            if len(self.sampled) > 1:
+                content[keys.LOG_WEIGHTS] = self.mixture_log_weights().to(torch.get_default_dtype())
+            self._batch = TensorDict(content, [])
+        return self._batch
+
+    def train_dataloader(self) -> DataLoader:
+        return DataLoader([0], batch_size=1, collate_fn=lambda _: self.batch(), num_workers=0)
+
+    def state_dict(self) -> dict:
+        # the adaptively added batches are part of the fit's state: a resumed fit must see them
+        return {"rounds": len(self.sampled)}
+
+
+class REIRLModule(L.LightningModule):
+    """RE-IRL fit of theta (and of a learnable feature map's weights) by minimizing ``REIRLLoss``.
+
+    Args:
+        env: registered env name; the tabular model supplies the "model"/"onehot" features.
+        env_kwargs: env kwargs.
+        features: feature spec (``"model"``, ``"onehot"`` or a ``class_path`` dict, see
+            ``reirl_torch.features.factory``).
+        gamma: discount of the feature counts (default: the env model's gamma).
+        epsilon: slack of constraint (3); ignored when ``hoeffding_delta`` is set.
+        hoeffding_delta: set epsilon by Hoeffding's bound (section 4.1) with this delta, from the
+            number and length of the demonstrations and the feature ranges seen in the data.
+        optimizer: ``"lbfgs"`` (full batch; one epoch = one L-BFGS step of ``lbfgs_max_iter`` iterations)
+            or ``"adam"``.
+        lr: learning rate.
+        lbfgs_max_iter: inner iterations per L-BFGS step.
+        weight_decay: L2 on the feature map's weights (Adam only).
+        l2: ``l2/2 |theta|^2`` added to -g(theta) (not in the paper): keeps theta finite when the expert's
+            counts lie outside the convex hull of the sampled counts, where the dual is unbounded.
+    """
+
+    def __init__(
+        self,
+        env: str = "racetrack",
+        env_kwargs: dict | None = None,
+        features: str | dict = "model",
+        gamma: float | None = None,
+        epsilon: float = 0.0,
+        hoeffding_delta: float | None = None,
+        optimizer: str = "lbfgs",
+        lr: float = 1.0,
+        lbfgs_max_iter: int = 20,
+        weight_decay: float = 0.0,
+        l2: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        if optimizer not in ("lbfgs", "adam"):
+            raise ValueError(f"optimizer must be 'lbfgs' or 'adam', got {optimizer!r}.")
+        model = env_model(env, env_kwargs)
+        self.feature_map = build_feature_map(features, model)
+        gamma = gamma if gamma is not None else (model.gamma if model is not None else 0.99)
+        self.loss = REIRLLoss(self.feature_map, gamma=gamma, epsilon=epsilon)
+        self._counts_cache: tuple[int, torch.Tensor, torch.Tensor] | None = None
+
+    @property
+    def theta(self) -> torch.Tensor:
+        return self.loss.theta
+
+    @property
+    def model(self):
+        return env_model(self.hparams.env, self.hparams.env_kwargs)
+
+    def reward(self) -> LinearReward:
+        """The learned reward theta . f as a TensorDict module (e.g. for PPO or a planner)."""
+        return LinearReward(self.feature_map, self.theta.detach())
+
+    def _learnable_features(self) -> bool:
+        return any(p.requires_grad for p in self.feature_map.parameters())
+
+    def _inputs(self, batch: TensorDict) -> TensorDict:
+        """For fixed feature maps the counts are computed once per data batch and cached."""
+        if self._learnable_features():
+            return batch
+        if self._counts_cache is None or self._counts_cache[0] != id(batch):
+            with torch.no_grad():
+                expert = self.loss.counts(batch[keys.EXPERT]).mean(0)
+                sampled = Trajectories(batch[keys.SAMPLED], validate=False)
+                counts = self.loss.counts(sampled)
+                lw = batch.get(keys.LOG_WEIGHTS, None)
+                if lw is None:
+                    lw = sampled.log_importance_weights()
+            content = {keys.EXPERT_COUNTS: expert, keys.SAMPLE_COUNTS: counts}
+            if lw is not None:
+                content[keys.LOG_WEIGHTS] = lw
+            self._counts_cache = (id(batch), TensorDict(content, []), batch)
+        return self._counts_cache[1]
+
+    def on_fit_start(self) -> None:
+        dm = self.trainer.datamodule
+        if self.hparams.hoeffding_delta is not None and dm is not None:
+            expert = dm.expert
+            with torch.no_grad():
+                f = torch.cat([expert.features(self.feature_map).flatten(0, 1), Trajectories.cat(dm.sampled).features(self.feature_map).flatten(0, 1)])
+            eps = hoeffding_epsilon(len(expert), self.hparams.hoeffding_delta, self.loss.gamma, expert.horizon, f.min(0).values, f.max(0).values)
+            self.loss.epsilon = eps.to(self.loss.epsilon.dtype)
+
+    def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor:
+        out = self.loss(self._inputs(batch))
+        loss = out["loss_dual"]
+        if self.hparams.l2:
+            loss = loss + 0.5 * self.hparams.l2 * (self.theta * self.theta).sum()
+        self.log_dict(
+            {
+                "negative_dual": out["loss_dual"].detach(),
+                "ess": out["ess"],
+                "feature_gap": out["feature_gap"],
+                "max_weight": out["max_weight"],
+                "theta_norm": out["theta_norm"],
+            },
+            prog_bar=True,
+            on_step=False,
+            on_epoch=True,
+            batch_size=1,
+        )
+        return loss
+
+    def on_train_epoch_end(self) -> None:
+        dm = self.trainer.datamodule
+        if dm is None or not getattr(dm, "resample_every", 0):
+            return
+        if (self.current_epoch + 1) % dm.resample_every:
+            return
+        from reirl_torch.planning import soft_value_iteration
+        from reirl_torch.policies import TabularPolicy
+        from reirl_torch.rewards import outcome_reward_table
+
+        model = dm.model
+        reward = outcome_reward_table(model, self.feature_map, self.theta)
+        log_pi = soft_value_iteration(model, reward).log_policy  # discounted, [S, A]
+        seed = _global_seed(dm.seed) + 1000 * (len(dm.sampled) + 1)
+        dm.add_samples(TabularPolicy(log_pi.exp()), log_pi, dm.resample_size, seed=seed)
+        self._counts_cache = None
+
+    def configure_optimizers(self):
+        if self.hparams.optimizer == "lbfgs":
+            return torch.optim.LBFGS(
+                self.parameters(), lr=self.hparams.lr, max_iter=self.hparams.lbfgs_max_iter, history_size=20,
+                line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12,
+            )
+        return torch.optim.Adam(
+            [
+                {"params": [self.loss.theta]},
+                {"params": list(self.feature_map.parameters()), "weight_decay": self.hparams.weight_decay},
+            ],
+            lr=self.hparams.lr,
+        )
+
+    @classmethod
+    def load_from_checkpoint(cls, checkpoint_path: str | Path, map_location: Any = "cpu", **kwargs: Any) -> REIRLModule:  # type: ignore[override]
+        """Rebuild the module (feature map, theta) from a checkpoint, loading with ``weights_only=True``.
+
+        Raises:
+            ValueError: naming the file when it is missing, corrupt, truncated or not a reirl_torch checkpoint.
+        """
+        return load_reirl_checkpoint(checkpoint_path, map_location=map_location, **kwargs)
+
+
+def load_reirl_checkpoint(path: str | Path, map_location: Any = "cpu", **overrides: Any) -> REIRLModule:
+    """Load a ``REIRLModule`` checkpoint safely (``torch.load(weights_only=True)``; nothing is unpickled)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint {path} does not exist (or is not a file).")
+    try:
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # noqa: BLE001
+        raise ValueError(
+            f"checkpoint {path} could not be loaded with weights_only=True (corrupt, truncated, or it holds "
+            f"arbitrary pickled objects): {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+        ) from e
+    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
+        raise ValueError(f"checkpoint {path} is not a Lightning checkpoint (no 'state_dict'/'hyper_parameters').")
+    hp = {k: v for k, v in dict(ckpt["hyper_parameters"]).items() if not k.startswith("_")}
+    state = ckpt["state_dict"]
+    if "loss.theta" not in state:
+        raise ValueError(f"checkpoint {path} is not a REIRLModule checkpoint (no 'loss.theta' in its state_dict).")
+    hp.update(overrides)
+    try:
+        module = REIRLModule(**hp)
+        module.load_state_dict(state)
+    except (TypeError, RuntimeError, ValueError) as e:
+        raise ValueError(f"checkpoint {path} does not match REIRLModule({hp}): {e}") from e
+    module.eval()
+    return module
