@@ -18,6 +18,7 @@ Example:
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Callable
 from typing import Any, Protocol
@@ -56,6 +57,24 @@ def baseline_log_prob(baseline: Any, td: TensorDictBase) -> torch.Tensor:
             f"baseline {type(baseline).__name__} must define log_prob(state, action) or log_prob_td(td) giving ln U(a|s)."
         )
     return out.reshape(td.batch_size)
+
+
+class _SeededPolicyFactory:
+    """Builds one worker's copy of the policy with its own seed (policy generator and torch RNG).
+
+    Without it, every worker would receive a copy of the same generator state and draw the same
+    random numbers.
+    """
+
+    def __init__(self, policy: torch.nn.Module, seed: int) -> None:
+        self.policy, self.seed = policy, seed
+
+    def __call__(self) -> torch.nn.Module:
+        torch.manual_seed(self.seed)
+        policy = copy.deepcopy(self.policy)
+        if hasattr(policy, "set_seed"):
+            policy.set_seed(self.seed)
+        return policy
 
 
 def _with_horizon(env: EnvBase, horizon: int) -> EnvBase:
@@ -100,29 +119,34 @@ def collect_trajectories(
     def make_env() -> EnvBase:
         return _with_horizon(env_fn(), horizon)
 
-    if num_workers == 1:
-        collector = Collector(
-            _with_horizon(probe, horizon),
-            policy,
-            frames_per_batch=frames_per_batch,
-            total_frames=frames_per_batch * num_batches,
-        )
-    else:
-        probe.close()
-        collector = MultiSyncCollector(
-            [make_env] * num_workers,
-            policy,
-            frames_per_batch=frames_per_batch,
-            total_frames=frames_per_batch * num_batches,
-            cat_results="stack",
-        )
-    collector.set_seed(seed)
     parts: list[Trajectories] = []
-    try:
-        for batch in collector:
-            parts.append(Trajectories.from_collector(batch.exclude(_HORIZON_KEY, ("next", _HORIZON_KEY)), horizon))
-    finally:
-        collector.shutdown()
+    # seeds live here: the env(s) through the collector, the policy's sampling through its own
+    # generator (or torch's RNG, forked so the caller's global state is left untouched)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        if num_workers == 1:
+            worker_policy = _SeededPolicyFactory(policy, seed + 7919)()
+            collector = Collector(
+                _with_horizon(probe, horizon),
+                worker_policy,
+                frames_per_batch=frames_per_batch,
+                total_frames=frames_per_batch * num_batches,
+            )
+        else:
+            probe.close()
+            collector = MultiSyncCollector(
+                [make_env] * num_workers,
+                policy_factory=[_SeededPolicyFactory(policy, seed + 7919 * (i + 1)) for i in range(num_workers)],
+                frames_per_batch=frames_per_batch,
+                total_frames=frames_per_batch * num_batches,
+                cat_results="stack",
+            )
+        collector.set_seed(seed)
+        try:
+            for batch in collector:
+                parts.append(Trajectories.from_collector(batch.exclude(_HORIZON_KEY, ("next", _HORIZON_KEY)), horizon))
+        finally:
+            collector.shutdown()
     traj = Trajectories.cat(parts)[:num_trajectories]
     td = traj.td
     if keys.SAMPLING_LOG_PROB not in td.keys():

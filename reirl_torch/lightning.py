@@ -179,8 +179,25 @@ class REIRLDataModule(L.LightningDataModule):
         return DataLoader([0], batch_size=1, collate_fn=lambda _: self.batch(), num_workers=0)
 
     def state_dict(self) -> dict:
-        # the adaptively added batches are part of the fit's state: a resumed fit must see them
-        return {"rounds": len(self.sampled)}
+        """The adaptively added batches are part of the fit's state: a resumed fit must see them.
+
+        Stored as plain tensors (checkpoints load with ``weights_only=True``); the first, uniform batch
+        is regenerated from the seed.
+        """
+        return {
+            "rounds": [t.td.to_dict() for t in self.sampled[1:]],
+            "batch_sizes": [list(t.td.batch_size) for t in self.sampled[1:]],
+            "log_tables": self.sampling_log_tables[1:],
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        if self.expert is None:
+            self.setup("fit")
+        del self.sampled[1:], self.sampling_log_tables[1:]
+        for data, size, table in zip(state.get("rounds", []), state.get("batch_sizes", []), state.get("log_tables", [])):
+            self.sampled.append(Trajectories(TensorDict.from_dict(data, batch_size=size), validate=False))
+            self.sampling_log_tables.append(table)
+        self._batch = None
 
 
 class REIRLModule(L.LightningModule):
