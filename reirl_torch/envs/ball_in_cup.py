@@ -60,6 +60,9 @@ __all__ = [
     "in_cup",
     "trajectory_outcome",
     "shaped_objective",
+    "FEATURE_NAMES",
+    "ball_in_cup_features",
+    "BallInCupFeatures",
 ]
 
 XML_PATH = Path(__file__).parent / "assets" / "ball_in_cup.xml"
@@ -488,6 +491,7 @@ def trajectory_outcome(td: TensorDictBase) -> TensorDict:
             "max_height": h.max(-1).values,
             "contact_before_entry": contact_before,
             "in_cup_fraction": inside.to(torch.float64).mean(-1),
+            "max_excursion": torch.linalg.vector_norm(obs[..., 0:3], dim=-1).max(-1).values,
         },
         batch_size=[B],
     )
@@ -496,10 +500,12 @@ def trajectory_outcome(td: TensorDictBase) -> TensorDict:
 def shaped_objective(td: TensorDictBase, outcome: TensorDict | None = None) -> torch.Tensor:
     """The "true" shaped catch objective used to synthesize demonstrations (higher is better), ``[B]``.
 
-    ``J = 2 * in_cup_fraction + exp(-100 d^2) + 0.5 * min(max_height, 0) / 0.5 - 1.0 * contact_before_entry
+    ``J = 2 * in_cup_fraction + exp(-100 d^2) + min(max_height, 0) - 1.0 * contact_before_entry
     - 1e-4 * mean |a|^2``, with d the horizontal ball-rim distance at the first downward rim crossing
     (Kober-style), max_height the ball's highest point above the rim plane (swing-up shaping) and the
-    contact penalty against rim/outside "bounce catches" (docs/ball_in_cup.md).
+    contact penalty against rim/outside "bounce catches" (docs/ball_in_cup.md). There is no penalty on
+    the cup's excursion (``max_excursion`` is reported only): the synthesized catches move the cup
+    0.7-2.8 m (docs/ball_in_cup.md, deviations).
     """
     o = trajectory_outcome(td) if outcome is None else outcome
     a = td[keys.ACTION].to(torch.float64)
@@ -511,6 +517,74 @@ def shaped_objective(td: TensorDictBase, outcome: TensorDict | None = None) -> t
         - 1.0 * o["contact_before_entry"].to(torch.float64)
         - 1e-4 * effort
     )
+
+
+# ----------------------------------------------------------------------------------------------------
+# Reward features (section 5.3)
+# ----------------------------------------------------------------------------------------------------
+
+_BASE_FEATURE_NAMES = [
+    "cup_x", "cup_y", "cup_z", "cup_vx", "cup_vy", "cup_vz",
+    "ball_rel_x", "ball_rel_y", "ball_rel_z", "ball_rel_vx", "ball_rel_vy", "ball_rel_vz",
+    "distance", "angle",
+]  # fmt: skip
+FEATURE_NAMES = _BASE_FEATURE_NAMES + [f"{n}^2" for n in _BASE_FEATURE_NAMES] + ["in_cup"]
+"""The 29 per-step features of section 5.3, in order."""
+
+
+def ball_in_cup_features(observation: torch.Tensor) -> torch.Tensor:
+    """The 29 per-step features (:data:`FEATURE_NAMES`) of ``[..., 12]`` observations -> ``[..., 29]``.
+
+    Absolute cup position (the cup starts at the origin) and velocity; ball position and velocity relative
+    to the rim centre (cup origin + 8 cm up); ball-rim distance; ball-cup angle ``atan2(|r_xy|, r_z)``
+    (0 = ball straight above the rim, pi = hanging below); the squares of these 14; binary in-cup.
+    """
+    cup_p, cup_v = observation[..., 0:3], observation[..., 3:6]
+    rim = cup_p.clone()
+    rim[..., 2] = rim[..., 2] + CUP_DEPTH
+    r = observation[..., 6:9] - rim
+    rv = observation[..., 9:12] - cup_v
+    dist = torch.linalg.vector_norm(r, dim=-1, keepdim=True)
+    angle = torch.atan2(torch.linalg.vector_norm(r[..., :2], dim=-1), r[..., 2]).unsqueeze(-1)
+    base = torch.cat([cup_p, cup_v, r, rv, dist, angle], dim=-1)
+    inside = in_cup(observation).to(base.dtype).unsqueeze(-1)
+    return torch.cat([base, base * base, inside], dim=-1)
+
+
+try:  # the lead's FeatureMap base (reirl_torch.features)
+    from reirl_torch.features import FeatureMap as _FeatureMap
+except ImportError:  # pragma: no cover - standalone use
+    _FeatureMap = torch.nn.Module  # type: ignore[misc, assignment]
+
+
+class BallInCupFeatures(_FeatureMap):
+    """FeatureMap of the 29 section-5.3 features, read from ``("next", "observation")`` (the state reached).
+
+    Wrap with ``reirl_torch.features.TimeGaussianFeatures(BallInCupFeatures(), num_bases=10,
+    horizon=HORIZON)`` for the paper's 290 time-localized features.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> fm = BallInCupFeatures()
+        >>> td = TensorDict({("next", "observation"): torch.zeros(2, 5, 12)}, [2, 5])
+        >>> fm(td).shape, fm.num_features
+        (torch.Size([2, 5, 29]), 29)
+    """
+
+    def __init__(self, key=(keys.NEXT, keys.OBSERVATION)) -> None:
+        super().__init__()
+        self.key = key
+        self.in_keys = [key]
+        self.num_features = len(FEATURE_NAMES)
+        self.feature_names = list(FEATURE_NAMES)
+
+    def features(self, td: TensorDictBase) -> torch.Tensor:
+        return ball_in_cup_features(td.get(self.key))
+
+    def forward(self, td: TensorDictBase) -> torch.Tensor:  # same as FeatureMap.forward when it exists
+        if _FeatureMap is not torch.nn.Module:
+            return super().forward(td)
+        return self.features(td)
 
 
 def _register() -> None:

@@ -1,0 +1,167 @@
+"""Ball-in-a-cup (issue 6): model, env, batched path, demonstrations, features, protocol."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import mujoco
+import pytest
+import torch
+
+from reirl_torch import keys
+from reirl_torch.envs.ball_in_cup import (
+    FEATURE_NAMES,
+    HORIZON,
+    XML_PATH,
+    BallInCupEnv,
+    BallInCupFeatures,
+    BallInCupSimulator,
+    MovementPrimitive,
+    trajectory_outcome,
+)
+from reirl_torch.reproduce.ball_in_cup import (
+    BallInCupTask,
+    fit_reirl_theta,
+    load_demos,
+    perturb_movements,
+    reproduce_ball_in_cup,
+)
+
+
+@pytest.fixture(scope="module")
+def task():
+    return BallInCupTask()
+
+
+def test_model_loads():
+    m = mujoco.MjModel.from_xml_path(str(XML_PATH))
+    assert (m.nq, m.nv, m.nu, m.na) == (10, 9, 3, 3)
+    assert m.opt.timestep == pytest.approx(0.002)
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert list(m.actuator_dyntype) == [mujoco.mjtDyn.mjDYN_INTEGRATOR] * 3
+    assert m.tendon_limited[0] and m.tendon_range[0, 1] == pytest.approx(0.4)
+
+
+def test_env_specs_seed_and_random_start():
+    from torchrl.envs.utils import check_env_specs
+
+    env = BallInCupEnv(seed=3, max_episode_steps=20)
+    check_env_specs(env)
+    a = torch.full((20, 1, 3), 2.0)
+
+    def run(e):
+        td = e.reset()
+        obs = [td[keys.OBSERVATION]]
+        for t in range(20):
+            td[keys.ACTION] = a[t]
+            td = e.step(td)["next"]
+            obs.append(td[keys.OBSERVATION])
+        return torch.stack(obs)
+
+    o1 = run(BallInCupEnv(seed=5, max_episode_steps=20))
+    o2 = run(BallInCupEnv(seed=5, max_episode_steps=20))
+    o3 = run(BallInCupEnv(seed=6, max_episode_steps=20))
+    assert torch.equal(o1, o2)
+    assert not torch.equal(o1[0], o3[0])  # the initial ball velocity is randomized under the seed
+    td = BallInCupEnv(seed=0, max_episode_steps=7).rollout(100)
+    assert td[keys.STEP_COUNT].tolist() == [[0, 1, 2, 3, 4, 5, 6]]
+    assert bool(td["next", keys.TRUNCATED][0, -1])
+
+
+def test_batched_matches_stepwise():
+    mp = MovementPrimitive()
+    z = torch.randn(1, mp.num_params, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 3
+    acts = mp.accelerations(z).to(torch.float32)[:, :60]
+    env = BallInCupEnv(seed=11, max_episode_steps=60)
+    td = env.reset()
+    steps = []
+    for t in range(60):
+        td[keys.ACTION] = acts[:, t]
+        full = env.step(td)
+        steps.append(full.clone())
+        td = full["next"]
+    ref = torch.stack(steps, dim=1)[0]  # [T]
+    sim = BallInCupSimulator()
+    s0 = sim.initial_state(1, ball_velocity=ref[keys.OBSERVATION][0, 9:12][None])
+    bat = sim.rollout(acts, s0)[0]
+    assert set(bat.keys(True, True)) == set(ref.keys(True, True))
+    for key in ref.keys(True, True):
+        assert torch.equal(bat[key], ref[key].reshape(bat[key].shape)), key
+
+
+def test_movement_primitive_ends_at_rest(task):
+    demos = load_demos()
+    td = task.rollout(demos["params"][:3])
+    v_cup = td["next", keys.OBSERVATION][:, -1, 3:6]
+    assert v_cup.abs().max() < 0.01
+    # rotation about the vertical axis keeps the cup speed profile
+    z = demos["params"][:1]
+    a, ar = task.mp.accelerations(z), task.mp.accelerations(task.mp.rotate(z, 0.7))
+    assert torch.allclose(a[..., :2].norm(dim=-1), ar[..., :2].norm(dim=-1), atol=1e-9)
+
+
+def test_demos_catch_and_perturbed_miss(task):
+    demos = load_demos()
+    assert demos["params"].shape[0] == 17
+    assert sorted(torch.cat([demos["expert_index"], demos["heldout_index"]]).tolist()) == list(range(17))
+    out = task.evaluate(demos["params"])
+    assert bool(out["clean"].all()), "all 17 synthesized movements are clean catches"
+    held = demos["params"][demos["heldout_index"]]
+    zp, delta = perturb_movements(task, held, torch.Generator().manual_seed(0))
+    outp = task.evaluate(zp)
+    assert not bool(outp["caught"].any())
+    assert bool((outp["rim_distance"] >= 0.03).all())
+    assert bool((delta > 0).all())
+
+
+def test_features_shape_and_names(task):
+    from reirl_torch.features import FeatureMap
+
+    fm = BallInCupFeatures()
+    assert isinstance(fm, FeatureMap)
+    assert fm.num_features == 29 and len(fm.feature_names) == 29 and fm.feature_names == FEATURE_NAMES
+    assert FEATURE_NAMES[-1] == "in_cup" and "distance" in FEATURE_NAMES and "angle" in FEATURE_NAMES
+    demos = load_demos()
+    td = task.rollout(demos["params"][:2])
+    f = fm(td)
+    assert f.shape == (2, HORIZON, 29)
+    # in-cup feature matches the env reward, and the ball ends in the cup for a catch
+    assert torch.equal(f[..., -1], td["next", keys.REWARD][..., 0])
+    assert bool((f[:, -1, -1] == 1).all())
+    # squares are squares
+    assert torch.allclose(f[..., 14:28], f[..., :14] ** 2)
+    assert task.feature_map.num_features == 290 and len(task.feature_map.feature_names) == 290
+    assert task.counts(td).shape == (2, 290)
+
+
+def test_fit_reirl_theta_matches_moments():
+    g = torch.Generator().manual_seed(0)
+    F = torch.randn(400, 5, generator=g, dtype=torch.float64)
+    fhat = torch.tensor([0.5, -0.3, 0.0, 0.2, 0.1], dtype=torch.float64)
+    theta = fit_reirl_theta(fhat, F, epsilon=0.0, iterations=3000, tol=0.0)
+    p = torch.softmax(F @ theta, 0)
+    assert torch.allclose(p @ F, fhat, atol=1e-4)
+
+
+def test_mmp_prefers_expert_like_sample():
+    from reirl_torch.baselines.mmp_continuous import mmp_subgradient
+
+    F = torch.tensor([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    theta = mmp_subgradient(torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64), F, iterations=100)
+    assert int((F @ theta).argmax()) == 1
+
+
+def test_quick_reproduce(tmp_path):
+    recs = reproduce_ball_in_cup(quick=True, out=tmp_path, verbose=False)
+    assert {r["method"] for r in recs} == {"reirl", "mmp", "expert_reward"}
+    for r in recs:
+        assert 0.0 <= r["success_rate"] <= 1.0 and r["num_samples"] in (30, 60)
+    assert json.loads((tmp_path / "results.json").read_text())[0].keys() >= {
+        "method",
+        "num_samples",
+        "seed",
+        "success_rate",
+    }
+    assert (tmp_path / "figure.png").stat().st_size > 1000
+    assert math.isfinite(recs[0]["elapsed_s"])
