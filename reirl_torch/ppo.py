@@ -236,7 +236,7 @@ class TabularPolicyNet(nn.Module):
 def build_actor_critic(
     model: Any,
     *,
-    input: str = "observation",
+    input: str = "both",
     hidden: Sequence[int] = (64, 64),
     embed_dim: int = 32,
 ) -> tuple[Any, Any]:
@@ -408,7 +408,7 @@ def recover_policy(
     reward: LinearReward,
     *,
     total_frames: int = 2_000_000,
-    num_envs: int = 256,
+    num_envs: int = 500,
     horizon: int = 50,
     lr: float = 1e-3,
     seed: int = 0,
@@ -421,7 +421,7 @@ def recover_policy(
     entropy_coeff: float = 0.01,
     critic_coeff: float = 0.5,
     max_grad_norm: float = 0.5,
-    input: str = "observation",
+    input: str = "both",
     hidden: Sequence[int] = (64, 64),
     embed_dim: int = 32,
     anneal_lr: bool = True,
@@ -455,7 +455,8 @@ def recover_policy(
         entropy_coeff: entropy bonus.
         critic_coeff: value-loss weight.
         max_grad_norm: gradient clipping.
-        input: network input ``"observation"`` / ``"state"`` / ``"both"`` (see :class:`TabularPolicyNet`).
+        input: network input ``"observation"`` / ``"state"`` / ``"both"`` (see :class:`TabularPolicyNet`);
+            ``"both"`` is what reaches the planner on the racetrack (``benchmarks/bench_ppo.py``).
         hidden: hidden widths of actor and critic.
         embed_dim: state-embedding width.
         anneal_lr: linear lr decay.
