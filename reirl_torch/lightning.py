@@ -36,7 +36,7 @@ from reirl_torch.features import LinearReward
 from reirl_torch.features.factory import build_feature_map
 from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon
 
-__all__ = ["REIRLDataModule", "REIRLModule", "load_reirl_checkpoint"]
+__all__ = ["REIRLDataModule", "REIRLModule", "load_reirl_checkpoint", "fit_reward"]
 
 
 def _global_seed(seed: int | None) -> int:
@@ -62,8 +62,9 @@ class REIRLDataModule(L.LightningDataModule):
     The collector runs in ``setup`` (outside the DataLoader); every epoch yields the same batch
     ``TensorDict(expert=[M, T], sampled=[N, T], log_weights=[N])``. With ``resample_every > 0``
     (adaptive sampling, beyond the paper) :class:`REIRLModule` asks for new trajectories from the
-    soft-optimal policy of its current reward; all batches are kept and weighted as a mixture of every
-    sampling policy used: ``w = U(tau) / sum_m (N_m / N) pi_m(tau)``.
+    policy that generates P(tau | theta) of its current reward exactly (``reirl_torch.adaptive``, needs
+    the tabular model); all batches are kept and weighted as a mixture of every sampling policy used:
+    ``w = U(tau) / sum_m (N_m / N) pi_m(tau)``.
 
     Args:
         env: registered env name (tabular envs: "racetrack", "gridworld").
@@ -157,14 +158,14 @@ class REIRLDataModule(L.LightningDataModule):
 
     def mixture_log_weights(self) -> torch.Tensor:
         """``[N]`` ln U(tau) - ln sum_m (N_m/N) pi_m(tau) over all kept batches (U uniform)."""
-        all_traj = Trajectories.cat(self.sampled)
-        s, a, mask = all_traj.td.get(keys.STATE), all_traj.td.get(keys.ACTION), all_traj.mask
-        A = self.model.num_actions
-        log_u = -math.log(A) * mask.sum(-1).to(torch.float64)
-        sizes = torch.tensor([len(t) for t in self.sampled], dtype=torch.float64)
-        log_pis = torch.stack([(tab[s, a] * mask).sum(-1) for tab in self.sampling_log_tables])  # [M, N]
-        log_mix = torch.logsumexp(log_pis + (sizes / sizes.sum()).log().unsqueeze(-1), 0)
-        return log_u - log_mix
+        from reirl_torch.adaptive import mixture_log_weights
+
+        td = Trajectories.cat(self.sampled).td
+        S, A = self.model.num_states, self.model.num_actions
+        return mixture_log_weights(
+            td.get(keys.STATE), td.get(keys.ACTION), td.get(keys.STEP_COUNT), td.get(keys.MASK),
+            self.sampling_log_tables, [len(t) for t in self.sampled], torch.full((S, A), -math.log(A)),
+        )
 
     def batch(self) -> TensorDict:
         if self._batch is None:
@@ -313,15 +314,14 @@ class REIRLModule(L.LightningModule):
             return
         if (self.current_epoch + 1) % dm.resample_every:
             return
-        from reirl_torch.planning import soft_value_iteration
-        from reirl_torch.policies import TabularPolicy
+        from reirl_torch.adaptive import TimeIndexedPolicy, reirl_trajectory_policy
         from reirl_torch.rewards import outcome_reward_table
 
         model = dm.model
         reward = outcome_reward_table(model, self.feature_map, self.theta)
-        log_pi = soft_value_iteration(model, reward).log_policy  # discounted, [S, A]
+        log_pi = reirl_trajectory_policy(model, reward, dm.sample_horizon, gamma=self.loss.gamma)  # [H, S, A]
         seed = _global_seed(dm.seed) + 1000 * (len(dm.sampled) + 1)
-        dm.add_samples(TabularPolicy(log_pi.exp()), log_pi, dm.resample_size, seed=seed)
+        dm.add_samples(TimeIndexedPolicy(log_pi), log_pi, dm.resample_size, seed=seed)
         self._counts_cache = None
 
     def configure_optimizers(self):
@@ -373,4 +373,39 @@ def load_reirl_checkpoint(path: str | Path, map_location: Any = "cpu", **overrid
     except (TypeError, RuntimeError, ValueError) as e:
         raise ValueError(f"checkpoint {path} does not match REIRLModule({hp}): {e}") from e
     module.eval()
+    return module
+
+
+def fit_reward(
+    module: REIRLModule,
+    datamodule: REIRLDataModule,
+    *,
+    max_epochs: int = 20,
+    seed: int = 0,
+    default_root_dir: str | Path | None = None,
+    quiet: bool = True,
+) -> REIRLModule:
+    """Fit ``module`` on ``datamodule`` with a plain ``Trainer`` (no logger/checkpoints when ``quiet``).
+
+    A convenience for scripts and benchmarks; ``reirl fit`` (LightningCLI) is the configurable path.
+
+    Example:
+        >>> dm = REIRLDataModule(env="gridworld", env_kwargs={"size": 5}, num_demos=3, num_samples=8,
+        ...                      demo_horizon=8, num_envs=8)
+        >>> fit_reward(REIRLModule(env="gridworld", env_kwargs={"size": 5}, l2=1.0), dm, max_epochs=1).theta.shape
+        torch.Size([3])
+    """
+    L.seed_everything(seed, verbose=False)
+    trainer = L.Trainer(
+        max_epochs=max_epochs,
+        logger=not quiet,
+        enable_checkpointing=not quiet,
+        enable_progress_bar=not quiet,
+        enable_model_summary=not quiet,
+        deterministic=True,
+        accelerator="cpu",
+        devices=1,
+        default_root_dir=default_root_dir,
+    )
+    trainer.fit(module, datamodule=datamodule)
     return module

@@ -1,0 +1,135 @@
+"""Adaptive sampling (beyond the paper): sample from the RE-IRL distribution P(tau | theta) itself.
+
+The best proposal for the importance-sampled ln Z(theta) of section 4.3 is P(tau | theta) of Eq. (6):
+its weights ``U(tau) exp(theta . f^tau) / pi(tau)`` are then constant. A policy cannot reproduce P
+exactly (P also tilts d_0 and the outcome probabilities of the dynamics), but on a tabular model the
+policy whose action conditionals are P's, ``pi_t(a | s) = P(a_t = a | s_t = s)`` (the M-projection of P
+onto policies, mass-covering, for a fixed horizon H and discounted counts) is time-indexed:
+
+    V_H(s) = 0
+    pi_t(a | s) ∝ U(a | s) sum_k p(s'_k | s, a) exp(gamma^t r(s, a, s'_k) + V_{t+1}(s'_k))
+    V_t(s) = ln sum_a U(a | s) sum_k p(s'_k | s, a) exp(gamma^t r(s, a, s'_k) + V_{t+1}(s'_k))
+
+(a backward logsumexp recursion; note ``gamma^t`` multiplies the reward, not V, because f^tau is a
+discounted sum). Sampling it needs the model, so this is an option for tabular tasks only. All past
+batches are kept and weighted as a mixture of every sampling policy used (as guided cost learning does):
+``w(tau) = U(tau) / sum_m (N_m / N) pi_m(tau)``.
+
+Example:
+    >>> import torch
+    >>> from reirl_torch.envs import make_gridworld_model
+    >>> m = make_gridworld_model(size=4)
+    >>> log_pi = reirl_trajectory_policy(m, m.outcome_reward(), horizon=6)
+    >>> log_pi.shape, bool(torch.allclose(log_pi.exp().sum(-1), torch.ones(6, 16, dtype=torch.float64)))
+    (torch.Size([6, 16, 4]), True)
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+
+from reirl_torch import keys
+from reirl_torch.envs.model import TabularModel
+
+__all__ = ["reirl_trajectory_policy", "TimeIndexedPolicy", "mixture_log_weights"]
+
+
+def reirl_trajectory_policy(
+    model: TabularModel,
+    outcome_reward: torch.Tensor,
+    horizon: int,
+    gamma: float | None = None,
+    baseline_log_probs: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """``[H, S, A]`` log-policy with the action conditionals of P(tau | theta), Eq. (6).
+
+    Args:
+        model: the tabular model (dynamics D).
+        outcome_reward: ``[S, A, K]`` per-outcome learned reward theta . f(s, a, s'_k).
+        horizon: H, the length of the trajectories whose discounted counts define P.
+        gamma: discount of the counts (default ``model.gamma``).
+        baseline_log_probs: ``[S, A]`` ln U(a | s) (default uniform).
+    """
+    gamma = model.gamma if gamma is None else float(gamma)
+    S, A, K = model.next_state.shape
+    if outcome_reward.shape != (S, A, K):
+        raise ValueError(f"outcome_reward must be [S, A, K] = {(S, A, K)}, got {tuple(outcome_reward.shape)}.")
+    r = outcome_reward.to(torch.float64)
+    log_p = model.prob.to(torch.float64).log()  # -inf on padded outcomes
+    log_u = torch.full((S, A), -math.log(A), dtype=torch.float64) if baseline_log_probs is None else baseline_log_probs.to(torch.float64)
+    v = torch.zeros(S, dtype=torch.float64)
+    out = torch.empty(horizon, S, A, dtype=torch.float64)
+    for t in range(horizon - 1, -1, -1):
+        q = torch.logsumexp(log_p + (gamma**t) * r + v[model.next_state], -1) + log_u  # [S, A]
+        v = torch.logsumexp(q, -1)
+        out[t] = q - v[:, None]
+    return out
+
+
+class TimeIndexedPolicy(TensorDictModuleBase):
+    """Samples ``a ~ pi_t(. | s)`` from a ``[H, S, A]`` log-policy, reading ``keys.STATE`` and ``keys.STEP_COUNT``.
+
+    Writes ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB``. Steps at or past H use the last table.
+    """
+
+    def __init__(self, log_policy: torch.Tensor, seed: int | None = None) -> None:
+        super().__init__()
+        if log_policy.ndim != 3:
+            raise ValueError(f"log_policy must be [H, S, A], got {tuple(log_policy.shape)}.")
+        self.in_keys = [keys.STATE, keys.STEP_COUNT]
+        self.out_keys = [keys.ACTION, keys.SAMPLING_LOG_PROB]
+        self.register_buffer("log_policy", log_policy.to(torch.float64))
+        self.generator: torch.Generator | None = None
+        if seed is not None:
+            self.set_seed(seed)
+
+    def set_seed(self, seed: int) -> None:
+        self.generator = torch.Generator().manual_seed(int(seed))
+
+    def _t(self, step: torch.Tensor) -> torch.Tensor:
+        return step.clamp(0, self.log_policy.shape[0] - 1)
+
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        s, t = td.get(keys.STATE), self._t(td.get(keys.STEP_COUNT))
+        logits = self.log_policy[t.reshape(-1), s.reshape(-1)]
+        a = torch.multinomial(logits.exp(), 1, generator=self.generator).squeeze(-1)
+        td.set(keys.ACTION, a.view(s.shape))
+        td.set(keys.SAMPLING_LOG_PROB, logits.gather(-1, a[:, None]).squeeze(-1).view(s.shape).to(torch.float32))
+        return td
+
+    def log_prob_td(self, td: TensorDictBase) -> torch.Tensor:
+        """ln pi_t(a_t | s_t) of the recorded actions."""
+        return self.log_policy[self._t(td.get(keys.STEP_COUNT)), td.get(keys.STATE), td.get(keys.ACTION)]
+
+
+def mixture_log_weights(
+    state: torch.Tensor,
+    action: torch.Tensor,
+    step: torch.Tensor,
+    mask: torch.Tensor,
+    log_policies: list[torch.Tensor],
+    batch_sizes: list[int],
+    baseline_log_probs: torch.Tensor,
+) -> torch.Tensor:
+    """``[N]`` ln U(tau) - ln sum_m (N_m / N) pi_m(tau) for trajectories ``[N, T]``.
+
+    Args:
+        state, action, step, mask: ``[N, T]`` recorded trajectories.
+        log_policies: per sampling round, an ``[H, S, A]`` (time-indexed) or ``[S, A]`` log-policy.
+        batch_sizes: N_m, trajectories drawn from each.
+        baseline_log_probs: ``[S, A]`` ln U(a | s).
+    """
+    m = mask.to(torch.float64)
+    log_u = (baseline_log_probs.to(torch.float64)[state, action] * m).sum(-1)
+    terms = []
+    for lp in log_policies:
+        lp = lp.to(torch.float64)
+        per_step = lp[step.clamp(max=lp.shape[0] - 1), state, action] if lp.ndim == 3 else lp[state, action]
+        terms.append(torch.where(mask, per_step, torch.zeros((), dtype=torch.float64)).sum(-1))
+    sizes = torch.tensor(batch_sizes, dtype=torch.float64)
+    log_mix = torch.logsumexp(torch.stack(terms) + (sizes / sizes.sum()).log().unsqueeze(-1), 0)
+    return log_u - log_mix
