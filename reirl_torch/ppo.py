@@ -441,7 +441,7 @@ def recover_policy(
         env_name_or_env: a registered env name (built with ``batch_size=[num_envs]``,
             ``max_steps=horizon``) or a batched tabular env truncating at ``horizon``.
         reward: the learned reward (feature map + theta).
-        total_frames: env steps for training.
+        total_frames: env steps for training (rounded up to whole batches of ``num_envs * steps_per_batch``).
         num_envs: parallel envs.
         horizon: trajectory length (truncation).
         lr: Adam learning rate (linearly annealed to 0 when ``anneal_lr``).

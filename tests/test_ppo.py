@@ -78,3 +78,18 @@ def test_ppo_optimizes_the_learned_reward_not_the_env_reward(model):
     # the greedy recovered policy crashes most of the time, unlike the planner for the true reward
     assert res.ppo_eval["offtrack_rate"] > 0.5
     assert res.ppo_true_reward_per_step < -0.5
+
+
+def test_recover_from_checkpoint(tmp_path, model):
+    from reirl_torch.lightning import REIRLModule
+    from reirl_torch.ppo import recover_from_checkpoint
+
+    module = REIRLModule(env="racetrack")
+    with torch.no_grad():
+        module.loss.theta.copy_(model.true_theta)
+    path = tmp_path / "racetrack.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, path)
+    res = recover_from_checkpoint(str(path), total_frames=1_000, num_envs=20, horizon=50, evaluate=False)
+    assert res.frames == 1_000 and res.action_table.shape == (model.num_states,)
+    with pytest.raises(ValueError, match="does not exist"):
+        recover_from_checkpoint(str(tmp_path / "missing.ckpt"))
