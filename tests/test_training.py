@@ -182,3 +182,13 @@ def test_resumed_adaptive_fit_ends_at_same_theta(tmp_path):
     _fit(tmp_path / "part", 3, **kw)
     resumed, _ = _fit(tmp_path / "part", 6, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt", **kw)
     torch.testing.assert_close(resumed.theta, full.theta, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("name, floor", [("racetrack", 0.9), ("gridworld", 0.8)])
+def test_shipped_checkpoints_load_and_evaluate(name, floor):
+    from reirl_torch.evaluation import evaluate_checkpoint
+
+    ckpt = Path(__file__).resolve().parent.parent / "checkpoints" / f"{name}.ckpt"
+    res = evaluate_checkpoint(ckpt, num_trials=300, seed=1)
+    assert res["env"] == name
+    assert res["learned_over_expert_reward"] >= floor
