@@ -128,11 +128,13 @@ def run_case(label: str, theta_fn, config: dict, seeds, verbose: bool = False) -
     return records, rows
 
 
-def run(quick: bool = False, verbose: bool = False) -> list[dict]:
+def run(quick: bool = False, verbose: bool = False, cases: str = "true,fitted") -> list[dict]:
     config = QUICK_CONFIG if quick else PPO_CONFIG
     seeds = SEEDS[:1] if quick else SEEDS
-    records, _ = run_case("true theta", lambda m, s: m.true_theta.clone(), config, seeds, verbose)
-    if not quick:
+    records: list[dict] = []
+    if "true" in cases:
+        records, _ = run_case("true theta", lambda m, s: m.true_theta.clone(), config, seeds, verbose)
+    if not quick and "fitted" in cases:
         rec2, _ = run_case("RE-IRL theta (10 demos + 100 uniform)", fitted_theta, config, seeds, verbose)
         records += rec2
     return records
@@ -140,7 +142,8 @@ def run(quick: bool = False, verbose: bool = False) -> list[dict]:
 
 if __name__ == "__main__":
     t0 = time.perf_counter()
-    for r in run(quick="--quick" in sys.argv, verbose=True):
+    cases = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--cases=")), "true,fitted")
+    for r in run(quick="--quick" in sys.argv, verbose=True, cases=cases):
         flag = "" if r["passed"] is None else ("PASS" if r["passed"] else "FAIL")
         print(f"{r['value']:10.4f} {r['unit']:12s} {flag:4s} {r['name']}  [{r['anchor']}]")
     print(f"total {time.perf_counter() - t0:.0f} s")

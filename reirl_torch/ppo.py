@@ -425,6 +425,7 @@ def recover_policy(
     hidden: Sequence[int] = (64, 64),
     embed_dim: int = 32,
     anneal_lr: bool = True,
+    normalize_reward: bool = True,
     evaluate: bool = True,
     protocol_kwargs: dict[str, Any] | None = None,
     env_kwargs: dict[str, Any] | None = None,
@@ -460,6 +461,10 @@ def recover_policy(
         hidden: hidden widths of actor and critic.
         embed_dim: state-embedding width.
         anneal_lr: linear lr decay.
+        normalize_reward: train on ``theta / max|theta|`` (the optimal policy is invariant to a positive
+            rescaling; the planner of :func:`reirl_torch.protocol.evaluate_reward` does the same). An
+            unregularized RE-IRL fit can return ``|theta| ~ 1e6`` (unbounded dual), which PPO's critic
+            cannot fit; the history's learned rewards are then in the normalized units.
         evaluate: run the paper protocol on the greedy policy and the planner; otherwise the
             figures are NaN.
         protocol_kwargs: extra kwargs of :func:`reirl_torch.protocol.evaluate` (``num_trials``, ``horizon``).
@@ -498,7 +503,12 @@ def recover_policy(
         base_env = _make_env(env_name_or_env, num_envs, horizon, seed, env_kwargs)
         model = base_env.model
         gamma = float(model.gamma if gamma is None else gamma)
-        env = TransformedEnv(base_env, LearnedRewardTransform(reward, reward_key=base_env.reward_key))
+        train_reward = reward
+        if normalize_reward:
+            scale = reward.theta.detach().abs().max()
+            if scale > 0 and torch.isfinite(scale):
+                train_reward = LinearReward(reward.feature_map, reward.theta.detach() / scale)
+        env = TransformedEnv(base_env, LearnedRewardTransform(train_reward, reward_key=base_env.reward_key))
         actor, critic = build_actor_critic(model, input=input, hidden=hidden, embed_dim=embed_dim)
         steps_per_batch = int(steps_per_batch or horizon)
         frames_per_batch = num_envs * steps_per_batch
