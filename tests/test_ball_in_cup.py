@@ -74,14 +74,12 @@ def test_batched_matches_stepwise():
     z = torch.randn(1, mp.num_params, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 3
     acts = mp.accelerations(z).to(torch.float32)[:, :60]
     env = BallInCupEnv(seed=11, max_episode_steps=60)
-    td = env.reset()
-    steps = []
-    for t in range(60):
-        td[keys.ACTION] = acts[:, t]
-        full = env.step(td)
-        steps.append(full.clone())
-        td = full["next"]
-    ref = torch.stack(steps, dim=1)[0]  # [T]
+
+    def policy(td):
+        td[keys.ACTION] = acts[:, int(td[keys.STEP_COUNT][0])]
+        return td
+
+    ref = env.rollout(60, policy=policy)[0]  # [T]
     sim = BallInCupSimulator()
     s0 = sim.initial_state(1, ball_velocity=ref[keys.OBSERVATION][0, 9:12][None])
     bat = sim.rollout(acts, s0)[0]

@@ -325,7 +325,8 @@ def reproduce_ball_in_cup(
     sample_sigma: float = 0.25,
     baseline: str = "sampling",
     baseline_sigma: float = 10.0,
-    epsilon: float = 0.05,
+    epsilon: float | None = None,
+    delta: float = 0.1,
     search_population: int = 24,
     search_elites: int = 6,
     search_iterations: int = 10,
@@ -344,7 +345,10 @@ def reproduce_ball_in_cup(
         sample_sigma: std of the Gaussian noise added to demo parameters to sample movements.
         baseline: ``"sampling"`` (U = pi, log weights 0) or ``"gaussian"`` (U = N(0, baseline_sigma^2 I)).
         baseline_sigma: std of the Gaussian baseline.
-        epsilon: L1 threshold eps_i of constraint (3) on standardized features.
+        epsilon: L1 threshold eps_i of constraint (3) on standardized features; ``None`` (default) uses
+            Hoeffding's bound of section 4.1, ``eps_i = sqrt(-ln(1 - delta) / (2 n)) * range_i`` with n = 10
+            demonstrations and range_i the range of feature count i over the sampled trajectories.
+        delta: the confidence probability of that bound.
         search_population, search_elites, search_iterations: local test search budget per start.
         mmp_iterations: subgradient steps of MMP.
         methods: which of "reirl", "mmp", "expert_reward" to run.
@@ -428,7 +432,12 @@ def reproduce_ball_in_cup(
                 return lambda z: ((task.evaluate(z)["counts"] - mean) / std) @ theta
 
             if "reirl" in methods:
-                theta = fit_reirl_theta(fhat, F, log_w, epsilon=epsilon)
+                if epsilon is None:
+                    n = z_exp.shape[0]
+                    eps = math.sqrt(-math.log(1.0 - delta) / (2 * n)) * (F.max(0).values - F.min(0).values)
+                else:
+                    eps = torch.full((F.shape[1],), float(epsilon), dtype=torch.float64)
+                theta = fit_reirl_theta(fhat, F, log_w, epsilon=eps)
                 g = torch.Generator().manual_seed(20_000 + run_seed * 7919 + int(N))
                 rate = search(run, learned(theta), g)
                 records.append({"method": "reirl", **base, "success_rate": rate})
