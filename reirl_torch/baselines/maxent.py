@@ -355,6 +355,10 @@ def _replace_dynamics(structure: TabularModel, next_state, prob, feature_index) 
 
 
 # ---------------------------------------------------------------------------------------------------
+class _Diverged(Exception):
+    """Raised inside the L-BFGS closure when the plain maximum-likelihood fit diverges."""
+
+
 @dataclass
 class MaxEntResult:
     """One backward + forward pass at ``theta``.
@@ -454,14 +458,37 @@ class MaxEntIRL:
         return (lp * self.demo_mask).sum(-1).mean()
 
     # ------------------------------------------------------------------ fit
+    UNBOUNDED_L2 = 1e-6
+    """l2 of the fallback fit when the plain maximum-likelihood fit diverges (see :meth:`fit`)."""
+
+    DIVERGED = 1e6
+    """``|theta|_max`` beyond which the plain fit is treated as diverging."""
+
     def fit(
-        self, theta0: torch.Tensor | None = None, *, max_iter: int = 100, tol: float = 1e-7
+        self, theta0: torch.Tensor | None = None, *, max_iter: int = 50, tol: float = 1e-7
     ) -> torch.Tensor:
         """Maximize :meth:`log_likelihood` with L-BFGS (strong Wolfe line search) using the exact gradient.
 
+        When the demonstrations' counts lie on the boundary of (or outside) what the soft policy can
+        reach on the (learned) model, the likelihood has no maximizer and theta grows without bound
+        (to 1e70 or inf/NaN in the line search). So when the plain fit does not converge within
+        ``max_iter`` L-BFGS iterations, leaves theta non-finite or lets ``|theta|_max`` exceed
+        ``DIVERGED`` (1e6; converged fits here have ``|theta| < 10``), it is redone with
+        ``l2 = UNBOUNDED_L2`` (the same safeguard the RE-IRL reproduction uses); ``self.regularized``
+        tells which fit produced the result, ``self.converged`` whether the plain fit converged.
+
         Returns:
-            ``[k]`` float32 theta.
+            ``[k]`` float64 theta.
         """
+        theta, loss, self.converged = self._lbfgs(theta0, max_iter, tol, self.l2)
+        self.regularized = False
+        if not (self.converged and torch.isfinite(theta).all() and torch.isfinite(loss)):
+            theta, loss, _ = self._lbfgs(theta0, max_iter, tol, max(self.l2, self.UNBOUNDED_L2))
+            self.regularized = True
+        self.theta = theta
+        return theta
+
+    def _lbfgs(self, theta0, max_iter: int, tol: float, l2: float) -> tuple[torch.Tensor, torch.Tensor, bool]:
         k = self.model.num_features
         theta = (torch.zeros(k, dtype=self.dtype) if theta0 is None else theta0.detach().to(self.dtype)).clone()
         theta.requires_grad_(True)
@@ -469,18 +496,28 @@ class MaxEntIRL:
             [theta], lr=1.0, max_iter=max_iter, tolerance_grad=tol, tolerance_change=1e-10,
             history_size=20, line_search_fn="strong_wolfe",
         )
-
         self.num_evaluations = 0
+        saved_l2, self.l2 = self.l2, l2
 
         def closure():
             self.num_evaluations += 1
             opt.zero_grad()
             with torch.no_grad():
+                if l2 == 0 and not (theta.abs().max() <= self.DIVERGED):  # also catches NaN / inf
+                    raise _Diverged()
                 res = self.forward_backward(theta)
                 loss = -self.log_likelihood(theta, res)
                 theta.grad = -self.gradient(theta, res)
             return loss
 
-        opt.step(closure)
-        self.theta = theta.detach().to(torch.float32)
-        return self.theta
+        try:
+            opt.step(closure)
+            with torch.no_grad():
+                final = -self.log_likelihood(theta)
+        except _Diverged:
+            return theta.detach(), torch.tensor(float("nan")), False
+        finally:
+            self.l2 = saved_l2
+        n_iter = int(opt.state[theta].get("n_iter", 0))
+        converged = n_iter < max_iter and self.num_evaluations < int(max_iter * 1.25)
+        return theta.detach(), final, converged

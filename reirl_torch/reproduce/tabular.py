@@ -138,7 +138,7 @@ def reproduce_tabular(
     if bad:
         raise ValueError(f"methods must be a subset of {METHODS}, got unknown {sorted(bad)}")
     cfg = protocol.PAPER_PROTOCOL[env_name]
-    mmp_steps, maxent_iter = 10, 100
+    mmp_steps, maxent_iter = 10, 50
     if quick:
         seeds = min(seeds, QUICK["seeds"])
         samples = tuple(n for n in samples if n <= max(QUICK["samples"])) or QUICK["samples"]
@@ -211,7 +211,7 @@ def _run(model, env_name, seeds, samples, demos, seed, out, quick, progress, met
                 ev = protocol.evaluate_reward(model, theta, **ev_kw)
                 timings["evaluate_reward"] += time.perf_counter() - t0
                 records.append(_record("maxent", n, demos, run, ev, theta=_list(theta),
-                                       evaluations=irl.num_evaluations))
+                                       evaluations=irl.num_evaluations, l2_fallback=irl.regularized))
                 tick(f"maxent N={n}")
             if "mmp" in methods:
                 t0 = time.perf_counter()
