@@ -130,7 +130,12 @@ def test_features_shape_and_names(task):
     # squares are squares
     assert torch.allclose(f[..., 14:28], f[..., :14] ** 2)
     assert task.feature_map.num_features == 290 and len(task.feature_map.feature_names) == 290
-    assert task.counts(td).shape == (2, 290)
+    from reirl_torch.objectives import discounted_feature_counts
+
+    counts = task.counts(td)
+    assert counts.shape == (2, 290)
+    ref = discounted_feature_counts(task.feature_map(td).double(), gamma=1.0)
+    assert torch.allclose(counts, ref, rtol=1e-5, atol=1e-5)
 
 
 def test_fit_reirl_theta_matches_moments():

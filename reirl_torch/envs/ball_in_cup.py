@@ -390,8 +390,12 @@ class BallInCupSimulator:
         s0 = self.initial_state(B) if initial_state is None else np.asarray(initial_state, dtype=np.float64)
         if s0.shape != (B, self.nstate):
             raise ValueError(f"initial_state must be [B={B}, nstate={self.nstate}], got {s0.shape}.")
-        state = np.empty((B, T * FRAME_SKIP, self.nstate))
-        sens = np.empty((B, T * FRAME_SKIP, self._nsensordata))
+        shape = (B, T * FRAME_SKIP)
+        if getattr(self, "_buf_shape", None) != shape:  # reuse output buffers (page faults cost ~10%)
+            self._buf_shape = shape
+            self._state_buf = np.empty((*shape, self.nstate))
+            self._sens_buf = np.empty((*shape, self._nsensordata))
+        state, sens = self._state_buf, self._sens_buf
         with self._lock:
             self._pool.rollout(
                 [self.model] * B,

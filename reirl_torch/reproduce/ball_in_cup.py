@@ -38,6 +38,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
+from reirl_torch import keys
 from reirl_torch.envs.ball_in_cup import (
     HORIZON,
     BallInCupFeatures,
@@ -113,8 +114,11 @@ class BallInCupTask:
 
     def counts(self, td: TensorDict) -> torch.Tensor:
         """``[B, 290]`` undiscounted feature counts (gamma = 1) of ``[B, T]`` trajectories."""
-        f = self.feature_map(td).to(torch.float64)
-        return discounted_feature_counts(f, gamma=1.0)
+        # == discounted_feature_counts(self.feature_map(td), gamma=1) without materializing [B, T, 290]
+        fm = self.feature_map
+        f = fm.base(td).to(torch.float64)  # [B, T, 29]
+        phi = fm.basis(td[keys.STEP_COUNT]).to(torch.float64)  # [B, T, 10]
+        return torch.einsum("bti,btj->bij", f, phi).reshape(f.shape[0], fm.num_features)
 
     def evaluate(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
         """Simulate ``[B, 42]`` movements in chunks: ``counts``, ``caught``, ``clean``, ``shaped``, ``rim_distance``."""
@@ -387,9 +391,9 @@ def reproduce_ball_in_cup(
     runs = []
     for r in range(seeds):
         run_seed = seed + r
-        z_start, delta = perturb_movements(task, z_held, torch.Generator().manual_seed(run_seed))
-        log(f"seed {run_seed}: perturbation norms {[round(float(d), 2) for d in delta]}")
-        std0 = (delta / math.sqrt(P)).clamp(min=0.1)[:, None]
+        z_start, norms = perturb_movements(task, z_held, torch.Generator().manual_seed(run_seed))
+        log(f"seed {run_seed}: perturbation norms {[round(float(d), 2) for d in norms]}")
+        std0 = (norms / math.sqrt(P)).clamp(min=0.1)[:, None]
         runs.append({"seed": run_seed, "z_start": z_start, "std0": std0, "floor": 0.25 * std0})
 
     def search(run: dict, score_fn: Callable[[torch.Tensor], torch.Tensor], g: torch.Generator) -> float:
