@@ -30,7 +30,7 @@ ANCHOR_RATIO = "batched rollouts incl. 290 features >= 80% of raw mujoco.rollout
 
 def run(quick: bool = False) -> list[dict]:
     """Return benchmark records (format in docs/CONVENTIONS.md)."""
-    batch, repeats = (64, 2) if quick else (256, 4)
+    batch, repeats = (64, 2) if quick else (256, 6)
     task = BallInCupTask()
     demos = load_demos()
     g = torch.Generator().manual_seed(0)
