@@ -11,7 +11,7 @@ import torch
 from _baseline_helpers import greedy_policy, onehot_policy, policy_value, sample, small_gridworld
 from reirl_torch.baselines import MMP, KNNPolicy, MaxEntIRL, learn_model
 from reirl_torch.baselines.knn import knn_votes
-from reirl_torch.baselines.maxent import learn_count_model
+from reirl_torch.baselines.maxent import learn_count_model, learn_success_model
 from reirl_torch.envs.model import TabularModel
 
 
@@ -197,3 +197,21 @@ def test_knn_policy_recovers_expert(grid):
     assert _score(m, knn.actions, expert, rand) > 0.9
     pol = knn.policy
     assert torch.allclose(pol.action_probs().float(), knn.probs)
+
+
+def test_racetrack_success_model_estimates_success_probabilities():
+    from reirl_torch import protocol
+
+    m = protocol.resolve_model("racetrack")
+    uni = protocol.uniform_samples(m, 50, 40, seed=3)
+    learned = learn_success_model(uni, m)
+    p = learned._cache["success_prob"]  # per |v| of the acted-on axis: 0, 1, 2
+    assert abs(p[0] - 0.9) < 0.05 and abs(p[1] - 0.9) < 0.1
+    assert torch.allclose(learned.prob.double().sum(-1), torch.ones(m.num_states, m.num_actions, dtype=torch.float64))
+    # same outcome lists as the true model; only the probabilities are learned
+    assert torch.equal(learned.next_state, m.next_state) and torch.equal((learned.prob > 0), (m.prob > 0))
+    # a group never observed keeps the Beta(1, 1) prior mean: one step from the start line (v = 0)
+    from reirl_torch.data import Trajectories
+
+    one = learn_success_model(Trajectories(uni.td[:1, :1]), m)._cache["success_prob"]
+    assert torch.allclose(one[1:], torch.full((2,), 0.5, dtype=torch.float64))
