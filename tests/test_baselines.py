@@ -215,3 +215,19 @@ def test_racetrack_success_model_estimates_success_probabilities():
 
     one = learn_success_model(Trajectories(uni.td[:1, :1]), m)._cache["success_prob"]
     assert torch.allclose(one[1:], torch.full((2,), 0.5, dtype=torch.float64))
+
+
+def test_support_model_learns_probabilities_on_given_outcome_lists(grid):
+    from reirl_torch.baselines.maxent import learn_support_model
+
+    m = grid[0]
+    big = sample(m, torch.full((25, 4), 0.25, dtype=torch.float64), 2000, 20, seed=7)
+    learned = learn_support_model(big, m)
+    assert torch.equal(learned.next_state, m.next_state)
+    true_p = torch.zeros(25, 4, 25, dtype=torch.float64).scatter_add_(-1, m.next_state, m.prob.double())
+    est = torch.zeros(25, 4, 25, dtype=torch.float64).scatter_add_(-1, learned.next_state, learned.prob.double())
+    assert (est - true_p).abs().max() < 0.1
+    # no data for a state-action: uniform over its distinct listed outcomes
+    none = learn_support_model(sample(m, torch.full((25, 4), 0.25, dtype=torch.float64), 1, 1, seed=8), m)
+    row = torch.zeros(25, dtype=torch.float64).scatter_add_(0, m.next_state[12, 0], none.prob[12, 0].double())
+    assert torch.allclose(row[row > 0], torch.full((int((row > 0).sum()),), 1.0 / int((row > 0).sum()), dtype=torch.float64))
