@@ -55,10 +55,11 @@ def fit_reirl(
     """Maximize the RE-IRL dual g(theta) (minimize :func:`negative_dual`) with L-BFGS in float64.
 
     The objective is convex in theta (section 4.2), so the result does not depend on a seed. When the
-    expert's counts lie outside the convex hull of the sampled counts and ``epsilon = 0`` the dual is
-    unbounded and theta grows along the separating direction until ``max_iter``; the loss stays finite
-    (logsumexp) and the reward's direction is what the planner uses. ``epsilon > 0`` (Hoeffding) or
-    ``l2 > 0`` keeps theta bounded.
+    expert's counts lie outside the convex hull of the sampled counts (common with few samples) the dual
+    is unbounded: with ``l2 = 0`` L-BFGS's line search then drives theta . f to overflow and this
+    function raises ``ValueError`` (the message says so). ``l2 > 0`` (a Gaussian prior on theta, not in
+    the paper; ``REIRLModule`` and the recipes use 1.0) always gives a finite, unique maximizer;
+    ``epsilon > 0`` bounds it only when the separation margin is below epsilon.
 
     Args:
         expert_counts: ``[k]`` mean expert counts f_hat.

@@ -190,8 +190,10 @@ def _logits(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch
     logits = sample_counts.to(theta.dtype) @ theta
     if not torch.isfinite(logits).all():
         raise ValueError(
-            "theta . f^tau overflowed to inf for some sampled trajectories; rescale the features or theta "
-            f"(|theta|_max = {theta.abs().max().item():.3g})."
+            "theta . f^tau overflowed to inf for some sampled trajectories "
+            f"(|theta|_max = {theta.abs().max().item():.3g}). If an optimizer drove theta there, the dual is "
+            "unbounded (the expert counts lie outside the convex hull of the sampled counts): regularize "
+            "(fit_reirl(l2=...), REIRLModule(l2=...)) or sample more trajectories; otherwise rescale the features."
         )
     if log_weights is not None:
         logits = logits + log_weights.to(logits.dtype)
