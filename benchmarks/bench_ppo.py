@@ -58,7 +58,7 @@ def fitted_theta(model, seed: int, num_demos: int = 10, num_samples: int = 100) 
     h = protocol.PAPER_PROTOCOL[model.name]["demo_horizon"]
     demos = protocol.expert_demonstrations(model, num_demos, h, seed=sd["demos"])
     samples = protocol.uniform_samples(model, num_samples, h, seed=sd["samples"])
-    theta, _ = fit_reirl_theta(_counts(model, demos).mean(0), _counts(model, samples), samples.log_importance_weights())
+    theta = fit_reirl_theta(_counts(model, demos).mean(0), _counts(model, samples), samples.log_importance_weights())
     return theta.to(torch.get_default_dtype())
 
 

@@ -15,13 +15,14 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 
 from reirl_torch.objectives.functional import negative_dual
 
-__all__ = ["FitResult", "fit_reirl"]
+__all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal"]
 
 
 @dataclass
@@ -100,3 +101,69 @@ def fit_reirl(
     with torch.no_grad():
         final = float(negative_dual(theta, fe, fs, lw, eps))
     return FitResult(theta=theta.detach(), negative_dual=final, iterations=iterations, converged=iterations < max_iter)
+
+
+def fit_reirl_proximal(
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    epsilon: float | torch.Tensor = 0.05,
+    iterations: int = 300,
+    tol: float = 1e-7,
+) -> torch.Tensor:
+    """Maximize the RE-IRL dual g(theta) with its L1 term exactly: FISTA with backtracking.
+
+    Use it when ``epsilon > 0`` matters (many features, e.g. the 290 of ball-in-a-cup): L-BFGS
+    (:func:`fit_reirl`) treats ``sum_i eps_i |theta_i|`` as smooth and does not give exact zeros.
+
+    The smooth part ``-theta . f_hat + ln Z(theta)`` is ``negative_dual(..., epsilon=0)`` (its autograd
+    gradient is minus the sample-based subgradient of Eq. (8)); the ``sum_i eps_i |theta_i|`` term of the
+    dual is handled exactly by soft thresholding (the proximal step), which is what the subgradient
+    ascent of section 4.2 converges to. The step size starts at 1 / (largest per-sample squared feature
+    deviation) and backtracks, so any feature scale is stable (features should still be standardized
+    so that one eps fits all).
+
+    Returns:
+        ``[k]`` theta.
+
+    Example:
+        >>> F = torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
+        >>> theta = fit_reirl_proximal(torch.tensor([0.75, 0.25], dtype=torch.float64), F, epsilon=0.0)
+        >>> torch.softmax(F @ theta, 0).round(decimals=3)
+        tensor([0.7500, 0.2500], dtype=torch.float64)
+    """
+    fhat = expert_counts.to(torch.float64)
+    F = sample_counts.to(torch.float64)
+    eps = torch.as_tensor(epsilon, dtype=torch.float64)
+
+    def smooth(th: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        th = th.detach().requires_grad_(True)
+        val = negative_dual(th, fhat, F, log_weights, 0.0)
+        (g,) = torch.autograd.grad(val, th)
+        return val.detach(), g
+
+    def prox(v: torch.Tensor, step: float) -> torch.Tensor:
+        return torch.sign(v) * (v.abs() - step * eps).clamp(min=0.0)
+
+    step = 1.0 / float(((F - F.mean(0)) ** 2).sum(1).max().clamp(min=1e-12))
+    step *= 64.0  # optimistic start; backtracking below shrinks it when needed
+    theta = torch.zeros(F.shape[1], dtype=torch.float64)
+    y, t_k = theta.clone(), 1.0
+    prev_obj = math.inf
+    for _ in range(iterations):
+        fy, gy = smooth(y)
+        while True:
+            cand = prox(y - step * gy, step)
+            fc, _ = smooth(cand)
+            d = cand - y
+            if fc <= fy + gy @ d + (d @ d) / (2 * step) + 1e-12:
+                break
+            step *= 0.5
+        t_next = (1 + math.sqrt(1 + 4 * t_k * t_k)) / 2
+        y = cand + ((t_k - 1) / t_next) * (cand - theta)
+        theta, t_k = cand, t_next
+        obj = float(fc + (eps * theta.abs()).sum())
+        if abs(prev_obj - obj) < tol * (1 + abs(obj)):
+            break
+        prev_obj = obj
+    return theta

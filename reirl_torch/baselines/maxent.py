@@ -474,7 +474,7 @@ class MaxEntIRL:
         (to 1e70 or inf/NaN in the line search). So when the plain fit does not converge within
         ``max_iter`` L-BFGS iterations, leaves theta non-finite or lets ``|theta|_max`` exceed
         ``DIVERGED`` (1e6; converged fits here have ``|theta| < 10``), it is redone with
-        ``l2 = UNBOUNDED_L2`` (the same safeguard the RE-IRL reproduction uses); ``self.regularized``
+        ``l2 = UNBOUNDED_L2``; ``self.regularized``
         tells which fit produced the result, ``self.converged`` whether the plain fit converged.
 
         Returns:

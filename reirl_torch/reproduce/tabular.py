@@ -5,7 +5,7 @@ Protocol (sections 5, 5.1, 5.2; :mod:`reirl_torch.protocol` holds the numbers):
 * ``demos`` (10) expert demonstrations of the optimal policy, horizon 40 (racetrack) / 100 (gridworld).
 * For every N in ``samples``: N trajectories of the uniform policy, same horizon.
 * ``reirl``: discounted feature counts (gamma of the model) of demos and samples -> :func:`fit_reirl`
-  (Eq. 8 with pi = U: log importance weights 0, epsilon 0) -> :func:`protocol.evaluate_reward`.
+  (Eq. 8 with pi = U: log importance weights 0, epsilon 0, ``l2 = REIRL_L2``) -> :func:`protocol.evaluate_reward`.
 * ``maxent``: transition model LEARNED from the same N samples (:func:`baselines.learn_model`: racetrack
   = given next-state lists + estimated success probabilities, gridworld = transition counts with
   self-loops for unseen state-actions) -> :class:`baselines.MaxEntIRL` -> ``evaluate_reward`` with the
@@ -63,30 +63,23 @@ def _counts(model: TabularModel, trajectories) -> torch.Tensor:
     return discounted_feature_counts(_features(model, trajectories), model.gamma, trajectories.td.get(keys.MASK))
 
 
-UNBOUNDED_L2 = 1e-6
-"""l2 of the fallback fit when the dual is unbounded (see :func:`fit_reirl_theta`)."""
+REIRL_L2 = 1.0
+"""l2 of every RE-IRL fit: the library default (``REIRLModule``, the recipes), a unit Gaussian prior on theta.
+
+Not in the paper. With few samples the expert counts lie outside the convex hull of the sampled counts
+and the plain dual is unbounded (``fit_reirl`` raises); the paper does not say how it stopped its
+subgradient ascent. ``benchmarks/bench_regularization.py`` measures the sensitivity to this choice.
+"""
 
 
 def fit_reirl_theta(
-    expert_counts: torch.Tensor, sample_counts: torch.Tensor, log_weights=None, epsilon=0.0
-) -> tuple[torch.Tensor, bool]:
-    """RE-IRL fit (:func:`reirl_torch.fit.fit_reirl`: L-BFGS on the negative dual, section 4.2).
-
-    When the expert counts lie outside the convex hull of the sampled counts (typical for the
-    racetrack's finish feature at small N: no uniform sample finishes) and ``epsilon = 0``, the dual is
-    unbounded; L-BFGS's line search then overflows ``theta . f`` (or reaches NaN), which
-    :func:`fit_reirl` reports as a ValueError. In that case the fit is redone with a
-    tiny ``l2 = UNBOUNDED_L2`` (keeps theta finite along the separating direction, which is all the
-    planner uses). Returns ``(theta, regularized)``.
-    """
+    expert_counts: torch.Tensor, sample_counts: torch.Tensor, log_weights=None, epsilon=0.0, l2: float = REIRL_L2
+) -> torch.Tensor:
+    """RE-IRL fit (:func:`reirl_torch.fit.fit_reirl`: L-BFGS on the negative dual of section 4.2 plus
+    ``l2/2 |theta|^2``, see :data:`REIRL_L2`)."""
     from reirl_torch.fit import fit_reirl
 
-    try:
-        return fit_reirl(expert_counts, sample_counts, log_weights, epsilon).theta, False
-    except ValueError as err:
-        if "overflow" not in str(err) and "finite" not in str(err):
-            raise
-        return fit_reirl(expert_counts, sample_counts, log_weights, epsilon, l2=UNBOUNDED_L2).theta, True
+    return fit_reirl(expert_counts, sample_counts, log_weights, epsilon, l2=l2).theta
 
 
 def _record(method: str, n_samples, n_demos, seed: int, ev: dict[str, Any], **extra) -> dict[str, Any]:
@@ -194,12 +187,12 @@ def _run(model, env_name, seeds, samples, demos, seed, out, quick, progress, met
             sub = pool[:n]
             if "reirl" in methods:
                 t0 = time.perf_counter()
-                theta, reg = fit_reirl_theta(expert_counts, pool_counts[:n], sub.log_importance_weights())
+                theta = fit_reirl_theta(expert_counts, pool_counts[:n], sub.log_importance_weights())
                 timings["reirl_fit"] += time.perf_counter() - t0
                 t0 = time.perf_counter()
                 ev = protocol.evaluate_reward(model, theta, **ev_kw)
                 timings["evaluate_reward"] += time.perf_counter() - t0
-                records.append(_record("reirl", n, demos, run, ev, theta=_list(theta), l2_fallback=reg))
+                records.append(_record("reirl", n, demos, run, ev, theta=_list(theta), l2=REIRL_L2))
                 tick(f"reirl N={n}")
             if "maxent" in methods:
                 t0 = time.perf_counter()
