@@ -70,7 +70,7 @@ def _fit(argv: list[str]) -> int:
         args=["fit", *argv],
         seed_everything_default=0,
         save_config_kwargs={"overwrite": True},
-        trainer_defaults={"accelerator": "cpu", "devices": 1, "deterministic": True, "log_every_n_steps": 1},
+        trainer_defaults={"accelerator": "cpu", "devices": 1, "deterministic": True, "log_every_n_steps": 1, "max_epochs": 20},
     )
     return 0
 
