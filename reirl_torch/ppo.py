@@ -520,8 +520,8 @@ def recover_policy(
             total_frames=n_iters * frames_per_batch,
             auto_register_policy_transforms=False,
         )
-        advantage = GAE(gamma=gamma, lmbda=lmbda, value_network=critic, average_gae=False)
-        advantage.set_keys(
+        # pinned key names shared by GAE and the PPO loss (TorchRL's defaults changed across releases)
+        shared_keys = dict(
             advantage=keys.ADVANTAGE,
             value_target=keys.VALUE_TARGET,
             value=keys.STATE_VALUE,
@@ -529,6 +529,8 @@ def recover_policy(
             done=keys.DONE,
             terminated=keys.TERMINATED,
         )
+        advantage = GAE(gamma=gamma, lmbda=lmbda, value_network=critic, average_gae=False)
+        advantage.set_keys(**shared_keys)
         loss = ClipPPOLoss(
             actor,
             critic,
@@ -539,16 +541,7 @@ def recover_policy(
             loss_critic_type="smooth_l1",
             normalize_advantage=True,
         )
-        loss.set_keys(
-            advantage=keys.ADVANTAGE,
-            value_target=keys.VALUE_TARGET,
-            value=keys.STATE_VALUE,
-            sample_log_prob=keys.PPO_LOG_PROB,
-            action=keys.ACTION,
-            reward=keys.REWARD,
-            done=keys.DONE,
-            terminated=keys.TERMINATED,
-        )
+        loss.set_keys(sample_log_prob=keys.PPO_LOG_PROB, action=keys.ACTION, **shared_keys)
         params = list(loss.parameters())
         optim = torch.optim.Adam(params, lr=lr, eps=1e-5)
         gen = torch.Generator().manual_seed(seed)

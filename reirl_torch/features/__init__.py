@@ -75,6 +75,12 @@ class FeatureMap(nn.Module):
             )
         return out
 
+    def _set_inputs(self, in_keys: Sequence[NestedKey], in_dims: Sequence[int]) -> None:
+        if len(in_keys) != len(in_dims):
+            raise ValueError(f"in_keys ({len(in_keys)}) and in_dims ({len(in_dims)}) must have the same length.")
+        self.in_keys = list(in_keys)
+        self.in_dims = [int(d) for d in in_dims]
+
     def _set_names(self, names: Sequence[str] | None, prefix: str) -> None:
         if names is None:
             names = [f"{prefix}{i}" for i in range(self.num_features)]
@@ -113,10 +119,7 @@ class LinearFeatures(FeatureMap):
         names: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
-        if len(in_keys) != len(in_dims):
-            raise ValueError(f"in_keys ({len(in_keys)}) and in_dims ({len(in_dims)}) must have the same length.")
-        self.in_keys = list(in_keys)
-        self.in_dims = [int(d) for d in in_dims]
+        self._set_inputs(in_keys, in_dims)
         self.one_hot = [k for k in self.in_keys if k in list(one_hot)]
         self.bias = bias
         self.num_features = sum(self.in_dims) + int(bias)
@@ -291,10 +294,7 @@ class MLPFeatures(FeatureMap):
         names: Sequence[str] | None = None,
     ) -> None:
         super().__init__()
-        if len(in_keys) != len(in_dims):
-            raise ValueError(f"in_keys ({len(in_keys)}) and in_dims ({len(in_dims)}) must have the same length.")
-        self.in_keys = list(in_keys)
-        self.in_dims = [int(d) for d in in_dims]
+        self._set_inputs(in_keys, in_dims)
         layers: list[nn.Module] = []
         width = sum(self.in_dims)
         for h in hidden:
