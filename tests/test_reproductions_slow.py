@@ -1,0 +1,37 @@
+"""Long reproductions of Figure 2 (run with ``pytest -m slow``): the levels we measured, over 5 seeds.
+
+These guard the README's results table against regressions; they assert what this implementation
+achieves (see docs/reproduction.md), including where that falls short of the paper.
+"""
+
+from __future__ import annotations
+
+import statistics
+
+import pytest
+
+from reirl_torch.reproduce.tabular import reproduce_tabular
+
+pytestmark = pytest.mark.slow
+
+
+def _ratios(records, method, n):
+    expert = {r["seed"]: r["reward_per_step"] for r in records if r["method"] == "expert"}
+    key = "num_demos" if method == "knn" else "num_samples"
+    return [r["reward_per_step"] / expert[r["seed"]] for r in records if r["method"] == method and r[key] == n]
+
+
+def test_racetrack_figure2(tmp_path):
+    recs = reproduce_tabular("racetrack", seeds=5, samples=(10, 100), out=tmp_path, progress=False)
+    assert min(_ratios(recs, "reirl", 10)) >= 0.95  # paper: >= 95 % from <= 100 samples
+    assert min(_ratios(recs, "reirl", 100)) >= 0.95
+    assert statistics.mean(_ratios(recs, "maxent", 100)) >= 0.95  # near optimal
+    assert statistics.mean(_ratios(recs, "knn", 100)) >= 0.7  # measured 0.79-0.87 depending on the demo pool
+    assert (tmp_path / "figure.png").is_file()
+
+
+def test_gridworld_figure2(tmp_path):
+    recs = reproduce_tabular("gridworld", seeds=5, samples=(10, 1000), out=tmp_path, progress=False)
+    assert statistics.mean(_ratios(recs, "reirl", 10)) >= 0.85  # measured 0.888; the paper claims >= 0.9
+    assert statistics.mean(_ratios(recs, "maxent", 10)) <= 0.5  # model-based MaxEnt fails at small N
+    assert statistics.mean(_ratios(recs, "reirl", 1000)) >= 0.95
