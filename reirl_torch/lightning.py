@@ -286,7 +286,7 @@ class REIRLModule(L.LightningModule):
             with torch.no_grad():
                 f = torch.cat([expert.features(self.feature_map).flatten(0, 1), Trajectories.cat(dm.sampled).features(self.feature_map).flatten(0, 1)])
             eps = hoeffding_epsilon(len(expert), self.hparams.hoeffding_delta, self.loss.gamma, expert.horizon, f.min(0).values, f.max(0).values)
-            self.loss.epsilon = eps.to(self.loss.epsilon.dtype)
+            self.loss.epsilon.copy_(eps.to(self.loss.epsilon.dtype))
 
     def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor:
         out = self.loss(self._inputs(batch))
@@ -367,6 +367,9 @@ def load_reirl_checkpoint(path: str | Path, map_location: Any = "cpu", **overrid
     if "loss.theta" not in state:
         raise ValueError(f"checkpoint {path} is not a REIRLModule checkpoint (no 'loss.theta' in its state_dict).")
     hp.update(overrides)
+    eps = state.get("loss.epsilon")
+    if isinstance(eps, torch.Tensor) and eps.ndim == 0:  # files written before epsilon was stored as [k]
+        state = {**state, "loss.epsilon": eps.expand(state["loss.theta"].shape).clone()}
     try:
         module = REIRLModule(**hp)
         module.load_state_dict(state)

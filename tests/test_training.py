@@ -192,3 +192,18 @@ def test_shipped_checkpoints_load_and_evaluate(name, floor):
     res = evaluate_checkpoint(ckpt, num_trials=300, seed=1)
     assert res["env"] == name
     assert res["learned_over_expert_reward"] >= floor
+
+
+def test_hoeffding_epsilon_is_set_from_the_data(tmp_path):
+    from reirl_torch.objectives import hoeffding_epsilon
+
+    L.seed_everything(0)
+    dm = _dm()
+    module = REIRLModule(env="gridworld", env_kwargs=GRID, hoeffding_delta=0.1, l2=1.0, lbfgs_max_iter=3)
+    _trainer(tmp_path, 1).fit(module, datamodule=dm)
+    # class indicators: every feature ranges over [0, 1]
+    expected = hoeffding_epsilon(4, 0.1, 0.99, 15, torch.zeros(3), torch.ones(3))
+    torch.testing.assert_close(module.loss.epsilon, expected.to(module.loss.epsilon.dtype))
+    # the threshold is saved with the weights
+    loaded = REIRLModule.load_from_checkpoint(tmp_path / "ckpt" / "last.ckpt")
+    torch.testing.assert_close(loaded.loss.epsilon, module.loss.epsilon)

@@ -85,7 +85,13 @@ class REIRLLoss(LossModule):
         if theta.shape != (k,):
             raise ValueError(f"theta_init must have shape ({k},) to match the feature map, got {tuple(theta.shape)}.")
         self.theta = nn.Parameter(theta)
-        self.register_buffer("epsilon", torch.as_tensor(epsilon, dtype=torch.get_default_dtype()).clone())
+        eps = torch.as_tensor(epsilon, dtype=torch.get_default_dtype())
+        if eps.ndim == 0:
+            eps = eps.expand(k)
+        if eps.shape != (k,):
+            raise ValueError(f"epsilon must be a scalar or a [k] = [{k}] vector, got shape {tuple(eps.shape)}.")
+        # always [k], so a fitted (e.g. Hoeffding) threshold round-trips through state_dict
+        self.register_buffer("epsilon", eps.clone())
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:  # no value estimator in RE-IRL
         pass
