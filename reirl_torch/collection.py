@@ -131,6 +131,7 @@ def collect_trajectories(
                 worker_policy,
                 frames_per_batch=frames_per_batch,
                 total_frames=frames_per_batch * num_batches,
+                auto_register_policy_transforms=False,  # our policies need no env transforms
             )
         else:
             probe.close()
@@ -140,6 +141,7 @@ def collect_trajectories(
                 frames_per_batch=frames_per_batch,
                 total_frames=frames_per_batch * num_batches,
                 cat_results="stack",
+                auto_register_policy_transforms=False,
             )
         collector.set_seed(seed)
         try:
