@@ -35,3 +35,16 @@ def test_gridworld_figure2(tmp_path):
     assert statistics.mean(_ratios(recs, "reirl", 10)) >= 0.85  # measured 0.888; the paper claims >= 0.9
     assert statistics.mean(_ratios(recs, "maxent", 10)) <= 0.5  # model-based MaxEnt fails at small N
     assert statistics.mean(_ratios(recs, "reirl", 1000)) >= 0.95
+
+
+def test_ball_in_cup_figure4(tmp_path):
+    from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
+
+    recs = reproduce_ball_in_cup(seeds=3, samples=(100, 500), seed=0, out=tmp_path)
+
+    def mean(method, n):
+        return statistics.mean(r["success_rate"] for r in recs if r["method"] == method and r["num_samples"] == n)
+
+    assert mean("reirl", 100) >= 0.85 and mean("reirl", 500) >= 0.85  # measured 1.00 (paper: 100 % by 1000)
+    assert mean("expert_reward", 100) == 1.0
+    assert (tmp_path / "figure.png").is_file()
