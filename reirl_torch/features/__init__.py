@@ -169,7 +169,9 @@ class TabularFeatures(FeatureMap):
             raise ValueError(f"table must be [F, k], got shape {tuple(table.shape)}.")
         if not torch.isfinite(table).all():
             raise ValueError("table must be finite (it has NaN/inf entries).")
-        self.register_buffer("table", table.to(torch.get_default_dtype()))
+        # a float64 table stays float64 (exact counts for analysis); anything else becomes the default dtype
+        dtype = table.dtype if table.dtype == torch.float64 else torch.get_default_dtype()
+        self.register_buffer("table", table.to(dtype))
         self.key = key
         self.in_keys = [key]
         self.num_features = table.shape[1]

@@ -34,10 +34,10 @@ from typing import Any, Sequence
 
 import torch
 
-from reirl_torch import keys, protocol
+from reirl_torch import protocol
 from reirl_torch.baselines import MMP, KNNPolicy, MaxEntIRL, learn_model
 from reirl_torch.envs.model import TabularModel
-from reirl_torch.objectives.functional import discounted_feature_counts
+from reirl_torch.features import TabularFeatures
 
 __all__ = ["reproduce_tabular", "run_seeds", "fit_reirl_theta", "summarize", "plot_figure", "METHODS"]
 
@@ -53,14 +53,9 @@ def run_seeds(base: int, run: int) -> dict[str, int]:
     return {"demos": root + 1, "samples": root + 2, "eval": root + 3, "mmp": root + 4, "knn": root + 5}
 
 
-def _features(model: TabularModel, trajectories) -> torch.Tensor:
-    """``[N, T, k]`` features of each step: ``feature_table[("next", FEATURE_INDEX)]``."""
-    td = trajectories.td
-    return model.feature_table.to(torch.float64)[td.get((keys.NEXT, keys.FEATURE_INDEX)).clamp_min(0)]
-
-
 def _counts(model: TabularModel, trajectories) -> torch.Tensor:
-    return discounted_feature_counts(_features(model, trajectories), model.gamma, trajectories.td.get(keys.MASK))
+    """``[N, k]`` discounted counts of the model's reward features (``("next", FEATURE_INDEX)`` rows), float64."""
+    return trajectories.feature_counts(TabularFeatures(model.feature_table.to(torch.float64)), model.gamma)
 
 
 REIRL_L2 = 1.0
