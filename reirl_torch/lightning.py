@@ -35,6 +35,7 @@ from reirl_torch.envs import make as make_env
 from reirl_torch.features import LinearReward
 from reirl_torch.features.factory import build_feature_map
 from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon
+from reirl_torch.objectives.distributed import global_mean, shard_bounds, shard_seed, shards_of_rank, world
 
 __all__ = ["REIRLDataModule", "REIRLModule", "load_reirl_checkpoint", "fit_reward"]
 
@@ -75,7 +76,12 @@ class REIRLDataModule(L.LightningDataModule):
         num_samples: N sampled trajectories for the importance-sampled ln Z.
         sample_horizon: their length (default = demo_horizon).
         num_envs: batched envs per collector worker.
-        num_workers: collector processes (``MultiSyncCollector`` when > 1).
+        num_workers: collector processes per rank (TorchRL's ``MultiSyncCollector`` when > 1).
+        num_shards: the sampled trajectories are this many shards, shard i collected with its own seed
+            ``shard_seed(seed + 1, i)``; under a multi-process Trainer (``strategy="ddp"``) each rank
+            collects and holds only its ``num_shards / world_size`` shards, and the dual is combined
+            over ranks (``reirl_torch.objectives.distributed``). Default: the number of processes. The
+            same ``num_shards`` gives the same data, hence the same fit, on any number of processes.
         seed: data seed; default: the ``seed_everything`` seed.
         resample_every: epochs between adaptive re-sampling rounds (0 = off, the paper's setting).
         resample_size: trajectories per round (default num_samples).
@@ -95,9 +101,13 @@ class REIRLDataModule(L.LightningDataModule):
         seed: int | None = None,
         resample_every: int = 0,
         resample_size: int | None = None,
+        num_shards: int | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
+        if num_shards is not None and (num_shards < 1 or num_shards > num_samples):
+            raise ValueError(f"num_shards must be in [1, num_samples={num_samples}], got {num_shards}.")
+        self.num_shards = num_shards
         self.env = env
         self.env_kwargs = dict(env_kwargs or {})
         self.num_demos = num_demos
@@ -125,6 +135,13 @@ class REIRLDataModule(L.LightningDataModule):
     def model(self):
         return env_model(self.env, self.env_kwargs)
 
+    def rank_world(self) -> tuple[int, int]:
+        """``(global_rank, world_size)`` of the attached Trainer (else of ``torch.distributed``; else (0, 1))."""
+        trainer = getattr(self, "_trainer", None)
+        if trainer is not None:
+            return int(trainer.global_rank), int(trainer.world_size)
+        return world()
+
     def env_fn(self, batch: int):
         return functools.partial(make_env, self.env, batch_size=[batch], **self.env_kwargs)
 
@@ -145,12 +162,29 @@ class REIRLDataModule(L.LightningDataModule):
         self.add_samples(UniformPolicy(A), uniform, self.num_samples, seed=seed + 1)
 
     def add_samples(self, policy: torch.nn.Module, log_table: torch.Tensor, num: int, seed: int) -> Trajectories:
-        """Collect ``num`` trajectories under ``policy`` (whose ln pi(a|s) table is ``log_table``) and keep them."""
+        """Collect this rank's shards of ``num`` trajectories under ``policy`` (ln pi(a|s) table ``log_table``), keep them.
+
+        The ``num`` trajectories are ``num_shards`` shards; shard i is collected with ``shard_seed(seed, i)``.
+        """
         from reirl_torch.collection import collect_trajectories
 
-        traj = collect_trajectories(
-            self.env_fn(min(self.num_envs, num)), policy, num, self.sample_horizon, seed=seed, num_workers=self.num_workers
-        )
+        rank, world_size = self.rank_world()
+        if world_size > 1 and self.resample_every:
+            raise ValueError(
+                f"resample_every={self.resample_every} (adaptive sampling) is not supported on {world_size} "
+                "processes yet: its mixture weights need every round's global sizes. Use one process or resample_every=0."
+            )
+        num_shards = self.num_shards or world_size
+        parts = []
+        for shard in shards_of_rank(num_shards, rank, world_size):
+            start, stop = shard_bounds(num, shard, num_shards)
+            parts.append(
+                collect_trajectories(
+                    self.env_fn(min(self.num_envs, stop - start)), policy, stop - start, self.sample_horizon,
+                    seed=shard_seed(seed, shard), num_workers=self.num_workers,
+                )
+            )
+        traj = parts[0] if len(parts) == 1 else Trajectories.cat(parts)
         self.sampled.append(traj)
         self.sampling_log_tables.append(log_table.to(torch.float64))
         self._batch = None
@@ -267,7 +301,8 @@ class REIRLModule(L.LightningModule):
             return batch
         if self._counts_cache is None or self._counts_cache[0] != id(batch):
             with torch.no_grad():
-                expert = self.loss.counts(batch[keys.EXPERT]).mean(0)
+                expert = self.loss.counts(batch[keys.EXPERT])
+                expert = global_mean(expert) if self.loss.distributed else expert.mean(0)
                 sampled = Trajectories(batch[keys.SAMPLED], validate=False)
                 counts = self.loss.counts(sampled)
                 lw = batch.get(keys.LOG_WEIGHTS, None)
@@ -280,12 +315,20 @@ class REIRLModule(L.LightningModule):
         return self._counts_cache[1]
 
     def on_fit_start(self) -> None:
+        # under a multi-process strategy each rank holds a shard of the samples: the dual is combined
+        # over ranks, every rank computes the same global loss, DDP averages the gradients (exact)
+        self.loss.distributed = self.trainer.world_size > 1
+        self._counts_cache = None
         dm = self.trainer.datamodule
         if self.hparams.hoeffding_delta is not None and dm is not None:
             expert = dm.expert
             with torch.no_grad():
                 f = torch.cat([expert.features(self.feature_map).flatten(0, 1), Trajectories.cat(dm.sampled).features(self.feature_map).flatten(0, 1)])
-            eps = hoeffding_epsilon(len(expert), self.hparams.hoeffding_delta, self.loss.gamma, expert.horizon, f.min(0).values, f.max(0).values)
+            fmin, fmax = f.min(0).values, f.max(0).values
+            if self.loss.distributed:  # the feature ranges over every rank's samples
+                torch.distributed.all_reduce(fmin, op=torch.distributed.ReduceOp.MIN)
+                torch.distributed.all_reduce(fmax, op=torch.distributed.ReduceOp.MAX)
+            eps = hoeffding_epsilon(len(expert), self.hparams.hoeffding_delta, self.loss.gamma, expert.horizon, fmin, fmax)
             self.loss.epsilon.copy_(eps.to(self.loss.epsilon.dtype))
 
     def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor:
@@ -305,8 +348,13 @@ class REIRLModule(L.LightningModule):
             on_step=False,
             on_epoch=True,
             batch_size=1,
+            sync_dist=self.loss.distributed,  # the values are already global: averaging keeps them
         )
         return loss
+
+    def on_fit_end(self) -> None:
+        self.loss.distributed = False  # a loss evaluated later on one rank must not wait for the others
+        self._counts_cache = None
 
     def on_train_epoch_end(self) -> None:
         dm = self.trainer.datamodule
@@ -387,10 +435,13 @@ def fit_reward(
     seed: int = 0,
     default_root_dir: str | Path | None = None,
     quiet: bool = True,
+    **trainer_kwargs: Any,
 ) -> REIRLModule:
     """Fit ``module`` on ``datamodule`` with a plain ``Trainer`` (no logger/checkpoints when ``quiet``).
 
     A convenience for scripts and benchmarks; ``reirl fit`` (LightningCLI) is the configurable path.
+    ``trainer_kwargs`` override the Trainer's settings, e.g. ``strategy="ddp", devices=2`` (see the
+    README's "Scaling" section).
 
     Example:
         >>> dm = REIRLDataModule(env="gridworld", env_kwargs={"size": 5}, num_demos=3, num_samples=8,
@@ -399,7 +450,7 @@ def fit_reward(
         torch.Size([3])
     """
     L.seed_everything(seed, verbose=False)
-    trainer = L.Trainer(
+    settings: dict[str, Any] = dict(
         max_epochs=max_epochs,
         logger=not quiet,
         enable_checkpointing=not quiet,
@@ -410,5 +461,6 @@ def fit_reward(
         devices=1,
         default_root_dir=default_root_dir,
     )
+    trainer = L.Trainer(**{**settings, **trainer_kwargs})
     trainer.fit(module, datamodule=datamodule)
     return module

@@ -1,5 +1,12 @@
 """RE-IRL objectives: pure tensor functions and the ``REIRLLoss`` TorchRL loss module."""
 
+from reirl_torch.objectives.distributed import (
+    average_gradients,
+    global_mean,
+    shard_seed,
+    sharded_log_partition,
+    sharded_negative_dual,
+)
 from reirl_torch.objectives.functional import (
     discounted_feature_counts,
     dual_gradient,
@@ -11,6 +18,11 @@ from reirl_torch.objectives.functional import (
 )
 
 __all__ = [
+    "average_gradients",
+    "global_mean",
+    "shard_seed",
+    "sharded_log_partition",
+    "sharded_negative_dual",
     "discounted_feature_counts",
     "dual_gradient",
     "effective_sample_size",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -13,6 +14,7 @@ from torchrl.objectives import LossModule
 from reirl_torch import keys
 from reirl_torch.data import Trajectories
 from reirl_torch.features import FeatureMap
+from reirl_torch.objectives.distributed import global_mean, sharded_dual_diagnostics, sharded_negative_dual
 from reirl_torch.objectives.functional import (
     effective_sample_size,
     negative_dual,
@@ -38,6 +40,14 @@ class REIRLLoss(LossModule):
         gamma: discount of the feature counts.
         epsilon: slack of constraint (3) (scalar or ``[k]``), e.g. from ``hoeffding_epsilon``.
         theta_init: initial ``[k]`` reward weights (default zeros).
+        distributed: the sampled trajectories are sharded over the ranks of ``process_group``
+            (``reirl_torch.objectives.distributed``): ln Z is combined over ranks by a differentiable
+            all-gather, ``td["expert"]`` is this rank's share of the demonstrations (averaged over ranks,
+            weighted by their number; replicated demonstrations are fine) while ``td["expert_counts"]`` is
+            the global f_hat. Every rank then gets the same loss and, once ``theta.grad`` is averaged over
+            ranks (DDP does it), the exact single-process gradient. Every rank must call forward.
+            ``REIRLModule`` sets it under a multi-process Trainer. No effect without a process group.
+        process_group: the group of the shards (default: the world).
 
     Returns (forward):
         TensorDict with ``loss_dual`` and detached diagnostics ``ess`` (effective sample size of the
@@ -76,8 +86,12 @@ class REIRLLoss(LossModule):
         gamma: float,
         epsilon: float | torch.Tensor = 0.0,
         theta_init: torch.Tensor | None = None,
+        distributed: bool = False,
+        process_group: Any = None,
     ) -> None:
         super().__init__()
+        self.distributed = bool(distributed)
+        self.process_group = process_group
         self.feature_map = feature_map
         self.gamma = float(gamma)
         k = feature_map.num_features
@@ -111,7 +125,8 @@ class REIRLLoss(LossModule):
         if k.expert_counts in td.keys(include_nested=True):
             expert_counts = td.get(k.expert_counts)
         elif k.expert in td.keys():
-            expert_counts = self.counts(td.get(k.expert)).mean(0)
+            expert_counts = self.counts(td.get(k.expert))
+            expert_counts = global_mean(expert_counts, self.process_group) if self.distributed else expert_counts.mean(0)
         else:
             raise KeyError(
                 f"REIRLLoss needs expert trajectories under {k.expert!r} or their mean counts under "
@@ -138,6 +153,14 @@ class REIRLLoss(LossModule):
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         expert_counts, sample_counts, log_weights = self._inputs(tensordict)
         theta = self.theta
+        if self.distributed:
+            loss = sharded_negative_dual(
+                theta, expert_counts, sample_counts, log_weights, self.epsilon, group=self.process_group
+            )
+            diag = sharded_dual_diagnostics(
+                theta.detach(), expert_counts.detach(), sample_counts.detach(), log_weights, self.process_group
+            )
+            return TensorDict({"loss_dual": loss, **diag, "theta_norm": theta.detach().norm()}, [])
         loss = negative_dual(theta, expert_counts, sample_counts, log_weights, self.epsilon)
         with torch.no_grad():
             log_p = normalized_log_weights(theta.detach(), sample_counts.detach(), log_weights)

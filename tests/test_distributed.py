@@ -1,0 +1,110 @@
+"""The RE-IRL dual sharded over processes, and its Lightning DDP wiring (issue 14)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from reirl_torch.objectives import negative_dual, sharded_negative_dual
+from reirl_torch.objectives.distributed import (
+    global_mean,
+    shard_bounds,
+    shard_seed,
+    shards_of_rank,
+    sharded_dual_diagnostics,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPT = Path(__file__).resolve().parent / "ddp_fit_script.py"
+
+
+def test_shard_bounds_cover_every_row_once():
+    for n in (2, 5, 101):
+        for size in (1, 2, 3):
+            if n < size:
+                continue
+            bounds = [shard_bounds(n, r, size) for r in range(size)]
+            rows = [i for a, b in bounds for i in range(a, b)]
+            assert rows == list(range(n))
+            assert max(b - a for a, b in bounds) - min(b - a for a, b in bounds) <= 1
+    with pytest.raises(ValueError, match="at least one"):
+        shard_bounds(1, 0, 2)
+    with pytest.raises(ValueError, match="rank"):
+        shard_bounds(4, 2, 2)
+
+
+def test_shards_of_rank_and_seeds():
+    assert [list(shards_of_rank(4, r, 2)) for r in range(2)] == [[0, 1], [2, 3]]
+    with pytest.raises(ValueError, match="multiple of the world size 2"):
+        shards_of_rank(3, 0, 2)
+    assert shard_seed(5, 0) == 5 and len({shard_seed(5, i) for i in range(100)}) == 100
+
+
+def test_sharded_dual_without_a_process_group_is_the_dual():
+    g = torch.Generator().manual_seed(1)
+    counts, log_w = torch.randn(30, 4, generator=g, dtype=torch.float64), torch.randn(30, generator=g, dtype=torch.float64)
+    expert = counts[:5].mean(0)
+    a = torch.tensor([0.2, -0.1, 0.3, 0.0], dtype=torch.float64, requires_grad=True)
+    b = a.detach().clone().requires_grad_(True)
+    negative_dual(a, expert, counts, log_w, 0.1).backward()
+    sharded_negative_dual(b, global_mean(counts[:5]), counts, log_w, 0.1).backward()
+    assert torch.equal(a.grad, b.grad)
+    d = sharded_dual_diagnostics(b, expert, counts, log_w)
+    p = torch.softmax(counts @ b.detach() + log_w, 0)
+    assert torch.allclose(d["ess"], 1 / (p * p).sum())
+    assert torch.allclose(d["max_weight"], p.max())
+    assert torch.allclose(d["feature_gap"], (expert - p @ counts).abs().max())
+
+
+def test_datamodule_shards_are_seeded_per_shard_and_shard0_is_the_unsharded_data():
+    from reirl_torch.lightning import REIRLDataModule
+
+    kw = dict(env="gridworld", env_kwargs={"size": 5}, num_demos=2, num_samples=9, demo_horizon=6, num_envs=9)
+    plain, one, two = (REIRLDataModule(**kw, num_shards=s) for s in (None, 1, 2))
+    for dm in (plain, one, two):
+        dm.setup("fit")
+    a, b, c = (torch.cat([t.td["action"] for t in dm.sampled]) for dm in (plain, one, two))
+    assert torch.equal(a, b)  # the default is one shard on one process: results are unchanged
+    assert c.shape == a.shape  # 5 + 4 trajectories from two differently seeded shards
+    assert torch.equal(c[:5], a[:5]) is False or torch.equal(c[5:], a[5:]) is False
+    with pytest.raises(ValueError, match="num_shards"):
+        REIRLDataModule(**kw, num_shards=10)
+
+
+def test_two_process_ddp_fit_equals_the_one_process_fit(tmp_path):
+    """2 processes, Trainer(strategy="ddp", accelerator="cpu", devices=2), gloo; float64 so that the
+    comparison is of the math, not of float32 rounding (see docs: L-BFGS amplifies 1e-7 differences)."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1",
+           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    procs = {}
+    for devices in (2, 1):  # both in fresh processes (the env models are cached per process and dtype)
+        out = tmp_path / f"devices{devices}"
+        out.mkdir()
+        procs[devices] = subprocess.Popen(
+            [sys.executable, str(SCRIPT), str(out), str(devices), "float64"], env=env, cwd=str(out),
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        )
+    for p in procs.values():
+        log, _ = p.communicate(timeout=300)
+        assert p.returncode == 0, log[-4000:]
+    single = json.loads((tmp_path / "devices1" / "rank0.json").read_text())
+    ranks = [json.loads((tmp_path / "devices2" / f"rank{r}.json").read_text()) for r in range(2)]
+    assert ranks[0]["world_size"] == 2
+    for name in ("lbfgs", "adam"):
+        r0, r1, one = ranks[0][name], ranks[1][name], single[name]
+        assert one["local_samples"] == 50 and r0["local_samples"] == r1["local_samples"] == 25
+        assert r0["theta"] == r1["theta"], "theta differs across ranks"
+        assert r0["losses"] == r1["losses"]
+        assert len(r0["losses"]) == len(one["losses"]) > 3
+        assert max(abs(x - y) for x, y in zip(r0["theta"], one["theta"])) < 1e-6, (name, r0["theta"], one["theta"])
+        assert max(abs(x - y) for x, y in zip(r0["losses"], one["losses"])) < 1e-6
+        assert r0["epsilon"] == pytest.approx(one["epsilon"], abs=1e-12)  # Hoeffding ranges over all ranks
+    assert single["lbfgs"]["epsilon"][0] > 0  # the Hoeffding epsilon is exercised
+    for r in ranks:  # plain torch: value and averaged gradient of the sharded dual on random data
+        assert r["functional"]["value_error"] < 1e-12 and r["functional"]["grad_error"] < 1e-12
