@@ -323,7 +323,7 @@ class REIRLModule(L.LightningModule):
         if self.hparams.hoeffding_delta is not None and dm is not None:
             expert = dm.expert
             with torch.no_grad():
-                f = torch.cat([expert.features(self.feature_map).flatten(0, 1), Trajectories.cat(dm.sampled).features(self.feature_map).flatten(0, 1)])
+                f = torch.cat([t.to(self.device).features(self.feature_map).flatten(0, 1) for t in (expert, Trajectories.cat(dm.sampled))])
             fmin, fmax = f.min(0).values, f.max(0).values
             if self.loss.distributed:  # the feature ranges over every rank's samples
                 torch.distributed.all_reduce(fmin, op=torch.distributed.ReduceOp.MIN)

@@ -172,7 +172,7 @@ class _differentiable_collectives:
 def _gather_scalars(x: torch.Tensor, group: dist.ProcessGroup | None) -> torch.Tensor:
     """``[world_size]`` stack of every rank's scalar ``x`` (differentiable; backward sums over ranks)."""
     with _differentiable_collectives() as nn_dist:
-        return torch.stack(nn_dist.all_gather(x.reshape(()), group=group))
+        return torch.cat(nn_dist.all_gather(x.reshape(1), group=group))
 
 
 def sharded_log_partition(
