@@ -22,7 +22,76 @@ import torch
 
 from reirl_torch.objectives.functional import negative_dual
 
-__all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal"]
+__all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal", "Eq8Subgradient", "OPTIMIZERS"]
+
+OPTIMIZERS = ("lbfgs", "subgradient")
+"""``fit_reirl`` optimizers: ``"lbfgs"`` (converged maximizer of the dual) and ``"subgradient"`` (the
+paper's Eq. (8) ascent from theta = 0 with a fixed step size and a fixed number of steps)."""
+
+
+class Eq8Subgradient(torch.optim.Optimizer):
+    """Plain (sub)gradient descent on ``-g(theta)`` with the paper's kink convention, section 4.2 / Eq. (8).
+
+    ``theta <- theta - lr * d(-g)/dtheta``, i.e. ascent on g along Eq. (8). Autograd differentiates
+    ``epsilon_i |theta_i|`` with ``sign(0) = 0``; the paper uses ``alpha_i = +1`` at ``theta_i = 0``, so
+    for parameters of a group with ``epsilon`` the optimizer adds ``epsilon_i`` to the gradient where
+    ``theta_i == 0`` (the loss must contain the ``epsilon_i |theta_i|`` term, as ``negative_dual`` and
+    ``REIRLLoss`` do). One :meth:`step` runs ``steps_per_call`` updates, re-evaluating ``closure``
+    before each (so a Lightning epoch of one batch can run many fixed steps, like L-BFGS's max_iter).
+
+    Args:
+        params: parameters or param groups (a group may carry its own ``epsilon``).
+        lr: fixed step size.
+        epsilon: ``[k]`` (or scalar) thresholds of constraint (3) for the default group (None: no kink
+            correction, e.g. for feature-map weights).
+        steps_per_call: updates per :meth:`step` call (needs a closure when > 1).
+
+    Example:
+        >>> theta = torch.zeros(2, requires_grad=True)
+        >>> fe, F = torch.tensor([1.0, 0.0]), torch.eye(2)
+        >>> from reirl_torch.objectives.functional import negative_dual
+        >>> opt = Eq8Subgradient([theta], lr=0.1, epsilon=torch.tensor([0.1, 0.1]))
+        >>> def closure():
+        ...     opt.zero_grad()
+        ...     loss = negative_dual(theta, fe, F, epsilon=torch.tensor([0.1, 0.1]))
+        ...     loss.backward()
+        ...     return loss
+        >>> _ = opt.step(closure)
+        >>> theta.detach()   # 0.1 * ([0.5, -0.5] - alpha * 0.1) with alpha = +1 at 0
+        tensor([ 0.0400, -0.0600])
+    """
+
+    def __init__(self, params, lr: float, epsilon: torch.Tensor | float | None = None, steps_per_call: int = 1) -> None:
+        if not lr > 0:
+            raise ValueError(f"Eq8Subgradient: lr must be > 0, got {lr}")
+        if steps_per_call < 1:
+            raise ValueError(f"Eq8Subgradient: steps_per_call must be >= 1, got {steps_per_call}")
+        super().__init__(params, {"lr": float(lr), "epsilon": epsilon, "steps_per_call": int(steps_per_call)})
+
+    @torch.no_grad()
+    def step(self, closure=None):  # type: ignore[override]
+        n = max(g["steps_per_call"] for g in self.param_groups)
+        if n > 1 and closure is None:
+            raise ValueError("Eq8Subgradient: steps_per_call > 1 needs a closure that recomputes the loss")
+        first = None
+        for _ in range(n):
+            loss = None
+            if closure is not None:
+                with torch.enable_grad():
+                    loss = closure()
+            if first is None:
+                first = loss
+            for group in self.param_groups:
+                eps = group["epsilon"]
+                for p in group["params"]:
+                    if p.grad is None:
+                        continue
+                    g = p.grad
+                    if eps is not None:
+                        e = torch.as_tensor(eps, dtype=p.dtype, device=p.device)
+                        g = g + e * (p == 0).to(p.dtype)  # alpha_i = +1 at theta_i = 0 (Eq. 7)
+                    p.add_(g, alpha=-group["lr"])
+        return first
 
 
 @dataclass
@@ -52,8 +121,16 @@ def fit_reirl(
     max_iter: int = 500,
     tol: float = 1e-10,
     l2: float = 0.0,
+    optimizer: str = "lbfgs",
+    steps: int = 100,
+    step_size: float = 0.01,
 ) -> FitResult:
-    """Maximize the RE-IRL dual g(theta) (minimize :func:`negative_dual`) with L-BFGS in float64.
+    """Maximize the RE-IRL dual g(theta) (minimize :func:`negative_dual`) in float64.
+
+    ``optimizer="lbfgs"`` (default): L-BFGS to convergence. ``optimizer="subgradient"``: the paper's
+    plain ascent along Eq. (8) from ``theta_init`` (default 0) with ``alpha_i = +1`` at ``theta_i = 0``,
+    a fixed ``step_size`` and a fixed number of ``steps`` (:class:`Eq8Subgradient`); it needs no
+    bounded dual (the number of steps is the regularizer), and ``max_iter``/``tol`` are unused.
 
     The objective is convex in theta (section 4.2), so the result does not depend on a seed. When the
     expert's counts lie outside the convex hull of the sampled counts (common with few samples) the dual
@@ -71,10 +148,22 @@ def fit_reirl(
         max_iter: L-BFGS iterations.
         tol: tolerance on gradient and step size.
         l2: optional ``l2/2 * |theta|^2`` added to the objective (not in the paper; 0 by default).
+        optimizer: ``"lbfgs"`` or ``"subgradient"`` (:data:`OPTIMIZERS`).
+        steps: number of Eq. (8) steps (subgradient only).
+        step_size: fixed step size (subgradient only).
 
     Returns:
-        :class:`FitResult`.
+        :class:`FitResult` (subgradient: ``iterations = steps``, ``converged = False``: a fixed
+        schedule, not a convergence test).
+
+    Example:
+        >>> fe = torch.tensor([1.0, 0.0], dtype=torch.float64)
+        >>> F = torch.eye(2, dtype=torch.float64)
+        >>> fit_reirl(fe, F, optimizer="subgradient", steps=1, step_size=0.1).theta
+        tensor([ 0.0500, -0.0500], dtype=torch.float64)
     """
+    if optimizer not in OPTIMIZERS:
+        raise ValueError(f"fit_reirl: optimizer must be one of {OPTIMIZERS}, got {optimizer!r}")
     dtype = torch.float64
     fe = expert_counts.detach().to(dtype)
     fs = sample_counts.detach().to(dtype)
@@ -82,6 +171,25 @@ def fit_reirl(
     eps = torch.as_tensor(epsilon, dtype=dtype)
     theta = torch.zeros(fe.shape[0], dtype=dtype) if theta_init is None else theta_init.detach().to(dtype).clone()
     theta.requires_grad_(True)
+    if optimizer == "subgradient":
+        if steps < 0 or not step_size > 0:
+            raise ValueError(f"fit_reirl(subgradient): steps must be >= 0 and step_size > 0, got {steps}, {step_size}")
+        eps_k = eps.expand(fe.shape).clone()
+        sub = Eq8Subgradient([theta], lr=step_size, epsilon=eps_k, steps_per_call=max(int(steps), 1))
+
+        def sub_closure() -> torch.Tensor:
+            sub.zero_grad()
+            loss = negative_dual(theta, fe, fs, lw, eps_k)
+            if l2:
+                loss = loss + 0.5 * l2 * (theta * theta).sum()
+            loss.backward()
+            return loss
+
+        if steps > 0:
+            sub.step(sub_closure)
+        with torch.no_grad():
+            final = float(negative_dual(theta, fe, fs, lw, eps_k))
+        return FitResult(theta=theta.detach(), negative_dual=final, iterations=int(steps), converged=False)
     opt = torch.optim.LBFGS(
         [theta], lr=1.0, max_iter=max_iter, tolerance_grad=tol, tolerance_change=tol * 1e-2,
         history_size=20, line_search_fn="strong_wolfe",

@@ -248,12 +248,15 @@ class REIRLModule(L.LightningModule):
         hoeffding_delta: set epsilon by Hoeffding's bound (section 4.1) with this delta, from the
             number and length of the demonstrations and the feature ranges seen in the data.
         optimizer: ``"lbfgs"`` (full batch; one epoch = one L-BFGS step of ``lbfgs_max_iter`` iterations)
-            or ``"adam"``.
-        lr: learning rate.
+            or ``"adam"`` or ``"subgradient"`` (the paper's Eq. (8) ascent from theta = 0 with a fixed step
+            size ``lr``, ``alpha_i = +1`` at ``theta_i = 0`` (:class:`reirl_torch.fit.Eq8Subgradient`);
+            ``subgradient_steps`` steps per epoch, so ``max_epochs * subgradient_steps`` in all).
+        lr: learning rate (subgradient: the fixed step size).
         lbfgs_max_iter: inner iterations per L-BFGS step.
         weight_decay: L2 on the feature map's weights (Adam only).
         l2: ``l2/2 |theta|^2`` added to -g(theta) (not in the paper): keeps theta finite when the expert's
             counts lie outside the convex hull of the sampled counts, where the dual is unbounded.
+        subgradient_steps: Eq. (8) steps per epoch (``optimizer="subgradient"`` only).
     """
 
     def __init__(
@@ -269,11 +272,14 @@ class REIRLModule(L.LightningModule):
         lbfgs_max_iter: int = 20,
         weight_decay: float = 0.0,
         l2: float = 0.0,
+        subgradient_steps: int = 1,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
-        if optimizer not in ("lbfgs", "adam"):
-            raise ValueError(f"optimizer must be 'lbfgs' or 'adam', got {optimizer!r}.")
+        if optimizer not in ("lbfgs", "adam", "subgradient"):
+            raise ValueError(f"optimizer must be 'lbfgs', 'adam' or 'subgradient', got {optimizer!r}.")
+        if int(subgradient_steps) < 1:
+            raise ValueError(f"subgradient_steps must be >= 1, got {subgradient_steps}.")
         model = env_model(env, env_kwargs)
         self.feature_map = build_feature_map(features, model)
         gamma = gamma if gamma is not None else (model.gamma if model is not None else 0.99)
@@ -378,6 +384,14 @@ class REIRLModule(L.LightningModule):
                 self.parameters(), lr=self.hparams.lr, max_iter=self.hparams.lbfgs_max_iter, history_size=20,
                 line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12,
             )
+        if self.hparams.optimizer == "subgradient":
+            from reirl_torch.fit import Eq8Subgradient
+
+            groups = [{"params": [self.loss.theta], "epsilon": self.loss.epsilon}]
+            rest = [p for p in self.feature_map.parameters() if p.requires_grad]
+            if rest:
+                groups.append({"params": rest, "epsilon": None})
+            return Eq8Subgradient(groups, lr=self.hparams.lr, steps_per_call=self.hparams.subgradient_steps)
         return torch.optim.Adam(
             [
                 {"params": [self.loss.theta]},

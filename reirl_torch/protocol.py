@@ -43,10 +43,12 @@ __all__ = [
 
 PAPER_PROTOCOL: dict[str, dict[str, int]] = {
     "racetrack": {"num_demos": 10, "demo_horizon": 40, "eval_horizon": 50, "eval_trials": 1000},
+    "racetrack_long": {"num_demos": 10, "demo_horizon": 40, "eval_horizon": 50, "eval_trials": 1000},
     "gridworld": {"num_demos": 10, "demo_horizon": 100, "eval_horizon": 100, "eval_trials": 1000},
 }
 """Section 5.1 / 5.2: 10 demonstrations of length 40 (racetrack) / 100 (gridworld); results averaged
-over 10^3 trials of length 50 (racetrack) / 100 (gridworld)."""
+over 10^3 trials of length 50 (racetrack) / 100 (gridworld). ``racetrack_long`` (the original track,
+a stress case) uses the racetrack numbers."""
 
 
 def resolve_model(env_name_or_model: Any) -> TabularModel:

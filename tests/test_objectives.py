@@ -236,3 +236,25 @@ def test_discounted_feature_counts_rejects_nan_and_bad_mask():
         discounted_feature_counts(f, 0.9)
     with pytest.raises(ValueError, match="mask"):
         discounted_feature_counts(torch.zeros(2, 3, 1), 0.9, torch.ones(2, 4, dtype=torch.bool))
+
+
+def test_fit_reirl_subgradient_is_the_papers_eq8_ascent():
+    """Fixed-step ascent along Eq. (8) from theta = 0 with alpha_i = +1 at theta_i = 0."""
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives.functional import dual_gradient
+
+    g = torch.Generator().manual_seed(3)
+    F = torch.rand(40, 3, generator=g, dtype=torch.float64)
+    fe = F[:4].mean(0) + torch.tensor([0.2, -0.1, 0.0], dtype=torch.float64)
+    eps = torch.tensor([0.05, 0.3, 0.0], dtype=torch.float64)
+    theta = torch.zeros(3, dtype=torch.float64)
+    for _ in range(25):
+        theta = theta + 0.05 * dual_gradient(theta, fe, F, None, eps)
+    res = fit_reirl(fe, F, epsilon=eps, optimizer="subgradient", steps=25, step_size=0.05)
+    torch.testing.assert_close(res.theta, theta, rtol=0, atol=1e-12)
+    # the first step from 0 subtracts +epsilon on every coordinate (alpha = +1 at the kink)
+    one = fit_reirl(fe, F, epsilon=eps, optimizer="subgradient", steps=1, step_size=1.0)
+    torch.testing.assert_close(one.theta, fe - F.mean(0) - eps)
+    assert fit_reirl(fe, F, optimizer="subgradient", steps=0).theta.abs().sum() == 0
+    with pytest.raises(ValueError, match="optimizer"):
+        fit_reirl(fe, F, optimizer="adam")

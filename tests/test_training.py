@@ -207,3 +207,29 @@ def test_hoeffding_epsilon_is_set_from_the_data(tmp_path):
     # the threshold is saved with the weights
     loaded = REIRLModule.load_from_checkpoint(tmp_path / "ckpt" / "last.ckpt")
     torch.testing.assert_close(loaded.loss.epsilon, module.loss.epsilon)
+
+
+def test_subgradient_module_matches_fit_reirl_eq8_ascent(tmp_path):
+    """optimizer="subgradient": Eq. (8) ascent from theta = 0 with a fixed step, alpha = +1 at 0,
+    Hoeffding epsilon; the Lightning fit takes the same steps as fit_reirl on the same counts."""
+    from reirl_torch.fit import fit_reirl
+
+    L.seed_everything(0)
+    dm = _dm()
+    module = REIRLModule(env="gridworld", env_kwargs=GRID, optimizer="subgradient", lr=0.01, subgradient_steps=5,
+                         hoeffding_delta=0.05)
+    _trainer(tmp_path, 2).fit(module, datamodule=dm)
+    batch = dm.batch()
+    with torch.no_grad():
+        expert = module.loss.counts(batch[keys.EXPERT]).mean(0).double()
+        from reirl_torch.data import Trajectories
+
+        sampled = Trajectories(batch[keys.SAMPLED], validate=False)
+        counts = module.loss.counts(sampled).double()
+    eps = module.loss.epsilon.double()
+    assert (eps > 0).all()
+    ref = fit_reirl(expert, counts, None, eps, optimizer="subgradient", steps=10, step_size=0.01)
+    torch.testing.assert_close(module.theta.double(), ref.theta, rtol=1e-4, atol=1e-5)
+    assert ref.iterations == 10 and module.theta.abs().sum() > 0
+    with pytest.raises(ValueError, match="optimizer"):
+        REIRLModule(env="gridworld", env_kwargs=GRID, optimizer="sgd")

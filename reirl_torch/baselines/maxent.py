@@ -234,7 +234,7 @@ def learn_support_model(
     return _replace_dynamics(structure, ns.clone(), prob, nf.clone())
 
 
-_BRANCH_CACHE: dict[float, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+_BRANCH_CACHE: dict[tuple[float, str], tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 
 
 def racetrack_branches(structure: TabularModel) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -245,18 +245,19 @@ def racetrack_branches(structure: TabularModel) -> tuple[torch.Tensor, torch.Ten
     ``T(k | s, a) = p_g alpha + (1 - p_g) beta`` with ONE unknown success probability ``p_g`` per group
     ``g = |v|`` in {0, 1, 2} of the axis the action acts on (``group`` ``[S, A]``; -1 for "do nothing").
     Built from :func:`reirl_torch.envs.racetrack.make_racetrack_model` with the success probabilities
-    set to 1 and to 0 (cached per gamma).
+    set to 1 and to 0 (cached per gamma and track; the track is ``structure.name``).
     """
-    key = float(structure.gamma)
-    if key not in _BRANCH_CACHE:
-        from reirl_torch.envs import racetrack as rt
+    from reirl_torch.envs import racetrack as rt
 
+    track = structure.name if structure.name in rt.TRACKS else "racetrack"
+    key = (float(structure.gamma), track)
+    if key not in _BRANCH_CACHE:
         saved = (rt.P_SUCCESS_LOW, rt.P_SUCCESS_HIGH)
         branch = []
         try:
             for p in (1.0, 0.0):
                 rt.P_SUCCESS_LOW = rt.P_SUCCESS_HIGH = p
-                branch.append(rt.make_racetrack_model(structure.gamma))
+                branch.append(rt.make_racetrack_model(structure.gamma, track))
         finally:
             rt.P_SUCCESS_LOW, rt.P_SUCCESS_HIGH = saved
         ns, fi, pos = structure.next_state, structure.feature_index, structure.prob > 0
@@ -326,7 +327,7 @@ def learn_model(samples, structure: TabularModel, *, rule: str | None = None, **
     """The paper's model-learning rule: ``"success"`` for the racetrack (:func:`learn_success_model`),
     ``"counts"`` otherwise (:func:`learn_count_model`); ``"support"`` is :func:`learn_support_model`."""
     if rule is None:
-        rule = "success" if structure.name == "racetrack" else "counts"
+        rule = "success" if structure.name in ("racetrack", "racetrack_long") else "counts"
     if rule == "success":
         return learn_success_model(samples, structure, **kwargs)
     if rule == "support":

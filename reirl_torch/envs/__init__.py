@@ -2,7 +2,7 @@
 
 ``register(name, factory, test_kwargs=...)`` adds an env factory; ``make(name, **kwargs)`` builds it;
 ``registered()`` lists the names (the invariant tests in ``tests/test_envs.py`` run over all of them
-with their ``test_kwargs``). ``"racetrack"`` and ``"gridworld"`` are built in; ``"ball_in_cup"`` is
+with their ``test_kwargs``). ``"racetrack"``, ``"racetrack_long"`` (the original L-shaped track, a stress case) and ``"gridworld"`` are built in; ``"ball_in_cup"`` is
 picked up lazily from ``reirl_torch.envs.ball_in_cup`` when that module exists (it registers itself).
 
 Example:
@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 from reirl_torch.envs.gridworld import GridworldEnv, make_gridworld_model
 from reirl_torch.envs.model import TabularModel
-from reirl_torch.envs.racetrack import RacetrackEnv, make_racetrack_model
+from reirl_torch.envs.racetrack import RacetrackEnv, RacetrackLongEnv, make_racetrack_model
 from reirl_torch.envs.tabular import GymTabularEnv, TabularEnv
 
 __all__ = [
@@ -28,6 +28,7 @@ __all__ = [
     "TabularEnv",
     "GymTabularEnv",
     "RacetrackEnv",
+    "RacetrackLongEnv",
     "GridworldEnv",
     "make_racetrack_model",
     "make_gridworld_model",
@@ -98,4 +99,5 @@ def make(name: str, **kwargs: Any) -> Any:
 
 
 register("racetrack", RacetrackEnv, test_kwargs={"batch_size": [4]})
+register("racetrack_long", RacetrackLongEnv, test_kwargs={"batch_size": [4]})
 register("gridworld", GridworldEnv, test_kwargs={"batch_size": [4], "size": 8})

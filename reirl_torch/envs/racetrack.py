@@ -54,11 +54,8 @@ import torch
 from reirl_torch.envs.model import TabularModel
 from reirl_torch.envs.tabular import TabularEnv
 
-__all__ = ["make_racetrack_model", "RacetrackEnv", "TRACK_ASCII", "track_cells"]
+__all__ = ["make_racetrack_model", "RacetrackEnv", "RacetrackLongEnv", "TRACKS", "TRACK_ASCII", "track_cells", "track_ascii"]
 
-WIDTH = 4
-LEG_HEIGHT = 26  # vertical leg y in [0, 26)
-FINISH_X = 28  # horizontal leg x in [4, 29)
 NUM_V = 5
 VMAX = 2
 ACTIONS = ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1))
@@ -68,38 +65,84 @@ P_SUCCESS_LOW = 0.9
 P_SUCCESS_HIGH = 0.2
 
 
-def track_cells() -> list[tuple[int, int]]:
-    """The 204 on-track cells ``(x, y)`` in state order (row-major by y, then x)."""
-    cells = []
-    for y in range(LEG_HEIGHT):
-        for x in range(FINISH_X + 1):
-            vertical = x < WIDTH
-            horizontal = LEG_HEIGHT - WIDTH <= y < LEG_HEIGHT
-            if vertical or horizontal:
-                cells.append((x, y))
-    return cells
-
-
-def _ascii() -> str:
-    on = set(track_cells())
-    lines = []
-    for y in reversed(range(LEG_HEIGHT)):
+def _long_layout() -> str:
+    """The original L-shaped track (now ``racetrack_long``): width 4, legs x in [0, 4) x y in [0, 26)
+    and x in [4, 29) x y in [22, 26); start = row y = 0, finish = column x = 28."""
+    rows = []
+    for y in reversed(range(26)):
         row = ""
-        for x in range(FINISH_X + 1):
-            if (x, y) not in on:
+        for x in range(29):
+            if not (x < 4 or 22 <= y < 26):
                 row += "."
             elif y == 0:
                 row += "S"
-            elif x == FINISH_X:
+            elif x == 28:
                 row += "F"
             else:
                 row += "#"
-        lines.append(row)
-    return "\n".join(lines)
+        rows.append(row)
+    return "\n".join(rows)
 
 
-TRACK_ASCII = _ascii()
-"""ASCII picture of the track (``#`` track, ``S`` start, ``F`` finish, ``.`` off-track), top row y=25."""
+def _short_layout() -> str:
+    """The default track (``racetrack``): an L of width 10 and 7 with a start line of 10 cells (row
+    y = 0, x in [0, 10)) and a finish line of 7 cells (column x = 21, y in [5, 12)): a vertical leg
+    x in [0, 10) x y in [0, 12) (120 cells) and a horizontal leg x in [10, 22) x y in [5, 12) (84 cells)."""
+    rows = []
+    for y in reversed(range(12)):
+        row = ""
+        for x in range(22):
+            if not (x < 10 or y >= 5):
+                row += "."
+            elif y == 0:
+                row += "S"
+            elif x == 21:
+                row += "F"
+            else:
+                row += "#"
+        rows.append(row)
+    return "\n".join(rows)
+
+
+TRACKS: dict[str, str] = {
+    "racetrack": _short_layout(),
+    "racetrack_long": _long_layout(),
+}
+"""Track layouts by name (``#`` on-track, ``S`` start line, ``F`` finish line, ``.`` off-track; the
+first line is the top row). Both have exactly 204 on-track cells."""
+
+
+def _parse(track: str) -> tuple[list[tuple[int, int]], set[tuple[int, int]], set[tuple[int, int]]]:
+    if track not in TRACKS:
+        raise ValueError(f"unknown racetrack layout {track!r}; known: {sorted(TRACKS)}")
+    lines = TRACKS[track].split("\n")
+    H = len(lines)
+    on, start, finish = set(), set(), set()
+    for row_i, line in enumerate(lines):
+        y = H - 1 - row_i
+        for x, ch in enumerate(line):
+            if ch in "#SF":
+                on.add((x, y))
+            if ch == "S":
+                start.add((x, y))
+            if ch == "F":
+                finish.add((x, y))
+    cells = sorted(on, key=lambda c: (c[1], c[0]))
+    return cells, start, finish
+
+
+def track_cells(track: str = "racetrack") -> list[tuple[int, int]]:
+    """The 204 on-track cells ``(x, y)`` of ``track`` in state order (row-major by y, then x)."""
+    return _parse(track)[0]
+
+
+def track_ascii(track: str = "racetrack") -> str:
+    """ASCII picture of ``track`` (``#`` track, ``S`` start, ``F`` finish, ``.`` off-track), top row first."""
+    return TRACKS[track]
+
+
+TRACK_ASCII = TRACKS["racetrack"]
+"""ASCII picture of the default track (``#`` track, ``S`` start, ``F`` finish, ``.`` off-track), top row first."""
 
 
 def _path_cells(x: int, y: int, vx: int, vy: int) -> list[list[tuple[int, int]]]:
@@ -113,24 +156,27 @@ def _path_cells(x: int, y: int, vx: int, vy: int) -> list[list[tuple[int, int]]]
     return out
 
 
-def make_racetrack_model(gamma: float = 0.99) -> TabularModel:
+def make_racetrack_model(gamma: float = 0.99, track: str = "racetrack") -> TabularModel:
     """Build the exact racetrack model of section 5.1 (see the module docstring for the rules).
 
     Args:
         gamma: discount factor (paper: 0.99).
+        track: layout name in :data:`TRACKS` (``"racetrack"``, the default, or ``"racetrack_long"``);
+            it is also the model's ``name`` (which selects the protocol defaults).
 
     Returns:
-        TabularModel with S = 5100, A = 5, K = 8, 3 features.
+        TabularModel with S = 5100, A = 5, K = 2 x (start cells), 3 features.
 
     Example:
         >>> m = make_racetrack_model()
         >>> m.true_theta.tolist()
         [5.0, -1.0, 0.0]
     """
-    cells = track_cells()
-    assert len(cells) == 204, len(cells)
+    cells, start_cells, finish_cells = _parse(track)
+    if len(cells) != 204:
+        raise ValueError(f"racetrack layout {track!r} has {len(cells)} on-track cells; section 5.1 needs 204")
     cell_id = {c: i for i, c in enumerate(cells)}
-    start = [cell_id[c] for c in cells if c[1] == 0]
+    start = [cell_id[c] for c in cells if c in start_cells]
     n_start = len(start)
 
     def sid(c: int, vx: int, vy: int) -> int:
@@ -150,7 +196,7 @@ def make_racetrack_model(gamma: float = 0.99) -> TabularModel:
         for cand in _path_cells(x, y, vx, vy):
             if any(cc not in cell_id for cc in cand):
                 return [(sid(c, 0, 0), EVENT_OFFTRACK, 1.0)]
-            if any(cc[0] == FINISH_X for cc in cand):
+            if any(cc in finish_cells for cc in cand):
                 return [(sid(s0, 0, 0), EVENT_FINISH, 1.0 / n_start) for s0 in start]
         return [(sid(cell_id[(x + vx, y + vy)], vx, vy), EVENT_NORMAL, 1.0)]
 
@@ -202,19 +248,19 @@ def make_racetrack_model(gamma: float = 0.99) -> TabularModel:
         goal_states=None,
         goal_feature=0,
         offtrack_feature=1,
-        name="racetrack",
+        name=track,
     )
     model.check()
     return model
 
 
-_MODEL_CACHE: dict[float, TabularModel] = {}
+_MODEL_CACHE: dict[tuple[float, str], TabularModel] = {}
 
 
-def _cached_model(gamma: float) -> TabularModel:
-    if gamma not in _MODEL_CACHE:
-        _MODEL_CACHE[gamma] = make_racetrack_model(gamma)
-    return _MODEL_CACHE[gamma]
+def _cached_model(gamma: float, track: str = "racetrack") -> TabularModel:
+    if (gamma, track) not in _MODEL_CACHE:
+        _MODEL_CACHE[(gamma, track)] = make_racetrack_model(gamma, track)
+    return _MODEL_CACHE[(gamma, track)]
 
 
 class RacetrackEnv(TabularEnv):
@@ -234,6 +280,17 @@ class RacetrackEnv(TabularEnv):
 
     def __init__(
         self, batch_size: Any = (4096,), *, max_steps: int | None = None, seed: int | None = 0,
+        gamma: float = 0.99, device: Any = "cpu", track: str = "racetrack",
+    ) -> None:
+        super().__init__(_cached_model(gamma, track), batch_size, max_steps=max_steps, seed=seed, device=device)
+
+
+class RacetrackLongEnv(RacetrackEnv):
+    """The original L-shaped 204-cell track (``"racetrack_long"``, a stress case: uniform samples almost
+    never reach its finish); same rules and arguments as :class:`RacetrackEnv`."""
+
+    def __init__(
+        self, batch_size: Any = (4096,), *, max_steps: int | None = None, seed: int | None = 0,
         gamma: float = 0.99, device: Any = "cpu",
     ) -> None:
-        super().__init__(_cached_model(gamma), batch_size, max_steps=max_steps, seed=seed, device=device)
+        super().__init__(batch_size, max_steps=max_steps, seed=seed, gamma=gamma, device=device, track="racetrack_long")
