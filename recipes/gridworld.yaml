@@ -15,6 +15,11 @@ trainer:
       init_args: {dirpath: runs/gridworld/checkpoints, save_last: true, every_n_epochs: 1}
 model:
   features: model
+  # Declared before any run (unchanged from the previous figure; reirl_torch.reproduce.tabular.FIGURE2_REIRL):
+  # L-BFGS to convergence with an l2 = 1 Gaussian prior, epsilon = 0. Why: the library default; it gives the
+  # unique finite maximizer even when the plain dual is unbounded, and needs no stopping rule. The paper's
+  # optimizer (optimizer: subgradient, Eq. 8 ascent from theta = 0) needs a number of steps the paper does not
+  # state; docs/reproduction.md reports RE-IRL against it (steps 1..1000) and against l2, chosen from nothing.
   optimizer: lbfgs
   lr: 1.0
   l2: 1.0

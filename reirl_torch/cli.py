@@ -5,7 +5,9 @@
     reirl fit --config ... --ckpt_path runs/racetrack/checkpoints/last.ckpt   # resume an interrupted fit
     reirl evaluate --ckpt checkpoints/racetrack.ckpt   # the paper's metrics of a fitted reward
     reirl recover --ckpt checkpoints/racetrack.ckpt    # PPO policy recovery from a fitted reward
-    reirl reproduce racetrack|gridworld|ball_in_cup [--seeds S] [--samples 10,20,...] [--out DIR]
+    reirl reproduce racetrack|racetrack_long|gridworld|ball_in_cup [--seeds S] [--samples 10,20,...] [--out DIR]
+        (tabular: [--methods ...] [--features classes|onehot|spatial] [--reirl-optimizer lbfgs|subgradient]
+         [--reirl-steps K] [--reirl-step-size A] [--reirl-l2 L] [--hoeffding-delta D])
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 
 __all__ = ["main", "recipe_dirs", "resolve_recipe"]
 
-REPRODUCIBLE = ("racetrack", "gridworld", "ball_in_cup")
+REPRODUCIBLE = ("racetrack", "racetrack_long", "gridworld", "ball_in_cup")
 
 
 def recipe_dirs() -> list[Path]:
@@ -124,6 +126,13 @@ def _reproduce(argv: list[str]) -> int:
     p.add_argument("--seed", type=int, default=0, help="base seed; run i uses BASE + i")
     p.add_argument("--out", type=str, default=None, help="output folder (default runs/<benchmark>)")
     p.add_argument("--quick", action="store_true", help="tiny smoke run")
+    p.add_argument("--methods", type=str, default=None, help="tabular: comma-separated subset of the methods")
+    p.add_argument("--features", type=str, default="classes", help="gridworld learner features: classes|onehot|spatial")
+    p.add_argument("--reirl-optimizer", type=str, default=None, help="tabular RE-IRL: lbfgs|subgradient")
+    p.add_argument("--reirl-steps", type=int, default=None, help="tabular RE-IRL subgradient: number of Eq. 8 steps")
+    p.add_argument("--reirl-step-size", type=float, default=None, help="tabular RE-IRL subgradient: fixed step size")
+    p.add_argument("--reirl-l2", type=float, default=None, help="tabular RE-IRL: l2 prior weight")
+    p.add_argument("--hoeffding-delta", type=float, default=None, help="tabular RE-IRL: epsilon from Hoeffding with this delta")
     a = p.parse_args(argv)
     if a.benchmark not in REPRODUCIBLE:
         raise SystemExit(f"reirl reproduce: unknown benchmark {a.benchmark!r}; known: {', '.join(REPRODUCIBLE)}")
@@ -141,7 +150,14 @@ def _reproduce(argv: list[str]) -> int:
     else:
         from reirl_torch.reproduce.tabular import reproduce_tabular
 
-        reproduce_tabular(a.benchmark, demos=a.demos, **kw)
+        reirl = {k: v for k, v in {"optimizer": a.reirl_optimizer, "steps": a.reirl_steps, "step_size": a.reirl_step_size,
+                                   "l2": a.reirl_l2, "hoeffding_delta": a.hoeffding_delta}.items() if v is not None}
+        if a.methods:
+            kw["methods"] = tuple(m.strip() for m in a.methods.split(","))
+        try:
+            reproduce_tabular(a.benchmark, demos=a.demos, features=a.features, reirl=reirl, **kw)
+        except ValueError as e:
+            raise SystemExit(f"reirl reproduce: {e}") from None
     return 0
 
 

@@ -49,22 +49,30 @@ def evaluate_learned_reward(
 
 
 def evaluate_checkpoint(path: str | Path, num_trials: int | None = None, seed: int = 0) -> dict[str, Any]:
-    """Metrics of a ``REIRLModule`` checkpoint next to the expert's and the uniform policy's."""
+    """Metrics of a ``REIRLModule`` checkpoint next to the expert's and the uniform policy's, with the
+    exact expected return ``d0 . V^pi`` (``*_expected_return``, ``learned_over_expert_expected_return``)."""
     from reirl_torch.lightning import load_reirl_checkpoint
     from reirl_torch.policies import UniformPolicy
-    from reirl_torch.protocol import evaluate, expert_policy
+    from reirl_torch.protocol import evaluate, expected_return, expert_policy
 
     module = load_reirl_checkpoint(path)
     model = module.model
     if model is None:
         raise ValueError(f"checkpoint {path}: env {module.hparams.env!r} has no tabular model to plan with.")
     kw = {"num_trials": num_trials, "seed": seed}
-    learned = evaluate_learned_reward(model, module.feature_map, module.theta.detach(), **kw)
+    greedy = greedy_policy_of_reward(model, module.feature_map, module.theta.detach())
+    learned = evaluate(model, greedy, **kw)
     expert = evaluate(model, expert_policy(model), **kw)
     rand = evaluate(model, UniformPolicy(model.num_actions), **kw)
+    learned["expected_return"] = expected_return(model, greedy)
+    expert["expected_return"] = expected_return(model, expert_policy(model))
+    rand["expected_return"] = expected_return(model, UniformPolicy(model.num_actions))
     out = {"env": module.hparams.env, "theta": [round(float(t), 6) for t in module.theta.detach()[:16]]}
     for name, ev in (("learned", learned), ("expert", expert), ("random", rand)):
-        for k in ("reward_per_step", "steps_to_goal", "offtrack_rate"):
+        for k in ("expected_return", "reward_per_step", "steps_to_goal", "offtrack_rate"):
             out[f"{name}_{k}"] = ev[k]
     out["learned_over_expert_reward"] = learned["reward_per_step"] / expert["reward_per_step"] if expert["reward_per_step"] else None
+    out["learned_over_expert_expected_return"] = (
+        learned["expected_return"] / expert["expected_return"] if expert["expected_return"] else None
+    )
     return out

@@ -27,7 +27,7 @@ from reirl_torch import keys
 from reirl_torch.data import Trajectories
 from reirl_torch.envs.model import TabularModel
 from reirl_torch.envs.tabular import TabularEnv
-from reirl_torch.planning import value_iteration
+from reirl_torch.planning import policy_evaluation, value_iteration
 from reirl_torch.policies import TabularPolicy, UniformPolicy
 
 __all__ = [
@@ -38,6 +38,8 @@ __all__ = [
     "uniform_samples",
     "evaluate",
     "evaluate_reward",
+    "plan_reward",
+    "expected_return",
     "resolve_model",
 ]
 
@@ -238,11 +240,56 @@ def evaluate(
     return out
 
 
-def evaluate_reward(model: Any, theta: Tensor, **kw: Any) -> dict[str, Any]:
-    """Plan with the TRUE model under the learned linear reward ``theta`` and :func:`evaluate` it.
+def expected_return(model: Any, policy: Any) -> float:
+    """Exact expected return ``J = d0 . V^pi`` of ``policy`` under the TRUE reward at the model's gamma.
 
-    Value iteration on ``model.expected_reward(theta / max|theta|)`` (section 5; the positive rescale
-    leaves the greedy policy unchanged), greedy policy, then the paper's metrics under the TRUE reward. ``kw`` goes to :func:`evaluate` (num_trials, horizon, seed).
+    ``V^pi`` comes from :func:`reirl_torch.planning.policy_evaluation` (float64); ``policy`` is ``[S]``
+    long actions, ``[S, A]`` probabilities, or a :class:`TabularPolicy` / :class:`UniformPolicy`.
+
+    Example:
+        >>> from reirl_torch.envs import make_gridworld_model
+        >>> m = make_gridworld_model(size=5)
+        >>> expected_return(m, expert_policy(m)) > expected_return(m, UniformPolicy(4))
+        True
+    """
+    model = resolve_model(model)
+    S, A = model.num_states, model.num_actions
+    if isinstance(policy, UniformPolicy):
+        table = torch.full((S, A), 1.0 / A, dtype=torch.float64)
+    elif isinstance(policy, TabularPolicy):
+        table = policy.actions if policy.deterministic else policy.probs
+    else:
+        table = torch.as_tensor(policy)
+    v = policy_evaluation(model, table)
+    return float(model.initial.to(torch.float64) @ v)
+
+
+def plan_reward(model: Any, theta: Tensor) -> Tensor:
+    """``[S]`` greedy actions of value iteration with the model's dynamics under the linear reward
+    ``model.feature_table @ theta`` (section 5: learned rewards are planned with the accurate model).
+
+    ``theta`` is rescaled by ``max |theta|`` first (the greedy policy is invariant to a positive rescale;
+    it keeps the absolute VI tolerance meaningful when an unregularised dual drove ``|theta|`` large).
+
+    Example:
+        >>> from reirl_torch.envs import make_gridworld_model
+        >>> m = make_gridworld_model(size=4)
+        >>> bool((plan_reward(m, m.true_theta) == expert_policy(m).actions).all())
+        True
+    """
+    model = resolve_model(model)
+    theta = torch.as_tensor(theta).detach().to(torch.float64).reshape(-1)
+    if theta.shape != (model.num_features,):
+        raise ValueError(f"theta must have shape ({model.num_features},) = model.num_features, got {tuple(theta.shape)}")
+    scale = theta.abs().max()
+    theta_plan = theta / scale if scale > 0 and torch.isfinite(scale) else theta
+    return value_iteration(model, model.expected_reward(theta_plan)).policy
+
+
+def evaluate_reward(model: Any, theta: Tensor, **kw: Any) -> dict[str, Any]:
+    """Plan with the TRUE model under the learned linear reward ``theta`` (:func:`plan_reward`) and
+    :func:`evaluate` the greedy policy under the TRUE reward; also reports ``expected_return``
+    (:func:`expected_return`). ``kw`` goes to :func:`evaluate` (num_trials, horizon, seed).
 
     Example:
         >>> from reirl_torch.envs import make_racetrack_model
@@ -252,14 +299,8 @@ def evaluate_reward(model: Any, theta: Tensor, **kw: Any) -> dict[str, Any]:
     """
     model = resolve_model(model)
     theta = torch.as_tensor(theta).detach().to(torch.float64).reshape(-1)
-    if theta.shape != (model.num_features,):
-        raise ValueError(f"theta must have shape ({model.num_features},) = model.num_features, got {tuple(theta.shape)}")
-    # the greedy policy is invariant to a positive rescaling of the reward; normalising keeps the
-    # absolute VI tolerance meaningful when an unregularised dual drove |theta| very large
-    scale = theta.abs().max()
-    theta_plan = theta / scale if scale > 0 and torch.isfinite(scale) else theta
-    plan = value_iteration(model, model.expected_reward(theta_plan))
-    pi = TabularPolicy(plan.policy, num_actions=model.num_actions)
-    out = evaluate(model, pi, **kw)
+    actions = plan_reward(model, theta)
+    out = evaluate(model, TabularPolicy(actions, num_actions=model.num_actions), **kw)
+    out["expected_return"] = expected_return(model, actions)
     out["theta"] = theta.tolist() if theta.numel() <= 16 else None
     return out

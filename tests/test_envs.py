@@ -128,21 +128,51 @@ def test_alias_tables_reproduce_probabilities():
 # ---------------------------------------------------------------- racetrack (section 5.1)
 @pytest.fixture(scope="module")
 def race():
+    """The original L-shaped track, now ``racetrack_long`` (the geometry tests below use its cells)."""
+    return make_racetrack_model(track="racetrack_long")
+
+
+@pytest.fixture(scope="module")
+def short():
     return make_racetrack_model()
 
 
-def test_racetrack_sizes(race):
-    assert len(rt.track_cells()) == 204
-    assert (race.num_states, race.num_actions, race.num_features) == (5100, 5, 3)
-    assert race.true_theta.tolist() == [5.0, -1.0, 0.0]
-    assert race.gamma == 0.99
-    assert race.initial.nonzero().numel() == 4  # uniform on the 4 start-line cells, zero velocity
-    obs = race.observation_table[race.initial > 0]
-    assert (obs[:, 1] == 0).all() and (obs[:, 2:] == 0).all()
+def test_racetrack_sizes(race, short):
+    assert len(rt.track_cells("racetrack_long")) == 204 and len(rt.track_cells()) == 204
+    for m, n_start in ((race, 4), (short, 10)):
+        assert (m.num_states, m.num_actions, m.num_features) == (5100, 5, 3)
+        assert m.true_theta.tolist() == [5.0, -1.0, 0.0]
+        assert m.gamma == 0.99
+        assert m.initial.nonzero().numel() == n_start  # uniform on the start-line cells, zero velocity
+        obs = m.observation_table[m.initial > 0]
+        assert (obs[:, 1] == 0).all() and (obs[:, 2:] == 0).all()
+    assert (race.name, short.name) == ("racetrack_long", "racetrack")
+    assert make("racetrack", batch_size=[1]).model.name == "racetrack"
+    assert make("racetrack_long", batch_size=[1]).model.name == "racetrack_long"
+    # the default track: start row y = 0 (x 0..9), finish column x = 21 (y 5..11)
+    finish = {(x, y) for x, y in rt.track_cells() if rt.TRACKS["racetrack"].split("\n")[11 - y][x] == "F"}
+    assert finish == {(21, y) for y in range(5, 12)}
+
+
+def test_short_racetrack_finish_and_uniform_share(short):
+    """The default track's purpose: the expert finishes several times per 50-step trial, and a real
+    share of uniform 40-step trajectories from the start line reaches the finish."""
+    from reirl_torch import protocol
+
+    ev = protocol.evaluate(short, protocol.expert_policy(short), num_trials=300, horizon=50, seed=0)
+    assert 9 <= ev["steps_to_goal"] <= 15 and ev["reward_per_step"] > 0.3
+    u = protocol.uniform_samples(short, 400, 40, seed=1)
+    fin = (short.feature_table[:, 0] > 0)[u.td.get(("next", keys.FEATURE_INDEX))]
+    assert 0.05 < fin.any(-1).double().mean() < 0.4
+    # crossing the finish line from x = 20 at speed 1: +5, restart on the 10 start cells
+    c = rt.track_cells().index((20, 8))
+    s = c * 25 + 3 * 5 + 2
+    d = _dist(short, s, 0)
+    assert len(d) == 10 and all(p == pytest.approx(0.1) for p in d.values())
 
 
 def _sid(x, y, vx, vy):
-    c = rt.track_cells().index((x, y))
+    c = rt.track_cells("racetrack_long").index((x, y))
     return c * 25 + (vx + 2) * 5 + (vy + 2)
 
 
@@ -230,7 +260,7 @@ def test_gridworld_success_probability():
 
 
 def test_step_count_reward_and_truncation():
-    env = TabularEnv(make_racetrack_model(), batch_size=[5], max_steps=3, seed=0)
+    env = TabularEnv(make_racetrack_model(), batch_size=[5], max_steps=3, seed=0)  # default track
     td = env.rollout(6, break_when_any_done=False)
     assert td.get(keys.STEP_COUNT)[0].tolist() == [0, 1, 2, 0, 1, 2]
     assert td.get(("next", keys.TRUNCATED))[0, :, 0].tolist() == [False, False, True] * 2

@@ -6,19 +6,52 @@ import json
 import time
 
 import pytest
+import torch
 
 from reirl_torch.reproduce.tabular import METRICS, format_table, reproduce_tabular, run_seeds, summarize
 
 
 def test_run_seeds_distinct_and_deterministic():
-    a, b = run_seeds(0, 0), run_seeds(0, 1)
-    assert a == run_seeds(0, 0)
+    a, b = run_seeds(0, 0, 10), run_seeds(0, 1, 10)
+    assert a == run_seeds(0, 0, 10)
     assert len(set(a.values()) | set(b.values())) == len(a) + len(b)
-    assert run_seeds(1, 0) != a
+    assert run_seeds(1, 0, 10) != a
+    c = run_seeds(0, 0, 20)  # per-N streams differ, per-run streams do not
+    assert (c["demos"], c["eval"]) == (a["demos"], a["eval"])
+    assert all(c[k] != a[k] for k in ("samples", "mmp", "knn"))
+
+
+@pytest.fixture
+def small_gridworld(monkeypatch):
+    """The reproduction on a 10x10 gridworld (same code path, seconds instead of minutes)."""
+    from reirl_torch import protocol
+    from reirl_torch.envs import make_gridworld_model
+
+    small = make_gridworld_model(size=10, reward_seed=3)
+    real = protocol.resolve_model
+    monkeypatch.setattr(protocol, "resolve_model", lambda x: small if x == "gridworld" else real(x))
+    return small
+
+
+def test_records_do_not_depend_on_the_samples_list(tmp_path, small_gridworld):
+    """A record depends only on (method, N, seed): two different --samples lists give bitwise equal
+    shared records (every method, expected_return included)."""
+    kw = dict(env_name="gridworld", seeds=2, quick=True, progress=False, eval_trials=20)
+    a = reproduce_tabular(samples=(5, 12), out=tmp_path / "a", **kw)
+    b = reproduce_tabular(samples=(12, 30), out=tmp_path / "b", **kw)
+
+    def shared(recs):
+        return {(r["method"], r["num_samples"], r["num_demos"], r["seed"]): r for r in recs
+                if r["method"] in ("expert", "random") or 12 in (r["num_samples"], r["num_demos"])}
+
+    sa, sb = shared(a), shared(b)
+    assert set(sa) == set(sb) and len(sa) == 2 * (2 + 5)
+    for k in sa:
+        assert json.dumps(sa[k]) == json.dumps(sb[k]), k
 
 
 @pytest.mark.parametrize("env_name", ["gridworld"])
-def test_reproduce_quick_writes_results_and_figure(tmp_path, env_name):
+def test_reproduce_quick_writes_results_and_figure(tmp_path, env_name, small_gridworld):
     t0 = time.perf_counter()
     records = reproduce_tabular(env_name, seeds=1, samples=(10,), quick=True, out=tmp_path, progress=False,
                                 eval_trials=50)
@@ -27,16 +60,21 @@ def test_reproduce_quick_writes_results_and_figure(tmp_path, env_name):
     assert on_disk == json.loads(json.dumps(records))
     assert (tmp_path / "figure.png").stat().st_size > 10_000
     methods = {r["method"] for r in on_disk}
-    assert methods == {"reirl", "maxent", "mmp", "knn", "expert", "random"}
+    assert methods == {"reirl", "maxent", "mmp", "mmp_sarsa", "knn", "expert", "random"}
     for r in on_disk:
         assert {"method", "num_samples", "num_demos", "seed", *METRICS} <= set(r)
-        assert isinstance(r["reward_per_step"], float)
+        assert isinstance(r["reward_per_step"], float) and isinstance(r["expected_return"], float)
         assert r["offtrack_rate"] is None  # gridworld has no off-track feature
+        if r["method"] in ("reirl", "maxent", "mmp", "mmp_sarsa"):
+            assert -1.0 <= r["reward_correlation"] <= 1.0
     knn = [r for r in on_disk if r["method"] == "knn"]
     assert knn and all(r["num_samples"] is None and r["num_demos"] == 10 for r in knn)
     summ = summarize(on_disk)
     # the expert beats the uniform policy, and the table lists every method
     assert summ[("expert", None)][0] > summ[("random", None)][0]
+    exact = summarize(on_disk, "expected_return")
+    # the expert is optimal: no evaluated policy has a larger exact expected return
+    assert all(v[0] <= exact[("expert", None)][0] + 1e-6 for v in exact.values())
     table = format_table(on_disk, env_name)
     for m in methods:
         assert m in table
@@ -45,3 +83,33 @@ def test_reproduce_quick_writes_results_and_figure(tmp_path, env_name):
 def test_reproduce_rejects_unknown_env(tmp_path):
     with pytest.raises(ValueError, match="env_name"):
         reproduce_tabular("mountaincar", out=tmp_path, progress=False)
+
+
+def test_expected_return_is_exact_policy_value():
+    """expected_return = d0 . V^pi, checked against a long Monte-Carlo discounted return."""
+    from reirl_torch import protocol
+    from reirl_torch.envs import make_gridworld_model
+
+    m = make_gridworld_model(size=6, reward_seed=2, gamma=0.9)
+    pi = protocol.expert_policy(m)
+    j = protocol.expected_return(m, pi)
+    ev = protocol.evaluate(m, pi, num_trials=4000, horizon=200, seed=0)  # 0.9^200: truncation negligible
+    assert abs(ev["discounted_return"] - j) < 0.02 * abs(j) + 0.05
+    assert protocol.expected_return(m, protocol.UniformPolicy(4)) < j
+
+
+def test_gridworld_feature_bases_and_reward_correlation():
+    from reirl_torch.envs import make_gridworld_model
+    from reirl_torch.reproduce.tabular import _reward_correlation, gridworld_feature_table, learner_view
+
+    m = make_gridworld_model(size=10, reward_seed=0)
+    sp = gridworld_feature_table(m, "spatial")
+    assert sp.shape == (100, 4) and torch.equal(sp.sum(1), torch.ones(100, dtype=sp.dtype))
+    assert sp[0].argmax() == 0 and sp[99].argmax() == 3 and sp[5].argmax() == 1  # (5, 0): block (1, 0)
+    oh = learner_view(m, gridworld_feature_table(m, "onehot"))
+    true = m.feature_table @ m.true_theta
+    assert _reward_correlation(m, oh, true) == pytest.approx(1.0)
+    assert _reward_correlation(m, oh, -true) == pytest.approx(-1.0)
+    assert _reward_correlation(m, m, m.true_theta) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="features"):
+        reproduce_tabular("racetrack", features="onehot", progress=False)

@@ -192,6 +192,7 @@ def test_shipped_checkpoints_load_and_evaluate(name, floor):
     res = evaluate_checkpoint(ckpt, num_trials=300, seed=1)
     assert res["env"] == name
     assert res["learned_over_expert_reward"] >= floor
+    assert res["learned_over_expert_expected_return"] >= floor  # exact d0 . V^pi, not only the sampled metric
 
 
 def test_hoeffding_epsilon_is_set_from_the_data(tmp_path):

@@ -16,9 +16,16 @@ of a step is ``theta . feature_table[("next", FEATURE_INDEX)]`` (the known featu
 SARSA is batched over ``num_envs`` envs stepped in parallel: every env updates the one shared ``Q``
 table; updates of the same ``(s, a)`` in one step are averaged (``index_add`` of TD errors and counts).
 
-Loss augmentation (off by default, ``loss_scale=0``): ``l(s, a) = 1`` for every state-action not in the
-demonstrations, 0 on demonstrated pairs, added to SARSA's reward (Ratliff et al.'s Hamming-style
-loss on state-action visitation).
+Loss augmentation (Ratliff et al. 2006; on by default, ``loss_scale=1``): ``l(s, a) = 1`` for every
+state-action not in the demonstrations, 0 on demonstrated pairs, added to SARSA's reward in the
+subgradient steps (the Hamming-style loss on state-action visitation, unscaled: it is the margin the
+method asks for, no extra constant). ``loss_scale=0`` turns it off.
+
+Two readings of "MMP's policy" (section 5): :meth:`MMP.fit` returns the reward theta, which the
+reproduction plans with the TRUE model (``mmp``: what section 5 says it does for every learned reward);
+:meth:`MMP.sarsa_policy` is what a model-free user gets: SARSA on ``num_trials`` fresh trials for the
+final theta (no loss augmentation: it is the deployed policy, not a subgradient step), greedy
+(``mmp_sarsa``).
 
 Example:
     >>> from reirl_torch.baselines import MMP
@@ -53,7 +60,7 @@ class MMP:
         num_steps: subgradient steps.
         step_size: initial step size (decays as ``1/sqrt(i+1)``).
         l2: regularization weight.
-        loss_scale: weight of the loss augmentation (0 disables it).
+        loss_scale: weight of Ratliff et al.'s loss augmentation (default 1; 0 disables it).
         num_envs: SARSA envs stepped in parallel (B).
         sarsa_lr: SARSA learning rate alpha.
         sarsa_epsilon: epsilon of the epsilon-greedy behaviour policy.
@@ -71,7 +78,7 @@ class MMP:
         num_steps: int = 10,
         step_size: float = 1.0,
         l2: float = 0.0,
-        loss_scale: float = 0.0,
+        loss_scale: float = 1.0,
         num_envs: int = 32,
         sarsa_lr: float = 0.5,
         sarsa_epsilon: float = 0.1,
@@ -129,11 +136,13 @@ class MMP:
         return a
 
     # ------------------------------------------------------------------ inner loop
-    def sarsa(self, theta: torch.Tensor) -> torch.Tensor:
-        """Batched SARSA(0) on ``num_trials`` fresh trials for reward ``theta . f (+ loss)``; returns Q ``[S, A]``."""
+    def sarsa(self, theta: torch.Tensor, *, augment: bool = True) -> torch.Tensor:
+        """Batched SARSA(0) on ``num_trials`` fresh trials for reward ``theta . f (+ loss)``; returns Q ``[S, A]``.
+
+        ``augment=False`` drops the loss augmentation (used by :meth:`sarsa_policy`)."""
         S, A, H, B = self.S, self.A, self.horizon, self.num_envs
         row_reward = self.feature_table @ theta.to(torch.float64)
-        aug = self.loss_scale * self.loss.reshape(-1)
+        aug = (self.loss_scale if augment else 0.0) * self.loss.reshape(-1)
         q = torch.zeros(S * A, dtype=torch.float64)
         env = self._env(B)
         remaining = self.num_trials
@@ -187,3 +196,17 @@ class MMP:
             self.history.append({"step": i, "theta": theta.tolist(), "subgradient_norm": float(g.norm())})
         self.theta = theta.to(torch.float32)
         return self.theta
+
+    def sarsa_policy(self, theta: torch.Tensor | None = None) -> torch.Tensor:
+        """``[S]`` greedy actions of SARSA run on ``num_trials`` fresh trials for reward ``theta . f``
+        (default: the fitted theta; no loss augmentation): MMP's own policy, as a model-free user gets it.
+
+        Raises:
+            RuntimeError: when called before :meth:`fit` without a theta.
+        """
+        if theta is None:
+            if not hasattr(self, "theta"):
+                raise RuntimeError("MMP.sarsa_policy: call fit() first or pass theta")
+            theta = self.theta
+        q = self.sarsa(torch.as_tensor(theta, dtype=torch.float64), augment=False)
+        return q.argmax(-1)

@@ -1,17 +1,32 @@
 """The racetrack of section 5.1 (Boularias, Kober, Peters 2011) as an exact :class:`TabularModel`.
 
-Track (``#`` on-track, ``S`` start line, ``F`` finish line; x grows to the right, y grows upwards; an
-L-shaped track of width 4: a vertical leg ``x in [0, 4), y in [0, 26)`` and a horizontal leg
-``x in [4, 29), y in [22, 26)``, so 4 * 26 + 4 * 25 = 204 cells)::
+The paper's Figure 1 (the track) is not in the text; both layouts here have its 204 cells (x 25
+velocities = 5100 states). ``#`` on-track, ``S`` start line, ``F`` finish line, ``.`` off-track; x grows to
+the right, y upwards.
 
-    y=25 ####################F
-         ####################F
-         ####################F
-    y=22 ####################F
-         ####
-         .... (rows y = 1 .. 21 of the vertical leg, 4 cells each)
-    y=0  SSSS
-         x=0                 x=28
+``"racetrack"`` (default): an L of a 10-wide vertical leg ``x in [0, 10), y in [0, 12)`` (120 cells) and a
+7-high horizontal leg ``x in [10, 22), y in [5, 12)`` (84 cells); start line ``y = 0`` (10 cells), finish
+line ``x = 21`` (7 cells). The expert finishes in about 11 steps (4 times per 50-step trial) and about 14 %
+of uniform 40-step trajectories from the start line reach the finish, so the paper's uniform samples
+carry information about the finish feature (docs/tabular_envs.md)::
+
+    #####################F   y = 11
+    #####################F
+    #####################F
+    #####################F
+    #####################F
+    #####################F
+    #####################F   y = 5
+    ##########............
+    ##########............
+    ##########............
+    ##########............
+    SSSSSSSSSS............   y = 0
+
+``"racetrack_long"``: the original L of width 4, legs ``x in [0, 4), y in [0, 26)`` and
+``x in [4, 29), y in [22, 26)``, start ``y = 0`` (4 cells), finish ``x = 28`` (4 cells). The expert needs
+about 26.5 steps; almost no uniform 40-step trajectory reaches the finish (a stress case: the finish
+weight of RE-IRL is then set by the prior alone).
 
 States: ``cell * 25 + (vx + 2) * 5 + (vy + 2)``, 204 cells x 25 velocities = 5100 states, velocity
 per axis in {-2, ..., 2} (|v| = 1 "low" = 1 cell/step, |v| = 2 "high" = 2 cells/step).
@@ -29,9 +44,9 @@ Dynamics of one step:
    leaving the track; a pure diagonal unit move (1, 1) has no fractional point and only checks its
    end cell). Walking ``i = 1 .. n`` in order: if a checked cell is off the track the car
    crashes: it stays where it was, its velocity becomes zero, reward -1 (feature "off-track"). Else if
-   a checked cell is on the finish line (the column ``x = 28``) the car finished: reward +5 (feature
+   a checked cell is on the finish line (``F``) the car finished: reward +5 (feature
    "finish") and the car restarts on a uniformly random start-line cell with zero velocity (so the
-   successor distribution spans the 4 start cells: K = 2 velocity outcomes x 4 start cells = 8).
+   successor distribution spans the start cells: K = 2 velocity outcomes x the start cells).
    Otherwise the car lands on ``p + v``, reward 0.
 
 Features (3): finish reached, off-track, constant 1; ``feature_table`` rows are the events

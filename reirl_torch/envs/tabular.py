@@ -131,7 +131,10 @@ class TabularEnv(EnvBase):
             return torch.cat([t, t[..., :1].expand(*t.shape[:-1], Kp - K)], -1)
 
         prob = torch.cat([model.prob, model.prob.new_zeros(S, A, Kp - K)], -1) if Kp > K else model.prob
-        thr, alias = alias_tables(prob.reshape(S * A, Kp))
+        cache_key = ("alias_tables", Kp)  # built once per model: O(K) passes over S * A rows
+        if cache_key not in model._cache:
+            model._cache[cache_key] = alias_tables(prob.reshape(S * A, Kp))
+        thr, alias = model._cache[cache_key]
         # outcome of env b: column j = floor(x), x = Kp * u, kept iff frac(x) < thr[j], else its alias.
         # Stored flat over (s * A + a) * Kp + j; the threshold is shifted by j (x < j + thr[j]) so no
         # subtraction is needed per step: thr = 0 never keeps, thr = 1 always keeps.

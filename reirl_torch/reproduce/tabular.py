@@ -5,19 +5,26 @@ Protocol (sections 5, 5.1, 5.2; :mod:`reirl_torch.protocol` holds the numbers):
 * ``demos`` (10) expert demonstrations of the optimal policy, horizon 40 (racetrack) / 100 (gridworld).
 * For every N in ``samples``: N trajectories of the uniform policy, same horizon.
 * ``reirl``: discounted feature counts (gamma of the model) of demos and samples -> :func:`fit_reirl`
-  (Eq. 8 with pi = U: log importance weights 0, epsilon 0, ``l2 = REIRL_L2``) -> :func:`protocol.evaluate_reward`.
+  (Eq. 8 with pi = U: log importance weights 0; settings :data:`FIGURE2_REIRL`) -> plan with the TRUE model.
 * ``maxent``: transition model LEARNED from the same N samples (:func:`baselines.learn_model`: racetrack
   = given next-state lists + estimated success probabilities, gridworld = transition counts with
-  self-loops for unseen state-actions) -> :class:`baselines.MaxEntIRL` -> ``evaluate_reward`` with the
-  TRUE model.
-* ``mmp``: N = SARSA trials per subgradient step (:class:`baselines.MMP`) -> ``evaluate_reward``.
-* ``knn``: x = number of EXPERT demonstrations (each N in ``samples``) -> :class:`baselines.KNNPolicy`
-  -> :func:`protocol.evaluate`.
+  self-loops for unseen state-actions) -> :class:`baselines.MaxEntIRL` -> plan with the TRUE model.
+* ``mmp``: N = SARSA trials per subgradient step (:class:`baselines.MMP`, Ratliff's loss augmentation)
+  -> its reward planned with the TRUE model (the literal reading of section 5).
+* ``mmp_sarsa``: the same MMP fit; its own final SARSA policy (:meth:`MMP.sarsa_policy`, N trials for the
+  final theta) evaluated directly: what a model-free user gets.
+* ``knn``: x = number of EXPERT demonstrations (each N in ``samples``) -> :class:`baselines.KNNPolicy`.
 * references ``expert`` (optimal policy) and ``random`` (uniform policy), evaluated per seed.
 
-Every learned reward is planned with the accurate model (section 5) and evaluated over 1000 trials of
-length 50 (racetrack) / 100 (gridworld). All seeds derive from ``seed`` in :func:`run_seeds`; all
-methods of one run seed share its demonstrations, samples and evaluation seed.
+Every record carries the paper's metrics over 1000 trials of length 50 (racetrack) / 100 (gridworld)
+(:func:`protocol.evaluate`) and ``expected_return``: the exact ``d0 . V^pi`` of the evaluated policy under
+the TRUE reward at the env's gamma (:func:`protocol.expected_return`). Gridworld IRL records also carry
+``reward_correlation``: the Pearson correlation between the learned and the true per-cell reward.
+
+Seeding (:func:`run_seeds`, the one place where seeds are derived): a record depends only on
+``(method, N, run seed)``: the demonstrations and the evaluation seed depend on the run only, the N
+uniform samples (shared by ``reirl`` and ``maxent``), MMP's SARSA seed and k-NN's demonstrations on
+``(run, N)``; never on which other N are in ``samples`` (``tests/test_reproduce_tabular.py``).
 
 Example:
     >>> from reirl_torch.reproduce.tabular import reproduce_tabular
@@ -26,9 +33,11 @@ Example:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -38,19 +47,58 @@ from reirl_torch import protocol
 from reirl_torch.baselines import MMP, KNNPolicy, MaxEntIRL, learn_model
 from reirl_torch.envs.model import TabularModel
 from reirl_torch.features import TabularFeatures
+from reirl_torch.policies import TabularPolicy
 
-__all__ = ["reproduce_tabular", "run_seeds", "fit_reirl_theta", "summarize", "plot_figure", "METHODS"]
+__all__ = [
+    "reproduce_tabular", "run_seeds", "fit_reirl_theta", "summarize", "plot_figure", "format_table",
+    "METHODS", "FIGURE2_REIRL", "ENVS", "GRIDWORLD_FEATURES", "learner_view",
+]
 
-METHODS = ("reirl", "maxent", "mmp", "knn")
+METHODS = ("reirl", "maxent", "mmp", "mmp_sarsa", "knn")
+IRL_METHODS = ("reirl", "maxent", "mmp")
 REFERENCES = ("expert", "random")
-METRICS = ("reward_per_step", "steps_to_goal", "offtrack_rate")
+METRICS = ("expected_return", "reward_per_step", "steps_to_goal", "offtrack_rate")
 QUICK = {"seeds": 2, "samples": (10, 20), "eval_trials": 100, "mmp_steps": 3, "maxent_iter": 30}
+ENVS = ("racetrack", "racetrack_long", "gridworld")
+GRIDWORLD_FEATURES = ("classes", "onehot", "spatial")
+
+FIGURE2_REIRL: dict[str, Any] = {"optimizer": "lbfgs", "l2": 1.0}
+"""RE-IRL settings of the figure, declared before any run on the new track (and unchanged since the
+previous figure): L-BFGS to convergence on the negative dual plus ``l2/2 |theta|^2`` with ``l2 = 1``,
+epsilon = 0. Why: it is the library default (``REIRLModule``, the recipes), it gives the unique finite
+maximizer whatever the samples (the plain dual is unbounded when the expert's counts lie outside the
+sampled counts' hull), and it needs no stopping rule. The paper's optimizer (``optimizer="subgradient"``,
+Eq. 8 ascent from theta = 0) needs a number of steps, which the paper does not state; so it is reported
+as a sensitivity table (docs/reproduction.md), not chosen from it.
+Other keys accepted by ``reirl=``: ``steps``, ``step_size`` (subgradient), ``hoeffding_delta``
+(epsilon from Hoeffding's bound with n = number of demonstrations and H = demo horizon)."""
+
+REIRL_L2 = FIGURE2_REIRL["l2"]
+"""The figure's l2 (kept for callers of the previous API)."""
 
 
-def run_seeds(base: int, run: int) -> dict[str, int]:
-    """The one place where seeds are derived: distinct streams for run ``run`` of base seed ``base``."""
-    root = 1_000_003 * int(base) + 10_007 * int(run)
-    return {"demos": root + 1, "samples": root + 2, "eval": root + 3, "mmp": root + 4, "knn": root + 5}
+def _derive(base: int, run: int, stream: str, n: int | None = None) -> int:
+    digest = hashlib.sha256(f"reirl-fig2|{int(base)}|{int(run)}|{stream}|{n}".encode()).digest()
+    return int.from_bytes(digest[:6], "little")
+
+
+def run_seeds(base: int, run: int, n: int | None = None) -> dict[str, int]:
+    """The one place where seeds are derived: distinct streams for run ``run`` of base seed ``base``.
+
+    ``demos`` and ``eval`` depend on ``(base, run)``; ``samples`` (the N uniform trajectories, shared
+    by RE-IRL and MaxEnt), ``mmp`` (SARSA) and ``knn`` (its N expert demonstrations) also on ``n``. So a
+    record depends only on its own (method, N, seed), never on the other N of the list.
+
+    Example:
+        >>> run_seeds(0, 0, 10)["demos"] == run_seeds(0, 0, 20)["demos"]
+        True
+        >>> run_seeds(0, 0, 10)["samples"] == run_seeds(0, 0, 20)["samples"]
+        False
+    """
+    out = {"demos": _derive(base, run, "demos"), "eval": _derive(base, run, "eval")}
+    for stream in ("samples", "mmp", "knn"):
+        out[stream] = _derive(base, run, stream, n)
+    return out
 
 
 def _counts(model: TabularModel, trajectories) -> torch.Tensor:
@@ -58,23 +106,65 @@ def _counts(model: TabularModel, trajectories) -> torch.Tensor:
     return trajectories.feature_counts(TabularFeatures(model.feature_table.to(torch.float64)), model.gamma)
 
 
-REIRL_L2 = 1.0
-"""l2 of every RE-IRL fit: the library default (``REIRLModule``, the recipes), a unit Gaussian prior on theta.
-
-Not in the paper. With few samples the expert counts lie outside the convex hull of the sampled counts
-and the plain dual is unbounded (``fit_reirl`` raises); the paper does not say how it stopped its
-subgradient ascent. ``benchmarks/bench_regularization.py`` measures the sensitivity to this choice.
-"""
-
-
 def fit_reirl_theta(
-    expert_counts: torch.Tensor, sample_counts: torch.Tensor, log_weights=None, epsilon=0.0, l2: float = REIRL_L2
+    expert_counts: torch.Tensor, sample_counts: torch.Tensor, log_weights=None, epsilon=0.0, l2: float | None = None,
+    **options: Any,
 ) -> torch.Tensor:
-    """RE-IRL fit (:func:`reirl_torch.fit.fit_reirl`: L-BFGS on the negative dual of section 4.2 plus
-    ``l2/2 |theta|^2``, see :data:`REIRL_L2`)."""
+    """RE-IRL fit (:func:`reirl_torch.fit.fit_reirl`) with the figure's settings :data:`FIGURE2_REIRL`
+    (``l2`` and ``options`` override them: ``optimizer``, ``steps``, ``step_size``)."""
     from reirl_torch.fit import fit_reirl
 
-    return fit_reirl(expert_counts, sample_counts, log_weights, epsilon, l2=l2).theta
+    opts = {k: v for k, v in FIGURE2_REIRL.items() if k in ("optimizer", "steps", "step_size")}
+    opts.update({k: v for k, v in options.items() if k in ("optimizer", "steps", "step_size")})
+    l2 = FIGURE2_REIRL["l2"] if l2 is None else l2
+    return fit_reirl(expert_counts, sample_counts, log_weights, epsilon, l2=l2, **opts).theta
+
+
+# ------------------------------------------------------------------------------------ features
+def gridworld_feature_table(model: TabularModel, kind: str, block: int = 5) -> torch.Tensor:
+    """``[S, k]`` learner features of the gridworld: ``"classes"`` (the model's goal / -1 / 0 indicators),
+    ``"onehot"`` (one per cell) or ``"spatial"`` (indicators of ``block x block`` squares of cells: 10 x 10
+    blocks of 5 x 5 cells on the 50 x 50 grid)."""
+    S = model.num_states
+    if kind == "classes":
+        return model.feature_table.to(torch.float64)
+    if kind == "onehot":
+        return torch.eye(S, dtype=torch.float64)
+    if kind == "spatial":
+        N = int(round(S ** 0.5))
+        if N * N != S:
+            raise ValueError(f"spatial features need a square grid, got S={S}")
+        nb = -(-N // block)
+        cell = torch.arange(S)
+        idx = (cell // N // block) * nb + (cell % N) // block
+        return torch.nn.functional.one_hot(idx, nb * nb).to(torch.float64)
+    raise ValueError(f"features must be one of {GRIDWORLD_FEATURES}, got {kind!r}")
+
+
+def learner_view(model: TabularModel, table: torch.Tensor) -> TabularModel:
+    """The same MDP with the learners' feature table ``table`` (``[F, k]`` rows indexed like
+    ``model.feature_table``). Its ``true_theta`` is the least-squares fit of the true per-row reward (the
+    learners never read it); evaluation always uses ``model``."""
+    true_r = (model.feature_table.to(torch.float64) @ model.true_theta.to(torch.float64))
+    t = table.to(torch.float64)
+    theta_ls = torch.linalg.lstsq(t, true_r[:, None]).solution[:, 0]
+    view = replace(
+        model, feature_table=t.to(torch.float32), true_theta=theta_ls.to(torch.float32),
+        feature_names=[f"f{i}" for i in range(t.shape[1])], goal_feature=None, offtrack_feature=None,
+    )
+    view._cache = {}
+    return view
+
+
+def _reward_correlation(model: TabularModel, view: TabularModel, theta: torch.Tensor) -> float | None:
+    """Pearson correlation of learned and true reward over the feature rows (gridworld: the cells)."""
+    if model.feature_table.shape[0] != model.num_states:
+        return None  # racetrack: rows are 3 events, not cells
+    learned = view.feature_table.to(torch.float64) @ torch.as_tensor(theta, dtype=torch.float64).reshape(-1)
+    true = model.feature_table.to(torch.float64) @ model.true_theta.to(torch.float64)
+    a, b = learned - learned.mean(), true - true.mean()
+    den = float(a.norm() * b.norm())
+    return float((a * b).sum()) / den if den > 0 else 0.0
 
 
 def _record(method: str, n_samples, n_demos, seed: int, ev: dict[str, Any], **extra) -> dict[str, Any]:
@@ -99,11 +189,14 @@ def reproduce_tabular(
     methods: Sequence[str] = METHODS,
     eval_trials: int | None = None,
     num_threads: int | None = 1,
+    features: str = "classes",
+    reirl: dict[str, Any] | None = None,
 ) -> list[dict]:
-    """Run Figure 2's experiment on ``"racetrack"`` or ``"gridworld"``; write results.json and figure.png.
+    """Run Figure 2's experiment on ``"racetrack"``, ``"racetrack_long"`` or ``"gridworld"``; write
+    results.json, meta.json and figure.png.
 
     Args:
-        env_name: ``"racetrack"`` or ``"gridworld"``.
+        env_name: one of :data:`ENVS`.
         seeds: number of run seeds (mean +- std over them).
         samples: the x-axis: sampled trajectories (RE-IRL, MaxEnt), SARSA trials per step (MMP), expert
             demonstrations (k-NN).
@@ -116,15 +209,26 @@ def reproduce_tabular(
         eval_trials: evaluation trials (default: the paper's 1000; 100 in quick mode).
         num_threads: torch intra-op threads during the run (restored after; None leaves them). One
             thread is faster for these small sparse ops on a shared 2-core machine.
+        features: learners' features on the gridworld (:data:`GRIDWORLD_FEATURES`; the racetrack has
+            its 3 features only).
+        reirl: RE-IRL settings overriding :data:`FIGURE2_REIRL` (``optimizer``, ``l2``, ``steps``,
+            ``step_size``, ``hoeffding_delta``).
 
     Returns:
         the list of records also written to ``out/results.json``.
     """
-    if env_name not in protocol.PAPER_PROTOCOL:
-        raise ValueError(f"env_name must be one of {sorted(protocol.PAPER_PROTOCOL)}, got {env_name!r}")
+    if env_name not in ENVS:
+        raise ValueError(f"env_name must be one of {ENVS}, got {env_name!r}")
     bad = set(methods) - set(METHODS)
     if bad:
         raise ValueError(f"methods must be a subset of {METHODS}, got unknown {sorted(bad)}")
+    if features not in GRIDWORLD_FEATURES or (features != "classes" and env_name != "gridworld"):
+        raise ValueError(f"features must be one of {GRIDWORLD_FEATURES} (non-'classes' only on the gridworld), "
+                         f"got {features!r} for {env_name!r}")
+    reirl_opts = {**FIGURE2_REIRL, **(reirl or {})}
+    unknown = set(reirl_opts) - {"optimizer", "l2", "steps", "step_size", "hoeffding_delta"}
+    if unknown:
+        raise ValueError(f"reirl options: unknown keys {sorted(unknown)}; known: optimizer, l2, steps, step_size, hoeffding_delta")
     cfg = protocol.PAPER_PROTOCOL[env_name]
     mmp_steps, maxent_iter = 10, 50
     if quick:
@@ -132,25 +236,36 @@ def reproduce_tabular(
         samples = tuple(n for n in samples if n <= max(QUICK["samples"])) or QUICK["samples"]
         eval_trials = eval_trials or QUICK["eval_trials"]
         mmp_steps, maxent_iter = QUICK["mmp_steps"], QUICK["maxent_iter"]
-    samples = tuple(sorted(int(n) for n in samples))
+    samples = tuple(sorted({int(n) for n in samples}))
+    if not samples or samples[0] < 1:
+        raise ValueError(f"samples must be positive integers, got {samples}")
     eval_trials = eval_trials or cfg["eval_trials"]
     H, eval_h = cfg["demo_horizon"], cfg["eval_horizon"]
     out = Path(out if out is not None else Path("runs") / env_name)
     out.mkdir(parents=True, exist_ok=True)
     model = protocol.resolve_model(env_name)
+    view = model if features == "classes" else learner_view(model, gridworld_feature_table(model, features))
     saved_threads = torch.get_num_threads()
     if num_threads is not None:
         torch.set_num_threads(num_threads)
     try:
-        return _run(model, env_name, seeds, samples, demos, seed, out, quick, progress, methods, eval_trials,
-                    mmp_steps, maxent_iter, H, eval_h)
+        return _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progress, methods, eval_trials,
+                    mmp_steps, maxent_iter, H, eval_h, features, reirl_opts)
     finally:
         torch.set_num_threads(saved_threads)
 
 
-def _run(model, env_name, seeds, samples, demos, seed, out, quick, progress, methods, eval_trials,
-         mmp_steps, maxent_iter, H, eval_h) -> list[dict]:
-    per_seed = len(REFERENCES) + len(samples) * len(methods)
+def _evaluate_actions(model: TabularModel, actions: torch.Tensor, ev_kw: dict) -> dict[str, Any]:
+    pi = TabularPolicy(actions, num_actions=model.num_actions)
+    ev = protocol.evaluate(model, pi, **ev_kw)
+    ev["expected_return"] = protocol.expected_return(model, actions)
+    return ev
+
+
+def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progress, methods, eval_trials,
+         mmp_steps, maxent_iter, H, eval_h, features, reirl_opts) -> list[dict]:
+    n_fits = sum(1 for m in methods if m != "mmp_sarsa") + (1 if "mmp_sarsa" in methods and "mmp" not in methods else 0)
+    per_seed = len(REFERENCES) + len(samples) * n_fits
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -158,86 +273,112 @@ def _run(model, env_name, seeds, samples, demos, seed, out, quick, progress, met
         bar = tqdm(total=seeds * per_seed, desc=f"reproduce {env_name}", unit="fit")
     records: list[dict] = []
     timings: dict[str, float] = defaultdict(float)
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
+    reirl_fit = {k: v for k, v in reirl_opts.items() if k in ("optimizer", "steps", "step_size")}
+    reirl_extra = {"reirl_" + k: v for k, v in reirl_opts.items()}
 
     def tick(label: str) -> None:
         if bar is not None:
             bar.set_postfix_str(label, refresh=False)
             bar.update(1)
 
+    def timed(label: str, fn, *a, **kw):
+        t0 = time.perf_counter()
+        res = fn(*a, **kw)
+        timings[label] += time.perf_counter() - t0
+        return res
+
     for run in range(seeds):
         sd = run_seeds(seed, run)
         ev_kw = {"num_trials": eval_trials, "horizon": eval_h, "seed": sd["eval"]}
         demo = protocol.expert_demonstrations(model, demos, H, seed=sd["demos"])
-        expert_counts = _counts(model, demo).mean(0)
-        pool = protocol.uniform_samples(model, max(samples), H, seed=sd["samples"])
-        pool_counts = _counts(model, pool)
-        ev = protocol.evaluate(model, protocol.expert_policy(model), **ev_kw)
+        expert_counts = _counts(view, demo).mean(0)
+        epsilon = 0.0
+        if reirl_opts.get("hoeffding_delta") is not None:
+            from reirl_torch.objectives import hoeffding_epsilon
+
+            ft = view.feature_table.to(torch.float64)
+            epsilon = hoeffding_epsilon(demos, float(reirl_opts["hoeffding_delta"]), view.gamma, H,
+                                        ft.min(0).values, ft.max(0).values).to(torch.float64)
+        expert_actions = protocol.expert_policy(model).actions
+        ev = timed("evaluate", _evaluate_actions, model, expert_actions, ev_kw)
         records.append(_record("expert", None, demos, run, ev))
         tick("expert")
-        ev = protocol.evaluate(model, protocol.UniformPolicy(model.num_actions), **ev_kw)
+        uniform = torch.full((model.num_states, model.num_actions), 1.0 / model.num_actions)
+        ev = timed("evaluate", protocol.evaluate, model, protocol.UniformPolicy(model.num_actions), **ev_kw)
+        ev["expected_return"] = protocol.expected_return(model, uniform)
         records.append(_record("random", None, None, run, ev))
         tick("random")
         for n in samples:
-            sub = pool[:n]
+            sdn = run_seeds(seed, run, n)
+            sub = None
+            if "reirl" in methods or "maxent" in methods:
+                sub = protocol.uniform_samples(model, n, H, seed=sdn["samples"])
             if "reirl" in methods:
-                t0 = time.perf_counter()
-                theta = fit_reirl_theta(expert_counts, pool_counts[:n], sub.log_importance_weights())
-                timings["reirl_fit"] += time.perf_counter() - t0
-                t0 = time.perf_counter()
-                ev = protocol.evaluate_reward(model, theta, **ev_kw)
-                timings["evaluate_reward"] += time.perf_counter() - t0
-                records.append(_record("reirl", n, demos, run, ev, theta=_list(theta), l2=REIRL_L2))
+                theta = timed("reirl_fit", fit_reirl_theta, expert_counts, _counts(view, sub),
+                              sub.log_importance_weights(), epsilon, l2=reirl_opts["l2"], **reirl_fit)
+                actions = timed("plan", protocol.plan_reward, view, theta)
+                ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
+                records.append(_record("reirl", n, demos, run, ev, theta=_list(theta), features=features,
+                                       reward_correlation=_reward_correlation(model, view, theta), **reirl_extra))
                 tick(f"reirl N={n}")
             if "maxent" in methods:
                 t0 = time.perf_counter()
-                learned = learn_model(sub, model)
+                learned = learn_model(sub, view)
                 irl = MaxEntIRL(learned, demo, horizon=H)
                 theta = irl.fit(max_iter=maxent_iter)
                 timings["maxent_fit"] += time.perf_counter() - t0
-                t0 = time.perf_counter()
-                ev = protocol.evaluate_reward(model, theta, **ev_kw)
-                timings["evaluate_reward"] += time.perf_counter() - t0
-                records.append(_record("maxent", n, demos, run, ev, theta=_list(theta),
+                actions = timed("plan", protocol.plan_reward, view, theta)
+                ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
+                records.append(_record("maxent", n, demos, run, ev, theta=_list(theta), features=features,
+                                       reward_correlation=_reward_correlation(model, view, theta),
                                        evaluations=irl.num_evaluations, l2_fallback=irl.regularized))
                 tick(f"maxent N={n}")
-            if "mmp" in methods:
+            if "mmp" in methods or "mmp_sarsa" in methods:
                 t0 = time.perf_counter()
-                mmp = MMP(model, demo, num_trials=n, horizon=H, num_steps=mmp_steps, seed=sd["mmp"] + n)
+                mmp = MMP(view, demo, num_trials=n, horizon=H, num_steps=mmp_steps, seed=sdn["mmp"])
                 theta = mmp.fit()
                 timings["mmp_fit"] += time.perf_counter() - t0
-                t0 = time.perf_counter()
-                ev = protocol.evaluate_reward(model, theta, **ev_kw)
-                timings["evaluate_reward"] += time.perf_counter() - t0
-                records.append(_record("mmp", n, demos, run, ev, theta=_list(theta)))
+                corr = _reward_correlation(model, view, theta)
+                if "mmp" in methods:
+                    actions = timed("plan", protocol.plan_reward, view, theta)
+                    ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
+                    records.append(_record("mmp", n, demos, run, ev, theta=_list(theta), features=features,
+                                           reward_correlation=corr, loss_scale=mmp.loss_scale))
+                if "mmp_sarsa" in methods:
+                    actions = timed("mmp_sarsa_policy", mmp.sarsa_policy)
+                    ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
+                    records.append(_record("mmp_sarsa", n, demos, run, ev, theta=_list(theta), features=features,
+                                           reward_correlation=corr, loss_scale=mmp.loss_scale))
                 tick(f"mmp N={n}")
-        if "knn" in methods:
-            knn_pool = protocol.expert_demonstrations(model, max(samples), H, seed=sd["knn"])
-            for n in samples:
-                t0 = time.perf_counter()
-                policy = KNNPolicy(model, knn_pool[:n]).policy
-                timings["knn_fit"] += time.perf_counter() - t0
-                ev = protocol.evaluate(model, policy, **ev_kw)
+            if "knn" in methods:
+                knn_demos = protocol.expert_demonstrations(model, n, H, seed=sdn["knn"])
+                knn = timed("knn_fit", KNNPolicy, model, knn_demos)
+                ev = timed("evaluate", protocol.evaluate, model, knn.policy, **ev_kw)
+                ev["expected_return"] = protocol.expected_return(model, knn.probs)
                 records.append(_record("knn", None, n, run, ev))
                 tick(f"knn demos={n}")
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t_start
+    cpu = time.process_time() - cpu_start
     (out / "results.json").write_text(json.dumps(records, indent=1))
     meta = {
         "env": env_name, "seeds": seeds, "samples": list(samples), "demos": demos, "base_seed": seed,
         "quick": quick, "eval_trials": eval_trials, "eval_horizon": eval_h, "demo_horizon": H,
-        "wall_s": wall, "timings_s": dict(timings), "methods": list(methods),
+        "features": features, "reirl": reirl_opts, "mmp_steps": mmp_steps, "maxent_iter": maxent_iter,
+        "wall_s": wall, "process_cpu_s": cpu, "timings_s": dict(timings), "methods": list(methods),
     }
     (out / "meta.json").write_text(json.dumps(meta, indent=1))
     plot_figure(records, env_name, out / "figure.png")
     print(format_table(records, env_name))
-    print(f"wall time {wall:.1f} s; " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
+    print(f"wall time {wall:.1f} s (process CPU {cpu:.1f} s); " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
     return records
 
 
-def _list(theta: torch.Tensor) -> list[float]:
-    return [float(x) for x in torch.as_tensor(theta).reshape(-1)]
+def _list(theta: torch.Tensor) -> list[float] | None:
+    t = torch.as_tensor(theta).reshape(-1)
+    return [float(x) for x in t] if t.numel() <= 100 else None  # one-hot: 2500 weights are not stored
 
 
 # ------------------------------------------------------------------------------------------- summary
@@ -259,16 +400,17 @@ def summarize(records: list[dict], metric: str = "reward_per_step") -> dict[tupl
 
 
 def _metrics_for(env_name: str) -> tuple[str, ...]:
-    return METRICS if env_name == "racetrack" else ("reward_per_step",)
+    return METRICS if env_name.startswith("racetrack") else ("expected_return", "reward_per_step")
 
 
 def format_table(records: list[dict], env_name: str) -> str:
     """Plain-text table: one row per (method, x), mean +- std over seeds of each metric."""
     metrics = _metrics_for(env_name)
     sums = {m: summarize(records, m) for m in metrics}
+    order = list(REFERENCES) + list(METHODS)
     keys_ = sorted(sums["reward_per_step"], key=lambda k: (
-        (list(REFERENCES) + list(METHODS)).index(k[0]), -1 if k[1] is None else k[1]))
-    head = f"{'method':8s} {'x':>6s} " + " ".join(f"{m:>22s}" for m in metrics) + "  seeds"
+        order.index(k[0]) if k[0] in order else len(order), -1 if k[1] is None else k[1]))
+    head = f"{'method':9s} {'x':>6s} " + " ".join(f"{m:>22s}" for m in metrics) + "  seeds"
     lines = [f"Figure 2 ({env_name}); x = sampled trajectories (k-NN: demonstrations)", head, "-" * len(head)]
     for k in keys_:
         cells = []
@@ -276,47 +418,60 @@ def format_table(records: list[dict], env_name: str) -> str:
             v = sums[m].get(k)
             cells.append(f"{v[0]:>11.4f} +- {v[1]:<7.4f}" if v else f"{'-':>22s}")
         x = "-" if k[1] is None else str(k[1])
-        lines.append(f"{k[0]:8s} {x:>6s} " + " ".join(cells) + f"  {sums['reward_per_step'][k][2]}")
+        lines.append(f"{k[0]:9s} {x:>6s} " + " ".join(cells) + f"  {sums['reward_per_step'][k][2]}")
     return "\n".join(lines)
 
 
+TITLES = {"expected_return": "expected return d0 . V^pi (exact)", "reward_per_step": "average reward per step",
+          "steps_to_goal": "steps to reach the finish", "offtrack_rate": "off-track frequency"}
+YLABELS = {"expected_return": "J = d0 . V^pi (true reward, gamma 0.99)", "reward_per_step": "reward / step",
+           "steps_to_goal": "steps (horizon if never)", "offtrack_rate": "off-track steps / steps"}
+STYLE = {  # color, marker, line style: every method stays visible where lines overlap
+    "reirl": ("C0", "o", "-"), "maxent": ("C1", "s", "-"), "mmp": ("C2", "^", "--"),
+    "mmp_sarsa": ("C4", "v", ":"), "knn": ("C3", "D", "-."),
+}
+LABELS = {"reirl": "RE-IRL (model-free)", "maxent": "MaxEnt (learned model)", "mmp": "MMP reward, planned with true model",
+          "mmp_sarsa": "MMP's own SARSA policy (model-free)", "knn": "k-NN (x = expert demos)",
+          "expert": "expert", "random": "uniform random"}
+
+
 def plot_figure(records: list[dict], env_name: str, path: str | Path) -> Path:
-    """Figure 2 panels (racetrack: reward/step, steps to finish, off-track rate; gridworld: reward/step)."""
+    """Figure 2 panels: expected return (first), reward/step, and on the racetrack steps to finish and
+    off-track frequency; every method with its own marker and a small x offset (log axis)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     metrics = _metrics_for(env_name)
-    titles = {"reward_per_step": "average reward per step", "steps_to_goal": "steps to reach the finish",
-              "offtrack_rate": "off-track frequency"}
-    colors = {"reirl": "C0", "maxent": "C1", "mmp": "C2", "knn": "C3", "expert": "k", "random": "0.5"}
-    labels = {"reirl": "RE-IRL (model-free)", "maxent": "MaxEnt (model-based)", "mmp": "MMP (model-free, SARSA)",
-              "knn": "k-NN (x = expert demos)", "expert": "expert", "random": "uniform random"}
-    fig, axes = plt.subplots(1, len(metrics), figsize=(5.2 * len(metrics), 4.0), squeeze=False)
+    present = [m for m in METHODS if any(r["method"] == m for r in records)]
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 4.2), squeeze=False)
     for ax, metric in zip(axes[0], metrics):
         summ = summarize(records, metric)
-        xs_all = sorted({k[1] for k in summ if k[1] is not None})
-        for method in METHODS:
+        for i, method in enumerate(present):
             pts = sorted((k[1], v) for k, v in summ.items() if k[0] == method and k[1] is not None)
             if not pts:
                 continue
-            x = [p[0] for p in pts]
+            off = 1.0 + 0.06 * (i - (len(present) - 1) / 2)  # multiplicative offset on the log axis
+            x = [p[0] * off for p in pts]
             mu = torch.tensor([p[1][0] for p in pts])
             sd = torch.tensor([p[1][1] for p in pts])
-            ax.plot(x, mu, "o-", color=colors[method], label=labels[method], ms=4)
-            ax.fill_between(x, mu - sd, mu + sd, color=colors[method], alpha=0.15)
-        for ref in REFERENCES:
+            color, marker, ls = STYLE[method]
+            ax.errorbar(x, mu, yerr=sd, color=color, marker=marker, ls=ls, ms=5, lw=1.3, capsize=2,
+                        label=LABELS[method], mfc="none" if method in ("mmp", "mmp_sarsa") else color)
+        for ref, (color, ls) in {"expert": ("k", "--"), "random": ("0.5", ":")}.items():
             v = summ.get((ref, None))
-            if v is not None and xs_all:
-                ax.axhline(v[0], color=colors[ref], ls="--", lw=1, label=labels[ref])
+            if v is not None:
+                ax.axhline(v[0], color=color, ls=ls, lw=1, label=LABELS[ref])
         ax.set_xscale("log")
-        ax.set_xlabel("number of sampled trajectories")
-        ax.set_title(titles[metric])
+        ax.set_xlabel("sampled trajectories N (k-NN: expert demonstrations)")
+        ax.set_ylabel(YLABELS[metric])
+        ax.set_title(TITLES[metric], fontsize=10)
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=7)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8, frameon=False)
     fig.suptitle(f"Figure 2 reproduction: {env_name} (mean +- std over seeds)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.1, 1, 1))
     path = Path(path)
     fig.savefig(path, dpi=110)
     plt.close(fig)
