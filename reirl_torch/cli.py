@@ -50,6 +50,65 @@ def resolve_recipe(name: str) -> Path:
     raise SystemExit(f"reirl: unknown recipe {name!r}; known recipes: {', '.join(known_recipes()) or '(none found)'}")
 
 
+def _arg(type_check):
+    """argparse ``type=`` from a :mod:`reirl_torch.validation` check (its message becomes argparse's error)."""
+
+    def parse(text: str):
+        try:
+            return type_check(text)
+        except (TypeError, ValueError) as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    parse.__name__ = getattr(type_check, "__name__", "value")
+    return parse
+
+
+def _int_at_least(minimum: int, name: str):
+    from reirl_torch.validation import check_int
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise ValueError(f"{name} must be an integer, got {text!r}.") from None
+        return check_int(value, name, minimum=minimum)
+
+    return _arg(parse)
+
+
+def _ckpt_path_arg(argv: list[str]) -> str | None:
+    """The value of ``--ckpt_path X`` / ``--ckpt_path=X`` in a fit command line (the last one wins)."""
+    value = None
+    for i, a in enumerate(argv):
+        if a == "--ckpt_path" and i + 1 < len(argv):
+            value = argv[i + 1]
+        elif a.startswith("--ckpt_path="):
+            value = a.split("=", 1)[1]
+    return value
+
+
+def check_resume_checkpoint(path: str | None) -> None:
+    """``reirl fit --ckpt_path``: refuse URLs and corrupt/truncated files and check the stored hparams,
+    before Lightning touches the file (it is then read by ``AtomicCheckpointIO``, ``weights_only=True``).
+
+    Raises:
+        ValueError: naming the file and what is wrong.
+    """
+    from reirl_torch.checkpoints import is_lightning_alias, read_checkpoint
+    from reirl_torch.validation import check_hparams
+
+    if path is None or path.lower() in ("null", "none", "") or is_lightning_alias(path):
+        return
+    ckpt = read_checkpoint(path, name="--ckpt_path")
+    hp = ckpt.get("hyper_parameters")
+    if hp is None or not isinstance(ckpt.get("state_dict"), dict):
+        raise ValueError(f"--ckpt_path {path} is not a Lightning checkpoint of a fit (no 'state_dict'/'hyper_parameters').")
+    from reirl_torch.lightning import REIRLModule
+
+    check_hparams({k: v for k, v in dict(hp).items() if not str(k).startswith("_")} if isinstance(hp, dict) else hp,
+                  REIRLModule.__init__, where=f"--ckpt_path {path}: ")
+
+
 def _fit(argv: list[str]) -> int:
     from lightning.pytorch.cli import LightningCLI
 
@@ -61,6 +120,10 @@ def _fit(argv: list[str]) -> int:
         i = argv.index("--config")
         if i + 1 < len(argv):
             argv[i + 1] = str(resolve_recipe(argv[i + 1]))
+    try:
+        check_resume_checkpoint(_ckpt_path_arg(argv))
+    except (TypeError, ValueError) as e:
+        raise SystemExit(f"reirl fit: {e}") from None
     class _CLI(LightningCLI):
         def add_arguments_to_parser(self, parser):  # one env setting drives data and model
             parser.link_arguments("data.env", "model.env")
@@ -79,8 +142,8 @@ def _fit(argv: list[str]) -> int:
 
 def _evaluate(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="reirl evaluate", description="The paper's metrics of a fitted reward checkpoint.")
-    p.add_argument("--ckpt", required=True)
-    p.add_argument("--trials", type=int, default=None, help="evaluation trials (default: the paper's 1000)")
+    p.add_argument("--ckpt", required=True, help="local REIRLModule checkpoint (.ckpt) to evaluate")
+    p.add_argument("--trials", type=_int_at_least(1, "--trials"), default=None, help="evaluation trials (default: the paper's 1000)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print JSON only")
     a = p.parse_args(argv)
@@ -100,8 +163,8 @@ def _evaluate(argv: list[str]) -> int:
 
 def _recover(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="reirl recover", description="Train a PPO policy on a learned reward.")
-    p.add_argument("--ckpt", required=True)
-    p.add_argument("--frames", type=int, default=None, help="PPO budget in env steps (default: the adapter's)")
+    p.add_argument("--ckpt", required=True, help="local REIRLModule checkpoint (.ckpt) of the learned reward")
+    p.add_argument("--frames", type=_int_at_least(1, "--frames"), default=None, help="PPO budget in env steps (default: the adapter's)")
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     from reirl_torch.ppo import recover_from_checkpoint
@@ -120,10 +183,12 @@ def _recover(argv: list[str]) -> int:
 def _reproduce(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="reirl reproduce", description="Regenerate the paper's figures.")
     p.add_argument("benchmark", help=f"one of {', '.join(REPRODUCIBLE)}")
-    p.add_argument("--seeds", type=int, default=None, help="number of seeds (default: 5 tabular, 3 ball_in_cup)")
-    p.add_argument("--samples", type=str, default=None, help="comma-separated numbers of sampled trajectories")
-    p.add_argument("--demos", type=int, default=10, help="expert demonstrations (tabular)")
-    p.add_argument("--seed", type=int, default=0, help="base seed; run i uses BASE + i")
+    from reirl_torch.validation import check_samples_list
+
+    p.add_argument("--seeds", type=_int_at_least(1, "--seeds"), default=None, help="number of seeds (default: 5 tabular, 3 ball_in_cup)")
+    p.add_argument("--samples", type=_arg(check_samples_list), default=None, help="comma-separated numbers of sampled trajectories, e.g. 10,20,50")
+    p.add_argument("--demos", type=_int_at_least(1, "--demos"), default=10, help="expert demonstrations (tabular)")
+    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0, help="base seed; run i uses BASE + i")
     p.add_argument("--out", type=str, default=None, help="output folder (default runs/<benchmark>)")
     p.add_argument("--quick", action="store_true", help="tiny smoke run")
     p.add_argument("--methods", type=str, default=None, help="tabular: comma-separated subset of the methods")
@@ -136,7 +201,7 @@ def _reproduce(argv: list[str]) -> int:
     a = p.parse_args(argv)
     if a.benchmark not in REPRODUCIBLE:
         raise SystemExit(f"reirl reproduce: unknown benchmark {a.benchmark!r}; known: {', '.join(REPRODUCIBLE)}")
-    samples = tuple(int(s) for s in a.samples.split(",")) if a.samples else None
+    samples = a.samples
     out = a.out or f"runs/{a.benchmark}"
     kw: dict = {"seed": a.seed, "out": out, "quick": a.quick}
     if a.seeds is not None:

@@ -30,6 +30,7 @@ from torchrl.envs import EnvBase, StepCounter, TransformedEnv
 
 from reirl_torch import keys
 from reirl_torch.data import Trajectories
+from reirl_torch.validation import check_actions_in_spec, check_int
 
 __all__ = ["collect_trajectories", "baseline_log_prob", "BaselinePolicy"]
 
@@ -108,9 +109,12 @@ def collect_trajectories(
     Returns:
         :class:`Trajectories` ``[N, horizon]``.
     """
-    if num_trajectories < 1 or horizon < 1:
-        raise ValueError(f"num_trajectories and horizon must be >= 1, got {num_trajectories} and {horizon}.")
+    num_trajectories = check_int(num_trajectories, "num_trajectories", minimum=1)
+    horizon = check_int(horizon, "horizon", minimum=1)
+    num_workers = check_int(num_workers, "num_workers", minimum=1)
     probe = env_fn()
+    action_spec = probe.action_spec
+    env_batch_dims = len(probe.batch_size)
     envs_per_worker = int(probe.batch_size.numel()) if len(probe.batch_size) else 1
     traj_per_batch = envs_per_worker * num_workers
     frames_per_batch = traj_per_batch * horizon
@@ -146,6 +150,8 @@ def collect_trajectories(
         collector.set_seed(seed)
         try:
             for batch in collector:
+                if keys.ACTION in batch.keys():  # an invalid action is an error, never data
+                    check_actions_in_spec(action_spec, batch.get(keys.ACTION), env_batch_dims, keys.ACTION)
                 parts.append(Trajectories.from_collector(batch.exclude(_HORIZON_KEY, ("next", _HORIZON_KEY)), horizon))
         finally:
             collector.shutdown()

@@ -73,8 +73,13 @@ class Trajectories:
         """Check keys, shapes, mask layout, finiteness and log-probabilities; return self."""
         td = self.td
         N, T = td.batch_size
-        if N == 0 or T == 0:
-            raise ValueError(f"Trajectories is empty: batch_size {tuple(td.batch_size)}.")
+        if N == 0:
+            raise ValueError(
+                f"Trajectories is empty: batch_size {tuple(td.batch_size)} holds no trajectories (N = 0); "
+                "pass at least one trajectory (no demonstrations / no samples?)."
+            )
+        if T == 0:
+            raise ValueError(f"Trajectories has horizon T = 0 (batch_size {tuple(td.batch_size)}): trajectories need >= 1 step.")
         for key in self.required:
             if key not in td.keys():
                 raise ValueError(f"Trajectories is missing the required key {key!r}; it has {sorted(td.keys())}.")
@@ -187,11 +192,16 @@ class Trajectories:
                 )
             if keys.SAMPLING_LOG_PROB in td.keys():  # still validate the sampling log-probs
                 lp = td.get(keys.SAMPLING_LOG_PROB).reshape(self.mask.shape)
-                log_importance_weights(torch.zeros_like(lp), lp, self.mask)
+                log_importance_weights(torch.zeros_like(lp), lp, self.mask, densities=self._continuous_actions())
             return None
         b = td.get(keys.BASELINE_LOG_PROB).reshape(self.mask.shape)
         s = td.get(keys.SAMPLING_LOG_PROB).reshape(self.mask.shape)
-        return log_importance_weights(b, s, self.mask)
+        return log_importance_weights(b, s, self.mask, densities=self._continuous_actions())
+
+    def _continuous_actions(self) -> bool:
+        """Floating actions are continuous: their log-probabilities are log-densities (may be > 0)."""
+        a = self.td.get(keys.ACTION, None)
+        return isinstance(a, torch.Tensor) and a.is_floating_point()
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -268,10 +278,9 @@ class Trajectories:
     # ------------------------------------------------------------------ I/O
     def save(self, path: str | os.PathLike) -> Path:
         """Save as a plain dict of tensors (loadable with ``torch.load(weights_only=True)``)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save({"format": _FORMAT, "batch_size": list(self.td.batch_size), "data": self.td.to_dict()}, path)
-        return path
+        from reirl_torch.checkpoints import atomic_save
+
+        return atomic_save({"format": _FORMAT, "batch_size": list(self.td.batch_size), "data": self.td.to_dict()}, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Trajectories:

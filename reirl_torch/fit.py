@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
+from reirl_torch import validation
 from reirl_torch.objectives.functional import negative_dual
 
 __all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal", "Eq8Subgradient", "OPTIMIZERS"]
@@ -111,6 +112,18 @@ class FitResult:
     converged: bool
 
 
+def _check_fit_args(expert_counts: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None, epsilon) -> None:
+    """Shapes, finiteness and epsilon >= 0, before any work (the objective re-checks per call)."""
+    validation.check_tensor(expert_counts, "expert_counts")
+    validation.check_tensor(sample_counts, "sample_counts")
+    if expert_counts.ndim != 1:
+        raise ValueError(f"expert_counts must be a [k] vector (mean expert counts f_hat), got shape {tuple(expert_counts.shape)}.")
+    if log_weights is not None:
+        validation.check_tensor(log_weights, "log_weights")
+    validation.check_epsilon(epsilon, "epsilon", k=expert_counts.shape[0])
+    negative_dual(torch.zeros(expert_counts.shape[0], dtype=torch.float64), expert_counts, sample_counts, log_weights, epsilon)
+
+
 def fit_reirl(
     expert_counts: torch.Tensor,
     sample_counts: torch.Tensor,
@@ -164,6 +177,12 @@ def fit_reirl(
     """
     if optimizer not in OPTIMIZERS:
         raise ValueError(f"fit_reirl: optimizer must be one of {OPTIMIZERS}, got {optimizer!r}")
+    _check_fit_args(expert_counts, sample_counts, log_weights, epsilon)
+    validation.check_l2(l2)
+    max_iter = validation.check_int(max_iter, "max_iter", minimum=1)
+    validation.check_real(tol, "tol", low=0.0)
+    if theta_init is not None:
+        validation.check_theta(theta_init, "theta_init", k=expert_counts.shape[0])
     dtype = torch.float64
     fe = expert_counts.detach().to(dtype)
     fs = sample_counts.detach().to(dtype)
@@ -240,6 +259,9 @@ def fit_reirl_proximal(
         >>> torch.softmax(F @ theta, 0).round(decimals=3)
         tensor([0.7500, 0.2500], dtype=torch.float64)
     """
+    _check_fit_args(expert_counts, sample_counts, log_weights, epsilon)
+    iterations = validation.check_int(iterations, "iterations", minimum=1)
+    validation.check_real(tol, "tol", low=0.0)
     fhat = expert_counts.to(torch.float64)
     F = sample_counts.to(torch.float64)
     eps = torch.as_tensor(epsilon, dtype=torch.float64)

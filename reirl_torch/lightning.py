@@ -26,6 +26,7 @@ from typing import Any
 
 import lightning.pytorch as L
 import torch
+from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from tensordict import TensorDict
 from torch.utils.data import DataLoader
 
@@ -36,8 +37,9 @@ from reirl_torch.features import LinearReward
 from reirl_torch.features.factory import build_feature_map
 from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon
 from reirl_torch.objectives.distributed import global_mean, shard_bounds, shard_seed, shards_of_rank, world
+from reirl_torch import validation
 
-__all__ = ["REIRLDataModule", "REIRLModule", "load_reirl_checkpoint", "fit_reward"]
+__all__ = ["REIRLDataModule", "REIRLModule", "load_reirl_checkpoint", "fit_reward", "AtomicCheckpointIO"]
 
 
 def _global_seed(seed: int | None) -> int:
@@ -49,6 +51,11 @@ def _global_seed(seed: int | None) -> int:
 
 @functools.lru_cache(maxsize=8)
 def _env_model_cached(env: str, frozen_kwargs: tuple) -> Any:
+    from reirl_torch.envs import _REGISTRY, TabularEnv
+
+    factory = _REGISTRY.get(env, (None,))[0]
+    if isinstance(factory, type) and not issubclass(factory, TabularEnv):
+        return None  # e.g. ball_in_cup (a MujocoEnv): no tabular model, and nothing is built
     return getattr(make_env(env, batch_size=[1], **dict(frozen_kwargs)), "model", None)
 
 
@@ -103,6 +110,7 @@ class REIRLDataModule(L.LightningDataModule):
         resample_size: int | None = None,
         num_shards: int | None = None,
     ) -> None:
+        validation.check_hparams({k: v for k, v in locals().items() if k not in ("self", "__class__")}, type(self).__init__)
         super().__init__()
         self.save_hyperparameters()
         if num_shards is not None and (num_shards < 1 or num_shards > num_samples):
@@ -274,13 +282,13 @@ class REIRLModule(L.LightningModule):
         l2: float = 0.0,
         subgradient_steps: int = 1,
     ) -> None:
+        validation.check_hparams({k: v for k, v in locals().items() if k not in ("self", "__class__")}, type(self).__init__)
         super().__init__()
         self.save_hyperparameters()
-        if optimizer not in ("lbfgs", "adam", "subgradient"):
-            raise ValueError(f"optimizer must be 'lbfgs', 'adam' or 'subgradient', got {optimizer!r}.")
         if int(subgradient_steps) < 1:
             raise ValueError(f"subgradient_steps must be >= 1, got {subgradient_steps}.")
         model = env_model(env, env_kwargs)
+        validation.check_features_for_env(features, env, model)
         self.feature_map = build_feature_map(features, model)
         gamma = gamma if gamma is not None else (model.gamma if model is not None else 0.99)
         self.loss = REIRLLoss(self.feature_map, gamma=gamma, epsilon=epsilon)
@@ -319,6 +327,12 @@ class REIRLModule(L.LightningModule):
                 content[keys.LOG_WEIGHTS] = lw
             self._counts_cache = (id(batch), TensorDict(content, []), batch)
         return self._counts_cache[1]
+
+    def setup(self, stage: str) -> None:
+        """Checkpoints of this module are written atomically (see :class:`AtomicCheckpointIO`)."""
+        strategy = self.trainer.strategy
+        if type(getattr(strategy, "checkpoint_io", None)) is TorchCheckpointIO:
+            strategy.checkpoint_io = AtomicCheckpointIO()
 
     def on_fit_start(self) -> None:
         # under a multi-process strategy each rank holds a shard of the samples: the dual is combined
@@ -411,34 +425,71 @@ class REIRLModule(L.LightningModule):
 
 
 def load_reirl_checkpoint(path: str | Path, map_location: Any = "cpu", **overrides: Any) -> REIRLModule:
-    """Load a ``REIRLModule`` checkpoint safely (``torch.load(weights_only=True)``; nothing is unpickled)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"checkpoint {path} does not exist (or is not a file).")
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as e:  # noqa: BLE001
-        raise ValueError(
-            f"checkpoint {path} could not be loaded with weights_only=True (corrupt, truncated, or it holds "
-            f"arbitrary pickled objects): {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
-        ) from e
-    if not isinstance(ckpt, dict) or "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
-        raise ValueError(f"checkpoint {path} is not a Lightning checkpoint (no 'state_dict'/'hyper_parameters').")
-    hp = {k: v for k, v in dict(ckpt["hyper_parameters"]).items() if not k.startswith("_")}
+    """Load a ``REIRLModule`` checkpoint safely; nothing in it is executed or imported before it is checked.
+
+    Order: refuse URLs (only local files), check every zip record's CRC-32 (corrupt/truncated files),
+    ``torch.load(weights_only=True)``, check the hyperparameters by the constructors' rules
+    (:func:`reirl_torch.validation.check_hparams`, class paths without importing), check theta/epsilon
+    (finite, shape), then build the module.
+
+    Raises:
+        ValueError: naming the file and what is wrong with it.
+    """
+    from reirl_torch.checkpoints import read_checkpoint
+
+    ckpt = read_checkpoint(path, map_location=map_location)
+    where = f"checkpoint {path}: "
+    if "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
+        raise ValueError(f"{where}not a Lightning checkpoint (no 'state_dict'/'hyper_parameters').")
     state = ckpt["state_dict"]
-    if "loss.theta" not in state:
-        raise ValueError(f"checkpoint {path} is not a REIRLModule checkpoint (no 'loss.theta' in its state_dict).")
+    if not isinstance(state, dict) or not isinstance(state.get("loss.theta"), torch.Tensor):
+        raise ValueError(f"{where}not a REIRLModule checkpoint (no 'loss.theta' tensor in its state_dict).")
+    raw = ckpt["hyper_parameters"]
+    if not isinstance(raw, dict):
+        raise ValueError(f"{where}hyper_parameters must be a dict, got {type(raw).__name__}.")
+    hp = {k: v for k, v in raw.items() if not (isinstance(k, str) and k.startswith("_"))}
     hp.update(overrides)
+    hp = validation.check_hparams(hp, REIRLModule.__init__, where=where)
+    theta = state["loss.theta"]
+    try:
+        validation.check_theta(theta, "theta (loss.theta)")
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}{e} The file is damaged or was written by a diverged fit; refit.") from None
     eps = state.get("loss.epsilon")
-    if isinstance(eps, torch.Tensor) and eps.ndim == 0:  # files written before epsilon was stored as [k]
-        state = {**state, "loss.epsilon": eps.expand(state["loss.theta"].shape).clone()}
+    if isinstance(eps, torch.Tensor):
+        if eps.ndim == 0:  # files written before epsilon was stored as [k]
+            state = {**state, "loss.epsilon": eps.expand(theta.shape).clone()}
+        try:
+            validation.check_epsilon(state["loss.epsilon"], "epsilon (loss.epsilon)", k=theta.shape[0])
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{where}{e}") from None
     try:
         module = REIRLModule(**hp)
         module.load_state_dict(state)
-    except (TypeError, RuntimeError, ValueError) as e:
-        raise ValueError(f"checkpoint {path} does not match REIRLModule({hp}): {e}") from e
+    except (TypeError, RuntimeError, ValueError, KeyError) as e:
+        raise ValueError(f"{where}does not match REIRLModule({hp}): {e}") from None
     module.eval()
     return module
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Lightning ``CheckpointIO`` writing through :func:`reirl_torch.checkpoints.atomic_save` (temp file in
+    the checkpoint's own directory + fsync + ``os.replace``) and reading through
+    :func:`reirl_torch.checkpoints.read_checkpoint` (local only, CRC-checked, ``weights_only=True``).
+
+    :class:`REIRLModule` installs it on its trainer's strategy in ``setup`` when the strategy uses
+    Lightning's default writer.
+    """
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path: Any, storage_options: Any | None = None) -> None:
+        from reirl_torch.checkpoints import atomic_save
+
+        atomic_save(checkpoint, path)
+
+    def load_checkpoint(self, path: Any, map_location: Any | None = None, weights_only: bool | None = None) -> dict[str, Any]:
+        from reirl_torch.checkpoints import read_checkpoint
+
+        return read_checkpoint(path, map_location=map_location or "cpu")
 
 
 def fit_reward(

@@ -34,6 +34,7 @@ from torchrl.envs import EnvBase
 
 from reirl_torch import keys
 from reirl_torch.envs.model import TabularModel
+from reirl_torch.validation import check_categorical_action
 
 __all__ = ["TabularEnv", "GymTabularEnv"]
 
@@ -217,6 +218,19 @@ class TabularEnv(EnvBase):
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Validated step: the action must satisfy ``action_spec`` (integer index in ``[0, A)`` of the
+        env's batch shape); every public path (``step``, ``rollout``, collectors, ``TransformedEnv``) comes
+        through here. Trusted internal callers that build valid actions themselves may call
+        :meth:`_step_unchecked`."""
+        given = tensordict.get(keys.ACTION, None)
+        a = check_categorical_action(given, self._A, self._shape, keys.ACTION)
+        if a is not given:  # e.g. int32 or [B, 1] actions, reshaped/cast to the spec's int64 [B]
+            tensordict = tensordict.clone(False).set(keys.ACTION, a)
+        return self._step_unchecked(tensordict)
+
+    def _step_unchecked(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """One step without the action check (trusted callers only: an out-of-range action silently
+        steps a neighbouring (state, action) row)."""
         s = tensordict.get(keys.STATE)
         a = tensordict.get(keys.ACTION)
         x = torch.rand(self._shape, generator=self._rng).mul_(self._Kp)  # column j = floor(x)

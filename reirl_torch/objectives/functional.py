@@ -19,6 +19,19 @@ import math
 
 import torch
 
+from reirl_torch.validation import (
+    check_delta,
+    check_epsilon,
+    check_finite,
+    check_gamma,
+    check_gamma_representable,
+    check_int,
+    check_log_probs,
+    check_real,
+    check_tensor,
+    check_theta,
+)
+
 __all__ = [
     "discounted_feature_counts",
     "log_importance_weights",
@@ -31,23 +44,29 @@ __all__ = [
 
 
 def _check_finite(name: str, t: torch.Tensor) -> None:
-    if not torch.is_floating_point(t):
-        return
-    if not torch.isfinite(t).all():
-        bad = (~torch.isfinite(t)).nonzero()
-        first = tuple(bad[0].tolist())
-        raise ValueError(
-            f"{name} must be finite, but it has {bad.shape[0]} NaN/inf entries "
-            f"(first at index {first}: {t[first].item()}); clean or drop the offending trajectories."
-        )
+    check_finite(name, t)
 
 
 def _check_mask(name: str, mask: torch.Tensor, shape: torch.Size) -> torch.Tensor:
+    check_tensor(mask, name)
     if mask.dtype != torch.bool:
         raise ValueError(f"{name} must be a bool tensor marking real steps, got dtype {mask.dtype}.")
     if mask.shape != shape:
         raise ValueError(f"{name} must have shape {tuple(shape)} (the [..., T] step dims), got {tuple(mask.shape)}.")
     return mask
+
+
+def _check_result(name: str, out: torch.Tensor, fix: str) -> torch.Tensor:
+    """Every public function returns finite values or raises: overflow is reported, never returned."""
+    if not torch.isfinite(out.detach()).all():
+        raise ValueError(f"{name} overflowed to inf/NaN (inputs too large for {out.dtype}); {fix}")
+    return out
+
+
+def _compute_dtype(dtype: torch.dtype) -> torch.dtype:
+    """float16/bfloat16 inputs are accumulated in float32 (their 8-11 bit mantissa cannot hold the
+    discount of long horizons nor the sums); float32/float64 stay as they are."""
+    return dtype if dtype in (torch.float32, torch.float64) else torch.float32
 
 
 def discounted_feature_counts(
@@ -64,7 +83,8 @@ def discounted_feature_counts(
             Padding must still be finite (fill it with zeros).
 
     Returns:
-        ``[..., k]`` discounted counts.
+        ``[..., k]`` discounted counts, in the features' dtype (float32 for float16/bfloat16 features,
+        which are accumulated in float32; the default float dtype for integer/bool features).
 
     Raises:
         ValueError: on NaN/inf features, a bad ``gamma`` or a mask of the wrong shape/dtype.
@@ -73,25 +93,32 @@ def discounted_feature_counts(
         >>> discounted_feature_counts(torch.ones(1, 3, 1), gamma=0.5)
         tensor([[1.7500]])
     """
+    check_tensor(features, "features")
     if features.ndim < 2:
         raise ValueError(f"features must be [..., T, k], got shape {tuple(features.shape)}.")
-    if not (0.0 < gamma <= 1.0):
-        raise ValueError(f"gamma must be in (0, 1], got {gamma}.")
+    gamma = check_gamma(gamma)
+    if not features.is_floating_point():  # int / bool indicator features
+        features = features.to(torch.get_default_dtype())
     _check_finite("features", features)
+    dtype = _compute_dtype(features.dtype)
+    features = features.to(dtype)
+    check_gamma_representable(gamma, dtype)
     T = features.shape[-2]
-    discount = gamma ** torch.arange(T, device=features.device, dtype=features.dtype)
+    discount = gamma ** torch.arange(T, device=features.device, dtype=dtype)
     if mask is not None:
         _check_mask("mask", mask, features.shape[:-1])
-        discount = discount * mask.to(features.dtype)
+        discount = discount * mask.to(dtype)
     else:
         discount = discount.expand(features.shape[:-1])
-    return torch.einsum("...t,...tk->...k", discount, features)
+    out = torch.einsum("...t,...tk->...k", discount, features)
+    return _check_result("discounted_feature_counts", out, "rescale the features (e.g. standardize them).")
 
 
 def log_importance_weights(
     baseline_log_prob: torch.Tensor,
     sampling_log_prob: torch.Tensor,
     mask: torch.Tensor | None = None,
+    densities: bool = False,
 ) -> torch.Tensor:
     """Log importance weights ``ln U(tau) / pi(tau)`` of section 4.3 (the dynamics D(tau) cancel).
 
@@ -102,6 +129,9 @@ def log_importance_weights(
         sampling_log_prob: ``[..., T]`` ln pi(a_t | s_t) of the same actions under the sampling policy.
             An action that was sampled cannot have probability 0 under pi: ``-inf`` is an error.
         mask: optional bool ``[..., T]`` marking real steps.
+        densities: the inputs are log-densities of continuous actions (may be > 0). By default they are
+            log-probabilities of discrete actions and a positive entry is an error (logits passed by
+            mistake).
 
     Returns:
         ``[...]`` log-weights (finite where U gives the action positive probability; ``-inf`` when U
@@ -111,6 +141,8 @@ def log_importance_weights(
         >>> log_importance_weights(torch.full((2, 3), -1.0), torch.full((2, 3), -2.0))
         tensor([3., 3.])
     """
+    check_tensor(baseline_log_prob, "baseline_log_prob")
+    check_tensor(sampling_log_prob, "sampling_log_prob")
     if baseline_log_prob.shape != sampling_log_prob.shape:
         raise ValueError(
             f"baseline_log_prob {tuple(baseline_log_prob.shape)} and sampling_log_prob "
@@ -118,12 +150,14 @@ def log_importance_weights(
         )
     if baseline_log_prob.ndim < 1:
         raise ValueError("baseline_log_prob must be [..., T] per-step log-probabilities, got a scalar.")
+    if not baseline_log_prob.is_floating_point():
+        baseline_log_prob = baseline_log_prob.to(torch.get_default_dtype())
+    if not sampling_log_prob.is_floating_point():
+        sampling_log_prob = sampling_log_prob.to(torch.get_default_dtype())
     if mask is not None:
         _check_mask("mask", mask, sampling_log_prob.shape)
     real = mask if mask is not None else torch.ones_like(sampling_log_prob, dtype=torch.bool)
     s = sampling_log_prob[real]
-    if torch.isnan(s).any() or (s == float("inf")).any():
-        raise ValueError("sampling_log_prob contains NaN or +inf on real steps; log-probabilities must be <= 0.")
     if (s == float("-inf")).any():
         idx = tuple((real & (sampling_log_prob == float("-inf"))).nonzero()[0].tolist())
         raise ValueError(
@@ -131,12 +165,46 @@ def log_importance_weights(
             "probability 0, so the trajectory could not have been sampled from it. Record the log-probability "
             "of the policy that actually acted."
         )
-    b = baseline_log_prob[real]
-    if torch.isnan(b).any() or (b == float("inf")).any():
-        raise ValueError("baseline_log_prob contains NaN or +inf on real steps; log-probabilities must be <= 0.")
-    diff = baseline_log_prob - sampling_log_prob
+    check_log_probs("sampling_log_prob", sampling_log_prob, real, densities)
+    check_log_probs("baseline_log_prob", baseline_log_prob, real, densities)
+    dtype = torch.promote_types(_compute_dtype(baseline_log_prob.dtype), _compute_dtype(sampling_log_prob.dtype))
+    diff = baseline_log_prob.to(dtype) - sampling_log_prob.to(dtype)
     diff = torch.where(real, diff, torch.zeros_like(diff))
-    return diff.sum(-1)
+    out = diff.sum(-1)
+    if torch.isnan(out).any() or (out == float("inf")).any():
+        raise ValueError("log_importance_weights overflowed to +inf/NaN: the log-densities are too large; check the policies.")
+    return out
+
+
+def _check_counts(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None) -> int:
+    """Checks shared by every function of ``(theta, sample_counts, log_weights)``; returns k."""
+    check_theta(theta, "theta")
+    k = theta.shape[0]
+    check_tensor(sample_counts, "sample_counts")
+    if sample_counts.ndim != 2 or sample_counts.shape[1] != k:
+        raise ValueError(
+            f"sample_counts must be [N, k] = [N, {k}] discounted counts of the sampled trajectories, "
+            f"got shape {tuple(sample_counts.shape)}."
+        )
+    if sample_counts.shape[0] == 0:
+        raise ValueError("sample_counts is empty (N = 0): ln Z(theta) needs at least one sampled trajectory.")
+    # sample_counts can be [10^6, 290]: an elementwise isfinite would allocate a 290M-entry mask, so it is
+    # checked with one reduction (any NaN/inf makes the sum non-finite) and only then located.
+    if sample_counts.is_floating_point() and not torch.isfinite(sample_counts.sum()):
+        _check_finite("sample_counts", sample_counts)
+    if log_weights is not None:
+        check_tensor(log_weights, "log_weights")
+        if log_weights.shape != (sample_counts.shape[0],):
+            raise ValueError(
+                f"log_weights must be [N] = [{sample_counts.shape[0]}] (one per sampled trajectory), "
+                f"got shape {tuple(log_weights.shape)}."
+            )
+        if log_weights.is_floating_point():
+            if torch.isnan(log_weights).any() or (log_weights == float("inf")).any():
+                raise ValueError("log_weights contains NaN or +inf; compute them with log_importance_weights.")
+            if (log_weights == float("-inf")).all():
+                raise ValueError("every log_weight is -inf: no sampled trajectory has positive probability under U.")
+    return k
 
 
 def _check_dual_inputs(
@@ -146,48 +214,36 @@ def _check_dual_inputs(
     log_weights: torch.Tensor | None,
     epsilon: float | torch.Tensor,
 ) -> torch.Tensor:
-    if theta.ndim != 1:
-        raise ValueError(f"theta must be a [k] vector, got shape {tuple(theta.shape)}.")
-    k = theta.shape[0]
+    k = check_theta(theta, "theta").shape[0]
+    check_tensor(expert_counts, "expert_counts")
     if expert_counts.shape != (k,):
         raise ValueError(
             f"expert_counts must be the [k] = [{k}] mean expert feature counts (f_hat) matching theta, "
             f"got shape {tuple(expert_counts.shape)}."
         )
-    if sample_counts.ndim != 2 or sample_counts.shape[1] != k:
-        raise ValueError(
-            f"sample_counts must be [N, k] = [N, {k}] discounted counts of the sampled trajectories, "
-            f"got shape {tuple(sample_counts.shape)}."
-        )
-    if sample_counts.shape[0] == 0:
-        raise ValueError("sample_counts is empty (N = 0): ln Z(theta) needs at least one sampled trajectory.")
-    for name, t in (("theta", theta), ("expert_counts", expert_counts)):
-        _check_finite(name, t)
-    # sample_counts can be [10^6, 290]: an elementwise isfinite would allocate a 290M-entry mask, so it is
-    # checked with one reduction (any NaN/inf makes the sum non-finite) and only then located.
-    if not torch.isfinite(sample_counts.sum()):
-        _check_finite("sample_counts", sample_counts)
-    if log_weights is not None:
-        if log_weights.shape != (sample_counts.shape[0],):
-            raise ValueError(
-                f"log_weights must be [N] = [{sample_counts.shape[0]}] (one per sampled trajectory), "
-                f"got shape {tuple(log_weights.shape)}."
-            )
-        if torch.isnan(log_weights).any() or (log_weights == float("inf")).any():
-            raise ValueError("log_weights contains NaN or +inf; compute them with log_importance_weights.")
-        if (log_weights == float("-inf")).all():
-            raise ValueError("every log_weight is -inf: no sampled trajectory has positive probability under U.")
+    _check_counts(theta, sample_counts, log_weights)
+    _check_finite("expert_counts", expert_counts)
+    check_epsilon(epsilon, "epsilon", k=k)
     eps = torch.as_tensor(epsilon, dtype=theta.dtype, device=theta.device)
     if eps.ndim not in (0, 1) or (eps.ndim == 1 and eps.shape != (k,)):
         raise ValueError(f"epsilon must be a scalar or a [k] = [{k}] vector, got shape {tuple(eps.shape)}.")
     if not torch.isfinite(eps).all() or (eps < 0).any():
-        raise ValueError(f"epsilon must be finite and >= 0, got {eps}.")
+        raise ValueError(f"epsilon must be finite and >= 0 in {theta.dtype}, got {eps}.")
     return eps
+
+
+def _matmul_dtype(theta: torch.Tensor, sample_counts: torch.Tensor) -> torch.dtype:
+    """dtype of ``sample_counts @ theta``: the counts' own (float32/float64), so that the big matrix is
+    never copied; theta (``[k]``) is cast instead. Half/integer counts are computed in theta's dtype."""
+    if sample_counts.dtype in (torch.float32, torch.float64):
+        return sample_counts.dtype
+    return _compute_dtype(theta.dtype)
 
 
 def _logits(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None) -> torch.Tensor:
     """``theta . f^tau_j + ln w_j``, ``[N]``."""
-    logits = sample_counts.to(theta.dtype) @ theta
+    dtype = _matmul_dtype(theta, sample_counts)
+    logits = (sample_counts.to(dtype) @ theta.to(dtype)).to(theta.dtype)
     if not torch.isfinite(logits).all():
         raise ValueError(
             "theta . f^tau overflowed to inf for some sampled trajectories "
@@ -197,7 +253,12 @@ def _logits(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch
         )
     if log_weights is not None:
         logits = logits + log_weights.to(logits.dtype)
+        if torch.isnan(logits).any():
+            raise ValueError("theta . f^tau + ln w is NaN for some sampled trajectories; check log_weights.")
     return logits
+
+
+_OVERFLOW_FIX = "rescale the features or bound theta (l2 > 0)."
 
 
 def negative_dual(
@@ -236,13 +297,23 @@ def negative_dual(
     logits = _logits(theta, sample_counts, log_weights)
     log_z = torch.logsumexp(logits, dim=0) - math.log(sample_counts.shape[0])
     g = theta @ expert_counts.to(theta.dtype) - log_z - (theta.abs() * eps).sum()
-    return -g
+    return _check_result("negative_dual", -g, _OVERFLOW_FIX)
 
 
 def normalized_log_weights(
     theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None = None
 ) -> torch.Tensor:
-    """``ln P_hat(tau_j | theta)``: self-normalized log-weights of Eq. (8), ``[N]``, summing to 1 in exp."""
+    """``ln P_hat(tau_j | theta)``: self-normalized log-weights of Eq. (8), ``[N]``, summing to 1 in exp.
+
+    Raises:
+        TypeError / ValueError: for a non-tensor, integer or non-finite theta, mismatched shapes, NaN/inf
+            counts or NaN/+inf log-weights (as :func:`negative_dual`).
+
+    Example:
+        >>> normalized_log_weights(torch.zeros(2), torch.eye(2)).exp()
+        tensor([0.5000, 0.5000])
+    """
+    _check_counts(theta, sample_counts, log_weights)
     return torch.log_softmax(_logits(theta, sample_counts, log_weights), dim=0)
 
 
@@ -263,9 +334,12 @@ def dual_gradient(
         tensor([ 0.5000, -0.5000])
     """
     eps = _check_dual_inputs(theta, expert_counts, sample_counts, log_weights, epsilon)
-    p = normalized_log_weights(theta, sample_counts, log_weights).exp()
+    p = torch.log_softmax(_logits(theta, sample_counts, log_weights), dim=0).exp()
     alpha = torch.where(theta >= 0, 1.0, -1.0).to(theta.dtype)
-    return expert_counts.to(theta.dtype) - p @ sample_counts.to(theta.dtype) - alpha * eps
+    dtype = _matmul_dtype(theta, sample_counts)
+    expected = (p.to(dtype) @ sample_counts.to(dtype)).to(theta.dtype)
+    out = expert_counts.to(theta.dtype) - expected - alpha * eps
+    return _check_result("dual_gradient", out, _OVERFLOW_FIX)
 
 
 def hoeffding_epsilon(
@@ -292,20 +366,31 @@ def hoeffding_epsilon(
         >>> hoeffding_epsilon(10, 0.5, 0.99, 40, 0.0, 1.0).item() > 0
         True
     """
-    if num_demos < 1:
-        raise ValueError(f"num_demos must be >= 1, got {num_demos}.")
-    if not (0.0 < delta < 1.0):
-        raise ValueError(f"delta must be in (0, 1), got {delta}.")
-    if not (0.0 < gamma <= 1.0):
-        raise ValueError(f"gamma must be in (0, 1], got {gamma}.")
-    if horizon < 1:
-        raise ValueError(f"horizon must be >= 1, got {horizon}.")
-    fmin = torch.as_tensor(feature_min, dtype=torch.get_default_dtype())
-    fmax = torch.as_tensor(feature_max, dtype=torch.get_default_dtype())
+    num_demos = check_int(num_demos, "num_demos", minimum=1, fix="there are no demonstrations to bound.")
+    delta = check_delta(delta, "delta")
+    gamma = check_gamma(gamma)
+    horizon = check_int(horizon, "horizon", minimum=1)
+    fmin = _feature_bound(feature_min, "feature_min")
+    fmax = _feature_bound(feature_max, "feature_max")
+    if fmin.shape != fmax.shape and fmin.ndim and fmax.ndim:
+        raise ValueError(f"feature_min {tuple(fmin.shape)} and feature_max {tuple(fmax.shape)} must have the same [k] shape.")
     if (fmax < fmin).any():
         raise ValueError(f"feature_max {fmax} must be >= feature_min {fmin}.")
     geometric = (horizon + 1) if gamma == 1.0 else (gamma ** (horizon + 1) - 1.0) / (gamma - 1.0)
-    return math.sqrt(-math.log(1.0 - delta) / (2.0 * num_demos)) * geometric * (fmax - fmin)
+    out = math.sqrt(-math.log(1.0 - delta) / (2.0 * num_demos)) * geometric * (fmax - fmin)
+    return _check_result("hoeffding_epsilon", out, "the feature range is too large; rescale the features.")
+
+
+def _feature_bound(value: torch.Tensor | float, name: str) -> torch.Tensor:
+    if isinstance(value, torch.Tensor):
+        check_tensor(value, name)
+        if value.ndim > 1:
+            raise ValueError(f"{name} must be a scalar or a [k] vector, got shape {tuple(value.shape)}.")
+        t = value.detach().to(torch.get_default_dtype())
+    else:
+        t = torch.tensor(check_real(value, name), dtype=torch.get_default_dtype())
+    _check_finite(name, t)
+    return t
 
 
 def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
@@ -318,6 +403,15 @@ def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
         >>> effective_sample_size(torch.zeros(10))
         tensor(10.)
     """
+    check_tensor(log_weights, "log_weights")
     if log_weights.ndim != 1 or log_weights.shape[0] == 0:
         raise ValueError(f"log_weights must be a non-empty [N] vector, got shape {tuple(log_weights.shape)}.")
-    return torch.exp(2 * torch.logsumexp(log_weights, 0) - torch.logsumexp(2 * log_weights, 0))
+    lw = log_weights if log_weights.is_floating_point() else log_weights.to(torch.get_default_dtype())
+    lw = lw.to(_compute_dtype(lw.dtype))
+    if torch.isnan(lw).any() or (lw == float("inf")).any():
+        raise ValueError("log_weights contains NaN or +inf; effective_sample_size needs finite (or -inf) log-weights.")
+    if (lw == float("-inf")).all():
+        raise ValueError("every log_weight is -inf (all weights are 0): the effective sample size is undefined.")
+    # shift by the max so that 2 * lw cannot overflow
+    lw = lw - lw.max()
+    return torch.exp(2 * torch.logsumexp(lw, 0) - torch.logsumexp(2 * lw, 0))

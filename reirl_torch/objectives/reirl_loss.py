@@ -11,7 +11,7 @@ from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.objectives import LossModule
 
-from reirl_torch import keys
+from reirl_torch import keys, validation
 from reirl_torch.data import Trajectories
 from reirl_torch.features import FeatureMap
 from reirl_torch.objectives.distributed import global_mean, sharded_dual_diagnostics, sharded_negative_dual
@@ -93,11 +93,18 @@ class REIRLLoss(LossModule):
         self.distributed = bool(distributed)
         self.process_group = process_group
         self.feature_map = feature_map
-        self.gamma = float(gamma)
+        self.gamma = validation.check_gamma(gamma)
         k = feature_map.num_features
-        theta = torch.zeros(k) if theta_init is None else torch.as_tensor(theta_init, dtype=torch.get_default_dtype()).clone()
-        if theta.shape != (k,):
-            raise ValueError(f"theta_init must have shape ({k},) to match the feature map, got {tuple(theta.shape)}.")
+        validation.check_epsilon(epsilon, "epsilon", k=k)
+        if theta_init is None:
+            theta = torch.zeros(k)
+        else:
+            if isinstance(theta_init, torch.Tensor):
+                validation.check_tensor(theta_init, "theta_init")
+            theta = torch.as_tensor(theta_init, dtype=torch.get_default_dtype()).detach().clone()
+            if theta.shape != (k,):
+                raise ValueError(f"theta_init must have shape ({k},) to match the feature map, got {tuple(theta.shape)}.")
+            validation.check_theta(theta, "theta_init", k=k)
         self.theta = nn.Parameter(theta)
         eps = torch.as_tensor(epsilon, dtype=torch.get_default_dtype())
         if eps.ndim == 0:
@@ -124,8 +131,18 @@ class REIRLLoss(LossModule):
         k = self.tensor_keys
         if k.expert_counts in td.keys(include_nested=True):
             expert_counts = td.get(k.expert_counts)
+            if isinstance(expert_counts, torch.Tensor) and expert_counts.is_floating_point() and torch.isnan(expert_counts).all():
+                raise ValueError(
+                    f"{k.expert_counts!r} is all NaN: the mean over zero expert demonstrations? Pass at least one demonstration."
+                )
         elif k.expert in td.keys():
-            expert_counts = self.counts(td.get(k.expert))
+            expert = td.get(k.expert)
+            if expert.batch_size[0] == 0 and not self.distributed:
+                raise ValueError(
+                    f"there are no expert demonstrations: {k.expert!r} holds 0 trajectories. RE-IRL matches the "
+                    "expert's feature counts; pass at least one demonstration (num_demos >= 1 or a non-empty demos file)."
+                )
+            expert_counts = self.counts(expert)
             expert_counts = global_mean(expert_counts, self.process_group) if self.distributed else expert_counts.mean(0)
         else:
             raise KeyError(

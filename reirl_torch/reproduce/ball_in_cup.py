@@ -307,6 +307,9 @@ def reproduce_ball_in_cup(
 
     if baseline not in ("sampling", "gaussian"):
         raise ValueError(f"baseline must be 'sampling' or 'gaussian', got {baseline!r}.")
+    from reirl_torch.validation import check_reproduce_args
+
+    check_reproduce_args(seeds, samples, 1, seed)
     if quick:
         seeds, samples = 1, (30, 60)
         search_population, search_elites, search_iterations, mmp_iterations = 10, 3, 3, 50

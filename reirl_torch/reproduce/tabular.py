@@ -43,6 +43,7 @@ from typing import Any, Sequence
 
 import torch
 
+from reirl_torch import validation
 from reirl_torch import protocol
 from reirl_torch.baselines import MMP, KNNPolicy, MaxEntIRL, learn_model
 from reirl_torch.envs.model import TabularModel
@@ -219,6 +220,7 @@ def reproduce_tabular(
     """
     if env_name not in ENVS:
         raise ValueError(f"env_name must be one of {ENVS}, got {env_name!r}")
+    validation.check_reproduce_args(seeds, samples, demos, seed)
     bad = set(methods) - set(METHODS)
     if bad:
         raise ValueError(f"methods must be a subset of {METHODS}, got unknown {sorted(bad)}")

@@ -12,6 +12,7 @@ from torchrl.data.tensor_specs import Binary, Composite, Unbounded
 from torchrl.envs.custom.mujoco.base import MujocoEnv
 
 from reirl_torch import keys
+from reirl_torch.validation import check_continuous_action
 from reirl_torch.envs.ball_in_cup.model import CONTACT, FRAME_SKIP, HORIZON, XML_PATH, in_cup
 
 __all__ = ["BallInCupEnv"]
@@ -111,7 +112,7 @@ class BallInCupEnv(MujocoEnv):
 
     # -- step ----------------------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict[keys.ACTION].to(self.dtype)
+        action = check_continuous_action(tensordict.get(keys.ACTION, None), key=keys.ACTION).to(self.dtype)
         b = self._backend
         lo, hi = b.actuator_lo, b.actuator_hi
         ctrl = torch.minimum(torch.maximum(action, lo), hi)

@@ -11,6 +11,7 @@ import torch
 from tensordict import TensorDict
 
 from reirl_torch import keys
+from reirl_torch.validation import check_rollout_actions
 from reirl_torch.envs.ball_in_cup.model import CONTACT, FRAME_SKIP, HORIZON, in_cup, load_model  # noqa: F401 (HORIZON: doctest)
 
 __all__ = ["BallInCupSimulator"]
@@ -97,8 +98,7 @@ class BallInCupSimulator:
             (float32), ``step_count``, ``done``/``terminated``/``truncated`` (all False at the root) and
             ``next``: ``observation``, ``step_count``, ``reward`` (in-cup indicator), ``contact``, done flags.
         """
-        if actions.ndim != 3 or actions.shape[-1] != 3:
-            raise ValueError(f"actions must be [B, T, 3], got shape {tuple(actions.shape)}.")
+        check_rollout_actions(actions)  # before MuJoCo sees anything: B = 0 would crash it
         B, T, _ = actions.shape
         act32 = actions.to(torch.float32).clamp(-40.0, 40.0)
         ctrl = np.repeat(act32.double().numpy(), FRAME_SKIP, axis=1)  # [B, T*FS, 3]

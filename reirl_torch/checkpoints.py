@@ -1,0 +1,110 @@
+"""Safe checkpoint files: atomic writes on the checkpoint's own filesystem, and checked reads.
+
+* :func:`atomic_save` writes ``torch.save(obj)`` to a temporary file in the destination's own directory,
+  fsyncs it and ``os.replace``-s it over the destination (then fsyncs the directory): a crash or
+  ``kill -9`` at any moment leaves either the old file or the new one, never a truncated one. (Lightning's
+  default writer goes through an fsspec transaction whose temporary file lives in ``TMPDIR``; on another
+  filesystem the final move is a copy, and a kill during it leaves a 0-byte ``last.ckpt``.)
+* :func:`read_checkpoint` refuses non-local paths, checks the zip container's CRC-32 of every record
+  (a flipped bit or a truncated file is refused), then loads with ``torch.load(weights_only=True)``:
+  nothing in a checkpoint is ever executed.
+
+Example:
+    >>> import tempfile, torch
+    >>> from pathlib import Path
+    >>> p = Path(tempfile.mkdtemp()) / "x.ckpt"
+    >>> _ = atomic_save({"state_dict": {"w": torch.ones(2)}}, p)
+    >>> read_checkpoint(p)["state_dict"]["w"]
+    tensor([1., 1.])
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from reirl_torch.validation import LIGHTNING_CKPT_ALIASES, check_local_path
+
+__all__ = ["atomic_save", "read_checkpoint", "verify_checkpoint_file"]
+
+
+def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
+    """``torch.save(obj, path)`` atomically (temp file in the same directory, fsync, ``os.replace``)."""
+    path = check_local_path(path, "checkpoint path")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    try:  # make the rename itself durable
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:  # pragma: no cover - e.g. filesystems without directory fsync
+        pass
+    return path
+
+
+def verify_checkpoint_file(path: Any, name: str = "checkpoint") -> Path:
+    """Refuse URLs, missing files and files whose zip records fail their CRC-32 (corrupt or truncated).
+
+    Raises:
+        ValueError: naming the file and what is wrong.
+    """
+    p = check_local_path(path, name)
+    if not p.is_file():
+        raise ValueError(f"{name} {p} does not exist (or is not a file).")
+    if p.stat().st_size == 0:
+        raise ValueError(f"{name} {p} is empty (0 bytes): an interrupted write? Resume from an earlier checkpoint.")
+    try:
+        with zipfile.ZipFile(p) as zf:
+            bad = zf.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, RuntimeError) as e:
+        raise ValueError(
+            f"{name} {p} is corrupt or truncated (not a valid torch zip archive: {e}); it cannot be loaded."
+        ) from None
+    if bad is not None:
+        raise ValueError(f"{name} {p} is corrupt: record {bad!r} fails its CRC-32 check (flipped bits?).")
+    return p
+
+
+def read_checkpoint(path: Any, map_location: Any = "cpu", name: str = "checkpoint") -> dict:
+    """Load a checkpoint dict after :func:`verify_checkpoint_file`, with ``weights_only=True``.
+
+    Raises:
+        ValueError: for a URL, a missing/corrupt/truncated file, or content that is not plain tensors and
+            containers (``weights_only`` refuses arbitrary pickled objects).
+    """
+    p = verify_checkpoint_file(path, name)
+    try:
+        ckpt = torch.load(p, map_location=map_location, weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any failure to decode is a bad file
+        first = str(e).splitlines()[0] if str(e) else ""
+        raise ValueError(
+            f"{name} {p} could not be loaded with weights_only=True (corrupt, or it holds arbitrary pickled "
+            f"objects, which are never executed): {type(e).__name__}: {first}"
+        ) from None
+    if not isinstance(ckpt, dict):
+        raise ValueError(f"{name} {p} holds a {type(ckpt).__name__}, not a checkpoint dict.")
+    return ckpt
+
+
+def is_lightning_alias(path: Any) -> bool:
+    """``--ckpt_path last|best|hpc|registry``: names Lightning resolves to its own local files."""
+    return isinstance(path, str) and path in LIGHTNING_CKPT_ALIASES

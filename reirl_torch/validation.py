@@ -1,0 +1,626 @@
+"""One validation layer for user-facing settings, tensors, actions and checkpoint contents.
+
+Every public entry point (the ``REIRLLoss`` / ``REIRLModule`` / ``REIRLDataModule`` constructors, the
+functional objectives, ``fit_reirl``, the envs, the ``reirl`` CLI and checkpoint loading) checks its
+inputs here, so a setting is judged by the same rule wherever it comes from. Every check raises
+``TypeError`` (wrong kind of value) or ``ValueError`` (wrong value) naming the argument, what it got and
+the fix, before any work is done; nothing here imports user code.
+
+The per-name rules of :data:`RULES` are applied by :func:`check_hparams` to constructor arguments and to
+the hyperparameters stored in a checkpoint alike.
+
+Example:
+    >>> check_gamma(0.99)
+    0.99
+    >>> check_gamma(2.0)
+    Traceback (most recent call last):
+    ...
+    ValueError: gamma must be a number in (0, 1], got 2.0; use a discount factor such as 0.99.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import numbers
+import os
+import re
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = [
+    "RULES",
+    "check_real",
+    "check_int",
+    "check_gamma",
+    "check_gamma_representable",
+    "check_epsilon",
+    "check_delta",
+    "check_l2",
+    "check_tensor",
+    "check_finite",
+    "check_theta",
+    "check_log_probs",
+    "check_samples_list",
+    "check_reproduce_args",
+    "check_rollout_actions",
+    "check_features_for_env",
+    "check_local_path",
+    "check_plain_data",
+    "check_feature_spec",
+    "check_env",
+    "check_hparams",
+    "check_categorical_action",
+    "check_continuous_action",
+]
+
+# the largest gridworld side accepted from a config or checkpoint: size n needs ~1 KB * n^2 of
+# transition tables (n = 1000: ~1 GB); larger sizes are refused before anything is allocated
+MAX_GRID_SIZE = 1000
+# Lightning's own names for ``--ckpt_path`` that it resolves to local files itself
+LIGHTNING_CKPT_ALIASES = ("last", "best", "hpc", "registry")
+
+
+# ---------------------------------------------------------------------------------------------- numbers
+def check_real(
+    value: Any,
+    name: str,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    high_open: bool = False,
+    fix: str = "",
+) -> float:
+    """A finite real number within ``[low, high]`` (open ends as flagged), as a Python float.
+
+    Raises:
+        TypeError: for a non-number (bools, strings, multi-element tensors included).
+        ValueError: for NaN/inf or a value outside the range.
+
+    Example:
+        >>> check_real(0.5, "lr", low=0.0, low_open=True)
+        0.5
+    """
+    if isinstance(value, torch.Tensor) and value.numel() == 1 and not value.is_complex():
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}.{(' ' + fix) if fix else ''}")
+    v = float(value)
+    lo = "(" if low_open else "["
+    hi = ")" if high_open else "]"
+    rng = f"{lo}{'-inf' if low is None else low}, {'inf' if high is None else high}{hi}"
+    bad = not math.isfinite(v)
+    if low is not None and (v < low or (low_open and v == low)):
+        bad = True
+    if high is not None and (v > high or (high_open and v == high)):
+        bad = True
+    if bad:
+        raise ValueError(f"{name} must be a finite number in {rng}, got {value!r}.{(' ' + fix) if fix else ''}")
+    return v
+
+
+def check_int(value: Any, name: str, *, minimum: int | None = 1, maximum: int | None = None, fix: str = "") -> int:
+    """An integer (not a bool, not a float) with ``minimum <= value <= maximum``.
+
+    Example:
+        >>> check_int(3, "num_envs")
+        3
+    """
+    if isinstance(value, torch.Tensor) and value.numel() == 1 and not value.is_floating_point():
+        value = value.item()
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}.{(' ' + fix) if fix else ''}")
+    v = int(value)
+    if (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
+        rng = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
+        raise ValueError(f"{name} must be an integer {rng}, got {v}.{(' ' + fix) if fix else ''}")
+    return v
+
+
+def check_gamma(gamma: Any, name: str = "gamma") -> float:
+    """Discount factor in ``(0, 1]``."""
+    try:
+        return check_real(gamma, name, low=0.0, high=1.0, low_open=True)
+    except ValueError:
+        raise ValueError(f"{name} must be a number in (0, 1], got {gamma!r}; use a discount factor such as 0.99.") from None
+
+
+def check_gamma_representable(gamma: float, dtype: torch.dtype, name: str = "gamma") -> None:
+    """Refuse a ``gamma < 1`` that ``dtype`` rounds to 1 (the counts would silently stop discounting)."""
+    if gamma < 1.0 and float(torch.tensor(gamma, dtype=dtype)) >= 1.0:
+        raise ValueError(
+            f"{name} = {gamma} rounds to 1.0 in {dtype}, so the counts would not be discounted; compute in "
+            "float64 (pass float64 features) or use a smaller gamma."
+        )
+
+
+def check_epsilon(epsilon: Any, name: str = "epsilon", k: int | None = None) -> Any:
+    """Slack of constraint (3): a finite number >= 0, or a ``[k]`` vector of them. Returns it unchanged
+    (a tensor stays a tensor)."""
+    if isinstance(epsilon, (list, tuple)):
+        epsilon = torch.as_tensor(epsilon, dtype=torch.float64) if all(
+            isinstance(e, numbers.Real) and not isinstance(e, bool) for e in epsilon
+        ) else epsilon
+    if isinstance(epsilon, torch.Tensor):
+        if epsilon.is_complex() or epsilon.dtype == torch.bool:
+            raise TypeError(f"{name} must be a real tensor, got dtype {epsilon.dtype}.")
+        if epsilon.ndim > 1 or (epsilon.ndim == 1 and k is not None and epsilon.shape[0] != k):
+            raise ValueError(f"{name} must be a scalar or a [k] = [{k if k is not None else 'k'}] vector, got shape {tuple(epsilon.shape)}.")
+        e = epsilon.detach()
+        if e.numel() and (not torch.isfinite(e).all() or (e < 0).any()):
+            raise ValueError(
+                f"{name} must be finite and >= 0 (the slack of constraint (3)), got {e.tolist()}; use 0 for the "
+                "hard constraint or hoeffding_epsilon(...)."
+            )
+        return epsilon
+    check_real(epsilon, name, low=0.0, fix="epsilon is the slack of constraint (3); use 0 or hoeffding_epsilon(...).")
+    return epsilon
+
+
+def check_delta(delta: Any, name: str = "hoeffding_delta") -> float:
+    """Confidence probability of Hoeffding's bound, in ``(0, 1)``."""
+    return check_real(delta, name, low=0.0, high=1.0, low_open=True, high_open=True, fix="use e.g. 0.5 (section 4.1).")
+
+
+def check_l2(l2: Any, name: str = "l2") -> float:
+    """Weight of the ``l2/2 |theta|^2`` prior: finite and >= 0 (a negative weight makes the objective unbounded)."""
+    return check_real(l2, name, low=0.0, fix="a negative l2 rewards large theta and the fit diverges; use 0 or e.g. 1.0.")
+
+
+# ---------------------------------------------------------------------------------------------- tensors
+def check_tensor(t: Any, name: str, *, floating: bool = False, allow_int: bool = True) -> torch.Tensor:
+    """``t`` must be a real torch.Tensor (``floating``: of a floating dtype; else int/bool allowed when ``allow_int``)."""
+    if not isinstance(t, torch.Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}; wrap it with torch.as_tensor(...).")
+    if t.is_complex():
+        raise TypeError(f"{name} must be real, got dtype {t.dtype}.")
+    if floating and not t.is_floating_point():
+        raise TypeError(f"{name} must have a floating dtype, got {t.dtype}; pass e.g. {name}.float() or .double().")
+    if not allow_int and not t.is_floating_point():
+        raise TypeError(f"{name} must have a floating dtype, got {t.dtype}.")
+    return t
+
+
+def check_finite(name: str, t: torch.Tensor, fix: str = "clean or drop the offending trajectories.") -> None:
+    """Raise when a floating tensor has NaN/inf entries (naming the count and the first index)."""
+    if not torch.is_floating_point(t):
+        return
+    if not torch.isfinite(t).all():
+        bad = (~torch.isfinite(t)).nonzero()
+        first = tuple(bad[0].tolist())
+        raise ValueError(
+            f"{name} must be finite, but it has {bad.shape[0]} NaN/inf entries (first at index {first}: "
+            f"{t[first].item()}); {fix}"
+        )
+
+
+def check_theta(theta: Any, name: str = "theta", k: int | None = None) -> torch.Tensor:
+    """Reward weights: a floating ``[k]`` tensor with finite entries (integer theta is refused: it would
+    truncate the counts it multiplies)."""
+    check_tensor(theta, name, floating=True)
+    if theta.ndim != 1 or (k is not None and theta.shape[0] != k):
+        raise ValueError(f"{name} must be a [k] = [{k if k is not None else 'k'}] vector, got shape {tuple(theta.shape)}.")
+    check_finite(name, theta.detach(), fix="start from zeros or a finite fitted theta.")
+    return theta
+
+
+def check_log_probs(name: str, lp: torch.Tensor, real: torch.Tensor | None, densities: bool) -> None:
+    """Per-step log-probabilities on the real steps: no NaN, no ``+inf`` and, unless they are
+    log-densities of continuous actions (``densities``), ``<= 0``."""
+    v = lp if real is None else lp[real]
+    if torch.isnan(v).any() or (v == float("inf")).any():
+        raise ValueError(f"{name} contains NaN or +inf on real steps; log-probabilities must be finite and <= 0.")
+    if not densities:
+        tol = 1e-5 if v.dtype in (torch.float16, torch.bfloat16, torch.float32) else 1e-9
+        pos = v > tol
+        if pos.any():
+            raise ValueError(
+                f"{name} has {int(pos.sum())} positive entries (max {float(v.max()):.4g}): a probability of a "
+                "discrete action is at most 1, so its log must be <= 0. Pass log-probabilities (e.g. "
+                "log_softmax), not logits; for log-densities of continuous actions pass densities=True."
+            )
+
+
+# ---------------------------------------------------------------------------------------------- CLI lists
+def check_samples_list(text: Any, name: str = "--samples") -> tuple[int, ...]:
+    """Parse a comma-separated list of positive integers (``"10,20,50"``).
+
+    Example:
+        >>> check_samples_list("10, 20")
+        (10, 20)
+    """
+    if not isinstance(text, str):
+        raise TypeError(f"{name} must be a comma-separated string of integers, got {type(text).__name__}.")
+    parts = [p.strip() for p in text.split(",")]
+    if not text.strip() or any(p == "" for p in parts):
+        raise ValueError(f"{name} must be a comma-separated list of positive integers such as 10,20,50; got {text!r}.")
+    out = []
+    for p in parts:
+        try:
+            n = int(p)
+        except ValueError:
+            raise ValueError(f"{name}: {p!r} is not an integer; pass e.g. {name} 10,20,50.") from None
+        if n < 1:
+            raise ValueError(f"{name}: every number of sampled trajectories must be >= 1, got {n} in {text!r}.")
+        out.append(n)
+    return tuple(out)
+
+
+def check_reproduce_args(seeds: Any = 1, samples: Any = (1,), demos: Any = 1, seed: Any = 0) -> None:
+    """Arguments of the reproductions: ``seeds >= 1`` runs, ``samples`` a non-empty list of positive
+    integers, ``demos >= 1``, a base ``seed >= 0`` (an empty run would write an empty results.json)."""
+    check_int(seeds, "seeds", minimum=1, fix="a reproduction needs at least one seed (e.g. --seeds 5).")
+    check_int(demos, "demos", minimum=1, fix="RE-IRL needs at least one expert demonstration.")
+    check_int(seed, "seed", minimum=0)
+    if isinstance(samples, str):
+        raise TypeError(f"samples must be a sequence of integers, got the string {samples!r}; use check_samples_list to parse it.")
+    try:
+        items = list(samples)
+    except TypeError:
+        raise TypeError(f"samples must be a sequence of positive integers, got {type(samples).__name__}.") from None
+    if not items:
+        raise ValueError("samples is empty: pass at least one number of sampled trajectories, e.g. (10, 20, 50).")
+    for n in items:
+        check_int(n, f"samples entry {n!r}", minimum=1)
+
+
+# ---------------------------------------------------------------------------------------------- paths
+_URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*://")
+
+
+def check_local_path(path: Any, name: str = "checkpoint") -> Path:
+    """A plain local filesystem path. URLs (``http://``, ``s3://``, ``file://``, ...) are refused: remote
+    files are never fetched, so nothing from the network is ever deserialized."""
+    if isinstance(path, Path):
+        return path
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"{name} must be a local file path, got {type(path).__name__}.")
+    s = os.fspath(path)
+    if isinstance(s, bytes):
+        s = s.decode(errors="replace")
+    if _URL.match(s) or s.startswith(("hf:", "simplecache:")):
+        raise ValueError(
+            f"{name} {s!r} is not a local path: remote checkpoints are refused (nothing is downloaded or "
+            "unpickled from a URL). Download the file yourself, check it, and pass its local path."
+        )
+    if not s:
+        raise ValueError(f"{name} is empty; pass the path of a local .ckpt file.")
+    return Path(s)
+
+
+# ---------------------------------------------------------------------------------------------- plain data
+def check_plain_data(value: Any, name: str, depth: int = 0) -> None:
+    """Config/checkpoint values must be plain data (None, bool, numbers, strings, lists, str-keyed dicts)."""
+    if depth > 16:
+        raise ValueError(f"{name} is nested more than 16 levels deep.")
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return
+    if isinstance(value, (list, tuple)):
+        for i, v in enumerate(value):
+            check_plain_data(v, f"{name}[{i}]", depth + 1)
+        return
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise TypeError(f"{name} must have string keys, got key {k!r} ({type(k).__name__}).")
+            check_plain_data(v, f"{name}[{k!r}]", depth + 1)
+        return
+    raise TypeError(f"{name} must be plain data (numbers, strings, lists, dicts), got {type(value).__name__}.")
+
+
+_CLASS_PATH = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)+$")
+
+
+def check_feature_spec(spec: Any, name: str = "features", trusted: tuple[str, ...] = ("reirl_torch",)) -> None:
+    """Structure of a feature-map spec (see ``reirl_torch.features.factory``), checked without importing:
+    ``"model"``, ``"onehot"`` or ``{"class_path": "<trusted module>.Class", "init_args": {...}}`` with
+    nested specs allowed. The module must exist (located, not executed, for submodules of trusted packages).
+    """
+    if isinstance(spec, str):
+        if spec not in ("model", "onehot"):
+            raise ValueError(f"{name}: unknown feature spec {spec!r}; use 'model', 'onehot' or a {{'class_path', 'init_args'}} dict.")
+        return
+    if not isinstance(spec, Mapping):
+        raise TypeError(f"{name} must be 'model', 'onehot' or a dict with 'class_path', got {type(spec).__name__} {spec!r}.")
+    extra = set(spec) - {"class_path", "init_args"}
+    if "class_path" not in spec or extra:
+        raise ValueError(f"{name} must be a dict with 'class_path' and optional 'init_args' only, got keys {sorted(map(str, spec))}.")
+    path = spec["class_path"]
+    if not isinstance(path, str) or not _CLASS_PATH.match(path):
+        raise ValueError(f"{name}.class_path must be a dotted 'package.module.Class' name, got {path!r}.")
+    if not any(path == t or path.startswith(t + ".") for t in trusted):
+        raise ValueError(
+            f"{name}.class_path {path!r} lies outside the trusted modules {list(trusted)}; a checkpoint or "
+            "config cannot choose what gets imported."
+        )
+    module_name = path.rpartition(".")[0]
+    import importlib.util
+
+    try:
+        found = importlib.util.find_spec(module_name)
+    except (ImportError, ValueError):
+        found = None
+    if found is None:
+        raise ValueError(f"{name}.class_path {path!r}: module {module_name!r} does not exist.")
+    init_args = spec.get("init_args", {})
+    if init_args is None:
+        init_args = {}
+    if not isinstance(init_args, Mapping):
+        raise TypeError(f"{name}.init_args must be a dict, got {type(init_args).__name__}.")
+    for k, v in init_args.items():
+        if isinstance(v, Mapping) and "class_path" in v:
+            check_feature_spec(v, f"{name}.init_args.{k}", trusted)
+        else:
+            check_plain_data(v, f"{name}.init_args[{k!r}]")
+
+
+# ---------------------------------------------------------------------------------------------- envs
+def _factory_params(factory: Callable[..., Any]) -> tuple[set[str], bool] | None:
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):
+        return None
+    names = {p.name for p in sig.parameters.values() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    var_kw = any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values())
+    return names, var_kw
+
+
+def _check_env_kwarg(env: str, key: str, value: Any) -> None:
+    where = f"env_kwargs[{key!r}] of env {env!r}"
+    if key == "gamma":
+        check_gamma(value, where)
+    elif key in ("max_steps", "max_episode_steps") and value is not None:
+        check_int(value, where, minimum=1)
+    elif key in ("seed", "reward_seed") and value is not None:
+        check_int(value, where, minimum=0)
+    elif key == "size" and env == "gridworld":
+        check_int(value, where, minimum=2, maximum=MAX_GRID_SIZE,
+                  fix=f"a {value}x{value} grid needs ~{1e-9 * 1024 * float(value) ** 2:.1f} GB of tables" if isinstance(value, int) else "")
+    elif key == "batch_size":
+        raise ValueError(f"{where}: batch_size is set by the data module (num_envs), not through env_kwargs.")
+
+
+def check_env(env: Any, env_kwargs: Any = None) -> None:
+    """``env`` must be a registered env name and ``env_kwargs`` plain data with keys its factory accepts
+    and values within the documented ranges (checked before anything is built)."""
+    from reirl_torch import envs as _envs
+
+    if not isinstance(env, str):
+        raise TypeError(f"env must be a registered env name (str), got {type(env).__name__} {env!r}.")
+    known = _envs.registered()
+    if env not in known:
+        raise ValueError(f"unknown env {env!r}; registered envs: {known}. Register yours with reirl_torch.envs.register().")
+    if env_kwargs is None:
+        return
+    if not isinstance(env_kwargs, Mapping):
+        raise TypeError(f"env_kwargs must be a dict, got {type(env_kwargs).__name__} {env_kwargs!r}.")
+    check_plain_data(dict(env_kwargs), "env_kwargs")
+    params = _factory_params(_envs._REGISTRY[env][0])
+    for key, value in env_kwargs.items():
+        if params is not None and not params[1] and key not in params[0]:
+            raise ValueError(f"env_kwargs key {key!r} is not an argument of env {env!r}; it accepts {sorted(params[0] - {'self'})}.")
+        _check_env_kwarg(env, key, value)
+
+
+def check_features_for_env(features: Any, env: str, model: Any) -> None:
+    """``"model"``/``"onehot"`` features are tables of a tabular env model; refuse them for other envs
+    with what to do instead."""
+    if isinstance(features, str) and features in ("model", "onehot") and model is None:
+        hint = (
+            " Ball-in-a-cup is fit over movement-primitive parameters with episode-level features: run "
+            "`reirl reproduce ball_in_cup` (reirl_torch.reproduce.ball_in_cup), or pass features="
+            "{'class_path': 'reirl_torch.envs.ball_in_cup.BallInCupFeatures'}."
+            if env == "ball_in_cup" else ""
+        )
+        raise ValueError(
+            f"features={features!r} needs the tabular model of the env, and env {env!r} has none; pass a "
+            "feature map spec such as {'class_path': 'reirl_torch.features.MLPFeatures', 'init_args': {...}}."
+            + hint
+        )
+
+
+def check_categorical_action(action: Any, num_actions: int, shape: tuple, key: Any = "action") -> torch.Tensor:
+    """Actions of a ``Categorical(num_actions)`` spec: an integer tensor of ``shape`` with values in
+    ``[0, num_actions)``. Returns it as int64 ``shape``.
+
+    The common case (an int64 tensor of the right shape) costs one ``aminmax`` reduction (~5 us at
+    B = 4096), so envs run it on every step."""
+    if type(action) is torch.Tensor and action.dtype is torch.int64 and action.shape == shape and action.numel():
+        lo, hi = torch.aminmax(action)
+        if lo.item() >= 0 and hi.item() < num_actions:
+            return action
+    if action is None:
+        raise ValueError(f"the input tensordict has no {key!r} entry; set td[{key!r}] to an int64 tensor of shape {shape}.")
+    if not isinstance(action, torch.Tensor):
+        raise TypeError(f"{key!r} must be a torch.Tensor, got {type(action).__name__}.")
+    if action.dtype.is_floating_point or action.dtype == torch.bool or action.is_complex():
+        raise TypeError(
+            f"{key!r} must be an integer action index in [0, {num_actions}), got dtype {action.dtype}; "
+            "cast a sampled index with .long() (a float or one-hot action is not an index)."
+        )
+    if tuple(action.shape) != tuple(shape):
+        if action.numel() == math.prod(shape) and action.shape[-1:] == (1,):
+            action = action.reshape(shape)
+        else:
+            raise ValueError(f"{key!r} must have shape {tuple(shape)} (one index per env), got {tuple(action.shape)}.")
+    if action.dtype != torch.int64:
+        action = action.long()
+    if action.numel():
+        lo, hi = (v.item() for v in torch.aminmax(action))
+        if lo < 0 or hi >= num_actions:
+            bad = ((action < 0) | (action >= num_actions)).nonzero()[0].tolist()
+            raise ValueError(
+                f"{key!r} must be in [0, {num_actions}) (the action spec), got {int(action[tuple(bad)])} at env "
+                f"index {tuple(bad)} (min {int(lo)}, max {int(hi)}); an out-of-range action would step another "
+                "(state, action) row."
+            )
+    return action
+
+
+def check_continuous_action(action: Any, shape: tuple | None = None, key: Any = "action") -> torch.Tensor:
+    """Continuous actions: a floating tensor (of ``shape`` when given) with finite entries."""
+    if action is None:
+        raise ValueError(f"the input has no {key!r} entry.")
+    check_tensor(action, str(key), floating=True)
+    if shape is not None and tuple(action.shape) != tuple(shape):
+        raise ValueError(f"{key!r} must have shape {tuple(shape)}, got {tuple(action.shape)}.")
+    if not torch.isfinite(action).all():
+        n = int((~torch.isfinite(action)).sum())
+        raise ValueError(f"{key!r} has {n} NaN/inf entries; actions must be finite (check the policy's output).")
+    return action
+
+
+def check_rollout_actions(actions: Any, action_dim: int = 3) -> torch.Tensor:
+    """Open-loop action sequences ``[B, T, action_dim]`` with ``B >= 1``, ``T >= 1`` and finite entries
+    (MuJoCo resets silently on NaN controls and crashes on an empty batch, so both are refused first)."""
+    check_tensor(actions, "actions", floating=True)
+    if actions.ndim != 3 or actions.shape[-1] != action_dim:
+        raise ValueError(f"actions must be [B, T, {action_dim}], got shape {tuple(actions.shape)}.")
+    B, T, _ = actions.shape
+    if B == 0:
+        raise ValueError("actions is an empty batch (B = 0): pass at least one action sequence [B >= 1, T, 3].")
+    if T == 0:
+        raise ValueError("actions has T = 0 steps: a rollout needs at least one step; pass [B, T >= 1, 3].")
+    if not torch.isfinite(actions).all():
+        bad = (~torch.isfinite(actions)).nonzero()[0].tolist()
+        raise ValueError(
+            f"actions has NaN/inf entries (first at [b, t, i] = {bad}); MuJoCo would reset and return finite "
+            "observations silently. Check the policy / movement-primitive parameters."
+        )
+    return actions
+
+
+def check_actions_in_spec(spec: Any, action: torch.Tensor, batch_dims: int, key: Any = "action") -> None:
+    """Recorded actions (``[*batch, *event]``, any leading batch dims) must lie in a TorchRL action spec:
+    ``Categorical(n)``: integer in ``[0, n)``; ``Bounded``: finite and within ``[low, high]``; any other
+    floating spec: finite. Used on collector output, so that a buggy policy is an error, not data."""
+    from torchrl.data import Bounded, Categorical
+
+    if not isinstance(action, torch.Tensor):
+        raise ValueError(f"the collected data has no tensor under {key!r}.")
+    if isinstance(spec, Categorical):
+        if action.is_floating_point() or action.dtype == torch.bool:
+            raise TypeError(f"the policy wrote {key!r} of dtype {action.dtype}; a Categorical({spec.n}) action is an integer index.")
+        if action.numel():
+            lo, hi = (v.item() for v in torch.aminmax(action))
+            if lo < 0 or hi >= spec.n:
+                raise ValueError(f"the policy wrote {key!r} outside the action spec [0, {spec.n}) (min {lo}, max {hi}); fix the policy.")
+        return
+    if action.is_floating_point() and not torch.isfinite(action).all():
+        raise ValueError(f"the policy wrote NaN/inf into {key!r}; fix the policy.")
+    if isinstance(spec, Bounded) and action.numel():
+        event = spec.shape[batch_dims:]
+        low = spec.space.low.reshape(-1, *event)[0].to(action.dtype)
+        high = spec.space.high.reshape(-1, *event)[0].to(action.dtype)
+        if (action < low).any() or (action > high).any():
+            raise ValueError(f"the policy wrote {key!r} outside the action spec bounds [{low.min().item()}, {high.max().item()}]; clip or fix the policy.")
+
+
+# ---------------------------------------------------------------------------------------------- hparams
+def _opt(rule: Callable[[Any, str], Any]) -> Callable[[Any, str], Any]:
+    def check(value: Any, name: str) -> Any:
+        return None if value is None else rule(value, name)
+
+    return check
+
+
+def _positive_real(value: Any, name: str) -> float:
+    return check_real(value, name, low=0.0, low_open=True)
+
+
+def _nonneg_real(value: Any, name: str) -> float:
+    return check_real(value, name, low=0.0)
+
+
+def _positive_int(value: Any, name: str) -> int:
+    return check_int(value, name, minimum=1)
+
+
+def _nonneg_int(value: Any, name: str) -> int:
+    return check_int(value, name, minimum=0)
+
+
+def _optimizer(value: Any, name: str) -> str:
+    if value not in ("lbfgs", "adam", "subgradient"):
+        raise ValueError(f"{name} must be 'lbfgs', 'adam' or 'subgradient', got {value!r}.")
+    return value
+
+
+def _str_path(value: Any, name: str) -> Any:
+    if not isinstance(value, (str, os.PathLike)):
+        raise TypeError(f"{name} must be a file path, got {type(value).__name__}.")
+    check_local_path(value, name)
+    return value
+
+
+#: Rules by argument name, shared by the constructors (``check_hparams``) and checkpoint loading.
+RULES: dict[str, Callable[[Any, str], Any]] = {
+    "gamma": _opt(check_gamma),
+    "epsilon": lambda v, n: check_epsilon(v, n),
+    "hoeffding_delta": _opt(check_delta),
+    "l2": check_l2,
+    "lr": _positive_real,
+    "weight_decay": _nonneg_real,
+    "lbfgs_max_iter": _positive_int,
+    "subgradient_steps": _positive_int,
+    "subgradient_lr": _positive_real,
+    "optimizer": _optimizer,
+    "num_demos": _positive_int,
+    "num_samples": _positive_int,
+    "num_envs": _positive_int,
+    "num_workers": _positive_int,
+    "demo_horizon": _opt(_positive_int),
+    "sample_horizon": _opt(_positive_int),
+    "resample_every": _nonneg_int,
+    "resample_size": _opt(_positive_int),
+    "seed": _opt(_nonneg_int),
+    "demos_path": _opt(_str_path),
+    "features": lambda v, n: check_feature_spec(v, n),
+}
+
+
+def check_hparams(hparams: Any, target: Callable[..., Any] | None = None, where: str = "") -> dict:
+    """Check a dict of constructor arguments by :data:`RULES` (and ``env``/``env_kwargs`` by :func:`check_env`).
+
+    Args:
+        hparams: the arguments (e.g. a checkpoint's ``hyper_parameters``).
+        target: the class/function they are for; unknown argument names are refused when given.
+        where: prefix for messages (e.g. ``"checkpoint runs/x.ckpt: "``).
+
+    Returns:
+        The arguments as a plain dict.
+    """
+    if not isinstance(hparams, Mapping):
+        raise ValueError(f"{where}hyperparameters must be a dict of constructor arguments, got {type(hparams).__name__}.")
+    hp = dict(hparams)
+    try:
+        for k in hp:
+            if not isinstance(k, str):
+                raise TypeError(f"hyperparameter names must be strings, got {k!r}.")
+        if target is not None:
+            params = _factory_params(target)
+            if params is not None and not params[1]:
+                unknown = sorted(set(hp) - params[0])
+                if unknown:
+                    raise ValueError(f"unknown argument(s) {unknown} for {getattr(target, '__name__', target)}; accepted: {sorted(params[0] - {'self'})}.")
+        for k, v in hp.items():
+            if k in ("env", "env_kwargs") or k.startswith("_"):
+                continue
+            rule = RULES.get(k)
+            if rule is not None:
+                rule(v, k)
+            elif k != "features":
+                check_plain_data(v, k)
+        if "env" in hp:
+            check_env(hp["env"], hp.get("env_kwargs"))
+        elif hp.get("env_kwargs") is not None and not isinstance(hp["env_kwargs"], Mapping):
+            raise TypeError(f"env_kwargs must be a dict, got {type(hp['env_kwargs']).__name__}.")
+    except (TypeError, ValueError) as e:
+        if where:
+            raise type(e)(f"{where}{e}") from None
+        raise
+    return hp
