@@ -65,6 +65,10 @@ LIGHTNING_CKPT_ALIASES = ("last", "best", "hpc", "registry")
 
 
 # ---------------------------------------------------------------------------------------------- numbers
+def _fix(fix: str) -> str:
+    return f"; {fix}" if fix else "."
+
+
 def check_real(
     value: Any,
     name: str,
@@ -88,7 +92,7 @@ def check_real(
     if isinstance(value, torch.Tensor) and value.numel() == 1 and not value.is_complex():
         value = value.item()
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}.{(' ' + fix) if fix else ''}")
+        raise TypeError(f"{name} must be a real number, got {type(value).__name__} {value!r}{_fix(fix)}")
     v = float(value)
     lo = "(" if low_open else "["
     hi = ")" if high_open else "]"
@@ -99,7 +103,7 @@ def check_real(
     if high is not None and (v > high or (high_open and v == high)):
         bad = True
     if bad:
-        raise ValueError(f"{name} must be a finite number in {rng}, got {value!r}.{(' ' + fix) if fix else ''}")
+        raise ValueError(f"{name} must be a finite number in {rng}, got {value!r}{_fix(fix)}")
     return v
 
 
@@ -113,11 +117,11 @@ def check_int(value: Any, name: str, *, minimum: int | None = 1, maximum: int | 
     if isinstance(value, torch.Tensor) and value.numel() == 1 and not value.is_floating_point():
         value = value.item()
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}.{(' ' + fix) if fix else ''}")
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}{_fix(fix)}")
     v = int(value)
     if (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
         rng = f">= {minimum}" if maximum is None else f"in [{minimum}, {maximum}]"
-        raise ValueError(f"{name} must be an integer {rng}, got {v}.{(' ' + fix) if fix else ''}")
+        raise ValueError(f"{name} must be an integer {rng}, got {v}{_fix(fix)}")
     return v
 
 
@@ -361,7 +365,8 @@ def check_feature_spec(spec: Any, name: str = "features", trusted: tuple[str, ..
 # ---------------------------------------------------------------------------------------------- envs
 def _factory_params(factory: Callable[..., Any]) -> tuple[set[str], bool] | None:
     try:
-        sig = inspect.signature(factory)
+        # a class's own __init__ (TorchRL envs have a metaclass whose __call__ takes *args, **kwargs)
+        sig = inspect.signature(factory.__init__ if isinstance(factory, type) else factory)
     except (TypeError, ValueError):
         return None
     names = {p.name for p in sig.parameters.values() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
@@ -620,7 +625,7 @@ def check_hparams(hparams: Any, target: Callable[..., Any] | None = None, where:
         elif hp.get("env_kwargs") is not None and not isinstance(hp["env_kwargs"], Mapping):
             raise TypeError(f"env_kwargs must be a dict, got {type(hp['env_kwargs']).__name__}.")
     except (TypeError, ValueError) as e:
-        if where:
-            raise type(e)(f"{where}{e}") from None
+        if where:  # content of a file: every defect is a ValueError naming the file
+            raise ValueError(f"{where}{e}") from None
         raise
     return hp

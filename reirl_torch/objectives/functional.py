@@ -389,7 +389,7 @@ def _feature_bound(value: torch.Tensor | float, name: str) -> torch.Tensor:
         t = value.detach().to(torch.get_default_dtype())
     else:
         t = torch.tensor(check_real(value, name), dtype=torch.get_default_dtype())
-    _check_finite(name, t)
+    check_finite(name, t, fix=f"pass the finite range of each feature (representable in {t.dtype}).")
     return t
 
 
