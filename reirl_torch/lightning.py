@@ -145,7 +145,7 @@ class REIRLDataModule(L.LightningDataModule):
 
     def rank_world(self) -> tuple[int, int]:
         """``(global_rank, world_size)`` of the attached Trainer (else of ``torch.distributed``; else (0, 1))."""
-        trainer = getattr(self, "_trainer", None)
+        trainer = getattr(self, "trainer", None)
         if trainer is not None:
             return int(trainer.global_rank), int(trainer.world_size)
         return world()

@@ -72,7 +72,7 @@ def test_datamodule_shards_are_seeded_per_shard_and_shard0_is_the_unsharded_data
     a, b, c = (torch.cat([t.td["action"] for t in dm.sampled]) for dm in (plain, one, two))
     assert torch.equal(a, b)  # the default is one shard on one process: results are unchanged
     assert c.shape == a.shape  # 5 + 4 trajectories from two differently seeded shards
-    assert torch.equal(c[:5], a[:5]) is False or torch.equal(c[5:], a[5:]) is False
+    assert not torch.equal(c[5:], c[:4])  # shard 1 has its own seed, not a copy of shard 0's draws
     with pytest.raises(ValueError, match="num_shards"):
         REIRLDataModule(**kw, num_shards=10)
 
@@ -108,3 +108,22 @@ def test_two_process_ddp_fit_equals_the_one_process_fit(tmp_path):
     assert single["lbfgs"]["epsilon"][0] > 0  # the Hoeffding epsilon is exercised
     for r in ranks:  # plain torch: value and averaged gradient of the sharded dual on random data
         assert r["functional"]["value_error"] < 1e-12 and r["functional"]["grad_error"] < 1e-12
+
+
+def test_datamodule_takes_its_shards_from_the_trainer_and_refuses_adaptive_sampling_on_many_ranks():
+    from types import SimpleNamespace
+
+    from reirl_torch.lightning import REIRLDataModule
+
+    kw = dict(env="gridworld", env_kwargs={"size": 5}, num_demos=2, num_samples=9, demo_horizon=6, num_envs=9)
+    both = REIRLDataModule(**kw, num_shards=2)
+    both.setup("fit")
+    rank1 = REIRLDataModule(**kw)
+    rank1.trainer = SimpleNamespace(global_rank=1, world_size=2)  # what a 2-process Trainer attaches
+    rank1.setup("fit")
+    assert len(rank1.sampled[0]) == 4  # shard 1 of 9 = rows 5..8
+    torch.testing.assert_close(rank1.sampled[0].td["action"], both.sampled[0].td["action"][5:])
+    adaptive = REIRLDataModule(**kw, resample_every=2)
+    adaptive.trainer = SimpleNamespace(global_rank=0, world_size=2)
+    with pytest.raises(ValueError, match="resample_every=2"):
+        adaptive.setup("fit")
