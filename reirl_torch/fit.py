@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import torch
 
 from reirl_torch import validation
+from reirl_torch.objectives.distributed import average_gradients, sharded_negative_dual
 from reirl_torch.objectives.functional import negative_dual
 
 __all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal", "Eq8Subgradient", "OPTIMIZERS"]
@@ -137,6 +138,7 @@ def fit_reirl(
     optimizer: str = "lbfgs",
     steps: int = 100,
     step_size: float = 0.01,
+    distributed: bool = False,
 ) -> FitResult:
     """Maximize the RE-IRL dual g(theta) (minimize :func:`negative_dual`) in float64.
 
@@ -164,6 +166,10 @@ def fit_reirl(
         optimizer: ``"lbfgs"`` or ``"subgradient"`` (:data:`OPTIMIZERS`).
         steps: number of Eq. (8) steps (subgradient only).
         step_size: fixed step size (subgradient only).
+        distributed: ``sample_counts``/``log_weights`` are this rank's shard of the samples (under
+            ``torchrun``, an initialized ``torch.distributed``); ``expert_counts`` is the global f_hat. The
+            loss is :func:`~reirl_torch.objectives.distributed.sharded_negative_dual` and the gradients are
+            averaged over ranks, so every rank takes the same L-BFGS (or subgradient) steps as one process on all the data.
 
     Returns:
         :class:`FitResult` (subgradient: ``iterations = steps``, ``converged = False``: a fixed
@@ -190,6 +196,7 @@ def fit_reirl(
     eps = torch.as_tensor(epsilon, dtype=dtype)
     theta = torch.zeros(fe.shape[0], dtype=dtype) if theta_init is None else theta_init.detach().to(dtype).clone()
     theta.requires_grad_(True)
+    dual = sharded_negative_dual if distributed else negative_dual
     if optimizer == "subgradient":
         if steps < 0 or not step_size > 0:
             raise ValueError(f"fit_reirl(subgradient): steps must be >= 0 and step_size > 0, got {steps}, {step_size}")
@@ -198,16 +205,18 @@ def fit_reirl(
 
         def sub_closure() -> torch.Tensor:
             sub.zero_grad()
-            loss = negative_dual(theta, fe, fs, lw, eps_k)
+            loss = dual(theta, fe, fs, lw, eps_k)
             if l2:
                 loss = loss + 0.5 * l2 * (theta * theta).sum()
             loss.backward()
+            if distributed:
+                average_gradients([theta])
             return loss
 
         if steps > 0:
             sub.step(sub_closure)
         with torch.no_grad():
-            final = float(negative_dual(theta, fe, fs, lw, eps_k))
+            final = float(dual(theta, fe, fs, lw, eps_k))
         return FitResult(theta=theta.detach(), negative_dual=final, iterations=int(steps), converged=False)
     opt = torch.optim.LBFGS(
         [theta], lr=1.0, max_iter=max_iter, tolerance_grad=tol, tolerance_change=tol * 1e-2,
@@ -216,17 +225,19 @@ def fit_reirl(
 
     def closure() -> torch.Tensor:
         opt.zero_grad()
-        loss = negative_dual(theta, fe, fs, lw, eps)
+        loss = dual(theta, fe, fs, lw, eps)
         if l2:
             loss = loss + 0.5 * l2 * (theta * theta).sum()
         loss.backward()
+        if distributed:
+            average_gradients([theta])
         return loss
 
     opt.step(closure)
     state = opt.state[opt._params[0]]
     iterations = int(state.get("n_iter", 0))
     with torch.no_grad():
-        final = float(negative_dual(theta, fe, fs, lw, eps))
+        final = float(dual(theta, fe, fs, lw, eps))
     return FitResult(theta=theta.detach(), negative_dual=final, iterations=iterations, converged=iterations < max_iter)
 
 

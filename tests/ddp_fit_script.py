@@ -75,7 +75,17 @@ def functional_check() -> dict:
     loss = sharded_negative_dual(theta, expert, counts[a:b], log_w[a:b], 0.05)
     loss.backward()
     average_gradients([theta])
-    return {"value_error": abs(float(loss) - float(ref)), "grad_error": float((theta.grad - full.grad).abs().max())}
+    from reirl_torch.fit import fit_reirl
+
+    one = fit_reirl(expert, counts, log_w, 0.05, l2=0.5)
+    sharded = fit_reirl(expert, counts[a:b], log_w[a:b], 0.05, l2=0.5, distributed=True)
+    return {
+        "value_error": abs(float(loss.detach()) - float(ref.detach())),
+        "grad_error": float((theta.grad - full.grad).abs().max()),
+        "fit_reirl_theta_error": float((sharded.theta - one.theta).abs().max()),
+        "fit_reirl_theta": sharded.theta.tolist(),
+        "fit_reirl_iterations": [one.iterations, sharded.iterations],
+    }
 
 
 if __name__ == "__main__":

@@ -108,6 +108,8 @@ def test_two_process_ddp_fit_equals_the_one_process_fit(tmp_path):
     assert single["lbfgs"]["epsilon"][0] > 0  # the Hoeffding epsilon is exercised
     for r in ranks:  # plain torch: value and averaged gradient of the sharded dual on random data
         assert r["functional"]["value_error"] < 1e-12 and r["functional"]["grad_error"] < 1e-12
+        assert r["functional"]["fit_reirl_theta_error"] < 1e-9  # plain-torch L-BFGS, fit_reirl(distributed=True)
+    assert ranks[0]["functional"]["fit_reirl_theta"] == ranks[1]["functional"]["fit_reirl_theta"]
 
 
 def test_datamodule_takes_its_shards_from_the_trainer_and_refuses_adaptive_sampling_on_many_ranks():
