@@ -18,6 +18,8 @@ from reirl_torch.lightning import REIRLDataModule, REIRLModule, fit_reward
 
 ENV_KWARGS = {"size": 5}
 NUM_SHARDS = 2  # the data are the same shards whatever the number of processes
+MLP = {"class_path": "reirl_torch.features.MLPFeatures",
+       "init_args": {"in_keys": [["next", "observation"]], "in_dims": [2], "num_features": 4, "hidden": [16]}}
 
 
 class RecordingModule(REIRLModule):
@@ -34,19 +36,22 @@ class RecordingModule(REIRLModule):
 
 
 def fits(devices: int) -> dict:
-    """Two small gridworld fits (L-BFGS with a Hoeffding epsilon; Adam) on ``devices`` processes."""
+    """Small gridworld fits (L-BFGS with a Hoeffding epsilon; Adam; Adam with an MLP feature map)."""
     trainer_kwargs = {"strategy": "ddp", "devices": devices} if devices > 1 else {}
     out = {}
     for name, hp, epochs in (
         ("lbfgs", dict(optimizer="lbfgs", l2=1.0, lbfgs_max_iter=10, hoeffding_delta=0.1), 3),
         ("adam", dict(optimizer="adam", lr=0.05, l2=1.0), 8),
+        ("mlp", dict(optimizer="adam", lr=0.01, l2=1.0, features=MLP), 4),  # gradients reach the feature map
     ):
         dm = REIRLDataModule(env="gridworld", env_kwargs=ENV_KWARGS, num_demos=4, num_samples=50,
                              demo_horizon=10, num_envs=25, num_shards=NUM_SHARDS)
+        torch.manual_seed(0)  # the MLP's initial weights
         module = RecordingModule(env="gridworld", env_kwargs=ENV_KWARGS, **hp)
         fit_reward(module, dm, max_epochs=epochs, seed=3, **trainer_kwargs)
         out[name] = {
             "theta": module.theta.detach().tolist(),
+            "feature_params": [float(p.detach().abs().sum()) for p in module.feature_map.parameters()],
             "losses": module.step_losses,
             "epsilon": module.loss.epsilon.tolist(),
             "local_samples": sum(len(t) for t in dm.sampled),
