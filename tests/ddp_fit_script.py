@@ -36,12 +36,13 @@ class RecordingModule(REIRLModule):
 
 
 def fits(devices: int) -> dict:
-    """Small gridworld fits (L-BFGS with a Hoeffding epsilon; Adam; Adam with an MLP feature map)."""
+    """Small gridworld fits (L-BFGS / Eq. (8) subgradient with a Hoeffding epsilon; Adam; Adam + MLP features)."""
     trainer_kwargs = {"strategy": "ddp", "devices": devices} if devices > 1 else {}
     out = {}
     for name, hp, epochs in (
         ("lbfgs", dict(optimizer="lbfgs", l2=1.0, lbfgs_max_iter=10, hoeffding_delta=0.1), 3),
         ("adam", dict(optimizer="adam", lr=0.05, l2=1.0), 8),
+        ("subgradient", dict(optimizer="subgradient", lr=0.05, subgradient_steps=5, hoeffding_delta=0.1), 2),
         ("mlp", dict(optimizer="adam", lr=0.01, l2=1.0, features=MLP), 4),  # gradients reach the feature map
     ):
         dm = REIRLDataModule(env="gridworld", env_kwargs=ENV_KWARGS, num_demos=4, num_samples=50,
@@ -84,10 +85,13 @@ def functional_check() -> dict:
 
     one = fit_reirl(expert, counts, log_w, 0.05, l2=0.5)
     sharded = fit_reirl(expert, counts[a:b], log_w[a:b], 0.05, l2=0.5, distributed=True)
+    sub_one = fit_reirl(expert, counts, log_w, 0.05, optimizer="subgradient", steps=20, step_size=0.1)
+    sub = fit_reirl(expert, counts[a:b], log_w[a:b], 0.05, optimizer="subgradient", steps=20, step_size=0.1, distributed=True)
     return {
         "value_error": abs(float(loss.detach()) - float(ref.detach())),
         "grad_error": float((theta.grad - full.grad).abs().max()),
         "fit_reirl_theta_error": float((sharded.theta - one.theta).abs().max()),
+        "subgradient_theta_error": float((sub.theta - sub_one.theta).abs().max()),
         "fit_reirl_theta": sharded.theta.tolist(),
         "fit_reirl_iterations": [one.iterations, sharded.iterations],
     }

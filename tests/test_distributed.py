@@ -96,21 +96,22 @@ def test_two_process_ddp_fit_equals_the_one_process_fit(tmp_path):
     single = json.loads((tmp_path / "devices1" / "rank0.json").read_text())
     ranks = [json.loads((tmp_path / "devices2" / f"rank{r}.json").read_text()) for r in range(2)]
     assert ranks[0]["world_size"] == 2
-    for name in ("lbfgs", "adam", "mlp"):
+    for name in ("lbfgs", "adam", "subgradient", "mlp"):
         r0, r1, one = ranks[0][name], ranks[1][name], single[name]
         assert one["local_samples"] == 50 and r0["local_samples"] == r1["local_samples"] == 25
         assert r0["theta"] == r1["theta"], "theta differs across ranks"
         assert r0["losses"] == r1["losses"]
-        assert len(r0["losses"]) == len(one["losses"]) > 3
+        assert len(r0["losses"]) == len(one["losses"]) > 3, name
         assert max(abs(x - y) for x, y in zip(r0["theta"], one["theta"])) < 1e-6, (name, r0["theta"], one["theta"])
         assert max(abs(x - y) for x, y in zip(r0["losses"], one["losses"])) < 1e-6
         assert r0["epsilon"] == pytest.approx(one["epsilon"], abs=1e-12)  # Hoeffding ranges over all ranks
         assert r0["feature_params"] == r1["feature_params"]
         assert r0["feature_params"] == pytest.approx(one["feature_params"], rel=1e-9)
-    assert single["lbfgs"]["epsilon"][0] > 0  # the Hoeffding epsilon is exercised
+    assert single["lbfgs"]["epsilon"][0] > 0 and single["subgradient"]["epsilon"][0] > 0  # Hoeffding exercised
     for r in ranks:  # plain torch: value and averaged gradient of the sharded dual on random data
         assert r["functional"]["value_error"] < 1e-12 and r["functional"]["grad_error"] < 1e-12
         assert r["functional"]["fit_reirl_theta_error"] < 1e-9  # plain-torch L-BFGS, fit_reirl(distributed=True)
+        assert r["functional"]["subgradient_theta_error"] < 1e-9  # and the paper's Eq. (8) ascent
     assert ranks[0]["functional"]["fit_reirl_theta"] == ranks[1]["functional"]["fit_reirl_theta"]
 
 
