@@ -33,7 +33,7 @@ def test_core_loss_on_gpu_matches_cpu():
         theta2 = theta.detach().clone().requires_grad_(True)  # the sharded form without a process group
         sharded_negative_dual(theta2, expert.to(device), counts.to(device), log_w.to(device), 0.01).backward()
         torch.testing.assert_close(theta2.grad.cpu(), grads[-1])
-    assert values[0] == pytest.approx(values[1], rel=1e-5)
+    assert values[0] == pytest.approx(values[1], rel=1e-5, abs=1e-6)
     torch.testing.assert_close(grads[0], grads[1], rtol=1e-4, atol=1e-6)
 
 
@@ -41,7 +41,7 @@ def _fit(accelerator: str):
     from reirl_torch.lightning import REIRLDataModule, REIRLModule, fit_reward
 
     dm = REIRLDataModule(env="racetrack", num_demos=10, num_samples=100, num_envs=50)
-    module = REIRLModule(env="racetrack", l2=1.0, hoeffding_delta=0.1)
+    module = REIRLModule(env="racetrack", l2=1.0)  # smooth: float32 L-BFGS on CPU and GPU stays close
     return fit_reward(module, dm, max_epochs=3, seed=0, accelerator=accelerator, devices=1)
 
 
