@@ -1,4 +1,14 @@
-"""Adaptive sampling (beyond the paper): sample from the RE-IRL distribution P(tau | theta) itself.
+"""Adaptive sampling (beyond the paper): sample closer to the RE-IRL distribution P(tau | theta).
+
+Two kinds of rounds, both kept and weighted as a mixture of every sampling policy used (as guided cost
+learning does), ``ln w(tau) = ln U(tau) - ln sum_m (N_m / N) pi_m(tau)``:
+
+* **tabular** (below): the policy with the action conditionals of P(tau | theta), exactly, from the model;
+* **model-free** (:func:`model_free_round`, any env): a policy trained on the current learned reward
+  theta . f by a registered *round trainer* (PPO by default, ``reirl_torch.ppo``). The DataModule keeps
+  ln pi_m(tau_j) of every stored trajectory under every round's policy (an ``[M, N]`` table, extended
+  by one row and one column block per round), and each round policy's plain state (config + weights) so
+  that a resumed fit rebuilds it and restores the rounds exactly.
 
 The best proposal for the importance-sampled ln Z(theta) of section 4.3 is P(tau | theta) of Eq. (6):
 its weights ``U(tau) exp(theta . f^tau) / pi(tau)`` are then constant. A policy cannot reproduce P
@@ -27,6 +37,9 @@ Example:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -35,7 +48,17 @@ from tensordict.nn import TensorDictModuleBase
 from reirl_torch import keys
 from reirl_torch.envs.model import TabularModel
 
-__all__ = ["reirl_trajectory_policy", "TimeIndexedPolicy", "mixture_log_weights"]
+__all__ = [
+    "reirl_trajectory_policy",
+    "TimeIndexedPolicy",
+    "mixture_log_weights",
+    "mixture_of_rounds",
+    "RoundTrainer",
+    "register_round_trainer",
+    "round_trainers",
+    "model_free_round",
+    "rebuild_round_policy",
+]
 
 
 def reirl_trajectory_policy(
@@ -133,3 +156,110 @@ def mixture_log_weights(
     sizes = torch.tensor(batch_sizes, dtype=torch.float64)
     log_mix = torch.logsumexp(torch.stack(terms) + (sizes / sizes.sum()).log().unsqueeze(-1), 0)
     return log_u - log_mix
+
+
+def mixture_of_rounds(baseline_log_probs: torch.Tensor, round_log_probs: torch.Tensor, round_sizes: list[int]) -> torch.Tensor:
+    """``[N]`` ``ln U(tau_j) - ln sum_m (N_m / N) pi_m(tau_j)`` from per-trajectory log-probabilities.
+
+    Args:
+        baseline_log_probs: ``[N]`` ln U(tau_j) = sum_t ln U(a_t|s_t).
+        round_log_probs: ``[M, N]`` ln pi_m(tau_j) = sum_t ln pi_m(a_t|s_t) under every round's policy.
+        round_sizes: N_m (sum N).
+
+    Example:
+        >>> lw = mixture_of_rounds(torch.zeros(3), torch.zeros(2, 3), [1, 2])  # pi_m = U
+        >>> lw.abs().max().item() < 1e-12
+        True
+    """
+    M, N = round_log_probs.shape
+    if len(round_sizes) != M or sum(round_sizes) != N or baseline_log_probs.shape != (N,):
+        raise ValueError(
+            f"mixture_of_rounds: round_log_probs {tuple(round_log_probs.shape)}, round_sizes {round_sizes} and "
+            f"baseline_log_probs {tuple(baseline_log_probs.shape)} disagree (need [M, N], M sizes summing to N, [N])."
+        )
+    sizes = torch.tensor(round_sizes, dtype=torch.float64)
+    log_mix = torch.logsumexp(round_log_probs.to(torch.float64) + (sizes / sizes.sum()).log().unsqueeze(-1), 0)
+    return baseline_log_probs.to(torch.float64) - log_mix
+
+
+@dataclass
+class RoundTrainer:
+    """How a model-free adaptive round gets its sampling policy.
+
+    Attributes:
+        train: ``train(env_fn, reward, *, seed, previous, **kwargs) -> (policy, state)``: a policy for the
+            learned ``reward`` (a :class:`reirl_torch.features.LinearReward`) on envs ``env_fn(batch)``,
+            warm-started from the ``previous`` round's state (None in the first round); ``policy`` writes
+            ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB`` and evaluates recorded actions
+            (``reirl_torch.collection.policy_log_prob``); ``state`` is a plain dict (tensors, numbers,
+            strings: checkpoint-safe) from which ``rebuild`` makes the same policy.
+        rebuild: ``rebuild(state, env) -> policy`` (``env``: a batch-[1] env for the specs).
+    """
+
+    train: Callable[..., tuple[Any, dict]]
+    rebuild: Callable[[dict, Any], Any]
+
+
+_ROUND_TRAINERS: dict[str, RoundTrainer] = {}
+
+
+def register_round_trainer(name: str, train: Callable[..., tuple[Any, dict]], rebuild: Callable[[dict, Any], Any]) -> None:
+    """Register a round trainer under ``name`` (``REIRLDataModule(round_trainer=name)``)."""
+    if not (callable(train) and callable(rebuild)):
+        raise TypeError(f"register_round_trainer({name!r}): train and rebuild must be callable.")
+    _ROUND_TRAINERS[name] = RoundTrainer(train, rebuild)
+
+
+def round_trainers() -> list[str]:
+    """Registered round trainer names ("ppo" once ``reirl_torch.ppo`` provides ``train_ppo``)."""
+    _load_default_trainers()
+    return sorted(_ROUND_TRAINERS)
+
+
+def _load_default_trainers() -> None:
+    try:
+        import reirl_torch.ppo as ppo  # registers "ppo" when it offers a model-free trainer
+    except ImportError:  # pragma: no cover
+        return
+    hook = getattr(ppo, "register_round_trainers", None)
+    if hook is not None and "ppo" not in _ROUND_TRAINERS:
+        hook(register_round_trainer)
+
+
+def _trainer(name: str) -> RoundTrainer:
+    if name not in _ROUND_TRAINERS:
+        _load_default_trainers()
+    if name not in _ROUND_TRAINERS:
+        raise ValueError(
+            f"unknown round trainer {name!r}; registered: {sorted(_ROUND_TRAINERS)}. Register one with "
+            "reirl_torch.adaptive.register_round_trainer(name, train, rebuild)."
+        )
+    return _ROUND_TRAINERS[name]
+
+
+def model_free_round(module: Any, dm: Any) -> Any:
+    """One adaptive round on any env: train a policy on the module's current reward, collect
+    ``dm.resample_size`` trajectories under it and add them to ``dm`` (mixture weights updated).
+
+    The trainer is ``dm.round_trainer`` (a registered name), with ``dm.round_kwargs``; round m is seeded
+    with ``seed + 1000 m`` (as the tabular rounds).
+    """
+    from reirl_torch.lightning import _global_seed
+
+    name = dm.round_trainer
+    trainer = _trainer(name)
+    m = len(dm.sampled)
+    seed = _global_seed(dm.seed) + 1000 * m
+    reward = module.reward()
+    previous = dm.round_states[-1] if m > 1 else None
+    policy, state = trainer.train(dm.env_fn, reward, seed=seed, previous=previous, **dict(dm.round_kwargs or {}))
+    state = {"trainer": name, "round_seed": seed, **state}
+    return dm.add_round(policy, dm.resample_size, seed=seed + 1, state=state)
+
+
+def rebuild_round_policy(dm: Any, state: dict) -> Any:
+    """The policy of a stored round, rebuilt from its plain state (resume)."""
+    name = state.get("trainer")
+    if name is None:
+        raise ValueError(f"a stored adaptive round has no 'trainer' in its state (keys {sorted(state)}); the checkpoint is not from model_free_round.")
+    return _trainer(name).rebuild(state, dm.probe_env())

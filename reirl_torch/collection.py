@@ -32,30 +32,75 @@ from reirl_torch import keys
 from reirl_torch.data import Trajectories
 from reirl_torch.validation import check_actions_in_spec, check_int
 
-__all__ = ["collect_trajectories", "baseline_log_prob", "BaselinePolicy"]
+__all__ = ["collect_trajectories", "collect_episodes", "baseline_log_prob", "policy_log_prob", "BaselinePolicy"]
 
 _HORIZON_KEY = "_reirl_collect_step"
 
 
 class BaselinePolicy(Protocol):
-    """Anything that gives ln U(a | s): ``log_prob(state, action)`` (tabular) or ``log_prob_td(td)``."""
+    """Anything that gives ln U(a | s): ``log_prob(observation, action)`` or ``log_prob_td(td)``.
 
-    def log_prob(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
+    ``observation`` is ``td[keys.STATE]`` on tabular envs (the integer state is the Markov state) and
+    ``td[keys.OBSERVATION]`` elsewhere.
+    """
+
+    def log_prob(self, observation: torch.Tensor, action: torch.Tensor) -> torch.Tensor: ...
+
+
+def _observation(td: TensorDictBase) -> torch.Tensor | None:
+    for key in (keys.STATE, keys.OBSERVATION):
+        if key in td.keys():
+            return td.get(key)
+    return None
 
 
 def baseline_log_prob(baseline: Any, td: TensorDictBase) -> torch.Tensor:
     """``[N, T]`` ln U(a_t | s_t) of the recorded actions under ``baseline``.
 
     Raises:
-        TypeError: when ``baseline`` offers neither ``log_prob_td(td)`` nor ``log_prob(state, action)``.
+        TypeError: when ``baseline`` offers neither ``log_prob_td(td)`` nor ``log_prob(observation, action)``.
+        ValueError: when its output does not have one value per step.
     """
     if hasattr(baseline, "log_prob_td"):
         out = baseline.log_prob_td(td)
     elif hasattr(baseline, "log_prob"):
-        out = baseline.log_prob(td.get(keys.STATE), td.get(keys.ACTION))
+        out = baseline.log_prob(_observation(td), td.get(keys.ACTION))
     else:
         raise TypeError(
-            f"baseline {type(baseline).__name__} must define log_prob(state, action) or log_prob_td(td) giving ln U(a|s)."
+            f"baseline {type(baseline).__name__} must define log_prob(observation, action) or log_prob_td(td) "
+            "giving ln U(a|s)."
+        )
+    if out.numel() != td.batch_size.numel():
+        raise ValueError(
+            f"baseline {type(baseline).__name__}.log_prob returned shape {tuple(out.shape)}, expected one ln U(a|s) "
+            f"per step: {tuple(td.batch_size)}."
+        )
+    return out.reshape(td.batch_size)
+
+
+def policy_log_prob(policy: Any, td: TensorDictBase) -> torch.Tensor:
+    """``[*td.batch_size]`` ln pi(a_t | s_t) of the RECORDED actions under ``policy`` (not re-sampled).
+
+    ``policy`` offers ``log_prob_td(td)`` or ``log_prob(observation, action)`` (reirl_torch policies), or
+    is a TorchRL probabilistic actor (``get_dist(td)``; e.g. ``ProbabilisticActor`` with ``TanhNormal`` or
+    ``Categorical``), whose distribution's ``log_prob`` of the recorded action is taken. Used to weigh
+    stored trajectories under every adaptive round's policy.
+
+    Raises:
+        TypeError: naming the policy when it offers none of these.
+    """
+    if hasattr(policy, "log_prob_td"):
+        out = policy.log_prob_td(td)
+    elif hasattr(policy, "get_dist"):
+        with torch.no_grad():
+            dist = policy.get_dist(td.copy())
+            out = dist.log_prob(td.get(keys.ACTION))
+    elif hasattr(policy, "log_prob"):
+        out = policy.log_prob(_observation(td), td.get(keys.ACTION))
+    else:
+        raise TypeError(
+            f"policy {type(policy).__name__} cannot evaluate ln pi(a|s) of recorded actions: give it log_prob_td(td), "
+            "log_prob(observation, action), or use a TorchRL ProbabilisticActor (get_dist)."
         )
     return out.reshape(td.batch_size)
 
@@ -164,4 +209,104 @@ def collect_trajectories(
         )
     if baseline is not None:
         td.set(keys.BASELINE_LOG_PROB, baseline_log_prob(baseline, td).to(td.get(keys.SAMPLING_LOG_PROB).dtype))
+    return Trajectories(td)
+
+
+def _pad_time(td: TensorDictBase, horizon: int) -> TensorDictBase:
+    """Pad ``[n, L]`` with masked zero steps to ``[n, horizon]``."""
+    n, length = td.batch_size
+    if length == horizon:
+        return td
+    pad = td[:, -1:].expand(n, horizon - length).clone()
+    pad.apply_(lambda x: x.zero_())
+    return torch.cat([td, pad], 1)
+
+
+def collect_episodes(
+    env_fn: Callable[[], EnvBase],
+    policy: torch.nn.Module,
+    num_trajectories: int,
+    horizon: int,
+    *,
+    baseline: Any | None = None,
+    seed: int = 0,
+) -> Trajectories:
+    """Collect ``num_trajectories`` complete episodes of at most ``horizon`` steps, on any TorchRL env.
+
+    The env may terminate early (CartPole): every episode runs from its reset to its first done (or to
+    ``horizon``, where a ``StepCounter`` truncates it), and is padded to ``horizon`` with masked steps.
+    TorchRL's ``Collector(trajs_per_batch=N)`` reassembles the complete trajectories. The policy's
+    ``keys.SAMPLING_LOG_PROB`` is that of the action the env executed (record it before any clipping);
+    ``baseline`` (U) is evaluated on the same recorded actions (``keys.BASELINE_LOG_PROB``), so that
+    ``Trajectories.log_importance_weights`` gives ``ln w = sum_t ln U(a_t|s_t) - ln pi(a_t|s_t)``.
+
+    Args:
+        env_fn: zero-argument env factory (the env may be batched, e.g. ``SerialEnv``).
+        policy: TensorDict module writing ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB``.
+        num_trajectories: N.
+        horizon: T, the longest episode kept (longer ones are truncated there).
+        baseline: U (``log_prob_td(td)`` or ``log_prob(observation, action)``); None = samples from U.
+        seed: seeds the env(s), the policy's generator and torch's RNG (the caller's RNG state is kept).
+
+    Returns:
+        :class:`Trajectories` ``[N, horizon]`` with ``keys.MASK`` marking the real steps.
+
+    Example:
+        >>> from reirl_torch.envs import make
+        >>> from reirl_torch.policies import UniformActionPolicy
+        >>> env_fn = lambda: make("gym:CartPole-v1", batch_size=[2])
+        >>> pi = UniformActionPolicy(env_fn().action_spec, batch_dims=1)
+        >>> traj = collect_episodes(env_fn, pi, 4, 30, seed=0)
+        >>> traj.horizon, bool(traj.lengths.max() <= 30)
+        (30, True)
+    """
+    if num_trajectories < 1 or horizon < 1:
+        raise ValueError(f"num_trajectories and horizon must be >= 1, got {num_trajectories} and {horizon}.")
+    env = env_fn()
+    has_step = keys.STEP_COUNT in env.observation_spec.keys(True, True)
+    counter_key = _HORIZON_KEY if has_step else keys.STEP_COUNT
+    env = TransformedEnv(env, StepCounter(max_steps=horizon, step_count_key=counter_key))
+    envs = int(env.batch_size.numel()) if len(env.batch_size) else 1
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        worker_policy = _SeededPolicyFactory(policy, seed + 7919)()
+        collector = Collector(
+            env,
+            worker_policy,
+            frames_per_batch=envs * horizon,
+            total_frames=-1,
+            trajs_per_batch=num_trajectories,
+            traj_format="padded",
+            auto_register_policy_transforms=False,
+        )
+        collector.set_seed(seed)
+        try:
+            batch = next(iter(collector))
+        finally:
+            collector.shutdown()
+    mask = batch.get(("collector", "mask")).clone()
+    td = batch.exclude("collector")
+    if has_step:
+        td = td.exclude(_HORIZON_KEY, (keys.NEXT, _HORIZON_KEY))
+    td = td[:, :horizon]
+    td.set(keys.MASK, mask[:, :horizon])
+    if keys.STEP_COUNT in td.keys() and td.get(keys.STEP_COUNT).shape[-1:] == (1,) and td.get(keys.STEP_COUNT).ndim == 3:
+        td.set(keys.STEP_COUNT, td.get(keys.STEP_COUNT).squeeze(-1))
+    if (keys.NEXT, keys.STEP_COUNT) in td.keys(True) and td.get((keys.NEXT, keys.STEP_COUNT)).ndim == 3:
+        td.set((keys.NEXT, keys.STEP_COUNT), td.get((keys.NEXT, keys.STEP_COUNT)).squeeze(-1))
+    td = _pad_time(td, horizon)
+    if keys.SAMPLING_LOG_PROB not in td.keys():
+        raise KeyError(
+            f"the sampling policy did not write {keys.SAMPLING_LOG_PROB!r}; RE-IRL needs ln pi(a_t|s_t) of every "
+            "executed action. For a TorchRL ProbabilisticActor pass return_log_prob=True and "
+            f"log_prob_key={keys.SAMPLING_LOG_PROB!r}."
+        )
+    lp = td.get(keys.SAMPLING_LOG_PROB)
+    if lp.ndim == 3 and lp.shape[-1] == 1:
+        td.set(keys.SAMPLING_LOG_PROB, lp.squeeze(-1))
+    mask = td.get(keys.MASK)
+    td.set(keys.SAMPLING_LOG_PROB, torch.where(mask, td.get(keys.SAMPLING_LOG_PROB), 0.0))
+    if baseline is not None:
+        b = baseline_log_prob(baseline, td).to(td.get(keys.SAMPLING_LOG_PROB).dtype)
+        td.set(keys.BASELINE_LOG_PROB, torch.where(mask, b, 0.0))
     return Trajectories(td)

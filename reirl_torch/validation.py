@@ -396,9 +396,20 @@ def check_env(env: Any, env_kwargs: Any = None) -> None:
 
     if not isinstance(env, str):
         raise TypeError(f"env must be a registered env name (str), got {type(env).__name__} {env!r}.")
+    if env.startswith(_envs.GYM_PREFIX):  # any gymnasium id through TorchRL's GymEnv (kwargs go to GymEnv)
+        if len(env) == len(_envs.GYM_PREFIX):
+            raise ValueError(f"env {env!r} names no gymnasium id; write e.g. 'gym:Pendulum-v1'.")
+        if env_kwargs is not None:
+            if not isinstance(env_kwargs, Mapping):
+                raise TypeError(f"env_kwargs must be a dict, got {type(env_kwargs).__name__} {env_kwargs!r}.")
+            check_plain_data(dict(env_kwargs), "env_kwargs")
+        return
     known = _envs.registered()
     if env not in known:
-        raise ValueError(f"unknown env {env!r}; registered envs: {known}. Register yours with reirl_torch.envs.register().")
+        raise ValueError(
+            f"unknown env {env!r}; registered envs: {known}, or '{_envs.GYM_PREFIX}<gymnasium id>'. Register yours "
+            "with reirl_torch.envs.register()."
+        )
     if env_kwargs is None:
         return
     if not isinstance(env_kwargs, Mapping):

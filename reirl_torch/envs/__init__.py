@@ -1,7 +1,9 @@
 """Environments and the env registry.
 
-``register(name, factory, test_kwargs=...)`` adds an env factory; ``make(name, **kwargs)`` builds it;
-``registered()`` lists the names (the invariant tests in ``tests/test_envs.py`` run over all of them
+``register(name, factory, test_kwargs=..., expert=...)`` adds an env factory (and optionally an expert
+policy factory, used by ``REIRLDataModule`` to generate demonstrations); ``make(name, **kwargs)`` builds it;
+``"gym:<id>"`` builds any gymnasium env through TorchRL's ``GymEnv`` (e.g. ``make("gym:Pendulum-v1",
+batch_size=[4])``, or ``env: gym:Pendulum-v1`` in a recipe); ``registered()`` lists the names (the invariant tests in ``tests/test_envs.py`` run over all of them
 with their ``test_kwargs``). ``"racetrack"``, ``"racetrack_long"`` (the original L-shaped track, a stress case) and ``"gridworld"`` are built in; ``"ball_in_cup"`` is
 picked up lazily from ``reirl_torch.envs.ball_in_cup`` when that module exists (it registers itself).
 
@@ -17,6 +19,8 @@ from __future__ import annotations
 import importlib
 import importlib.util
 from typing import Any, Callable
+
+import torch
 
 from reirl_torch.envs.gridworld import GridworldEnv, make_gridworld_model
 from reirl_torch.envs.model import TabularModel
@@ -36,24 +40,70 @@ __all__ = [
     "make",
     "registered",
     "test_kwargs",
+    "make_gym",
+    "has_expert",
+    "make_expert",
 ]
 
 _REGISTRY: dict[str, tuple[Callable[..., Any], dict]] = {}
+_EXPERTS: dict[str, Callable[..., Any]] = {}
+GYM_PREFIX = "gym:"
 _OPTIONAL_MODULES = ("reirl_torch.envs.ball_in_cup",)
 _optional_loaded = False
 
 
-def register(name: str, factory: Callable[..., Any], *, test_kwargs: dict | None = None) -> None:
+def register(
+    name: str,
+    factory: Callable[..., Any],
+    *,
+    test_kwargs: dict | None = None,
+    expert: Callable[..., Any] | None = None,
+) -> None:
     """Register an env factory under ``name`` (re-registering replaces it).
 
     Args:
-        name: registry name.
-        factory: callable ``factory(**kwargs) -> EnvBase``.
+        name: registry name (must not start with ``"gym:"``).
+        factory: callable ``factory(**kwargs) -> EnvBase``; it must accept ``batch_size=[B]``.
         test_kwargs: small, fast kwargs (e.g. ``batch_size=[4]``) used by the invariant tests.
+        expert: optional callable ``expert(**env_kwargs) -> policy`` (a TensorDict module writing
+            ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB``) that demonstrates the task; ``REIRLDataModule``
+            rolls it out when no ``demos_path`` is given.
     """
     if not callable(factory):
         raise TypeError(f"register({name!r}, factory): factory must be callable, got {type(factory).__name__}")
+    if name.startswith(GYM_PREFIX):
+        raise ValueError(f"register({name!r}): names starting with {GYM_PREFIX!r} are reserved for gymnasium ids.")
+    if expert is not None and not callable(expert):
+        raise TypeError(f"register({name!r}, expert=...): expert must be callable, got {type(expert).__name__}")
     _REGISTRY[name] = (factory, dict(test_kwargs or {}))
+    if expert is not None:
+        _EXPERTS[name] = expert
+    else:
+        _EXPERTS.pop(name, None)
+
+
+def make_gym(env_id: str, batch_size: Any = None, **kwargs: Any) -> Any:
+    """A gymnasium env through TorchRL's ``GymEnv`` (``SerialEnv`` of copies for ``batch_size=[B]``).
+
+    Discrete actions are integer indices (``categorical_action_encoding=True``, like the tabular envs)
+    unless ``kwargs`` says otherwise.
+
+    Example:
+        >>> env = make_gym("Pendulum-v1", batch_size=[2])
+        >>> tuple(env.batch_size), tuple(env.action_spec.shape)
+        ((2,), (2, 1))
+    """
+    import functools
+
+    from torchrl.envs import GymEnv, SerialEnv
+
+    kwargs.setdefault("categorical_action_encoding", True)
+    size = [] if batch_size is None else list(torch.Size(batch_size))
+    if len(size) > 1:
+        raise ValueError(f"gym envs take batch_size=[B] (one batch dim), got {size}.")
+    if not size:
+        return GymEnv(env_id, **kwargs)
+    return SerialEnv(size[0], functools.partial(GymEnv, env_id, **kwargs))
 
 
 def _load_optional() -> None:
@@ -92,10 +142,36 @@ def make(name: str, **kwargs: Any) -> Any:
     Raises:
         ValueError: for an unknown name (the message lists the known ones).
     """
+    if name.startswith(GYM_PREFIX):
+        return make_gym(name[len(GYM_PREFIX):], **kwargs)
     _load_optional()
     if name not in _REGISTRY:
-        raise ValueError(f"unknown env name {name!r}; known: {sorted(_REGISTRY)}. Use register() to add one")
+        raise ValueError(
+            f"unknown env name {name!r}; known: {sorted(_REGISTRY)}. Use register() to add one, or "
+            f"'{GYM_PREFIX}<gymnasium id>' (e.g. 'gym:Pendulum-v1')."
+        )
     return _REGISTRY[name][0](**kwargs)
+
+
+def has_expert(name: str) -> bool:
+    """Whether ``name`` was registered with an ``expert`` policy factory."""
+    _load_optional()
+    return name in _EXPERTS
+
+
+def make_expert(name: str, **env_kwargs: Any) -> Any:
+    """The expert policy registered for env ``name`` (see :func:`register`).
+
+    Raises:
+        ValueError: when ``name`` has no registered expert (give demonstrations from a file instead).
+    """
+    _load_optional()
+    if name not in _EXPERTS:
+        raise ValueError(
+            f"env {name!r} has no registered expert; pass demonstrations from a file (demos_path=..., written by "
+            "Trajectories.save) or register(name, factory, expert=...)."
+        )
+    return _EXPERTS[name](**env_kwargs)
 
 
 register("racetrack", RacetrackEnv, test_kwargs={"batch_size": [4]})

@@ -25,7 +25,7 @@ from reirl_torch import keys
 from reirl_torch.envs.model import TabularModel
 from reirl_torch.features import FeatureMap, TabularFeatures
 
-__all__ = ["build_feature_map"]
+__all__ = ["build_feature_map", "build_component"]
 
 _ALLOWED_PREFIX = "reirl_torch."
 
@@ -67,3 +67,28 @@ def build_feature_map(spec: str | dict, model: TabularModel | None = None) -> Fe
             value = _key(value)
         kwargs[name] = value
     return cls(**kwargs)
+
+
+def build_component(spec: dict, role: str = "component") -> Any:
+    """Build a non-feature component (a sampling policy pi or a baseline U) from a ``class_path`` spec.
+
+    The same rule as feature maps: only classes under ``reirl_torch.`` are imported (a config or a
+    checkpoint must not pick what gets imported); ``init_args`` are passed as keyword arguments.
+
+    Raises:
+        ValueError: naming ``role`` for a malformed spec or a class outside ``reirl_torch``.
+
+    Example:
+        >>> build_component({"class_path": "reirl_torch.policies.UniformPolicy", "init_args": {"num_actions": 3}}).num_actions
+        3
+    """
+    if not isinstance(spec, dict) or "class_path" not in spec:
+        raise ValueError(f"{role} spec must be a dict with 'class_path' (and 'init_args'), got {spec!r}.")
+    path = spec["class_path"]
+    if not isinstance(path, str) or not path.startswith(_ALLOWED_PREFIX):
+        raise ValueError(f"{role} class_path {path!r} is outside {_ALLOWED_PREFIX}*; pass the object itself from Python instead.")
+    module_name, _, cls_name = path.rpartition(".")
+    cls = getattr(importlib.import_module(module_name), cls_name, None)
+    if not callable(cls):
+        raise ValueError(f"{role} class_path {path!r} does not name a class.")
+    return cls(**dict(spec.get("init_args", {})))

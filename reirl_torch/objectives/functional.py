@@ -249,7 +249,8 @@ def _logits(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch
             "theta . f^tau overflowed to inf for some sampled trajectories "
             f"(|theta|_max = {theta.abs().max().item():.3g}). If an optimizer drove theta there, the dual is "
             "unbounded (the expert counts lie outside the convex hull of the sampled counts): regularize "
-            "(fit_reirl(l2=...), REIRLModule(l2=...)) or sample more trajectories; otherwise rescale the features."
+            "(fit_reirl(l2=...), REIRLModule(l2=...)), sample more trajectories, or sample closer to the expert "
+            "(adaptive rounds, REIRLDataModule(resample_every=...)); otherwise rescale the features."
         )
     if log_weights is not None:
         logits = logits + log_weights.to(logits.dtype)

@@ -24,6 +24,28 @@ from reirl_torch.objectives.functional import (
 __all__ = ["REIRLLoss"]
 
 
+def _global_count_and_spread(
+    sample_counts: torch.Tensor, log_weights: torch.Tensor | None, group: Any
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Global N and max - min of ln w over every rank's samples (the same on every rank)."""
+    import torch.distributed as dist
+
+    from reirl_torch.objectives.distributed import _distributed
+
+    n = torch.tensor(float(sample_counts.shape[0]), dtype=torch.float64)
+    if log_weights is None:
+        hi = lo = torch.zeros((), dtype=torch.float64)
+    else:
+        hi, lo = log_weights.detach().max().to(torch.float64), log_weights.detach().min().to(torch.float64)
+    if _distributed(group):
+        stats = torch.stack([n, hi, -lo])
+        dist.all_reduce(stats[:1], group=group)
+        top = stats[1:].clone()
+        dist.all_reduce(top, op=dist.ReduceOp.MAX, group=group)
+        n, hi, lo = stats[0], top[0], -top[1]
+    return n, hi - lo
+
+
 class REIRLLoss(LossModule):
     """Negative dual ``-g(theta)`` of Relative Entropy IRL (section 4.2, gradient Eq. (8)).
 
@@ -48,11 +70,18 @@ class REIRLLoss(LossModule):
             ranks (DDP does it), the exact single-process gradient. Every rank must call forward.
             ``REIRLModule`` sets it under a multi-process Trainer. No effect without a process group.
         process_group: the group of the shards (default: the world).
+        l2: weight of the Gaussian prior ``l2/2 |theta|^2`` (not in the paper; output as ``loss_l2``): it
+            keeps theta finite when the expert's counts lie outside the convex hull of the sampled counts,
+            where the dual is unbounded. The L1 term ``sum_i epsilon_i |theta_i|`` of section 4.2 is part of
+            ``loss_dual``.
 
     Returns (forward):
-        TensorDict with ``loss_dual`` and detached diagnostics ``ess`` (effective sample size of the
-        self-normalized weights), ``feature_gap`` (max_i |f_hat_i - E_P[f_i]|), ``max_weight`` (largest
-        normalized weight) and ``theta_norm``.
+        TensorDict with the losses ``loss_dual`` (-g(theta), L1/epsilon term included) and ``loss_l2``
+        (sum them, as TorchRL does with ``loss_*`` entries) and detached diagnostics: ``ess`` (effective
+        sample size of the self-normalized weights P_hat of Eq. (8)), ``ess_fraction`` (``ess / N``),
+        ``feature_gap`` (max_i |f_hat_i - E_P[f_i]|), ``max_weight`` (largest normalized weight),
+        ``log_weight_spread`` (max - min of the importance log-weights ln U(tau)/pi(tau); 0 when the
+        samples come from U), ``num_samples`` (N) and ``theta_norm``.
 
     Example:
         >>> import torch
@@ -62,8 +91,8 @@ class REIRLLoss(LossModule):
         >>> td = TensorDict({"expert_counts": torch.tensor([1.0, 0.0, 0.0]), "sample_counts": torch.rand(8, 3)}, [])
         >>> out = loss(td)
         >>> out["loss_dual"].backward()
-        >>> sorted(out.keys())
-        ['ess', 'feature_gap', 'loss_dual', 'max_weight', 'theta_norm']
+        >>> sorted(out.keys())[:4]
+        ['ess', 'ess_fraction', 'feature_gap', 'log_weight_spread']
     """
 
     @dataclass
@@ -78,7 +107,10 @@ class REIRLLoss(LossModule):
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
-    out_keys = ["loss_dual", "ess", "feature_gap", "max_weight", "theta_norm"]
+    out_keys = [
+        "loss_dual", "loss_l2", "ess", "ess_fraction", "feature_gap", "max_weight", "log_weight_spread",
+        "num_samples", "theta_norm",
+    ]
 
     def __init__(
         self,
@@ -88,10 +120,14 @@ class REIRLLoss(LossModule):
         theta_init: torch.Tensor | None = None,
         distributed: bool = False,
         process_group: Any = None,
+        l2: float = 0.0,
     ) -> None:
         super().__init__()
         self.distributed = bool(distributed)
         self.process_group = process_group
+        if not (float(l2) >= 0.0 and torch.isfinite(torch.tensor(float(l2)))):
+            raise ValueError(f"l2 must be finite and >= 0, got {l2}.")
+        self.l2 = float(l2)
         self.feature_map = feature_map
         self.gamma = validation.check_gamma(gamma)
         k = feature_map.num_features
@@ -167,6 +203,10 @@ class REIRLLoss(LossModule):
             )
         return expert_counts, sample_counts, log_weights
 
+    def _l2_term(self, theta: torch.Tensor, dtype: torch.dtype) -> torch.Tensor:
+        # written as before the move from REIRLModule, so fits with l2 > 0 are bitwise unchanged
+        return 0.5 * self.l2 * (theta * theta).sum() if self.l2 else torch.zeros((), dtype=dtype)
+
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         expert_counts, sample_counts, log_weights = self._inputs(tensordict)
         theta = self.theta
@@ -177,20 +217,39 @@ class REIRLLoss(LossModule):
             diag = sharded_dual_diagnostics(
                 theta.detach(), expert_counts.detach(), sample_counts.detach(), log_weights, self.process_group
             )
-            return TensorDict({"loss_dual": loss, **diag, "theta_norm": theta.detach().norm()}, [])
+            n, spread = _global_count_and_spread(sample_counts, log_weights, self.process_group)
+            return TensorDict(
+                {
+                    "loss_dual": loss,
+                    "loss_l2": self._l2_term(theta, loss.dtype),
+                    **diag,
+                    "ess_fraction": diag["ess"] / n,
+                    "log_weight_spread": spread.to(diag["ess"].dtype),
+                    "num_samples": n.to(torch.get_default_dtype()),
+                    "theta_norm": theta.detach().norm(),
+                },
+                [],
+            )
         loss = negative_dual(theta, expert_counts, sample_counts, log_weights, self.epsilon)
+        loss_l2 = self._l2_term(theta, loss.dtype)
         with torch.no_grad():
             log_p = normalized_log_weights(theta.detach(), sample_counts.detach(), log_weights)
             p = log_p.exp()
             expected = p @ sample_counts.detach().to(p.dtype)
             gap = (expert_counts.detach().to(p.dtype) - expected).abs().max()
             ess = effective_sample_size(log_p)
+            n = sample_counts.shape[0]
+            spread = (log_weights.max() - log_weights.min()) if log_weights is not None else torch.zeros(())
         return TensorDict(
             {
                 "loss_dual": loss,
+                "loss_l2": loss_l2,
                 "ess": ess,
+                "ess_fraction": ess / n,
                 "feature_gap": gap,
                 "max_weight": p.max(),
+                "log_weight_spread": spread.to(p.dtype),
+                "num_samples": torch.tensor(float(n)),
                 "theta_norm": theta.detach().norm(),
             },
             [],
