@@ -285,7 +285,14 @@ def collect_episodes(
         finally:
             collector.shutdown()
     mask = batch.get(("collector", "mask")).clone()
-    td = batch.exclude("collector")
+    # keep the env's own entries and ours; a policy's intermediate outputs (e.g. "loc", "scale") are
+    # dropped so that rounds from different policies have the same keys
+    env_keys = [*env.full_observation_spec.keys(True, True), *env.full_done_spec.keys(True, True),
+                *env.full_action_spec.keys(True, True)]
+    next_keys = [*env.full_observation_spec.keys(True, True), *env.full_done_spec.keys(True, True),
+                 *env.full_reward_spec.keys(True, True)]
+    wanted = [*env_keys, keys.SAMPLING_LOG_PROB, *[(keys.NEXT, *((k,) if isinstance(k, str) else k)) for k in next_keys]]
+    td = batch.select(*wanted, strict=False)
     if has_step:
         td = td.exclude(_HORIZON_KEY, (keys.NEXT, _HORIZON_KEY))
     td = td[:, :horizon]

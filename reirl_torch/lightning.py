@@ -427,6 +427,13 @@ class REIRLDataModule(L.LightningDataModule):
         collected = traj is None
         if collected:
             traj = self._collect_shards(policy, int(num), seed)
+        if self.sampled:
+            first = set(self.sampled[0].td.keys(True, True))
+            if set(traj.td.keys(True, True)) != first:
+                common = first & set(traj.td.keys(True, True))
+                traj = Trajectories(traj.td.select(*common), validate=False)
+                for i, t in enumerate(self.sampled):
+                    self.sampled[i] = Trajectories(t.td.select(*common), validate=False)
         td = traj.td
         mask = traj.mask
         f64 = torch.float64

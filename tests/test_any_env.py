@@ -1,0 +1,257 @@
+"""The any-env pipeline: continuous/discrete gym envs, importance weights from recorded log-probs,
+fit/resume/seed determinism, neural features with normalization, diagnostics, unbounded duals and
+model-free adaptive rounds."""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import lightning.pytorch as L
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+pytest.importorskip("gymnasium")
+
+from torchrl.modules import NormalParamExtractor, ProbabilisticActor, TanhNormal  # noqa: E402
+
+from reirl_torch import keys  # noqa: E402
+from reirl_torch.adaptive import register_round_trainer  # noqa: E402
+from reirl_torch.collection import collect_episodes, policy_log_prob  # noqa: E402
+from reirl_torch.envs import make  # noqa: E402
+from reirl_torch.lightning import REIRLDataModule, REIRLModule, UnboundedDualError, load_reirl_checkpoint  # noqa: E402
+from reirl_torch.policies import UniformActionPolicy, uniform_log_density  # noqa: E402
+
+PENDULUM = "gym:Pendulum-v1"
+H = 20
+LINEAR = {  # reward linear in the torque and |observation| entries of the step
+    "class_path": "reirl_torch.features.LinearFeatures",
+    "init_args": {"in_keys": [["next", "observation"], "action"], "in_dims": [3, 1]},
+}
+MLP = {
+    "class_path": "reirl_torch.features.MLPFeatures",
+    "init_args": {"in_keys": [["next", "observation"], "action"], "in_dims": [3, 1], "num_features": 4, "hidden": [8]},
+}
+
+
+def _env_fn(batch=4):
+    return lambda: make(PENDULUM, batch_size=[batch])
+
+
+def _tanh_actor(loc_bias: float = 0.0, seed: int = 0) -> ProbabilisticActor:
+    torch.manual_seed(seed)
+    net = nn.Sequential(nn.Linear(3, 2), NormalParamExtractor())
+    with torch.no_grad():
+        net[0].bias[0] += loc_bias
+    spec = make(PENDULUM, batch_size=[1]).action_spec
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=[keys.OBSERVATION], out_keys=["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        distribution_class=TanhNormal,
+        distribution_kwargs={"low": -2.0, "high": 2.0},
+        return_log_prob=True,
+        log_prob_key=keys.SAMPLING_LOG_PROB,
+        spec=spec,
+    )
+
+
+@pytest.fixture(scope="module")
+def demos_file(tmp_path_factory) -> Path:
+    """Demonstrations of a policy that pushes with positive torque (loc bias +1.5)."""
+    traj = collect_episodes(_env_fn(), _tanh_actor(1.5, seed=1), 6, H, seed=123)
+    return traj.save(tmp_path_factory.mktemp("demos") / "pendulum_demos.pt")
+
+
+def test_tanh_normal_weights_against_uniform_known_answer():
+    """ln w = sum_t ln U - ln pi, with U = 1/4 on [-2, 2] and pi a TanhNormal actor, recomputed by hand."""
+    actor = _tanh_actor(0.3)
+    env = make(PENDULUM, batch_size=[1])
+    U = UniformActionPolicy(env.action_spec, batch_dims=1)
+    assert U.log_density == pytest.approx(-math.log(4.0))
+    traj = collect_episodes(_env_fn(), actor, 8, H, baseline=U, seed=0)
+    td = traj.td
+    a = td[keys.ACTION].double()
+    assert (a.abs() < 2).all()  # TanhNormal: strictly inside the box, never clipped
+    with torch.no_grad():
+        loc, scale = actor.module[0].module(td[keys.OBSERVATION])
+    z = torch.atanh(a / 2.0)  # a = 2 tanh(z), z ~ N(loc, scale)
+    log_pi = torch.distributions.Normal(loc.double(), scale.double()).log_prob(z) - torch.log(2.0 * (1 - torch.tanh(z) ** 2))
+    direct = (-math.log(4.0) - log_pi.sum(-1)).sum(-1)
+    torch.testing.assert_close(traj.log_importance_weights().double(), direct, rtol=0, atol=5e-3)
+    # the recorded log-prob is that of the executed action, and re-evaluating it gives the same number
+    torch.testing.assert_close(policy_log_prob(actor, td), td[keys.SAMPLING_LOG_PROB], rtol=0, atol=1e-3)
+
+
+def test_uniform_density_needs_bounded_actions():
+    from torchrl.data import Bounded, Categorical, Unbounded
+
+    assert uniform_log_density(Categorical(3))[2] == pytest.approx(-math.log(3))
+    box = Bounded(torch.tensor([-1.0, 0.0]), torch.tensor([1.0, 5.0]), shape=(2,))
+    assert uniform_log_density(box)[2] == pytest.approx(-math.log(2.0) - math.log(5.0))
+    with pytest.raises(ValueError, match="no uniform baseline U.*log_prob\\(observation, action\\)"):
+        uniform_log_density(Unbounded(shape=(2,)))
+
+
+def _dm(demos_file, **kw):
+    base = dict(env=PENDULUM, demos_path=str(demos_file), num_samples=16, sample_horizon=H, num_envs=8, seed=0)
+    base.update(kw)
+    return REIRLDataModule(**base)
+
+
+def _trainer(root: Path, epochs: int) -> L.Trainer:
+    cb = L.callbacks.ModelCheckpoint(dirpath=root / "ckpt", save_last=True, every_n_epochs=1)
+    return L.Trainer(max_epochs=epochs, logger=False, callbacks=[cb], enable_progress_bar=False,
+                     enable_model_summary=False, deterministic=True, default_root_dir=root)
+
+
+def _fit(root, demos_file, epochs, module_kw, dm_kw=None, ckpt_path=None):
+    L.seed_everything(0)
+    module = REIRLModule(env=PENDULUM, **module_kw)
+    dm = _dm(demos_file, **(dm_kw or {}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _trainer(root, epochs).fit(module, datamodule=dm, ckpt_path=ckpt_path)
+    return module, dm
+
+
+def test_pendulum_fit_runs_resumes_and_is_deterministic(tmp_path, demos_file):
+    kw = {"features": LINEAR, "gamma": 0.99, "l2": 1.0, "lbfgs_max_iter": 3}
+    a, dm = _fit(tmp_path / "a", demos_file, 4, kw)
+    b, _ = _fit(tmp_path / "b", demos_file, 4, kw)
+    assert torch.equal(a.theta, b.theta) and a.theta.abs().sum() > 0
+    # the demonstrator pushes with positive torque: the learned reward rewards it
+    assert a.theta[3] > 0
+    # uniform pi = uniform U: every weight is exactly 1
+    assert torch.equal(dm.mixture_log_weights(), torch.zeros(16, dtype=torch.float64))
+    _fit(tmp_path / "part", demos_file, 2, kw)
+    resumed, _ = _fit(tmp_path / "part", demos_file, 4, kw, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt")
+    assert torch.equal(resumed.theta, a.theta)
+    loaded = load_reirl_checkpoint(tmp_path / "a" / "ckpt" / "last.ckpt")
+    assert torch.equal(loaded.theta, a.theta) and loaded.model is None
+    for name in ("ess", "ess_fraction", "feature_gap", "max_weight", "log_weight_spread", "theta_norm"):
+        assert math.isfinite(a.diagnostics[name])
+
+
+def test_mlp_features_normalization_is_fitted_and_checkpointed(tmp_path, demos_file):
+    kw = {"features": MLP, "gamma": 0.99, "l2": 1.0, "optimizer": "adam", "lr": 0.05, "weight_decay": 1e-4}
+    a, dm = _fit(tmp_path / "a", demos_file, 4, kw)
+    fm = a.feature_map
+    assert fm.normalization_fitted
+    steps = torch.cat([dm.expert.td[("next", keys.OBSERVATION)][dm.expert.mask], dm.sampled[0].td[("next", keys.OBSERVATION)][dm.sampled[0].mask]])
+    torch.testing.assert_close(fm.input_loc[:3], steps.mean(0), rtol=0, atol=1e-5)
+    torch.testing.assert_close(fm.input_scale[:3], steps.double().std(0, unbiased=False).float(), rtol=1e-4, atol=1e-5)
+    _fit(tmp_path / "part", demos_file, 2, kw)
+    resumed, _ = _fit(tmp_path / "part", demos_file, 4, kw, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt")
+    assert torch.equal(resumed.theta, a.theta)
+    loaded = load_reirl_checkpoint(tmp_path / "a" / "ckpt" / "last.ckpt")
+    assert torch.equal(loaded.feature_map.input_loc, fm.input_loc)
+    td = dm.expert.td
+    torch.testing.assert_close(loaded.reward().reward(td), a.reward().reward(td))
+
+
+def test_unbounded_dual_is_detected_and_low_ess_reported(tmp_path, demos_file):
+    """Features = the torque only: the demonstrator's total torque lies outside every sampled count's
+    range, so without l2 the dual is unbounded."""
+    torque = {"class_path": "reirl_torch.features.LinearFeatures", "init_args": {"in_keys": ["action"], "in_dims": [1]}}
+    L.seed_everything(0)
+    module = REIRLModule(env=PENDULUM, features=torque, gamma=1.0, l2=0.0, max_theta_norm=50.0)
+    dm = _dm(demos_file, num_samples=8)
+    with pytest.raises(UnboundedDualError, match="unbounded.*add or raise l2.*num_samples.*resample_every"), \
+            warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _trainer(tmp_path, 20).fit(module, datamodule=dm)
+    with pytest.warns(RuntimeWarning, match="effective sample size"):
+        L.seed_everything(0)
+        ok = REIRLModule(env=PENDULUM, features=torque, gamma=1.0, l2=1e-3, max_theta_norm=None, ess_warn_fraction=0.3)
+        _trainer(tmp_path / "l2", 3).fit(ok, datamodule=_dm(demos_file, num_samples=8))
+    assert ok.low_ess and ok.min_ess_fraction < 0.3
+
+
+def test_cartpole_discrete_episodes_are_masked_and_weighted(tmp_path):
+    dm = REIRLDataModule(env="gym:CartPole-v1", demo_horizon=30, num_samples=12, num_envs=4, seed=0,
+                         samples_path=None, baseline="uniform")
+    # no expert registered for gym ids: demonstrations must come from a file
+    with pytest.raises(ValueError, match="demos_path"):
+        dm.setup("fit")
+    pi = UniformActionPolicy(make("gym:CartPole-v1", batch_size=[1]).action_spec, batch_dims=1)
+    demos = collect_episodes(lambda: make("gym:CartPole-v1", batch_size=[4]), pi, 5, 30, seed=9)
+    path = demos.save(tmp_path / "cp.pt")
+    dm = REIRLDataModule(env="gym:CartPole-v1", demos_path=str(path), num_samples=12, num_envs=4, seed=0)
+    dm.setup("fit")
+    s = dm.sampled[0]
+    assert s.horizon == 30 and (s.lengths < 30).any()  # random pushes terminate early
+    lu = s.td[keys.BASELINE_LOG_PROB]
+    assert torch.equal(lu[s.mask], torch.full_like(lu[s.mask], -math.log(2))) and (lu[~s.mask] == 0).all()
+    torch.testing.assert_close(dm.baseline_log_probs, -math.log(2) * s.lengths.double())
+    feats = {"class_path": "reirl_torch.features.LinearFeatures",
+             "init_args": {"in_keys": [["next", "observation"]], "in_dims": [4], "bias": True}}
+    module = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=0.99, l2=1.0, lbfgs_max_iter=3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _trainer(tmp_path, 2).fit(module, datamodule=dm)
+    assert torch.isfinite(module.theta).all()
+
+
+# ---------------------------------------------------------------- model-free adaptive rounds
+def _constant_actor(loc: float) -> ProbabilisticActor:
+    net = nn.Sequential(nn.Linear(3, 2), NormalParamExtractor())
+    with torch.no_grad():
+        net[0].weight.zero_()
+        net[0].bias.copy_(torch.tensor([loc, 0.0]))
+    spec = make(PENDULUM, batch_size=[1]).action_spec
+    return ProbabilisticActor(
+        TensorDictModule(net, in_keys=[keys.OBSERVATION], out_keys=["loc", "scale"]), in_keys=["loc", "scale"],
+        distribution_class=TanhNormal, distribution_kwargs={"low": -2.0, "high": 2.0}, return_log_prob=True,
+        log_prob_key=keys.SAMPLING_LOG_PROB, spec=spec,
+    )
+
+
+def _grid_train(env_fn, reward, *, seed, previous, grid=(-1.0, 0.0, 1.0)):
+    """A cheap, deterministic round trainer: the constant-torque TanhNormal actor whose mean torque has
+    the highest learned reward on a fixed batch of states."""
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(64, 3, generator=g)
+    scores = []
+    for loc in grid:
+        a = torch.full((64, 1), 2 * math.tanh(loc))
+        td = TensorDict({"next": {keys.OBSERVATION: obs}, keys.ACTION: a}, [64])
+        scores.append(float(reward.reward(td).mean()))
+    best = grid[max(range(len(grid)), key=scores.__getitem__)]
+    actor = _constant_actor(best)
+    return actor, {"loc": torch.tensor(best), "weights": actor.state_dict()}
+
+
+def _grid_rebuild(state, env):
+    actor = _constant_actor(float(state["loc"]))
+    actor.load_state_dict(state["weights"])
+    return actor
+
+
+register_round_trainer("test_grid", _grid_train, _grid_rebuild)
+
+
+def test_model_free_rounds_mixture_weights_and_exact_resume(tmp_path, demos_file):
+    kw = {"features": LINEAR, "gamma": 0.99, "l2": 1.0, "lbfgs_max_iter": 3}
+    dm_kw = {"resample_every": 2, "resample_size": 8, "round_trainer": "test_grid", "sampling_policy": None}
+    full, dm = _fit(tmp_path / "full", demos_file, 6, kw, dm_kw)
+    assert dm.round_sizes() == [16, 8, 8, 8] and dm.round_log_probs.shape == (4, 40)
+    # every entry of the [M, N] table is ln pi_m(tau_j), recomputed here from the round policies
+    all_td = torch.cat([t.td for t in dm.sampled], 0)
+    mask = all_td[keys.MASK]
+    for m, pol in enumerate(dm.round_policies):
+        direct = torch.where(mask, policy_log_prob(pol, all_td).double(), 0.0).sum(-1)
+        torch.testing.assert_close(dm.round_log_probs[m], direct, rtol=0, atol=5e-3)
+    sizes = torch.tensor([16.0, 8, 8, 8], dtype=torch.float64)
+    mix = torch.logsumexp(dm.round_log_probs + (sizes / 40).log()[:, None], 0)
+    torch.testing.assert_close(dm.mixture_log_weights(), dm.baseline_log_probs - mix)
+    torch.testing.assert_close(dm.baseline_log_probs, -math.log(4.0) * mask.sum(-1).double())
+    # interrupted after 3 epochs (one round), resumed to 6: same rounds, same theta
+    _fit(tmp_path / "part", demos_file, 3, kw, dm_kw)
+    resumed, dm2 = _fit(tmp_path / "part", demos_file, 6, kw, dm_kw, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt")
+    assert dm2.round_sizes() == dm.round_sizes()
+    assert torch.equal(dm2.round_log_probs, dm.round_log_probs)
+    assert torch.equal(resumed.theta, full.theta)
