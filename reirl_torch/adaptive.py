@@ -211,24 +211,11 @@ def register_round_trainer(name: str, train: Callable[..., tuple[Any, dict]], re
 
 
 def round_trainers() -> list[str]:
-    """Registered round trainer names ("ppo" once ``reirl_torch.ppo`` provides ``train_ppo``)."""
-    _load_default_trainers()
+    """Registered round trainer names ("ppo" is built in)."""
     return sorted(_ROUND_TRAINERS)
 
 
-def _load_default_trainers() -> None:
-    try:
-        import reirl_torch.ppo as ppo  # registers "ppo" when it offers a model-free trainer
-    except ImportError:  # pragma: no cover
-        return
-    hook = getattr(ppo, "register_round_trainers", None)
-    if hook is not None and "ppo" not in _ROUND_TRAINERS:
-        hook(register_round_trainer)
-
-
 def _trainer(name: str) -> RoundTrainer:
-    if name not in _ROUND_TRAINERS:
-        _load_default_trainers()
     if name not in _ROUND_TRAINERS:
         raise ValueError(
             f"unknown round trainer {name!r}; registered: {sorted(_ROUND_TRAINERS)}. Register one with "
@@ -263,3 +250,64 @@ def rebuild_round_policy(dm: Any, state: dict) -> Any:
     if name is None:
         raise ValueError(f"a stored adaptive round has no 'trainer' in its state (keys {sorted(state)}); the checkpoint is not from model_free_round.")
     return _trainer(name).rebuild(state, dm.probe_env())
+
+
+# ---------------------------------------------------------------- the default model-free round trainer: PPO
+def _ppo_config_dict(config: Any) -> dict:
+    from dataclasses import asdict
+
+    d = asdict(config)
+    d["hidden"] = list(d["hidden"])
+    return d
+
+
+def _ppo_actor(config: dict, log_prob_key: str) -> Any:
+    from reirl_torch.ppo import PolicyConfig, build_actor_critic
+
+    cfg = dict(config)
+    cfg["hidden"] = tuple(cfg["hidden"])
+    cfg["log_prob_key"] = log_prob_key
+    actor, _ = build_actor_critic(PolicyConfig(**cfg))
+    return actor
+
+
+def ppo_round_train(
+    env_fn: Callable[[int], Any],
+    reward: Any,
+    *,
+    seed: int,
+    previous: dict | None,
+    total_frames: int = 20_000,
+    num_envs: int = 8,
+    warm_start: bool = True,
+    **ppo_kwargs: Any,
+) -> tuple[Any, dict]:
+    """PPO (``reirl_torch.ppo.train_ppo``) on the current learned reward; the "ppo" round trainer.
+
+    Warm-started from the previous round's actor when ``warm_start`` (the critic is fresh). The
+    returned sampling policy is the trained actor writing ``keys.SAMPLING_LOG_PROB``; its state is the
+    actor's :class:`reirl_torch.ppo.PolicyConfig` (plain dict) and weights.
+    """
+    try:
+        from reirl_torch.ppo import train_ppo
+    except ImportError as e:  # pragma: no cover - reirl_torch.ppo provides it
+        raise ImportError(f"the 'ppo' round trainer needs reirl_torch.ppo.train_ppo: {e}") from e
+    actor0 = None
+    if previous is not None and warm_start:
+        actor0 = _ppo_actor(previous["config"], keys.PPO_LOG_PROB)
+        actor0.load_state_dict(previous["weights"])
+    result = train_ppo(env_fn(int(num_envs)), reward, total_frames=int(total_frames), seed=int(seed), actor=actor0, **ppo_kwargs)
+    config = _ppo_config_dict(result.actor.policy_config)
+    weights = {k: v.detach().clone() for k, v in result.actor.state_dict().items()}
+    state = {"config": config, "weights": weights}
+    return ppo_round_rebuild(state, None), state
+
+
+def ppo_round_rebuild(state: dict, env: Any) -> Any:
+    """The sampling actor of a stored "ppo" round (its config and weights)."""
+    actor = _ppo_actor(state["config"], keys.SAMPLING_LOG_PROB)
+    actor.load_state_dict(state["weights"])
+    return actor
+
+
+register_round_trainer("ppo", ppo_round_train, ppo_round_rebuild)

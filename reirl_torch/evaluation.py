@@ -1,5 +1,8 @@
 """Evaluate a learned reward by the paper's protocol: plan with the TRUE model, run the greedy policy.
 
+One evaluation path: everything here goes through :func:`reirl_torch.protocol.evaluate_reward`
+(``feature_map=None``: the model's own reward features, as the reproductions use it).
+
 Works for any feature map on a tabular env (the reward is tabulated over every transition outcome by
 :func:`reirl_torch.rewards.outcome_reward_table`).
 
@@ -26,26 +29,21 @@ __all__ = ["evaluate_learned_reward", "greedy_policy_of_reward", "evaluate_check
 
 
 def greedy_policy_of_reward(model: TabularModel, feature_map: FeatureMap, theta: torch.Tensor):
-    """Greedy optimal policy of the TRUE dynamics under the learned reward theta . f (section 5)."""
-    from reirl_torch.planning import value_iteration
-    from reirl_torch.policies import TabularPolicy
-    from reirl_torch.rewards import outcome_reward_table
+    """Greedy optimal policy of the TRUE dynamics under the learned reward theta . f (section 5);
+    :func:`reirl_torch.protocol.greedy_policy`."""
+    from reirl_torch.protocol import greedy_policy
 
-    reward = outcome_reward_table(model, feature_map, theta)
-    scale = reward.abs().max()
-    if scale > 0 and torch.isfinite(scale):  # greedy policy is invariant to positive rescaling
-        reward = reward / scale
-    plan = value_iteration(model, reward)
-    return TabularPolicy(plan.policy, num_actions=model.num_actions)
+    return greedy_policy(model, theta, feature_map)
 
 
 def evaluate_learned_reward(
     model: TabularModel, feature_map: FeatureMap, theta: torch.Tensor, **evaluate_kwargs: Any
 ) -> dict[str, Any]:
-    """The paper's metrics (``protocol.evaluate``) of the greedy policy under the learned reward."""
-    from reirl_torch.protocol import evaluate
+    """The paper's metrics of the greedy policy under the learned reward: the one evaluation path,
+    :func:`reirl_torch.protocol.evaluate_reward` with this feature map."""
+    from reirl_torch.protocol import evaluate_reward
 
-    return evaluate(model, greedy_policy_of_reward(model, feature_map, theta), **evaluate_kwargs)
+    return evaluate_reward(model, theta, feature_map=feature_map, **evaluate_kwargs)
 
 
 def evaluate_checkpoint(path: str | Path, num_trials: int | None = None, seed: int = 0) -> dict[str, Any]:

@@ -40,6 +40,7 @@ __all__ = [
     "evaluate_reward",
     "plan_reward",
     "expected_return",
+    "greedy_policy",
     "resolve_model",
 ]
 
@@ -286,10 +287,38 @@ def plan_reward(model: Any, theta: Tensor) -> Tensor:
     return value_iteration(model, model.expected_reward(theta_plan)).policy
 
 
-def evaluate_reward(model: Any, theta: Tensor, **kw: Any) -> dict[str, Any]:
-    """Plan with the TRUE model under the learned linear reward ``theta`` (:func:`plan_reward`) and
-    :func:`evaluate` the greedy policy under the TRUE reward; also reports ``expected_return``
-    (:func:`expected_return`). ``kw`` goes to :func:`evaluate` (num_trials, horizon, seed).
+def greedy_policy(model: Any, theta: Tensor, feature_map: Any = None) -> TabularPolicy:
+    """Greedy optimal policy of the TRUE dynamics under the learned reward ``theta . f`` (section 5).
+
+    With ``feature_map=None`` the reward is the model's own features (:func:`plan_reward`); any other
+    feature map is tabulated over every transition outcome (``rewards.outcome_reward_table``) and divided
+    by its largest absolute value (the greedy policy is invariant to a positive rescale).
+
+    Example:
+        >>> from reirl_torch.envs import make_gridworld_model
+        >>> m = make_gridworld_model(size=4)
+        >>> bool((greedy_policy(m, m.true_theta).actions == expert_policy(m).actions).all())
+        True
+    """
+    model = resolve_model(model)
+    if feature_map is None:
+        return TabularPolicy(plan_reward(model, theta), num_actions=model.num_actions)
+    from reirl_torch.rewards import outcome_reward_table
+
+    reward = outcome_reward_table(model, feature_map, torch.as_tensor(theta).detach())
+    scale = reward.abs().max()
+    if scale > 0 and torch.isfinite(scale):
+        reward = reward / scale
+    return TabularPolicy(value_iteration(model, reward).policy, num_actions=model.num_actions)
+
+
+def evaluate_reward(model: Any, theta: Tensor, feature_map: Any = None, **kw: Any) -> dict[str, Any]:
+    """The one evaluation of a learned reward: plan with the TRUE model under ``theta . f``
+    (:func:`greedy_policy`), :func:`evaluate` the greedy policy under the TRUE reward, and report its
+    exact ``expected_return`` (:func:`expected_return`).
+
+    ``feature_map=None`` uses the model's own reward features (the reproductions); any ``FeatureMap``
+    works (``reirl evaluate`` of a checkpoint). ``kw`` goes to :func:`evaluate` (num_trials, horizon, seed).
 
     Example:
         >>> from reirl_torch.envs import make_racetrack_model
@@ -298,9 +327,12 @@ def evaluate_reward(model: Any, theta: Tensor, **kw: Any) -> dict[str, Any]:
         True
     """
     model = resolve_model(model)
-    theta = torch.as_tensor(theta).detach().to(torch.float64).reshape(-1)
-    actions = plan_reward(model, theta)
-    out = evaluate(model, TabularPolicy(actions, num_actions=model.num_actions), **kw)
-    out["expected_return"] = expected_return(model, actions)
-    out["theta"] = theta.tolist() if theta.numel() <= 16 else None
+    theta = torch.as_tensor(theta).detach()
+    if feature_map is None:
+        theta = theta.to(torch.float64).reshape(-1)
+    policy = greedy_policy(model, theta, feature_map)
+    out = evaluate(model, policy, **kw)
+    out["expected_return"] = expected_return(model, policy.actions)
+    flat = theta.to(torch.float64).reshape(-1)
+    out["theta"] = flat.tolist() if flat.numel() <= 16 else None
     return out
