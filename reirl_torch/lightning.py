@@ -649,8 +649,17 @@ class REIRLModule(L.LightningModule):
         """Input statistics of every (not yet fitted) MLPFeatures from the demos and the samples."""
         mlps = [m for m in self.feature_map.modules() if isinstance(m, MLPFeatures) and m.normalize and not m.normalization_fitted]
         for m in mlps:
-            for traj in (dm.expert, *dm.sampled):
-                m.update_normalization(traj.td, traj.mask)
+            m.update_normalization(dm.expert.td, dm.expert.mask)  # replicated on every rank: counted once
+            samples = torch.zeros_like(m.input_moments(dm.expert.td, dm.expert.mask))
+            for traj in dm.sampled:
+                samples = m.combine_moments(samples, m.input_moments(traj.td, traj.mask))
+            if self.loss.distributed:  # every rank's shard of the samples, combined in rank order
+                gathered = [torch.empty_like(samples) for _ in range(self.trainer.world_size)]
+                torch.distributed.all_gather(gathered, samples)
+                samples = gathered[0]
+                for other in gathered[1:]:
+                    samples = m.combine_moments(samples, other)
+            m.merge_moments(samples)
         if mlps:
             self._counts_cache = None
 

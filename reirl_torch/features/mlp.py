@@ -117,34 +117,58 @@ class MLPFeatures(FeatureMap):
         return torch.cat(xs, -1)
 
     @torch.no_grad()
-    def update_normalization(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> None:
-        """Merge the inputs of ``td``'s steps (``mask``: the real ones) into the running mean/variance.
-
-        Chan's parallel update of (count, mean, M2); ``scale`` = std, floored at 1e-6 (1 for constant
-        inputs). Call it on demonstrations and samples before fitting.
-        """
+    def input_moments(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """``[1 + 2 d]`` float64 ``(count, mean, M2)`` of the inputs of ``td``'s steps (``mask``: the real ones)."""
         if mask is None and keys.MASK in td.keys() and td.batch_dims >= 1:
             mask = td.get(keys.MASK)
         x = self.raw_inputs(td).to(torch.float64)
         x = x[mask] if mask is not None else x.reshape(-1, x.shape[-1])
-        n_b = x.shape[0]
+        d = x.shape[-1]
+        if x.shape[0] == 0:
+            return torch.zeros(1 + 2 * d, dtype=torch.float64)
+        mean = x.mean(0)
+        return torch.cat([torch.tensor([float(x.shape[0])], dtype=torch.float64), mean, ((x - mean) ** 2).sum(0)])
+
+    @staticmethod
+    def combine_moments(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """Chan's parallel update: the ``(count, mean, M2)`` of the union of two sets of steps."""
+        d = (a.shape[0] - 1) // 2
+        n_a, n_b = float(a[0]), float(b[0])
         if n_b == 0:
-            return
-        mean_b = x.mean(0)
-        m2_b = ((x - mean_b) ** 2).sum(0)
-        n_a = self.input_count.item()
-        mean_a = self.input_loc.to(torch.float64)
+            return a.clone()
+        if n_a == 0:
+            return b.clone()
         n = n_a + n_b
-        delta = mean_b - mean_a
-        mean = mean_a + delta * (n_b / n)
-        m2 = self.input_m2.to(torch.float64) + m2_b + delta**2 * (n_a * n_b / n)
+        delta = b[1 : 1 + d] - a[1 : 1 + d]
+        mean = a[1 : 1 + d] + delta * (n_b / n)
+        m2 = a[1 + d :] + b[1 + d :] + delta**2 * (n_a * n_b / n)
+        return torch.cat([torch.tensor([n], dtype=torch.float64), mean, m2])
+
+    @torch.no_grad()
+    def merge_moments(self, moments: torch.Tensor) -> None:
+        """Merge ``(count, mean, M2)`` (:meth:`input_moments`) into the running statistics."""
+        d = self.input_loc.shape[0]
+        mine = torch.cat([self.input_count.reshape(1).to(torch.float64), self.input_loc.to(torch.float64), self.input_m2.to(torch.float64)])
+        total = self.combine_moments(mine, moments.to(torch.float64))
+        n, mean, m2 = total[0], total[1 : 1 + d], total[1 + d :]
+        if n == 0:
+            return
         std = (m2 / n).sqrt()
         scale = torch.where(std > 1e-6, std, torch.ones_like(std))
         keep = self.normalized_inputs
         self.input_loc.copy_(torch.where(keep, mean, 0.0).to(self.input_loc.dtype))
         self.input_m2.copy_(torch.where(keep, m2, 0.0).to(self.input_m2.dtype))
         self.input_scale.copy_(torch.where(keep, scale, 1.0).to(self.input_scale.dtype))
-        self.input_count.fill_(n)
+        self.input_count.fill_(float(n))
+
+    @torch.no_grad()
+    def update_normalization(self, td: TensorDictBase, mask: torch.Tensor | None = None) -> None:
+        """Merge the inputs of ``td``'s steps (``mask``: the real ones) into the running mean/variance.
+
+        Chan's parallel update of (count, mean, M2); ``scale`` = std, floored at 1e-6 (1 for constant
+        inputs). Call it on demonstrations and samples before fitting.
+        """
+        self.merge_moments(self.input_moments(td, mask))
 
     @property
     def normalization_fitted(self) -> bool:
