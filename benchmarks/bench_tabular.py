@@ -1,8 +1,9 @@
 """Benchmark: batched tabular stepping and value iteration (issue 3).
 
 * ``TabularEnv.step`` throughput on the racetrack at B = 1, 64, 4096: the loop a rollout runs
-  (``td = env.step(td)["next"]`` with a fresh action tensor each step; action generation excluded).
-  Target: >= 10M steps/s at B = 4096 on 2 cores.
+  (``td = env.step(td)["next"]`` with a fresh action tensor each step; action generation excluded),
+  with the action-spec check on (issue 13). Target: >= 10M steps/s at B = 4096 on 2 cores. The same
+  loop over the unchecked internal step, interleaved, gives the check's overhead (informative).
 * The same MDP as a plain gymnasium-API single env stepped in a Python loop
   (:class:`reirl_torch.envs.GymTabularEnv`). Target: the batched env >= 100x faster.
 * ``env.rollout`` with a :class:`UniformPolicy` at B = 4096 (informative, no target).
@@ -24,8 +25,10 @@ from reirl_torch.planning import value_iteration
 from reirl_torch.policies import UniformPolicy
 
 
-def _env_steps_per_s(model, B: int, steps: int, repeats: int = 3) -> float:
+def _env_steps_per_s(model, B: int, steps: int, repeats: int = 3, unchecked: bool = False) -> float:
     env = TabularEnv(model, batch_size=[B], seed=0)
+    if unchecked:  # the trusted internal path, without the action-spec check (for the overhead figure)
+        env._step = env._step_unchecked
     g = torch.Generator().manual_seed(0)
     pool = [torch.randint(model.num_actions, (B,), generator=g) for _ in range(16)]
     best = float("inf")
@@ -66,7 +69,7 @@ def run(quick: bool = False) -> list[dict]:
     threads = torch.get_num_threads()
     records = []
     rates = {}
-    gym = 0.0
+    gym = unchecked = 0.0
     rounds = 2 if quick else 4
     # interleave the batched env and the gymnasium loop round by round (best of the rounds) so
     # that load from other processes on the shared cores affects both sides of the ratio alike
@@ -74,6 +77,7 @@ def run(quick: bool = False) -> list[dict]:
         for B, steps in ((1, 2000), (64, 2000), (4096, 2000)):
             steps = steps // 4 if quick else steps
             rates[B] = max(rates.get(B, 0.0), _env_steps_per_s(model, B, steps, repeats=1))
+        unchecked = max(unchecked, _env_steps_per_s(model, 4096, 500 if quick else 2000, repeats=1, unchecked=True))
         gym = max(gym, _gym_steps_per_s(model, 20_000 if quick else 100_000, repeats=1))
     for B in (1, 64, 4096):
         target = 10e6 if B == 4096 else None
@@ -87,6 +91,16 @@ def run(quick: bool = False) -> list[dict]:
                 "passed": (rates[B] >= target) if target else None,
             }
         )
+    records.append(
+        {
+            "name": "action-spec check overhead at B=4096 (1 - checked / unchecked steps/s)",
+            "value": 1.0 - rates[4096] / unchecked,
+            "unit": "fraction",
+            "anchor": "informative (issue 13: validation on, the 10M target above still holds)",
+            "target": None,
+            "passed": None,
+        }
+    )
     records.append(
         {
             "name": "gymnasium-API single-env Python loop, racetrack",

@@ -820,7 +820,10 @@ def load_reirl_checkpoint(path: str | Path, map_location: Any = "cpu", **overrid
         raise ValueError(f"{where}hyper_parameters must be a dict, got {type(raw).__name__}.")
     hp = {k: v for k, v in raw.items() if not (isinstance(k, str) and k.startswith("_"))}
     hp.update(overrides)
-    hp = validation.check_hparams(hp, REIRLModule.__init__, where=where)
+    # only what the caller trusts (an override), never a list stored in the file
+    trusted = overrides.get("trusted_modules") or ()
+    trusted = ("reirl_torch", *([trusted] if isinstance(trusted, str) else trusted))
+    hp = validation.check_hparams(hp, REIRLModule.__init__, where=where, trusted=trusted)
     theta = state["loss.theta"]
     try:
         validation.check_theta(theta, "theta (loss.theta)")

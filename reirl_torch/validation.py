@@ -338,18 +338,22 @@ def check_feature_spec(spec: Any, name: str = "features", trusted: tuple[str, ..
         raise ValueError(f"{name}.class_path must be a dotted 'package.module.Class' name, got {path!r}.")
     if not any(path == t or path.startswith(t + ".") for t in trusted):
         raise ValueError(
-            f"{name}.class_path {path!r} lies outside the trusted modules {list(trusted)}; a checkpoint or "
-            "config cannot choose what gets imported."
+            f"{name}.class_path {path!r} lies outside the trusted modules {list(trusted)}; a checkpoint cannot "
+            f"choose what gets imported. If you wrote this config and trust {path.split('.')[0]!r}, add it to "
+            "trusted_modules."
         )
     module_name = path.rpartition(".")[0]
-    import importlib.util
+    if module_name == "reirl_torch" or module_name.startswith("reirl_torch."):
+        # located, not executed (find_spec imports only the parent packages, which are ours); modules of
+        # other trusted packages are not touched here at all (their parents' __init__ would run)
+        import importlib.util
 
-    try:
-        found = importlib.util.find_spec(module_name)
-    except (ImportError, ValueError):
-        found = None
-    if found is None:
-        raise ValueError(f"{name}.class_path {path!r}: module {module_name!r} does not exist.")
+        try:
+            found = importlib.util.find_spec(module_name)
+        except (ImportError, ValueError):
+            found = None
+        if found is None:
+            raise ValueError(f"{name}.class_path {path!r}: module {module_name!r} does not exist.")
     init_args = spec.get("init_args", {})
     if init_args is None:
         init_args = {}
@@ -596,17 +600,21 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "num_shards": _opt(_positive_int),
     "seed": _opt(_nonneg_int),
     "demos_path": _opt(_str_path),
-    "features": lambda v, n: check_feature_spec(v, n),
 }
 
 
-def check_hparams(hparams: Any, target: Callable[..., Any] | None = None, where: str = "") -> dict:
+def check_hparams(
+    hparams: Any, target: Callable[..., Any] | None = None, where: str = "", trusted: tuple[str, ...] | None = None
+) -> dict:
     """Check a dict of constructor arguments by :data:`RULES` (and ``env``/``env_kwargs`` by :func:`check_env`).
 
     Args:
         hparams: the arguments (e.g. a checkpoint's ``hyper_parameters``).
         target: the class/function they are for; unknown argument names are refused when given.
-        where: prefix for messages (e.g. ``"checkpoint runs/x.ckpt: "``).
+        where: prefix for messages (e.g. ``"checkpoint runs/x.ckpt: "``); any defect is then a ValueError.
+        trusted: module prefixes a feature ``class_path`` may name. Default: ``reirl_torch`` plus the
+            arguments' own ``trusted_modules`` (a config the user wrote). Checkpoint loading passes only
+            what the caller trusts, never the file's own list.
 
     Returns:
         The arguments as a plain dict.
@@ -624,13 +632,20 @@ def check_hparams(hparams: Any, target: Callable[..., Any] | None = None, where:
                 unknown = sorted(set(hp) - params[0])
                 if unknown:
                     raise ValueError(f"unknown argument(s) {unknown} for {getattr(target, '__name__', target)}; accepted: {sorted(params[0] - {'self'})}.")
+        if trusted is None:
+            own = hp.get("trusted_modules") or ()
+            own = [own] if isinstance(own, str) else list(own)
+            trusted = ("reirl_torch", *(t for t in own if isinstance(t, str)))
         for k, v in hp.items():
             if k in ("env", "env_kwargs") or k.startswith("_"):
+                continue
+            if k == "features":
+                check_feature_spec(v, k, trusted=tuple(trusted))
                 continue
             rule = RULES.get(k)
             if rule is not None:
                 rule(v, k)
-            elif k != "features":
+            else:
                 check_plain_data(v, k)
         if "env" in hp:
             check_env(hp["env"], hp.get("env_kwargs"))

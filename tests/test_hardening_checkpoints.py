@@ -217,3 +217,50 @@ def test_trainer_writes_through_atomic_io(tmp_path):
     ckpts = list(tmp_path.rglob("*.ckpt"))
     assert ckpts and not list(tmp_path.rglob("*.tmp"))
     assert load_reirl_checkpoint(ckpts[0]).theta.shape == (3,)
+
+
+def test_trust_comes_from_the_caller_not_from_the_file(tmp_path, monkeypatch):
+    """A checkpoint listing its own trusted_modules gains nothing; validating a trusted user path imports nothing."""
+    from reirl_torch.validation import check_hparams
+
+    marker = tmp_path / "IMPORTED"
+    (tmp_path / "userpkg").mkdir()
+    (tmp_path / "userpkg" / "__init__.py").write_text(f"open({str(marker)!r}, 'w').write('x')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    spec = {"class_path": "userpkg.feats.F"}
+    ck = _ckpt_dict(features=spec)
+    ck["hyper_parameters"]["trusted_modules"] = ["userpkg"]
+    p = atomic_save(ck, tmp_path / "self_trusting.ckpt")
+    import inspect
+
+    accepts = "trusted_modules" in inspect.signature(REIRLModule.__init__).parameters
+    with pytest.raises(ValueError, match="outside the trusted modules \\['reirl_torch'\\]" if accepts else "unknown argument"):
+        load_reirl_checkpoint(p)
+    # a config the user wrote may trust its own package; checking it still imports nothing
+    check_hparams({"features": spec, "trusted_modules": ["userpkg"]})
+    check_hparams({"features": spec}, trusted=("reirl_torch", "userpkg"))
+    assert not marker.exists()
+
+
+def test_fit_resume_reads_through_the_checked_loader(tmp_path, monkeypatch):
+    import lightning.pytorch as L
+
+    from reirl_torch.lightning import REIRLDataModule
+
+    def trainer(epochs):
+        return L.Trainer(max_epochs=epochs, logger=False, enable_progress_bar=False, enable_model_summary=False,
+                         default_root_dir=tmp_path, accelerator="cpu", devices=1)
+
+    dm_kw = dict(**ENV, num_demos=2, num_samples=8, demo_horizon=6, num_envs=8, seed=0)
+    trainer(1).fit(REIRLModule(**ENV, l2=1.0, lbfgs_max_iter=2), datamodule=REIRLDataModule(**dm_kw))
+    ckpt = next(tmp_path.rglob("*.ckpt"))
+    seen = []
+    original = AtomicCheckpointIO.load_checkpoint
+
+    def spy(self, path, *a, **k):
+        seen.append(str(path))
+        return original(self, path, *a, **k)
+
+    monkeypatch.setattr(AtomicCheckpointIO, "load_checkpoint", spy)
+    trainer(2).fit(REIRLModule(**ENV, l2=1.0, lbfgs_max_iter=2), datamodule=REIRLDataModule(**dm_kw), ckpt_path=ckpt)
+    assert seen == [str(ckpt)]
