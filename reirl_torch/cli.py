@@ -144,7 +144,7 @@ def _evaluate(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="reirl evaluate", description="The paper's metrics of a fitted reward checkpoint.")
     p.add_argument("--ckpt", required=True, help="local REIRLModule checkpoint (.ckpt) to evaluate")
     p.add_argument("--trials", type=_int_at_least(1, "--trials"), default=None, help="evaluation trials (default: the paper's 1000)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
     p.add_argument("--json", action="store_true", help="print JSON only")
     a = p.parse_args(argv)
     from reirl_torch.evaluation import evaluate_checkpoint
@@ -165,7 +165,7 @@ def _recover(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="reirl recover", description="Train a PPO policy on a learned reward.")
     p.add_argument("--ckpt", required=True, help="local REIRLModule checkpoint (.ckpt) of the learned reward")
     p.add_argument("--frames", type=_int_at_least(1, "--frames"), default=None, help="PPO budget in env steps (default: the adapter's)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
     a = p.parse_args(argv)
     from reirl_torch.ppo import recover_from_checkpoint
 

@@ -72,7 +72,9 @@ def resolve_model(env_name_or_model: Any) -> TabularModel:
 
 def _protocol(model: TabularModel, key: str, value: int | None) -> int:
     if value is not None:
-        return int(value)
+        from reirl_torch.validation import check_int
+
+        return check_int(value, key, minimum=1)
     if model.name not in PAPER_PROTOCOL:
         raise ValueError(
             f"{key}=None needs a model whose .name is one of {sorted(PAPER_PROTOCOL)} (got {model.name!r}); pass {key}"
@@ -128,8 +130,11 @@ def rollout_trajectories(
         >>> tr.td["baseline_log_prob"].shape
         torch.Size([3, 7])
     """
-    if num_trajectories < 1 or horizon < 1:
-        raise ValueError(f"num_trajectories and horizon must be >= 1, got {num_trajectories}, {horizon}")
+    from reirl_torch.validation import check_int
+
+    num_trajectories = check_int(num_trajectories, "num_trajectories", minimum=1,
+                                 fix="there are no demonstrations/samples to roll out.")
+    horizon = check_int(horizon, "horizon", minimum=1)
     if isinstance(env_or_model, TabularEnv) and tuple(env_or_model.batch_size) == (num_trajectories,) \
             and env_or_model.max_steps is None:
         env = env_or_model

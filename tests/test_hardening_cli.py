@@ -74,3 +74,20 @@ def test_fit_refuses_settings_that_train_garbage(tmp_path, override, match):
     with pytest.raises((ValueError, SystemExit), match=match):
         cli_main(["fit", "racetrack", *override.split(" ", 1), f"--trainer.default_root_dir={tmp_path}", "--trainer.max_epochs=1"])
     assert not list(tmp_path.rglob("*.ckpt"))
+
+
+@pytest.mark.parametrize("cmd", ["evaluate", "recover"])
+def test_negative_seed_is_refused(tmp_path, capsys, cmd):
+    with pytest.raises(SystemExit) as e:
+        cli_main([cmd, "--ckpt", str(tmp_path / "x.ckpt"), "--seed", "-1"])
+    assert e.value.code == 2
+    assert "--seed must be an integer >= 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kw, exc", [(dict(num_demos=0), ValueError), (dict(num_demos=2.5), TypeError)])
+def test_no_demonstrations_from_the_protocol_is_named(kw, exc):
+    from reirl_torch.envs import make_gridworld_model
+    from reirl_torch.protocol import expert_demonstrations
+
+    with pytest.raises(exc, match="num_demos"):
+        expert_demonstrations(make_gridworld_model(size=5), horizon=5, **kw)
