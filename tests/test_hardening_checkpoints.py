@@ -264,3 +264,17 @@ def test_fit_resume_reads_through_the_checked_loader(tmp_path, monkeypatch):
     monkeypatch.setattr(AtomicCheckpointIO, "load_checkpoint", spy)
     trainer(2).fit(REIRLModule(**ENV, l2=1.0, lbfgs_max_iter=2), datamodule=REIRLDataModule(**dm_kw), ckpt_path=ckpt)
     assert seen == [str(ckpt)]
+
+
+def test_remote_ckpt_path_inside_a_config_is_refused_by_the_loader(tmp_path):
+    """`ckpt_path:` in the YAML bypasses the argv pre-check; the checked CheckpointIO still refuses it."""
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(
+        "seed_everything: 0\n"
+        f"ckpt_path: http://127.0.0.1:9/evil.ckpt\n"
+        f"trainer: {{max_epochs: 1, logger: false, enable_progress_bar: false, default_root_dir: {tmp_path}}}\n"
+        "model: {l2: 1.0, lbfgs_max_iter: 2}\n"
+        "data: {env: gridworld, env_kwargs: {size: 5}, num_demos: 2, demo_horizon: 6, num_samples: 8, num_envs: 8}\n"
+    )
+    with pytest.raises((ValueError, SystemExit), match="not a local path"):
+        cli_main(["fit", "--config", str(cfg)])
