@@ -63,3 +63,9 @@ def test_fit_reirl_refuses_bad_counts_before_work():
         fit_reirl(torch.zeros(2), torch.tensor([[0.0, float("nan")], [1.0, 0.0]]))
     with pytest.raises(ValueError, match="expert_counts must be a \\[k\\] vector"):
         fit_reirl(torch.zeros(2, 2), torch.rand(3, 2))
+
+
+@pytest.mark.parametrize("kw, match", [(dict(max_theta_norm=-1.0), "max_theta_norm"), (dict(ess_warn_fraction=2.0), "ess_warn_fraction")])
+def test_reirl_module_refuses_bad_diagnostic_settings(kw, match):
+    with pytest.raises(ValueError, match=match):
+        REIRLModule(**ENV, **kw)
