@@ -136,6 +136,8 @@ def test_non_dict_hparams_and_state_are_refused(tmp_path):
         load_reirl_checkpoint(atomic_save(ck, tmp_path / "a.ckpt"))
     with pytest.raises(ValueError, match="not a Lightning checkpoint"):
         load_reirl_checkpoint(atomic_save({"weights": torch.ones(2)}, tmp_path / "b.ckpt"))
+    with pytest.raises(SystemExit, match="not a Lightning checkpoint of a fit"):  # used to be a raw KeyError
+        cli_main(["fit", "racetrack", "--ckpt_path", str(tmp_path / "b.ckpt")])
     with pytest.raises(ValueError, match="not a checkpoint dict"):
         load_reirl_checkpoint(atomic_save(torch.ones(2), tmp_path / "c.ckpt"))
 
