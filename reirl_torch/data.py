@@ -27,6 +27,7 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.utils import NestedKey
 
 from reirl_torch import keys
 from reirl_torch.objectives.functional import discounted_feature_counts, log_importance_weights
@@ -275,6 +276,30 @@ class Trajectories:
         split.exclude("collector", inplace=True)
         return cls(split)
 
+    @classmethod
+    def from_ted(cls, td: TensorDictBase, done_key: NestedKey = (keys.NEXT, keys.DONE)) -> Trajectories:
+        """Split a flat TED batch ``[L]`` (TorchRL's layout: consecutive steps, ``("next", "done")`` True on
+        each trajectory's last step, as in a replay buffer's storage) into padded, masked trajectories.
+
+        A trailing run of steps without a final done (cut by the end of the data) is kept as one (shorter)
+        trajectory.
+
+        Example:
+            >>> flat = TensorDict({keys.ACTION: torch.arange(5), ("next", "done"): torch.tensor([0, 1, 0, 0, 1]).bool()}, [5])
+            >>> Trajectories.from_ted(flat).lengths.tolist()
+            [2, 3]
+        """
+        if td.batch_dims != 1:
+            raise ValueError(f"from_ted expects a flat [L] TensorDict of steps, got batch_size {tuple(td.batch_size)}.")
+        if done_key not in td.keys(include_nested=True):
+            raise ValueError(f"from_ted: the TED batch has no {done_key!r} entry marking the last step of each trajectory.")
+        done = td.get(done_key).reshape(td.batch_size[0], -1).any(-1)
+        ends = (done.nonzero().squeeze(-1) + 1).tolist()
+        if not ends or ends[-1] != td.batch_size[0]:
+            ends.append(td.batch_size[0])
+        starts = [0, *ends[:-1]]
+        return cls.from_sequence([td[a:b] for a, b in zip(starts, ends) if b > a], pad=True)
+
     # ------------------------------------------------------------------ I/O
     def save(self, path: str | os.PathLike) -> Path:
         """Save as a plain dict of tensors (loadable with ``torch.load(weights_only=True)``)."""
@@ -291,6 +316,8 @@ class Trajectories:
                 td = TensorDict.load_memmap(path)
             except Exception as e:  # noqa: BLE001
                 raise ValueError(f"{path} is not a tensordict memmap folder of trajectories: {e}") from e
+            if td.batch_dims == 1:  # a flat TED folder of steps
+                return cls.from_ted(td.to_tensordict())
             return cls(td)
         if not path.exists():
             raise FileNotFoundError(f"demonstration file {path} does not exist.")

@@ -22,6 +22,7 @@ from torchrl.modules import NormalParamExtractor, ProbabilisticActor, TanhNormal
 from reirl_torch import keys  # noqa: E402
 from reirl_torch.adaptive import register_round_trainer  # noqa: E402
 from reirl_torch.collection import collect_episodes, policy_log_prob  # noqa: E402
+from reirl_torch.data import Trajectories  # noqa: E402
 from reirl_torch.envs import make  # noqa: E402
 from reirl_torch.lightning import REIRLDataModule, REIRLModule, UnboundedDualError, load_reirl_checkpoint  # noqa: E402
 from reirl_torch.policies import UniformActionPolicy, uniform_log_density  # noqa: E402
@@ -255,3 +256,19 @@ def test_model_free_rounds_mixture_weights_and_exact_resume(tmp_path, demos_file
     assert dm2.round_sizes() == dm.round_sizes()
     assert torch.equal(dm2.round_log_probs, dm.round_log_probs)
     assert torch.equal(resumed.theta, full.theta)
+
+
+def test_demonstrations_from_a_flat_ted_folder(tmp_path):
+    """A TED folder of consecutive steps (a replay buffer's layout) is split at ("next", "done")."""
+    env = make("gym:CartPole-v1")
+    pi = UniformActionPolicy(env.action_spec, seed=0)
+    env.set_seed(0)
+    rollouts = [env.rollout(40, pi) for _ in range(3)]
+    flat = torch.cat(rollouts, 0)
+    flat.memmap(tmp_path / "ted")
+    demos = Trajectories.load(tmp_path / "ted")
+    assert demos.lengths.tolist() == [r.batch_size[0] for r in rollouts]
+    assert torch.equal(demos.td[keys.ACTION][1, : rollouts[1].batch_size[0]], rollouts[1][keys.ACTION])
+    dm = REIRLDataModule(env="gym:CartPole-v1", demos_path=str(tmp_path / "ted"), num_samples=4, sample_horizon=40, num_envs=2, seed=0)
+    dm.setup("fit")
+    assert len(dm.expert) == 3 and dm.sample_horizon == 40
