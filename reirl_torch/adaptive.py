@@ -188,7 +188,8 @@ class RoundTrainer:
 
     Attributes:
         train: ``train(env_fn, reward, *, seed, previous, **kwargs) -> (policy, state)``: a policy for the
-            learned ``reward`` (a :class:`reirl_torch.features.LinearReward`) on envs ``env_fn(batch)``,
+            learned ``reward`` (a :class:`reirl_torch.features.LinearReward`) on envs ``env_fn(batch)()``
+            (``env_fn(batch)`` is a zero-argument factory of a batch-``[batch]`` env),
             warm-started from the ``previous`` round's state (None in the first round); ``policy`` writes
             ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB`` and evaluates recorded actions
             (``reirl_torch.collection.policy_log_prob``); ``state`` is a plain dict (tensors, numbers,
@@ -296,7 +297,7 @@ def ppo_round_train(
     if previous is not None and warm_start:
         actor0 = _ppo_actor(previous["config"], keys.PPO_LOG_PROB)
         actor0.load_state_dict(previous["weights"])
-    result = train_ppo(env_fn(int(num_envs)), reward, total_frames=int(total_frames), seed=int(seed), actor=actor0, **ppo_kwargs)
+    result = train_ppo(env_fn(int(num_envs))(), reward, total_frames=int(total_frames), seed=int(seed), actor=actor0, **ppo_kwargs)
     config = _ppo_config_dict(result.actor.policy_config)
     weights = {k: v.detach().clone() for k, v in result.actor.state_dict().items()}
     state = {"config": config, "weights": weights}

@@ -272,3 +272,24 @@ def test_demonstrations_from_a_flat_ted_folder(tmp_path):
     dm = REIRLDataModule(env="gym:CartPole-v1", demos_path=str(tmp_path / "ted"), num_samples=4, sample_horizon=40, num_envs=2, seed=0)
     dm.setup("fit")
     assert len(dm.expert) == 3 and dm.sample_horizon == 40
+
+
+def test_ppo_round_trainer_rounds_and_exact_resume(tmp_path, demos_file):
+    """The built-in 'ppo' round trainer (reirl_torch.ppo.train_ppo on the current reward), tiny budget."""
+    ppo = pytest.importorskip("reirl_torch.ppo")
+    if not hasattr(ppo, "train_ppo"):
+        pytest.skip("reirl_torch.ppo has no train_ppo yet")
+    kw = {"features": LINEAR, "gamma": 0.99, "l2": 1.0, "lbfgs_max_iter": 3}
+    rk = {"total_frames": 160, "frames_per_batch": 80, "minibatch_size": 40, "num_epochs": 1, "num_envs": 4}
+    dm_kw = {"resample_every": 1, "resample_size": 4, "round_kwargs": rk, "num_samples": 8}
+    full, dm = _fit(tmp_path / "full", demos_file, 2, kw, dm_kw)
+    assert dm.round_sizes() == [8, 4, 4] and dm.round_states[1]["trainer"] == "ppo"
+    new = dm.sampled[1]
+    recorded = torch.where(new.mask, new.td[keys.SAMPLING_LOG_PROB].double(), 0.0).sum(-1)
+    torch.testing.assert_close(dm.round_log_probs[1, 8:12], recorded)
+    torch.testing.assert_close(
+        torch.where(new.mask, policy_log_prob(dm.round_policies[1], new.td).double(), 0.0).sum(-1), recorded, rtol=0, atol=1e-3
+    )
+    _fit(tmp_path / "part", demos_file, 1, kw, dm_kw)
+    resumed, dm2 = _fit(tmp_path / "part", demos_file, 2, kw, dm_kw, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt")
+    assert torch.equal(dm2.round_log_probs, dm.round_log_probs) and torch.equal(resumed.theta, full.theta)
