@@ -111,7 +111,7 @@ def _trainer(root: Path, epochs: int) -> L.Trainer:
 
 def _fit(root, demos_file, epochs, module_kw, dm_kw=None, ckpt_path=None):
     L.seed_everything(0)
-    module = REIRLModule(env=PENDULUM, **module_kw)
+    module = REIRLModule(**{"env": PENDULUM, **module_kw})
     dm = _dm(demos_file, **(dm_kw or {}))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -277,11 +277,14 @@ def test_demonstrations_from_a_flat_ted_folder(tmp_path):
 def test_ppo_round_trainer_rounds_and_exact_resume(tmp_path, demos_file):
     """The built-in 'ppo' round trainer (reirl_torch.ppo.train_ppo on the current reward), tiny budget."""
     ppo = pytest.importorskip("reirl_torch.ppo")
-    if not hasattr(ppo, "train_ppo"):
-        pytest.skip("reirl_torch.ppo has no train_ppo yet")
-    kw = {"features": LINEAR, "gamma": 0.99, "l2": 1.0, "lbfgs_max_iter": 3}
+    from reirl_torch.envs import registered
+
+    if not hasattr(ppo, "train_ppo") or "pendulum" not in registered():
+        pytest.skip("reirl_torch.ppo.train_ppo / the batched 'pendulum' port are not on this branch yet")
+    # the batched torch port of Pendulum-v1 (same observation layout as the gymnasium demos)
+    kw = {"env": "pendulum", "features": LINEAR, "gamma": 0.99, "l2": 1.0, "lbfgs_max_iter": 3}
     rk = {"total_frames": 160, "frames_per_batch": 80, "minibatch_size": 40, "num_epochs": 1, "num_envs": 4}
-    dm_kw = {"resample_every": 1, "resample_size": 4, "round_kwargs": rk, "num_samples": 8}
+    dm_kw = {"env": "pendulum", "resample_every": 1, "resample_size": 4, "round_kwargs": rk, "num_samples": 8}
     full, dm = _fit(tmp_path / "full", demos_file, 2, kw, dm_kw)
     assert dm.round_sizes() == [8, 4, 4] and dm.round_states[1]["trainer"] == "ppo"
     new = dm.sampled[1]

@@ -103,7 +103,9 @@ def make_gym(env_id: str, batch_size: Any = None, **kwargs: Any) -> Any:
         raise ValueError(f"gym envs take batch_size=[B] (one batch dim), got {size}.")
     if not size:
         return GymEnv(env_id, **kwargs)
-    return SerialEnv(size[0], functools.partial(GymEnv, env_id, **kwargs))
+    env = SerialEnv(size[0], functools.partial(GymEnv, env_id, **kwargs))
+    env.start()  # an unstarted SerialEnv recurses on getattr(env, "missing_attribute", default)
+    return env
 
 
 def _load_optional() -> None:
