@@ -21,11 +21,15 @@ from reirl_torch.envs.ball_in_cup import (
     trajectory_outcome,
 )
 from reirl_torch.reproduce.ball_in_cup import (
+    PERTURBATION_NORM,
     BallInCupTask,
+    ExplorationMixture,
     fit_reirl_theta,
+    format_table,
     load_demos,
     perturb_movements,
     reproduce_ball_in_cup,
+    spearman,
 )
 
 
@@ -106,11 +110,14 @@ def test_demos_catch_and_perturbed_miss(task):
     out = task.evaluate(demos["params"])
     assert bool(out["clean"].all()), "all 17 synthesized movements are clean catches"
     held = demos["params"][demos["heldout_index"]]
-    zp, delta = perturb_movements(task, held, torch.Generator().manual_seed(0))
+    zp, tries = perturb_movements(task, held, torch.Generator().manual_seed(0))
     outp = task.evaluate(zp)
     assert not bool(outp["caught"].any())
     assert bool((outp["rim_distance"] >= 0.03).all())
-    assert bool((delta > 0).all())
+    assert torch.allclose((zp - held).norm(dim=1), torch.full((7,), PERTURBATION_NORM, dtype=torch.float64))
+    assert bool((tries >= 1).all())
+    with pytest.raises(ValueError, match="norm"):
+        perturb_movements(task, held, torch.Generator().manual_seed(0), norm=-1.0)
 
 
 def test_features_shape_and_names(task):
@@ -155,16 +162,90 @@ def test_mmp_prefers_expert_like_sample():
     assert int((F @ theta).argmax()) == 1
 
 
+def test_exploration_mixture_log_prob_is_exact():
+    g = torch.Generator().manual_seed(0)
+    centres = torch.randn(3, 4, generator=g, dtype=torch.float64)
+    pi = ExplorationMixture(centres, (0.5, 2.0))
+    z = pi.sample(50, g)
+    ref = torch.stack(
+        [
+            torch.distributions.MultivariateNormal(c, s**2 * torch.eye(4, dtype=torch.float64)).log_prob(z)
+            for s in (0.5, 2.0)
+            for c in centres
+        ]
+    )
+    assert torch.allclose(pi.log_prob(z), torch.logsumexp(ref, 0) - math.log(6))
+    with pytest.raises(ValueError, match="scales"):
+        ExplorationMixture(centres, (0.0,))
+
+
+def test_tempered_weights_reach_the_ess_floor():
+    from reirl_torch.objectives import effective_sample_size
+    from reirl_torch.reproduce.ball_in_cup import _tempered
+
+    log_w = torch.linspace(0, 200, 100, dtype=torch.float64)  # collapsed: ESS ~ 1
+    lw, tau = _tempered(log_w, 0.2)
+    assert 0 < tau < 1 and float(effective_sample_size(lw)) == pytest.approx(20, rel=1e-3)
+    lw, tau = _tempered(torch.zeros(10, dtype=torch.float64), 0.2)
+    assert tau == 1.0
+
+
+def test_spearman():
+    a = torch.tensor([1.0, 2.0, 3.0, 4.0])
+    assert spearman(a, a * 10) == pytest.approx(1.0)
+    assert spearman(a, -a) == pytest.approx(-1.0)
+    assert spearman(torch.tensor([1.0, 1.0, 2.0]), torch.tensor([1.0, 2.0, 3.0])) == pytest.approx(0.866025, abs=1e-5)
+    assert spearman(torch.ones(3), a[:3]) == 0.0
+
+
+def test_mmp_policy_search_counts_rollouts_and_learns():
+    from reirl_torch.baselines.mmp_continuous import mmp_policy_search
+
+    # 1-D movements z; features = closeness to +1 and to -1; the expert sits at +1.
+    def counts(z):
+        return torch.stack([-(z[:, 0] - 1) ** 2, -(z[:, 0] + 1) ** 2], 1)
+
+    calls = []
+
+    def counts_of(z):
+        calls.append(z.shape[0])
+        return counts(z)
+
+    explore = lambda m, g: 2 * torch.randn(m, 1, generator=g, dtype=torch.float64)  # noqa: E731
+    res = mmp_policy_search(counts(torch.ones(1, 1))[0], counts_of, explore, rollouts_per_step=30, steps=6,
+                            generator=torch.Generator().manual_seed(0))
+    assert res.rollouts == sum(calls) == 6 * 30 and len(res.hinge) == 6
+    grid = torch.linspace(-2, 2, 81, dtype=torch.float64)[:, None]
+    assert float(grid[(counts(grid) @ res.theta).argmax()]) > 0.0  # the learned reward prefers the expert side
+    one = torch.ones(1, 1, dtype=torch.float64)
+    assert float(((counts(one) - counts(-one)) @ res.theta)[0]) > 0
+    with pytest.raises(ValueError, match="rollouts_per_step"):
+        mmp_policy_search(torch.zeros(2), counts_of, explore, rollouts_per_step=2)
+
+
 def test_quick_reproduce(tmp_path):
     recs = reproduce_ball_in_cup(quick=True, out=tmp_path, verbose=False)
-    assert {r["method"] for r in recs} == {"reirl", "mmp", "expert_reward"}
+    methods = {r["method"] for r in recs}
+    assert methods == {"reirl", "mmp", "expert_reward", "random_theta", "in_cup_only"}
     for r in recs:
-        assert 0.0 <= r["success_rate"] <= 1.0 and r["num_samples"] in (30, 60)
-    assert json.loads((tmp_path / "results.json").read_text())[0].keys() >= {
-        "method",
-        "num_samples",
-        "seed",
-        "success_rate",
-    }
-    assert (tmp_path / "figure.png").stat().st_size > 1000
-    assert math.isfinite(recs[0]["elapsed_s"])
+        assert 0.0 <= r["success_rate"] <= 1.0 and -1.0 <= r["spearman"] <= 1.0
+        assert r["num_samples"] in (30, 60) or (r["num_samples"] is None and r["method"] not in ("reirl", "mmp"))
+    for r in recs:
+        if r["method"] == "reirl":
+            assert r["rollouts"] == r["num_samples"] and 0.0 <= r["sample_success"] <= 1.0
+            assert 1.0 <= r["ess_fit"] <= r["ess"] <= r["num_samples"]
+        if r["method"] == "mmp":  # 2 steps x N policy-search rollouts + its standardizing batch of N // 3
+            assert r["rollouts"] == 2 * r["num_samples"] + r["num_samples"] // 3
+        if r["method"] == "expert_reward":
+            assert r["spearman"] == pytest.approx(1.0)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved[0].keys() >= {"method", "num_samples", "seed", "success_rate", "rollouts", "sample_success"}
+    assert (tmp_path / "figure.png").stat().st_size > 1000 and (tmp_path / "weights.png").stat().st_size > 1000
+    assert math.isfinite(recs[0]["elapsed_s"]) and recs[0]["cpu_s"] > 0
+    table = format_table(recs)
+    assert "random_theta" in table and "reirl" in table and "mmp" in table
+    # a record depends only on its own (method, N, seed): RE-IRL alone gives the same RE-IRL records
+    alone = reproduce_ball_in_cup(quick=True, out=tmp_path / "alone", verbose=False, methods=("reirl",))
+    pick = lambda rs: [(r["num_samples"], r["success_rate"], r["spearman"], r["ess_fit"]) for r in rs  # noqa: E731
+                       if r["method"] == "reirl"]
+    assert pick(alone) == pick(recs)

@@ -1,26 +1,35 @@
 """Figure 4 of the paper: ball-in-a-cup success rate vs. number of sampled trajectories (section 5.3).
 
-Protocol (details and the reasons in docs/ball_in_cup.md):
+Protocol (the settings are module constants, declared with their reasons; details in docs/ball_in_cup.md):
 
 1. 17 synthesized successful movements (``reirl_torch/data/ball_in_cup_demos.pt``, made by
    ``recipes/ball_in_cup/make_demos.py``): 10 expert demonstrations, 7 held out.
-2. For each run seed and each N: N movements are sampled from ``pi`` = an equal mixture of Gaussians
-   ``N(z_d, sigma_s^2 I)`` around the 10 demonstrations' parameters ``z_d`` and simulated. The baseline
-   ``U`` of Eq. (2) is ``pi`` itself by default (``baseline="sampling"``: the baseline policy is "the
-   demonstrator's movements with exploration noise"), so ``ln U/pi = 0``; ``baseline="gaussian"`` uses
-   a broad zero-mean Gaussian ``U = N(0, sigma_U^2 I)`` over movement parameters and the exact
-   ``ln U(z) - ln pi(z)`` (the open-loop dynamics are deterministic given z, so the trajectory densities
-   reduce to parameter densities; D(tau) cancels).
-3. RE-IRL: the 290 time-localized features (29 x 10 Gaussians) are summed over the 200 steps (gamma = 1),
-   standardized with the sampled trajectories' mean/std, and ``theta`` minimizes
-   ``reirl_torch.objectives.negative_dual`` (+ the L1 term eps * |theta|_1 by proximal gradient).
-4. Model-free MMP (:func:`reirl_torch.baselines.mmp_continuous.mmp_subgradient`): subgradient descent on
-   the structured hinge, the inner planner being the loss-augmented best of the same N sampled movements.
-5. Test: from each of the 7 held-out movements, perturbed along a random direction just enough that the
-   ball misses the rim centre by >= 3 cm, a local policy search (CEM with an exploration floor, scored
-   ONLY by the learned reward theta . f) runs a fixed budget; success = its final movement catches the
-   ball (in the cup for the last 0.2 s). ``expert_reward`` = the same search scored by the true shaped
-   objective (independent of N; computed once per seed and recorded at every N).
+2. Exploration distribution ``pi`` (:class:`ExplorationMixture`): an equal mixture over the 10
+   demonstrations and the scales :data:`SAMPLE_SCALES` of ``N(z_d, s^2 I)`` in movement-parameter space,
+   i.e. the demonstrations with exploration noise from fine to broad; only ~1-2 % of its movements catch
+   (``sample_success`` is recorded per N). The open-loop dynamics are deterministic given z (nominal
+   start), so trajectory densities are parameter densities and D(tau) cancels in Eq. (8): the log
+   importance weights are exactly ``ln U(z) - ln pi(z)``. Baselines U (``baseline=``):
+   ``"sampling"`` (default): U = pi, weights 1 (the baseline policy is the user's exploration policy);
+   ``"broad"``: U = the broadest component ``(1/10) sum_d N(z_d, s_max^2 I)``, exact log-mixture weights
+   (bounded by ``len(SAMPLE_SCALES)`` because U is a component of pi), tempered (``ln w <- tau ln w``, the
+   largest tau with ESS >= :data:`ESS_FLOOR` N) if they collapse. The ESS is recorded for every fit.
+3. RE-IRL: N movements from pi; the 290 time-localized features (29 x 10 Gaussians) summed over the 200
+   steps (gamma = 1) and standardized with the N samples' mean/std; theta minimizes
+   ``reirl_torch.objectives.negative_dual`` + ``sum_i eps_i |theta_i|`` (FISTA), Hoeffding eps (section 4.1).
+   Features constant over the N samples get theta_i = 0 (the samples say nothing about them).
+4. Model-free MMP (:func:`reirl_torch.baselines.mmp_continuous.mmp_policy_search`): :data:`MMP_STEPS`
+   subgradient steps; at each, a cross-entropy policy search started from pi consumes N NEW rollouts on the
+   loss-augmented reward (N = the x-axis, as SARSA's trials in Figure 2), so MMP uses ``MMP_STEPS * N``.
+5. Test: each of the 7 held-out movements is perturbed by the fixed parameter norm
+   :data:`PERTURBATION_NORM` in a random direction (re-drawn until it misses the rim centre by >= 3 cm);
+   a local CEM search (:data:`SEARCH`) scored ONLY by the learned reward theta . f runs from each start;
+   success = its best movement catches the ball. Controls (per run seed, independent of N):
+   ``expert_reward`` (the same search on the true shaped objective), ``random_theta`` (a reward with
+   theta ~ N(0, I) on the standardized features: must fail) and ``in_cup_only`` (the sparse proxy
+   reward, the summed in-cup indicator: does the test need shaping?).
+6. Every record also has ``spearman``: the rank correlation of its reward with the true shaped objective
+   over 210 held-out movements (the 7 held-out movements perturbed by norms in [0, 2 * PERTURBATION_NORM]).
 
 Example:
     >>> from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
@@ -32,6 +41,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import zlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -40,6 +50,7 @@ from tensordict import TensorDict
 
 from reirl_torch import keys
 from reirl_torch.envs.ball_in_cup import (
+    FEATURE_NAMES,
     HORIZON,
     BallInCupFeatures,
     BallInCupSimulator,
@@ -48,18 +59,63 @@ from reirl_torch.envs.ball_in_cup import (
     trajectory_outcome,
 )
 from reirl_torch.fit import fit_reirl_proximal
-from reirl_torch.objectives import discounted_feature_counts, negative_dual
+from reirl_torch.objectives import effective_sample_size
 
 __all__ = [
     "DEMOS_PATH",
+    "SAMPLE_SCALES",
+    "PERTURBATION_NORM",
+    "SEARCH",
+    "MMP_STEPS",
+    "ESS_FLOOR",
+    "METHODS",
+    "CONTROLS",
     "load_demos",
     "BallInCupTask",
+    "ExplorationMixture",
     "cem_search",
     "fit_reirl_theta",
     "perturb_movements",
+    "spearman",
+    "calibrate_perturbation",
     "reproduce_ball_in_cup",
+    "summarize",
+    "format_table",
     "plot_figure4",
+    "plot_weights",
 ]
+
+SAMPLE_SCALES: tuple[float, ...] = (0.5, 1.0, 2.0)
+"""Exploration scales of pi (per-parameter std around each demonstration). Declared before any RE-IRL run:
+measured catch rates of N(z_d, s^2 I) are 4.5 % (s = 0.5), 0.7 % (1.0) and 0 % (2.0), so the mixture
+catches ~1.7 % of the time ("only a small share may already catch") while still covering near-misses
+(0.5), broad variations (2.0, parameter norm ~13 = the distance to the held-out movements) and between."""
+
+PERTURBATION_NORM = 8.0
+"""Parameter norm of the held-out starts' perturbation, declared before the runs by the rule of
+:func:`calibrate_perturbation` (calibration seeds 900-901, true and random-theta rewards only, no IRL):
+the largest norm of the grid (2, 4, 6, 8) for which the search on the true shaped objective recovers
+>= 6/7 on average while the random-theta search recovers <= 1/7. Measured (true / random theta, mean of
+the 2 seeds): norm 2: 1.00 / 0.14; 4: 1.00 / 0.00; 6: 0.86 / 0.00; 8: 0.93 / 0.00 -> 8. The previous
+protocol perturbed by the smallest multiple of 0.25 that missed (norms 0.5-4)."""
+
+SEARCH = {"population": 20, "elites": 5, "iterations": 10, "std_floor_fraction": 0.25}
+"""Local test search (CEM) per start: 200 rollouts; initial std PERTURBATION_NORM / sqrt(42) per parameter
+(the search's sphere has the perturbation's radius), floored at 1/4 of it (exploration floor)."""
+
+MMP_STEPS = 5
+"""Subgradient steps of model-free MMP; each runs a policy search with N rollouts (3 CEM iterations of N/3).
+Set by the compute budget (MMP uses 5 N rollouts per fit; the whole reproduction must stay <= 15 min on
+2 cores), not by results."""
+
+ESS_FLOOR = 0.05
+"""``baseline="broad"``: weights whose ESS is below 5 % of N are tempered to reach it."""
+
+METHODS = ("reirl", "mmp")
+CONTROLS = ("expert_reward", "random_theta", "in_cup_only")
+SAMPLES = (100, 300, 1000)
+"""Default N grid: 100 (the point that must be below the best), 1000 (the paper's 100 % claim), and
+300 between; three runs (the paper's) of this grid fit the 15-minute budget."""
 
 DEMOS_PATH = Path(__file__).resolve().parent.parent / "data" / "ball_in_cup_demos.pt"
 
@@ -199,59 +255,129 @@ def cem_search(
     return best_z, best_s
 
 
+def _generator(*parts: object) -> torch.Generator:
+    """A generator seeded by its purpose only (run seed, stream name, N, ...): records depend on their own key."""
+    return torch.Generator().manual_seed(zlib.crc32(repr(parts).encode()))
+
+
+def _unit_directions(n: int, p: int, g: torch.Generator) -> torch.Tensor:
+    u = torch.randn(n, p, generator=g, dtype=torch.float64)
+    return u / u.norm(dim=1, keepdim=True)
+
+
 def perturb_movements(
     task: BallInCupTask,
     z: torch.Tensor,
     generator: torch.Generator,
     *,
+    norm: float = PERTURBATION_NORM,
     min_miss: float = 0.03,
-    step: float = 0.25,
-    max_norm: float = 10.0,
+    max_tries: int = 50,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Perturb each movement along a random unit direction just enough that it misses.
+    """Perturb each movement by the fixed parameter ``norm`` along a random direction that makes it miss.
 
-    The perturbation ``delta * u`` (u uniform on the unit sphere of parameter space, delta on the grid
-    ``step, 2 step, ...``) is the smallest for which the movement no longer catches and the ball passes
-    the rim plane >= ``min_miss`` from the rim centre (or never comes down through it).
+    ``z + norm * u`` with u uniform on the unit sphere, re-drawn (per movement) until the movement no
+    longer catches and the ball passes the rim plane >= ``min_miss`` from the rim centre (or never comes
+    down through it): the paper's "perturbed ... ensuring that the ball is not directly caught".
 
     Returns:
-        ``(z_perturbed [S, P], delta [S])``.
+        ``(z_perturbed [S, P], tries [S])``.
+
+    Example:
+        >>> task = BallInCupTask()
+        >>> zp, tries = perturb_movements(task, load_demos()["params"][:2], torch.Generator().manual_seed(0))
+        >>> [round(float(x), 6) for x in (zp - load_demos()["params"][:2]).norm(dim=1)]
+        [8.0, 8.0]
     """
+    if not (norm > 0 and math.isfinite(norm)):
+        raise ValueError(f"perturb_movements: norm must be a positive finite number, got {norm!r}.")
     S, P = z.shape
-    u = torch.randn(S, P, generator=generator, dtype=torch.float64)
-    u = u / u.norm(dim=1, keepdim=True)
-    grid = torch.arange(1, int(max_norm / step) + 1, dtype=torch.float64) * step  # [G]
-    cand = z.unsqueeze(1) + grid[None, :, None] * u.unsqueeze(1)  # [S, G, P]
-    out = task.evaluate(cand.reshape(-1, P))
-    miss = (~out["caught"]) & (out["rim_distance"] >= min_miss)
-    miss = miss.reshape(S, -1)
-    if not miss.any(1).all():
-        raise RuntimeError("perturb_movements: no perturbation up to max_norm makes some movement miss.")
-    first = miss.to(torch.long).argmax(1)
-    delta = grid[first]
-    return z + delta[:, None] * u, delta
+    out = z.to(torch.float64).clone()
+    tries = torch.zeros(S, dtype=torch.long)
+    todo = torch.arange(S)
+    for _ in range(max_tries):
+        cand = z[todo].to(torch.float64) + norm * _unit_directions(len(todo), P, generator)
+        ev = task.evaluate(cand)
+        ok = (~ev["caught"]) & (ev["rim_distance"] >= min_miss)
+        out[todo[ok]] = cand[ok]
+        tries[todo] += 1
+        todo = todo[~ok]
+        if len(todo) == 0:
+            return out, tries
+    raise RuntimeError(
+        f"perturb_movements: movements {todo.tolist()} still catch (or pass < {min_miss} m from the rim centre) "
+        f"after {max_tries} random directions of norm {norm}; use a larger norm."
+    )
 
 
 # ----------------------------------------------------------------------------------------------------
-# RE-IRL fit
+# Exploration distribution pi and baseline U
+# ----------------------------------------------------------------------------------------------------
+
+
+class ExplorationMixture:
+    """``pi(z) = 1/(M J) sum_m sum_j N(z; c_m, s_j^2 I)``: Gaussian exploration around M centres at J scales.
+
+    Args:
+        centres: ``[M, P]`` centres (the demonstrations' movement parameters).
+        scales: per-parameter standard deviations ``s_j``.
+
+    Example:
+        >>> pi = ExplorationMixture(torch.zeros(2, 3, dtype=torch.float64), (0.5, 2.0))
+        >>> z = pi.sample(5, torch.Generator().manual_seed(0))
+        >>> z.shape, pi.log_prob(z).shape
+        (torch.Size([5, 3]), torch.Size([5]))
+    """
+
+    def __init__(self, centres: torch.Tensor, scales: Sequence[float]) -> None:
+        if centres.ndim != 2 or centres.shape[0] == 0:
+            raise ValueError(f"centres must be a non-empty [M, P] tensor, got shape {tuple(centres.shape)}.")
+        scales = tuple(float(s) for s in scales)
+        if not scales or any(not (s > 0 and math.isfinite(s)) for s in scales):
+            raise ValueError(f"scales must be positive finite numbers, got {scales!r}.")
+        self.centres = centres.to(torch.float64)
+        self.scales = scales
+
+    def sample(self, n: int, generator: torch.Generator) -> torch.Tensor:
+        """``[n, P]`` draws (component = uniform centre x uniform scale)."""
+        M, P = self.centres.shape
+        m = torch.randint(0, M, (n,), generator=generator)
+        j = torch.randint(0, len(self.scales), (n,), generator=generator)
+        s = torch.tensor(self.scales, dtype=torch.float64)[j]
+        return self.centres[m] + s[:, None] * torch.randn(n, P, generator=generator, dtype=torch.float64)
+
+    def log_prob(self, z: torch.Tensor) -> torch.Tensor:
+        """Exact ``ln pi(z)``, ``[n]`` (logsumexp over the M J components)."""
+        P = z.shape[1]
+        d2 = torch.cdist(z.to(torch.float64), self.centres) ** 2  # [n, M]
+        parts = [
+            -0.5 * d2 / s**2 - P * math.log(s) - 0.5 * P * math.log(2 * math.pi) for s in self.scales
+        ]
+        return torch.logsumexp(torch.cat(parts, 1), 1) - math.log(self.centres.shape[0] * len(self.scales))
+
+
+def _tempered(log_w: torch.Tensor, floor: float) -> tuple[torch.Tensor, float]:
+    """``(tau * log_w, tau)`` with the largest tau in [0, 1] whose ESS >= floor * N (bisection)."""
+    n = log_w.shape[0]
+    if float(effective_sample_size(log_w)) >= floor * n:
+        return log_w, 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if float(effective_sample_size(mid * log_w)) >= floor * n:
+            lo = mid
+        else:
+            hi = mid
+    return lo * log_w, lo
+
+
+# ----------------------------------------------------------------------------------------------------
+# RE-IRL fit and helpers
 # ----------------------------------------------------------------------------------------------------
 
 
 # The L1 (epsilon) problem is solved by the proximal solver of the core fit module.
 fit_reirl_theta = fit_reirl_proximal
-
-
-def _log_mixture_density(z: torch.Tensor, centres: torch.Tensor, sigma: float) -> torch.Tensor:
-    """``ln (1/M) sum_m N(z; centres_m, sigma^2 I)``, ``[N]``."""
-    P = z.shape[1]
-    d2 = torch.cdist(z, centres) ** 2  # [N, M]
-    logn = -0.5 * d2 / sigma**2 - P * math.log(sigma) - 0.5 * P * math.log(2 * math.pi)
-    return torch.logsumexp(logn, 1) - math.log(centres.shape[0])
-
-
-# ----------------------------------------------------------------------------------------------------
-# The experiment
-# ----------------------------------------------------------------------------------------------------
 
 
 def _standardizer(counts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -261,68 +387,177 @@ def _standardizer(counts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return mean, std
 
 
+def _ranks(x: torch.Tensor) -> torch.Tensor:
+    """Average ranks (ties share their mean rank), float64."""
+    xs, order = torch.sort(x.to(torch.float64))
+    ranks = torch.empty_like(xs)
+    ranks[order] = torch.arange(len(x), dtype=torch.float64)
+    uniq, inv = torch.unique_consecutive(xs, return_inverse=True)
+    sums = torch.zeros(len(uniq), dtype=torch.float64).index_add_(0, inv, ranks[order])
+    cnt = torch.zeros(len(uniq), dtype=torch.float64).index_add_(0, inv, torch.ones_like(xs))
+    out = torch.empty_like(ranks)
+    out[order] = (sums / cnt)[inv]
+    return out
+
+
+def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
+    """Spearman rank correlation of two ``[n]`` vectors (average ranks for ties; 0 if one is constant).
+
+    Example:
+        >>> spearman(torch.tensor([1.0, 2.0, 3.0]), torch.tensor([10.0, 30.0, 20.0]))
+        0.5
+    """
+    if a.shape != b.shape or a.ndim != 1 or a.shape[0] < 2:
+        raise ValueError(f"spearman needs two [n >= 2] vectors, got {tuple(a.shape)} and {tuple(b.shape)}.")
+    ra, rb = _ranks(a), _ranks(b)
+    ra, rb = ra - ra.mean(), rb - rb.mean()
+    den = float(ra.norm() * rb.norm())
+    return 0.0 if den == 0.0 else round(float(ra @ rb) / den, 6)
+
+
+def _run_search(task: BallInCupTask, run: dict, score: Callable[[torch.Tensor], torch.Tensor],
+                g: torch.Generator, search: dict) -> tuple[float, int]:
+    """CEM from the run's 7 perturbed starts under ``score``; ``(success rate, rollouts used)``."""
+    before = task.num_rollouts
+    z_best, _ = cem_search(
+        score,
+        run["z_start"],
+        run["std0"],
+        population=search["population"],
+        elites=search["elites"],
+        iterations=search["iterations"],
+        std_floor=search["std_floor_fraction"] * run["std0"],
+        generator=g,
+    )
+    rate = float(task.evaluate(z_best)["caught"].to(torch.float64).mean())
+    return rate, task.num_rollouts - before
+
+
+def _linear_reward(task: BallInCupTask, theta: torch.Tensor, mean: torch.Tensor, std: torch.Tensor):
+    return lambda z: ((task.evaluate(z)["counts"] - mean) / std) @ theta
+
+
+def calibrate_perturbation(
+    norms: Sequence[float] = (2.0, 4.0, 6.0, 8.0),
+    seeds: Sequence[int] = (900, 901),
+    search: dict | None = None,
+    verbose: bool = True,
+) -> list[dict]:
+    """The rule that declares :data:`PERTURBATION_NORM`, run once, BEFORE the reproduction (no IRL involved).
+
+    For each norm and calibration seed: perturb the 7 held-out movements (:func:`perturb_movements`), run
+    the test search on (a) the true shaped objective and (b) a random-theta reward (theta ~ N(0, I) on
+    standardized features; standardizer from 300 draws of pi). The declared norm is the largest one whose
+    mean true-reward success is >= 6/7 and random-theta success <= 1/7.
+
+    Returns:
+        One record per (norm, seed): ``{"norm", "seed", "true", "random_theta"}`` success rates.
+    """
+    search = dict(SEARCH if search is None else search)
+    task = BallInCupTask()
+    demos = load_demos()
+    z_all = demos["params"].to(torch.float64)
+    z_exp, z_held = z_all[demos["expert_index"]], z_all[demos["heldout_index"]]
+    pi = ExplorationMixture(z_exp, SAMPLE_SCALES)
+    out = []
+    for norm in norms:
+        for s in seeds:
+            z_start, _ = perturb_movements(task, z_held, _generator(s, "perturb"), norm=norm)
+            std0 = torch.full((z_held.shape[0], 1), norm / math.sqrt(z_all.shape[1]), dtype=torch.float64)
+            run = {"z_start": z_start, "std0": std0}
+            true_rate, _ = _run_search(task, run, lambda z: task.evaluate(z)["shaped"], _generator(s, "expert"), search)
+            mean, std = _standardizer(task.evaluate(pi.sample(300, _generator(s, "control")))["counts"])
+            theta_r = torch.randn(mean.shape[0], generator=_generator(s, "random_theta"), dtype=torch.float64)
+            rnd, _ = _run_search(task, run, _linear_reward(task, theta_r, mean, std), _generator(s, "random"), search)
+            out.append({"norm": float(norm), "seed": int(s), "true": true_rate, "random_theta": rnd})
+            if verbose:
+                print(f"[calibrate] norm {norm} seed {s}: true {true_rate:.3f} random_theta {rnd:.3f}", flush=True)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------
+# The experiment
+# ----------------------------------------------------------------------------------------------------
+
+
+def _key_weights(theta: torch.Tensor, num_bases: int) -> dict[str, list[float]]:
+    th = theta.reshape(len(FEATURE_NAMES), num_bases)
+    return {n: [round(float(x), 6) for x in th[FEATURE_NAMES.index(n)]] for n in ("in_cup", "distance")}
+
+
 def reproduce_ball_in_cup(
     seeds: int = 3,
-    samples: Sequence[int] = (100, 200, 500, 1000, 2000),
+    samples: Sequence[int] = SAMPLES,
     seed: int = 0,
     out: str | Path = "runs/ball_in_cup",
     quick: bool = False,
     *,
-    sample_sigma: float = 0.25,
+    sample_scales: Sequence[float] = SAMPLE_SCALES,
     baseline: str = "sampling",
-    baseline_sigma: float = 10.0,
+    perturbation_norm: float = PERTURBATION_NORM,
     epsilon: float | None = None,
     delta: float = 0.1,
-    search_population: int = 24,
-    search_elites: int = 6,
-    search_iterations: int = 10,
-    mmp_iterations: int = 200,
-    methods: Sequence[str] = ("reirl", "mmp", "expert_reward"),
+    search: dict | None = None,
+    mmp_steps: int = MMP_STEPS,
+    methods: Sequence[str] = METHODS + CONTROLS,
     verbose: bool = True,
 ) -> list[dict]:
-    """Run the Figure-4 protocol; write ``out/results.json`` and ``out/figure.png``.
+    """Run the Figure-4 protocol; write ``out/results.json``, ``out/figure.png`` and ``out/weights.png``.
 
     Args:
         seeds: independent runs (3 in the paper); run r uses seed ``seed + r``.
-        samples: numbers N of sampled trajectories.
+        samples: numbers N of sampled trajectories (MMP: rollouts of its policy search per step).
         seed: base seed.
         out: output directory.
-        quick: tiny end-to-end run for tests (1 seed, N in (30, 60), small search): < ~60 s.
-        sample_sigma: std of the Gaussian noise added to demo parameters to sample movements.
-        baseline: ``"sampling"`` (U = pi, log weights 0) or ``"gaussian"`` (U = N(0, baseline_sigma^2 I)).
-        baseline_sigma: std of the Gaussian baseline.
+        quick: tiny end-to-end run for tests (1 seed, N in (30, 60), tiny search, 2 MMP steps): seconds.
+        sample_scales: exploration scales of pi (:data:`SAMPLE_SCALES`).
+        baseline: ``"sampling"`` (U = pi, log weights 0) or ``"broad"`` (U = the broadest component of pi,
+            exact weights, tempered below :data:`ESS_FLOOR`).
+        perturbation_norm: parameter norm of the held-out starts' perturbation (:data:`PERTURBATION_NORM`).
         epsilon: L1 threshold eps_i of constraint (3) on standardized features; ``None`` (default) uses
             Hoeffding's bound of section 4.1, ``eps_i = sqrt(-ln(1 - delta) / (2 n)) * range_i`` with n = 10
             demonstrations and range_i the range of feature count i over the sampled trajectories.
         delta: the confidence probability of that bound.
-        search_population, search_elites, search_iterations: local test search budget per start.
-        mmp_iterations: subgradient steps of MMP.
-        methods: which of "reirl", "mmp", "expert_reward" to run.
-        verbose: print progress.
+        search: test search settings (default :data:`SEARCH`).
+        mmp_steps: subgradient steps of MMP (:data:`MMP_STEPS`).
+        methods: which of "reirl", "mmp", "expert_reward", "random_theta", "in_cup_only" to run.
+        verbose: print progress and the summary table.
 
     Returns:
-        List of records ``{"method", "num_samples", "seed", "success_rate", ...}``.
+        Records ``{"method", "num_samples", "seed", "success_rate", "rollouts", "test_rollouts",
+        "sample_success", "spearman", ...}`` (RE-IRL adds ``ess``, ``ess_fit``, ``temper``).
     """
-    from reirl_torch.baselines.mmp_continuous import mmp_subgradient
+    from reirl_torch.baselines.mmp_continuous import mmp_policy_search
 
-    if baseline not in ("sampling", "gaussian"):
-        raise ValueError(f"baseline must be 'sampling' or 'gaussian', got {baseline!r}.")
     from reirl_torch.validation import check_reproduce_args
 
     check_reproduce_args(seeds, samples, 1, seed)
+    if baseline not in ("sampling", "broad"):
+        raise ValueError(f"baseline must be 'sampling' or 'broad', got {baseline!r}.")
+    unknown = set(methods) - set(METHODS + CONTROLS)
+    if unknown:
+        raise ValueError(f"unknown methods {sorted(unknown)}; known: {METHODS + CONTROLS}.")
+    samples = tuple(int(n) for n in samples)
+    if min(samples) < 6:
+        raise ValueError(f"every N must be >= 6 (MMP's policy search needs >= 2 rollouts per iteration); got samples={samples}.")
+    search = dict(SEARCH if search is None else search)
     if quick:
-        seeds, samples = 1, (30, 60)
-        search_population, search_elites, search_iterations, mmp_iterations = 10, 3, 3, 50
+        seeds, samples, mmp_steps = 1, (30, 60), 2
+        search = {"population": 6, "elites": 2, "iterations": 2, "std_floor_fraction": 0.25}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    t_start = time.time()
+    t_start, c_start = time.time(), time.process_time()
     demos = load_demos()
     z_all = demos["params"].to(torch.float64)
     z_exp = z_all[demos["expert_index"]]
     z_held = z_all[demos["heldout_index"]]
     task = BallInCupTask()
     P = z_all.shape[1]
+    num_bases = task.feature_map.num_features // len(FEATURE_NAMES)
+    pi = ExplorationMixture(z_exp, sample_scales)
+    U = ExplorationMixture(z_exp, (max(sample_scales),))
     expert_counts_raw = task.evaluate(z_exp)["counts"]
+    n_demos = z_exp.shape[0]
     records: list[dict] = []
 
     def log(msg: str) -> None:
@@ -332,119 +567,248 @@ def reproduce_ball_in_cup(
     def save() -> None:
         (out / "results.json").write_text(json.dumps(records, indent=1))
 
-    # per run: perturbed starts, search set-up and the expert-reward search (independent of N)
+    # per run: perturbed starts and the held-out evaluation set of the rank correlation (both N-independent)
     runs = []
     for r in range(seeds):
         run_seed = seed + r
-        z_start, norms = perturb_movements(task, z_held, torch.Generator().manual_seed(run_seed))
-        log(f"seed {run_seed}: perturbation norms {[round(float(d), 2) for d in norms]}")
-        std0 = (norms / math.sqrt(P)).clamp(min=0.1)[:, None]
-        runs.append({"seed": run_seed, "z_start": z_start, "std0": std0, "floor": 0.25 * std0})
+        z_start, tries = perturb_movements(task, z_held, _generator(run_seed, "perturb"), norm=perturbation_norm)
+        g = _generator(run_seed, "spearman")
+        radii = torch.rand(z_held.shape[0], 30, 1, generator=g, dtype=torch.float64) * 2 * perturbation_norm
+        z_eval = (z_held[:, None] + radii * _unit_directions(z_held.shape[0] * 30, P, g).reshape(-1, 30, P)).reshape(-1, P)
+        ev = task.evaluate(z_eval)
+        std0 = torch.full((z_held.shape[0], 1), perturbation_norm / math.sqrt(P), dtype=torch.float64)
+        runs.append({"seed": run_seed, "z_start": z_start, "std0": std0, "eval": ev})
+        log(f"seed {run_seed}: starts perturbed by norm {perturbation_norm} (direction draws {tries.tolist()})")
 
-    def search(run: dict, score_fn: Callable[[torch.Tensor], torch.Tensor], g: torch.Generator) -> float:
-        z_best, _ = cem_search(
-            score_fn,
-            run["z_start"],
-            run["std0"],
-            population=search_population,
-            elites=search_elites,
-            iterations=search_iterations,
-            std_floor=run["floor"],
-            generator=g,
+    def record(method: str, n: int | None, run: dict, rate: float, test_rollouts: int, rollouts: int,
+               sample_success: float | None, reward_on_eval: torch.Tensor, **extra) -> dict:
+        rec = {
+            "method": method,
+            "num_samples": n,
+            "seed": run["seed"],
+            "success_rate": rate,
+            "rollouts": rollouts,
+            "test_rollouts": test_rollouts,
+            "sample_success": sample_success,
+            "spearman": spearman(reward_on_eval, run["eval"]["shaped"]),
+            "perturbation_norm": perturbation_norm,
+            **extra,
+        }
+        records.append(rec)
+        save()
+        log(
+            f"seed {run['seed']} N={n}: {method} success {rate:.3f} spearman {rec['spearman']:+.3f} "
+            f"rollouts {rollouts}" + ("" if sample_success is None else f" (samples catching {sample_success:.3f})")
+            + "".join(f" {k}={v}" for k, v in extra.items() if k in ("ess", "ess_fit", "temper"))
         )
-        return float(task.evaluate(z_best)["caught"].to(torch.float64).mean())
+        return rec
 
-    if "expert_reward" in methods:
-        for run in runs:
-            g = torch.Generator().manual_seed(10_000 + run["seed"])
-            run["expert_rate"] = search(run, lambda z: task.evaluate(z)["shaped"], g)
-            log(f"seed {run['seed']}: expert_reward success {run['expert_rate']:.3f}")
+    # controls: independent of N (num_samples = None)
+    for run in runs:
+        rs = run["seed"]
+        if "expert_reward" in methods:
+            rate, tr = _run_search(task, run, lambda z: task.evaluate(z)["shaped"], _generator(rs, "expert"), search)
+            record("expert_reward", None, run, rate, tr, 0, None, run["eval"]["shaped"])
+        if "random_theta" in methods or "in_cup_only" in methods:
+            z_c = pi.sample(300 if not quick else 30, _generator(rs, "control"))
+            mean, std = _standardizer(task.evaluate(z_c)["counts"])
+        if "random_theta" in methods:
+            theta_r = torch.randn(mean.shape[0], generator=_generator(rs, "random_theta"), dtype=torch.float64)
+            rate, tr = _run_search(task, run, _linear_reward(task, theta_r, mean, std), _generator(rs, "random"), search)
+            record("random_theta", None, run, rate, tr, len(z_c), None,
+                   ((run["eval"]["counts"] - mean) / std) @ theta_r)
+        if "in_cup_only" in methods:
+            theta_c = torch.zeros(mean.shape[0], dtype=torch.float64)
+            theta_c.view(len(FEATURE_NAMES), num_bases)[FEATURE_NAMES.index("in_cup")] = 1.0
+            cup = lambda z: task.evaluate(z)["counts"] @ theta_c  # noqa: E731 (raw counts: summed in-cup steps)
+            rate, tr = _run_search(task, run, cup, _generator(rs, "in_cup_only"), search)
+            record("in_cup_only", None, run, rate, tr, 0, None, run["eval"]["counts"] @ theta_c)
 
     for N in samples:  # N outer, runs inner: an interrupted run still has every seed of the small N
         for run in runs:
-            run_seed = run["seed"]
-            g = torch.Generator().manual_seed(1_000_000 * (run_seed + 1) + int(N))
-            comp = torch.randint(0, z_exp.shape[0], (int(N),), generator=g)
-            z_s = z_exp[comp] + sample_sigma * torch.randn(int(N), P, generator=g, dtype=torch.float64)
-            ev = task.evaluate(z_s)
-            mean, std = _standardizer(ev["counts"])
-            F = (ev["counts"] - mean) / std
-            fhat = ((expert_counts_raw - mean) / std).mean(0)
-            if baseline == "sampling":
-                log_w = None
-            else:
-                log_u = -0.5 * (z_s**2).sum(1) / baseline_sigma**2 - P * math.log(baseline_sigma)
-                log_w = log_u - 0.5 * P * math.log(2 * math.pi) - _log_mixture_density(z_s, z_exp, sample_sigma)
-            base = {"num_samples": int(N), "seed": run_seed, "sample_success": float(ev["caught"].double().mean())}
-
-            def learned(theta: torch.Tensor) -> Callable[[torch.Tensor], torch.Tensor]:
-                return lambda z: ((task.evaluate(z)["counts"] - mean) / std) @ theta
-
+            rs = run["seed"]
             if "reirl" in methods:
+                z_s = pi.sample(N, _generator(rs, "reirl", N))
+                ev = task.evaluate(z_s)
+                mean, std = _standardizer(ev["counts"])
+                F = (ev["counts"] - mean) / std
+                fhat = ((expert_counts_raw - mean) / std).mean(0)
+                if baseline == "sampling":
+                    log_w, temper = torch.zeros(N, dtype=torch.float64), 1.0
+                else:
+                    log_w, temper = _tempered(U.log_prob(z_s) - pi.log_prob(z_s), ESS_FLOOR)
+                ess = float(effective_sample_size(log_w))
                 if epsilon is None:
-                    n = z_exp.shape[0]
-                    eps = math.sqrt(-math.log(1.0 - delta) / (2 * n)) * (F.max(0).values - F.min(0).values)
+                    eps = math.sqrt(-math.log(1.0 - delta) / (2 * n_demos)) * (F.max(0).values - F.min(0).values)
                 else:
                     eps = torch.full((F.shape[1],), float(epsilon), dtype=torch.float64)
-                theta = fit_reirl_theta(fhat, F, log_w, epsilon=eps)
-                g = torch.Generator().manual_seed(20_000 + run_seed * 7919 + int(N))
-                rate = search(run, learned(theta), g)
-                records.append({"method": "reirl", **base, "success_rate": rate})
-                log(f"seed {run_seed} N={N}: reirl success {rate:.3f} (samples catching {base['sample_success']:.2f})")
+                varied = (F.max(0).values - F.min(0).values) > 0
+                theta = torch.zeros(F.shape[1], dtype=torch.float64)
+                theta[varied] = fit_reirl_theta(fhat[varied], F[:, varied], None if baseline == "sampling" else log_w,
+                                                epsilon=eps[varied])
+                ess_fit = float(effective_sample_size(F @ theta + log_w))
+                rate, tr = _run_search(task, run, _linear_reward(task, theta, mean, std),
+                                       _generator(rs, "reirl-search", N), search)
+                record("reirl", N, run, rate, tr, N, float(ev["caught"].double().mean()),
+                       ((run["eval"]["counts"] - mean) / std) @ theta,
+                       ess=round(ess, 1), ess_fit=round(ess_fit, 1), temper=round(temper, 4),
+                       nonzero=int((theta != 0).sum()), theta_norm=round(float(theta.norm()), 3),
+                       key_weights=_key_weights(theta, num_bases))
             if "mmp" in methods:
-                theta_m = mmp_subgradient(fhat, F, iterations=mmp_iterations)
-                g = torch.Generator().manual_seed(30_000 + run_seed * 7919 + int(N))
-                rate = search(run, learned(theta_m), g)
-                records.append({"method": "mmp", **base, "success_rate": rate})
-                log(f"seed {run_seed} N={N}: mmp success {rate:.3f}")
-            if "expert_rate" in run:
-                records.append({"method": "expert_reward", **base, "success_rate": run["expert_rate"]})
-            save()
-    elapsed = time.time() - t_start
+                g = _generator(rs, "mmp", N)
+                state: dict = {"caught": 0, "seen": 0}
+
+                def counts_of(z: torch.Tensor, state=state) -> torch.Tensor:
+                    e = task.evaluate(z)
+                    state["caught"] += int(e["caught"].sum())
+                    state["seen"] += z.shape[0]
+                    if "mean" not in state:  # MMP's own standardizer: its first batch of exploration rollouts
+                        state["mean"], state["std"] = _standardizer(e["counts"])
+                    return (e["counts"] - state["mean"]) / state["std"]
+
+                # MMP's standardizer (and so its f_hat) comes from a first batch of its own exploration rollouts
+                F0 = counts_of(pi.sample(max(N // 3, 2), g))
+                fhat_m = ((expert_counts_raw - state["mean"]) / state["std"]).mean(0)
+                res = mmp_policy_search(
+                    fhat_m, counts_of, pi.sample, rollouts_per_step=N, steps=mmp_steps, search_iterations=3,
+                    generator=g,
+                )
+                theta_m = res.theta
+                rate, tr = _run_search(task, run, _linear_reward(task, theta_m, state["mean"], state["std"]),
+                                       _generator(rs, "mmp-search", N), search)
+                record("mmp", N, run, rate, tr, res.rollouts + F0.shape[0], state["caught"] / state["seen"],
+                       ((run["eval"]["counts"] - state["mean"]) / state["std"]) @ theta_m,
+                       steps=mmp_steps, nonzero=int((theta_m != 0).sum()),
+                       theta_norm=round(float(theta_m.norm()), 3), key_weights=_key_weights(theta_m, num_bases))
+    elapsed, cpu = time.time() - t_start, time.process_time() - c_start
     for rec in records:
         rec["elapsed_s"] = round(elapsed, 1)
+        rec["cpu_s"] = round(cpu, 1)
     save()
     plot_figure4(records, out / "figure.png")
-    log(f"done: {task.num_rollouts} rollouts, {elapsed:.1f}s; wrote {out / 'results.json'} and {out / 'figure.png'}")
+    plot_weights(records, out / "weights.png")
+    if verbose:
+        print(format_table(records))
+    log(f"done: {task.num_rollouts} rollouts, {elapsed:.1f}s wall, {cpu:.1f}s CPU of this process; "
+        f"wrote {out / 'results.json'}, {out / 'figure.png'}, {out / 'weights.png'}")
     return records
 
 
-def summarize(records: list[dict]) -> dict[tuple[str, int], tuple[float, float, int]]:
-    """``{(method, N): (mean, std, runs)}`` of the success rates (std over runs, ddof 0)."""
-    groups: dict[tuple[str, int], list[float]] = {}
+def summarize(records: list[dict], metric: str = "success_rate") -> dict[tuple[str, int | None], tuple[float, float, int]]:
+    """``{(method, N): (mean, std, runs)}`` of ``metric`` (std over runs, ddof 0; controls have N = None)."""
+    groups: dict[tuple[str, int | None], list[float]] = {}
     for r in records:
-        groups.setdefault((r["method"], int(r["num_samples"])), []).append(float(r["success_rate"]))
+        if r.get(metric) is None:
+            continue
+        n = None if r["num_samples"] is None else int(r["num_samples"])
+        groups.setdefault((r["method"], n), []).append(float(r[metric]))
     out = {}
-    for key, v in sorted(groups.items()):
-        t = torch.tensor(v, dtype=torch.float64)
-        out[key] = (float(t.mean()), float(t.std(unbiased=False)), len(v))
+    order = list(METHODS + CONTROLS)
+    for key in sorted(groups, key=lambda k: (order.index(k[0]) if k[0] in order else 99, k[1] or 0)):
+        t = torch.tensor(groups[key], dtype=torch.float64)
+        out[key] = (float(t.mean()), float(t.std(unbiased=False)), len(groups[key]))
     return out
 
 
+def format_table(records: list[dict]) -> str:
+    """Plain-text summary: one row per (method, N), mean +- std over runs of success, sample success,
+    rank correlation with the true objective, and the mean rollouts each method used to learn.
+
+    Example:
+        >>> recs = [{"method": "reirl", "num_samples": 100, "seed": 0, "success_rate": 0.5,
+        ...          "sample_success": 0.01, "spearman": 0.4, "rollouts": 100}]
+        >>> print(format_table(recs).splitlines()[-1])
+        reirl       100     0.500 +- 0.000     0.010 +- 0.000    +0.400 +- 0.000       100     1
+    """
+    cols = ("success_rate", "sample_success", "spearman")
+    sums = {c: summarize(records, c) for c in cols + ("rollouts",)}
+    head = (f"{'method':13s} {'N':>5s} {'success (7 starts)':>18s} {'samples catching':>18s} "
+            f"{'Spearman vs true':>17s} {'rollouts':>9s}  runs")
+    lines = ["Figure 4 (ball-in-a-cup); N = sampled trajectories (MMP: policy-search rollouts per step)", head,
+             "-" * len(head)]
+    for key, (_, _, n_runs) in sums["success_rate"].items():
+        cells = []
+        for c in cols:
+            v = sums[c].get(key)
+            fmt = "{:+.3f} +- {:.3f}" if c == "spearman" else "{:.3f} +- {:.3f}"
+            cells.append(f"{fmt.format(v[0], v[1]):>18s}" if v else f"{'-':>18s}")
+        ro = sums["rollouts"].get(key)
+        n = "-" if key[1] is None else str(key[1])
+        lines.append(f"{key[0]:13s} {n:>5s} " + " ".join(cells) + f" {ro[0] if ro else 0:>9.0f} {n_runs:>5d}")
+    return "\n".join(lines)
+
+
 def plot_figure4(records: list[dict], path: str | Path) -> None:
-    """Figure 4: success rate vs. sampled trajectories (log x), mean +- std over runs."""
+    """Figure 4: success rate vs. N (log x), mean +- std over runs; controls as horizontal bands."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     stats = summarize(records)
-    fig, ax = plt.subplots(figsize=(5.5, 3.8))
-    labels = {"reirl": "RE IRL", "mmp": "MMP (model-free)", "expert_reward": "search on the true reward"}
-    styles = {"reirl": "o-", "mmp": "s-", "expert_reward": "k:"}
-    for m in ("reirl", "mmp", "expert_reward"):
-        pts = sorted((n, mu, sd) for (mm, n), (mu, sd, _) in stats.items() if mm == m)
-        if not pts:
-            continue
-        n, mu, sd = zip(*pts)
-        ax.errorbar(n, mu, yerr=sd, fmt=styles[m], capsize=3, label=labels[m])
+    fig, ax = plt.subplots(figsize=(6.0, 4.0))
+    labels = {"reirl": "RE IRL", "mmp": "MMP (model-free, policy search)"}
+    styles = {"reirl": "o-", "mmp": "s-"}
+    xs = sorted({n for (_, n) in stats if n is not None}) or [1]
+    for m in METHODS:
+        pts = sorted((n, mu, sd) for (mm, n), (mu, sd, _) in stats.items() if mm == m and n is not None)
+        if pts:
+            n, mu, sd = zip(*pts)
+            ax.errorbar(n, mu, yerr=sd, fmt=styles[m], capsize=3, label=labels[m])
+    ctl = {"expert_reward": ("k:", "search on the true reward"), "random_theta": ("r--", "random theta (control)"),
+           "in_cup_only": ("g-.", "in-cup indicator only")}
+    for m, (st, lab) in ctl.items():
+        v = stats.get((m, None))
+        if v is not None:
+            ax.plot([xs[0], xs[-1]], [v[0], v[0]], st, label=f"{lab}: {v[0]:.2f}")
     ax.set_xscale("log")
     ax.set_ylim(-0.05, 1.05)
-    ax.set_xlabel("sampled trajectories")
+    ax.set_xlabel("sampled trajectories N (MMP: rollouts per subgradient step)")
     ax.set_ylabel("success rate (7 perturbed starts)")
-    ax.set_title("Ball-in-a-cup (Figure 4)")
+    ax.set_title("Ball-in-a-cup (Figure 4), mean +- std over runs")
     ax.grid(alpha=0.3)
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="best", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_weights(records: list[dict], path: str | Path, num_samples: int | None = None) -> None:
+    """Learned time-localized weights of ``in_cup`` and ``distance`` (ball-rim) over the time bases.
+
+    RE-IRL next to MMP at ``num_samples`` (default: the largest N <= 1000 in the records), mean +- std over
+    runs; theta acts on standardized counts, so weights are comparable across features.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    have = sorted({r["num_samples"] for r in records if r["method"] in METHODS and "key_weights" in r})
+    if not have:
+        return
+    if num_samples is None:
+        small = [n for n in have if n <= 1000]
+        num_samples = small[-1] if small else have[0]
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.6), sharey=False)
+    for ax, feat in zip(axes, ("in_cup", "distance")):
+        for m, st in (("reirl", "o-"), ("mmp", "s-")):
+            w = [r["key_weights"][feat] for r in records
+                 if r["method"] == m and r["num_samples"] == num_samples and "key_weights" in r]
+            if not w:
+                continue
+            t = torch.tensor(w, dtype=torch.float64)
+            x = torch.arange(t.shape[1]) + 1
+            mu, sd = t.mean(0), t.std(0, unbiased=False)
+            ax.errorbar(x.tolist(), mu.tolist(), yerr=sd.tolist(), fmt=st, capsize=2,
+                        label=f"{'RE IRL' if m == 'reirl' else 'MMP'} ({len(w)} runs)")
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_title(f"theta of '{feat}' (N = {num_samples})" + (" (ball-rim distance)" if feat == "distance" else ""),
+                     fontsize=9)
+        ax.set_xlabel("time basis (centres 0 ... 2 s)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0].set_ylabel("weight on standardized counts")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
