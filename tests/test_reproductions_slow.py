@@ -1,4 +1,5 @@
-"""Long reproductions of Figure 2 (run with ``pytest -m slow``): the levels we measured, over 5 seeds.
+"""Long reproductions of Figures 2 and 4 (run with ``pytest -m slow``): the levels we measured, over 5 seeds
+(3 for ball-in-a-cup).
 
 These guard the README's results table against regressions; they assert what this implementation
 achieves (see docs/reproduction.md), including where that falls short of the paper.
@@ -38,13 +39,22 @@ def test_gridworld_figure2(tmp_path):
 
 
 def test_ball_in_cup_figure4(tmp_path):
+    """Issue 11 protocol, seeds 0-2 (records equal the default run's at these N; docs/ball_in_cup.md)."""
     from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
 
-    recs = reproduce_ball_in_cup(seeds=3, samples=(100, 500), seed=0, out=tmp_path)
+    recs = reproduce_ball_in_cup(seeds=3, samples=(100, 1000), seed=0, out=tmp_path, verbose=False)
 
-    def mean(method, n):
-        return statistics.mean(r["success_rate"] for r in recs if r["method"] == method and r["num_samples"] == n)
+    def mean(method, n=None, key="success_rate"):
+        return statistics.mean(r[key] for r in recs if r["method"] == method and r["num_samples"] == n)
 
-    assert mean("reirl", 100) >= 0.85 and mean("reirl", 500) >= 0.85  # measured 1.00 (paper: 100 % by 1000)
-    assert mean("expert_reward", 100) == 1.0
-    assert (tmp_path / "figure.png").is_file()
+    assert mean("random_theta") <= 2 / 7  # the control must fail (measured 0.00)
+    assert mean("expert_reward") >= 6 / 7  # the test is passable (measured 0.95)
+    assert mean("mmp", 1000) >= 0.6  # measured 0.76 (above RE-IRL: disagrees with the paper)
+    assert mean("reirl", 1000) >= 0.2  # measured 0.33 (paper: 100 % by 1000)
+    assert mean("reirl", 1000, "spearman") > mean("reirl", 100, "spearman")  # measured 0.38 vs 0.18
+    for r in recs:
+        assert r["rollouts"] == {"reirl": r["num_samples"], "mmp": 5 * 3 * (r["num_samples"] // 3)
+                                 + r["num_samples"] // 3}.get(r["method"], r["rollouts"])
+        if r["method"] == "reirl":
+            assert r["sample_success"] <= 0.05  # only a small share of the samples already catches
+    assert (tmp_path / "figure.png").is_file() and (tmp_path / "weights.png").is_file()

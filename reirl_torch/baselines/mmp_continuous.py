@@ -22,7 +22,7 @@ The loss is the mean absolute distance between a trajectory's (standardized) fea
 
 Example:
     >>> import torch
-    >>> F = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]])
+    >>> F = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]], dtype=torch.float64)
     >>> theta = mmp_subgradient(torch.tensor([1.0, 0.0]), F, iterations=50)
     >>> int((F @ theta).argmax())
     0

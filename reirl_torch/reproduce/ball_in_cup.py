@@ -87,8 +87,8 @@ __all__ = [
 
 SAMPLE_SCALES: tuple[float, ...] = (0.5, 1.0, 2.0)
 """Exploration scales of pi (per-parameter std around each demonstration). Declared before any RE-IRL run:
-measured catch rates of N(z_d, s^2 I) are 4.5 % (s = 0.5), 0.7 % (1.0) and 0 % (2.0), so the mixture
-catches ~1.7 % of the time ("only a small share may already catch") while still covering near-misses
+measured catch rates of N(z_d, s^2 I) are 4.5 % (s = 0.5), 0-0.7 % (1.0) and 0 % (2.0), so the mixture
+catches ~2 % of the time ("only a small share may already catch") while still covering near-misses
 (0.5), broad variations (2.0, parameter norm ~13 = the distance to the held-out movements) and between."""
 
 PERTURBATION_NORM = 8.0
@@ -573,8 +573,9 @@ def reproduce_ball_in_cup(
         run_seed = seed + r
         z_start, tries = perturb_movements(task, z_held, _generator(run_seed, "perturb"), norm=perturbation_norm)
         g = _generator(run_seed, "spearman")
-        radii = torch.rand(z_held.shape[0], 30, 1, generator=g, dtype=torch.float64) * 2 * perturbation_norm
-        z_eval = (z_held[:, None] + radii * _unit_directions(z_held.shape[0] * 30, P, g).reshape(-1, 30, P)).reshape(-1, P)
+        k = 5 if quick else 30  # movements per held-out start in the rank-correlation set
+        radii = torch.rand(z_held.shape[0], k, 1, generator=g, dtype=torch.float64) * 2 * perturbation_norm
+        z_eval = (z_held[:, None] + radii * _unit_directions(z_held.shape[0] * k, P, g).reshape(-1, k, P)).reshape(-1, P)
         ev = task.evaluate(z_eval)
         std0 = torch.full((z_held.shape[0], 1), perturbation_norm / math.sqrt(P), dtype=torch.float64)
         runs.append({"seed": run_seed, "z_start": z_start, "std0": std0, "eval": ev})
@@ -718,7 +719,7 @@ def format_table(records: list[dict]) -> str:
         >>> recs = [{"method": "reirl", "num_samples": 100, "seed": 0, "success_rate": 0.5,
         ...          "sample_success": 0.01, "spearman": 0.4, "rollouts": 100}]
         >>> print(format_table(recs).splitlines()[-1])
-        reirl       100     0.500 +- 0.000     0.010 +- 0.000    +0.400 +- 0.000       100     1
+        reirl           100     0.500 +- 0.000     0.010 +- 0.000    +0.400 +- 0.000       100     1
     """
     cols = ("success_rate", "sample_success", "spearman")
     sums = {c: summarize(records, c) for c in cols + ("rollouts",)}
