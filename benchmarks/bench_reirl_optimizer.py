@@ -12,7 +12,7 @@ Settings, declared before the run (the paper states none of them):
 Everything else is the figure's protocol (``reproduce_tabular(methods=("reirl",))``: 10 demonstrations,
 N in {10, 100} uniform samples, 5 seeds, 1000 evaluation trials). Reported: the share of the expert's
 exact expected return (per seed, then mean +- std). Run ``python benchmarks/bench_reirl_optimizer.py``
-for the markdown table (about 10 minutes on one core).
+for the markdown table (about 5 minutes of CPU on one core).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from reirl_torch.reproduce.tabular import reproduce_tabular
 SUBGRADIENT = [{"optimizer": "subgradient", "steps": k, "step_size": 0.01, "hoeffding_delta": 0.05, "l2": 0.0}
                for k in (1, 10, 100, 1000)]
 LBFGS = [{"optimizer": "lbfgs", "l2": l2} for l2 in (0.01, 1.0, 100.0)]
-DOMAINS = ("racetrack", "racetrack_long", "gridworld")
+DOMAINS = ("racetrack", "gridworld")
 
 
 def _label(opts: dict) -> str:

@@ -69,7 +69,10 @@ import torch
 from reirl_torch.envs.model import TabularModel
 from reirl_torch.envs.tabular import TabularEnv
 
-__all__ = ["make_racetrack_model", "RacetrackEnv", "RacetrackLongEnv", "TRACKS", "TRACK_ASCII", "track_cells", "track_ascii"]
+__all__ = [
+    "make_racetrack_model", "RacetrackEnv", "RacetrackLongEnv", "TRACKS", "TRACK_ASCII", "track_cells", "track_ascii",
+    "uniform_finish_share",
+]
 
 NUM_V = 5
 VMAX = 2
@@ -309,3 +312,20 @@ class RacetrackLongEnv(RacetrackEnv):
         gamma: float = 0.99, device: Any = "cpu",
     ) -> None:
         super().__init__(batch_size, max_steps=max_steps, seed=seed, gamma=gamma, device=device, track="racetrack_long")
+
+
+def uniform_finish_share(track: str = "racetrack", num: int = 1000, horizon: int = 40, seed: int = 0) -> float:
+    """Share of ``num`` uniform-policy trajectories of ``horizon`` steps from the start line that reach
+    the finish at least once (the property the default track is designed for, docs/tabular_envs.md).
+
+    Example:
+        >>> 0.05 < uniform_finish_share(num=200, seed=1) < 0.4
+        True
+    """
+    from reirl_torch.policies import UniformPolicy
+    from reirl_torch.protocol import rollout_trajectories
+
+    model = _cached_model(0.99, track)
+    td = rollout_trajectories(model, UniformPolicy(model.num_actions), num, horizon, seed=seed, as_tensordict=True)
+    finish = (model.feature_table[:, 0] > 0)[td.get(("next", "feature_index"))]
+    return float(finish.any(-1).double().mean())

@@ -478,3 +478,38 @@ def plot_figure(records: list[dict], env_name: str, path: str | Path) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def markdown_tables(records: list[dict], env_name: str) -> str:
+    """Markdown tables (method x N, mean ± std over seeds) of every metric, plus the per-seed share of
+    the expert's expected return (``python -m reirl_torch.reproduce.tabular runs/<env>/results.json``)."""
+    metrics = _metrics_for(env_name)
+    xs = sorted({_x(r) for r in records if r["method"] not in REFERENCES and _x(r) is not None})
+    expert = {r["seed"]: r["expected_return"] for r in records if r["method"] == "expert"}
+    share = [dict(r, share_of_expert=r["expected_return"] / expert[r["seed"]]) for r in records
+             if r.get("expected_return") is not None and expert.get(r["seed"])]
+    blocks = []
+    extra = ["share_of_expert"] + (["reward_correlation"] if any(r.get("reward_correlation") is not None for r in records) else [])
+    for metric in list(metrics) + extra:
+        summ = summarize(share if metric == "share_of_expert" else records, metric)
+        lines = [f"**{metric}** (mean ± std over seeds; k-NN: x = expert demonstrations)", "",
+                 "| method | " + " | ".join(str(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+        for m in METHODS:
+            if any(k[0] == m for k in summ):
+                cells = [("{:.4f} ± {:.4f}".format(*summ[(m, x)][:2]) if (m, x) in summ else "-") for x in xs]
+                lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        for ref in REFERENCES:
+            if (ref, None) in summ:
+                lines.append(f"| {ref} (reference) | " + "{:.4f} ± {:.4f}".format(*summ[(ref, None)][:2]) + " |" * len(xs))
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
+
+
+if __name__ == "__main__":
+    import sys
+
+    for path in sys.argv[1:]:
+        recs = json.loads(Path(path).read_text())
+        meta_p = Path(path).with_name("meta.json")
+        env = json.loads(meta_p.read_text())["env"] if meta_p.exists() else "racetrack"
+        print(f"## {path}\n\n" + markdown_tables(recs, env) + "\n")
