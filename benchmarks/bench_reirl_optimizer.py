@@ -10,8 +10,8 @@ Settings, declared before the run (the paper states none of them):
   (l2 = 1 is the figure's default, ``FIGURE2_REIRL``).
 
 Everything else is the figure's protocol (``reproduce_tabular(methods=("reirl",))``: 10 demonstrations,
-N in {10, 100} uniform samples, 5 seeds, 1000 evaluation trials). Reported: the share of the expert's
-exact expected return (per seed, then mean +- std). Run ``python benchmarks/bench_reirl_optimizer.py``
+N in {10, 100} uniform samples, 5 seeds). Reported: the share of the expert's
+exact expected return (per seed, then mean +- std; exact, so 50 sampled evaluation trials suffice). Run ``python benchmarks/bench_reirl_optimizer.py``
 for the markdown table (about 5 minutes of CPU on one core).
 """
 
@@ -41,7 +41,7 @@ def table(seeds: int = 5, samples=(10, 100), domains=DOMAINS, eval_trials: int |
         for opts in SUBGRADIENT + LBFGS:
             with tempfile.TemporaryDirectory() as tmp:
                 recs = reproduce_tabular(domain, seeds=seeds, samples=samples, methods=("reirl",), out=tmp,
-                                         progress=False, reirl=opts, eval_trials=eval_trials)
+                                         progress=False, reirl=opts, eval_trials=eval_trials or 50)
             expert = {r["seed"]: r["expected_return"] for r in recs if r["method"] == "expert"}
             for n in samples:
                 ratios = [r["expected_return"] / expert[r["seed"]] for r in recs
