@@ -48,7 +48,7 @@ __all__ = [
 _REGISTRY: dict[str, tuple[Callable[..., Any], dict]] = {}
 _EXPERTS: dict[str, Callable[..., Any]] = {}
 GYM_PREFIX = "gym:"
-_OPTIONAL_MODULES = ("reirl_torch.envs.ball_in_cup",)
+_OPTIONAL_MODULES = ("reirl_torch.envs.ball_in_cup", "reirl_torch.envs.control")
 _optional_loaded = False
 
 
