@@ -4,7 +4,7 @@
     reirl fit racetrack                         # the same, by recipe name
     reirl fit --config ... --ckpt_path runs/racetrack/checkpoints/last.ckpt   # resume an interrupted fit
     reirl evaluate --ckpt checkpoints/racetrack.ckpt   # the paper's metrics of a fitted reward
-    reirl recover --ckpt checkpoints/racetrack.ckpt    # PPO policy recovery from a fitted reward
+    reirl recover --ckpt checkpoints/racetrack.ckpt --out runs/recover   # PPO on the fitted reward; true return
     reirl reproduce racetrack|racetrack_long|gridworld|ball_in_cup [--seeds S] [--samples 10,20,...] [--out DIR]
         (tabular: [--methods ...] [--features classes|onehot|spatial] [--reirl-optimizer lbfgs|subgradient]
          [--reirl-steps K] [--reirl-step-size A] [--reirl-l2 L] [--hoeffding-delta D])
@@ -162,21 +162,33 @@ def _evaluate(argv: list[str]) -> int:
 
 
 def _recover(argv: list[str]) -> int:
-    p = argparse.ArgumentParser(prog="reirl recover", description="Train a PPO policy on a learned reward.")
+    p = argparse.ArgumentParser(
+        prog="reirl recover",
+        description="Train a PPO policy on a fitted reward; report its true return next to the expert's and random's.",
+    )
     p.add_argument("--ckpt", required=True, help="local REIRLModule checkpoint (.ckpt) of the learned reward")
-    p.add_argument("--frames", type=_int_at_least(1, "--frames"), default=None, help="PPO budget in env steps (default: the adapter's)")
+    p.add_argument("--out", default=None, help="folder for policy.pt (weights-only, with its config) and recover.json")
+    p.add_argument("--frames", type=_int_at_least(1, "--frames"), default=None, help="PPO budget in env steps (default: the env's preset)")
+    p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=None, help="evaluation episodes (default: 10; 100 on tabular envs)")
     p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
     a = p.parse_args(argv)
     from reirl_torch.ppo import recover_from_checkpoint
 
-    kwargs = {"seed": a.seed}
+    kwargs: dict = {"seed": a.seed, "progress": not a.quiet}
     if a.frames is not None:
         kwargs["total_frames"] = a.frames
     try:
-        res = recover_from_checkpoint(a.ckpt, **kwargs)
+        res = recover_from_checkpoint(a.ckpt, out=a.out, eval_episodes=a.episodes, **kwargs)
     except ValueError as e:
         raise SystemExit(f"reirl recover: {e}") from None
-    print(res)
+    if a.json:
+        print(json.dumps(res.summary()))
+    else:
+        print(res.report())
+        if a.out:
+            print(f"saved {Path(a.out) / 'policy.pt'} and {Path(a.out) / 'recover.json'}")
     return 0
 
 

@@ -72,7 +72,7 @@ def behavioral_cloning(
     Raises:
         KeyError: when the demonstrations lack an input key of the actor.
     """
-    from reirl_torch.ppo import PolicyNet, _input_nets, set_obs_stats
+    from reirl_torch.ppo.networks import PolicyNet, _input_nets, set_obs_stats
 
     steps = demo_steps(demos)
     in_keys = [k for k in actor.module[0].in_keys] if hasattr(actor, "module") else list(actor.in_keys)

@@ -1,0 +1,144 @@
+"""True-return evaluation of a policy over episodes, and weights-only policy files.
+
+Example:
+    >>> from reirl_torch import envs
+    >>> evaluate_policy(envs.make("cartpole", batch_size=[2]), None, 2)["num_episodes"]
+    2
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+from torchrl.envs import EnvBase
+
+from reirl_torch import keys
+from reirl_torch.ppo.networks import PolicyConfig, build_actor_critic
+
+__all__ = ["evaluate_policy", "random_policy_return", "save_policy", "load_policy"]
+
+_POLICY_FORMAT = "reirl_torch.policy/v1"
+
+
+def evaluate_policy(
+    env: EnvBase,
+    policy: Any | None,
+    num_episodes: int = 10,
+    *,
+    max_steps: int | None = None,
+    deterministic: bool = True,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """True (env) return of ``policy`` over ``num_episodes`` episodes: mean, std, per-episode returns.
+
+    Each env of a batched ``env`` runs one episode per round (until its first ``done`` or ``max_steps``,
+    default ``env.max_steps``); rounds repeat until ``num_episodes`` are done. ``policy=None`` acts
+    uniformly at random (``env.rand_action``). ``deterministic`` evaluates the actor's mode (argmax /
+    tanh of the Gaussian mean).
+
+    Example:
+        >>> from reirl_torch import envs
+        >>> r = evaluate_policy(envs.make("cartpole", batch_size=[5], seed=0), None, num_episodes=5)
+        >>> sorted(r)[:3], r["num_episodes"]
+        (['episode_length', 'mean', 'num_episodes'], 5)
+    """
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    if num_episodes < 1:
+        raise ValueError(f"evaluate_policy: num_episodes must be >= 1, got {num_episodes}.")
+    T = int(max_steps or getattr(env, "max_steps", None) or 1000)
+    B = int(env.batch_size.numel()) if len(env.batch_size) else 1
+    returns: list[float] = []
+    lengths: list[int] = []
+    env.set_seed(seed)
+    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    old_threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny nets: extra intra-op threads only add contention
+    with torch.no_grad(), set_exploration_type(mode), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        rounds = 0
+        while len(returns) < num_episodes:
+            td = env.rollout(T, policy, break_when_any_done=False, auto_reset=True)
+            td = td if td.batch_dims == 2 else td.unsqueeze(0)
+            nxt = td.get(keys.NEXT)
+            rkey = keys.TRUE_REWARD if keys.TRUE_REWARD in nxt.keys() else env.reward_key
+            r = nxt.get(rkey).reshape(td.shape[0], td.shape[1]).to(torch.float64)
+            done = nxt.get(keys.DONE).reshape(td.shape[0], td.shape[1])
+            first = torch.where(done.any(-1), done.float().argmax(-1), torch.full((td.shape[0],), T - 1))
+            alive = torch.arange(td.shape[1]) <= first[:, None]
+            returns += (r * alive).sum(-1).tolist()
+            lengths += (first + 1).tolist()
+            rounds += 1
+            if rounds > 10 * math.ceil(num_episodes / B) + 10:  # pragma: no cover - defensive
+                break
+    torch.set_num_threads(old_threads)
+    returns, lengths = returns[:num_episodes], lengths[:num_episodes]
+    t = torch.tensor(returns, dtype=torch.float64)
+    return {
+        "mean": float(t.mean()),
+        "std": float(t.std()) if len(returns) > 1 else 0.0,
+        "num_episodes": len(returns),
+        "returns": returns,
+        "episode_length": float(sum(lengths) / len(lengths)),
+    }
+
+
+def random_policy_return(env: EnvBase, num_episodes: int = 10, *, seed: int = 0) -> dict[str, Any]:
+    """:func:`evaluate_policy` of the uniform random policy over the env's action spec."""
+    return evaluate_policy(env, None, num_episodes, seed=seed, deterministic=False)
+
+
+def _atomic_save(obj: Any, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def save_policy(path: str | os.PathLike, actor: Any, config: PolicyConfig | None = None,
+                extra: dict[str, Any] | None = None) -> Path:
+    """Save an actor weights-only (``torch.load(weights_only=True)`` reads it) with its :class:`PolicyConfig`.
+
+    Written atomically (temporary file + rename). ``extra`` holds JSON-like metadata (evaluation figures).
+
+    Example:
+        >>> import tempfile, os
+        >>> from reirl_torch import envs
+        >>> actor, _ = build_actor_critic(envs.make("cartpole", batch_size=[2]))
+        >>> p = save_policy(os.path.join(tempfile.mkdtemp(), "policy.pt"), actor)
+        >>> load_policy(p)[1].kind
+        'categorical'
+    """
+    config = config or getattr(actor, "policy_config", None)
+    if not isinstance(config, PolicyConfig):
+        raise ValueError("save_policy: pass config= (the actor was not built by build_actor_critic).")
+    obj = {"format": _POLICY_FORMAT, "config": asdict(config), "state_dict": actor.state_dict(),
+           "extra": dict(extra or {})}
+    return _atomic_save(obj, Path(path))
+
+
+def load_policy(path: str | os.PathLike) -> tuple[Any, PolicyConfig]:
+    """Rebuild an actor saved by :func:`save_policy`: ``(actor, config)``.
+
+    Raises:
+        ValueError: for a missing, corrupt or foreign file (naming it).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"load_policy: {path} does not exist.")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001
+        raise ValueError(f"load_policy: {path} is not a loadable policy file ({type(e).__name__}: {e}).") from e
+    if not isinstance(obj, dict) or obj.get("format") != _POLICY_FORMAT:
+        raise ValueError(f"load_policy: {path} is not a reirl_torch policy file (expected format {_POLICY_FORMAT!r}).")
+    config = PolicyConfig(**obj["config"])
+    actor, _ = build_actor_critic(config)
+    actor.load_state_dict(obj["state_dict"])
+    return actor, config
