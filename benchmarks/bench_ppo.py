@@ -45,8 +45,26 @@ observation-only reached 0.62-0.86 of the planner at 2M frames in a first probe 
 
 QUICK_CONFIG: dict = {**PPO_CONFIG, "total_frames": 300_000}
 SEEDS = (0, 1, 2)
+FIX_SEEDS = tuple(range(10))
+"""The stand-still fix (issue 9) is measured on 10 seeds: target >= 0.8 of the planner on >= 9 of them."""
+BC_WARM_START: dict = {"bc_epochs": 200}
+"""Fix declared before the 10-seed run: behaviour-clone the PPO actor from the SAME 10 demonstrations the
+reward was fitted on (200 epochs of maximum likelihood), then the generic PPO_CONFIG. Reason: the
+stand-still optimum of PPO is a local one reached from a uniform start under a cautious reward
+(off-track penalty 5.9x the finish reward on seed 2); a start that already drives to the finish
+makes the finish's reward visible from the first batch."""
 TARGET_RATIO = 0.8
 TARGET_WALL_S = 600.0
+
+
+def fit_demos(model, seed: int, num_demos: int = 10):
+    """The ``num_demos`` expert demonstrations (40 steps) of run seed ``seed``."""
+    from reirl_torch import protocol
+    from reirl_torch.reproduce.tabular import run_seeds
+
+    sd = run_seeds(seed, 0)
+    h = protocol.PAPER_PROTOCOL[model.name]["demo_horizon"]
+    return protocol.expert_demonstrations(model, num_demos, h, seed=sd["demos"])
 
 
 def fitted_theta(model, seed: int, num_demos: int = 10, num_samples: int = 100) -> torch.Tensor:
@@ -56,7 +74,7 @@ def fitted_theta(model, seed: int, num_demos: int = 10, num_samples: int = 100) 
 
     sd = run_seeds(seed, 0)
     h = protocol.PAPER_PROTOCOL[model.name]["demo_horizon"]
-    demos = protocol.expert_demonstrations(model, num_demos, h, seed=sd["demos"])
+    demos = fit_demos(model, seed, num_demos)
     samples = protocol.uniform_samples(model, num_samples, h, seed=sd["samples"])
     theta = fit_reirl_theta(_counts(model, demos).mean(0), _counts(model, samples), samples.log_importance_weights())
     return theta.to(torch.get_default_dtype())
@@ -66,7 +84,8 @@ def _mean_std(xs: list[float]) -> tuple[float, float]:
     return statistics.fmean(xs), (statistics.stdev(xs) if len(xs) > 1 else 0.0)
 
 
-def run_case(label: str, theta_fn, config: dict, seeds, verbose: bool = False) -> tuple[list[dict], list[dict]]:
+def run_case(label: str, theta_fn, config: dict, seeds, verbose: bool = False,
+             warm_start: bool = False) -> tuple[list[dict], list[dict]]:
     """PPO on the racetrack under ``theta_fn(model, seed)`` for each seed: ``(records, per_seed_rows)``."""
     from reirl_torch import envs
     from reirl_torch.features import LinearReward, TabularFeatures
@@ -77,12 +96,14 @@ def run_case(label: str, theta_fn, config: dict, seeds, verbose: bool = False) -
     for seed in seeds:
         theta = theta_fn(model, seed)
         reward = LinearReward(TabularFeatures(model.feature_table), theta)
-        res = recover_policy("racetrack", reward, seed=seed, **config)
+        extra = {"warm_start": fit_demos(model, seed), **BC_WARM_START} if warm_start else {}
+        res = recover_policy("racetrack", reward, seed=seed, **config, **extra)
         row = {"seed": seed, "theta": [round(float(t), 4) for t in theta], **res.summary()}
         rows.append(row)
         if verbose:
             print(f"[bench_ppo] {label} {row}", file=sys.stderr, flush=True)
     ratio, ratio_sd = _mean_std([r["ratio"] for r in rows])
+    n_ok = sum(r["ratio"] >= TARGET_RATIO for r in rows)
     ppo, ppo_sd = _mean_std([r["ppo_true_reward_per_step"] for r in rows])
     plan, plan_sd = _mean_std([r["planner_true_reward_per_step"] for r in rows])
     wall, wall_sd = _mean_std([r["wall_time_s"] for r in rows])
@@ -125,24 +146,43 @@ def run_case(label: str, theta_fn, config: dict, seeds, verbose: bool = False) -
             "passed": wall <= TARGET_WALL_S,
         },
     ]
+    records.append({
+        "name": f"{tag}: seeds with PPO / planner >= {TARGET_RATIO} (of {n})",
+        "value": n_ok,
+        "unit": "seeds",
+        "anchor": "issue 9: >= 0.8 of the planner on >= 9 of 10 seeds",
+        "target": 9 if n >= 10 else None,
+        "passed": (n_ok >= 9) if n >= 10 else None,
+    })
     return records, rows
 
 
-def run(quick: bool = False, verbose: bool = False, cases: str = "true,fitted") -> list[dict]:
+def run(quick: bool = False, verbose: bool = False, cases: str = "true,fitted,fitted_bc") -> list[dict]:
+    """Cases: ``true`` (true theta), ``fitted`` (RE-IRL theta, uniform start), ``fitted_bc`` (RE-IRL theta,
+    BC warm start from the demonstrations, 10 seeds), ``fitted10`` (RE-IRL theta, uniform start, 10 seeds)."""
     config = QUICK_CONFIG if quick else PPO_CONFIG
     seeds = SEEDS[:1] if quick else SEEDS
+    fix_seeds = FIX_SEEDS[:1] if quick else FIX_SEEDS
+    wanted = set(cases.split(","))
     records: list[dict] = []
-    if "true" in cases:
-        records, _ = run_case("true theta", lambda m, s: m.true_theta.clone(), config, seeds, verbose)
-    if not quick and "fitted" in cases:
-        rec2, _ = run_case("RE-IRL theta (10 demos + 100 uniform)", fitted_theta, config, seeds, verbose)
-        records += rec2
+    if "true" in wanted:
+        records += run_case("true theta", lambda m, s: m.true_theta.clone(), config, seeds, verbose)[0]
+    if not quick and "fitted" in wanted:
+        records += run_case("RE-IRL theta (10 demos + 100 uniform)", fitted_theta, config, seeds, verbose)[0]
+    if not quick and "fitted10" in wanted:
+        records += run_case("RE-IRL theta (10 demos + 100 uniform)", fitted_theta, config, fix_seeds, verbose)[0]
+    if "fitted_bc" in wanted:
+        records += run_case("RE-IRL theta, BC warm start from the 10 demos", fitted_theta, config, fix_seeds,
+                            verbose, warm_start=True)[0]
     return records
 
 
 if __name__ == "__main__":
     t0 = time.perf_counter()
-    cases = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--cases=")), "true,fitted")
+    cases = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--cases=")), "true,fitted,fitted_bc")
+    seeds_arg = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--seeds=")), None)
+    if seeds_arg:  # e.g. --seeds=2 to probe one seed
+        FIX_SEEDS = SEEDS = tuple(int(x) for x in seeds_arg.split(","))
     for r in run(quick="--quick" in sys.argv, verbose=True, cases=cases):
         flag = "" if r["passed"] is None else ("PASS" if r["passed"] else "FAIL")
         print(f"{r['value']:10.4f} {r['unit']:12s} {flag:4s} {r['name']}  [{r['anchor']}]")

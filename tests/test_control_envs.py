@@ -63,6 +63,26 @@ def test_truncation_and_partial_reset():
     assert (td[keys.STEP_COUNT] == 0).sum() > 3
 
 
+def test_partial_reset_keeps_the_other_envs():
+    env = envs.make("cartpole", batch_size=[3], seed=0)
+    td = env.reset()
+    td.set(keys.ACTION, torch.tensor([1, 1, 1]))
+    td = env.step(td)["next"].exclude(keys.REWARD)
+    before = env._physics.clone()
+    td.set("_reset", torch.tensor([[True], [False], [False]]))
+    out = env.reset(td)
+    assert torch.equal(env._physics[1:], before[1:]) and not torch.equal(env._physics[0], before[0])
+    assert out[keys.STEP_COUNT].tolist() == [0, 1, 1]
+    torch.testing.assert_close(out[keys.OBSERVATION][1:], before[1:].float())
+
+
+def test_random_cartpole_falls_fast():
+    from reirl_torch.ppo import random_policy_return
+
+    r = random_policy_return(envs.make("cartpole", batch_size=[50], seed=0), 50, seed=0)
+    assert 12 < r["mean"] < 40  # gymnasium's random CartPole-v1 return is ~22
+
+
 @pytest.mark.parametrize("name,action", [("cartpole", torch.tensor([0, 2])), ("pendulum", torch.tensor([[0.5], [2.5]])),
                                          ("pendulum", torch.tensor([[0.5], [float("nan")]]))])
 def test_invalid_action_is_an_error(name, action):

@@ -76,6 +76,7 @@ class _BatchedControlEnv(EnvBase):
             shape=batch_size,
         )
         self._physics = torch.zeros(self._B, self.obs_dim_physics, dtype=torch.float64)
+        self._steps = torch.zeros(self._B, dtype=torch.int64)
         self._set_seed(seed)
 
     obs_dim_physics: int
@@ -99,18 +100,18 @@ class _BatchedControlEnv(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
         mask = None if tensordict is None else tensordict.get("_reset", None)
         fresh = self._initial(self._B)
-        step = torch.zeros(self._B, dtype=torch.int64)
-        if mask is not None and tensordict is not None and keys.STEP_COUNT in tensordict.keys():
+        if mask is not None:  # partial reset: only the flagged envs restart, the others keep their state
             m = mask.reshape(self._B)
             self._physics = torch.where(m[:, None], fresh, self._physics)
-            step = torch.where(m, step, tensordict.get(keys.STEP_COUNT).reshape(self._B))
+            self._steps = torch.where(m, torch.zeros_like(self._steps), self._steps)
         else:
             self._physics = fresh
+            self._steps = torch.zeros(self._B, dtype=torch.int64)
         false = torch.zeros(self._B, 1, dtype=torch.bool)
         return TensorDict(
             {
                 keys.OBSERVATION: self._observe(self._physics),
-                keys.STEP_COUNT: step,
+                keys.STEP_COUNT: self._steps.clone(),
                 keys.DONE: false.clone(),
                 keys.TERMINATED: false.clone(),
                 keys.TRUNCATED: false.clone(),
@@ -123,7 +124,8 @@ class _BatchedControlEnv(EnvBase):
         action = tensordict.get(keys.ACTION)
         physics, reward, terminated = self._dynamics(self._physics, action)
         self._physics = physics
-        step = tensordict.get(keys.STEP_COUNT).reshape(self._B) + 1
+        self._steps = self._steps + 1
+        step = self._steps.clone()
         truncated = (step >= self.max_steps)[:, None] & ~terminated
         return TensorDict(
             {

@@ -1,0 +1,413 @@
+"""Continuous-state control benchmarks (beyond the paper): CartPole-v1 and Pendulum-v1.
+
+RE-IRL + PPO against behavioural cloning and GAIL (TorchRL ``GAILLoss`` + the same PPO), on the same
+demonstrations and the same env-step budget; the figure is the normalized true return
+``(R - R_random) / (R_expert - R_random)`` against env steps.
+
+Protocol (declared before any run; :data:`TASKS` holds the numbers):
+
+* **Expert**: PPO on the true reward (:data:`reirl_torch.ppo.RECOVERY_PRESETS`), seed 0, shipped as
+  ``reirl_torch/data/<task>_expert.pt``; its 20 deterministic demonstrations as
+  ``reirl_torch/data/<task>_demos.pt`` (``recipes/<task>/make_demos.py`` regenerates both).
+* **Per seed**: ``num_demos`` (10) demonstrations drawn from the shipped 20 by the seed.
+* **RE-IRL**: ``num_samples`` trajectories of the uniform policy U (so ln w = 0, section 4.3), fixed
+  polynomial features of the next observation (and the action on Pendulum;
+  :class:`~reirl_torch.features.polynomial.PolynomialFeatures`), discounted counts with gamma 0.99,
+  :func:`reirl_torch.fit.fit_reirl` with ``l2 = 1`` (the library's default prior); then PPO on
+  ``theta . f`` with the task's reward standardization (CartPole: scale only, it terminates; Pendulum:
+  centre and scale). Its env steps are the samples' plus PPO's.
+* **GAIL**: PPO with the same settings on ``-log(1 - D)``, for the same total env steps as RE-IRL.
+* **BC**: maximum likelihood on the same demonstrations (0 env steps).
+* **Evaluation**: every ``1/8`` of the PPO budget and at the end, 10 deterministic episodes of the true
+  reward on an evaluation env seeded apart from training.
+
+Example:
+    >>> sorted(TASKS)
+    ['cartpole', 'pendulum']
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import torch
+from tensordict import TensorDict
+
+from reirl_torch import envs, keys
+from reirl_torch.data import Trajectories
+
+__all__ = [
+    "TASKS",
+    "METHODS",
+    "collect",
+    "train_expert",
+    "make_demos",
+    "load_demos",
+    "uniform_samples",
+    "feature_map",
+    "fit_reward",
+    "run_one",
+    "reproduce_control",
+]
+
+DATA = Path(__file__).resolve().parent.parent / "data"
+METHODS = ("reirl", "gail", "bc")
+TASKS: dict[str, dict[str, Any]] = {
+    "cartpole": {
+        "env": "cartpole",
+        "num_demos": 10,
+        "num_samples": 200,
+        "gamma_counts": 0.99,
+        "l2": 1.0,
+        "features": {
+            "class_path": "reirl_torch.features.polynomial.PolynomialFeatures",
+            "init_args": {"in_keys": [["next", "observation"]], "in_dims": [4], "degree": 2,
+                          "scale": [2.4, 3.0, 0.21, 3.0], "bias": True},
+        },
+        "bc_epochs": 300,
+        "eval_episodes": 10,
+    },
+    "pendulum": {
+        "env": "pendulum",
+        "num_demos": 10,
+        "num_samples": 100,
+        "gamma_counts": 0.99,
+        "l2": 1.0,
+        "features": {
+            "class_path": "reirl_torch.features.polynomial.PolynomialFeatures",
+            "init_args": {"in_keys": [["next", "observation"], "action"], "in_dims": [3, 1], "degree": 2,
+                          "scale": [1.0, 1.0, 8.0, 2.0], "bias": True},
+        },
+        "bc_epochs": 300,
+        "eval_episodes": 10,
+    },
+}
+
+
+def run_seeds(seed: int) -> dict[str, int]:
+    """Distinct seed streams of run ``seed`` (a record depends only on its own (method, task, seed))."""
+    root = 1_000_003 * int(seed) + 17
+    return {"demos": root + 1, "samples": root + 2, "ppo": root + 3, "eval": root + 4, "bc": root + 5}
+
+
+def collect(env_name: str, policy: Any | None, num: int, *, seed: int, deterministic: bool = True,
+            log_prob: float | None = None) -> Trajectories:
+    """``num`` full episodes of ``policy`` (None: uniform) as masked :class:`Trajectories` ``[num, T_max]``.
+
+    ``log_prob`` (uniform policy only): writes ``keys.SAMPLING_LOG_PROB`` = ``keys.BASELINE_LOG_PROB`` =
+    ``log_prob`` per step (samples from U itself, weights 1).
+    """
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    env = envs.make(env_name, batch_size=[num], seed=seed)
+    mode = ExplorationType.DETERMINISTIC if deterministic else ExplorationType.RANDOM
+    with torch.no_grad(), set_exploration_type(mode), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        td = env.rollout(env.max_steps, policy, break_when_any_done=False)
+    done = td.get((keys.NEXT, keys.DONE)).squeeze(-1)
+    after = (done.cumsum(-1) - done.long()) > 0  # steps after the first done belong to later episodes
+    mask = ~after
+    keep = TensorDict({
+        keys.OBSERVATION: td.get(keys.OBSERVATION),
+        keys.ACTION: td.get(keys.ACTION),
+        keys.STEP_COUNT: td.get(keys.STEP_COUNT),
+        keys.MASK: mask,
+        keys.NEXT: TensorDict({
+            keys.OBSERVATION: td.get((keys.NEXT, keys.OBSERVATION)),
+            keys.REWARD: td.get((keys.NEXT, keys.REWARD)),
+            keys.DONE: td.get((keys.NEXT, keys.DONE)),
+            keys.TERMINATED: td.get((keys.NEXT, keys.TERMINATED)),
+        }, td.batch_size),
+    }, td.batch_size)
+    if log_prob is not None:
+        lp = torch.where(mask, torch.full(mask.shape, float(log_prob)), torch.zeros(mask.shape))
+        keep.set(keys.SAMPLING_LOG_PROB, lp)
+        keep.set(keys.BASELINE_LOG_PROB, lp.clone())
+    return Trajectories(keep)
+
+
+def trajectory_returns(traj: Trajectories) -> torch.Tensor:
+    """``[N]`` undiscounted true returns of masked trajectories."""
+    r = traj.td.get((keys.NEXT, keys.REWARD)).squeeze(-1).to(torch.float64)
+    return (r * traj.mask).sum(-1)
+
+
+def train_expert(task: str, *, seed: int = 0, progress: bool = False, **overrides: Any) -> Any:
+    """PPO on the true reward with the task's preset: the expert (:class:`~reirl_torch.ppo.PPOResult`)."""
+    from reirl_torch.ppo import RECOVERY_PRESETS, train_ppo
+
+    kw = {**RECOVERY_PRESETS[task], **overrides}
+    B = kw.pop("num_envs")
+    kw.pop("standardize", None)
+    return train_ppo(envs.make(TASKS[task]["env"], batch_size=[B], seed=seed), None, seed=seed, progress=progress, **kw)
+
+
+def make_demos(task: str, *, num: int = 20, seed: int = 0, progress: bool = True, out: Path | None = None) -> dict:
+    """Train the expert, save it and ``num`` deterministic demonstrations under ``reirl_torch/data/``."""
+    from reirl_torch.ppo import evaluate_policy, random_policy_return, save_policy
+
+    out = Path(out) if out is not None else DATA
+    res = train_expert(task, seed=seed, progress=progress)
+    name = TASKS[task]["env"]
+    ev_env = envs.make(name, batch_size=[100], seed=123_457)
+    expert_eval = evaluate_policy(ev_env, res.actor, 100, seed=123_457)
+    random_eval = random_policy_return(ev_env, 100, seed=123_457)
+    demos = collect(name, res.actor, num, seed=seed + 99)
+    rets = trajectory_returns(demos)
+    info = {
+        "task": task, "frames": res.frames, "seed": seed, "num_demos": num,
+        "expert_return_100": [expert_eval["mean"], expert_eval["std"]],
+        "random_return_100": [random_eval["mean"], random_eval["std"]],
+        "demo_returns": [round(float(r), 3) for r in rets],
+    }
+    config = res.config
+    config.env = name
+    save_policy(out / f"{task}_expert.pt", res.actor, config, extra=info)
+    demos.save(out / f"{task}_demos.pt")
+    return info
+
+
+def load_demos(task: str, num: int | None = None, *, seed: int | None = None) -> Trajectories:
+    """The shipped demonstrations of ``task``; ``num`` of them drawn without replacement by ``seed``."""
+    path = DATA / f"{task}_demos.pt"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} is missing; regenerate it with `python recipes/{task}/make_demos.py`.")
+    demos = Trajectories.load(path)
+    if num is None:
+        return demos
+    if num > len(demos):
+        raise ValueError(f"load_demos: asked for {num} demonstrations of {task}, the file holds {len(demos)}.")
+    idx = torch.randperm(len(demos), generator=torch.Generator().manual_seed(int(seed or 0)))[:num]
+    return demos[idx]
+
+
+def _uniform_log_prob(task: str) -> float:
+    env = envs.make(TASKS[task]["env"], batch_size=[1])
+    spec = env.action_spec
+    if spec.dtype.is_floating_point:
+        return -float(torch.log(spec.space.high - spec.space.low).sum())
+    return -math.log(int(spec.space.n))
+
+
+def uniform_samples(task: str, num: int, *, seed: int) -> Trajectories:
+    """``num`` episodes of the uniform policy U (with their log-probabilities; weights 1)."""
+    return collect(TASKS[task]["env"], None, num, seed=seed, deterministic=False, log_prob=_uniform_log_prob(task))
+
+
+def feature_map(task: str) -> Any:
+    """The task's reward feature map (built from its plain spec, as a YAML recipe would)."""
+    from reirl_torch.features.factory import build_feature_map
+
+    return build_feature_map(TASKS[task]["features"])
+
+
+def fit_reward(task: str, demos: Trajectories, samples: Trajectories) -> tuple[Any, dict]:
+    """RE-IRL (:func:`reirl_torch.fit.fit_reirl`, Eq. 8 with pi = U) -> ``(LinearReward, info)``."""
+    from reirl_torch.features import LinearReward
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives.functional import effective_sample_size
+
+    cfg = TASKS[task]
+    fm = feature_map(task)
+    with torch.no_grad():
+        expert = demos.feature_counts(fm, cfg["gamma_counts"]).to(torch.float64).mean(0)
+        counts = samples.feature_counts(fm, cfg["gamma_counts"]).to(torch.float64)
+    log_w = samples.log_importance_weights()
+    res = fit_reirl(expert, counts, log_w, l2=cfg["l2"])
+    logits = counts @ res.theta + (0 if log_w is None else log_w.to(torch.float64))
+    info = {"theta": [round(float(t), 4) for t in res.theta], "negative_dual": res.negative_dual,
+            "converged": res.converged, "ess_tilted": float(effective_sample_size(logits))}
+    return LinearReward(fm, res.theta.to(torch.get_default_dtype())), info
+
+
+def _eval_fn(task: str, seed: int, expert: float, random: float):
+    from reirl_torch.ppo import evaluate_policy
+
+    cfg = TASKS[task]
+    env = envs.make(cfg["env"], batch_size=[cfg["eval_episodes"]], seed=seed)
+
+    def fn(actor: Any) -> dict:
+        r = evaluate_policy(env, actor, cfg["eval_episodes"], seed=seed)
+        return {"return": r["mean"], "return_std": r["std"], "normalized": (r["mean"] - random) / (expert - random)}
+
+    return fn
+
+
+def references(task: str, seed: int) -> dict[str, float]:
+    """Mean true return of the shipped expert and of the uniform policy on this seed's evaluation episodes."""
+    from reirl_torch.ppo import evaluate_policy, load_policy, random_policy_return
+
+    cfg = TASKS[task]
+    s = run_seeds(seed)["eval"]
+    env = envs.make(cfg["env"], batch_size=[cfg["eval_episodes"]], seed=s)
+    expert, _ = load_policy(DATA / f"{task}_expert.pt")
+    return {"expert": evaluate_policy(env, expert, cfg["eval_episodes"], seed=s)["mean"],
+            "random": random_policy_return(env, cfg["eval_episodes"], seed=s)["mean"]}
+
+
+def run_one(task: str, method: str, seed: int, *, frames: int | None = None, progress: bool = False) -> dict:
+    """One record: ``method`` on ``task`` with run seed ``seed`` (curve of normalized return vs env steps)."""
+    from reirl_torch.ppo import RECOVERY_PRESETS, build_actor_critic, train_ppo
+
+    if method not in METHODS:
+        raise ValueError(f"run_one: unknown method {method!r}; known {METHODS}.")
+    cfg = TASKS[task]
+    sd = run_seeds(seed)
+    ref = references(task, seed)
+    demos = load_demos(task, cfg["num_demos"], seed=sd["demos"])
+    ppo = {**RECOVERY_PRESETS[task]}
+    if frames is not None:
+        ppo["total_frames"] = int(frames)
+    B = ppo.pop("num_envs")
+    standardize = ppo.pop("standardize")
+    eval_fn = _eval_fn(task, sd["eval"], ref["expert"], ref["random"])
+    eval_every = max(1, ppo["total_frames"] // 8)
+    t0 = time.perf_counter()
+    rec: dict[str, Any] = {"task": task, "method": method, "seed": seed, "num_demos": cfg["num_demos"], **ref}
+    if method == "bc":
+        from reirl_torch.baselines.bc import behavioral_cloning
+
+        torch.manual_seed(sd["bc"])
+        actor, _ = build_actor_critic(envs.make(cfg["env"], batch_size=[1]))
+        nll = behavioral_cloning(actor, demos, epochs=cfg["bc_epochs"], seed=sd["bc"])
+        e = eval_fn(actor)
+        rec.update(curve=[{"env_steps": 0, **e}], final=e["normalized"], env_steps=0, bc_final_nll=nll[-1])
+    else:
+        sample_steps = 0
+        if method == "reirl":
+            samples = uniform_samples(task, cfg["num_samples"], seed=sd["samples"])
+            sample_steps = int(samples.mask.sum())
+            reward, info = fit_reward(task, demos, samples)
+            rec["fit"] = info
+            res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), reward, seed=sd["ppo"],
+                            standardize=standardize, eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
+        else:
+            from reirl_torch.baselines.gail import gail
+
+            rs = uniform_samples(task, cfg["num_samples"], seed=sd["samples"])  # only to match RE-IRL's budget
+            budget = int(rs.mask.sum()) + ppo["total_frames"]
+            ppo_kw = {k: v for k, v in ppo.items() if k != "total_frames"}
+            res = gail(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), demos, total_frames=budget,
+                       seed=sd["ppo"], ppo_kwargs=ppo_kw, eval_fn=eval_fn, eval_every=eval_every, progress=progress)
+        curve = [{"env_steps": sample_steps + e["frames"], **{k: v for k, v in e.items() if k != "frames"}}
+                 for e in res.evaluations]
+        rec.update(curve=curve, final=curve[-1]["normalized"], env_steps=curve[-1]["env_steps"],
+                   sample_steps=sample_steps, ppo_frames=res.frames)
+    rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    return rec
+
+
+def steps_to(curve: list[dict], level: float) -> float | None:
+    """First env-step count at which the normalized return reaches ``level`` (None if never)."""
+    for c in curve:
+        if c["normalized"] >= level:
+            return c["env_steps"]
+    return None
+
+
+def summarize(records: list[dict], level: float = 0.9) -> list[dict]:
+    """Per (task, method): mean/std of the final normalized return and the env steps to reach ``level``."""
+    out = []
+    for task in sorted({r["task"] for r in records}):
+        for method in METHODS:
+            rs = [r for r in records if r["task"] == task and r["method"] == method]
+            if not rs:
+                continue
+            finals = [r["final"] for r in rs]
+            steps = [steps_to(r["curve"], level) for r in rs]
+            reached = [s for s in steps if s is not None]
+            out.append({
+                "task": task, "method": method, "seeds": len(rs),
+                "final_mean": statistics.fmean(finals), "final_std": statistics.stdev(finals) if len(rs) > 1 else 0.0,
+                "final_per_seed": [round(f, 3) for f in finals],
+                f"seeds_reaching_{level}": len(reached),
+                f"median_steps_to_{level}": statistics.median(reached) if reached else None,
+                "env_steps": max(r["env_steps"] for r in rs),
+            })
+    return out
+
+
+def plot(records: list[dict], path: Path) -> None:
+    """Figure: normalized return vs env steps, mean +- std over seeds, one panel per task."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = sorted({r["task"] for r in records})
+    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 4), squeeze=False)
+    for ax, task in zip(axes[0], tasks):
+        for method, color in zip(METHODS, ("C0", "C1", "C2")):
+            rs = [r for r in records if r["task"] == task and r["method"] == method]
+            if not rs:
+                continue
+            if method == "bc":
+                v = [r["final"] for r in rs]
+                m, s = statistics.fmean(v), (statistics.stdev(v) if len(v) > 1 else 0.0)
+                ax.axhline(m, color=color, ls="--", label=f"BC (0 env steps): {m:.2f}")
+                ax.axhspan(m - s, m + s, color=color, alpha=0.1)
+                continue
+            n = min(len(r["curve"]) for r in rs)
+            x = [statistics.fmean(r["curve"][i]["env_steps"] for r in rs) for i in range(n)]
+            ys = [[r["curve"][i]["normalized"] for r in rs] for i in range(n)]
+            m = [statistics.fmean(y) for y in ys]
+            s = [statistics.stdev(y) if len(y) > 1 else 0.0 for y in ys]
+            label = {"reirl": "RE-IRL + PPO", "gail": "GAIL (same PPO)"}[method]
+            ax.plot(x, m, color=color, marker="o", ms=3, label=label)
+            ax.fill_between(x, [a - b for a, b in zip(m, s)], [a + b for a, b in zip(m, s)], color=color, alpha=0.15)
+        ax.axhline(1.0, color="k", lw=0.5)
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_title(f"{task}: {len({r['seed'] for r in records if r['task'] == task})} seeds, 10 demonstrations")
+        ax.set_xlabel("env steps (RE-IRL: uniform samples + PPO)")
+        ax.set_ylabel("normalized true return (0 random, 1 expert)")
+        ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def reproduce_control(
+    tasks: Sequence[str] = ("cartpole", "pendulum"),
+    *,
+    seeds: int = 5,
+    seed: int = 0,
+    methods: Sequence[str] = METHODS,
+    frames: int | None = None,
+    out: str | Path = "runs/control",
+    verbose: bool = True,
+) -> list[dict]:
+    """Run every (task, method, seed) record, write ``out/results.json`` and ``out/control.png``.
+
+    Records are written after each run (an interrupted harness keeps what it finished, and a rerun skips
+    records already in ``results.json`` with the same settings).
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "results.json"
+    records: list[dict] = []
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if old.get("frames") == frames:
+            records = old.get("records", [])
+    done = {(r["task"], r["method"], r["seed"]) for r in records}
+    for task in tasks:
+        for s in range(seed, seed + seeds):
+            for method in methods:
+                if (task, method, s) in done:
+                    continue
+                rec = run_one(task, method, s, frames=frames)
+                records.append(rec)
+                if verbose:
+                    print(f"[control] {task} {method} seed {s}: final normalized {rec['final']:.3f} "
+                          f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
+                tmp = path.with_suffix(".tmp")
+                tmp.write_text(json.dumps({"frames": frames, "tasks": TASKS, "records": records,
+                                           "summary": summarize(records)}, indent=1, default=str))
+                tmp.replace(path)
+    plot(records, out / "control.png")
+    return records
