@@ -5,7 +5,7 @@
     reirl fit --config ... --ckpt_path runs/racetrack/checkpoints/last.ckpt   # resume an interrupted fit
     reirl evaluate --ckpt checkpoints/racetrack.ckpt   # the paper's metrics of a fitted reward
     reirl recover --ckpt checkpoints/racetrack.ckpt --out runs/recover   # PPO on the fitted reward; true return
-    reirl reproduce racetrack|racetrack_long|gridworld|ball_in_cup [--seeds S] [--samples 10,20,...] [--out DIR]
+    reirl reproduce racetrack|racetrack_long|gridworld|ball_in_cup|control [--seeds S] [--samples 10,20,...] [--out DIR]
         (tabular: [--methods ...] [--features classes|onehot|spatial] [--reirl-optimizer lbfgs|subgradient]
          [--reirl-steps K] [--reirl-step-size A] [--reirl-l2 L] [--hoeffding-delta D])
 """
@@ -19,7 +19,7 @@ from pathlib import Path
 
 __all__ = ["main", "recipe_dirs", "resolve_recipe"]
 
-REPRODUCIBLE = ("racetrack", "racetrack_long", "gridworld", "ball_in_cup")
+REPRODUCIBLE = ("racetrack", "racetrack_long", "gridworld", "ball_in_cup", "control")
 
 
 def recipe_dirs() -> list[Path]:
@@ -220,7 +220,12 @@ def _reproduce(argv: list[str]) -> int:
         kw["seeds"] = a.seeds
     if samples is not None:
         kw["samples"] = samples
-    if a.benchmark == "ball_in_cup":
+    if a.benchmark == "control":
+        from reirl_torch.reproduce.control import reproduce_control
+
+        reproduce_control(seeds=a.seeds or (2 if a.quick else 5), seed=a.seed, out=out,
+                          frames=4096 if a.quick else None)
+    elif a.benchmark == "ball_in_cup":
         from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
 
         reproduce_ball_in_cup(**kw)

@@ -14,8 +14,10 @@ rescaled to the box for bounded continuous ones) and a value net; :func:`train_p
 
 **Reward standardization** (``standardize=``): the learned reward's mean/std are measured once, on the
 first collected batch (under the initial policy), and then frozen so that PPO optimizes a fixed reward.
-``"scale"`` divides by the std only: a positive rescale leaves the optimal policy unchanged on every
-env. ``"center"`` also subtracts the mean: that changes the optimal policy on envs whose episodes can
+``"scale"`` divides by the root mean square ``sqrt(E[r^2])`` only: a positive rescale leaves the optimal
+policy unchanged on every env, and puts the per-step magnitude at 1 (dividing by the std instead blows a
+reward dominated by its mean, such as a large survival bonus, up to tens per step, with values in the
+thousands that the critic fits badly: measured on CartPole, 0.27 of the expert on seed 0). ``"center"`` also subtracts the mean: that changes the optimal policy on envs whose episodes can
 terminate early (a negative per-step reward makes ending the episode attractive, a positive one makes
 surviving attractive), so use it only on envs that never terminate (Pendulum, the tabular tasks).
 

@@ -137,9 +137,10 @@ def train_ppo(
             max_grad_norm, loss_critic_type: PPO / GAE settings (``lr`` linearly annealed to 0 when
             ``anneal_lr``).
         hidden: hidden widths of fresh actor/critic MLPs.
-        standardize: ``"none"``, ``"scale"`` (divide the learned reward by its std) or ``"center"``
-            (also subtract its mean; changes the optimum where episodes terminate early); the statistics
-            come from the first batch and are then frozen. Ignored when ``reward`` is None.
+        standardize: ``"none"``, ``"scale"`` (divide the learned reward by its root mean square) or
+            ``"center"`` (subtract its mean, divide by its std; changes the optimum where episodes terminate
+            early); the statistics come from the first batch and are then frozen. Ignored when ``reward``
+            is None.
         seed: seeds torch (networks, sampling, minibatches) and the env through the collector.
         actor, critic: warm starts (e.g. a behaviour-cloned actor from
             :func:`reirl_torch.baselines.bc.behavioral_cloning`); fresh ones are built otherwise. A fresh
@@ -230,8 +231,10 @@ def train_ppo(
                     set_obs_stats([actor, critic], obs.mean(0), obs.std(0))
                 if reward is not None and standardize != "none":
                     raw = batch.get((keys.NEXT, keys.REWARD)).float()
-                    loc = float(raw.mean()) if standardize == "center" else 0.0
-                    scale = float(raw.std()) if raw.numel() > 1 else 1.0
+                    if standardize == "center":
+                        loc, scale = float(raw.mean()), (float(raw.std()) if raw.numel() > 1 else 1.0)
+                    else:  # root mean square: a pure positive rescale to unit per-step magnitude
+                        loc, scale = 0.0, float(raw.pow(2).mean().sqrt())
                     transform.set_standardization(loc, scale if scale > 1e-8 else 1.0)
                     batch.set((keys.NEXT, keys.REWARD), (raw - loc) / transform.scale)
             if anneal_lr:

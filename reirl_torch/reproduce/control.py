@@ -18,6 +18,8 @@ Protocol (declared before any run; :data:`TASKS` holds the numbers):
   centre and scale). Its env steps are the samples' plus PPO's.
 * **GAIL**: PPO with the same settings on ``-log(1 - D)``, for the same total env steps as RE-IRL.
 * **BC**: maximum likelihood on the same demonstrations (0 env steps).
+* **Budget**: PPO frames ``ppo_frames`` (CartPole 100k, Pendulum 300k: what PPO needs on the true
+  reward on 2 cores, measured once on the expert's training curve); GAIL gets RE-IRL's sample steps on top.
 * **Evaluation**: every ``1/8`` of the PPO budget and at the end, 10 deterministic episodes of the true
   reward on an evaluation env seeded apart from training.
 
@@ -71,6 +73,7 @@ TASKS: dict[str, dict[str, Any]] = {
         },
         "bc_epochs": 300,
         "eval_episodes": 10,
+        "ppo_frames": 100_000,
     },
     "pendulum": {
         "env": "pendulum",
@@ -85,6 +88,7 @@ TASKS: dict[str, dict[str, Any]] = {
         },
         "bc_epochs": 300,
         "eval_episodes": 10,
+        "ppo_frames": 300_000,
     },
 }
 
@@ -260,9 +264,7 @@ def run_one(task: str, method: str, seed: int, *, frames: int | None = None, pro
     sd = run_seeds(seed)
     ref = references(task, seed)
     demos = load_demos(task, cfg["num_demos"], seed=sd["demos"])
-    ppo = {**RECOVERY_PRESETS[task]}
-    if frames is not None:
-        ppo["total_frames"] = int(frames)
+    ppo = {**RECOVERY_PRESETS[task], "total_frames": int(frames or cfg["ppo_frames"])}
     B = ppo.pop("num_envs")
     standardize = ppo.pop("standardize")
     eval_fn = _eval_fn(task, sd["eval"], ref["expert"], ref["random"])
