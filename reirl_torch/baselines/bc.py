@@ -98,7 +98,18 @@ def behavioral_cloning(
     gen = torch.Generator().manual_seed(seed)
     n = steps.shape[0]
     history: list[float] = []
-    for _ in range(int(epochs)):
+    old_threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small nets: extra intra-op threads make this many times slower on a loaded machine
+    try:
+        _bc_epochs(actor, steps, opt, gen, n, int(epochs), batch_size, history)
+    finally:
+        torch.set_num_threads(old_threads)
+    return history
+
+
+def _bc_epochs(actor: Any, steps: TensorDictBase, opt: torch.optim.Optimizer, gen: torch.Generator, n: int,
+               epochs: int, batch_size: int, history: list[float]) -> None:
+    for _ in range(epochs):
         perm = torch.randperm(n, generator=gen)
         total, count = 0.0, 0
         for lo in range(0, n, batch_size):
@@ -112,4 +123,3 @@ def behavioral_cloning(
             total += float(nll.detach()) * mb.shape[0]
             count += mb.shape[0]
         history.append(total / count)
-    return history

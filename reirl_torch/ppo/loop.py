@@ -189,9 +189,12 @@ def train_ppo(
         fresh_actor = actor is None
         if actor is None:
             actor, _ = build_actor_critic(env, **{"hidden": tuple(hidden), **(policy_config or {})})
-        if critic is None:
-            config0 = getattr(actor, "policy_config", None) or policy_config_for(env, hidden=tuple(hidden))
-            _, critic = build_actor_critic(config0 if isinstance(config0, PolicyConfig) else env)
+        if critic is None:  # built from the env (a tabular env gives its observation statistics)
+            cfg = getattr(actor, "policy_config", None)
+            over = {"hidden": tuple(hidden), **(policy_config or {})}
+            if isinstance(cfg, PolicyConfig):
+                over = {"hidden": cfg.hidden, "input": cfg.input, "embed_dim": cfg.embed_dim}
+            _, critic = build_actor_critic(env, **over)
             if not fresh_actor:  # a warm-started actor's input statistics go to the fresh critic too
                 nets = _input_nets(actor)
                 if nets and isinstance(nets[0], PolicyNet):
