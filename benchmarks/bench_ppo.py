@@ -46,6 +46,8 @@ observation-only reached 0.62-0.86 of the planner at 2M frames in a first probe 
 QUICK_CONFIG: dict = {**PPO_CONFIG, "total_frames": 300_000}
 SEEDS = (0, 1, 2)
 FIX_SEEDS = tuple(range(10))
+FIX_FRAMES: int | None = None
+"""PPO frames of the warm-started runs (None: PPO_CONFIG's 2M; ``--fix-frames=N`` overrides)."""
 """The stand-still fix (issue 9) is measured on 10 seeds: target >= 0.8 of the planner on >= 9 of them."""
 BC_WARM_START: dict = {"bc_epochs": 200}
 """Fix declared before the 10-seed run: behaviour-clone the PPO actor from the SAME 10 demonstrations the
@@ -172,7 +174,8 @@ def run(quick: bool = False, verbose: bool = False, cases: str = "true,fitted,fi
     if not quick and "fitted10" in wanted:
         records += run_case("RE-IRL theta (10 demos + 100 uniform)", fitted_theta, config, fix_seeds, verbose)[0]
     if "fitted_bc" in wanted:
-        records += run_case("RE-IRL theta, BC warm start from the 10 demos", fitted_theta, config, fix_seeds,
+        fix_config = {**config, **({"total_frames": FIX_FRAMES} if FIX_FRAMES else {})}
+        records += run_case("RE-IRL theta, BC warm start from the 10 demos", fitted_theta, fix_config, fix_seeds,
                             verbose, warm_start=True)[0]
     return records
 
@@ -181,6 +184,9 @@ if __name__ == "__main__":
     t0 = time.perf_counter()
     cases = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--cases=")), "true,fitted,fitted_bc")
     seeds_arg = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--seeds=")), None)
+    fix_frames = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--fix-frames=")), None)
+    if fix_frames:
+        FIX_FRAMES = int(fix_frames)
     if seeds_arg:  # e.g. --seeds=2 to probe one seed
         FIX_SEEDS = SEEDS = tuple(int(x) for x in seeds_arg.split(","))
     for r in run(quick="--quick" in sys.argv, verbose=True, cases=cases):

@@ -93,3 +93,28 @@ def test_recover_from_checkpoint(tmp_path, model):
     assert res.frames == 1_000 and res.action_table.shape == (model.num_states,)
     with pytest.raises(ValueError, match="does not exist"):
         recover_from_checkpoint(str(tmp_path / "missing.ckpt"))
+
+
+def test_recover_cli_saves_policy_and_reports_true_return(tmp_path, model, capsys):
+    import json
+
+    from reirl_torch.cli import main
+    from reirl_torch.lightning import REIRLModule
+    from reirl_torch.ppo import load_policy
+
+    module = REIRLModule(env="racetrack")
+    with torch.no_grad():
+        module.loss.theta.copy_(model.true_theta)
+    path = tmp_path / "racetrack.ckpt"
+    torch.save({"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams)}, path)
+    out = tmp_path / "rec"
+    main(["recover", "--ckpt", str(path), "--frames", "1000", "--episodes", "4", "--out", str(out), "--quiet"])
+    text = capsys.readouterr().out
+    assert "recovered (PPO)" in text and "expert" in text and "random" in text
+    rec = json.loads((out / "recover.json").read_text())
+    s = rec["summary"]
+    assert s["eval_episodes"] == 4 and s["expert_return_mean"] > s["random_return_mean"]
+    assert len(rec["true_return"]["returns"]) == 4 and rec["history"]
+    actor, config = load_policy(out / "policy.pt")  # weights-only file with its config
+    assert config.kind == "tabular" and config.env == "racetrack"
+    assert torch.load(out / "policy.pt", weights_only=True)["extra"]["eval_episodes"] == 4

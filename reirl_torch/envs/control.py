@@ -253,11 +253,44 @@ class PendulumEnv(_BatchedControlEnv):
         return torch.stack([new_th, new_th_dot], -1), -costs, terminated
 
 
+def shipped_expert(task: str) -> Any:
+    """The shipped PPO expert of ``task`` (``reirl_torch/data/<task>_expert.pt``) as a deterministic policy
+    writing ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB`` (``recipes/<task>/make_demos.py`` trains it)."""
+    from pathlib import Path
+
+    from tensordict.nn import TensorDictModuleBase
+
+    from reirl_torch.ppo import load_policy
+
+    path = Path(__file__).resolve().parent.parent / "data" / f"{task}_expert.pt"
+    actor, _ = load_policy(path, log_prob_key=keys.SAMPLING_LOG_PROB)
+
+    class _Deterministic(TensorDictModuleBase):
+        in_keys = list(actor.in_keys)
+        out_keys = [keys.ACTION, keys.SAMPLING_LOG_PROB]
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.actor = actor
+
+        def forward(self, td: TensorDictBase) -> TensorDictBase:
+            from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                return self.actor(td)
+
+    return _Deterministic()
+
+
 def _register() -> None:
+    import inspect
+
     from reirl_torch.envs import register
 
-    register("cartpole", CartPoleEnv, test_kwargs={"batch_size": [4]})
-    register("pendulum", PendulumEnv, test_kwargs={"batch_size": [4]})
+    takes_expert = "expert" in inspect.signature(register).parameters
+    for name, cls in (("cartpole", CartPoleEnv), ("pendulum", PendulumEnv)):
+        extra = {"expert": lambda _n=name, **_kw: shipped_expert(_n)} if takes_expert else {}
+        register(name, cls, test_kwargs={"batch_size": [4]}, **extra)
 
 
 _register()

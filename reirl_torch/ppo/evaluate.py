@@ -123,8 +123,11 @@ def save_policy(path: str | os.PathLike, actor: Any, config: PolicyConfig | None
     return _atomic_save(obj, Path(path))
 
 
-def load_policy(path: str | os.PathLike) -> tuple[Any, PolicyConfig]:
+def load_policy(path: str | os.PathLike, *, log_prob_key: str | None = None) -> tuple[Any, PolicyConfig]:
     """Rebuild an actor saved by :func:`save_policy`: ``(actor, config)``.
+
+    ``log_prob_key`` overrides where the rebuilt actor writes ln pi(a|s) (e.g. ``keys.SAMPLING_LOG_PROB``
+    to use it as a RE-IRL sampling policy or registered expert).
 
     Raises:
         ValueError: for a missing, corrupt or foreign file (naming it).
@@ -139,6 +142,8 @@ def load_policy(path: str | os.PathLike) -> tuple[Any, PolicyConfig]:
     if not isinstance(obj, dict) or obj.get("format") != _POLICY_FORMAT:
         raise ValueError(f"load_policy: {path} is not a reirl_torch policy file (expected format {_POLICY_FORMAT!r}).")
     config = PolicyConfig(**obj["config"])
+    if log_prob_key is not None:
+        config.log_prob_key = log_prob_key
     actor, _ = build_actor_critic(config)
     actor.load_state_dict(obj["state_dict"])
     return actor, config

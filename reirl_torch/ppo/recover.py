@@ -383,6 +383,9 @@ def recover_from_checkpoint(
     """
     from reirl_torch.lightning import REIRLModule  # the lead's module
 
+    from reirl_torch.validation import check_local_path
+
+    check_local_path(ckpt_path)  # remote paths are refused before anything is read
     if not Path(ckpt_path).is_file():
         raise ValueError(f"recover_from_checkpoint: checkpoint {ckpt_path} does not exist.")
     module = REIRLModule.load_from_checkpoint(ckpt_path, map_location="cpu")
