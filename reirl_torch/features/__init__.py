@@ -21,6 +21,7 @@ Example:
 from reirl_torch.features.base import FeatureMap
 from reirl_torch.features.linear import LinearFeatures
 from reirl_torch.features.mlp import MLPFeatures
+from reirl_torch.features.polynomial import PolynomialFeatures
 from reirl_torch.features.reward import LinearReward
 from reirl_torch.features.tabular import TabularFeatures
 from reirl_torch.features.time_gaussian import TimeGaussianFeatures
@@ -31,5 +32,6 @@ __all__ = [
     "TabularFeatures",
     "TimeGaussianFeatures",
     "MLPFeatures",
+    "PolynomialFeatures",
     "LinearReward",
 ]

@@ -25,7 +25,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from reirl_torch.features import FeatureMap, _get
+from reirl_torch.features.base import FeatureMap, _get
 
 __all__ = ["PolynomialFeatures"]
 
