@@ -47,3 +47,13 @@ def test_summary_and_steps_to():
             for s, f in ((0, 0.9), (1, 1.0))]
     (s,) = control.summarize(recs)
     assert s["final_mean"] == pytest.approx(0.95) and s["seeds_reaching_0.9"] == 2
+
+
+def test_recover_finds_the_shipped_experts_and_checkpoints():
+    from pathlib import Path
+
+    from reirl_torch.ppo.recover import _expert_policy_path
+
+    for task in ("cartpole", "pendulum"):
+        assert _expert_policy_path(task).is_file()
+        assert (Path(__file__).resolve().parent.parent / "checkpoints" / f"{task}.ckpt").is_file()

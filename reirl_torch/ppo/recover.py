@@ -291,7 +291,7 @@ settings for it; CartPole: the standard PPO defaults. CartPole never centres its
 
 
 def _expert_policy_path(env_name: str) -> Path:
-    return Path(__file__).resolve().parent / "data" / f"{env_name}_expert.pt"
+    return Path(__file__).resolve().parent.parent / "data" / f"{env_name}_expert.pt"
 
 
 def recover_from_reward(
