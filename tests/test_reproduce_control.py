@@ -57,3 +57,20 @@ def test_recover_finds_the_shipped_experts_and_checkpoints():
     for task in ("cartpole", "pendulum"):
         assert _expert_policy_path(task).is_file()
         assert (Path(__file__).resolve().parent.parent / "checkpoints" / f"{task}.ckpt").is_file()
+
+
+@pytest.mark.parametrize("task", ["cartpole", "pendulum"])
+def test_shipped_checkpoint_rebuilds_the_recipe_reward(task):
+    from pathlib import Path
+
+    from reirl_torch.lightning import REIRLModule
+
+    ckpt = Path(__file__).resolve().parent.parent / "checkpoints" / f"{task}.ckpt"
+    module = REIRLModule.load_from_checkpoint(ckpt, map_location="cpu")
+    assert module.hparams.env == task
+    reward = module.reward()
+    assert reward.theta.shape == (15,) and torch.isfinite(reward.theta).all()
+    # the fitted reward prefers the expert's steps to the uniform policy's (per step, on average)
+    demos, samples = control.load_demos(task, 5, seed=0), control.uniform_samples(task, 20, seed=3)
+    per_step = lambda t: (reward.reward(t.td) * t.mask).sum() / t.mask.sum()  # noqa: E731
+    assert per_step(demos) > per_step(samples)
