@@ -1,7 +1,11 @@
 """Run every ``benchmarks/bench_*.py``, print each figure beside its anchor, write JSON.
 
 Usage:
-    python benchmarks/run.py [--quick] [--only core,tabular] [--out benchmarks/results.json]
+    python benchmarks/run.py [--quick] [--only core,tabular] [--save | --out FILE]
+
+Results go to ``runs/benchmarks/<quick|full>/version_<k>/results.json`` (a new k per run), so a run never
+overwrites the committed ``benchmarks/results.json``; ``--save`` writes that file instead (do it only for a
+run you mean to commit).
 """
 
 from __future__ import annotations
@@ -28,12 +32,33 @@ def _load(path: Path):
     return mod
 
 
-def main(argv: list[str] | None = None) -> int:
+COMMITTED = HERE / "results.json"
+
+
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="small sizes (smoke run), targets scaled or skipped")
     p.add_argument("--only", default="", help="comma-separated benchmark names (bench_<name>.py)")
-    p.add_argument("--out", default=str(HERE / "results.json"))
-    args = p.parse_args(argv)
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--save", action="store_true", help=f"write the committed {COMMITTED.relative_to(HERE.parent)}")
+    where.add_argument("--out", default=None, help="write this JSON file (default: runs/benchmarks/<quick|full>/version_<k>/results.json)")
+    return p
+
+
+def output_path(args: argparse.Namespace) -> Path:
+    """Where the results go: ``--out``, the committed file with ``--save``, else a new runs/ version."""
+    if args.out:
+        return Path(args.out)
+    if args.save:
+        return COMMITTED
+    from reirl_torch import runs
+
+    return runs.run_dir("benchmarks", "quick" if args.quick else "full", create=True) / "results.json"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    out = output_path(args)
     only = {s.strip() for s in args.only.split(",") if s.strip()}
     files = sorted(HERE.glob("bench_*.py"))
     records, failed = [], 0
@@ -64,8 +89,13 @@ def main(argv: list[str] | None = None) -> int:
         "quick": args.quick,
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
-    Path(args.out).write_text(json.dumps({"meta": meta, "records": records}, indent=2))
-    print(f"wrote {args.out}: {len(records)} figures, {failed} below target")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps({"meta": meta, "records": records}, indent=2))
+    if out.parent.name.startswith("version_"):
+        from reirl_torch import runs
+
+        runs.link_latest(out.parent)
+    print(f"wrote {out}: {len(records)} figures, {failed} below target")
     return 0
 
 

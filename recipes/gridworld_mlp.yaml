@@ -1,17 +1,12 @@
 # Neural reward features on the gridworld: an MLP on the (x, y) coordinates of the entered cell, learned
 # jointly with theta (Adam). The dual is then no longer concave in (theta, MLP weights): the fit finds a
 # local optimum that depends on the seed. Compare with recipes/gridworld.yaml (class indicators):
-#   reirl fit --config recipes/gridworld_mlp.yaml && reirl evaluate --ckpt runs/gridworld_mlp/checkpoints/last.ckpt
+#   reirl fit --config recipes/gridworld_mlp.yaml && reirl evaluate --ckpt runs/fit/gridworld_mlp/last.ckpt
+# Output (set by `reirl fit`): runs/fit/<recipe>/version_<k>/{last.ckpt,metrics.csv,config.yaml,events*},
+# runs/fit/<recipe>/last.ckpt -> the newest version's last.ckpt.
 seed_everything: 0
 trainer:
   max_epochs: 300
-  default_root_dir: runs/gridworld_mlp
-  logger:
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: runs/gridworld_mlp, name: csv}
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {dirpath: runs/gridworld_mlp/checkpoints, save_last: true, every_n_epochs: 10}
 model:
   features:
     class_path: reirl_torch.features.MLPFeatures

@@ -1,20 +1,13 @@
 # RE-IRL on the racetrack (paper section 5.1; the default 204-cell track, docs/tabular_envs.md): 10 expert demonstrations (horizon 40), 100 trajectories
 # sampled from the uniform policy (pi = U), the 3 reward features (finish, off-track, constant).
 #   reirl fit --config recipes/racetrack.yaml
-#   reirl evaluate --ckpt runs/racetrack/checkpoints/last.ckpt
+#   reirl evaluate --ckpt runs/fit/racetrack/last.ckpt
+# Output (set by `reirl fit`): runs/fit/<recipe>/version_<k>/{last.ckpt,metrics.csv,config.yaml,events*},
+# runs/fit/<recipe>/last.ckpt -> the newest version's last.ckpt.
 seed_everything: 0
 trainer:
   max_epochs: 20
-  default_root_dir: runs/racetrack
   enable_progress_bar: true
-  logger:
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: runs/racetrack, name: csv}
-    - class_path: lightning.pytorch.loggers.TensorBoardLogger
-      init_args: {save_dir: runs/racetrack, name: tensorboard}
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {dirpath: runs/racetrack/checkpoints, save_last: true, every_n_epochs: 1}
 model:
   features: model
   # Declared before any run (unchanged from the previous figure; reirl_torch.reproduce.tabular.FIGURE2_REIRL):

@@ -46,18 +46,29 @@ def evaluate_learned_reward(
     return evaluate_reward(model, theta, feature_map=feature_map, **evaluate_kwargs)
 
 
-def evaluate_checkpoint(path: str | Path, num_trials: int | None = None, seed: int = 0) -> dict[str, Any]:
+def evaluate_checkpoint(
+    path: str | Path,
+    num_trials: int | None = None,
+    seed: int = 0,
+    trusted_modules: list[str] | None = None,
+    horizon: int | None = None,
+) -> dict[str, Any]:
     """Metrics of a ``REIRLModule`` checkpoint next to the expert's and the uniform policy's, with the
-    exact expected return ``d0 . V^pi`` (``*_expected_return``, ``learned_over_expert_expected_return``)."""
+    exact expected return ``d0 . V^pi`` (``*_expected_return``, ``learned_over_expert_expected_return``).
+
+    ``trusted_modules``: extra modules the checkpoint's feature classes may come from (see
+    :func:`reirl_torch.lightning.load_reirl_checkpoint`); ``horizon``: steps per trial (default: the
+    paper's protocol for the env).
+    """
     from reirl_torch.lightning import load_reirl_checkpoint
     from reirl_torch.policies import UniformPolicy
     from reirl_torch.protocol import evaluate, expected_return, expert_policy
 
-    module = load_reirl_checkpoint(path)
+    module = load_reirl_checkpoint(path, trusted_modules=trusted_modules)
     model = module.model
     if model is None:
         raise ValueError(f"checkpoint {path}: env {module.hparams.env!r} has no tabular model to plan with.")
-    kw = {"num_trials": num_trials, "seed": seed}
+    kw = {"num_trials": num_trials, "seed": seed, "horizon": horizon}
     greedy = greedy_policy_of_reward(model, module.feature_map, module.theta.detach())
     learned = evaluate(model, greedy, **kw)
     expert = evaluate(model, expert_policy(model), **kw)

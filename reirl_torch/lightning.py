@@ -43,7 +43,7 @@ from reirl_torch.data import Trajectories
 from reirl_torch import envs as _envs
 from reirl_torch.envs import make as make_env
 from reirl_torch.features import LinearReward, MLPFeatures
-from reirl_torch.features.factory import build_feature_map
+from reirl_torch.features.factory import DEFAULT_TRUSTED_MODULES, build_feature_map, check_trusted, feature_class_paths
 from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon
 from reirl_torch.objectives.distributed import global_mean, shard_bounds, shard_seed, shards_of_rank, world
 from reirl_torch import validation
@@ -62,6 +62,14 @@ def _is_plain(value: Any) -> bool:
     """Whether a constructor argument is a plain (checkpoint-safe) value."""
     return value is None or isinstance(value, (str, int, float, bool, dict, list, tuple))
 
+# Lightning 2.6's own utilities/_pytree.py constructs torch's deprecated ``LeafSpec()`` for every dataloader
+# it flattens (Lightning-AI/pytorch-lightning#21326), so each fit warned. Nothing of ours is deprecated; this
+# one message, raised from that one Lightning module, is silenced (the filter matches both).
+warnings.filterwarnings(
+    "ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated", category=FutureWarning,
+    module=r"lightning\.pytorch\.utilities\._pytree",
+)
+
 
 def _global_seed(seed: int | None) -> int:
     """Seeds live in one place: ``seed_everything`` (``PL_GLOBAL_SEED``) unless given explicitly."""
@@ -74,9 +82,9 @@ def _global_seed(seed: int | None) -> int:
 def _env_model_cached(env: str, frozen_kwargs: tuple) -> Any:
     if env.startswith(_envs.GYM_PREFIX):
         return None
-    from reirl_torch.envs import _REGISTRY, TabularEnv
+    from reirl_torch.envs import TabularEnv, _resolve
 
-    factory = _REGISTRY.get(env, (None,))[0]
+    factory = _resolve(env)[0]
     if isinstance(factory, type) and not issubclass(factory, TabularEnv):
         return None  # e.g. ball_in_cup (a MujocoEnv): no tabular model, and nothing is built
     return getattr(make_env(env, batch_size=[1], **dict(frozen_kwargs)), "model", None)
@@ -563,6 +571,9 @@ class REIRLModule(L.LightningModule):
             (:class:`UnboundedDualError`, saying what to change); None disables the check.
         ess_warn_fraction: an effective sample size below this fraction of N is warned about once per fit
             and recorded in ``low_ess`` / ``min_ess_fraction``.
+        trusted_modules: modules a ``class_path`` feature spec may come from (default ``["reirl_torch"]``);
+            add your own package to use its feature maps from YAML. Checkpoints record the class paths
+            they need; loading one checks them against the *loader's* list, not this saved one.
 
     Diagnostics logged at every step: ``negative_dual``, ``loss_l2``, ``ess``, ``ess_fraction``,
     ``feature_gap``, ``max_weight``, ``log_weight_spread`` (max - min of ln U(tau)/pi(tau)), ``theta_norm``.
@@ -586,8 +597,11 @@ class REIRLModule(L.LightningModule):
         subgradient_steps: int = 1,
         max_theta_norm: float | None = 1e4,
         ess_warn_fraction: float = ESS_WARN_FRACTION,
+        trusted_modules: list[str] | None = None,
     ) -> None:
-        validation.check_hparams({k: v for k, v in locals().items() if k not in ("self", "__class__")}, type(self).__init__)
+        trusted = list(DEFAULT_TRUSTED_MODULES if trusted_modules is None else trusted_modules)
+        check_trusted(feature_class_paths(features), trusted, where="REIRLModule(features=...)")  # before any import
+        validation.check_hparams({k: v for k, v in locals().items() if k not in ("self", "__class__", "trusted")}, type(self).__init__)
         super().__init__()
         self.save_hyperparameters()
         if int(subgradient_steps) < 1:
@@ -596,7 +610,7 @@ class REIRLModule(L.LightningModule):
             raise ValueError(f"max_theta_norm must be > 0 or None, got {max_theta_norm}.")
         model = env_model(env, env_kwargs)
         validation.check_features_for_env(features, env, model)
-        self.feature_map = build_feature_map(features, model)
+        self.feature_map = build_feature_map(features, model, trusted)
         gamma = gamma if gamma is not None else (model.gamma if model is not None else 0.99)
         self.loss = REIRLLoss(self.feature_map, gamma=gamma, epsilon=epsilon, l2=l2)
         self._counts_cache: tuple[int, torch.Tensor, torch.Tensor] | None = None
@@ -785,26 +799,57 @@ class REIRLModule(L.LightningModule):
             lr=self.hparams.lr,
         )
 
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """Record the class paths the checkpoint needs (checked against trusted modules on load)."""
+        checkpoint[CLASS_PATHS_KEY] = feature_class_paths(self.hparams.features)
+
     @classmethod
-    def load_from_checkpoint(cls, checkpoint_path: str | Path, map_location: Any = "cpu", **kwargs: Any) -> REIRLModule:  # type: ignore[override]
+    def load_from_checkpoint(  # type: ignore[override]
+        cls, checkpoint_path: str | Path, map_location: Any = "cpu", trusted_modules: list[str] | None = None, **kwargs: Any
+    ) -> REIRLModule:
         """Rebuild the module (feature map, theta) from a checkpoint, loading with ``weights_only=True``.
 
+        Args:
+            checkpoint_path: a local file.
+            map_location: as in ``torch.load``.
+            trusted_modules: extra modules whose feature classes the checkpoint may name (``reirl_torch``
+                is always trusted; ``REIRL_TRUSTED_MODULES=my_pkg,other`` adds more). The list saved in
+                the checkpoint is never used: a file cannot trust itself.
+
         Raises:
-            ValueError: naming the file when it is missing, corrupt, truncated or not a reirl_torch checkpoint.
+            ValueError: naming the file when it is missing, corrupt, truncated, not a reirl_torch checkpoint,
+                or when it needs a class from an untrusted module (nothing is imported then).
         """
-        return load_reirl_checkpoint(checkpoint_path, map_location=map_location, **kwargs)
+        return load_reirl_checkpoint(checkpoint_path, map_location=map_location, trusted_modules=trusted_modules, **kwargs)
 
 
-def load_reirl_checkpoint(path: str | Path, map_location: Any = "cpu", **overrides: Any) -> REIRLModule:
+CLASS_PATHS_KEY = "reirl_class_paths"
+TRUSTED_ENV_VAR = "REIRL_TRUSTED_MODULES"
+
+
+def loader_trusted_modules(trusted_modules: list[str] | None = None) -> list[str]:
+    """``reirl_torch`` + ``trusted_modules`` + the comma-separated ``REIRL_TRUSTED_MODULES`` variable."""
+    extra = [t.strip() for t in os.environ.get(TRUSTED_ENV_VAR, "").split(",") if t.strip()]
+    out = list(DEFAULT_TRUSTED_MODULES)
+    for t in [*(trusted_modules or []), *extra]:
+        if t not in out:
+            out.append(t)
+    return out
+
+
+def load_reirl_checkpoint(
+    path: str | Path, map_location: Any = "cpu", trusted_modules: list[str] | None = None, **overrides: Any
+) -> REIRLModule:
     """Load a ``REIRLModule`` checkpoint safely; nothing in it is executed or imported before it is checked.
 
     Order: refuse URLs (only local files), check every zip record's CRC-32 (corrupt/truncated files),
-    ``torch.load(weights_only=True)``, check the hyperparameters by the constructors' rules
-    (:func:`reirl_torch.validation.check_hparams`, class paths without importing), check theta/epsilon
-    (finite, shape), then build the module.
+    ``torch.load(weights_only=True)``, check the class paths it needs (recorded ones and those of its feature
+    spec) against :func:`loader_trusted_modules` (the loader's list, never one saved in the file), check the
+    hyperparameters by the constructors' rules (:func:`reirl_torch.validation.check_hparams`, class paths
+    without importing), check theta/epsilon (finite, shape), then build the module.
 
     Raises:
-        ValueError: naming the file and what is wrong with it.
+        ValueError: naming the file and what is wrong with it (for an untrusted module: how to trust it).
     """
     from reirl_torch.checkpoints import read_checkpoint
 
@@ -820,10 +865,13 @@ def load_reirl_checkpoint(path: str | Path, map_location: Any = "cpu", **overrid
         raise ValueError(f"{where}hyper_parameters must be a dict, got {type(raw).__name__}.")
     hp = {k: v for k, v in raw.items() if not (isinstance(k, str) and k.startswith("_"))}
     hp.update(overrides)
-    # only what the caller trusts (an override), never a list stored in the file
-    trusted = overrides.get("trusted_modules") or ()
-    trusted = ("reirl_torch", *([trusted] if isinstance(trusted, str) else trusted))
-    hp = validation.check_hparams(hp, REIRLModule.__init__, where=where, trusted=trusted)
+    trusted = loader_trusted_modules(trusted_modules)
+    recorded = ckpt.get(CLASS_PATHS_KEY) or []
+    if not isinstance(recorded, list):
+        raise ValueError(f"{where}{CLASS_PATHS_KEY!r} must be a list of class paths, got {type(recorded).__name__}.")
+    check_trusted([*recorded, *feature_class_paths(hp.get("features"))], trusted, where=f"checkpoint {path}")
+    hp["trusted_modules"] = trusted  # the loader's list, never the file's
+    hp = validation.check_hparams(hp, REIRLModule.__init__, where=where, trusted=tuple(trusted))
     theta = state["loss.theta"]
     try:
         validation.check_theta(theta, "theta (loss.theta)")

@@ -338,9 +338,9 @@ def check_feature_spec(spec: Any, name: str = "features", trusted: tuple[str, ..
         raise ValueError(f"{name}.class_path must be a dotted 'package.module.Class' name, got {path!r}.")
     if not any(path == t or path.startswith(t + ".") for t in trusted):
         raise ValueError(
-            f"{name}.class_path {path!r} lies outside the trusted modules {list(trusted)}; a checkpoint cannot "
-            f"choose what gets imported. If you wrote this config and trust {path.split('.')[0]!r}, add it to "
-            "trusted_modules."
+            f"{name}.class_path {path!r} lies outside the trusted modules {list(trusted)}; a checkpoint or "
+            "config cannot choose what gets imported. If you trust it, add its package to trusted_modules "
+            "(YAML: model.trusted_modules; CLI: --trust; Python: trusted_modules=[...])."
         )
     module_name = path.rpartition(".")[0]
     if module_name == "reirl_torch" or module_name.startswith("reirl_torch."):
@@ -412,14 +412,15 @@ def check_env(env: Any, env_kwargs: Any = None) -> None:
     if env not in known:
         raise ValueError(
             f"unknown env {env!r}; registered envs: {known}, or '{_envs.GYM_PREFIX}<gymnasium id>'. Register yours "
-            "with reirl_torch.envs.register()."
+            f"with reirl_torch.envs.register(), or, for the reirl CLI, an entry point in the {_envs.ENTRY_POINT_GROUP!r} "
+            "group of your package (README: Bring your own)."
         )
     if env_kwargs is None:
         return
     if not isinstance(env_kwargs, Mapping):
         raise TypeError(f"env_kwargs must be a dict, got {type(env_kwargs).__name__} {env_kwargs!r}.")
     check_plain_data(dict(env_kwargs), "env_kwargs")
-    params = _factory_params(_envs._REGISTRY[env][0])
+    params = _factory_params(_envs._resolve(env)[0])  # (loads an installed entry point on first use)
     for key, value in env_kwargs.items():
         if params is not None and not params[1] and key not in params[0]:
             raise ValueError(f"env_kwargs key {key!r} is not an argument of env {env!r}; it accepts {sorted(params[0] - {'self'})}.")
@@ -606,6 +607,19 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
 }
 
 
+def check_trusted_modules(value: Any, name: str = "trusted_modules") -> tuple[str, ...]:
+    """``None`` (-> ``("reirl_torch",)``) or a list of dotted module names, e.g. ``["reirl_torch", "my_pkg"]``;
+    ``reirl_torch`` is always included."""
+    if value is None:
+        return ("reirl_torch",)
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        raise TypeError(f"{name} must be a list of module names like ['reirl_torch', 'my_pkg'], got {value!r}.")
+    for t in value:
+        if not isinstance(t, str) or not re.fullmatch(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*", t):
+            raise ValueError(f"{name} entries must be dotted module names like 'my_pkg' or 'my_pkg.features', got {t!r}.")
+    return ("reirl_torch", *(t for t in value if t != "reirl_torch"))  # reirl_torch is always trusted
+
+
 def check_hparams(
     hparams: Any, target: Callable[..., Any] | None = None, where: str = "", trusted: tuple[str, ...] | None = None
 ) -> dict:
@@ -635,12 +649,10 @@ def check_hparams(
                 unknown = sorted(set(hp) - params[0])
                 if unknown:
                     raise ValueError(f"unknown argument(s) {unknown} for {getattr(target, '__name__', target)}; accepted: {sorted(params[0] - {'self'})}.")
-        if trusted is None:
-            own = hp.get("trusted_modules") or ()
-            own = [own] if isinstance(own, str) else list(own)
-            trusted = ("reirl_torch", *(t for t in own if isinstance(t, str)))
+        if trusted is None:  # the trusted modules given with the arguments (a config, a constructor call)
+            trusted = check_trusted_modules(hp.get("trusted_modules"))
         for k, v in hp.items():
-            if k in ("env", "env_kwargs") or k.startswith("_"):
+            if k in ("env", "env_kwargs", "trusted_modules") or k.startswith("_"):
                 continue
             if k == "features":
                 check_feature_spec(v, k, trusted=tuple(trusted))

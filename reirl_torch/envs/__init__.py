@@ -7,6 +7,16 @@ batch_size=[4])``, or ``env: gym:Pendulum-v1`` in a recipe); ``registered()`` li
 with their ``test_kwargs``). ``"racetrack"``, ``"racetrack_long"`` (the original L-shaped track, a stress case) and ``"gridworld"`` are built in; ``"ball_in_cup"`` is
 picked up lazily from ``reirl_torch.envs.ball_in_cup`` when that module exists (it registers itself).
 
+Envs of your own package reach every process (and so the ``reirl`` CLI) through an entry point in the
+``reirl_torch.envs`` group, e.g. in your ``pyproject.toml``::
+
+    [project.entry-points."reirl_torch.envs"]
+    my_chain = "my_pkg.envs:make_chain_env"     # factory(**kwargs) -> EnvBase
+
+The entry point is listed by ``registered()`` without being imported; it is loaded on the first
+``make("my_chain", ...)``. A factory may carry a ``test_kwargs`` dict attribute for the invariant tests.
+Entry points are code you installed: they are trusted as such.
+
 Example:
     >>> from reirl_torch import envs
     >>> env = envs.make("gridworld", size=5, batch_size=[2])
@@ -17,6 +27,7 @@ Example:
 from __future__ import annotations
 
 import importlib
+import importlib.metadata
 import importlib.util
 from typing import Any, Callable
 
@@ -43,7 +54,10 @@ __all__ = [
     "make_gym",
     "has_expert",
     "make_expert",
+    "ENTRY_POINT_GROUP",
 ]
+
+ENTRY_POINT_GROUP = "reirl_torch.envs"
 
 _REGISTRY: dict[str, tuple[Callable[..., Any], dict]] = {}
 _EXPERTS: dict[str, Callable[..., Any]] = {}
@@ -121,18 +135,45 @@ def _load_optional() -> None:
             pass
 
 
-def registered() -> list[str]:
-    """Names of all registered envs (sorted)."""
+def _entry_points() -> dict[str, importlib.metadata.EntryPoint]:
+    """Installed ``reirl_torch.envs`` entry points by name (nothing is imported)."""
+    return {ep.name: ep for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def _unknown(name: str) -> ValueError:
+    return ValueError(
+        f"unknown env name {name!r}; known: {registered()}. Add one with reirl_torch.envs.register() in this "
+        f"process, or, so that the reirl CLI sees it, an entry point in the {ENTRY_POINT_GROUP!r} group of your "
+        f"package (pyproject: [project.entry-points.\"{ENTRY_POINT_GROUP}\"] {name} = \"my_pkg.envs:make_env\"), "
+        f"or use '{GYM_PREFIX}<gymnasium id>' (e.g. 'gym:Pendulum-v1')."
+    )
+
+
+def _resolve(name: str) -> tuple[Callable[..., Any], dict]:
     _load_optional()
-    return sorted(_REGISTRY)
+    if name not in _REGISTRY:
+        ep = _entry_points().get(name)
+        if ep is None:
+            raise _unknown(name)
+        try:
+            factory = ep.load()
+        except Exception as e:  # noqa: BLE001 - a broken plug-in is the user's to fix; say which one
+            raise ValueError(f"env entry point {name} = {ep.value!r} ({ENTRY_POINT_GROUP}) failed to load: {type(e).__name__}: {e}") from e
+        if not callable(factory) or isinstance(factory, type(importlib)):
+            raise TypeError(f"env entry point {name} = {ep.value!r} must name a callable factory(**kwargs) -> EnvBase, got {type(factory).__name__}.")
+        register(name, factory, test_kwargs=getattr(factory, "test_kwargs", None))
+    return _REGISTRY[name]
+
+
+def registered() -> list[str]:
+    """Names of all registered envs, entry points included (sorted)."""
+    _load_optional()
+    return sorted({*_REGISTRY, *_entry_points()})
 
 
 def test_kwargs(name: str) -> dict:
     """The small kwargs registered for tests under ``name``."""
-    _load_optional()
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown env name {name!r}; known: {sorted(_REGISTRY)}")
-    return dict(_REGISTRY[name][1])
+    return dict(_resolve(name)[1])
 
 
 test_kwargs.__test__ = False  # not a pytest test
@@ -146,13 +187,7 @@ def make(name: str, **kwargs: Any) -> Any:
     """
     if name.startswith(GYM_PREFIX):
         return make_gym(name[len(GYM_PREFIX):], **kwargs)
-    _load_optional()
-    if name not in _REGISTRY:
-        raise ValueError(
-            f"unknown env name {name!r}; known: {sorted(_REGISTRY)}. Use register() to add one, or "
-            f"'{GYM_PREFIX}<gymnasium id>' (e.g. 'gym:Pendulum-v1')."
-        )
-    return _REGISTRY[name][0](**kwargs)
+    return _resolve(name)[0](**kwargs)
 
 
 def has_expert(name: str) -> bool:

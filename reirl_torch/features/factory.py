@@ -6,8 +6,10 @@ A spec is one of:
   ``("next", keys.FEATURE_INDEX)`` (racetrack: finish / off-track / constant; gridworld: reward classes);
 - ``"onehot"``: one indicator per entered state, read from ``("next", keys.STATE)``;
 - ``{"class_path": "reirl_torch.features.MLPFeatures", "init_args": {...}}``: any ``FeatureMap`` class
-  under ``reirl_torch.`` (other modules are refused: a checkpoint must not pick what gets imported),
-  with nested specs allowed as arguments (e.g. the ``base`` of ``TimeGaussianFeatures``).
+  in a *trusted* module, with nested specs allowed as arguments (e.g. the ``base`` of
+  ``TimeGaussianFeatures``). Only ``reirl_torch`` is trusted by default; a config adds its own package
+  with ``trusted_modules: [reirl_torch, my_pkg]``. A module outside the list is refused before anything
+  is imported, so a checkpoint cannot pick what gets imported.
 
 Example:
     >>> spec = {"class_path": "reirl_torch.features.MLPFeatures",
@@ -25,20 +27,81 @@ from reirl_torch import keys
 from reirl_torch.envs.model import TabularModel
 from reirl_torch.features import FeatureMap, TabularFeatures
 
-__all__ = ["build_feature_map", "build_component"]
+__all__ = ["build_feature_map", "build_component", "feature_class_paths", "check_trusted", "DEFAULT_TRUSTED_MODULES"]
 
-_ALLOWED_PREFIX = "reirl_torch."
+DEFAULT_TRUSTED_MODULES: tuple[str, ...] = ("reirl_torch",)
+_ALLOWED_PREFIX = "reirl_torch."  # components (sampling policy, baseline) built from specs
+
+
+def _is_trusted(module_name: str, trusted: tuple[str, ...]) -> bool:
+    return any(module_name == t or module_name.startswith(t + ".") for t in trusted)
+
+
+def _trusted(trusted_modules) -> tuple[str, ...]:
+    if trusted_modules is None:
+        return DEFAULT_TRUSTED_MODULES
+    if isinstance(trusted_modules, str) or not all(isinstance(t, str) and t and not t.startswith(".") for t in trusted_modules):
+        raise TypeError(f"trusted_modules must be a list of module names like ['reirl_torch', 'my_pkg'], got {trusted_modules!r}.")
+    return (*DEFAULT_TRUSTED_MODULES, *(t for t in trusted_modules if t not in DEFAULT_TRUSTED_MODULES))  # always reirl_torch
+
+
+def feature_class_paths(spec: Any) -> list[str]:
+    """Every ``class_path`` a feature spec needs (nested specs included), without importing anything.
+
+    Example:
+        >>> feature_class_paths({"class_path": "my_pkg.Ring", "init_args": {"base": {"class_path": "reirl_torch.features.LinearFeatures"}}})
+        ['my_pkg.Ring', 'reirl_torch.features.LinearFeatures']
+    """
+    out: list[str] = []
+    if isinstance(spec, dict):
+        if isinstance(spec.get("class_path"), str):
+            out.append(spec["class_path"])
+        init_args = spec.get("init_args")
+        if isinstance(init_args, dict):  # anything else is refused by reirl_torch.validation.check_feature_spec
+            for v in init_args.values():
+                out += feature_class_paths(v)
+    elif isinstance(spec, (list, tuple)):
+        for v in spec:
+            out += feature_class_paths(v)
+    return out
+
+
+def check_trusted(class_paths: list[str], trusted_modules=None, *, where: str = "feature spec") -> None:
+    """Refuse class paths outside ``trusted_modules`` (default ``['reirl_torch']``), importing nothing.
+
+    Raises:
+        ValueError: naming the module and how to trust it.
+    """
+    trusted = _trusted(trusted_modules)
+    for path in class_paths:
+        if not isinstance(path, str) or "." not in path:
+            raise ValueError(f"{where}: class_path {path!r} must be a dotted 'module.Class' string.")
+        module_name = path.rpartition(".")[0]
+        if not _is_trusted(module_name, trusted):
+            top = module_name.split(".")[0]
+            raise ValueError(
+                f"{where} needs class {path!r} from module {module_name!r}, outside the trusted modules "
+                f"{list(trusted)}; nothing was imported. If you trust it, add {top!r}: "
+                f"'trusted_modules: [{', '.join([*trusted, top])}]' under model: in the YAML config, "
+                f"--trust {top} on the command line, or trusted_modules=[..., {top!r}] in Python."
+            )
 
 
 def _key(k: Any) -> Any:
     return tuple(k) if isinstance(k, list) else k
 
 
-def build_feature_map(spec: str | dict, model: TabularModel | None = None) -> FeatureMap:
+def build_feature_map(spec: str | dict, model: TabularModel | None = None, trusted_modules=None) -> FeatureMap:
     """Build a :class:`FeatureMap` from ``spec`` (see the module docstring).
 
+    Args:
+        spec: ``"model"``, ``"onehot"`` or a ``{"class_path", "init_args"}`` dict.
+        model: the tabular env model (for ``"model"`` / ``"onehot"``).
+        trusted_modules: modules whose classes may be built (default ``["reirl_torch"]``).
+
     Raises:
-        ValueError: for an unknown spec string, a class outside ``reirl_torch`` or a non-FeatureMap class.
+        ValueError: for an unknown spec string, a class outside ``trusted_modules`` (checked before any
+            import) or a non-FeatureMap class.
     """
     if isinstance(spec, str):
         if spec in ("model", "onehot") and model is None:
@@ -50,17 +113,20 @@ def build_feature_map(spec: str | dict, model: TabularModel | None = None) -> Fe
         raise ValueError(f"unknown feature spec {spec!r}; use 'model', 'onehot' or a {{'class_path', 'init_args'}} dict.")
     if not isinstance(spec, dict) or "class_path" not in spec:
         raise ValueError(f"feature spec must be a string or a dict with 'class_path', got {spec!r}.")
+    check_trusted(feature_class_paths(spec), trusted_modules)
     path = spec["class_path"]
-    if not path.startswith(_ALLOWED_PREFIX):
-        raise ValueError(f"feature class_path {path!r} is outside {_ALLOWED_PREFIX}*; only reirl_torch feature maps are built from specs.")
     module_name, _, cls_name = path.rpartition(".")
-    cls = getattr(importlib.import_module(module_name), cls_name, None)
+    try:
+        mod = importlib.import_module(module_name)
+    except ImportError as e:
+        raise ValueError(f"feature class_path {path!r}: module {module_name!r} cannot be imported ({e}); is its package installed?") from e
+    cls = getattr(mod, cls_name, None)
     if not (isinstance(cls, type) and issubclass(cls, FeatureMap)):
         raise ValueError(f"feature class_path {path!r} does not name a FeatureMap subclass.")
     kwargs = {}
     for name, value in dict(spec.get("init_args", {})).items():
         if isinstance(value, (dict, str)) and name in ("base", "base_map"):
-            value = build_feature_map(value, model)
+            value = build_feature_map(value, model, trusted_modules)
         elif name in ("in_keys", "one_hot"):
             value = [_key(v) for v in value]
         elif name in ("key", "step_key"):
