@@ -446,18 +446,6 @@ def _recover(argv: list[str]) -> int:
     return 0
 
 
-def _print_ball_in_cup_table(records: list[dict]) -> None:
-    from reirl_torch.reproduce.ball_in_cup import summarize
-
-    stats = summarize(records)
-    ns = sorted({n for _, n in stats})
-    print("success rate (mean +- std over runs)")
-    print(f"{'method':<16}" + "".join(f"{'N=' + str(n):>15}" for n in ns))
-    for m in dict.fromkeys(r["method"] for r in records):  # in the order the reproduction ran them
-        cells = [stats.get((m, n)) for n in ns]
-        print(f"{m:<16}" + "".join(f"{'' if c is None else f'{c[0]:.2f} +- {c[1]:.2f}':>15}" for c in cells))
-
-
 def _reproduce(argv: list[str]) -> int:
     a = build_parser("reproduce").parse_args(argv)
     if a.benchmark not in REPRODUCIBLE:
@@ -479,8 +467,7 @@ def _reproduce(argv: list[str]) -> int:
     elif a.benchmark == "ball_in_cup":
         from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
 
-        records = reproduce_ball_in_cup(**kw)
-        _print_ball_in_cup_table(records)
+        reproduce_ball_in_cup(**kw)  # prints its table (format_table)
     else:
         from reirl_torch.reproduce.tabular import reproduce_tabular
 

@@ -140,16 +140,6 @@ def test_reproduce_prints_where_it_wrote(tmp_path, monkeypatch, capsys):
     assert os.path.realpath(tmp_path / "runs/reproduce/gridworld/last") == str((tmp_path / "runs/reproduce/gridworld/version_1").resolve())
 
 
-def test_ball_in_cup_table_is_printed(capsys):
-    recs = [{"method": m, "num_samples": n, "seed": s, "success_rate": r}
-            for m, n, s, r in [("reirl", 100, 0, 1.0), ("reirl", 100, 1, 0.5), ("mmp", 100, 0, 0.25), ("reirl", 200, 0, 1.0)]]
-    cli._print_ball_in_cup_table(recs)
-    out = capsys.readouterr().out.splitlines()
-    assert "N=100" in out[1] and "N=200" in out[1]
-    assert out[2].startswith("reirl") and "0.75 +- 0.25" in out[2] and "1.00 +- 0.00" in out[2]
-    assert out[3].startswith("mmp") and "0.25 +- 0.00" in out[3]
-
-
 def _bench_run():
     spec = importlib.util.spec_from_file_location("bench_run", ROOT / "benchmarks/run.py")
     mod = importlib.util.module_from_spec(spec)
