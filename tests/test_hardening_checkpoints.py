@@ -119,12 +119,20 @@ def test_nan_theta_checkpoint_is_refused(tmp_path):
         (dict(surprise=1), "unknown argument"),
     ],
 )
-def test_crafted_hparams_are_refused_before_any_work(tmp_path, hp, match):
+def test_crafted_hparams_are_refused_before_any_work(tmp_path, hp, match, monkeypatch):
     p = atomic_save(_ckpt_dict(**hp), tmp_path / "crafted.ckpt")
-    t0 = time.perf_counter()
-    with pytest.raises(ValueError, match=match):
-        load_reirl_checkpoint(p)
-    assert time.perf_counter() - t0 < 5.0  # size=3000 used to allocate > 5 GB first
+
+    def no_work(*args, **kwargs):  # size=3000 used to allocate > 5 GB before failing
+        raise AssertionError("an env or model was built before the hparams were validated")
+
+    import reirl_torch.envs.gridworld as gridworld_mod
+    import reirl_torch.lightning as lightning_mod
+
+    with monkeypatch.context() as m:
+        m.setattr(gridworld_mod, "make_gridworld_model", no_work)
+        m.setattr(lightning_mod, "make_env", no_work)
+        with pytest.raises(ValueError, match=match):
+            load_reirl_checkpoint(p)
     with pytest.raises(SystemExit, match=match):
         cli_main(["fit", "racetrack", "--ckpt_path", str(p)])
 

@@ -140,14 +140,9 @@ def test_state_visitation_forward_pass():
     assert D2[0, 2] == 1 and torch.allclose(D2.sum(-1), torch.ones(4, dtype=D2.dtype))
 
 
-def test_value_iteration_racetrack_fast_and_sane():
-    import time
-
+def test_value_iteration_racetrack_sane():
+    # speed is a benchmark (benchmarks/bench_tabular.py, target 0.5 s), not a timed test
     m = make_racetrack_model()
-    value_iteration(m)  # warm the cached sparse matrix
-    t = time.perf_counter()
     res = value_iteration(m, tol=1e-8)
-    dt = time.perf_counter() - t
-    assert dt < 3.0  # benchmark target 0.5 s; loose here (shared, loaded CI machines)
     start = m.initial > 0
     assert (res.v[start] > 0).all()  # the finish is reachable with positive discounted value

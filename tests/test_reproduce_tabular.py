@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import time
 
 import pytest
 import torch
@@ -52,10 +51,8 @@ def test_records_do_not_depend_on_the_samples_list(tmp_path, small_gridworld):
 
 @pytest.mark.parametrize("env_name", ["gridworld"])
 def test_reproduce_quick_writes_results_and_figure(tmp_path, env_name, small_gridworld):
-    t0 = time.perf_counter()
     records = reproduce_tabular(env_name, seeds=1, samples=(10,), quick=True, out=tmp_path, progress=False,
                                 eval_trials=50)
-    assert time.perf_counter() - t0 < 60
     on_disk = json.loads((tmp_path / "results.json").read_text())
     assert on_disk == json.loads(json.dumps(records))
     assert (tmp_path / "figure.png").stat().st_size > 10_000
