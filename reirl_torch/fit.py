@@ -16,6 +16,7 @@ Example:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -197,15 +198,12 @@ def fit_reirl(
     theta = torch.zeros(fe.shape[0], dtype=dtype) if theta_init is None else theta_init.detach().to(dtype).clone()
     theta.requires_grad_(True)
     dual = sharded_negative_dual if distributed else negative_dual
-    if optimizer == "subgradient":
-        if steps < 0 or not step_size > 0:
-            raise ValueError(f"fit_reirl(subgradient): steps must be >= 0 and step_size > 0, got {steps}, {step_size}")
-        eps_k = eps.expand(fe.shape).clone()
-        sub = Eq8Subgradient([theta], lr=step_size, epsilon=eps_k, steps_per_call=max(int(steps), 1))
+    def closure_for(opt: torch.optim.Optimizer, eps_: torch.Tensor) -> Callable[[], torch.Tensor]:
+        """The loss -g(theta) (+ l2/2 |theta|^2) and its gradient, averaged over ranks when sharded."""
 
-        def sub_closure() -> torch.Tensor:
-            sub.zero_grad()
-            loss = dual(theta, fe, fs, lw, eps_k)
+        def closure() -> torch.Tensor:
+            opt.zero_grad()
+            loss = dual(theta, fe, fs, lw, eps_)
             if l2:
                 loss = loss + 0.5 * l2 * (theta * theta).sum()
             loss.backward()
@@ -213,8 +211,15 @@ def fit_reirl(
                 average_gradients([theta])
             return loss
 
+        return closure
+
+    if optimizer == "subgradient":
+        if steps < 0 or not step_size > 0:
+            raise ValueError(f"fit_reirl(subgradient): steps must be >= 0 and step_size > 0, got {steps}, {step_size}")
+        eps_k = eps.expand(fe.shape).clone()
+        sub = Eq8Subgradient([theta], lr=step_size, epsilon=eps_k, steps_per_call=max(int(steps), 1))
         if steps > 0:
-            sub.step(sub_closure)
+            sub.step(closure_for(sub, eps_k))
         with torch.no_grad():
             final = float(dual(theta, fe, fs, lw, eps_k))
         return FitResult(theta=theta.detach(), negative_dual=final, iterations=int(steps), converged=False)
@@ -222,18 +227,7 @@ def fit_reirl(
         [theta], lr=1.0, max_iter=max_iter, tolerance_grad=tol, tolerance_change=tol * 1e-2,
         history_size=20, line_search_fn="strong_wolfe",
     )
-
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        loss = dual(theta, fe, fs, lw, eps)
-        if l2:
-            loss = loss + 0.5 * l2 * (theta * theta).sum()
-        loss.backward()
-        if distributed:
-            average_gradients([theta])
-        return loss
-
-    opt.step(closure)
+    opt.step(closure_for(opt, eps))
     state = opt.state[opt._params[0]]
     iterations = int(state.get("n_iter", 0))
     with torch.no_grad():
