@@ -6,17 +6,7 @@ The expert is PPO on the TRUE reward with the settings of `reirl_torch.ppo.RECOV
     PYTHONPATH=. python recipes/pendulum/make_demos.py [--out DIR]
 """
 
-from __future__ import annotations
-
-import argparse
-import json
-
-from reirl_torch.reproduce.control import make_demos
+from reirl_torch.reproduce.control import make_demos_main
 
 if __name__ == "__main__":
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default=None, help="output folder (default: the package's reirl_torch/data)")
-    p.add_argument("--num", type=int, default=20, help="number of demonstrations")
-    p.add_argument("--seed", type=int, default=0)
-    a = p.parse_args()
-    print(json.dumps(make_demos("pendulum", num=a.num, seed=a.seed, out=a.out), indent=1))
+    make_demos_main("pendulum")

@@ -176,6 +176,21 @@ def make_demos(task: str, *, num: int = 20, seed: int = 0, progress: bool = True
     return info
 
 
+def make_demos_main(task: str, argv: list[str] | None = None) -> dict:
+    """Command line of ``recipes/<task>/make_demos.py``: ``[--out DIR] [--num N] [--seed S]``; prints the summary."""
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(description=f"Regenerate the shipped {task} expert and demonstrations.")
+    p.add_argument("--out", default=None, help="output folder (default: the package's reirl_torch/data)")
+    p.add_argument("--num", type=int, default=20, help="number of demonstrations")
+    p.add_argument("--seed", type=int, default=0)
+    a = p.parse_args(argv)
+    summary = make_demos(task, num=a.num, seed=a.seed, out=a.out)
+    print(json.dumps(summary, indent=1))
+    return summary
+
+
 def load_demos(task: str, num: int | None = None, *, seed: int | None = None) -> Trajectories:
     """The shipped demonstrations of ``task``; ``num`` of them drawn without replacement by ``seed``."""
     path = DATA / f"{task}_demos.pt"
