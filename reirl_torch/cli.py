@@ -269,8 +269,9 @@ def _fit_cli_class():
             if self.resumed:  # the earlier metrics.csv was set aside and is merged back below
                 warnings.filterwarnings("ignore", message=r"Experiment logs directory .* exists and is not empty")
             self.trainer.fit(model, **kwargs)
-            _merge_metrics(self.run_folder)
-            _report_fit(self.run_folder, model)
+            if self.trainer.is_global_zero:  # under DDP every rank runs this; one merges and reports
+                _merge_metrics(self.run_folder)
+                _report_fit(self.run_folder, model)
 
     return ReirlCLI
 

@@ -132,3 +132,23 @@ def test_datamodule_takes_its_shards_from_the_trainer_and_refuses_adaptive_sampl
     adaptive.trainer = SimpleNamespace(global_rank=0, world_size=2)
     with pytest.raises(ValueError, match="resample_every=2"):
         adaptive.setup("fit")
+
+
+def test_cli_fit_under_ddp_writes_one_run_folder_and_reports_once(tmp_path):
+    """`reirl fit racetrack --trainer.strategy ddp --trainer.devices 2` end to end (issue 12's run layout under
+    DDP): one version folder, a `last` link, a loadable checkpoint, and one report (rank 0), not one per rank."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg",
+           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    cmd = [sys.executable, "-m", "reirl_torch.cli", "fit", "racetrack", "--trainer.strategy", "ddp",
+           "--trainer.devices", "2", "--trainer.accelerator", "cpu", "--trainer.max_epochs", "2",
+           "--trainer.enable_progress_bar", "false"]
+    p = subprocess.run(cmd, env=env, cwd=str(tmp_path), capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, (p.stdout + p.stderr)[-4000:]
+    assert p.stdout.count("theta = [") == 1, p.stdout
+    run = tmp_path / "runs" / "fit" / "racetrack"
+    assert sorted(x.name for x in run.iterdir() if x.name.startswith("version_")) == ["version_0"]
+    assert (run / "last.ckpt").resolve() == (run / "version_0" / "last.ckpt").resolve()
+    from reirl_torch.lightning import load_reirl_checkpoint
+
+    module = load_reirl_checkpoint(run / "last.ckpt")
+    assert module.theta.shape == (3,) and float(module.theta[0]) > 0  # the finish feature is rewarded
