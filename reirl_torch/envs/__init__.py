@@ -62,7 +62,7 @@ ENTRY_POINT_GROUP = "reirl_torch.envs"
 _REGISTRY: dict[str, tuple[Callable[..., Any], dict]] = {}
 _EXPERTS: dict[str, Callable[..., Any]] = {}
 GYM_PREFIX = "gym:"
-_OPTIONAL_MODULES = ("reirl_torch.envs.ball_in_cup", "reirl_torch.envs.control")
+_OPTIONAL_MODULES = ("reirl_torch.envs.ball_in_cup", "reirl_torch.envs.control", "reirl_torch.envs.locomotion")
 _optional_loaded = False
 
 

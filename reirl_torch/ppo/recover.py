@@ -2,7 +2,7 @@
 
 Example:
     >>> sorted(RECOVERY_PRESETS)
-    ['cartpole', 'pendulum']
+    ['cartpole', 'hopper', 'pendulum']
 """
 
 from __future__ import annotations
@@ -283,11 +283,17 @@ RECOVERY_PRESETS: dict[str, dict[str, Any]] = {
                      lr=3e-4, gamma=0.99, lmbda=0.95, entropy_coeff=0.0, standardize="scale"),
     "pendulum": dict(total_frames=400_000, num_envs=32, frames_per_batch=4096, num_epochs=5, minibatch_size=512,
                      lr=1e-3, gamma=0.95, lmbda=0.95, entropy_coeff=0.0, standardize="center"),
+    "hopper": dict(total_frames=1_000_000, num_envs=16, frames_per_batch=2048, num_epochs=10, minibatch_size=128,
+                   lr=3e-4, gamma=0.99, lmbda=0.95, entropy_coeff=0.0, standardize="scale"),
 }
 """PPO settings of ``reirl recover`` per built-in continuous env (declared before the control benchmarks;
 the same settings train the experts on the true reward in ``recipes/<task>/make_demos.py``). Pendulum:
 gamma 0.95 (a 20-step effective horizon; the swing-up is short) and a higher lr are the usual PPO
-settings for it; CartPole: the standard PPO defaults. CartPole never centres its reward (it terminates)."""
+settings for it; CartPole: the standard PPO defaults. CartPole never centres its reward (it terminates).
+Hopper (gymnasium ``Hopper-v5``, ``reirl_torch.envs.locomotion``): the usual MuJoCo PPO settings (lr 3e-4,
+2048 frames per batch, 10 epochs, gamma 0.99, lambda 0.95) with minibatches of 128 instead of 64 (half
+the update cost on 2 cores) and 16 envs; 1M frames is the standard MuJoCo PPO budget. It terminates
+(falls), so it is only ever scaled."""
 
 
 def _expert_policy_path(env_name: str) -> Path:

@@ -1,0 +1,195 @@
+"""MuJoCo locomotion (gymnasium ``Hopper-v5``) as a batched TorchRL env: ``envs.make("hopper", batch_size=[B])``.
+
+Why not ``torchrl.envs.GymEnv`` in a ``SerialEnv`` (what ``make("gym:Hopper-v5")`` builds): every one of the B
+copies is a full TorchRL env, so each batch step pays B TorchRL steps (specs, tensordicts) on top of the
+physics; ``GymEnv(num_envs=B)`` spawns an ``AsyncVectorEnv`` (B processes), which 2 shared cores cannot
+feed. :class:`GymnasiumBatchEnv` holds B gymnasium envs in one process, steps them in a loop (what
+``gymnasium.vector.SyncVectorEnv`` does) and converts once per batch step. The physics, reward,
+termination and the initial-state noise are gymnasium's own (its env objects run them); truncation is
+gymnasium's ``TimeLimit`` (1000 steps), written here so that partial resets (the collector's ``"_reset"``
+mask) restart only the flagged envs. ``benchmarks/bench_locomotion.py --throughput`` measures it against a
+bare ``gymnasium.vector.SyncVectorEnv`` of the same task and batch. TorchRL's own
+``torchrl.envs.custom.mujoco.HopperEnv`` needs the ``mujoco-torch`` or ``mjx`` backend to batch (neither
+is installed here), and its Hopper is a re-implementation (``frame_skip`` 5 against gymnasium's 4), not
+the env that imitation's and TorchRL's published GAIL/AIRL numbers use.
+
+Registered names: ``"hopper"`` (``Hopper-v5``) and ``"hopper_v4"`` (``Hopper-v4``, deprecated in
+gymnasium 1.x; the version imitation 1.0.1 runs). Observation: 11 floats (``qpos[1:]``, clipped
+``qvel``), action: 3 torques in ``[-1, 1]`` (``Bounded``), reward: forward velocity + 1 (healthy)
+- 1e-3 |a|^2, terminated when unhealthy. Each env writes ``keys.STEP_COUNT`` (t, 0 after reset).
+
+Example:
+    >>> from reirl_torch import envs
+    >>> env = envs.make("hopper", batch_size=[2], seed=0)
+    >>> td = env.rollout(3)
+    >>> td["next", "observation"].shape, tuple(env.action_spec.shape)
+    (torch.Size([2, 3, 11]), (2, 3))
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from reirl_torch import keys
+
+__all__ = ["GymnasiumBatchEnv", "HopperEnv", "HopperV4Env", "LOCOMOTION_IDS"]
+
+LOCOMOTION_IDS = {"hopper": "Hopper-v5", "hopper_v4": "Hopper-v4"}
+
+
+class GymnasiumBatchEnv(EnvBase):
+    """B gymnasium envs with a continuous box action stepped in one process, as one TorchRL env ``[B]``.
+
+    Args:
+        env_id: gymnasium id (a MuJoCo task, e.g. ``"Hopper-v5"``).
+        batch_size: ``[B]``.
+        max_steps: truncation (default: the id's registered ``max_episode_steps``).
+        seed: env ``i`` is reset with ``seed + i`` the first time; later resets continue its own generator.
+        env_kwargs: passed to ``gymnasium.make``.
+
+    Example:
+        >>> env = GymnasiumBatchEnv("Hopper-v5", batch_size=[2], seed=0)
+        >>> env.reset()["observation"].shape
+        torch.Size([2, 11])
+    """
+
+    batch_locked = True
+
+    def __init__(self, env_id: str, batch_size: Any = (16,), *, max_steps: int | None = None, seed: int | None = 0,
+                 env_kwargs: dict | None = None, device: Any = "cpu") -> None:
+        import warnings
+
+        import gymnasium as gym
+
+        if isinstance(batch_size, int):
+            batch_size = (batch_size,)
+        batch_size = torch.Size(batch_size)
+        if len(batch_size) != 1 or batch_size[0] < 1:
+            raise ValueError(f"GymnasiumBatchEnv({env_id!r}): batch_size must be [B] with B >= 1, got {tuple(batch_size)}.")
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*is out of date.*")
+            warnings.filterwarnings("ignore", category=DeprecationWarning)
+            self._envs = [gym.make(env_id, **(env_kwargs or {})).unwrapped for _ in range(int(batch_size[0]))]
+        spec = gym.spec(env_id)
+        default_steps = spec.max_episode_steps or 1000
+        self.max_steps = int(default_steps if max_steps is None else max_steps)
+        if self.max_steps < 1:
+            raise ValueError(f"GymnasiumBatchEnv({env_id!r}): max_steps must be >= 1, got {max_steps}.")
+        space = self._envs[0].action_space
+        if not isinstance(space, gym.spaces.Box):
+            raise TypeError(f"GymnasiumBatchEnv({env_id!r}): needs a Box action space, got {type(space).__name__}; "
+                            "use envs.make('gym:<id>') for other spaces.")
+        super().__init__(batch_size=batch_size, device=device)
+        self.env_id = env_id
+        self._B = int(batch_size[0])
+        obs_dim = int(np.prod(self._envs[0].observation_space.shape))
+        self._low = torch.as_tensor(space.low, dtype=torch.float32)
+        self._high = torch.as_tensor(space.high, dtype=torch.float32)
+        self.observation_spec = Composite(
+            {
+                keys.OBSERVATION: Unbounded(shape=(*batch_size, obs_dim), dtype=torch.float32, device=device),
+                keys.STEP_COUNT: Unbounded(shape=batch_size, dtype=torch.int64, device=device),
+            },
+            shape=batch_size,
+        )
+        self.action_spec = Bounded(low=self._low.expand(*batch_size, -1).clone(),
+                                   high=self._high.expand(*batch_size, -1).clone(),
+                                   shape=(*batch_size, space.shape[0]), dtype=torch.float32, device=device)
+        self.reward_spec = Unbounded(shape=(*batch_size, 1), dtype=torch.float32, device=device)
+        self.done_spec = Composite(
+            {k: Categorical(2, shape=(*batch_size, 1), dtype=torch.bool, device=device)
+             for k in (keys.DONE, keys.TERMINATED, keys.TRUNCATED)},
+            shape=batch_size,
+        )
+        self._obs = np.zeros((self._B, obs_dim), dtype=np.float64)
+        self._steps = torch.zeros(self._B, dtype=torch.int64)
+        self._seeds: list[int | None] = [None] * self._B
+        self._set_seed(seed)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._seeds = [None if seed is None else int(seed) + i for i in range(self._B)]
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        mask = None if tensordict is None else tensordict.get("_reset", None)
+        which = range(self._B) if mask is None else mask.reshape(self._B).nonzero().flatten().tolist()
+        for i in which:
+            self._obs[i] = self._envs[i].reset(seed=self._seeds[i])[0]
+            self._seeds[i] = None  # seeded once; later resets continue env i's own generator
+            self._steps[i] = 0
+        false = torch.zeros(self._B, 1, dtype=torch.bool)
+        return TensorDict(
+            {
+                keys.OBSERVATION: torch.as_tensor(self._obs, dtype=torch.float32),
+                keys.STEP_COUNT: self._steps.clone(),
+                keys.DONE: false.clone(),
+                keys.TERMINATED: false.clone(),
+                keys.TRUNCATED: false.clone(),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(keys.ACTION)
+        if not bool(((action >= self._low - 1e-6) & (action <= self._high + 1e-6)).all()):
+            bad = action[~((action >= self._low - 1e-6) & (action <= self._high + 1e-6)).all(-1)]
+            raise ValueError(f"{self.env_id}: action outside the box [{self._low.tolist()}, {self._high.tolist()}] "
+                             f"(or NaN), e.g. {bad[0].tolist()}; actors must act inside the action spec "
+                             "(TanhNormal rescaled to the box), never clip a Gaussian sample.")
+        a = action.detach().to(torch.float64).numpy()
+        reward = np.zeros(self._B, dtype=np.float64)
+        terminated = np.zeros(self._B, dtype=bool)
+        for i, env in enumerate(self._envs):
+            obs, r, term, _, _ = env.step(a[i])
+            self._obs[i] = obs
+            reward[i] = r
+            terminated[i] = term
+        self._steps += 1
+        term = torch.as_tensor(terminated)[:, None]
+        truncated = (self._steps >= self.max_steps)[:, None] & ~term
+        return TensorDict(
+            {
+                keys.OBSERVATION: torch.as_tensor(self._obs, dtype=torch.float32),
+                keys.STEP_COUNT: self._steps.clone(),
+                keys.REWARD: torch.as_tensor(reward, dtype=torch.float32)[:, None],
+                keys.DONE: term | truncated,
+                keys.TERMINATED: term,
+                keys.TRUNCATED: truncated,
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+
+
+class HopperEnv(GymnasiumBatchEnv):
+    """gymnasium ``Hopper-v5``, batched ``[B]`` (see the module docstring)."""
+
+    def __init__(self, batch_size: Any = (16,), *, max_steps: int | None = None, seed: int | None = 0,
+                 device: Any = "cpu") -> None:
+        super().__init__(LOCOMOTION_IDS["hopper"], batch_size, max_steps=max_steps, seed=seed, device=device)
+
+
+class HopperV4Env(GymnasiumBatchEnv):
+    """gymnasium ``Hopper-v4`` (deprecated there; imitation 1.0.1's version), batched ``[B]``."""
+
+    def __init__(self, batch_size: Any = (16,), *, max_steps: int | None = None, seed: int | None = 0,
+                 device: Any = "cpu") -> None:
+        super().__init__(LOCOMOTION_IDS["hopper_v4"], batch_size, max_steps=max_steps, seed=seed, device=device)
+
+
+def _register() -> None:
+    from reirl_torch.envs import register
+    from reirl_torch.envs.control import shipped_expert
+
+    register("hopper", HopperEnv, test_kwargs={"batch_size": [4]},
+             expert=lambda **_kw: shipped_expert("hopper"))
+    register("hopper_v4", HopperV4Env, test_kwargs={"batch_size": [4]})
+
+
+_register()

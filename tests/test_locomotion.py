@@ -1,0 +1,76 @@
+"""Hopper (gymnasium Hopper-v5 as a batched TorchRL env, reirl_torch.envs.locomotion) and its recipe."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from reirl_torch import envs, keys
+
+gym = pytest.importorskip("gymnasium")
+pytest.importorskip("mujoco")
+
+
+def test_hopper_matches_gymnasium_step_by_step():
+    B, T = 3, 40
+    env = envs.make("hopper", batch_size=[B], seed=7)
+    td = env.reset()
+    gyms = [gym.make("Hopper-v5") for _ in range(B)]
+    first = [g.reset(seed=7 + b)[0] for b, g in enumerate(gyms)]
+    np.testing.assert_allclose(td[keys.OBSERVATION].numpy(), np.stack(first), rtol=1e-6, atol=1e-6)
+    rng = torch.Generator().manual_seed(1)
+    alive = torch.ones(B, dtype=torch.bool)
+    for _ in range(T):
+        a = torch.rand(B, 3, generator=rng) * 2 - 1
+        td.set(keys.ACTION, a)
+        out = env.step(td)["next"]
+        for b in range(B):
+            if not alive[b]:
+                continue
+            obs, r, term, trunc, _ = gyms[b].step(a[b].numpy().astype(np.float64))
+            np.testing.assert_allclose(out[keys.OBSERVATION][b].numpy(), obs, rtol=1e-5, atol=1e-5)
+            assert float(out[keys.REWARD][b]) == pytest.approx(float(r), rel=1e-5, abs=1e-5)
+            assert bool(out[keys.TERMINATED][b]) == bool(term)
+            alive[b] &= not term
+        td = out.exclude(keys.REWARD, keys.DONE, keys.TERMINATED, keys.TRUNCATED)
+    assert not alive.all(), "random torques should make at least one hopper fall in 40 steps"
+
+
+def test_hopper_partial_reset_truncation_and_specs():
+    from tensordict import TensorDict
+    from torchrl.envs.utils import check_env_specs, step_mdp
+
+    env = envs.make("hopper", batch_size=[2], seed=0, max_steps=3)
+    check_env_specs(env)
+    td = env.reset()
+    truncated = []
+    for _ in range(3):  # zero torques: the hopper stays up for 3 steps
+        td.set(keys.ACTION, torch.zeros(2, 3))
+        td = env.step(td)
+        truncated.append(td["next", keys.TRUNCATED].squeeze(-1).tolist())
+        td = step_mdp(td)
+    assert truncated == [[False, False], [False, False], [True, True]]
+    assert td[keys.STEP_COUNT].tolist() == [3, 3]
+    before = env._obs.copy()
+    env.reset(TensorDict({"_reset": torch.tensor([[True], [False]])}, batch_size=[2]))
+    assert env._steps.tolist() == [0, 3]
+    np.testing.assert_array_equal(env._obs[1], before[1])  # the unflagged env keeps its state
+    assert not np.array_equal(env._obs[0], before[0])
+
+
+def test_hopper_rejects_actions_outside_the_box():
+    env = envs.make("hopper", batch_size=[2], seed=0)
+    td = env.reset()
+    td.set(keys.ACTION, torch.tensor([[0.0, 0.0, 0.0], [1.5, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match="outside the box"):
+        env.step(td)
+    td.set(keys.ACTION, torch.tensor([[0.0, float("nan"), 0.0], [0.0, 0.0, 0.0]]))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(td)
+
+
+def test_hopper_v4_is_registered_and_steps():
+    env = envs.make("hopper_v4", batch_size=[2], seed=0)
+    td = env.rollout(5, break_when_any_done=False)
+    assert td["next", keys.OBSERVATION].shape == (2, 5, 11)
