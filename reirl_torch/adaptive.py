@@ -281,22 +281,27 @@ def ppo_round_train(
     total_frames: int = 20_000,
     num_envs: int = 8,
     warm_start: bool = True,
+    init_policy: str | None = None,
     **ppo_kwargs: Any,
 ) -> tuple[Any, dict]:
     """PPO (``reirl_torch.ppo.train_ppo``) on the current learned reward; the "ppo" round trainer.
 
-    Warm-started from the previous round's actor when ``warm_start`` (the critic is fresh). The
-    returned sampling policy is the trained actor writing ``keys.SAMPLING_LOG_PROB``; its state is the
-    actor's :class:`reirl_torch.ppo.PolicyConfig` (plain dict) and weights.
+    Warm-started from the previous round's actor when ``warm_start`` (the critic is fresh); the first
+    round starts from ``init_policy`` (a :func:`reirl_torch.ppo.save_policy` file, e.g. a behaviour-cloned
+    actor) when given, else from a fresh actor. The returned sampling policy is the trained actor writing
+    ``keys.SAMPLING_LOG_PROB``; its state is the actor's :class:`reirl_torch.ppo.PolicyConfig` (plain
+    dict) and weights.
     """
     try:
-        from reirl_torch.ppo import train_ppo
+        from reirl_torch.ppo import load_policy, train_ppo
     except ImportError as e:  # pragma: no cover - reirl_torch.ppo provides it
         raise ImportError(f"the 'ppo' round trainer needs reirl_torch.ppo.train_ppo: {e}") from e
     actor0 = None
     if previous is not None and warm_start:
         actor0 = _ppo_actor(previous["config"], keys.PPO_LOG_PROB)
         actor0.load_state_dict(previous["weights"])
+    elif previous is None and init_policy is not None:
+        actor0, _ = load_policy(init_policy, log_prob_key=keys.PPO_LOG_PROB)
     result = train_ppo(env_fn(int(num_envs))(), reward, total_frames=int(total_frames), seed=int(seed), actor=actor0, **ppo_kwargs)
     config = _ppo_config_dict(result.actor.policy_config)
     weights = {k: v.detach().clone() for k, v in result.actor.state_dict().items()}

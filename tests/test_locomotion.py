@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -74,3 +76,46 @@ def test_hopper_v4_is_registered_and_steps():
     env = envs.make("hopper_v4", batch_size=[2], seed=0)
     td = env.rollout(5, break_when_any_done=False)
     assert td["next", keys.OBSERVATION].shape == (2, 5, 11)
+
+
+def _tiny_recipe(tmp_path, epochs):
+    """recipes/hopper.yaml with a few thousand frames: the same keys, smaller numbers, output under tmp_path."""
+    import yaml
+
+    from reirl_torch.data import Trajectories
+
+    root = Path(__file__).resolve().parent.parent
+    cfg = yaml.safe_load((root / "recipes" / "hopper.yaml").read_text())
+    demos = Trajectories.load(root / cfg["data"]["demos_path"])
+    demos[:2].save(tmp_path / "demos.pt")
+    cfg["trainer"].update(max_epochs=epochs, default_root_dir=str(tmp_path), logger=False, enable_progress_bar=False)
+    cfg["trainer"]["callbacks"][0]["init_args"]["dirpath"] = str(tmp_path / "ckpt")
+    cfg["data"].update(demos_path=str(tmp_path / "demos.pt"), num_samples=4, num_envs=4, resample_every=1, resample_size=2)
+    cfg["data"]["round_kwargs"].update(total_frames=256, num_envs=2, frames_per_batch=128, minibatch_size=64, num_epochs=1,
+                                       init_policy=str(root / cfg["data"]["round_kwargs"]["init_policy"]))
+    path = tmp_path / f"hopper_{epochs}.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_hopper_recipe_fits_resumes_and_recovers(tmp_path, capsys):
+    """`reirl fit --config recipes/hopper.yaml` at a few thousand frames: MLP reward, PPO rounds, resume, recover."""
+    from reirl_torch.cli import main as cli_main
+    from reirl_torch.lightning import load_reirl_checkpoint
+
+    full = tmp_path / "full"
+    full.mkdir()
+    assert cli_main(["fit", "--config", str(_tiny_recipe(full, 2))]) == 0
+    fitted = load_reirl_checkpoint(full / "ckpt" / "last.ckpt")
+    assert fitted.theta.shape == (16,) and torch.isfinite(fitted.theta).all()
+    part = tmp_path / "part"
+    part.mkdir()
+    assert cli_main(["fit", "--config", str(_tiny_recipe(part, 1))]) == 0
+    assert cli_main(["fit", "--config", str(_tiny_recipe(part, 2)), "--ckpt_path", str(part / "ckpt" / "last.ckpt")]) == 0
+    resumed = load_reirl_checkpoint(part / "ckpt" / "last.ckpt")
+    assert torch.equal(resumed.theta, fitted.theta)
+    capsys.readouterr()
+    out = tmp_path / "recover"
+    assert cli_main(["recover", "--ckpt", str(full / "ckpt" / "last.ckpt"), "--out", str(out), "--frames", "256",
+                     "--episodes", "2", "--quiet", "--json"]) == 0
+    assert (out / "policy.pt").is_file() and (out / "recover.json").is_file()

@@ -59,6 +59,8 @@ __all__ = [
 
 DATA = Path(__file__).resolve().parent.parent / "data"
 METHODS = ("reirl", "gail", "bc")
+PLOT_LABELS = {"reirl": "RE-IRL + PPO", "gail": "GAIL (same PPO)", "imitation_gail": "imitation 1.0.1 GAIL",
+               "imitation_airl": "imitation 1.0.1 AIRL"}
 TASKS: dict[str, dict[str, Any]] = {
     "cartpole": {
         "env": "cartpole",
@@ -327,11 +329,17 @@ def steps_to(curve: list[dict], level: float) -> float | None:
     return None
 
 
+def _methods_of(records: list[dict]) -> list[str]:
+    """:data:`METHODS` first, then any other method the records hold (e.g. imitation's rows), in order of appearance."""
+    seen = list(dict.fromkeys(r["method"] for r in records))
+    return [m for m in METHODS if m in seen] + [m for m in seen if m not in METHODS]
+
+
 def summarize(records: list[dict], level: float = 0.9) -> list[dict]:
     """Per (task, method): mean/std of the final normalized return and the env steps to reach ``level``."""
     out = []
     for task in sorted({r["task"] for r in records}):
-        for method in METHODS:
+        for method in _methods_of(records):
             rs = [r for r in records if r["task"] == task and r["method"] == method]
             if not rs:
                 continue
@@ -359,7 +367,8 @@ def plot(records: list[dict], path: Path) -> None:
     tasks = sorted({r["task"] for r in records})
     fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 4), squeeze=False)
     for ax, task in zip(axes[0], tasks):
-        for method, color in zip(METHODS, ("C0", "C1", "C2")):
+        for i, method in enumerate(_methods_of(records)):
+            color = f"C{i}"
             rs = [r for r in records if r["task"] == task and r["method"] == method]
             if not rs:
                 continue
@@ -374,7 +383,7 @@ def plot(records: list[dict], path: Path) -> None:
             ys = [[r["curve"][i]["normalized"] for r in rs] for i in range(n)]
             m = [statistics.fmean(y) for y in ys]
             s = [statistics.stdev(y) if len(y) > 1 else 0.0 for y in ys]
-            label = {"reirl": "RE-IRL + PPO", "gail": "GAIL (same PPO)"}[method]
+            label = PLOT_LABELS.get(method, method)
             ax.plot(x, m, color=color, marker="o", ms=3, label=label)
             ax.fill_between(x, [a - b for a, b in zip(m, s)], [a + b for a, b in zip(m, s)], color=color, alpha=0.15)
         ax.axhline(1.0, color="k", lw=0.5)

@@ -1,23 +1,285 @@
 """MuJoCo locomotion against the field (issue 10): Hopper-v5, RE-IRL + PPO next to GAIL and BC.
 
 The task is registered into :data:`reirl_torch.reproduce.control.TASKS` (``"hopper"``), so the expert,
-demonstrations, references and records share the control harness's code and record format.
+demonstrations, references, records, summary and figure are the control harness's
+(:mod:`reirl_torch.reproduce.control`); only the RE-IRL row differs: an MLP reward fitted by Lightning
+with adaptive PPO rounds weighted as a mixture, as ``recipes/hopper.yaml``.
+
+Protocol (declared before any run; :data:`HOPPER` holds the numbers):
+
+* **Expert**: PPO on the true reward, 1M frames (``RECOVERY_PRESETS["hopper"]``, seed 0), shipped as
+  ``reirl_torch/data/hopper_expert.pt``; 20 deterministic demonstrations in ``hopper_demos.pt``.
+* **Per seed**: 10 of the 20 demonstrations, drawn by the seed (:func:`~reirl_torch.reproduce.control.load_demos`).
+* **Budget**: ``budget`` env steps per PPO-based run (RE-IRL counts every step it takes: its uniform
+  samples, its rounds' PPO and samples, and the final PPO); BC takes none.
+* **Warm start** (both PPO methods alike): the seed's BC actor (the BC row), so that the comparison asks
+  what each reward adds to BC within the budget.
+* **RE-IRL**: ``REIRLModule`` with ``MLPFeatures`` on ``("next", "observation")`` (sigmoid outputs),
+  Adam, ``l2`` on theta, weight decay on the MLP; ``REIRLDataModule`` with ``num_samples`` uniform
+  episodes (pi = U, weights 1) and a PPO round every ``resample_every`` epochs (``resample_size``
+  episodes each, ``round_frames`` PPO frames, warm-started from the previous round, the first from BC),
+  weighted as the mixture ``ln U - ln sum_m (N_m/N) pi_m``; then PPO on the fitted reward (scale-only
+  standardization: Hopper terminates) from the last round's actor for the rest of the budget.
+* **GAIL**: ``reirl_torch.baselines.gail`` (TorchRL ``GAILLoss`` + the same PPO), the whole budget.
+* **Evaluation**: 10 deterministic episodes of the true reward, every ``budget / 8`` PPO frames and at
+  the end, on an evaluation env seeded apart from training.
 
 Example:
     >>> from reirl_torch.reproduce.control import TASKS
-    >>> TASKS["hopper"]["env"]
-    'hopper'
+    >>> TASKS["hopper"]["env"], TASKS["hopper"]["budget"]
+    ('hopper', 250000)
 """
 
 from __future__ import annotations
 
-from typing import Any
+import json
+import math
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Sequence
 
+import torch
+
+from reirl_torch import envs, keys
 from reirl_torch.reproduce import control
 
-__all__ = ["HOPPER"]
+__all__ = ["HOPPER", "LOCOMOTION_METHODS", "make_bc_policy", "reirl_fit", "run_one", "reproduce_locomotion", "load_records"]
+
+LOCOMOTION_METHODS = ("reirl", "gail", "bc")
+IMITATION_FILE = "imitation_results.json"
 
 HOPPER: dict[str, Any] = {
     "env": "hopper",
+    "num_demos": 10,
+    "eval_episodes": 10,
+    "bc_epochs": 200,
+    "budget": 250_000,
+    "warm_start": "bc",
+    "ppo_frames": 250_000,  # the control harness's name for the PPO budget (GAIL / the final RE-IRL PPO)
+    "gamma_counts": 0.99,
+    "features": {
+        "class_path": "reirl_torch.features.MLPFeatures",
+        "init_args": {"in_keys": [["next", "observation"]], "in_dims": [11], "num_features": 16, "hidden": [64]},
+    },
+    "reirl": {
+        "optimizer": "adam", "lr": 0.01, "l2": 1.0, "weight_decay": 1e-4,
+        "num_samples": 100, "resample_every": 40, "resample_size": 8, "rounds": 3, "round_frames": 25_000,
+    },
 }
 control.TASKS.setdefault("hopper", HOPPER)
+
+
+def _ppo_settings(task: str) -> tuple[dict, int, str]:
+    from reirl_torch.ppo import RECOVERY_PRESETS
+
+    ppo = dict(RECOVERY_PRESETS[task])
+    ppo.pop("total_frames")
+    return ppo, ppo.pop("num_envs"), ppo.pop("standardize")
+
+
+def _ppo_frames(total: int, frames_per_batch: int, num_envs: int) -> int:
+    """Frames :func:`~reirl_torch.ppo.train_ppo` actually runs for ``total_frames=total``."""
+    fpb = int(math.ceil(frames_per_batch / num_envs) * num_envs)
+    return max(1, math.ceil(total / fpb)) * fpb
+
+
+def _bc_actor(task: str, demos: Any, seed: int) -> tuple[Any, list[float]]:
+    from reirl_torch.baselines.bc import behavioral_cloning
+    from reirl_torch.ppo import build_actor_critic
+
+    torch.manual_seed(seed)
+    actor, _ = build_actor_critic(envs.make(control.TASKS[task]["env"], batch_size=[1]))
+    nll = behavioral_cloning(actor, demos, epochs=control.TASKS[task]["bc_epochs"], seed=seed)
+    return actor, nll
+
+
+def make_bc_policy(task: str = "hopper", *, seed: int = 0, out: str | Path | None = None) -> dict:
+    """Behaviour-clone all the shipped demonstrations of ``task`` and save ``<task>_bc.pt`` (the recipe's warm start).
+
+    Returns the info saved with it: the BC actor's true return over 20 deterministic evaluation episodes.
+    """
+    from reirl_torch.ppo import evaluate_policy, save_policy
+
+    from reirl_torch.data import Trajectories
+
+    out = Path(out) if out is not None else control.DATA
+    demos = Trajectories.load(out / f"{task}_demos.pt")
+    actor, nll = _bc_actor(task, demos, seed)
+    ev = evaluate_policy(envs.make(control.TASKS[task]["env"], batch_size=[20], seed=123_457), actor, 20, seed=123_457)
+    info = {"task": task, "seed": seed, "num_demos": len(demos), "bc_epochs": control.TASKS[task]["bc_epochs"],
+            "final_nll": nll[-1], "bc_return_20": [ev["mean"], ev["std"]]}
+    save_policy(out / f"{task}_bc.pt", actor, actor.policy_config, extra=info)
+    return info
+
+
+def reirl_fit(task: str, demos_path: str | Path, *, seed: int, init_policy: str | Path | None = None,
+              root: str | Path | None = None) -> tuple[Any, Any, dict]:
+    """The RE-IRL fit of the harness (Lightning, MLP reward, adaptive PPO rounds) -> ``(module, datamodule, info)``.
+
+    ``info`` holds the env steps the fit used (uniform samples, round PPO frames, round samples) and the
+    final weight diagnostics (ESS, its fraction of N, the spread of ln w, the largest normalized weight).
+    """
+    import warnings
+
+    import lightning as L
+
+    from reirl_torch.lightning import REIRLDataModule, REIRLModule
+
+    cfg = control.TASKS[task]
+    rc = cfg["reirl"]
+    ppo, B, standardize = _ppo_settings(task)
+    round_kwargs = {**ppo, "total_frames": rc["round_frames"], "num_envs": B, "standardize": standardize}
+    if init_policy is not None:
+        round_kwargs["init_policy"] = str(init_policy)
+    L.seed_everything(seed, workers=False, verbose=False)
+    dm = REIRLDataModule(env=cfg["env"], demos_path=str(demos_path), num_samples=rc["num_samples"],
+                         num_envs=rc["num_samples"], seed=seed, resample_every=rc["resample_every"],
+                         resample_size=rc["resample_size"], round_trainer="ppo", round_kwargs=round_kwargs)
+    module = REIRLModule(env=cfg["env"], features=cfg["features"], gamma=cfg["gamma_counts"],
+                         optimizer=rc["optimizer"], lr=rc["lr"], l2=rc["l2"], weight_decay=rc["weight_decay"])
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        trainer = L.Trainer(max_epochs=rc["resample_every"] * rc["rounds"], logger=False, enable_checkpointing=False,
+                            enable_progress_bar=False, enable_model_summary=False,
+                            default_root_dir=str(root or tmp))
+        trainer.fit(module, datamodule=dm)
+    rounds = len(dm.sampled) - 1
+    sample_steps = int(sum(int(t.mask.sum()) for t in dm.sampled))
+    round_ppo = rounds * _ppo_frames(rc["round_frames"], ppo["frames_per_batch"], B)
+    with torch.no_grad():  # where the final tilted weights sit: per round, mean ln w and the share of the mass
+        counts = torch.cat([t.feature_counts(module.feature_map, cfg["gamma_counts"]).to(torch.float64) for t in dm.sampled])
+        log_w = dm.mixture_log_weights().to(torch.float64)
+        p = torch.softmax(counts @ module.theta.detach().to(torch.float64) + log_w, 0)
+    bounds = [0]
+    for n in dm.round_sizes():
+        bounds.append(bounds[-1] + n)
+    d = module.diagnostics
+    info = {
+        "rounds": rounds, "round_sizes": dm.round_sizes(), "sample_steps": sample_steps, "round_ppo_frames": round_ppo,
+        "fit_env_steps": sample_steps + round_ppo,
+        **{k: float(d[k]) for k in ("negative_dual", "ess", "ess_fraction", "log_weight_spread", "max_weight",
+                                    "feature_gap", "theta_norm") if k in d},
+        "min_ess_fraction": module.min_ess_fraction, "low_ess": bool(module.low_ess),
+        "round_mean_log_weight": [round(float(log_w[a:b].mean()), 2) for a, b in zip(bounds, bounds[1:])],
+        "round_weight_mass": [float(p[a:b].sum()) for a, b in zip(bounds, bounds[1:])],
+        "round_mean_length": [round(float(t.mask.sum(-1).double().mean()), 1) for t in dm.sampled],
+    }
+    return module, dm, info
+
+
+def run_one(task: str, method: str, seed: int, *, budget: int | None = None, progress: bool = False) -> dict:
+    """One record of ``method`` on ``task`` with run seed ``seed``: the control harness's record format."""
+    from reirl_torch.ppo import save_policy, train_ppo
+
+    if method not in LOCOMOTION_METHODS:
+        raise ValueError(f"locomotion run_one: unknown method {method!r}; known {LOCOMOTION_METHODS}.")
+    cfg = control.TASKS[task]
+    budget = int(budget or cfg["budget"])
+    sd = control.run_seeds(seed)
+    ref = control.references(task, seed)
+    demos = control.load_demos(task, cfg["num_demos"], seed=sd["demos"])
+    eval_fn = control._eval_fn(task, sd["eval"], ref["expert"], ref["random"])
+    eval_every = max(1, budget // 8)
+    ppo, B, standardize = _ppo_settings(task)
+    t0 = time.perf_counter()
+    rec: dict[str, Any] = {"task": task, "method": method, "seed": seed, "num_demos": cfg["num_demos"],
+                           "budget": budget, "warm_start": cfg["warm_start"], **ref}
+    bc, nll = _bc_actor(task, demos, sd["bc"])
+    bc_eval = eval_fn(bc)
+    if method == "bc":
+        rec.update(curve=[{"env_steps": 0, **bc_eval}], final=bc_eval["normalized"], env_steps=0, bc_final_nll=nll[-1])
+        rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
+        return rec
+    warm = bc if cfg["warm_start"] == "bc" else None
+    curve = [{"env_steps": 0, **bc_eval}] if warm is not None else []
+    with tempfile.TemporaryDirectory() as tmp:
+        if method == "reirl":
+            demos_path = Path(tmp) / "demos.pt"
+            demos.save(demos_path)
+            init = None
+            if warm is not None:
+                init = Path(tmp) / "bc.pt"
+                save_policy(init, warm, warm.policy_config)
+            module, dm, info = reirl_fit(task, demos_path, seed=sd["samples"], init_policy=init, root=tmp)
+            rec["fit"] = info
+            used = info["fit_env_steps"]
+            actor0 = warm
+            if info["rounds"]:  # continue from the last round's actor (trained on the reward of that epoch)
+                from reirl_torch.adaptive import _ppo_actor
+
+                state = dm.round_states[-1]
+                actor0 = _ppo_actor(state["config"], keys.PPO_LOG_PROB)
+                actor0.load_state_dict(state["weights"])
+            res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), module.reward(), seed=sd["ppo"],
+                            total_frames=max(1, budget - used), standardize=standardize, actor=actor0,
+                            eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
+        else:
+            from reirl_torch.baselines.gail import gail
+
+            used = 0
+            res = gail(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), demos, total_frames=budget,
+                       seed=sd["ppo"], ppo_kwargs={**ppo, "actor": warm}, eval_fn=eval_fn, eval_every=eval_every,
+                       progress=progress)
+    curve += [{"env_steps": used + e["frames"], **{k: v for k, v in e.items() if k != "frames"}}
+              for e in res.evaluations]
+    rec.update(curve=curve, final=curve[-1]["normalized"], env_steps=curve[-1]["env_steps"],
+               ppo_frames=res.frames, bc_final_nll=nll[-1])
+    rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
+    return rec
+
+
+def load_records(out: str | Path) -> list[dict]:
+    """Records of ``out/results.json`` plus, when present, ``out/imitation_results.json`` (same schema)."""
+    out = Path(out)
+    records: list[dict] = []
+    for name in ("results.json", IMITATION_FILE):
+        p = out / name
+        if p.is_file():
+            records += json.loads(p.read_text()).get("records", [])
+    return records
+
+
+def reproduce_locomotion(
+    tasks: Sequence[str] = ("hopper",),
+    *,
+    seeds: int = 5,
+    seed: int = 0,
+    methods: Sequence[str] = LOCOMOTION_METHODS,
+    budget: int | None = None,
+    out: str | Path = "benchmarks/locomotion",
+    verbose: bool = True,
+) -> list[dict]:
+    """Run every (task, method, seed) record; write ``out/results.json`` and ``out/locomotion.png``.
+
+    Records are written after each run; a rerun skips the records already there with the same budget.
+    The summary and the figure also take the records of ``out/imitation_results.json`` (imitation 1.0.1's
+    GAIL / AIRL, written by their own harness in their own virtual environment) when that file exists.
+    """
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "results.json"
+    records: list[dict] = []
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if old.get("budget") == budget:
+            records = old.get("records", [])
+    done = {(r["task"], r["method"], r["seed"]) for r in records}
+    for task in tasks:
+        for s in range(seed, seed + seeds):
+            for method in methods:
+                if (task, method, s) in done:
+                    continue
+                rec = run_one(task, method, s, budget=budget)
+                records.append(rec)
+                if verbose:
+                    print(f"[locomotion] {task} {method} seed {s}: final normalized {rec['final']:.3f} "
+                          f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
+                tmp = path.with_suffix(".tmp")
+                tmp.write_text(json.dumps({"budget": budget, "tasks": {t: control.TASKS[t] for t in tasks},
+                                           "records": records, "summary": control.summarize(records)},
+                                          indent=1, default=str))
+                tmp.replace(path)
+    everything = load_records(out)
+    control.plot(everything, out / "locomotion.png")
+    return everything
