@@ -7,7 +7,7 @@
     reirl evaluate --ckpt runs/fit/racetrack/last.ckpt   # the paper's metrics of a fitted reward
     reirl recover --ckpt checkpoints/racetrack.ckpt      # PPO policy recovery from a fitted reward
     reirl recover --ckpt checkpoints/racetrack.ckpt --out runs/recover   # PPO on the fitted reward; true return
-    reirl reproduce racetrack|racetrack_long|gridworld|ball_in_cup|control [--seeds S] [--samples 10,20,...] [--out DIR]
+    reirl reproduce racetrack|racetrack_long|gridworld|ball_in_cup|control|locomotion [--seeds S] [--samples 10,20,...] [--out DIR]
         (tabular: [--methods ...] [--features classes|onehot|spatial] [--reirl-optimizer lbfgs|subgradient]
          [--reirl-steps K] [--reirl-step-size A] [--reirl-l2 L] [--hoeffding-delta D])
 
@@ -27,7 +27,7 @@ from pathlib import Path
 
 __all__ = ["main", "recipe_dirs", "resolve_recipe", "build_parser", "check_fit_args"]
 
-REPRODUCIBLE = ("racetrack", "racetrack_long", "gridworld", "ball_in_cup", "control")
+REPRODUCIBLE = ("racetrack", "racetrack_long", "gridworld", "ball_in_cup", "control", "locomotion")
 CKPT_HELP = (
     "a REIRLModule checkpoint: a local .ckpt file written by `reirl fit` (e.g. runs/fit/racetrack/last.ckpt, "
     "the newest fit) or a shipped one (checkpoints/racetrack.ckpt); loaded with weights_only=True"
@@ -403,7 +403,7 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--out", type=str, default=None,
                        help="output folder (default: runs/reproduce/<benchmark>/version_<k>, a new k per run)")
         p.add_argument("--quick", action="store_true", help="tiny smoke run")
-        p.add_argument("--methods", type=str, default=None, help="tabular: comma-separated subset of the methods")
+        p.add_argument("--methods", type=str, default=None, help="tabular, locomotion: comma-separated subset of the methods")
         p.add_argument("--features", type=str, default="classes", help="gridworld learner features: classes|onehot|spatial")
         p.add_argument("--reirl-optimizer", type=str, default=None, help="tabular RE-IRL: lbfgs|subgradient")
         p.add_argument("--reirl-steps", type=int, default=None, help="tabular RE-IRL subgradient: number of Eq. 8 steps")
@@ -465,6 +465,12 @@ def _reproduce(argv: list[str]) -> int:
 
         reproduce_control(seeds=a.seeds or (2 if a.quick else 5), seed=a.seed, out=out,
                           frames=4096 if a.quick else None)
+    elif a.benchmark == "locomotion":
+        from reirl_torch.reproduce.locomotion import LOCOMOTION_METHODS, QUICK, reproduce_locomotion
+
+        methods = tuple(m.strip() for m in a.methods.split(",")) if a.methods else LOCOMOTION_METHODS
+        reproduce_locomotion(seeds=a.seeds or (1 if a.quick else 5), seed=a.seed, out=out, methods=methods,
+                             settings=QUICK if a.quick else None)
     elif a.benchmark == "ball_in_cup":
         from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
 

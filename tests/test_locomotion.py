@@ -14,11 +14,12 @@ gym = pytest.importorskip("gymnasium")
 pytest.importorskip("mujoco")
 
 
-def test_hopper_matches_gymnasium_step_by_step():
+@pytest.mark.parametrize("name,gym_id", [("hopper", "Hopper-v5"), ("hopper_v4", "Hopper-v4")])
+def test_hopper_matches_gymnasium_step_by_step(name, gym_id):
     B, T = 3, 40
-    env = envs.make("hopper", batch_size=[B], seed=7)
+    env = envs.make(name, batch_size=[B], seed=7)
     td = env.reset()
-    gyms = [gym.make("Hopper-v5") for _ in range(B)]
+    gyms = [gym.make(gym_id) for _ in range(B)]
     first = [g.reset(seed=7 + b)[0] for b, g in enumerate(gyms)]
     np.testing.assert_allclose(td[keys.OBSERVATION].numpy(), np.stack(first), rtol=1e-6, atol=1e-6)
     rng = torch.Generator().manual_seed(1)
@@ -90,7 +91,8 @@ def _tiny_recipe(tmp_path, epochs):
     demos[:2].save(tmp_path / "demos.pt")
     cfg["trainer"].update(max_epochs=epochs, default_root_dir=str(tmp_path), logger=False, enable_progress_bar=False)
     cfg["trainer"]["callbacks"][0]["init_args"]["dirpath"] = str(tmp_path / "ckpt")
-    cfg["data"].update(demos_path=str(tmp_path / "demos.pt"), num_samples=4, num_envs=4, resample_every=1, resample_size=2)
+    cfg["data"].update(demos_path=str(tmp_path / "demos.pt"), num_samples=4, num_envs=4, resample_every=1, resample_size=2,
+                       sample_horizon=100)
     cfg["data"]["round_kwargs"].update(total_frames=256, num_envs=2, frames_per_batch=128, minibatch_size=64, num_epochs=1,
                                        init_policy=str(root / cfg["data"]["round_kwargs"]["init_policy"]))
     path = tmp_path / f"hopper_{epochs}.yaml"
@@ -98,8 +100,8 @@ def _tiny_recipe(tmp_path, epochs):
     return path
 
 
-def test_hopper_recipe_fits_resumes_and_recovers(tmp_path, capsys):
-    """`reirl fit --config recipes/hopper.yaml` at a few thousand frames: MLP reward, PPO rounds, resume, recover."""
+def test_hopper_recipe_fits_and_resumes(tmp_path):
+    """`reirl fit --config recipes/hopper.yaml` at a few thousand frames: MLP reward, PPO rounds, exact resume."""
     from reirl_torch.cli import main as cli_main
     from reirl_torch.lightning import load_reirl_checkpoint
 
@@ -114,8 +116,40 @@ def test_hopper_recipe_fits_resumes_and_recovers(tmp_path, capsys):
     assert cli_main(["fit", "--config", str(_tiny_recipe(part, 2)), "--ckpt_path", str(part / "ckpt" / "last.ckpt")]) == 0
     resumed = load_reirl_checkpoint(part / "ckpt" / "last.ckpt")
     assert torch.equal(resumed.theta, fitted.theta)
-    capsys.readouterr()
+
+
+@pytest.mark.slow
+def test_hopper_recipe_then_reirl_recover(tmp_path):
+    """`reirl recover` on the recipe's fitted reward (slow: it evaluates 1000-step episodes of three policies)."""
+    import json
+
+    from reirl_torch.cli import main as cli_main
+
+    assert cli_main(["fit", "--config", str(_tiny_recipe(tmp_path, 1))]) == 0
     out = tmp_path / "recover"
-    assert cli_main(["recover", "--ckpt", str(full / "ckpt" / "last.ckpt"), "--out", str(out), "--frames", "256",
-                     "--episodes", "2", "--quiet", "--json"]) == 0
-    assert (out / "policy.pt").is_file() and (out / "recover.json").is_file()
+    assert cli_main(["recover", "--ckpt", str(tmp_path / "ckpt" / "last.ckpt"), "--out", str(out), "--frames", "256",
+                     "--episodes", "1", "--quiet", "--json"]) == 0
+    summary = json.loads((out / "recover.json").read_text())["summary"]
+    assert (out / "policy.pt").is_file() and summary["frames"] >= 256  # whole PPO batches (the preset's 2048)
+
+
+@pytest.mark.slow
+def test_reproduce_locomotion_quick_runs_every_method(tmp_path):
+    """`reirl reproduce locomotion --quick`: every row's path at a few thousand frames (no performance claim)."""
+    import json
+
+    from reirl_torch.cli import main as cli_main
+
+    assert cli_main(["reproduce", "locomotion", "--quick", "--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert sorted(r["method"] for r in data["records"]) == ["bc", "gail", "reirl"]
+    reirl = next(r for r in data["records"] if r["method"] == "reirl")
+    assert reirl["fit"]["rounds"] == 2 and len(reirl["fit"]["round_weight_mass"]) == 3
+    assert reirl["env_steps"] >= reirl["fit"]["fit_env_steps"] and (tmp_path / "locomotion.png").is_file()
+
+
+def test_reproduce_locomotion_refuses_unknown_methods(tmp_path):
+    from reirl_torch.reproduce.locomotion import reproduce_locomotion
+
+    with pytest.raises(ValueError, match="unknown methods.*airl"):
+        reproduce_locomotion(methods=("airl",), out=tmp_path)

@@ -142,14 +142,7 @@ class GymnasiumBatchEnv(EnvBase):
             raise ValueError(f"{self.env_id}: action outside the box [{self._low.tolist()}, {self._high.tolist()}] "
                              f"(or NaN), e.g. {bad[0].tolist()}; actors must act inside the action spec "
                              "(TanhNormal rescaled to the box), never clip a Gaussian sample.")
-        a = action.detach().to(torch.float64).numpy()
-        reward = np.zeros(self._B, dtype=np.float64)
-        terminated = np.zeros(self._B, dtype=bool)
-        for i, env in enumerate(self._envs):
-            obs, r, term, _, _ = env.step(a[i])
-            self._obs[i] = obs
-            reward[i] = r
-            terminated[i] = term
+        reward, terminated = self._physics_step(action.detach().to(torch.float64).numpy())
         self._steps += 1
         term = torch.as_tensor(terminated)[:, None]
         truncated = (self._steps >= self.max_steps)[:, None] & ~term
@@ -167,7 +160,71 @@ class GymnasiumBatchEnv(EnvBase):
         )
 
 
-class HopperEnv(GymnasiumBatchEnv):
+    def _physics_step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Step every env with its row of ``action``; writes ``self._obs``, returns ``(reward [B], terminated [B])``."""
+        reward = np.zeros(self._B, dtype=np.float64)
+        terminated = np.zeros(self._B, dtype=bool)
+        for i, env in enumerate(self._envs):
+            obs, r, term, _, _ = env.step(action[i])
+            self._obs[i] = obs
+            reward[i] = r
+            terminated[i] = term
+        return reward, terminated
+
+
+class _HopperBase(GymnasiumBatchEnv):
+    """Hopper's step with the per-env Python of gymnasium's ``step`` (reward, health, observation) done once
+    for the batch in numpy: the same ``mj_step`` calls on the same ``MjData``, the same formulas
+    (``gymnasium/envs/mujoco/hopper_v4.py`` and ``hopper_v5.py`` share them; ``tests/test_locomotion.py``
+    checks them against ``gymnasium.make(...).step`` step by step). One difference between the versions:
+    v4 pays the healthy reward whenever ``terminate_when_unhealthy`` (so also on the step that falls),
+    v5 only on healthy steps (:attr:`healthy_reward_when_terminating`)."""
+
+    healthy_reward_when_terminating = False
+
+    def __init__(self, env_id: str, batch_size: Any, *, max_steps: int | None, seed: int | None, device: Any) -> None:
+        super().__init__(env_id, batch_size, max_steps=max_steps, seed=seed, device=device)
+        e = self._envs[0]
+        self._frame_skip = int(e.frame_skip)
+        self._dt = float(e.dt)
+        self._state_range = tuple(map(float, e._healthy_state_range))
+        self._z_range = tuple(map(float, e._healthy_z_range))
+        self._angle_range = tuple(map(float, e._healthy_angle_range))
+        self._forward_w = float(e._forward_reward_weight)
+        self._healthy_r = float(e._healthy_reward)
+        self._ctrl_w = float(e._ctrl_cost_weight)
+        self._terminate = bool(e._terminate_when_unhealthy)
+        self._exclude_x = bool(e._exclude_current_positions_from_observation)
+
+    def _physics_step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        import mujoco
+
+        B = self._B
+        x_before = np.empty(B)
+        qpos = np.empty((B, self._envs[0].model.nq))
+        qvel = np.empty((B, self._envs[0].model.nv))
+        for i, env in enumerate(self._envs):
+            x_before[i] = env.data.qpos[0]
+            env.data.ctrl[:] = action[i]
+            mujoco.mj_step(env.model, env.data, nstep=self._frame_skip)
+            mujoco.mj_rnePostConstraint(env.model, env.data)
+            qpos[i] = env.data.qpos
+            qvel[i] = env.data.qvel
+        x_velocity = (qpos[:, 0] - x_before) / self._dt
+        state = np.concatenate([qpos, qvel], 1)[:, 2:]
+        lo, hi = self._state_range
+        healthy = (np.all((lo < state) & (state < hi), axis=1)
+                   & (self._z_range[0] < qpos[:, 1]) & (qpos[:, 1] < self._z_range[1])
+                   & (self._angle_range[0] < qpos[:, 2]) & (qpos[:, 2] < self._angle_range[1]))
+        paid = (healthy | self._terminate) if self.healthy_reward_when_terminating else healthy
+        reward = self._forward_w * x_velocity + paid * self._healthy_r - self._ctrl_w * np.square(action).sum(1)
+        pos = qpos[:, 1:] if self._exclude_x else qpos
+        self._obs[:] = np.concatenate([pos, np.clip(qvel, -10, 10)], 1)
+        terminated = ~healthy if self._terminate else np.zeros(B, dtype=bool)
+        return reward, terminated
+
+
+class HopperEnv(_HopperBase):
     """gymnasium ``Hopper-v5``, batched ``[B]`` (see the module docstring)."""
 
     def __init__(self, batch_size: Any = (16,), *, max_steps: int | None = None, seed: int | None = 0,
@@ -175,8 +232,10 @@ class HopperEnv(GymnasiumBatchEnv):
         super().__init__(LOCOMOTION_IDS["hopper"], batch_size, max_steps=max_steps, seed=seed, device=device)
 
 
-class HopperV4Env(GymnasiumBatchEnv):
+class HopperV4Env(_HopperBase):
     """gymnasium ``Hopper-v4`` (deprecated there; imitation 1.0.1's version), batched ``[B]``."""
+
+    healthy_reward_when_terminating = True
 
     def __init__(self, batch_size: Any = (16,), *, max_steps: int | None = None, seed: int | None = 0,
                  device: Any = "cpu") -> None:

@@ -246,29 +246,31 @@ def fit_reward(task: str, demos: Trajectories, samples: Trajectories) -> tuple[A
     return LinearReward(fm, res.theta.to(torch.get_default_dtype())), info
 
 
-def _eval_fn(task: str, seed: int, expert: float, random: float):
+def _eval_fn(task: str, seed: int, expert: float, random: float, episodes: int | None = None):
     from reirl_torch.ppo import evaluate_policy
 
     cfg = TASKS[task]
-    env = envs.make(cfg["env"], batch_size=[cfg["eval_episodes"]], seed=seed)
+    n = int(episodes or cfg["eval_episodes"])
+    env = envs.make(cfg["env"], batch_size=[n], seed=seed)
 
     def fn(actor: Any) -> dict:
-        r = evaluate_policy(env, actor, cfg["eval_episodes"], seed=seed)
+        r = evaluate_policy(env, actor, n, seed=seed)
         return {"return": r["mean"], "return_std": r["std"], "normalized": (r["mean"] - random) / (expert - random)}
 
     return fn
 
 
-def references(task: str, seed: int) -> dict[str, float]:
+def references(task: str, seed: int, episodes: int | None = None) -> dict[str, float]:
     """Mean true return of the shipped expert and of the uniform policy on this seed's evaluation episodes."""
     from reirl_torch.ppo import evaluate_policy, load_policy, random_policy_return
 
     cfg = TASKS[task]
+    n = int(episodes or cfg["eval_episodes"])
     s = run_seeds(seed)["eval"]
-    env = envs.make(cfg["env"], batch_size=[cfg["eval_episodes"]], seed=s)
+    env = envs.make(cfg["env"], batch_size=[n], seed=s)
     expert, _ = load_policy(DATA / f"{task}_expert.pt")
-    return {"expert": evaluate_policy(env, expert, cfg["eval_episodes"], seed=s)["mean"],
-            "random": random_policy_return(env, cfg["eval_episodes"], seed=s)["mean"]}
+    return {"expert": evaluate_policy(env, expert, n, seed=s)["mean"],
+            "random": random_policy_return(env, n, seed=s)["mean"]}
 
 
 def run_one(task: str, method: str, seed: int, *, frames: int | None = None, progress: bool = False) -> dict:

@@ -44,7 +44,7 @@ import torch
 from reirl_torch import envs, keys
 from reirl_torch.reproduce import control
 
-__all__ = ["HOPPER", "LOCOMOTION_METHODS", "make_bc_policy", "reirl_fit", "run_one", "reproduce_locomotion", "load_records"]
+__all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "task_settings", "make_bc_policy", "reirl_fit", "run_one", "reproduce_locomotion", "load_records"]
 
 LOCOMOTION_METHODS = ("reirl", "gail", "bc")
 IMITATION_FILE = "imitation_results.json"
@@ -69,6 +69,19 @@ HOPPER: dict[str, Any] = {
 }
 control.TASKS.setdefault("hopper", HOPPER)
 
+QUICK: dict[str, Any] = {
+    "budget": 8192, "eval_episodes": 2, "bc_epochs": 5,
+    "reirl": {"num_samples": 20, "resample_every": 5, "rounds": 2, "round_frames": 2048, "resample_size": 4},
+}
+"""A smoke run's settings (``reirl reproduce locomotion --quick``): it runs every path, it measures nothing."""
+
+
+def task_settings(task: str, settings: dict | None = None) -> dict:
+    """``TASKS[task]`` with ``settings`` merged in (one level deep for the ``"reirl"`` block)."""
+    cfg = {**control.TASKS[task], **{k: v for k, v in (settings or {}).items() if k != "reirl"}}
+    cfg["reirl"] = {**control.TASKS[task]["reirl"], **(settings or {}).get("reirl", {})}
+    return cfg
+
 
 def _ppo_settings(task: str) -> tuple[dict, int, str]:
     from reirl_torch.ppo import RECOVERY_PRESETS
@@ -84,13 +97,13 @@ def _ppo_frames(total: int, frames_per_batch: int, num_envs: int) -> int:
     return max(1, math.ceil(total / fpb)) * fpb
 
 
-def _bc_actor(task: str, demos: Any, seed: int) -> tuple[Any, list[float]]:
+def _bc_actor(cfg: dict, demos: Any, seed: int) -> tuple[Any, list[float]]:
     from reirl_torch.baselines.bc import behavioral_cloning
     from reirl_torch.ppo import build_actor_critic
 
     torch.manual_seed(seed)
-    actor, _ = build_actor_critic(envs.make(control.TASKS[task]["env"], batch_size=[1]))
-    nll = behavioral_cloning(actor, demos, epochs=control.TASKS[task]["bc_epochs"], seed=seed)
+    actor, _ = build_actor_critic(envs.make(cfg["env"], batch_size=[1]))
+    nll = behavioral_cloning(actor, demos, epochs=cfg["bc_epochs"], seed=seed)
     return actor, nll
 
 
@@ -105,7 +118,7 @@ def make_bc_policy(task: str = "hopper", *, seed: int = 0, out: str | Path | Non
 
     out = Path(out) if out is not None else control.DATA
     demos = Trajectories.load(out / f"{task}_demos.pt")
-    actor, nll = _bc_actor(task, demos, seed)
+    actor, nll = _bc_actor(control.TASKS[task], demos, seed)
     ev = evaluate_policy(envs.make(control.TASKS[task]["env"], batch_size=[20], seed=123_457), actor, 20, seed=123_457)
     info = {"task": task, "seed": seed, "num_demos": len(demos), "bc_epochs": control.TASKS[task]["bc_epochs"],
             "final_nll": nll[-1], "bc_return_20": [ev["mean"], ev["std"]]}
@@ -114,7 +127,7 @@ def make_bc_policy(task: str = "hopper", *, seed: int = 0, out: str | Path | Non
 
 
 def reirl_fit(task: str, demos_path: str | Path, *, seed: int, init_policy: str | Path | None = None,
-              root: str | Path | None = None) -> tuple[Any, Any, dict]:
+              root: str | Path | None = None, settings: dict | None = None) -> tuple[Any, Any, dict]:
     """The RE-IRL fit of the harness (Lightning, MLP reward, adaptive PPO rounds) -> ``(module, datamodule, info)``.
 
     ``info`` holds the env steps the fit used (uniform samples, round PPO frames, round samples) and the
@@ -126,7 +139,7 @@ def reirl_fit(task: str, demos_path: str | Path, *, seed: int, init_policy: str 
 
     from reirl_torch.lightning import REIRLDataModule, REIRLModule
 
-    cfg = control.TASKS[task]
+    cfg = task_settings(task, settings)
     rc = cfg["reirl"]
     ppo, B, standardize = _ppo_settings(task)
     round_kwargs = {**ppo, "total_frames": rc["round_frames"], "num_envs": B, "standardize": standardize}
@@ -168,24 +181,28 @@ def reirl_fit(task: str, demos_path: str | Path, *, seed: int, init_policy: str 
     return module, dm, info
 
 
-def run_one(task: str, method: str, seed: int, *, budget: int | None = None, progress: bool = False) -> dict:
-    """One record of ``method`` on ``task`` with run seed ``seed``: the control harness's record format."""
+def run_one(task: str, method: str, seed: int, *, budget: int | None = None, settings: dict | None = None,
+            progress: bool = False) -> dict:
+    """One record of ``method`` on ``task`` with run seed ``seed``: the control harness's record format.
+
+    ``settings`` overrides :data:`HOPPER`'s entries (e.g. :data:`QUICK`); ``budget`` overrides its budget.
+    """
     from reirl_torch.ppo import save_policy, train_ppo
 
     if method not in LOCOMOTION_METHODS:
         raise ValueError(f"locomotion run_one: unknown method {method!r}; known {LOCOMOTION_METHODS}.")
-    cfg = control.TASKS[task]
+    cfg = task_settings(task, settings)
     budget = int(budget or cfg["budget"])
     sd = control.run_seeds(seed)
-    ref = control.references(task, seed)
+    ref = control.references(task, seed, episodes=cfg["eval_episodes"])
     demos = control.load_demos(task, cfg["num_demos"], seed=sd["demos"])
-    eval_fn = control._eval_fn(task, sd["eval"], ref["expert"], ref["random"])
+    eval_fn = control._eval_fn(task, sd["eval"], ref["expert"], ref["random"], episodes=cfg["eval_episodes"])
     eval_every = max(1, budget // 8)
     ppo, B, standardize = _ppo_settings(task)
     t0 = time.perf_counter()
     rec: dict[str, Any] = {"task": task, "method": method, "seed": seed, "num_demos": cfg["num_demos"],
                            "budget": budget, "warm_start": cfg["warm_start"], **ref}
-    bc, nll = _bc_actor(task, demos, sd["bc"])
+    bc, nll = _bc_actor(cfg, demos, sd["bc"])
     bc_eval = eval_fn(bc)
     if method == "bc":
         rec.update(curve=[{"env_steps": 0, **bc_eval}], final=bc_eval["normalized"], env_steps=0, bc_final_nll=nll[-1])
@@ -201,7 +218,7 @@ def run_one(task: str, method: str, seed: int, *, budget: int | None = None, pro
             if warm is not None:
                 init = Path(tmp) / "bc.pt"
                 save_policy(init, warm, warm.policy_config)
-            module, dm, info = reirl_fit(task, demos_path, seed=sd["samples"], init_policy=init, root=tmp)
+            module, dm, info = reirl_fit(task, demos_path, seed=sd["samples"], init_policy=init, root=tmp, settings=settings)
             rec["fit"] = info
             used = info["fit_env_steps"]
             actor0 = warm
@@ -247,6 +264,7 @@ def reproduce_locomotion(
     seed: int = 0,
     methods: Sequence[str] = LOCOMOTION_METHODS,
     budget: int | None = None,
+    settings: dict | None = None,
     out: str | Path = "benchmarks/locomotion",
     verbose: bool = True,
 ) -> list[dict]:
@@ -256,13 +274,19 @@ def reproduce_locomotion(
     The summary and the figure also take the records of ``out/imitation_results.json`` (imitation 1.0.1's
     GAIL / AIRL, written by their own harness in their own virtual environment) when that file exists.
     """
+    unknown = [m for m in methods if m not in LOCOMOTION_METHODS]
+    if unknown or not methods:
+        raise ValueError(f"reproduce_locomotion: unknown methods {unknown or list(methods)}; known {LOCOMOTION_METHODS}.")
+    missing = [t for t in tasks if t not in control.TASKS or "reirl" not in control.TASKS[t]]
+    if missing:
+        raise ValueError(f"reproduce_locomotion: no locomotion task {missing}; known: hopper.")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "results.json"
     records: list[dict] = []
     if path.is_file():
         old = json.loads(path.read_text())
-        if old.get("budget") == budget:
+        if old.get("budget") == budget and old.get("settings") == settings:
             records = old.get("records", [])
     done = {(r["task"], r["method"], r["seed"]) for r in records}
     for task in tasks:
@@ -270,13 +294,14 @@ def reproduce_locomotion(
             for method in methods:
                 if (task, method, s) in done:
                     continue
-                rec = run_one(task, method, s, budget=budget)
+                rec = run_one(task, method, s, budget=budget, settings=settings)
                 records.append(rec)
                 if verbose:
                     print(f"[locomotion] {task} {method} seed {s}: final normalized {rec['final']:.3f} "
                           f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
                 tmp = path.with_suffix(".tmp")
-                tmp.write_text(json.dumps({"budget": budget, "tasks": {t: control.TASKS[t] for t in tasks},
+                tmp.write_text(json.dumps({"budget": budget, "settings": settings,
+                                           "tasks": {t: task_settings(t, settings) for t in tasks},
                                            "records": records, "summary": control.summarize(records)},
                                           indent=1, default=str))
                 tmp.replace(path)

@@ -1,0 +1,55 @@
+"""Benchmark: RE-IRL + PPO vs GAIL and BC on MuJoCo Hopper-v5 (issue 10), 5 seeds, the same env-step budget.
+
+Writes ``benchmarks/locomotion/results.json`` and ``benchmarks/locomotion/locomotion.png`` (normalized true
+return, 0 = random, 1 = expert, against env steps); the summary and the figure also read
+``benchmarks/locomotion/imitation_results.json`` (imitation 1.0.1's GAIL / AIRL, same record schema) when it
+exists. The protocol is in :mod:`reirl_torch.reproduce.locomotion`. ``--throughput`` runs
+``bench_locomotion_throughput.py`` instead.
+
+Run: ``PYTHONPATH=. python benchmarks/bench_locomotion.py [--seeds=5] [--budget=250000]``
+(the same as ``reirl reproduce locomotion --out benchmarks/locomotion``).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+TARGET = 0.8
+
+
+def run(quick: bool = False, verbose: bool = False, seeds: int = 5, budget: int | None = None) -> list[dict]:
+    from reirl_torch.reproduce.control import summarize
+    from reirl_torch.reproduce.locomotion import reproduce_locomotion
+
+    records = reproduce_locomotion(seeds=1 if quick else seeds, out="runs/locomotion_quick" if quick else "benchmarks/locomotion",
+                                   budget=20_000 if quick else budget, verbose=verbose)
+    out = []
+    for s in summarize(records, TARGET):
+        out.append({
+            "name": f"{s['task']} {s['method']}: final normalized return over {s['seeds']} seeds (std "
+                    f"{s['final_std']:.3f}; per seed {s['final_per_seed']}; {s['env_steps']} env steps)",
+            "value": s["final_mean"],
+            "unit": "normalized return",
+            "anchor": "issue 10: RE-IRL + PPO >= 0.8 on Hopper and >= GAIL at the same env-step budget",
+            "target": TARGET if s["method"] == "reirl" else None,
+            "passed": (s["final_mean"] >= TARGET) if s["method"] == "reirl" else None,
+        })
+    return out
+
+
+if __name__ == "__main__":
+    if "--throughput" in sys.argv:
+        import runpy
+        from pathlib import Path
+
+        sys.argv = [a for a in sys.argv if a != "--throughput"]
+        runpy.run_path(str(Path(__file__).with_name("bench_locomotion_throughput.py")), run_name="__main__")
+        raise SystemExit(0)
+    t0 = time.perf_counter()
+    seeds = int(next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--seeds=")), 5))
+    budget = next((int(a.split("=", 1)[1]) for a in sys.argv if a.startswith("--budget=")), None)
+    for r in run(quick="--quick" in sys.argv, verbose=True, seeds=seeds, budget=budget):
+        flag = "" if r["passed"] is None else ("PASS" if r["passed"] else "FAIL")
+        print(f"{r['value']:10.4f} {r['unit']:18s} {flag:4s} {r['name']}")
+    print(f"total {time.perf_counter() - t0:.0f} s")
