@@ -1,0 +1,267 @@
+"""Benchmark: imitation 1.0.1's GAIL and AIRL on Hopper-v4 from our Hopper demonstrations (issue 10).
+
+imitation pins gymnasium 0.29 and stable-baselines3 2.2, so it runs in its own venv (``runs/imitation_venv``,
+built by ``--setup``; never the project venv). This script runs in the project venv: it exports each seed's
+demonstrations and the shipped expert as plain ``.npz`` arrays (:mod:`reirl_torch.interop`), then starts
+``benchmarks/imitation_baselines/run_imitation.py`` in the other venv once per (method, seed), GAIL for all
+seeds first, then AIRL, and merges each finished record into ``benchmarks/locomotion/imitation_results.json``
+(a rerun skips records already there with the same budget). It is a benchmark only; no test calls it.
+
+Protocol (declared before the runs):
+
+* **Demonstrations**: per run seed, the same draw as the locomotion harness of our rows
+  (:func:`reirl_torch.reproduce.control.load_demos` with ``TASKS["hopper"]["num_demos"]`` and the seed's
+  ``demos`` stream of :func:`~reirl_torch.reproduce.control.run_seeds`); all shipped demonstrations when
+  the harness declares no number. They were recorded on Hopper-v5 (our env); imitation runs Hopper-v4
+  (the version gymnasium 0.29 has). ``--check-versions`` measures what that changes (see below).
+* **Budget**: :data:`BUDGET` env steps of the generator (imitation stops at the last full round below it).
+* **Hyperparameters**: imitation's tuned seals/Hopper-v1 configs (read from the installed package; see
+  ``run_imitation.py`` for the three declared changes).
+* **Evaluation**: every ``BUDGET / 8`` env steps (at the first round past it) and at the end: 10
+  deterministic episodes of the true Hopper-v4 reward, episode k reset with the seed's ``eval`` stream + k;
+  normalized with the shipped expert's and the uniform random policy's mean returns on the same 10
+  Hopper-v4 episodes in imitation's venv.
+* **Version check** (``--check-versions``, project venv, gymnasium 1.4): the shipped expert
+  (deterministic) and the uniform random policy on Hopper-v4 and Hopper-v5, :data:`CHECK_EPISODES`
+  episodes each with the same seeds, plus the same references on Hopper-v4 in imitation's venv.
+
+Run (from the repository root, ``PYTHONPATH=.``, ``OMP_NUM_THREADS=1``):
+    python benchmarks/bench_imitation.py --setup            # build runs/imitation_venv (once)
+    python benchmarks/bench_imitation.py --check-versions   # v4 vs v5 references
+    python benchmarks/bench_imitation.py --seeds 5          # GAIL then AIRL, seeds 0-4
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+VENV = ROOT / "runs" / "imitation_venv"
+HELPER = ROOT / "benchmarks" / "imitation_baselines" / "run_imitation.py"
+OUT = ROOT / "benchmarks" / "locomotion" / "imitation_results.json"
+WORK = ROOT / "runs" / "imitation"
+BUDGET = 200_000
+METHODS = ("gail", "airl")
+ENV_ID = "Hopper-v4"
+EVAL_EPISODES = 10
+EVAL_POINTS = 8
+CHECK_EPISODES = 20
+CHECK_SEED = 123_457
+# imitation 1.0.1 and what its Hopper-v4 needs; numpy < 2 because gymnasium 0.29 and SB3 2.2 predate numpy 2.
+REQUIREMENTS = ["imitation==1.0.1", "mujoco<3", "imageio", "numpy<2"]
+
+
+def _python() -> Path:
+    return VENV / "bin" / "python"
+
+
+def setup_venv() -> Path:
+    """Build ``runs/imitation_venv``: our exact torch first (so pip does not fetch a CUDA build), then imitation.
+
+    A dry run with ``--report`` is checked before installing: it must not replace torch nor bring ``nvidia-*``
+    packages.
+    """
+    import torch
+
+    py = _python()
+    if py.exists() and subprocess.run([py, "-c", "import imitation, torch"], capture_output=True).returncode == 0:
+        print(f"[setup] {VENV} is ready")
+        return py
+    subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
+    pin = f"torch=={torch.__version__}"
+    subprocess.run([py, "-m", "pip", "install", "-q", pin], check=True)
+    report = WORK / "pip_report.json"
+    report.parent.mkdir(parents=True, exist_ok=True)
+    subprocess.run([py, "-m", "pip", "install", "--dry-run", "-q", "--report", str(report), *REQUIREMENTS, pin],
+                   check=True)
+    planned = [item["metadata"]["name"].lower() for item in json.loads(report.read_text())["install"]]
+    bad = [n for n in planned if n == "torch" or n.startswith("nvidia")]
+    if bad:
+        raise RuntimeError(f"[setup] pip would install {bad} into {VENV} (a CUDA torch); stopped. Planned: {planned}")
+    subprocess.run([py, "-m", "pip", "install", "-q", *REQUIREMENTS, pin], check=True)
+    print(f"[setup] {VENV}: installed {len(planned)} packages")
+    return py
+
+
+def _hopper_task() -> dict:
+    import reirl_torch.reproduce.control as control
+
+    try:  # the locomotion harness registers "hopper" into TASKS
+        import reirl_torch.reproduce.locomotion  # noqa: F401
+    except ImportError:
+        pass
+    return control.TASKS.get("hopper", {})
+
+
+def export_inputs(seed: int, demos_path: Path | None, expert_path: Path | None) -> dict:
+    """Write seed ``seed``'s demonstrations and the expert as ``.npz``; return paths, seeds and counts."""
+    from reirl_torch import interop
+    from reirl_torch.data import Trajectories
+    from reirl_torch.reproduce.control import DATA, load_demos, run_seeds
+
+    sd = run_seeds(seed)
+    num = _hopper_task().get("num_demos")
+    if demos_path is None:
+        demos = load_demos("hopper", num, seed=sd["demos"])
+    else:
+        demos = Trajectories.load(demos_path)
+    d = interop.save_transitions(demos, WORK / f"demos_seed{seed}.npz", source=str(demos_path or "shipped"))
+    return {"demos": d, "expert": _export_expert(expert_path or DATA / "hopper_expert.pt"),
+            "train_seed": sd["ppo"], "eval_seed": sd["eval"], "num_demos": len(demos)}
+
+
+def _load(path: Path) -> dict:
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _write(path: Path, data: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)
+
+
+def _helper(args: list[str], log: Path) -> None:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "TQDM_DISABLE": "1",
+           "PYTHONWARNINGS": "ignore"}
+    env.pop("PYTHONPATH", None)  # the other venv must not see our packages
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "w") as f:
+        rc = subprocess.run([str(_python()), str(HELPER), *args], env=env, stdout=f, stderr=subprocess.STDOUT).returncode
+    if rc != 0:
+        raise RuntimeError(f"{HELPER.name} {' '.join(args)} failed (exit {rc}); see {log}")
+
+
+def summarize(records: list[dict]) -> list[dict]:
+    """Per method: seeds, mean / std of the final normalized return, per-seed finals, env steps."""
+    out = []
+    for method in sorted({r["method"] for r in records}):
+        rs = sorted((r for r in records if r["method"] == method), key=lambda r: r["seed"])
+        finals = [r["final"] for r in rs]
+        out.append({"method": method, "seeds": [r["seed"] for r in rs], "final_mean": statistics.fmean(finals),
+                    "final_std": statistics.stdev(finals) if len(rs) > 1 else 0.0,
+                    "final_per_seed": [round(f, 3) for f in finals],
+                    "final_return_mean": statistics.fmean(r["curve"][-1]["return"] for r in rs),
+                    "env_steps": max(r["env_steps"] for r in rs),
+                    "wall_time_s_mean": statistics.fmean(r["wall_time_s"] for r in rs)})
+    return out
+
+
+def run(seeds: list[int], methods: list[str], budget: int, out: Path, demos: Path | None, expert: Path | None,
+        force: bool = False) -> list[dict]:
+    """Every (method, seed), GAIL for all seeds first; each finished record is merged into ``out`` at once."""
+    data = _load(out)
+    if data.get("settings", {}).get("budget") != budget:
+        data["records"] = []  # records of another budget are not comparable
+    data["settings"] = {"budget": budget, "env": ENV_ID, "eval_episodes": EVAL_EPISODES, "eval_points": EVAL_POINTS,
+                        "methods": [f"imitation_{m}" for m in METHODS], "demos": str(demos or "shipped"),
+                        "num_demos": _hopper_task().get("num_demos", "all shipped")}
+    records = data.setdefault("records", [])
+    for method in methods:
+        for seed in seeds:
+            name = f"imitation_{method}"
+            if not force and any(r["method"] == name and r["seed"] == seed for r in records):
+                continue
+            inputs = export_inputs(seed, demos, expert)
+            res = WORK / f"{method}_seed{seed}.json"
+            t0 = time.perf_counter()
+            _helper(["--method", method, "--demos", str(inputs["demos"]), "--expert", str(inputs["expert"]),
+                     "--seed", str(seed), "--train-seed", str(inputs["train_seed"]),
+                     "--eval-seed", str(inputs["eval_seed"]), "--budget", str(budget), "--env", ENV_ID,
+                     "--episodes", str(EVAL_EPISODES), "--eval-points", str(EVAL_POINTS), "--out", str(res)],
+                    WORK / "logs" / f"{method}_seed{seed}.log")
+            rec = json.loads(res.read_text())
+            records[:] = [r for r in records if not (r["method"] == name and r["seed"] == seed)] + [rec]
+            records.sort(key=lambda r: (r["method"], r["seed"]))
+            data["summary"] = summarize(records)
+            _write(out, data)
+            print(f"[imitation] {name} seed {seed}: final normalized {rec['final']:.3f} (return "
+                  f"{rec['curve'][-1]['return']:.1f}; expert {rec['expert']:.1f}, random {rec['random']:.1f}; "
+                  f"{rec['env_steps']} env steps, {time.perf_counter() - t0:.0f} s)", flush=True)
+    return records
+
+
+def check_versions(out: Path, expert: Path | None, episodes: int = CHECK_EPISODES, seed: int = CHECK_SEED) -> dict:
+    """Shipped expert (deterministic) and uniform random policy on Hopper-v4 and Hopper-v5 in our venv
+    (same seeds), and on Hopper-v4 in imitation's venv; mean +- std over ``episodes`` episodes each."""
+    from reirl_torch import envs
+    from reirl_torch.ppo import evaluate_policy, load_policy, random_policy_return
+    from reirl_torch.reproduce.control import DATA
+
+    expert_path = expert or DATA / "hopper_expert.pt"
+    actor, _ = load_policy(expert_path)
+    result: dict = {"episodes": episodes, "seed": seed, "expert_file": os.path.relpath(expert_path, ROOT)}
+    for env_id in ("Hopper-v4", "Hopper-v5"):
+        env = envs.make(f"gym:{env_id}", batch_size=[episodes])
+        ex = evaluate_policy(env, actor, episodes, seed=seed)
+        rnd = random_policy_return(env, episodes, seed=seed)
+        result[f"ours_{env_id}"] = {
+            "venv": "project (gymnasium 1.4, TorchRL GymEnv)",
+            "expert": [ex["mean"], ex["std"]], "expert_episode_length": ex["episode_length"],
+            "random": [rnd["mean"], rnd["std"]], "random_episode_length": rnd["episode_length"]}
+    expert_npz = _export_expert(expert_path)
+    ref_path = WORK / "references_v4.json"
+    _helper(["--references", "--expert", str(expert_npz), "--eval-seed", str(seed), "--episodes", str(episodes),
+             "--env", ENV_ID, "--out", str(ref_path)], WORK / "logs" / "references_v4.log")
+    ref = json.loads(ref_path.read_text())
+    result["imitation_venv_Hopper-v4"] = {"venv": "imitation (gymnasium 0.29, mujoco 2.3.7)",
+                                          "expert": [ref["expert"], ref["expert_std"]],
+                                          "random": [ref["random"], ref["random_std"]]}
+    data = _load(out)
+    data["version_check"] = result
+    _write(out, data)
+    for k, v in result.items():
+        if isinstance(v, dict):
+            print(f"{k:28s} expert {v['expert'][0]:8.1f} +- {v['expert'][1]:6.1f}   random {v['random'][0]:6.1f} "
+                  f"+- {v['random'][1]:5.1f}")
+    return result
+
+
+def _export_expert(expert_path: Path) -> Path:
+    from reirl_torch import interop
+    from reirl_torch.ppo import load_policy
+
+    actor, _ = load_policy(expert_path)
+    WORK.mkdir(parents=True, exist_ok=True)
+    return interop.save_policy_arrays(actor, WORK / "expert.npz")
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description="imitation 1.0.1 GAIL / AIRL on Hopper-v4 (own venv)")
+    p.add_argument("--setup", action="store_true", help="build runs/imitation_venv and stop")
+    p.add_argument("--check-versions", action="store_true", help="Hopper-v4 vs v5 references and stop")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--first-seed", type=int, default=0)
+    p.add_argument("--methods", default=",".join(METHODS))
+    p.add_argument("--budget", type=int, default=BUDGET)
+    p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--demos", type=Path, default=None, help="a Trajectories file instead of the shipped demos")
+    p.add_argument("--expert", type=Path, default=None, help="a policy file instead of the shipped expert")
+    p.add_argument("--force", action="store_true", help="rerun records already in --out")
+    a = p.parse_args(argv)
+    if (a.demos or a.expert) and a.out == OUT:
+        p.error("--demos/--expert are for plumbing checks: give --out elsewhere (never the benchmark file)")
+    setup_venv()
+    if a.setup:
+        return
+    if a.check_versions:
+        check_versions(a.out, a.expert)
+        return
+    t0 = time.perf_counter()
+    records = run(list(range(a.first_seed, a.first_seed + a.seeds)), a.methods.split(","), a.budget, a.out,
+                  a.demos, a.expert, force=a.force)
+    for s in summarize(records):
+        print(f"{s['method']:16s} seeds {s['seeds']}: final normalized {s['final_mean']:.3f} +- {s['final_std']:.3f} "
+              f"(per seed {s['final_per_seed']}), {s['env_steps']} env steps")
+    print(f"total {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
