@@ -9,12 +9,15 @@ seeds first, then AIRL, and merges each finished record into ``benchmarks/locomo
 
 Protocol (declared before the runs):
 
-* **Demonstrations**: per run seed, the same draw as the locomotion harness of our rows
-  (:func:`reirl_torch.reproduce.control.load_demos` with ``TASKS["hopper"]["num_demos"]`` and the seed's
-  ``demos`` stream of :func:`~reirl_torch.reproduce.control.run_seeds`); all shipped demonstrations when
-  the harness declares no number. They were recorded on Hopper-v5 (our env); imitation runs Hopper-v4
-  (the version gymnasium 0.29 has). ``--check-versions`` measures what that changes (see below).
-* **Budget**: :data:`BUDGET` env steps of the generator (imitation stops at the last full round below it).
+* **Demonstrations**: per run seed, the same draw as the locomotion harness's rows:
+  :data:`NUM_DEMOS` (10) of the 20 shipped ones, by the seed's ``demos`` stream
+  (:func:`~reirl_torch.reproduce.control.load_demos`, :func:`~reirl_torch.reproduce.control.run_seeds`).
+  They were recorded on Hopper-v5 (our env); imitation runs Hopper-v4 (the version gymnasium 0.29 has).
+  ``--check-versions`` measures what that changes (see below).
+* **Budget**: :data:`BUDGET` (250k) generator env steps, the harness's ``TASKS["hopper"]["budget"]``
+  (imitation stops at its last full round below it: GAIL 61 x 4096, AIRL 30 x 8192). The run refuses a
+  budget or demonstration count that differs from the harness's when that is installed. Generators start
+  from scratch (imitation's default), not from BC.
 * **Hyperparameters**: imitation's tuned seals/Hopper-v1 configs (read from the installed package; see
   ``run_imitation.py`` for the three declared changes).
 * **Evaluation**: every ``BUDGET / 8`` env steps (at the first round past it) and at the end: 10
@@ -47,13 +50,15 @@ VENV = ROOT / "runs" / "imitation_venv"
 HELPER = ROOT / "benchmarks" / "imitation_baselines" / "run_imitation.py"
 OUT = ROOT / "benchmarks" / "locomotion" / "imitation_results.json"
 WORK = ROOT / "runs" / "imitation"
-BUDGET = 200_000
+BUDGET = 250_000  # the locomotion harness's budget for its PPO-based rows (TASKS["hopper"]["budget"])
+NUM_DEMOS = 10  # per seed, drawn as the harness draws them (TASKS["hopper"]["num_demos"])
 METHODS = ("gail", "airl")
 ENV_ID = "Hopper-v4"
 EVAL_EPISODES = 10
 EVAL_POINTS = 8
 CHECK_EPISODES = 20
 CHECK_SEED = 123_457
+LABELS = {"imitation_gail": "imitation 1.0.1 GAIL", "imitation_airl": "imitation 1.0.1 AIRL"}
 # imitation 1.0.1 and what its Hopper-v4 needs; numpy < 2 because gymnasium 0.29 and SB3 2.2 predate numpy 2.
 REQUIREMENTS = ["imitation==1.0.1", "mujoco<3", "imageio", "numpy<2"]
 
@@ -90,14 +95,19 @@ def setup_venv() -> Path:
     return py
 
 
-def _hopper_task() -> dict:
+def _check_protocol(budget: int) -> None:
+    """Refuse a budget or demonstration count that differs from the locomotion harness's (when it is installed)."""
     import reirl_torch.reproduce.control as control
 
     try:  # the locomotion harness registers "hopper" into TASKS
         import reirl_torch.reproduce.locomotion  # noqa: F401
     except ImportError:
-        pass
-    return control.TASKS.get("hopper", {})
+        return
+    task = control.TASKS.get("hopper", {})
+    for name, ours in (("num_demos", NUM_DEMOS), ("budget", budget)):
+        if name in task and task[name] != ours:
+            raise ValueError(f"bench_imitation: {name} = {ours} differs from the locomotion harness's "
+                             f"TASKS['hopper'][{name!r}] = {task[name]}; the rows would not be comparable.")
 
 
 def export_inputs(seed: int, demos_path: Path | None, expert_path: Path | None) -> dict:
@@ -107,9 +117,8 @@ def export_inputs(seed: int, demos_path: Path | None, expert_path: Path | None) 
     from reirl_torch.reproduce.control import DATA, load_demos, run_seeds
 
     sd = run_seeds(seed)
-    num = _hopper_task().get("num_demos")
     if demos_path is None:
-        demos = load_demos("hopper", num, seed=sd["demos"])
+        demos = load_demos("hopper", NUM_DEMOS, seed=sd["demos"])
     else:
         demos = Trajectories.load(demos_path)
     d = interop.save_transitions(demos, WORK / f"demos_seed{seed}.npz", source=str(demos_path or "shipped"))
@@ -154,15 +163,28 @@ def summarize(records: list[dict]) -> list[dict]:
     return out
 
 
+def markdown_rows(records: list[dict]) -> list[str]:
+    """README table rows: method, final normalized return (per seed), final true return, env steps, wall time."""
+    rows = []
+    for s in summarize(records):
+        label = LABELS.get(s["method"], s["method"])
+        per_seed = ", ".join(f"{f:.2f}" for f in s["final_per_seed"])
+        rows.append(f"| Hopper-v4 | {label} | {s['final_mean']:.2f} +- {s['final_std']:.2f} ({per_seed}) | "
+                    f"{s['final_return_mean']:.0f} | {s['env_steps'] / 1000:.0f}k | {s['wall_time_s_mean']:.0f} s |")
+    return rows
+
+
 def run(seeds: list[int], methods: list[str], budget: int, out: Path, demos: Path | None, expert: Path | None,
         force: bool = False) -> list[dict]:
     """Every (method, seed), GAIL for all seeds first; each finished record is merged into ``out`` at once."""
+    if demos is None:
+        _check_protocol(budget)
     data = _load(out)
     if data.get("settings", {}).get("budget") != budget:
         data["records"] = []  # records of another budget are not comparable
     data["settings"] = {"budget": budget, "env": ENV_ID, "eval_episodes": EVAL_EPISODES, "eval_points": EVAL_POINTS,
                         "methods": [f"imitation_{m}" for m in METHODS], "demos": str(demos or "shipped"),
-                        "num_demos": _hopper_task().get("num_demos", "all shipped")}
+                        "num_demos": NUM_DEMOS if demos is None else "all in --demos"}
     records = data.setdefault("records", [])
     for method in methods:
         for seed in seeds:
@@ -245,7 +267,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--demos", type=Path, default=None, help="a Trajectories file instead of the shipped demos")
     p.add_argument("--expert", type=Path, default=None, help="a policy file instead of the shipped expert")
     p.add_argument("--force", action="store_true", help="rerun records already in --out")
+    p.add_argument("--table", action="store_true", help="print the README table rows of --out and stop")
     a = p.parse_args(argv)
+    if a.table:
+        print("\n".join(markdown_rows(_load(a.out).get("records", []))))
+        return
     if (a.demos or a.expert) and a.out == OUT:
         p.error("--demos/--expert are for plumbing checks: give --out elsewhere (never the benchmark file)")
     setup_venv()

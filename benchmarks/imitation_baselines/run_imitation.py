@@ -7,14 +7,16 @@ file path: this venv has no TorchRL, tensordict or reirl_torch) and writes one J
 Settings: imitation's own tuned hyperparameters for Hopper (``imitation/scripts/config/tuned_hps/
 {gail,airl}_seals_hopper_best_hp_eval.json``, read from the installed package: reward net, its input and
 output normalization, SB3 PPO kwargs and rollout batch, policy net, demo batch size, replay buffer,
-discriminator updates per round) with three changes, each declared: the env is gymnasium ``Hopper-v4``
-(the config names ``seals/Hopper-v1``), ``total_timesteps`` is the comparison's budget (the config's is
-10M), and the 8 envs step in one process (``DummyVecEnv``; imitation's script uses subprocesses), and
-``allow_variable_horizon=True`` because Hopper-v4 episodes end early when the hopper falls.
+discriminator updates per round) with four changes, each declared: the env is gymnasium ``Hopper-v4``
+(the config names ``seals/Hopper-v1``, a fixed-horizon variant), ``total_timesteps`` is the comparison's
+budget (the config's is 10M), the 8 envs step in one process (``DummyVecEnv``; imitation's script uses
+subprocesses, which 2 shared cores cannot feed), and ``allow_variable_horizon=True`` because Hopper-v4
+episodes end early when the hopper falls (imitation warns that this can bias adversarial rewards).
+Logging is off (no tensorboard, no stdout tables); it does not change training.
 
 Usage (normally through bench_imitation.py):
     runs/imitation_venv/bin/python benchmarks/imitation_baselines/run_imitation.py --method gail \\
-        --demos D.npz --expert E.npz --seed 0 --train-seed 1000020 --eval-seed 1000021 --budget 200000 --out R.json
+        --demos D.npz --expert E.npz --seed 0 --train-seed 1000020 --eval-seed 1000021 --budget 250000 --out R.json
     runs/imitation_venv/bin/python benchmarks/imitation_baselines/run_imitation.py --references \\
         --expert E.npz --eval-seed 1000021 --episodes 20 --out R.json
 """
@@ -63,9 +65,10 @@ def tuned_config(method: str) -> tuple[dict, str]:
     return json.loads(path.read_text()), str(path)
 
 
-def episode_returns(env_id: str, act, episodes: int, seed: int) -> list[float]:
+def episode_returns(env_id: str, act, episodes: int, seed: int, lengths: list | None = None) -> list[float]:
     """True returns of ``act(obs) -> action`` (None: uniform random) over ``episodes`` episodes; episode k
-    resets with seed ``seed + k`` (the action space of the random policy is seeded with ``seed``)."""
+    resets with seed ``seed + k`` (the action space of the random policy is seeded with ``seed``). The
+    episode lengths are appended to ``lengths`` when given."""
     import gymnasium as gym
 
     env = gym.make(env_id)
@@ -73,13 +76,16 @@ def episode_returns(env_id: str, act, episodes: int, seed: int) -> list[float]:
     out = []
     for k in range(episodes):
         obs, _ = env.reset(seed=seed + k)
-        total, done = 0.0, False
+        total, done, steps = 0.0, False, 0
         while not done:
             a = env.action_space.sample() if act is None else act(obs)
             obs, r, terminated, truncated, _ = env.step(a)
             total += float(r)
+            steps += 1
             done = terminated or truncated
         out.append(total)
+        if lengths is not None:
+            lengths.append(steps)
     env.close()
     return out
 
@@ -142,13 +148,16 @@ def run(args) -> dict:
 
     def evaluate() -> None:
         steps = int(trainer.gen_algo.num_timesteps)
+        lengths: list[int] = []
         rets = episode_returns(args.env, lambda o: trainer.gen_algo.predict(o, deterministic=True)[0],
-                               args.episodes, args.eval_seed)
+                               args.episodes, args.eval_seed, lengths)
         mean = float(np.mean(rets))
         curve.append({"env_steps": steps, "return": mean, "return_std": float(np.std(rets, ddof=1)),
-                      "normalized": (mean - ref["random"]) / (ref["expert"] - ref["random"])})
+                      "normalized": (mean - ref["random"]) / (ref["expert"] - ref["random"]),
+                      "episode_length": float(np.mean(lengths))})
         print(f"[{args.method} seed {args.seed}] {steps} env steps: return {mean:.1f} "
-              f"(normalized {curve[-1]['normalized']:.3f}), {time.perf_counter() - t0:.0f} s", flush=True)
+              f"(normalized {curve[-1]['normalized']:.3f}, episode length {curve[-1]['episode_length']:.0f}), "
+              f"{time.perf_counter() - t0:.0f} s", flush=True)
 
     def callback(round_num: int) -> None:
         if trainer.gen_algo.num_timesteps >= next_eval[0]:
