@@ -151,7 +151,8 @@ def _helper(args: list[str], log: Path) -> None:
 def summarize(records: list[dict]) -> list[dict]:
     """Per method: seeds, mean / std of the final normalized return, per-seed finals, env steps."""
     out = []
-    for method in sorted({r["method"] for r in records}):
+    order = list(LABELS)
+    for method in sorted({r["method"] for r in records}, key=lambda m: (order.index(m) if m in order else len(order), m)):
         rs = sorted((r for r in records if r["method"] == method), key=lambda r: r["seed"])
         finals = [r["final"] for r in rs]
         out.append({"method": method, "seeds": [r["seed"] for r in rs], "final_mean": statistics.fmean(finals),
@@ -169,7 +170,7 @@ def markdown_rows(records: list[dict]) -> list[str]:
     for s in summarize(records):
         label = LABELS.get(s["method"], s["method"])
         per_seed = ", ".join(f"{f:.2f}" for f in s["final_per_seed"])
-        rows.append(f"| Hopper-v4 | {label} | {s['final_mean']:.2f} +- {s['final_std']:.2f} ({per_seed}) | "
+        rows.append(f"| Hopper-v4 | {label} | {s['final_mean']:.3f} +- {s['final_std']:.3f} ({per_seed}) | "
                     f"{s['final_return_mean']:.0f} | {s['env_steps'] / 1000:.0f}k | {s['wall_time_s_mean']:.0f} s |")
     return rows
 
