@@ -44,9 +44,31 @@ import torch
 from reirl_torch import envs, keys
 from reirl_torch.reproduce import control
 
-__all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "task_settings", "make_bc_policy", "reirl_fit", "run_one", "reproduce_locomotion", "load_records"]
+__all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "CONTROL_METHODS", "SurvivalReward", "task_settings", "make_bc_policy", "reirl_fit", "run_one", "reproduce_locomotion", "load_records"]
 
 LOCOMOTION_METHODS = ("reirl", "gail", "bc")
+CONTROL_METHODS = ("ppo_alive", "ppo_true")
+"""Control rows (not imitation methods; ``methods=CONTROL_METHODS``), the same BC warm start, PPO and budget:
+
+* ``ppo_alive``: PPO on a constant reward of 1 per step (:class:`SurvivalReward`). Hopper terminates when it
+  falls, so any positive reward is a survival bonus; a learned reward that only matches this row adds
+  nothing beyond "do not fall" to the warm start.
+* ``ppo_true``: PPO on the env's true reward: what the budget and the warm start allow with the right reward.
+"""
+CONTROL_FILE = "control_results.json"
+
+
+class SurvivalReward(torch.nn.Module):
+    """The reward 1 on every step (``reward(step_td) -> ones[*batch]``): the ``ppo_alive`` control row.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> SurvivalReward().reward(TensorDict({}, batch_size=[2, 3])).tolist()
+        [[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]]
+    """
+
+    def reward(self, step_td: Any) -> torch.Tensor:
+        return torch.ones(step_td.batch_size)
 IMITATION_FILE = "imitation_results.json"
 
 HOPPER: dict[str, Any] = {
@@ -189,8 +211,8 @@ def run_one(task: str, method: str, seed: int, *, budget: int | None = None, set
     """
     from reirl_torch.ppo import save_policy, train_ppo
 
-    if method not in LOCOMOTION_METHODS:
-        raise ValueError(f"locomotion run_one: unknown method {method!r}; known {LOCOMOTION_METHODS}.")
+    if method not in LOCOMOTION_METHODS + CONTROL_METHODS:
+        raise ValueError(f"locomotion run_one: unknown method {method!r}; known {LOCOMOTION_METHODS + CONTROL_METHODS}.")
     cfg = task_settings(task, settings)
     budget = int(budget or cfg["budget"])
     sd = control.run_seeds(seed)
@@ -231,6 +253,12 @@ def run_one(task: str, method: str, seed: int, *, budget: int | None = None, set
             res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), module.reward(), seed=sd["ppo"],
                             total_frames=max(1, budget - used), standardize=standardize, actor=actor0,
                             eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
+        elif method in CONTROL_METHODS:
+            used = 0
+            reward = SurvivalReward() if method == "ppo_alive" else None
+            res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), reward, seed=sd["ppo"],
+                            total_frames=budget, standardize=standardize, actor=warm,
+                            eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
         else:
             from reirl_torch.baselines.gail import gail
 
@@ -250,7 +278,7 @@ def load_records(out: str | Path) -> list[dict]:
     """Records of ``out/results.json`` plus, when present, ``out/imitation_results.json`` (same schema)."""
     out = Path(out)
     records: list[dict] = []
-    for name in ("results.json", IMITATION_FILE):
+    for name in ("results.json", IMITATION_FILE, CONTROL_FILE):
         p = out / name
         if p.is_file():
             records += json.loads(p.read_text()).get("records", [])
@@ -274,9 +302,10 @@ def reproduce_locomotion(
     The summary and the figure also take the records of ``out/imitation_results.json`` (imitation 1.0.1's
     GAIL / AIRL, written by their own harness in their own virtual environment) when that file exists.
     """
-    unknown = [m for m in methods if m not in LOCOMOTION_METHODS]
+    unknown = [m for m in methods if m not in LOCOMOTION_METHODS + CONTROL_METHODS]
     if unknown or not methods:
-        raise ValueError(f"reproduce_locomotion: unknown methods {unknown or list(methods)}; known {LOCOMOTION_METHODS}.")
+        raise ValueError(f"reproduce_locomotion: unknown methods {unknown or list(methods)}; "
+                         f"known {LOCOMOTION_METHODS + CONTROL_METHODS}.")
     missing = [t for t in tasks if t not in control.TASKS or "reirl" not in control.TASKS[t]]
     if missing:
         raise ValueError(f"reproduce_locomotion: no locomotion task {missing}; known: hopper.")

@@ -1,0 +1,29 @@
+"""The locomotion harness's control rows (``ppo_alive``: a constant survival reward; ``ppo_true``: the true
+reward), from the same BC warm start and budget as the RE-IRL and GAIL rows. Smoke scale: no performance claim."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from reirl_torch.reproduce import locomotion
+
+
+def test_survival_reward_is_one_per_step():
+    td = TensorDict({"observation": torch.randn(4, 5, 11)}, batch_size=[4, 5])
+    assert torch.equal(locomotion.SurvivalReward().reward(td), torch.ones(4, 5))
+
+
+def test_control_row_runs_from_the_bc_warm_start_within_the_budget():
+    method = "ppo_alive"  # ppo_true is the same path with reward=None (train_ppo on the env's reward, tested in test_ppo*)
+    rec = locomotion.run_one("hopper", method, 0, settings=locomotion.QUICK)
+    assert rec["method"] == method and rec["warm_start"] == "bc"
+    assert rec["curve"][0]["env_steps"] == 0  # the BC start is the curve's first point
+    assert 0 < rec["env_steps"] <= rec["budget"] + 4096 and rec["env_steps"] == rec["curve"][-1]["env_steps"]
+    assert all(torch.isfinite(torch.tensor(c["normalized"])) for c in rec["curve"])
+
+
+def test_unknown_method_is_refused_before_any_work():
+    with pytest.raises(ValueError, match="ppo_alive"):
+        locomotion.run_one("hopper", "ppo_random", 0, settings=locomotion.QUICK)
