@@ -30,8 +30,8 @@ def run(quick: bool = False, verbose: bool = False, seeds: int = 5, tasks: str =
             "value": s["final_mean"],
             "unit": "normalized return",
             "anchor": "issue 9: RE-IRL + PPO >= 0.9 on CartPole and Pendulum from 10 demonstrations",
-            "target": TARGET if s["method"] == "reirl" else None,
-            "passed": (s["final_mean"] >= TARGET) if s["method"] == "reirl" else None,
+            "target": TARGET if s["method"].startswith("reirl") else None,
+            "passed": (s["final_mean"] >= TARGET) if s["method"].startswith("reirl") else None,
         })
     return out
 

@@ -58,6 +58,7 @@ __all__ = [
     "round_trainers",
     "model_free_round",
     "rebuild_round_policy",
+    "ppo_round_actor",
 ]
 
 
@@ -290,7 +291,7 @@ def ppo_round_train(
     round starts from ``init_policy`` (a :func:`reirl_torch.ppo.save_policy` file, e.g. a behaviour-cloned
     actor) when given, else from a fresh actor. The returned sampling policy is the trained actor writing
     ``keys.SAMPLING_LOG_PROB``; its state is the actor's :class:`reirl_torch.ppo.PolicyConfig` (plain
-    dict) and weights.
+    dict), weights and the env steps PPO used (``frames``: an adaptive fit's env-step budget counts them).
     """
     try:
         from reirl_torch.ppo import load_policy, train_ppo
@@ -298,15 +299,22 @@ def ppo_round_train(
         raise ImportError(f"the 'ppo' round trainer needs reirl_torch.ppo.train_ppo: {e}") from e
     actor0 = None
     if previous is not None and warm_start:
-        actor0 = _ppo_actor(previous["config"], keys.PPO_LOG_PROB)
-        actor0.load_state_dict(previous["weights"])
+        actor0 = ppo_round_actor(previous)
     elif previous is None and init_policy is not None:
         actor0, _ = load_policy(init_policy, log_prob_key=keys.PPO_LOG_PROB)
     result = train_ppo(env_fn(int(num_envs))(), reward, total_frames=int(total_frames), seed=int(seed), actor=actor0, **ppo_kwargs)
     config = _ppo_config_dict(result.actor.policy_config)
     weights = {k: v.detach().clone() for k, v in result.actor.state_dict().items()}
-    state = {"config": config, "weights": weights}
+    state = {"config": config, "weights": weights, "frames": int(result.frames)}
     return ppo_round_rebuild(state, None), state
+
+
+def ppo_round_actor(state: dict) -> Any:
+    """A trainable PPO actor (writing ``keys.PPO_LOG_PROB``) with a stored "ppo" round's weights: the warm
+    start of the next round, or of a final ``reirl_torch.ppo.train_ppo(actor=...)`` after the rounds."""
+    actor = _ppo_actor(state["config"], keys.PPO_LOG_PROB)
+    actor.load_state_dict(state["weights"])
+    return actor
 
 
 def ppo_round_rebuild(state: dict, env: Any) -> Any:

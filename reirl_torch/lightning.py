@@ -148,6 +148,10 @@ class REIRLDataModule(L.LightningDataModule):
             same ``num_shards`` gives the same data, hence the same fit, on any number of processes.
         seed: data seed; default: the ``seed_everything`` seed.
         resample_every: epochs between adaptive re-sampling rounds (0 = off, the paper's setting).
+        max_rounds: at most this many adaptive rounds after the first samples (None: a round every
+            ``resample_every`` epochs, up to the last epoch). With ``max_epochs = (max_rounds + 1) *
+            resample_every`` the last ``resample_every`` epochs fit theta on all rounds and no round's
+            policy is trained only to be thrown away.
         resample_size: trajectories per round (default num_samples).
         sampling_policy: pi of the first round: None (uniform over the action spec), a
             ``{"class_path": "reirl_torch...", "init_args": {...}}`` spec, or (from Python) any TensorDict
@@ -177,6 +181,7 @@ class REIRLDataModule(L.LightningDataModule):
         seed: int | None = None,
         resample_every: int = 0,
         resample_size: int | None = None,
+        max_rounds: int | None = None,
         num_shards: int | None = None,
         sampling_policy: Any = None,
         baseline: Any = None,
@@ -205,6 +210,7 @@ class REIRLDataModule(L.LightningDataModule):
         self.seed = seed
         self.resample_every = resample_every
         self.resample_size = resample_size or num_samples
+        self.max_rounds = max_rounds
         self.round_trainer = round_trainer
         self.round_kwargs = dict(round_kwargs or {})
         self.sampling_policy_spec = sampling_policy
@@ -576,7 +582,9 @@ class REIRLModule(L.LightningModule):
             they need; loading one checks them against the *loader's* list, not this saved one.
 
     Diagnostics logged at every step: ``negative_dual``, ``loss_l2``, ``ess``, ``ess_fraction``,
-    ``feature_gap``, ``max_weight``, ``log_weight_spread`` (max - min of ln U(tau)/pi(tau)), ``theta_norm``.
+    ``feature_gap``, ``max_weight``, ``log_weight_spread`` (max - min of ln U(tau)/pi(tau)), ``theta_norm``;
+    ``history`` keeps them (with theta and the number of samples) at the end of every epoch, so an
+    adaptive fit's rounds can be read back after it.
     Learnable ``MLPFeatures`` get their input normalization from the demonstrations and the first samples
     at the start of the fit (buffers: saved in the checkpoint, restored on resume).
     """
@@ -618,6 +626,7 @@ class REIRLModule(L.LightningModule):
         self.low_ess = False
         self.min_ess_fraction: float | None = None
         self._ess_warned = False
+        self.history: list[dict] = []
 
     @property
     def theta(self) -> torch.Tensor:
@@ -757,9 +766,17 @@ class REIRLModule(L.LightningModule):
     def on_train_epoch_end(self) -> None:
         self.check_bounded()
         dm = self.trainer.datamodule
+        self.history.append({  # this epoch's fit, before any round it triggers adds samples
+            "epoch": int(self.current_epoch),
+            "num_samples": sum(len(t) for t in dm.sampled) if dm is not None and getattr(dm, "sampled", None) else None,
+            "theta": [float(t) for t in self.theta.detach().cpu()],
+            **self.diagnostics,
+        })
         if dm is None or not getattr(dm, "resample_every", 0):
             return
         if (self.current_epoch + 1) % dm.resample_every:
+            return
+        if getattr(dm, "max_rounds", None) is not None and len(dm.sampled) - 1 >= dm.max_rounds:
             return
         if dm.model_free:
             from reirl_torch.adaptive import model_free_round

@@ -601,6 +601,7 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "sample_horizon": _opt(_positive_int),
     "resample_every": _nonneg_int,
     "resample_size": _opt(_positive_int),
+    "max_rounds": _opt(_nonneg_int),
     "num_shards": _opt(_positive_int),
     "seed": _opt(_nonneg_int),
     "demos_path": _opt(_str_path),

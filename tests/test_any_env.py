@@ -258,6 +258,20 @@ def test_model_free_rounds_mixture_weights_and_exact_resume(tmp_path, demos_file
     assert torch.equal(resumed.theta, full.theta)
 
 
+def test_max_rounds_stops_the_rounds_and_history_keeps_every_epoch(tmp_path, demos_file):
+    """max_rounds = 2 with a round after every epoch: epochs 0 and 1 add rounds, epochs 2 and 3 only fit."""
+    kw = {"features": LINEAR, "gamma": 0.99, "l2": 1.0, "lbfgs_max_iter": 3}
+    dm_kw = {"resample_every": 1, "resample_size": 8, "max_rounds": 2, "round_trainer": "test_grid", "sampling_policy": None}
+    module, dm = _fit(tmp_path / "r", demos_file, 4, kw, dm_kw)
+    assert dm.round_sizes() == [16, 8, 8] and dm.round_log_probs.shape == (3, 32)
+    assert [h["epoch"] for h in module.history] == [0, 1, 2, 3]
+    assert [h["num_samples"] for h in module.history] == [16, 24, 32, 32]  # each epoch's fit, before its round
+    assert module.history[-1]["theta"] == module.theta.tolist()
+    assert all(0 < h["ess"] <= h["num_samples"] + 1e-9 for h in module.history)
+    with pytest.raises(ValueError, match="max_rounds"):
+        REIRLDataModule(env=PENDULUM, demos_path=str(demos_file), max_rounds=-1)
+
+
 def test_demonstrations_from_a_flat_ted_folder(tmp_path):
     """A TED folder of consecutive steps (a replay buffer's layout) is split at ("next", "done")."""
     env = make("gym:CartPole-v1")

@@ -60,6 +60,19 @@ def test_same_seed_same_policy():
         assert torch.equal(x, y), k
 
 
+def test_same_seed_same_run_on_a_gymnasium_env():
+    """gym:Pendulum-v1 (a SerialEnv of GymEnvs) seeded at make: the collector's first reset is seeded too."""
+    pytest.importorskip("gymnasium")
+    runs = []
+    for _ in range(2):
+        first = []
+        env = envs.make("gym:Pendulum-v1", batch_size=[2], seed=3)
+        res = train_ppo(env, None, seed=3, batch_hook=lambda b, it: first.append(b.get(keys.OBSERVATION).clone()),
+                        total_frames=100, frames_per_batch=100, minibatch_size=50, num_epochs=1)
+        runs.append((first[0], res.history[0]["true_reward_per_step"]))
+    assert torch.equal(runs[0][0], runs[1][0]) and runs[0][1] == runs[1][1]
+
+
 def test_transform_keeps_true_reward_and_standardizes():
     env = envs.make("pendulum", batch_size=[4], seed=0)
     res = train_ppo(env, _reward("pendulum"), standardize="scale", seed=0, **SMALL)

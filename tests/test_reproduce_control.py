@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -74,3 +76,48 @@ def test_shipped_checkpoint_rebuilds_the_recipe_reward(task):
     demos, samples = control.load_demos(task, 5, seed=0), control.uniform_samples(task, 20, seed=3)
     per_step = lambda t: (reward.reward(t.td) * t.mask).sum() / t.mask.sum()  # noqa: E731
     assert per_step(demos) > per_step(samples)
+
+
+def test_adaptive_record_counts_every_env_step():
+    """The reirl_adaptive row (Lightning DataModule rounds + final PPO), tiny budget: record shape, finite
+    mixture weights, and env steps = uniform samples + every round's PPO frames and samples + final PPO.
+    No performance claim."""
+    tiny = {"num_samples": 12, "eval_episodes": 2,
+            "adaptive": {"rounds": 2, "round_frames": 256, "round_samples": 3, "lbfgs_max_iter": 5},
+            "ppo_overrides": {"frames_per_batch": 128, "num_envs": 4, "num_epochs": 1, "minibatch_size": 64}}
+    rec = control.run_one("cartpole", "reirl_adaptive", 7, frames=1536, settings=tiny)
+    fit = rec["fit"]
+    assert rec["method"] == "reirl_adaptive" and fit["round_sizes"] == [12, 3, 3]
+    assert fit["log_weights_finite"] and len(fit["per_epoch"]) == 3 and len(fit["rounds"]) == 2
+    assert [h["num_samples"] for h in fit["per_epoch"]] == [12, 15, 18]
+    uniform = control.uniform_samples("cartpole", 12, seed=control.run_seeds(7)["samples"])  # round 0 = reirl's
+    u_steps = int(uniform.mask.sum())
+    parts = u_steps + sum(r["ppo_frames"] + r["sample_steps"] for r in fit["rounds"])
+    assert rec["sample_steps"] == parts and rec["env_steps"] == parts + rec["ppo_frames"]
+    assert all(r["ppo_frames"] == 512 and 3 <= r["sample_steps"] <= 3 * 500 for r in fit["rounds"])  # 1536 // 3 -> 4 batches
+    # the final PPO gets what is left of the reirl/GAIL budget (uniform steps + frames), rounded up to a batch
+    assert rec["env_steps"] >= u_steps + 1536 and rec["env_steps"] - (u_steps + 1536) < 128
+    steps = [c["env_steps"] for c in rec["curve"]]
+    assert steps == sorted(steps) and len(steps) >= 3 and rec["final"] == rec["curve"][-1]["normalized"]
+    assert rec["curve"][0]["env_steps"] == u_steps + fit["rounds"][0]["ppo_frames"]
+
+
+def test_bc_sampler_record_counts_its_samples_and_starts_ppo_fresh():
+    """The reirl_bc row: uniform round 0 + one round of BC episodes (mixture weights), no PPO rounds, tiny."""
+    tiny = {"num_samples": 12, "eval_episodes": 2, "bc_epochs": 3,
+            "bc_sampler": {"rounds": 0, "round_frames": 0, "round_samples": 3, "bc_samples": 3, "lbfgs_max_iter": 5,
+                           "final_warm_start": False},
+            "ppo_overrides": {"frames_per_batch": 128, "num_envs": 4, "num_epochs": 1, "minibatch_size": 64}}
+    rec = control.run_one("cartpole", "reirl_bc", 7, frames=512, settings=tiny)
+    fit = rec["fit"]
+    assert fit["round_sizes"] == [12, 3] and fit["log_weights_finite"] and len(fit["per_epoch"]) == 1
+    (bc_round,) = fit["rounds"]
+    assert bc_round["ppo_frames"] == 0 and bc_round["sample_steps"] >= 3
+    u_steps = int(control.uniform_samples("cartpole", 12, seed=control.run_seeds(7)["samples"]).mask.sum())
+    assert rec["sample_steps"] == u_steps + bc_round["sample_steps"]
+    # the BC sampler is not RE-IRL's policy: the curve starts with the final PPO's evaluations
+    assert rec["curve"][0]["env_steps"] > rec["sample_steps"]
+    assert rec["env_steps"] == rec["sample_steps"] + rec["ppo_frames"] and rec["ppo_frames"] >= 128
+    # mixture weights: sum_m (N_m/N) pi_m(tau) >= (N_0/N) U(tau) for every tau, so ln w <= ln(N / N_0) = ln(15/12)
+    lo, hi = fit["log_weights_range"]
+    assert lo < hi <= math.log(15 / 12) + 1e-9

@@ -96,11 +96,15 @@ def register(
         _EXPERTS.pop(name, None)
 
 
-def make_gym(env_id: str, batch_size: Any = None, **kwargs: Any) -> Any:
+def make_gym(env_id: str, batch_size: Any = None, seed: int | None = None, **kwargs: Any) -> Any:
     """A gymnasium env through TorchRL's ``GymEnv`` (``SerialEnv`` of copies for ``batch_size=[B]``).
 
     Discrete actions are integer indices (``categorical_action_encoding=True``, like the tabular envs)
-    unless ``kwargs`` says otherwise.
+    unless ``kwargs`` says otherwise. ``seed`` seeds it at once (``env.set_seed``: sub-env i gets its own
+    seed from it), as the built-in ports are seeded at construction: a TorchRL ``Collector`` resets its
+    env when it is built, before its own ``set_seed``, so an env seeded only through the collector
+    starts its first episodes from unseeded states (``train_ppo`` on ``gym:Pendulum-v1`` then differed
+    between two runs with the same seed).
 
     Example:
         >>> env = make_gym("Pendulum-v1", batch_size=[2])
@@ -116,9 +120,12 @@ def make_gym(env_id: str, batch_size: Any = None, **kwargs: Any) -> Any:
     if len(size) > 1:
         raise ValueError(f"gym envs take batch_size=[B] (one batch dim), got {size}.")
     if not size:
-        return GymEnv(env_id, **kwargs)
-    env = SerialEnv(size[0], functools.partial(GymEnv, env_id, **kwargs))
-    env.start()  # an unstarted SerialEnv recurses on getattr(env, "missing_attribute", default)
+        env = GymEnv(env_id, **kwargs)
+    else:
+        env = SerialEnv(size[0], functools.partial(GymEnv, env_id, **kwargs))
+        env.start()  # an unstarted SerialEnv recurses on getattr(env, "missing_attribute", default)
+    if seed is not None:
+        env.set_seed(int(seed))
     return env
 
 

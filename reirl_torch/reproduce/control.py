@@ -16,6 +16,42 @@ Protocol (declared before any run; :data:`TASKS` holds the numbers):
   :func:`reirl_torch.fit.fit_reirl` with ``l2 = 1`` (the library's default prior); then PPO on
   ``theta . f`` with the task's reward standardization (CartPole: scale only, it terminates; Pendulum:
   centre and scale). Its env steps are the samples' plus PPO's.
+* **RE-IRL, two sampling fixes** (beyond the paper; declared before their 5-seed run, on 2026-12-18, with
+  the reasons below). The ``reirl`` row stays the paper's setting. On CartPole its uniform samples last
+  ~22 steps and the demonstrations 500, so the expert's counts lie outside the samples' hull: the dual
+  is unbounded, theta is held only by ``l2`` (theta = (f_hat - E_P f) / l2 at the optimum), the tilted
+  ESS is 1-2 of 200. Both rows run through the user-facing ``REIRLDataModule`` / ``REIRLModule``
+  (Lightning, :func:`fit_reward_adaptive`), start from the ``reirl`` row's own uniform samples (round
+  0), keep U uniform (ln U = -T ln 2 on CartPole), weight every round as the mixture
+  ``ln w = ln U - ln sum_m (N_m / N) pi_m``, and use the same features, gamma, l2 and PPO:
+
+  - ``reirl_adaptive`` (GCL-style, ``TASKS[task]["adaptive"]``): 3 rounds, each PPO on the current
+    theta . f (``round_frames``: 16k CartPole / 41k Pendulum, warm-started from the previous round) and
+    10 episodes of it; the final PPO continues from the last round's actor.
+  - ``reirl_bc`` (``TASKS[task]["bc_sampler"]``): one extra round of 20 episodes of the behaviour-cloned
+    policy (trained on the same 10 demonstrations, as the ``bc`` row; pi_1 = BC in section 4.3's
+    importance sampling); no PPO rounds; the final PPO starts fresh (as GAIL's and ``reirl``'s).
+
+  Why the BC round: with U uniform, a trajectory's ln U falls by ln 2 per step while its discounted
+  counts saturate (gamma^300 = 0.05), so P(tau | theta) prefers a 500-step episode to a 22-step one only
+  when theta_bias * (99.3 - 19.8) > (500 - 22) ln 2 = 331 nats, i.e. theta_bias > ~4.2, and it can only be fitted
+  from samples that are that long: a sampler that covers the expert's length puts the expert's counts
+  inside the hull. Calibration (seeds 100-102 only, never 0-4): ``reirl_adaptive`` as declared reached
+  0.30 on seed 100 (its PPO rounds' episodes averaged 119 / 178 / 173 steps, the ESS stayed ~1; with
+  undiscounted counts, gamma = 1, 0.38); the BC round reached 1.00 / 1.00 / 1.00 on seeds 100 / 101 /
+  102 (theta_bias ~6, state terms < 1.7). Both rows are reported; their env steps count every sample of
+  every round (steps of the kept episodes, as the ``reirl`` row counts its uniform samples), every
+  round's PPO frames and the final PPO's, which gets what is left of the ``reirl`` row's budget
+  (uniform samples + ``ppo_frames``, the budget GAIL gets too), rounded up to a PPO batch.
+* **``reirl_bc_adaptive``** (``TASKS[task]["bc_adaptive"]``; declared after the two rows above had run on
+  seeds 0-4 of CartPole, so it is a post-hoc row, with no setting of its own): the BC round of
+  ``reirl_bc`` followed by the 3 PPO rounds of ``reirl_adaptive`` (the first warm-started from the BC
+  round's policy), the final PPO continuing from the last round. The hypothesis it tests: ``reirl_bc``'s
+  PPO reaches ~1.0 early and then falls to ~0.45 on the same fixed reward, whose theta is a survival
+  bonus (~6) with a weak upright term (theta on angle^2 -0.5 to -1.3, against -2.5 to -3.6 in
+  ``reirl_adaptive``) and a linear x term (+0.17 to +0.98 on 4 of 5 seeds; the demonstrations' mean x
+  is +0.08) that PPO maximizes instead of matching; only samples of such a PPO policy (the rounds) show
+  the fit that overshoot.
 * **GAIL**: PPO with the same settings on ``-log(1 - D)``, for the same total env steps as RE-IRL.
 * **BC**: maximum likelihood on the same demonstrations (0 env steps).
 * **Budget**: PPO frames ``ppo_frames`` (CartPole 100k, Pendulum 300k: what PPO needs on the true
@@ -53,14 +89,19 @@ __all__ = [
     "uniform_samples",
     "feature_map",
     "fit_reward",
+    "fit_reward_adaptive",
     "run_one",
     "reproduce_control",
 ]
 
 DATA = Path(__file__).resolve().parent.parent / "data"
-METHODS = ("reirl", "gail", "bc")
-PLOT_LABELS = {"reirl": "RE-IRL + PPO", "gail": "GAIL (same PPO)", "imitation_gail": "imitation 1.0.1 GAIL",
-               "imitation_airl": "imitation 1.0.1 AIRL"}
+METHODS = ("reirl", "reirl_adaptive", "reirl_bc", "reirl_bc_adaptive", "gail", "bc")
+ROUND_SETTINGS = {"reirl_adaptive": "adaptive", "reirl_bc": "bc_sampler", "reirl_bc_adaptive": "bc_adaptive"}
+"""The TASKS entry holding each Lightning-pipeline RE-IRL row's sampling rounds."""
+PLOT_LABELS = {"reirl": "RE-IRL + PPO (uniform samples)", "reirl_adaptive": "RE-IRL, PPO rounds + PPO",
+               "reirl_bc": "RE-IRL, uniform + BC samples, + PPO",
+               "reirl_bc_adaptive": "RE-IRL, BC samples + PPO rounds, + PPO", "gail": "GAIL (same PPO)",
+               "imitation_gail": "imitation 1.0.1 GAIL", "imitation_airl": "imitation 1.0.1 AIRL"}
 TASKS: dict[str, dict[str, Any]] = {
     "cartpole": {
         "env": "cartpole",
@@ -76,6 +117,12 @@ TASKS: dict[str, dict[str, Any]] = {
         "bc_epochs": 300,
         "eval_episodes": 10,
         "ppo_frames": 100_000,
+        "adaptive": {"rounds": 3, "round_frames": 16_384, "round_samples": 10, "bc_samples": 0,
+                     "lbfgs_max_iter": 200, "final_warm_start": True},
+        "bc_sampler": {"rounds": 0, "round_frames": 0, "round_samples": 20, "bc_samples": 20,
+                       "lbfgs_max_iter": 200, "final_warm_start": False},
+        "bc_adaptive": {"rounds": 3, "round_frames": 16_384, "round_samples": 10, "bc_samples": 20,
+                        "lbfgs_max_iter": 200, "final_warm_start": True},
     },
     "pendulum": {
         "env": "pendulum",
@@ -91,6 +138,12 @@ TASKS: dict[str, dict[str, Any]] = {
         "bc_epochs": 300,
         "eval_episodes": 10,
         "ppo_frames": 300_000,
+        "adaptive": {"rounds": 3, "round_frames": 40_960, "round_samples": 10, "bc_samples": 0,
+                     "lbfgs_max_iter": 200, "final_warm_start": True},
+        "bc_sampler": {"rounds": 0, "round_frames": 0, "round_samples": 20, "bc_samples": 20,
+                       "lbfgs_max_iter": 200, "final_warm_start": False},
+        "bc_adaptive": {"rounds": 3, "round_frames": 40_960, "round_samples": 10, "bc_samples": 20,
+                        "lbfgs_max_iter": 200, "final_warm_start": True},
     },
 }
 
@@ -98,7 +151,8 @@ TASKS: dict[str, dict[str, Any]] = {
 def run_seeds(seed: int) -> dict[str, int]:
     """Distinct seed streams of run ``seed`` (a record depends only on its own (method, task, seed))."""
     root = 1_000_003 * int(seed) + 17
-    return {"demos": root + 1, "samples": root + 2, "ppo": root + 3, "eval": root + 4, "bc": root + 5}
+    return {"demos": root + 1, "samples": root + 2, "ppo": root + 3, "eval": root + 4, "bc": root + 5,
+            "rounds": root + 6}
 
 
 def collect(env_name: str, policy: Any | None, num: int, *, seed: int, deterministic: bool = True,
@@ -246,6 +300,88 @@ def fit_reward(task: str, demos: Trajectories, samples: Trajectories) -> tuple[A
     return LinearReward(fm, res.theta.to(torch.get_default_dtype())), info
 
 
+def _bc_actor(task: str, demos: Trajectories, cfg: dict, *, seed: int) -> tuple[Any, dict, dict]:
+    """Behavioural cloning on ``demos`` -> (sampling actor writing ``keys.SAMPLING_LOG_PROB``, config, weights)."""
+    from reirl_torch.adaptive import _ppo_config_dict, ppo_round_rebuild
+    from reirl_torch.baselines.bc import behavioral_cloning
+    from reirl_torch.ppo import build_actor_critic
+
+    torch.manual_seed(seed)
+    actor, _ = build_actor_critic(envs.make(cfg["env"], batch_size=[1]))
+    behavioral_cloning(actor, demos, epochs=cfg["bc_epochs"], seed=seed)
+    config = _ppo_config_dict(actor.policy_config)
+    weights = {k: v.detach().clone() for k, v in actor.state_dict().items()}
+    return ppo_round_rebuild({"config": config, "weights": weights}, None), config, weights
+
+
+def fit_reward_adaptive(task: str, demos: Trajectories, samples: Trajectories, *, seed: int,
+                        rounds: dict, settings: dict | None = None, bc_seed: int = 0) -> tuple[Any, Any, dict]:
+    """RE-IRL with several sampling rounds, through the user-facing Lightning pipeline.
+
+    ``REIRLDataModule`` reads the demonstrations and the uniform samples (round 0, the ``reirl`` row's
+    own) from files, as a user's would be. Then, by ``rounds`` (a :data:`TASKS` ``"adaptive"`` /
+    ``"bc_sampler"`` entry):
+
+    * ``bc_samples > 0``: one round of that many episodes of the behaviour-cloned policy (added with
+      ``REIRLDataModule.add_round``);
+    * ``rounds > 0``: ``resample_every = 1`` with ``max_rounds = rounds``: after every L-BFGS epoch the
+      built-in "ppo" round trainer trains PPO (warm-started from the previous round) on the current
+      theta . f for ``round_frames`` frames and collects ``round_samples`` episodes.
+
+    The last epoch fits theta on all rounds, weighted as the mixture ``ln U - ln sum_m (N_m/N) pi_m``
+    (U uniform, as in the paper). ``settings`` overrides ``TASKS[task]`` (tests, calibration).
+
+    Returns:
+        ``(REIRLModule, REIRLDataModule, info)``.
+    """
+    import tempfile
+
+    from reirl_torch.lightning import REIRLDataModule, REIRLModule
+    from reirl_torch.lightning import fit_reward as lightning_fit
+    from reirl_torch.policies import UniformActionPolicy
+    from reirl_torch.ppo import RECOVERY_PRESETS
+
+    cfg = {**TASKS[task], **(settings or {})}
+    ad = rounds
+    spec = envs.make(cfg["env"], batch_size=[1]).action_spec
+    round_kwargs = {**RECOVERY_PRESETS[task], **cfg.get("ppo_overrides", {}), "total_frames": int(ad["round_frames"])}
+    with tempfile.TemporaryDirectory() as tmp:
+        demos.save(Path(tmp) / "demos.pt")
+        samples.save(Path(tmp) / "samples.pt")
+        dm = REIRLDataModule(
+            env=cfg["env"], demos_path=str(Path(tmp) / "demos.pt"), samples_path=str(Path(tmp) / "samples.pt"),
+            num_demos=len(demos), num_samples=len(samples), sample_horizon=demos.horizon,
+            sampling_policy=UniformActionPolicy(spec, batch_dims=1),  # pi_0 = U: round 0's weights are 1
+            num_envs=int(ad["round_samples"]), seed=seed, resample_every=1 if int(ad["rounds"]) else 0,
+            resample_size=int(ad["round_samples"]),
+            max_rounds=int(ad["rounds"]) + (1 if int(ad.get("bc_samples", 0)) else 0),  # the BC round is one
+            round_trainer="ppo", round_kwargs=round_kwargs,
+        )
+        if int(ad.get("bc_samples", 0)):  # round 1: episodes of the behaviour-cloned policy (0 env steps to train)
+            dm.setup("fit")
+            actor, config, weights = _bc_actor(task, demos, cfg, seed=bc_seed)
+            dm.add_round(actor, int(ad["bc_samples"]), seed=seed + 1, state={
+                "trainer": "ppo", "round_seed": seed, "config": config, "weights": weights, "frames": 0, "bc": True})
+        module = REIRLModule(env=cfg["env"], features=cfg["features"], gamma=cfg["gamma_counts"], l2=cfg["l2"],
+                             optimizer="lbfgs", lbfgs_max_iter=int(ad["lbfgs_max_iter"]))
+        lightning_fit(module, dm, max_epochs=int(ad["rounds"]) + 1, seed=seed)
+    log_w = dm.mixture_log_weights()
+    info = {
+        "theta": [round(float(t), 4) for t in module.theta.detach()],
+        "negative_dual": module.diagnostics.get("negative_dual"),
+        "ess_tilted": module.diagnostics.get("ess"),
+        "min_ess_fraction": module.min_ess_fraction,
+        "round_sizes": dm.round_sizes(),
+        "round_lengths_mean": [round(float(t.mask.sum(-1).double().mean()), 1) for t in dm.sampled],
+        "log_weights_finite": bool(torch.isfinite(log_w).all()),
+        "log_weights_range": [float(log_w.min()), float(log_w.max())],
+        "per_epoch": [{"epoch": h["epoch"], "num_samples": h["num_samples"], "ess": round(h["ess"], 3),
+                       "negative_dual": round(h["negative_dual"], 3), "feature_gap": round(h["feature_gap"], 4),
+                       "theta": [round(t, 4) for t in h["theta"]]} for h in module.history],
+    }
+    return module, dm, info
+
+
 def _eval_fn(task: str, seed: int, expert: float, random: float, episodes: int | None = None):
     from reirl_torch.ppo import evaluate_policy
 
@@ -273,17 +409,21 @@ def references(task: str, seed: int, episodes: int | None = None) -> dict[str, f
             "random": random_policy_return(env, n, seed=s)["mean"]}
 
 
-def run_one(task: str, method: str, seed: int, *, frames: int | None = None, progress: bool = False) -> dict:
-    """One record: ``method`` on ``task`` with run seed ``seed`` (curve of normalized return vs env steps)."""
+def run_one(task: str, method: str, seed: int, *, frames: int | None = None, progress: bool = False,
+            settings: dict | None = None) -> dict:
+    """One record: ``method`` on ``task`` with run seed ``seed`` (curve of normalized return vs env steps).
+
+    ``settings`` overrides ``TASKS[task]`` entries (tests and calibration runs; never the benchmark's).
+    """
     from reirl_torch.ppo import RECOVERY_PRESETS, build_actor_critic, train_ppo
 
     if method not in METHODS:
         raise ValueError(f"run_one: unknown method {method!r}; known {METHODS}.")
-    cfg = TASKS[task]
+    cfg = {**TASKS[task], **(settings or {})}
     sd = run_seeds(seed)
     ref = references(task, seed)
     demos = load_demos(task, cfg["num_demos"], seed=sd["demos"])
-    ppo = {**RECOVERY_PRESETS[task], "total_frames": int(frames or cfg["ppo_frames"])}
+    ppo = {**RECOVERY_PRESETS[task], **cfg.get("ppo_overrides", {}), "total_frames": int(frames or cfg["ppo_frames"])}
     B = ppo.pop("num_envs")
     standardize = ppo.pop("standardize")
     eval_fn = _eval_fn(task, sd["eval"], ref["expert"], ref["random"])
@@ -300,6 +440,7 @@ def run_one(task: str, method: str, seed: int, *, frames: int | None = None, pro
         rec.update(curve=[{"env_steps": 0, **e}], final=e["normalized"], env_steps=0, bc_final_nll=nll[-1])
     else:
         sample_steps = 0
+        before: list[dict] = []  # evaluations before the final PPO (adaptive rounds), env steps included
         if method == "reirl":
             samples = uniform_samples(task, cfg["num_samples"], seed=sd["samples"])
             sample_steps = int(samples.mask.sum())
@@ -307,6 +448,37 @@ def run_one(task: str, method: str, seed: int, *, frames: int | None = None, pro
             rec["fit"] = info
             res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), reward, seed=sd["ppo"],
                             standardize=standardize, eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
+        elif method in ROUND_SETTINGS:
+            from reirl_torch.adaptive import ppo_round_actor
+
+            samples = uniform_samples(task, cfg["num_samples"], seed=sd["samples"])  # round 0: the reirl row's
+            budget = int(samples.mask.sum()) + ppo["total_frames"]  # = GAIL's (and the reirl row's) env steps
+            ad = dict(cfg[ROUND_SETTINGS[method]])
+            if frames is not None and int(ad["rounds"]):  # a shortened run (tests, --quick) shortens the rounds alike
+                ad["round_frames"] = max(1, int(frames) // (int(ad["rounds"]) + 1))
+            module, dm, info = fit_reward_adaptive(task, demos, samples, seed=sd["rounds"], rounds=ad,
+                                                   settings=cfg, bc_seed=sd["bc"])
+            used = int(samples.mask.sum())
+            rounds = []
+            for m in range(1, len(dm.sampled)):
+                round_frames = int(dm.round_states[m]["frames"])
+                e = eval_fn(dm.round_policies[m])  # the round's policy, before its samples are drawn
+                if not dm.round_states[m].get("bc"):  # the curve is RE-IRL's (a BC sampler is not)
+                    before.append({"env_steps": used + round_frames, **e})
+                kept = int(dm.sampled[m].mask.sum())
+                rounds.append({"ppo_frames": round_frames, "sample_steps": kept,
+                               "sample_steps_executed": int(dm.sampled[m].mask.shape[0] * dm.sampled[m].mask.shape[1]),
+                               "normalized": e["normalized"]})
+                used += round_frames + kept
+            info["rounds"] = rounds
+            rec["fit"] = info
+            sample_steps = used  # everything before the final PPO: samples of every round and the rounds' PPO
+            final_frames = max(1, budget - used)
+            warm = ad.get("final_warm_start", True) and len(dm.sampled) > 1
+            actor0 = ppo_round_actor(dm.round_states[-1]) if warm else None
+            res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), module.reward(), seed=sd["ppo"],
+                            actor=actor0, standardize=standardize, eval_fn=eval_fn, eval_every=eval_every,
+                            progress=progress, **{**ppo, "total_frames": final_frames})
         else:
             from reirl_torch.baselines.gail import gail
 
@@ -315,8 +487,8 @@ def run_one(task: str, method: str, seed: int, *, frames: int | None = None, pro
             ppo_kw = {k: v for k, v in ppo.items() if k != "total_frames"}
             res = gail(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), demos, total_frames=budget,
                        seed=sd["ppo"], ppo_kwargs=ppo_kw, eval_fn=eval_fn, eval_every=eval_every, progress=progress)
-        curve = [{"env_steps": sample_steps + e["frames"], **{k: v for k, v in e.items() if k != "frames"}}
-                 for e in res.evaluations]
+        curve = before + [{"env_steps": sample_steps + e["frames"], **{k: v for k, v in e.items() if k != "frames"}}
+                          for e in res.evaluations]
         rec.update(curve=curve, final=curve[-1]["normalized"], env_steps=curve[-1]["env_steps"],
                    sample_steps=sample_steps, ppo_frames=res.frames)
     rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
@@ -391,7 +563,7 @@ def plot(records: list[dict], path: Path) -> None:
         ax.axhline(1.0, color="k", lw=0.5)
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_title(f"{task}: {len({r['seed'] for r in records if r['task'] == task})} seeds, 10 demonstrations")
-        ax.set_xlabel("env steps (RE-IRL: uniform samples + PPO)")
+        ax.set_xlabel("env steps (RE-IRL: every sample + every PPO frame)")
         ax.set_ylabel("normalized true return (0 random, 1 expert)")
         ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
