@@ -32,6 +32,10 @@ Run (from the repository root, ``PYTHONPATH=.``, ``OMP_NUM_THREADS=1``):
     python benchmarks/bench_imitation.py --setup            # build runs/imitation_venv (once)
     python benchmarks/bench_imitation.py --check-versions   # v4 vs v5 references
     python benchmarks/bench_imitation.py --seeds 5          # GAIL then AIRL, seeds 0-4
+    python benchmarks/bench_imitation.py --table            # the README rows
+    python benchmarks/bench_imitation.py --fixed-horizon --methods airl --first-seed 100 --seeds 1
+        # diagnostic (calibration seed): absorbing state after a fall in training, into
+        # benchmarks/locomotion/imitation_fixed_horizon_diagnostic.json
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ ROOT = Path(__file__).resolve().parent.parent
 VENV = ROOT / "runs" / "imitation_venv"
 HELPER = ROOT / "benchmarks" / "imitation_baselines" / "run_imitation.py"
 OUT = ROOT / "benchmarks" / "locomotion" / "imitation_results.json"
+DIAGNOSTIC_OUT = ROOT / "benchmarks" / "locomotion" / "imitation_fixed_horizon_diagnostic.json"
 WORK = ROOT / "runs" / "imitation"
 BUDGET = 250_000  # the locomotion harness's budget for its PPO-based rows (TASKS["hopper"]["budget"])
 NUM_DEMOS = 10  # per seed, drawn as the harness draws them (TASKS["hopper"]["num_demos"])
@@ -58,7 +63,9 @@ EVAL_EPISODES = 10
 EVAL_POINTS = 8
 CHECK_EPISODES = 20
 CHECK_SEED = 123_457
-LABELS = {"imitation_gail": "imitation 1.0.1 GAIL", "imitation_airl": "imitation 1.0.1 AIRL"}
+LABELS = {"imitation_gail": "imitation 1.0.1 GAIL", "imitation_airl": "imitation 1.0.1 AIRL",
+          "imitation_gail_fixed_horizon": "imitation 1.0.1 GAIL, fixed horizon (diagnostic)",
+          "imitation_airl_fixed_horizon": "imitation 1.0.1 AIRL, fixed horizon (diagnostic)"}
 # imitation 1.0.1 and what its Hopper-v4 needs; numpy < 2 because gymnasium 0.29 and SB3 2.2 predate numpy 2.
 REQUIREMENTS = ["imitation==1.0.1", "mujoco<3", "imageio", "numpy<2"]
 
@@ -176,30 +183,36 @@ def markdown_rows(records: list[dict]) -> list[str]:
 
 
 def run(seeds: list[int], methods: list[str], budget: int, out: Path, demos: Path | None, expert: Path | None,
-        force: bool = False) -> list[dict]:
-    """Every (method, seed), GAIL for all seeds first; each finished record is merged into ``out`` at once."""
+        force: bool = False, fixed_horizon: bool = False) -> list[dict]:
+    """Every (method, seed), GAIL for all seeds first; each finished record is merged into ``out`` at once.
+
+    ``fixed_horizon``: the diagnostic of ``run_imitation.py --fixed-horizon`` (methods ``*_fixed_horizon``).
+    """
+    suffix = "_fixed_horizon" if fixed_horizon else ""
     if demos is None:
         _check_protocol(budget)
     data = _load(out)
     if data.get("settings", {}).get("budget") != budget:
         data["records"] = []  # records of another budget are not comparable
     data["settings"] = {"budget": budget, "env": ENV_ID, "eval_episodes": EVAL_EPISODES, "eval_points": EVAL_POINTS,
-                        "methods": [f"imitation_{m}" for m in METHODS], "demos": str(demos or "shipped"),
+                        "methods": [f"imitation_{m}{suffix}" for m in methods], "demos": str(demos or "shipped"),
+                        "fixed_horizon": fixed_horizon,
                         "num_demos": NUM_DEMOS if demos is None else "all in --demos"}
     records = data.setdefault("records", [])
     for method in methods:
         for seed in seeds:
-            name = f"imitation_{method}"
+            name = f"imitation_{method}{suffix}"
             if not force and any(r["method"] == name and r["seed"] == seed for r in records):
                 continue
             inputs = export_inputs(seed, demos, expert)
-            res = WORK / f"{method}_seed{seed}.json"
+            res = WORK / f"{method}{suffix}_seed{seed}.json"
             t0 = time.perf_counter()
             _helper(["--method", method, "--demos", str(inputs["demos"]), "--expert", str(inputs["expert"]),
                      "--seed", str(seed), "--train-seed", str(inputs["train_seed"]),
                      "--eval-seed", str(inputs["eval_seed"]), "--budget", str(budget), "--env", ENV_ID,
-                     "--episodes", str(EVAL_EPISODES), "--eval-points", str(EVAL_POINTS), "--out", str(res)],
-                    WORK / "logs" / f"{method}_seed{seed}.log")
+                     "--episodes", str(EVAL_EPISODES), "--eval-points", str(EVAL_POINTS), "--out", str(res),
+                     *(["--fixed-horizon"] if fixed_horizon else [])],
+                    WORK / "logs" / f"{method}{suffix}_seed{seed}.log")
             rec = json.loads(res.read_text())
             records[:] = [r for r in records if not (r["method"] == name and r["seed"] == seed)] + [rec]
             records.sort(key=lambda r: (r["method"], r["seed"]))
@@ -269,7 +282,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--expert", type=Path, default=None, help="a policy file instead of the shipped expert")
     p.add_argument("--force", action="store_true", help="rerun records already in --out")
     p.add_argument("--table", action="store_true", help="print the README table rows of --out and stop")
+    p.add_argument("--fixed-horizon", action="store_true",
+                   help="diagnostic: absorbing state after a fall in training (writes the diagnostic file)")
     a = p.parse_args(argv)
+    if a.fixed_horizon and a.out == OUT:
+        a.out = DIAGNOSTIC_OUT
     if a.table:
         print("\n".join(markdown_rows(_load(a.out).get("records", []))))
         return
@@ -283,7 +300,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     t0 = time.perf_counter()
     records = run(list(range(a.first_seed, a.first_seed + a.seeds)), a.methods.split(","), a.budget, a.out,
-                  a.demos, a.expert, force=a.force)
+                  a.demos, a.expert, force=a.force, fixed_horizon=a.fixed_horizon)
     for s in summarize(records):
         print(f"{s['method']:16s} seeds {s['seeds']}: final normalized {s['final_mean']:.3f} +- {s['final_std']:.3f} "
               f"(per seed {s['final_per_seed']}), {s['env_steps']} env steps")

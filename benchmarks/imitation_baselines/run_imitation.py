@@ -14,6 +14,11 @@ subprocesses, which 2 shared cores cannot feed), and ``allow_variable_horizon=Tr
 episodes end early when the hopper falls (imitation warns that this can bias adversarial rewards).
 Logging is off (no tensorboard, no stdout tables); it does not change training.
 
+``--fixed-horizon`` (a diagnostic, not the comparison's rows): the training envs never end early; as in
+seals' fixed-horizon envs, a fall leads to an absorbing state (``seals.util.AbsorbAfterDoneWrapper``: the
+last observation repeated, reward 0) until the 1000-step limit, and ``allow_variable_horizon=False``.
+Those absorbing steps count as env steps. Evaluation is unchanged (true Hopper-v4 episodes).
+
 Usage (normally through bench_imitation.py):
     runs/imitation_venv/bin/python benchmarks/imitation_baselines/run_imitation.py --method gail \\
         --demos D.npz --expert E.npz --seed 0 --train-seed 1000020 --eval-seed 1000021 --budget 250000 --out R.json
@@ -125,8 +130,15 @@ def run(args) -> dict:
     ref["random"] = float(np.mean(episode_returns(args.env, None, args.episodes, args.eval_seed)))
 
     rng = np.random.default_rng(args.train_seed)
-    venv = make_vec_env(args.env, n_envs=args.n_envs, rng=rng, parallel=False,
-                        post_wrappers=[lambda env, _: RolloutInfoWrapper(env)])
+    if args.fixed_horizon:
+        from gymnasium.wrappers import TimeLimit
+        from seals.util import AbsorbAfterDoneWrapper, get_gym_max_episode_steps
+
+        horizon = get_gym_max_episode_steps(args.env)
+        wrap = lambda env, _: RolloutInfoWrapper(TimeLimit(AbsorbAfterDoneWrapper(env), horizon))  # noqa: E731
+    else:
+        wrap = lambda env, _: RolloutInfoWrapper(env)  # noqa: E731
+    venv = make_vec_env(args.env, n_envs=args.n_envs, rng=rng, parallel=False, post_wrappers=[wrap])
     rl = cfg["rl"]
     if rl["batch_size"] % args.n_envs:
         raise ValueError(f"rl batch_size {rl['batch_size']} is not a multiple of n_envs={args.n_envs}.")
@@ -139,7 +151,7 @@ def run(args) -> dict:
         reward_net = NormalizedRewardNet(reward_net, rw["normalize_output_layer"])
     algo = {"gail": GAIL, "airl": AIRL}[args.method]
     trainer = algo(demonstrations=demos, venv=venv, gen_algo=gen_algo, reward_net=reward_net,
-                   allow_variable_horizon=True, init_tensorboard=False,
+                   allow_variable_horizon=not args.fixed_horizon, init_tensorboard=False,
                    custom_logger=imit_logger.configure(format_strs=[]), **cfg["algorithm_kwargs"])
 
     eval_every = max(1, args.budget // args.eval_points)
@@ -170,12 +182,13 @@ def run(args) -> dict:
         evaluate()
     settings = {
         "env": args.env, "n_envs": args.n_envs, "vec_env": "DummyVecEnv", "budget": args.budget,
-        "allow_variable_horizon": True, "tuned_hps_file": os.path.relpath(cfg_path, sys.prefix),
+        "allow_variable_horizon": not args.fixed_horizon, "fixed_horizon": args.fixed_horizon, "tuned_hps_file": os.path.relpath(cfg_path, sys.prefix),
         "algorithm_kwargs": raw["algorithm_kwargs"], "rl": raw["rl"], "reward": raw["reward"],
         "policy": raw["policy"], "num_demos": len(demos),
         "demo_lengths": [int(len(d.acts)) for d in demos],
     }
-    return {"task": "hopper", "method": f"imitation_{args.method}", "seed": args.seed,
+    method = f"imitation_{args.method}" + ("_fixed_horizon" if args.fixed_horizon else "")
+    return {"task": "hopper", "method": method, "seed": args.seed,
             "num_demos": len(demos), **ref, "curve": curve, "final": curve[-1]["normalized"],
             "env_steps": curve[-1]["env_steps"], "train_seed": args.train_seed, "eval_seed": args.eval_seed,
             "settings": settings, "wall_time_s": round(time.perf_counter() - t0, 1)}
@@ -195,6 +208,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--eval-points", type=int, default=8)
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--n-envs", type=int, default=8)
+    p.add_argument("--fixed-horizon", action="store_true", help="diagnostic: absorbing state after a fall")
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
     if not args.references and (args.method is None or args.demos is None):
