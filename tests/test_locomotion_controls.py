@@ -27,3 +27,9 @@ def test_control_row_runs_from_the_bc_warm_start_within_the_budget():
 def test_unknown_method_is_refused_before_any_work():
     with pytest.raises(ValueError, match="ppo_alive"):
         locomotion.run_one("hopper", "ppo_random", 0, settings=locomotion.QUICK)
+
+
+def test_rows_without_the_warm_start_are_named_apart_and_bad_warm_starts_are_refused():
+    assert locomotion.row_name("gail", None) == "gail_scratch" and locomotion.row_name("gail", "bc") == "gail"
+    with pytest.raises(ValueError, match="warm_start"):
+        locomotion.run_one("hopper", "gail", 0, settings={**locomotion.QUICK, "warm_start": "expert"})

@@ -21,6 +21,10 @@ Protocol (declared before any run; :data:`HOPPER` holds the numbers):
   weighted as the mixture ``ln U - ln sum_m (N_m/N) pi_m``; then PPO on the fitted reward (scale-only
   standardization: Hopper terminates) from the last round's actor for the rest of the budget.
 * **GAIL**: ``reirl_torch.baselines.gail`` (TorchRL ``GAILLoss`` + the same PPO), the whole budget.
+* **From scratch** (``settings={"warm_start": None}``; rows ``reirl_scratch``, ``gail_scratch``,
+  ``ppo_true_scratch``; declared before their runs, 3 seeds for compute): the same rows from a fresh actor
+  (RE-IRL's rounds too), the same budget. The warm-started rows ask what a reward adds to BC; these ask
+  whether it can teach PPO at all within the budget, with ``ppo_true_scratch`` as the budget's ceiling.
 * **Evaluation**: 10 deterministic episodes of the true reward, every ``budget / 8`` PPO frames and at
   the end, on an evaluation env seeded apart from training.
 
@@ -44,7 +48,7 @@ import torch
 from reirl_torch import envs, keys
 from reirl_torch.reproduce import control
 
-__all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "CONTROL_METHODS", "SurvivalReward", "task_settings", "make_bc_policy", "reirl_fit", "run_one", "reproduce_locomotion", "load_records"]
+__all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "CONTROL_METHODS", "SurvivalReward", "row_name", "task_settings", "make_bc_policy", "reirl_fit", "run_one", "reproduce_locomotion", "load_records"]
 
 LOCOMOTION_METHODS = ("reirl", "gail", "bc")
 CONTROL_METHODS = ("ppo_alive", "ppo_true")
@@ -96,6 +100,16 @@ QUICK: dict[str, Any] = {
     "reirl": {"num_samples": 20, "resample_every": 5, "rounds": 2, "round_frames": 2048, "resample_size": 4},
 }
 """A smoke run's settings (``reirl reproduce locomotion --quick``): it runs every path, it measures nothing."""
+
+
+def row_name(method: str, warm_start: str | None) -> str:
+    """The record's method name: a PPO row without the BC warm start is another row, ``<method>_scratch``.
+
+    Example:
+        >>> row_name("reirl", "bc"), row_name("reirl", None), row_name("bc", None)
+        ('reirl', 'reirl_scratch', 'bc')
+    """
+    return method if warm_start == "bc" or method == "bc" else f"{method}_scratch"
 
 
 def task_settings(task: str, settings: dict | None = None) -> dict:
@@ -214,6 +228,8 @@ def run_one(task: str, method: str, seed: int, *, budget: int | None = None, set
     if method not in LOCOMOTION_METHODS + CONTROL_METHODS:
         raise ValueError(f"locomotion run_one: unknown method {method!r}; known {LOCOMOTION_METHODS + CONTROL_METHODS}.")
     cfg = task_settings(task, settings)
+    if cfg["warm_start"] not in ("bc", None):
+        raise ValueError(f"locomotion run_one: warm_start must be 'bc' or None (from scratch), got {cfg['warm_start']!r}.")
     budget = int(budget or cfg["budget"])
     sd = control.run_seeds(seed)
     ref = control.references(task, seed, episodes=cfg["eval_episodes"])
@@ -222,7 +238,7 @@ def run_one(task: str, method: str, seed: int, *, budget: int | None = None, set
     eval_every = max(1, budget // 8)
     ppo, B, standardize = _ppo_settings(task)
     t0 = time.perf_counter()
-    rec: dict[str, Any] = {"task": task, "method": method, "seed": seed, "num_demos": cfg["num_demos"],
+    rec: dict[str, Any] = {"task": task, "method": row_name(method, cfg["warm_start"]), "seed": seed, "num_demos": cfg["num_demos"],
                            "budget": budget, "warm_start": cfg["warm_start"], **ref}
     bc, nll = _bc_actor(cfg, demos, sd["bc"])
     bc_eval = eval_fn(bc)
@@ -321,7 +337,7 @@ def reproduce_locomotion(
     for task in tasks:
         for s in range(seed, seed + seeds):
             for method in methods:
-                if (task, method, s) in done:
+                if (task, row_name(method, task_settings(task, settings)["warm_start"]), s) in done:
                     continue
                 rec = run_one(task, method, s, budget=budget, settings=settings)
                 records.append(rec)
