@@ -20,10 +20,10 @@ TARGET = 0.8
 
 def run(quick: bool = False, verbose: bool = False, seeds: int = 5, budget: int | None = None) -> list[dict]:
     from reirl_torch.reproduce.control import summarize
-    from reirl_torch.reproduce.locomotion import reproduce_locomotion
+    from reirl_torch.reproduce.locomotion import QUICK, reproduce_locomotion
 
     records = reproduce_locomotion(seeds=1 if quick else seeds, out="runs/locomotion_quick" if quick else "benchmarks/locomotion",
-                                   budget=20_000 if quick else budget, verbose=verbose)
+                                   budget=budget, settings=QUICK if quick else None, verbose=verbose)
     out = []
     for s in summarize(records, TARGET):
         out.append({

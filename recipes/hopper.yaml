@@ -7,7 +7,7 @@
 # The same settings as the locomotion benchmark (reirl_torch.reproduce.locomotion.HOPPER, which draws 10 of the 20
 # demonstrations and clones its own BC actor per seed).
 #   reirl fit --config recipes/hopper.yaml
-#   reirl recover --ckpt runs/hopper/checkpoints/last.ckpt --out runs/hopper/recover --frames 150000
+#   reirl recover --ckpt runs/fit/hopper/last.ckpt --out runs/hopper_recover --frames 150000
 seed_everything: 0
 trainer:
   max_epochs: 120
