@@ -4,7 +4,8 @@ Writes ``benchmarks/locomotion/results.json`` and ``benchmarks/locomotion/locomo
 return, 0 = random, 1 = expert, against env steps); the summary and the figure also read
 ``benchmarks/locomotion/imitation_results.json`` (imitation 1.0.1's GAIL / AIRL, same record schema) when it
 exists. The protocol is in :mod:`reirl_torch.reproduce.locomotion`. ``--throughput`` runs
-``bench_locomotion_throughput.py`` instead.
+``bench_locomotion_throughput.py`` instead; ``--ess-calibration`` fits RE-IRL on calibration seed 100 with U
+uniform and with U = the BC actor and writes ``benchmarks/locomotion/ess_calibration_seed100.json``.
 
 Run: ``PYTHONPATH=. python benchmarks/bench_locomotion.py [--seeds=5] [--budget=250000]``
 (the same as ``reirl reproduce locomotion --out benchmarks/locomotion``).
@@ -39,6 +40,16 @@ def run(quick: bool = False, verbose: bool = False, seeds: int = 5, budget: int 
 
 
 if __name__ == "__main__":
+    if "--ess-calibration" in sys.argv:  # calibration seed 100: the fit's weights with U uniform vs U = BC
+        import json
+
+        from reirl_torch.reproduce.locomotion import ess_calibration
+
+        res = ess_calibration()
+        print(json.dumps(res, indent=1))
+        with open("benchmarks/locomotion/ess_calibration_seed100.json", "w") as f:
+            json.dump(res, f, indent=1)
+        raise SystemExit(0)
     if "--throughput" in sys.argv:
         import runpy
         from pathlib import Path

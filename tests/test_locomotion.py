@@ -153,3 +153,22 @@ def test_reproduce_locomotion_refuses_unknown_methods(tmp_path):
 
     with pytest.raises(ValueError, match="unknown methods.*airl"):
         reproduce_locomotion(methods=("airl",), out=tmp_path)
+
+
+@pytest.mark.slow
+def test_reirl_fit_with_the_bc_policy_as_baseline(tmp_path):
+    """settings reirl.baseline='bc': U = pi_0 = the BC actor (baseline: sampling); round 0 has the BC episodes."""
+    from reirl_torch.ppo import build_actor_critic, save_policy
+    from reirl_torch.reproduce import control, locomotion
+
+    demos = control.load_demos("hopper", 2, seed=0)
+    demos.save(tmp_path / "demos.pt")
+    actor, _ = build_actor_critic(envs.make("hopper", batch_size=[1]))
+    save_policy(tmp_path / "bc.pt", actor, actor.policy_config)
+    settings = {**locomotion.QUICK, "reirl": {**locomotion.QUICK["reirl"], "baseline": "bc", "num_samples": 3}}
+    with pytest.raises(ValueError, match="needs init_policy"):
+        locomotion.reirl_fit("hopper", tmp_path / "demos.pt", seed=0, settings=settings)
+    _, dm, info = locomotion.reirl_fit("hopper", tmp_path / "demos.pt", seed=0, init_policy=tmp_path / "bc.pt",
+                                       root=tmp_path, settings=settings)
+    assert info["round_sizes"] == [3, 4, 4] and dm.baseline_spec == "sampling"
+    assert all(np.isfinite(info["round_mean_log_weight"]))

@@ -48,7 +48,7 @@ import torch
 from reirl_torch import envs, keys
 from reirl_torch.reproduce import control
 
-__all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "CONTROL_METHODS", "SurvivalReward", "row_name", "task_settings", "make_bc_policy", "reirl_fit", "run_one", "reproduce_locomotion", "load_records"]
+__all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "CONTROL_METHODS", "SurvivalReward", "row_name", "task_settings", "make_bc_policy", "reirl_fit", "ess_calibration", "run_one", "reproduce_locomotion", "load_records"]
 
 LOCOMOTION_METHODS = ("reirl", "gail", "bc")
 CONTROL_METHODS = ("ppo_alive", "ppo_true")
@@ -168,6 +168,8 @@ def reirl_fit(task: str, demos_path: str | Path, *, seed: int, init_policy: str 
 
     ``info`` holds the env steps the fit used (uniform samples, round PPO frames, round samples) and the
     final weight diagnostics (ESS, its fraction of N, the spread of ln w, the largest normalized weight).
+    ``settings={"reirl": {"baseline": "bc"}}`` makes U = pi_0 = the ``init_policy`` actor instead of the
+    uniform density (``baseline: sampling``; used by :func:`ess_calibration`).
     """
     import warnings
 
@@ -181,10 +183,17 @@ def reirl_fit(task: str, demos_path: str | Path, *, seed: int, init_policy: str 
     round_kwargs = {**ppo, "total_frames": rc["round_frames"], "num_envs": B, "standardize": standardize}
     if init_policy is not None:
         round_kwargs["init_policy"] = str(init_policy)
+    extra: dict[str, Any] = {}
+    if rc.get("baseline", "uniform") == "bc":  # U = pi_0 = the BC actor: round 0 weighs 1 and has the demos' length
+        if init_policy is None:
+            raise ValueError("reirl_fit: settings reirl.baseline='bc' needs init_policy (the BC actor's save_policy file).")
+        from reirl_torch.ppo import load_policy
+
+        extra = {"sampling_policy": load_policy(init_policy, log_prob_key=keys.SAMPLING_LOG_PROB)[0], "baseline": "sampling"}
     L.seed_everything(seed, workers=False, verbose=False)
     dm = REIRLDataModule(env=cfg["env"], demos_path=str(demos_path), num_samples=rc["num_samples"],
                          num_envs=rc["num_samples"], seed=seed, resample_every=rc["resample_every"],
-                         resample_size=rc["resample_size"], round_trainer="ppo", round_kwargs=round_kwargs)
+                         resample_size=rc["resample_size"], round_trainer="ppo", round_kwargs=round_kwargs, **extra)
     module = REIRLModule(env=cfg["env"], features=cfg["features"], gamma=cfg["gamma_counts"],
                          optimizer=rc["optimizer"], lr=rc["lr"], l2=rc["l2"], weight_decay=rc["weight_decay"])
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
@@ -215,6 +224,28 @@ def reirl_fit(task: str, demos_path: str | Path, *, seed: int, init_policy: str 
         "round_mean_length": [round(float(t.mask.sum(-1).double().mean()), 1) for t in dm.sampled],
     }
     return module, dm, info
+
+
+def ess_calibration(task: str = "hopper", seed: int = 100, *, bc_samples: int = 16) -> dict:
+    """The fit's weights on calibration seed ``seed`` with U uniform (the harness) and with U = pi_0 = BC.
+
+    Only the RE-IRL fit runs (no PPO after it); returns ``{"uniform": info, "bc": info}`` (:func:`reirl_fit`'s).
+    Round 0 of the BC variant has ``bc_samples`` episodes (BC episodes last ~1000 steps, uniform ones ~22).
+    """
+    from reirl_torch.ppo import save_policy
+
+    cfg = task_settings(task)
+    sd = control.run_seeds(seed)
+    demos = control.load_demos(task, cfg["num_demos"], seed=sd["demos"])
+    bc, _ = _bc_actor(cfg, demos, sd["bc"])
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        demos.save(Path(tmp) / "demos.pt")
+        save_policy(Path(tmp) / "bc.pt", bc, bc.policy_config)
+        for variant, settings in (("uniform", None), ("bc", {"reirl": {"baseline": "bc", "num_samples": bc_samples}})):
+            out[variant] = reirl_fit(task, Path(tmp) / "demos.pt", seed=sd["samples"], init_policy=Path(tmp) / "bc.pt",
+                                     root=tmp, settings=settings)[2]
+    return out
 
 
 def run_one(task: str, method: str, seed: int, *, budget: int | None = None, settings: dict | None = None,
