@@ -33,3 +33,14 @@ def test_rows_without_the_warm_start_are_named_apart_and_bad_warm_starts_are_ref
     assert locomotion.row_name("gail", None) == "gail_scratch" and locomotion.row_name("gail", "bc") == "gail"
     with pytest.raises(ValueError, match="warm_start"):
         locomotion.run_one("hopper", "gail", 0, settings={**locomotion.QUICK, "warm_start": "expert"})
+
+
+def test_true_reward_through_the_learned_reward_transform_is_the_env_reward_rescaled():
+    from reirl_torch import envs
+    from reirl_torch.ppo import make_learned_reward_env
+    from reirl_torch import keys
+
+    env = make_learned_reward_env(envs.make("hopper", batch_size=[2], seed=0), locomotion.TrueReward())
+    env.transform.set_standardization(0.0, 2.0)
+    td = env.rollout(5)
+    torch.testing.assert_close(td["next", keys.REWARD], td["next", keys.TRUE_REWARD] / 2.0)

@@ -48,16 +48,20 @@ import torch
 from reirl_torch import envs, keys
 from reirl_torch.reproduce import control
 
-__all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "CONTROL_METHODS", "SurvivalReward", "row_name", "task_settings", "make_bc_policy", "reirl_fit", "ess_calibration", "run_one", "reproduce_locomotion", "load_records"]
+__all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "CONTROL_METHODS", "SurvivalReward", "TrueReward", "row_name", "task_settings", "make_bc_policy", "reirl_fit", "ess_calibration", "run_one", "reproduce_locomotion", "load_records"]
 
 LOCOMOTION_METHODS = ("reirl", "gail", "bc")
-CONTROL_METHODS = ("ppo_alive", "ppo_true")
+CONTROL_METHODS = ("ppo_alive", "ppo_true", "ppo_true_scaled")
 """Control rows (not imitation methods; ``methods=CONTROL_METHODS``), the same BC warm start, PPO and budget:
 
 * ``ppo_alive``: PPO on a constant reward of 1 per step (:class:`SurvivalReward`). Hopper terminates when it
   falls, so any positive reward is a survival bonus; a learned reward that only matches this row adds
   nothing beyond "do not fall" to the warm start.
 * ``ppo_true``: PPO on the env's true reward: what the budget and the warm start allow with the right reward.
+* ``ppo_true_scaled``: the true reward through the learned-reward path (:class:`TrueReward`), so it gets the
+  same scale-only standardization as the learned rewards (``ppo_true`` trains on the raw reward, ~3.5 per
+  step for the expert, as the expert's own PPO did). Added after ``ppo_true``'s runs, as a diagnostic of
+  whether its collapse from the BC start is the reward's scale.
 """
 CONTROL_FILE = "control_results.json"
 
@@ -100,6 +104,17 @@ QUICK: dict[str, Any] = {
     "reirl": {"num_samples": 20, "resample_every": 5, "rounds": 2, "round_frames": 2048, "resample_size": 4},
 }
 """A smoke run's settings (``reirl reproduce locomotion --quick``): it runs every path, it measures nothing."""
+
+
+class TrueReward(torch.nn.Module):
+    """The env's own reward read back from the step (``("next", keys.TRUE_REWARD)``), as a learned reward would be.
+
+    Through :class:`~reirl_torch.ppo.LearnedRewardTransform` it gets the learned rewards' standardization:
+    the ``ppo_true_scaled`` control row.
+    """
+
+    def reward(self, step_td: Any) -> torch.Tensor:
+        return step_td.get((keys.NEXT, keys.TRUE_REWARD)).squeeze(-1)
 
 
 def row_name(method: str, warm_start: str | None) -> str:
@@ -302,7 +317,7 @@ def run_one(task: str, method: str, seed: int, *, budget: int | None = None, set
                             eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
         elif method in CONTROL_METHODS:
             used = 0
-            reward = SurvivalReward() if method == "ppo_alive" else None
+            reward = {"ppo_alive": SurvivalReward(), "ppo_true_scaled": TrueReward()}.get(method)
             res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), reward, seed=sd["ppo"],
                             total_frames=budget, standardize=standardize, actor=warm,
                             eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
