@@ -404,6 +404,8 @@ def build_parser(command: str) -> argparse.ArgumentParser:
                        help="output folder (default: runs/reproduce/<benchmark>/version_<k>, a new k per run)")
         p.add_argument("--quick", action="store_true", help="tiny smoke run")
         p.add_argument("--methods", type=str, default=None, help="tabular, locomotion: comma-separated subset of the methods")
+        p.add_argument("--from-scratch", action="store_true",
+                       help="locomotion: PPO rows start from a fresh actor instead of the BC actor (rows <method>_scratch)")
         p.add_argument("--features", type=str, default="classes", help="gridworld learner features: classes|onehot|spatial")
         p.add_argument("--reirl-optimizer", type=str, default=None, help="tabular RE-IRL: lbfgs|subgradient")
         p.add_argument("--reirl-steps", type=int, default=None, help="tabular RE-IRL subgradient: number of Eq. 8 steps")
@@ -469,8 +471,11 @@ def _reproduce(argv: list[str]) -> int:
         from reirl_torch.reproduce.locomotion import LOCOMOTION_METHODS, QUICK, reproduce_locomotion
 
         methods = tuple(m.strip() for m in a.methods.split(",")) if a.methods else LOCOMOTION_METHODS
+        settings = dict(QUICK) if a.quick else None
+        if a.from_scratch:
+            settings = {**(settings or {}), "warm_start": None}
         reproduce_locomotion(seeds=a.seeds or (1 if a.quick else 5), seed=a.seed, out=out, methods=methods,
-                             settings=QUICK if a.quick else None)
+                             settings=settings)
     elif a.benchmark == "ball_in_cup":
         from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
 

@@ -44,3 +44,15 @@ def test_true_reward_through_the_learned_reward_transform_is_the_env_reward_resc
     env.transform.set_standardization(0.0, 2.0)
     td = env.rollout(5)
     torch.testing.assert_close(td["next", keys.REWARD], td["next", keys.TRUE_REWARD] / 2.0)
+
+
+def test_cli_from_scratch_passes_warm_start_none(monkeypatch, tmp_path):
+    from reirl_torch.cli import main as cli_main
+
+    seen = {}
+    monkeypatch.setattr(locomotion, "reproduce_locomotion", lambda **kw: seen.update(kw))
+    assert cli_main(["reproduce", "locomotion", "--from-scratch", "--methods", "reirl,ppo_true", "--seeds", "3",
+                     "--out", str(tmp_path)]) == 0
+    assert seen["settings"] == {"warm_start": None} and seen["methods"] == ("reirl", "ppo_true") and seen["seeds"] == 3
+    assert cli_main(["reproduce", "locomotion", "--quick", "--out", str(tmp_path)]) == 0
+    assert seen["settings"] == locomotion.QUICK  # the BC warm start stays the default
