@@ -3,18 +3,11 @@
 # (pi = U, weights 1), polynomial features of degree 2 (reirl_torch.features.PolynomialFeatures), l2 = 1.
 # The same settings as the control benchmark (reirl_torch.reproduce.control.TASKS["cartpole"], which draws 10 of the
 # 20 demonstrations per seed).
-#   reirl fit --config recipes/cartpole.yaml
-#   reirl recover --ckpt runs/cartpole/checkpoints/last.ckpt --out runs/cartpole/recover
+#   reirl fit --config recipes/cartpole.yaml   # writes runs/fit/cartpole/version_<k>/ (last.ckpt, metrics.csv, config.yaml); runs/fit/cartpole/last.ckpt -> the newest
+#   reirl recover --ckpt runs/fit/cartpole/last.ckpt --out runs/cartpole_recover
 seed_everything: 0
 trainer:
   max_epochs: 5
-  default_root_dir: runs/cartpole
-  logger:
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: runs/cartpole, name: csv}
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {dirpath: runs/cartpole/checkpoints, save_last: true, every_n_epochs: 1}
 model:
   features:
     class_path: reirl_torch.features.PolynomialFeatures

@@ -6,18 +6,11 @@
 # behaviour-cloned actor reirl_torch/data/hopper_bc.pt), weighted as the mixture ln U - ln sum_m (N_m/N) pi_m.
 # The same settings as the locomotion benchmark (reirl_torch.reproduce.locomotion.HOPPER, which draws 10 of the 20
 # demonstrations and clones its own BC actor per seed).
-#   reirl fit --config recipes/hopper.yaml
+#   reirl fit --config recipes/hopper.yaml   # writes runs/fit/hopper/version_<k>/ (last.ckpt, metrics.csv, config.yaml); runs/fit/hopper/last.ckpt -> the newest
 #   reirl recover --ckpt runs/fit/hopper/last.ckpt --out runs/hopper_recover --frames 150000
 seed_everything: 0
 trainer:
   max_epochs: 120
-  default_root_dir: runs/hopper
-  logger:
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: runs/hopper, name: csv}
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {dirpath: runs/hopper/checkpoints, save_last: true, every_n_epochs: 1}
 model:
   features:
     class_path: reirl_torch.features.MLPFeatures

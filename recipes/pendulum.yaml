@@ -3,18 +3,11 @@
 # (pi = U, weights 1), polynomial features of degree 2 (reirl_torch.features.PolynomialFeatures), l2 = 1.
 # The same settings as the control benchmark (reirl_torch.reproduce.control.TASKS["pendulum"], which draws 10 of the
 # 20 demonstrations per seed).
-#   reirl fit --config recipes/pendulum.yaml
-#   reirl recover --ckpt runs/pendulum/checkpoints/last.ckpt --out runs/pendulum/recover
+#   reirl fit --config recipes/pendulum.yaml   # writes runs/fit/pendulum/version_<k>/ (last.ckpt, metrics.csv, config.yaml); runs/fit/pendulum/last.ckpt -> the newest
+#   reirl recover --ckpt runs/fit/pendulum/last.ckpt --out runs/pendulum_recover
 seed_everything: 0
 trainer:
   max_epochs: 5
-  default_root_dir: runs/pendulum
-  logger:
-    - class_path: lightning.pytorch.loggers.CSVLogger
-      init_args: {save_dir: runs/pendulum, name: csv}
-  callbacks:
-    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
-      init_args: {dirpath: runs/pendulum/checkpoints, save_last: true, every_n_epochs: 1}
 model:
   features:
     class_path: reirl_torch.features.PolynomialFeatures
