@@ -90,7 +90,6 @@ def _tiny_recipe(tmp_path, epochs):
     demos = Trajectories.load(root / cfg["data"]["demos_path"])
     demos[:2].save(tmp_path / "demos.pt")
     cfg["trainer"].update(max_epochs=epochs, default_root_dir=str(tmp_path), logger=False, enable_progress_bar=False)
-    cfg["trainer"]["callbacks"][0]["init_args"]["dirpath"] = str(tmp_path / "ckpt")
     cfg["data"].update(demos_path=str(tmp_path / "demos.pt"), num_samples=4, num_envs=4, resample_every=1, resample_size=2,
                        sample_horizon=100)
     cfg["data"]["round_kwargs"].update(total_frames=256, num_envs=2, frames_per_batch=128, minibatch_size=64, num_epochs=1,
@@ -108,13 +107,13 @@ def test_hopper_recipe_fits_and_resumes(tmp_path):
     full = tmp_path / "full"
     full.mkdir()
     assert cli_main(["fit", "--config", str(_tiny_recipe(full, 2))]) == 0
-    fitted = load_reirl_checkpoint(full / "ckpt" / "last.ckpt")
+    fitted = load_reirl_checkpoint(full / "fit" / "hopper_2" / "last.ckpt")  # reirl fit's run layout under default_root_dir
     assert fitted.theta.shape == (16,) and torch.isfinite(fitted.theta).all()
     part = tmp_path / "part"
     part.mkdir()
     assert cli_main(["fit", "--config", str(_tiny_recipe(part, 1))]) == 0
-    assert cli_main(["fit", "--config", str(_tiny_recipe(part, 2)), "--ckpt_path", str(part / "ckpt" / "last.ckpt")]) == 0
-    resumed = load_reirl_checkpoint(part / "ckpt" / "last.ckpt")
+    assert cli_main(["fit", "--config", str(_tiny_recipe(part, 2)), "--ckpt_path", str(part / "fit" / "hopper_1" / "last.ckpt")]) == 0
+    resumed = load_reirl_checkpoint(part / "fit" / "hopper_2" / "last.ckpt")
     assert torch.equal(resumed.theta, fitted.theta)
 
 
@@ -127,7 +126,7 @@ def test_hopper_recipe_then_reirl_recover(tmp_path):
 
     assert cli_main(["fit", "--config", str(_tiny_recipe(tmp_path, 1))]) == 0
     out = tmp_path / "recover"
-    assert cli_main(["recover", "--ckpt", str(tmp_path / "ckpt" / "last.ckpt"), "--out", str(out), "--frames", "256",
+    assert cli_main(["recover", "--ckpt", str(tmp_path / "fit" / "hopper_1" / "last.ckpt"), "--out", str(out), "--frames", "256",
                      "--episodes", "1", "--quiet", "--json"]) == 0
     summary = json.loads((out / "recover.json").read_text())["summary"]
     assert (out / "policy.pt").is_file() and summary["frames"] >= 256  # whole PPO batches (the preset's 2048)
