@@ -101,7 +101,10 @@ ROUND_SETTINGS = {"reirl_adaptive": "adaptive", "reirl_bc": "bc_sampler", "reirl
 PLOT_LABELS = {"reirl": "RE-IRL + PPO (uniform samples)", "reirl_adaptive": "RE-IRL, PPO rounds + PPO",
                "reirl_bc": "RE-IRL, uniform + BC samples, + PPO",
                "reirl_bc_adaptive": "RE-IRL, BC samples + PPO rounds, + PPO", "gail": "GAIL (same PPO)",
-               "imitation_gail": "imitation 1.0.1 GAIL", "imitation_airl": "imitation 1.0.1 AIRL"}
+               "imitation_gail": "imitation 1.0.1 GAIL", "imitation_airl": "imitation 1.0.1 AIRL",
+               "ppo_alive": "PPO on +1 per step (survival control)", "ppo_true": "PPO on the true reward",
+               "ppo_true_scaled": "PPO on the true reward / RMS", "reirl_scratch": "RE-IRL + PPO, from scratch",
+               "gail_scratch": "GAIL, from scratch", "ppo_true_scratch": "PPO on the true reward, from scratch"}
 TASKS: dict[str, dict[str, Any]] = {
     "cartpole": {
         "env": "cartpole",

@@ -22,7 +22,8 @@ Protocol (declared before any run; :data:`HOPPER` holds the numbers):
   standardization: Hopper terminates) from the last round's actor for the rest of the budget.
 * **GAIL**: ``reirl_torch.baselines.gail`` (TorchRL ``GAILLoss`` + the same PPO), the whole budget.
 * **From scratch** (``settings={"warm_start": None}``; rows ``reirl_scratch``, ``gail_scratch``,
-  ``ppo_true_scratch``; declared before their runs, 3 seeds for compute): the same rows from a fresh actor
+  ``ppo_true_scratch``; declared before their runs with 3 seeds for compute, seeds 3-4 added when compute
+  allowed, after seeds 0-2 had been seen; every seed run is reported): the same rows from a fresh actor
   (RE-IRL's rounds too), the same budget. The warm-started rows ask what a reward adds to BC; these ask
   whether it can teach PPO at all within the budget, with ``ppo_true_scratch`` as the budget's ceiling.
 * **Evaluation**: 10 deterministic episodes of the true reward, every ``budget / 8`` PPO frames and at
@@ -336,11 +337,12 @@ def run_one(task: str, method: str, seed: int, *, budget: int | None = None, set
     return rec
 
 
-def load_records(out: str | Path) -> list[dict]:
-    """Records of ``out/results.json`` plus, when present, ``out/imitation_results.json`` (same schema)."""
+def load_records(out: str | Path, *, controls: bool = False) -> list[dict]:
+    """Records of ``out/results.json`` plus, when present, ``out/imitation_results.json`` (same schema), and
+    with ``controls`` those of ``out/control_results.json`` (the control and from-scratch rows)."""
     out = Path(out)
     records: list[dict] = []
-    for name in ("results.json", IMITATION_FILE, CONTROL_FILE):
+    for name in ("results.json", IMITATION_FILE) + ((CONTROL_FILE,) if controls else ()):
         p = out / name
         if p.is_file():
             records += json.loads(p.read_text()).get("records", [])
