@@ -574,6 +574,25 @@ def plot(records: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
+def finished_records(path: Path, **settings: Any) -> list[dict]:
+    """The records of an earlier harness run in ``path`` (a ``results.json``) if it ran with ``settings``, else none.
+
+    A rerun skips those (a record depends only on its own (task, method, seed) and the settings).
+    """
+    if path.is_file():
+        old = json.loads(path.read_text())
+        if all(old.get(k) == v for k, v in settings.items()):
+            return old.get("records", [])
+    return []
+
+
+def write_records(path: Path, records: list[dict], **header: Any) -> None:
+    """Write ``header`` + ``records`` + their :func:`summarize` to ``path``, atomically (temp file, replace)."""
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({**header, "records": records, "summary": summarize(records)}, indent=1, default=str))
+    tmp.replace(path)
+
+
 def reproduce_control(
     tasks: Sequence[str] = ("cartpole", "pendulum"),
     *,
@@ -592,11 +611,7 @@ def reproduce_control(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "results.json"
-    records: list[dict] = []
-    if path.is_file():
-        old = json.loads(path.read_text())
-        if old.get("frames") == frames:
-            records = old.get("records", [])
+    records = finished_records(path, frames=frames)
     done = {(r["task"], r["method"], r["seed"]) for r in records}
     for task in tasks:
         for s in range(seed, seed + seeds):
@@ -608,9 +623,6 @@ def reproduce_control(
                 if verbose:
                     print(f"[control] {task} {method} seed {s}: final normalized {rec['final']:.3f} "
                           f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
-                tmp = path.with_suffix(".tmp")
-                tmp.write_text(json.dumps({"frames": frames, "tasks": TASKS, "records": records,
-                                           "summary": summarize(records)}, indent=1, default=str))
-                tmp.replace(path)
+                write_records(path, records, frames=frames, tasks=TASKS)
     plot(records, out / "control.png")
     return records

@@ -376,11 +376,7 @@ def reproduce_locomotion(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "results.json"
-    records: list[dict] = []
-    if path.is_file():
-        old = json.loads(path.read_text())
-        if old.get("budget") == budget and old.get("settings") == settings:
-            records = old.get("records", [])
+    records = control.finished_records(path, budget=budget, settings=settings)
     done = {(r["task"], r["method"], r["seed"]) for r in records}
     for task in tasks:
         for s in range(seed, seed + seeds):
@@ -392,12 +388,8 @@ def reproduce_locomotion(
                 if verbose:
                     print(f"[locomotion] {task} {method} seed {s}: final normalized {rec['final']:.3f} "
                           f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
-                tmp = path.with_suffix(".tmp")
-                tmp.write_text(json.dumps({"budget": budget, "settings": settings,
-                                           "tasks": {t: task_settings(t, settings) for t in tasks},
-                                           "records": records, "summary": control.summarize(records)},
-                                          indent=1, default=str))
-                tmp.replace(path)
+                control.write_records(path, records, budget=budget, settings=settings,
+                                      tasks={t: task_settings(t, settings) for t in tasks})
     everything = load_records(out)
     control.plot(everything, out / "locomotion.png")
     return everything
