@@ -534,8 +534,12 @@ def summarize(records: list[dict], level: float = 0.9) -> list[dict]:
     return out
 
 
-def plot(records: list[dict], path: Path) -> None:
-    """Figure: normalized return vs env steps, mean +- std over seeds, one panel per task."""
+def plot(records: list[dict], path: Path, labels: dict[str, str] | None = None) -> None:
+    """Figure: normalized return vs env steps, mean +- std over seeds, one panel per task.
+
+    ``labels`` overrides :data:`PLOT_LABELS` per method (a harness whose ``reirl`` row differs, e.g. Hopper's).
+    """
+    names = {**PLOT_LABELS, **(labels or {})}
     import matplotlib
 
     matplotlib.use("Agg")
@@ -560,7 +564,7 @@ def plot(records: list[dict], path: Path) -> None:
             ys = [[r["curve"][i]["normalized"] for r in rs] for i in range(n)]
             m = [statistics.fmean(y) for y in ys]
             s = [statistics.stdev(y) if len(y) > 1 else 0.0 for y in ys]
-            label = PLOT_LABELS.get(method, method)
+            label = names.get(method, method)
             ax.plot(x, m, color=color, marker="o", ms=3, label=label)
             ax.fill_between(x, [a - b for a, b in zip(m, s)], [a + b for a, b in zip(m, s)], color=color, alpha=0.15)
         ax.axhline(1.0, color="k", lw=0.5)

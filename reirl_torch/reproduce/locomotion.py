@@ -65,6 +65,8 @@ CONTROL_METHODS = ("ppo_alive", "ppo_true", "ppo_true_scaled")
   whether its collapse from the BC start is the reward's scale.
 """
 CONTROL_FILE = "control_results.json"
+PLOT_LABELS = {"reirl": "RE-IRL + PPO (MLP reward, PPO rounds)", "reirl_scratch": "RE-IRL + PPO (MLP reward, PPO rounds), from scratch"}
+"""This harness's figure labels where they differ from :data:`reirl_torch.reproduce.control.PLOT_LABELS`."""
 
 
 class SurvivalReward(torch.nn.Module):
@@ -391,5 +393,5 @@ def reproduce_locomotion(
                 control.write_records(path, records, budget=budget, settings=settings,
                                       tasks={t: task_settings(t, settings) for t in tasks})
     everything = load_records(out)
-    control.plot(everything, out / "locomotion.png")
+    control.plot(everything, out / "locomotion.png", labels=PLOT_LABELS)
     return everything
