@@ -174,6 +174,30 @@ class Trajectories:
         f = feature_map(self.td)
         return torch.where(self.mask.unsqueeze(-1), f, torch.zeros((), dtype=f.dtype, device=f.device))
 
+    def feature_range(self, feature_map: torch.nn.Module) -> tuple[torch.Tensor, torch.Tensor]:
+        """``([k], [k])`` min and max of the per-step features over the valid (unpadded) steps.
+
+        The ``max_{s,a} f_i - min_{s,a} f_i`` of Hoeffding's bound (section 4.1) as seen in the data.
+        Padding steps are left out: :meth:`features` is zero there, which would widen the range of any
+        feature that never takes the value 0 (a constant bias feature's range would be 1, not 0).
+
+        Example:
+            >>> import torch
+            >>> from tensordict import TensorDict
+            >>> from reirl_torch import keys
+            >>> from reirl_torch.features import TabularFeatures
+            >>> td = TensorDict({keys.STATE: torch.tensor([[0, 1]]), keys.ACTION: torch.tensor([[0, 0]]),
+            ...                  keys.MASK: torch.tensor([[True, False]])}, batch_size=[1, 2])
+            >>> fm = TabularFeatures(torch.tensor([[1.0, 0.0], [1.0, 2.0]]), key=keys.STATE)  # a bias and a state term
+            >>> lo, hi = Trajectories(td).feature_range(fm)  # step 2 is padding: state 1 is never visited
+            >>> lo.tolist(), hi.tolist()
+            ([1.0, 0.0], [1.0, 0.0])
+        """
+        f = self.features(feature_map)[self.mask]
+        if f.shape[0] == 0:
+            raise ValueError("feature_range: the batch has no valid step (its mask is all False).")
+        return f.min(0).values, f.max(0).values
+
     def feature_counts(self, feature_map: torch.nn.Module, gamma: float) -> torch.Tensor:
         """``[N, k]`` discounted feature counts ``f^tau`` (section 2)."""
         return discounted_feature_counts(self.features(feature_map), gamma, self.mask)

@@ -697,9 +697,10 @@ class REIRLModule(L.LightningModule):
             self._fit_normalization(dm)
         if self.hparams.hoeffding_delta is not None and dm is not None:
             expert = dm.expert
-            with torch.no_grad():
-                f = torch.cat([t.to(self.device).features(self.feature_map).flatten(0, 1) for t in (expert, Trajectories.cat(dm.sampled))])
-            fmin, fmax = f.min(0).values, f.max(0).values
+            with torch.no_grad():  # the ranges over valid steps only (padding is not a visited state)
+                lo, hi = zip(*(t.to(self.device).feature_range(self.feature_map)
+                               for t in (expert, Trajectories.cat(dm.sampled))))
+            fmin, fmax = torch.stack(lo).min(0).values, torch.stack(hi).max(0).values
             if self.loss.distributed:  # the feature ranges over every rank's samples
                 torch.distributed.all_reduce(fmin, op=torch.distributed.ReduceOp.MIN)
                 torch.distributed.all_reduce(fmax, op=torch.distributed.ReduceOp.MAX)

@@ -52,6 +52,21 @@ Protocol (declared before any run; :data:`TASKS` holds the numbers):
   ``reirl_adaptive``) and a linear x term (+0.17 to +0.98 on 4 of 5 seeds; the demonstrations' mean x
   is +0.08) that PPO maximizes instead of matching; only samples of such a PPO policy (the rounds) show
   the fit that overshoot.
+* **RE-IRL with the paper's epsilon** (``reirl_hoeffding``, ``reirl_hoeffding_confidence``; declared on
+  2026-12-18, before their first run on any seed, with :data:`HOEFFDING_DELTAS`). The ``reirl`` row sets
+  the slack epsilon of constraint (3) to 0; the paper sets it by Hoeffding's bound (section 4.1),
+  ``eps_i = sqrt(-ln(1 - delta) / (2 n)) (gamma^(H+1) - 1) / (gamma - 1) (max f_i - min f_i)``, and the
+  dual (6) gets ``- sum_i eps_i |theta_i|``. Everything else is the ``reirl`` row's (its uniform samples,
+  features, gamma, ``l2 = 1``, L-BFGS, PPO): n = ``num_demos``, H = the demonstrations' horizon, and
+  the per-step feature ranges over the valid steps of the demonstrations and the samples
+  (:meth:`~reirl_torch.data.Trajectories.feature_range`, as ``REIRLModule(hoeffding_delta=)`` does).
+  The paper can be read two ways on delta, so both rows run: it calls delta "a confidence probability"
+  (the formula is then a one-sided Hoeffding bound that holds with probability delta: ``delta = 0.9``,
+  ``reirl_hoeffding_confidence``) and also "an upper bound on the probability that the difference ...
+  is larger than 2 eps" (``delta = 0.1``, ``reirl_hoeffding``, the value the ball-in-a-cup reproduction
+  already uses). Why it may matter here: with 10 demonstrations the state terms of the ``reirl`` row's
+  theta are set by noise in the counts (the ``reirl`` row's theta on the pole angle is +8.7 on seed 0
+  and -3.5 on seed 3), and PPO maximizes what the fit did not constrain.
 * **GAIL**: PPO with the same settings on ``-log(1 - D)``, for the same total env steps as RE-IRL.
 * **BC**: maximum likelihood on the same demonstrations (0 env steps).
 * **Budget**: PPO frames ``ppo_frames`` (CartPole 100k, Pendulum 300k: what PPO needs on the true
@@ -89,16 +104,22 @@ __all__ = [
     "uniform_samples",
     "feature_map",
     "fit_reward",
+    "hoeffding_thresholds",
     "fit_reward_adaptive",
     "run_one",
     "reproduce_control",
 ]
 
 DATA = Path(__file__).resolve().parent.parent / "data"
-METHODS = ("reirl", "reirl_adaptive", "reirl_bc", "reirl_bc_adaptive", "gail", "bc")
+METHODS = ("reirl", "reirl_hoeffding", "reirl_hoeffding_confidence", "reirl_adaptive", "reirl_bc",
+           "reirl_bc_adaptive", "gail", "bc")
+HOEFFDING_DELTAS = {"reirl_hoeffding": 0.1, "reirl_hoeffding_confidence": 0.9}
+"""delta of Hoeffding's bound (section 4.1) per row: the two readings of the paper (module docstring)."""
 ROUND_SETTINGS = {"reirl_adaptive": "adaptive", "reirl_bc": "bc_sampler", "reirl_bc_adaptive": "bc_adaptive"}
 """The TASKS entry holding each Lightning-pipeline RE-IRL row's sampling rounds."""
-PLOT_LABELS = {"reirl": "RE-IRL + PPO (uniform samples)", "reirl_adaptive": "RE-IRL, PPO rounds + PPO",
+PLOT_LABELS = {"reirl": "RE-IRL + PPO (uniform samples)",
+               "reirl_hoeffding": "RE-IRL, Hoeffding eps (delta 0.1), + PPO",
+               "reirl_hoeffding_confidence": "RE-IRL, Hoeffding eps (delta 0.9), + PPO", "reirl_adaptive": "RE-IRL, PPO rounds + PPO",
                "reirl_bc": "RE-IRL, uniform + BC samples, + PPO",
                "reirl_bc_adaptive": "RE-IRL, BC samples + PPO rounds, + PPO", "gail": "GAIL (same PPO)",
                "imitation_gail": "imitation 1.0.1 GAIL", "imitation_airl": "imitation 1.0.1 AIRL",
@@ -284,8 +305,30 @@ def feature_map(task: str) -> Any:
     return build_feature_map(TASKS[task]["features"])
 
 
-def fit_reward(task: str, demos: Trajectories, samples: Trajectories) -> tuple[Any, dict]:
-    """RE-IRL (:func:`reirl_torch.fit.fit_reirl`, Eq. 8 with pi = U) -> ``(LinearReward, info)``."""
+def hoeffding_thresholds(task: str, demos: Trajectories, samples: Trajectories, delta: float) -> torch.Tensor:
+    """``[k]`` eps_i of constraint (3) by Hoeffding's bound (section 4.1) for ``task``'s features.
+
+    n = ``len(demos)``, H = ``demos.horizon``, gamma = the task's ``gamma_counts``, and the per-step
+    feature ranges over the valid steps of ``demos`` and ``samples`` (float64).
+    """
+    from reirl_torch.objectives import hoeffding_epsilon
+
+    cfg = TASKS[task]
+    fm = feature_map(task)
+    with torch.no_grad():
+        lo, hi = zip(demos.feature_range(fm), samples.feature_range(fm))
+    fmin = torch.stack(lo).min(0).values.to(torch.float64)
+    fmax = torch.stack(hi).max(0).values.to(torch.float64)
+    return hoeffding_epsilon(len(demos), delta, cfg["gamma_counts"], demos.horizon, fmin, fmax).to(torch.float64)
+
+
+def fit_reward(task: str, demos: Trajectories, samples: Trajectories, *,
+               hoeffding_delta: float | None = None) -> tuple[Any, dict]:
+    """RE-IRL (:func:`reirl_torch.fit.fit_reirl`, Eq. 8 with pi = U) -> ``(LinearReward, info)``.
+
+    ``hoeffding_delta``: the slack eps of constraint (3) from :func:`hoeffding_thresholds` with this
+    delta (the dual gets ``- sum_i eps_i |theta_i|``); None: eps = 0.
+    """
     from reirl_torch.features import LinearReward
     from reirl_torch.fit import fit_reirl
     from reirl_torch.objectives.functional import effective_sample_size
@@ -296,10 +339,14 @@ def fit_reward(task: str, demos: Trajectories, samples: Trajectories) -> tuple[A
         expert = demos.feature_counts(fm, cfg["gamma_counts"]).to(torch.float64).mean(0)
         counts = samples.feature_counts(fm, cfg["gamma_counts"]).to(torch.float64)
     log_w = samples.log_importance_weights()
-    res = fit_reirl(expert, counts, log_w, l2=cfg["l2"])
+    eps = 0.0 if hoeffding_delta is None else hoeffding_thresholds(task, demos, samples, hoeffding_delta)
+    res = fit_reirl(expert, counts, log_w, eps, l2=cfg["l2"])
     logits = counts @ res.theta + (0 if log_w is None else log_w.to(torch.float64))
     info = {"theta": [round(float(t), 4) for t in res.theta], "negative_dual": res.negative_dual,
             "converged": res.converged, "ess_tilted": float(effective_sample_size(logits))}
+    if hoeffding_delta is not None:
+        info.update(hoeffding_delta=float(hoeffding_delta), epsilon=[round(float(e), 4) for e in eps],
+                    num_zero_theta=int((res.theta.abs() < 1e-2).sum()))
     return LinearReward(fm, res.theta.to(torch.get_default_dtype())), info
 
 
@@ -444,10 +491,10 @@ def run_one(task: str, method: str, seed: int, *, frames: int | None = None, pro
     else:
         sample_steps = 0
         before: list[dict] = []  # evaluations before the final PPO (adaptive rounds), env steps included
-        if method == "reirl":
+        if method == "reirl" or method in HOEFFDING_DELTAS:
             samples = uniform_samples(task, cfg["num_samples"], seed=sd["samples"])
             sample_steps = int(samples.mask.sum())
-            reward, info = fit_reward(task, demos, samples)
+            reward, info = fit_reward(task, demos, samples, hoeffding_delta=HOEFFDING_DELTAS.get(method))
             rec["fit"] = info
             res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), reward, seed=sd["ppo"],
                             standardize=standardize, eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
