@@ -67,6 +67,13 @@ Protocol (declared before any run; :data:`TASKS` holds the numbers):
   already uses). Why it may matter here: with 10 demonstrations the state terms of the ``reirl`` row's
   theta are set by noise in the counts (the ``reirl`` row's theta on the pole angle is +8.7 on seed 0
   and -3.5 on seed 3), and PPO maximizes what the fit did not constrain.
+* **``ppo_true``** (a control row, not an imitation method; declared on 2026-12-18 before its first run):
+  PPO with the same settings, seed and evaluation on the env's true reward for ``ppo_frames`` frames
+  (the expert's own recipe, no demonstrations). It measures how well this PPO holds the expert's level
+  within the budget when the reward is the right one: the ceiling of every PPO-based row. The reason
+  it was added: the ``reirl_hoeffding_confidence`` row's reward on calibration seed 100 was the survival
+  bonus alone (every state term thresholded to 0, i.e. CartPole's own reward up to scale) and its PPO
+  still moved between 0.78 and 0.97 over the run.
 * **GAIL**: PPO with the same settings on ``-log(1 - D)``, for the same total env steps as RE-IRL.
 * **BC**: maximum likelihood on the same demonstrations (0 env steps).
 * **Budget**: PPO frames ``ppo_frames`` (CartPole 100k, Pendulum 300k: what PPO needs on the true
@@ -112,7 +119,7 @@ __all__ = [
 
 DATA = Path(__file__).resolve().parent.parent / "data"
 METHODS = ("reirl", "reirl_hoeffding", "reirl_hoeffding_confidence", "reirl_adaptive", "reirl_bc",
-           "reirl_bc_adaptive", "gail", "bc")
+           "reirl_bc_adaptive", "gail", "bc", "ppo_true")
 HOEFFDING_DELTAS = {"reirl_hoeffding": 0.1, "reirl_hoeffding_confidence": 0.9}
 """delta of Hoeffding's bound (section 4.1) per row: the two readings of the paper (module docstring)."""
 ROUND_SETTINGS = {"reirl_adaptive": "adaptive", "reirl_bc": "bc_sampler", "reirl_bc_adaptive": "bc_adaptive"}
@@ -498,6 +505,9 @@ def run_one(task: str, method: str, seed: int, *, frames: int | None = None, pro
             rec["fit"] = info
             res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), reward, seed=sd["ppo"],
                             standardize=standardize, eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
+        elif method == "ppo_true":  # the control row: PPO on the env's own reward, no demonstrations
+            res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), None, seed=sd["ppo"],
+                            eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
         elif method in ROUND_SETTINGS:
             from reirl_torch.adaptive import ppo_round_actor
 
