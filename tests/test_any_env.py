@@ -195,6 +195,20 @@ def test_cartpole_discrete_episodes_are_masked_and_weighted(tmp_path):
         warnings.simplefilter("ignore")
         _trainer(tmp_path, 2).fit(module, datamodule=dm)
     assert torch.isfinite(module.theta).all()
+    # Hoeffding's eps (section 4.1) on these padded episodes: ranges over valid steps only, so the bias
+    # feature (1 on every real step, 0 on padding) gets eps = 0
+    hoef = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=0.99, l2=1.0, lbfgs_max_iter=3, hoeffding_delta=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _trainer(tmp_path / "hoef", 1).fit(hoef, datamodule=dm)
+    f = torch.cat([t.features(hoef.feature_map)[t.mask] for t in (dm.expert, dm.sampled[0])])
+    bias = (f == 1).all(0)
+    assert bias.sum() == 1
+    from reirl_torch.objectives import hoeffding_epsilon
+
+    want = hoeffding_epsilon(len(dm.expert), 0.1, 0.99, dm.expert.horizon, f.min(0).values, f.max(0).values)
+    torch.testing.assert_close(hoef.loss.epsilon, want.to(hoef.loss.epsilon.dtype))
+    assert hoef.loss.epsilon[bias].item() == 0 and (hoef.loss.epsilon[~bias] > 0).all()
 
 
 # ---------------------------------------------------------------- model-free adaptive rounds

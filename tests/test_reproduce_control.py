@@ -121,3 +121,43 @@ def test_bc_sampler_record_counts_its_samples_and_starts_ppo_fresh():
     # mixture weights: sum_m (N_m/N) pi_m(tau) >= (N_0/N) U(tau) for every tau, so ln w <= ln(N / N_0) = ln(15/12)
     lo, hi = fit["log_weights_range"]
     assert lo < hi <= math.log(15 / 12) + 1e-9
+
+
+def test_hoeffding_thresholds_ignore_padding_and_match_section_4_1():
+    """CartPole's uniform samples end early (padded): the bias feature is 1 on every valid step, so its
+    range, and its eps, are 0; every other eps is section 4.1's formula on the valid-step ranges."""
+    demos = control.load_demos("cartpole", 10, seed=0)
+    samples = control.uniform_samples("cartpole", 30, seed=1)
+    assert not samples.mask.all()  # there is padding to ignore
+    eps = control.hoeffding_thresholds("cartpole", demos, samples, 0.1)
+    fm = control.feature_map("cartpole")
+    f = torch.cat([t.features(fm)[t.mask] for t in (demos, samples)]).to(torch.float64)
+    g, H, n = control.TASKS["cartpole"]["gamma_counts"], demos.horizon, len(demos)
+    direct = math.sqrt(-math.log(1 - 0.1) / (2 * n)) * (g ** (H + 1) - 1) / (g - 1) * (f.max(0).values - f.min(0).values)
+    assert eps[0] == 0 and torch.allclose(eps, direct) and (eps[1:] > 0).all()
+    # a larger delta (the "confidence" reading) gives larger thresholds, hence a sparser theta
+    _, tight = control.fit_reward("cartpole", demos, samples, hoeffding_delta=0.1)
+    _, loose = control.fit_reward("cartpole", demos, samples, hoeffding_delta=0.9)
+    assert loose["num_zero_theta"] >= tight["num_zero_theta"] and loose["epsilon"][1] > tight["epsilon"][1]
+    with pytest.raises(ValueError, match="delta"):
+        control.hoeffding_thresholds("cartpole", demos, samples, 1.5)
+
+
+def test_feature_range_skips_padding_and_refuses_an_empty_batch():
+    samples = control.uniform_samples("cartpole", 8, seed=3)
+    fm = control.feature_map("cartpole")
+    lo, hi = samples.feature_range(fm)
+    assert lo[0] == hi[0] == 1.0  # the bias; features() is 0 on padding
+    f = samples.features(fm)[samples.mask]
+    assert torch.equal(lo, f.min(0).values) and torch.equal(hi, f.max(0).values)
+    empty = type(samples)(samples.td.clone().set(keys.MASK, torch.zeros_like(samples.mask)), validate=False)
+    with pytest.raises(ValueError, match="no valid step"):
+        empty.feature_range(fm)
+
+
+def test_ppo_true_control_row_trains_on_the_env_reward():
+    tiny = {"eval_episodes": 2, "ppo_overrides": {"frames_per_batch": 128, "num_envs": 4, "num_epochs": 1,
+                                                 "minibatch_size": 64}}
+    rec = control.run_one("cartpole", "ppo_true", 3, frames=256, settings=tiny)
+    assert rec["method"] == "ppo_true" and rec["sample_steps"] == 0 and "fit" not in rec
+    assert rec["env_steps"] == rec["ppo_frames"] == 256 and rec["final"] == rec["curve"][-1]["normalized"]
