@@ -9,7 +9,7 @@ benchmark never uses, by a rule fixed before this script first ran (2026-12-18):
 
 Candidates (declared with their reasons):
 
-* ``preset``: ``RECOVERY_PRESETS["cartpole"]`` as it is (gamma 0.99, lambda 0.95, lr 3e-4 annealed,
+* ``preset``: ``RECOVERY_PRESETS["cartpole"]`` as it was (gamma 0.99, lambda 0.95, lr 3e-4 annealed,
   2048 frames per batch, 10 epochs of 256-sample minibatches).
 * ``gamma_0999``: the same with gamma 0.999. CartPole truncates at 500 steps; with gamma 0.99 a
   termination 300 steps ahead costs 0.99^300 = 5% of the value, so a policy that drifts off the track at
@@ -17,6 +17,11 @@ Candidates (declared with their reasons):
   steps). gamma 0.999 (0.999^500 = 61%) makes the whole episode count.
 * ``zoo``: rl-baselines3-zoo's tuned PPO for CartPole-v1 (8 envs x 32 steps = 256 frames per batch,
   minibatch 256, 20 epochs, gamma 0.98, lambda 0.8, lr 1e-3 annealed, no entropy bonus).
+
+Outcome (seeds 100-104): ``preset`` 0.989, ``gamma_0999`` 0.996, ``zoo`` 1.000 (1.0 on every seed and at
+every evaluation from 25k frames on, but one); the rule chose ``zoo``, which is now
+``RECOVERY_PRESETS["cartpole"]``. The calibration seeds separate the candidates only weakly (the preset
+failed on evaluation seeds 2-4, not on these); the evaluation seeds 0-4 are in the README.
 
 Rule: the candidate with the highest mean final normalized return over seeds 100-104 is adopted for
 every CartPole row, and only if its mean beats ``preset``'s; ties go to ``preset``, then to the
@@ -33,8 +38,9 @@ import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-CANDIDATES: dict[str, dict] = {
-    "preset": {},
+CANDIDATES: dict[str, dict] = {  # full settings (overrides of whatever the preset is now), so a rerun is the same
+    "preset": {"num_envs": 16, "frames_per_batch": 2048, "minibatch_size": 256, "num_epochs": 10, "gamma": 0.99,
+               "lmbda": 0.95, "lr": 3e-4, "entropy_coeff": 0.0},
     "gamma_0999": {"gamma": 0.999},
     "zoo": {"num_envs": 8, "frames_per_batch": 256, "minibatch_size": 256, "num_epochs": 20, "gamma": 0.98,
             "lmbda": 0.8, "lr": 1e-3, "entropy_coeff": 0.0},

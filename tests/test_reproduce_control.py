@@ -161,3 +161,30 @@ def test_ppo_true_control_row_trains_on_the_env_reward():
     rec = control.run_one("cartpole", "ppo_true", 3, frames=256, settings=tiny)
     assert rec["method"] == "ppo_true" and rec["sample_steps"] == 0 and "fit" not in rec
     assert rec["env_steps"] == rec["ppo_frames"] == 256 and rec["final"] == rec["curve"][-1]["normalized"]
+
+
+def test_rerun_reuses_records_only_while_their_task_settings_are_unchanged(tmp_path, monkeypatch):
+    import copy
+    import json
+
+    calls = []
+
+    def fake_run_one(task, method, seed, *, frames=None):
+        calls.append((task, method, seed))
+        return {"task": task, "method": method, "seed": seed, "final": 0.5, "env_steps": 10,
+                "curve": [{"env_steps": 10, "normalized": 0.5}], "wall_time_s": 0.0}
+
+    monkeypatch.setattr(control, "run_one", fake_run_one)
+    kw = dict(seeds=1, methods=["reirl"], out=tmp_path, verbose=False)
+    control.reproduce_control(["cartpole", "pendulum"], **kw)
+    assert calls == [("cartpole", "reirl", 0), ("pendulum", "reirl", 0)]
+    control.reproduce_control(["cartpole", "pendulum"], **kw)  # nothing changed: nothing reruns
+    assert len(calls) == 2
+    changed = copy.deepcopy(control.TASKS)
+    changed["cartpole"]["ppo_overrides"] = {"gamma": 0.5}
+    monkeypatch.setattr(control, "TASKS", changed)
+    control.reproduce_control(["cartpole", "pendulum"], **kw)  # only the task whose settings changed reruns
+    assert calls[2:] == [("cartpole", "reirl", 0)]
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert sorted((r["task"], r["method"]) for r in saved["records"]) == [("cartpole", "reirl"), ("pendulum", "reirl")]
+    assert saved["tasks"]["cartpole"]["ppo_overrides"] == {"gamma": 0.5}

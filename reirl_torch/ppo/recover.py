@@ -279,8 +279,8 @@ def _tabular_true_returns(out: RecoveryResult, model: Any, horizon: int, episode
 
 
 RECOVERY_PRESETS: dict[str, dict[str, Any]] = {
-    "cartpole": dict(total_frames=100_000, num_envs=16, frames_per_batch=2048, num_epochs=10, minibatch_size=256,
-                     lr=3e-4, gamma=0.99, lmbda=0.95, entropy_coeff=0.0, standardize="scale"),
+    "cartpole": dict(total_frames=100_000, num_envs=8, frames_per_batch=256, num_epochs=20, minibatch_size=256,
+                     lr=1e-3, gamma=0.98, lmbda=0.8, entropy_coeff=0.0, standardize="scale"),
     "pendulum": dict(total_frames=400_000, num_envs=32, frames_per_batch=4096, num_epochs=5, minibatch_size=512,
                      lr=1e-3, gamma=0.95, lmbda=0.95, entropy_coeff=0.0, standardize="center"),
     "hopper": dict(total_frames=1_000_000, num_envs=16, frames_per_batch=2048, num_epochs=10, minibatch_size=128,
@@ -289,7 +289,13 @@ RECOVERY_PRESETS: dict[str, dict[str, Any]] = {
 """PPO settings of ``reirl recover`` per built-in continuous env (declared before the control benchmarks;
 the same settings train the experts on the true reward in ``recipes/<task>/make_demos.py``). Pendulum:
 gamma 0.95 (a 20-step effective horizon; the swing-up is short) and a higher lr are the usual PPO
-settings for it; CartPole: the standard PPO defaults. CartPole never centres its reward (it terminates).
+settings for it. CartPole: rl-baselines3-zoo's tuned PPO for CartPole-v1 (8 envs x 32 steps, 20 epochs,
+gamma 0.98, lambda 0.8, lr 1e-3 annealed), chosen on 2026-12-18 by a rule declared before the runs, on
+the true reward and seeds 100-104 (``benchmarks/bench_control_ppo_calibration.py``): the earlier
+standard defaults (16 envs, 2048 frames per batch, 10 epochs of 256, gamma 0.99, lambda 0.95, lr 3e-4)
+ended at 0.44 / 0.47 / 0.38 of the expert on 3 of 5 evaluation seeds on the true reward itself; they
+trained the shipped CartPole expert and stay in ``reirl_torch.reproduce.control.EXPERT_PPO``. CartPole
+never centres its reward (it terminates).
 Hopper (gymnasium ``Hopper-v5``, ``reirl_torch.envs.locomotion``): the usual MuJoCo PPO settings (lr 3e-4,
 2048 frames per batch, 10 epochs, gamma 0.99, lambda 0.95) with minibatches of 128 instead of 64 (half
 the update cost on 2 cores) and 16 envs; 1M frames is the standard MuJoCo PPO budget. It terminates

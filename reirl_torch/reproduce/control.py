@@ -78,6 +78,13 @@ Protocol (declared before any run; :data:`TASKS` holds the numbers):
 * **BC**: maximum likelihood on the same demonstrations (0 env steps).
 * **Budget**: PPO frames ``ppo_frames`` (CartPole 100k, Pendulum 300k: what PPO needs on the true
   reward on 2 cores, measured once on the expert's training curve); GAIL gets RE-IRL's sample steps on top.
+* **PPO** (every row, every round): :data:`reirl_torch.ppo.RECOVERY_PRESETS`. CartPole's preset was
+  recalibrated on 2026-12-18, on the true reward and seeds 100-104 by a rule declared before the runs
+  (``benchmarks/bench_control_ppo_calibration.py``), after the ``ppo_true`` row showed the earlier one
+  ending at 0.44 / 0.47 / 0.38 on seeds 2-4 *on the true reward*; every CartPole row was then rerun. The
+  records with the earlier preset stay in ``benchmarks/control/cartpole_first_ppo/``. A results file
+  stores :func:`task_settings` (the TASKS entry and the PPO preset), and a rerun reuses a record only
+  while both are unchanged.
 * **Evaluation**: every ``1/8`` of the PPO budget and at the end, 10 deterministic episodes of the true
   reward on an evaluation env seeded apart from training.
 
@@ -179,6 +186,14 @@ TASKS: dict[str, dict[str, Any]] = {
 }
 
 
+EXPERT_PPO: dict[str, dict[str, Any]] = {
+    "cartpole": {"num_envs": 16, "frames_per_batch": 2048, "minibatch_size": 256, "num_epochs": 10, "gamma": 0.99,
+                 "lmbda": 0.95, "lr": 3e-4, "entropy_coeff": 0.0},
+}
+"""Overrides of :data:`~reirl_torch.ppo.RECOVERY_PRESETS` that trained the shipped experts (``make_demos``
+reproduces them): CartPole's expert was trained with the preset before its 2026-12-18 calibration."""
+
+
 def run_seeds(seed: int) -> dict[str, int]:
     """Distinct seed streams of run ``seed`` (a record depends only on its own (method, task, seed))."""
     root = 1_000_003 * int(seed) + 17
@@ -229,10 +244,10 @@ def trajectory_returns(traj: Trajectories) -> torch.Tensor:
 
 
 def train_expert(task: str, *, seed: int = 0, progress: bool = False, **overrides: Any) -> Any:
-    """PPO on the true reward with the task's preset: the expert (:class:`~reirl_torch.ppo.PPOResult`)."""
+    """PPO on the true reward with the settings that trained the shipped expert (:data:`EXPERT_PPO`)."""
     from reirl_torch.ppo import RECOVERY_PRESETS, train_ppo
 
-    kw = {**RECOVERY_PRESETS[task], **overrides}
+    kw = {**RECOVERY_PRESETS[task], **EXPERT_PPO.get(task, {}), **overrides}
     B = kw.pop("num_envs")
     kw.pop("standardize", None)
     return train_ppo(envs.make(TASKS[task]["env"], batch_size=[B], seed=seed), None, seed=seed, progress=progress, **kw)
@@ -654,6 +669,13 @@ def write_records(path: Path, records: list[dict], **header: Any) -> None:
     tmp.replace(path)
 
 
+def task_settings() -> dict[str, dict[str, Any]]:
+    """Every setting a record of each task depends on: its :data:`TASKS` entry and its PPO preset."""
+    from reirl_torch.ppo import RECOVERY_PRESETS
+
+    return {t: {**cfg, "ppo_preset": dict(RECOVERY_PRESETS[t])} for t, cfg in TASKS.items()}
+
+
 def reproduce_control(
     tasks: Sequence[str] = ("cartpole", "pendulum"),
     *,
@@ -667,12 +689,16 @@ def reproduce_control(
     """Run every (task, method, seed) record, write ``out/results.json`` and ``out/control.png``.
 
     Records are written after each run (an interrupted harness keeps what it finished, and a rerun skips
-    records already in ``results.json`` with the same settings).
+    records already in ``results.json`` with the same ``frames`` and the same :data:`TASKS` entry for
+    their task; a task whose settings changed is rerun, and its old records are dropped: use another
+    ``out`` to keep them).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "results.json"
-    records = finished_records(path, frames=frames)
+    current = json.loads(json.dumps(task_settings(), default=str))  # as the header stores it
+    old_tasks = (json.loads(path.read_text()).get("tasks") or {}) if path.is_file() else {}
+    records = [r for r in finished_records(path, frames=frames) if old_tasks.get(r["task"]) == current[r["task"]]]
     done = {(r["task"], r["method"], r["seed"]) for r in records}
     for task in tasks:
         for s in range(seed, seed + seeds):
@@ -684,6 +710,6 @@ def reproduce_control(
                 if verbose:
                     print(f"[control] {task} {method} seed {s}: final normalized {rec['final']:.3f} "
                           f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
-                write_records(path, records, frames=frames, tasks=TASKS)
+                write_records(path, records, frames=frames, tasks=task_settings())
     plot(records, out / "control.png")
     return records
