@@ -82,7 +82,8 @@ Protocol (declared before any run; :data:`TASKS` holds the numbers):
   recalibrated on 2026-12-18, on the true reward and seeds 100-104 by a rule declared before the runs
   (``benchmarks/bench_control_ppo_calibration.py``), after the ``ppo_true`` row showed the earlier one
   ending at 0.44 / 0.47 / 0.38 on seeds 2-4 *on the true reward*; every CartPole row was then rerun. The
-  records with the earlier preset stay in ``benchmarks/control/cartpole_first_ppo/``. A results file
+  records with the earlier preset stay in ``benchmarks/control/cartpole_first_ppo/``; every CartPole
+  number quoted above as a reason or a calibration was measured with that first preset. A results file
   stores :func:`task_settings` (the TASKS entry and the PPO preset), and a rerun reuses a record only
   while both are unchanged.
 * **Evaluation**: every ``1/8`` of the PPO budget and at the end, 10 deterministic episodes of the true
