@@ -188,3 +188,22 @@ def test_rerun_reuses_records_only_while_their_task_settings_are_unchanged(tmp_p
     saved = json.loads((tmp_path / "results.json").read_text())
     assert sorted((r["task"], r["method"]) for r in saved["records"]) == [("cartpole", "reirl"), ("pendulum", "reirl")]
     assert saved["tasks"]["cartpole"]["ppo_overrides"] == {"gamma": 0.5}
+
+
+def test_expert_recipe_keeps_the_settings_that_trained_the_shipped_expert(monkeypatch):
+    """make_demos must reproduce the shipped CartPole expert: its PPO is EXPERT_PPO's, not the recalibrated preset."""
+    import reirl_torch.ppo as ppo
+
+    seen = {}
+
+    def fake_train_ppo(env, reward, **kw):
+        seen.update(kw, batch=tuple(env.batch_size), reward=reward)
+        return "result"
+
+    monkeypatch.setattr(ppo, "train_ppo", fake_train_ppo)
+    assert control.train_expert("cartpole", seed=0) == "result"
+    assert seen["reward"] is None and seen["batch"] == (16,)
+    assert (seen["gamma"], seen["lmbda"], seen["lr"], seen["frames_per_batch"]) == (0.99, 0.95, 3e-4, 2048)
+    assert ppo.RECOVERY_PRESETS["cartpole"]["gamma"] == 0.98  # users' `reirl recover` gets the calibrated one
+    control.train_expert("pendulum", seed=0)  # no override: the preset itself
+    assert seen["gamma"] == ppo.RECOVERY_PRESETS["pendulum"]["gamma"] and seen["batch"] == (32,)
