@@ -45,10 +45,15 @@ def test_reirl_reward_ranks_expert_above_uniform(task):
 def test_summary_and_steps_to():
     curve = [{"env_steps": 10, "normalized": 0.2}, {"env_steps": 20, "normalized": 0.95}]
     assert control.steps_to(curve, 0.9) == 20 and control.steps_to(curve, 0.99) is None
+    dip = [{"env_steps": 10, "normalized": 0.95}, {"env_steps": 20, "normalized": 0.5}, {"env_steps": 30, "normalized": 0.9},
+           {"env_steps": 40, "normalized": 1.0}]
+    assert control.steps_to(dip, 0.9) == 10 and control.steps_to_stay(dip, 0.9) == 30
+    assert control.steps_to_stay(dip[:2], 0.9) is None and control.steps_to_stay(dip, 1.0) == 40
     recs = [{"task": "t", "method": "reirl", "seed": s, "final": f, "curve": curve, "env_steps": 20}
             for s, f in ((0, 0.9), (1, 1.0))]
     (s,) = control.summarize(recs)
     assert s["final_mean"] == pytest.approx(0.95) and s["seeds_reaching_0.9"] == 2
+    assert s["seeds_staying_0.9"] == 2 and s["median_steps_to_stay_0.9"] == 20
 
 
 def test_recover_finds_the_shipped_experts_and_checkpoints():

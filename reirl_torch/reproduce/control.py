@@ -579,6 +579,18 @@ def steps_to(curve: list[dict], level: float) -> float | None:
     return None
 
 
+def steps_to_stay(curve: list[dict], level: float) -> float | None:
+    """First env-step count from which every later evaluation stays at or above ``level`` (None if the last
+    one is below): a policy that crosses ``level`` and falls back does not count until it is back for good."""
+    out = None
+    for c in curve:
+        if c["normalized"] >= level:
+            out = c["env_steps"] if out is None else out
+        else:
+            out = None
+    return out
+
+
 def _methods_of(records: list[dict]) -> list[str]:
     """:data:`METHODS` first, then any other method the records hold (e.g. imitation's rows), in order of appearance."""
     seen = list(dict.fromkeys(r["method"] for r in records))
@@ -596,12 +608,15 @@ def summarize(records: list[dict], level: float = 0.9) -> list[dict]:
             finals = [r["final"] for r in rs]
             steps = [steps_to(r["curve"], level) for r in rs]
             reached = [s for s in steps if s is not None]
+            stay = [s for s in (steps_to_stay(r["curve"], level) for r in rs) if s is not None]
             out.append({
                 "task": task, "method": method, "seeds": len(rs),
                 "final_mean": statistics.fmean(finals), "final_std": statistics.stdev(finals) if len(rs) > 1 else 0.0,
                 "final_per_seed": [round(f, 3) for f in finals],
                 f"seeds_reaching_{level}": len(reached),
                 f"median_steps_to_{level}": statistics.median(reached) if reached else None,
+                f"seeds_staying_{level}": len(stay),
+                f"median_steps_to_stay_{level}": statistics.median(stay) if stay else None,
                 "env_steps": max(r["env_steps"] for r in rs),
             })
     return out
