@@ -346,17 +346,18 @@ def hoeffding_thresholds(task: str, demos: Trajectories, samples: Trajectories, 
 
 
 def fit_reward(task: str, demos: Trajectories, samples: Trajectories, *,
-               hoeffding_delta: float | None = None) -> tuple[Any, dict]:
+               hoeffding_delta: float | None = None, settings: dict | None = None) -> tuple[Any, dict]:
     """RE-IRL (:func:`reirl_torch.fit.fit_reirl`, Eq. 8 with pi = U) -> ``(LinearReward, info)``.
 
     ``hoeffding_delta``: the slack eps of constraint (3) from :func:`hoeffding_thresholds` with this
-    delta (the dual gets ``- sum_i eps_i |theta_i|``); None: eps = 0.
+    delta (the dual gets ``- sum_i eps_i |theta_i|``); None: eps = 0. ``settings`` overrides
+    ``TASKS[task]`` (``l2``, ``gamma_counts``; sensitivity runs).
     """
     from reirl_torch.features import LinearReward
     from reirl_torch.fit import fit_reirl
     from reirl_torch.objectives.functional import effective_sample_size
 
-    cfg = TASKS[task]
+    cfg = {**TASKS[task], **(settings or {})}
     fm = feature_map(task)
     with torch.no_grad():
         expert = demos.feature_counts(fm, cfg["gamma_counts"]).to(torch.float64).mean(0)
@@ -517,7 +518,7 @@ def run_one(task: str, method: str, seed: int, *, frames: int | None = None, pro
         if method == "reirl" or method in HOEFFDING_DELTAS:
             samples = uniform_samples(task, cfg["num_samples"], seed=sd["samples"])
             sample_steps = int(samples.mask.sum())
-            reward, info = fit_reward(task, demos, samples, hoeffding_delta=HOEFFDING_DELTAS.get(method))
+            reward, info = fit_reward(task, demos, samples, hoeffding_delta=HOEFFDING_DELTAS.get(method), settings=cfg)
             rec["fit"] = info
             res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), reward, seed=sd["ppo"],
                             standardize=standardize, eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
