@@ -16,6 +16,7 @@ Example:
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -23,11 +24,18 @@ import torch
 
 from reirl_torch import validation
 from reirl_torch.objectives.distributed import average_gradients, sharded_negative_dual
-from reirl_torch.objectives.functional import negative_dual
+from reirl_torch.objectives.functional import negative_dual, theta_zero_is_optimal
 
-__all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal", "Eq8Subgradient", "OPTIMIZERS"]
+__all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal", "optimality_residual", "Eq8Subgradient", "OPTIMIZERS"]
 
-OPTIMIZERS = ("lbfgs", "subgradient")
+OPTIMIZERS = ("lbfgs", "subgradient", "proximal")
+ZERO_THETA_WARNING = (
+    "RE-IRL fit: theta = 0 is the optimum: every feature gap |f_hat_i - E_P f_i| at theta = 0 is within its "
+    "threshold epsilon_i, so the learned reward is constant and no policy can be recovered from it. Lower "
+    "epsilon (a smaller hoeffding_delta), give more demonstrations (epsilon falls as 1/sqrt(n)), or use "
+    "features whose expert counts differ more from the samples'."
+)
+"""The warning of :func:`fit_reirl` and ``REIRLModule`` when :func:`theta_zero_is_optimal` holds."""
 """``fit_reirl`` optimizers: ``"lbfgs"`` (converged maximizer of the dual) and ``"subgradient"`` (the
 paper's Eq. (8) ascent from theta = 0 with a fixed step size and a fixed number of steps)."""
 
@@ -147,6 +155,11 @@ def fit_reirl(
     plain ascent along Eq. (8) from ``theta_init`` (default 0) with ``alpha_i = +1`` at ``theta_i = 0``,
     a fixed ``step_size`` and a fixed number of ``steps`` (:class:`Eq8Subgradient`); it needs no
     bounded dual (the number of steps is the regularizer), and ``max_iter``/``tol`` are unused.
+    ``optimizer="proximal"``: FISTA with exact soft thresholding of ``sum_i eps_i |theta_i|``
+    (:func:`fit_reirl_proximal`, ``max_iter`` iterations at most); use it whenever ``epsilon > 0``:
+    L-BFGS treats the kinks at ``theta_i = 0`` as smooth and can stall (it then warns, with its
+    distance to the optimality condition, :func:`optimality_residual`). ``converged`` is then
+    "the optimality residual is below ``1e-4 (1 + max |f_hat|)``".
 
     The objective is convex in theta (section 4.2), so the result does not depend on a seed. When the
     expert's counts lie outside the convex hull of the sampled counts (common with few samples) the dual
@@ -164,7 +177,7 @@ def fit_reirl(
         max_iter: L-BFGS iterations.
         tol: tolerance on gradient and step size.
         l2: optional ``l2/2 * |theta|^2`` added to the objective (not in the paper; 0 by default).
-        optimizer: ``"lbfgs"`` or ``"subgradient"`` (:data:`OPTIMIZERS`).
+        optimizer: ``"lbfgs"``, ``"subgradient"`` or ``"proximal"`` (:data:`OPTIMIZERS`).
         steps: number of Eq. (8) steps (subgradient only).
         step_size: fixed step size (subgradient only).
         distributed: ``sample_counts``/``log_weights`` are this rank's shard of the samples (under
@@ -198,6 +211,8 @@ def fit_reirl(
     theta = torch.zeros(fe.shape[0], dtype=dtype) if theta_init is None else theta_init.detach().to(dtype).clone()
     theta.requires_grad_(True)
     dual = sharded_negative_dual if distributed else negative_dual
+    if not distributed and bool((eps > 0).any()) and theta_zero_is_optimal(fe, fs, lw, eps):
+        warnings.warn(ZERO_THETA_WARNING, RuntimeWarning, stacklevel=2)
     def closure_for(opt: torch.optim.Optimizer, eps_: torch.Tensor) -> Callable[[], torch.Tensor]:
         """The loss -g(theta) (+ l2/2 |theta|^2) and its gradient, averaged over ranks when sharded."""
 
@@ -223,6 +238,13 @@ def fit_reirl(
         with torch.no_grad():
             final = float(dual(theta, fe, fs, lw, eps_k))
         return FitResult(theta=theta.detach(), negative_dual=final, iterations=int(steps), converged=False)
+    if optimizer == "proximal":
+        th = fit_reirl_proximal(fe, fs, lw, eps, iterations=max_iter, tol=tol, l2=l2)
+        with torch.no_grad():
+            final = float(dual(th, fe, fs, lw, eps)) + (0.5 * l2 * float((th * th).sum()) if l2 else 0.0)
+        residual = optimality_residual(th, fe, fs, lw, eps, l2=l2)
+        return FitResult(theta=th.detach(), negative_dual=final, iterations=max_iter,
+                         converged=residual <= 1e-4 * (1.0 + float(fe.abs().max())))
     opt = torch.optim.LBFGS(
         [theta], lr=1.0, max_iter=max_iter, tolerance_grad=tol, tolerance_change=tol * 1e-2,
         history_size=20, line_search_fn="strong_wolfe",
@@ -232,6 +254,15 @@ def fit_reirl(
     iterations = int(state.get("n_iter", 0))
     with torch.no_grad():
         final = float(dual(theta, fe, fs, lw, eps))
+    if not distributed and bool((eps > 0).any()):
+        residual = optimality_residual(theta.detach(), fe, fs, lw, eps, l2=l2)
+        if residual > 1e-3 * (1.0 + float(fe.abs().max())):
+            warnings.warn(
+                f"fit_reirl(optimizer='lbfgs'): with epsilon > 0 the dual has kinks at theta_i = 0 that L-BFGS "
+                f"treats as smooth; it stopped {residual:.3g} away from the optimality condition of Eq. (7) "
+                "(it can stall at theta = 0 when a step along -gradient crosses the kinks uphill). Use "
+                "optimizer='proximal' (FISTA, exact soft thresholding) for an exact solution.",
+                RuntimeWarning, stacklevel=2)
     return FitResult(theta=theta.detach(), negative_dual=final, iterations=iterations, converged=iterations < max_iter)
 
 
@@ -242,6 +273,7 @@ def fit_reirl_proximal(
     epsilon: float | torch.Tensor = 0.05,
     iterations: int = 300,
     tol: float = 1e-7,
+    l2: float = 0.0,
 ) -> torch.Tensor:
     """Maximize the RE-IRL dual g(theta) with its L1 term exactly: FISTA with backtracking.
 
@@ -253,7 +285,8 @@ def fit_reirl_proximal(
     dual is handled exactly by soft thresholding (the proximal step), which is what the subgradient
     ascent of section 4.2 converges to. The step size starts at 1 / (largest per-sample squared feature
     deviation) and backtracks, so any feature scale is stable (features should still be standardized
-    so that one eps fits all).
+    so that one eps fits all). ``l2 > 0`` adds ``l2/2 |theta|^2`` to the smooth part (as in
+    :func:`fit_reirl`); ``fit_reirl(optimizer="proximal")`` calls this function.
 
     Returns:
         ``[k]`` theta.
@@ -267,6 +300,7 @@ def fit_reirl_proximal(
     _check_fit_args(expert_counts, sample_counts, log_weights, epsilon)
     iterations = validation.check_int(iterations, "iterations", minimum=1)
     validation.check_real(tol, "tol", low=0.0)
+    validation.check_l2(l2)
     fhat = expert_counts.to(torch.float64)
     F = sample_counts.to(torch.float64)
     eps = torch.as_tensor(epsilon, dtype=torch.float64)
@@ -274,13 +308,15 @@ def fit_reirl_proximal(
     def smooth(th: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         th = th.detach().requires_grad_(True)
         val = negative_dual(th, fhat, F, log_weights, 0.0)
+        if l2:
+            val = val + 0.5 * l2 * (th * th).sum()
         (g,) = torch.autograd.grad(val, th)
         return val.detach(), g
 
     def prox(v: torch.Tensor, step: float) -> torch.Tensor:
         return torch.sign(v) * (v.abs() - step * eps).clamp(min=0.0)
 
-    step = 1.0 / float(((F - F.mean(0)) ** 2).sum(1).max().clamp(min=1e-12))
+    step = 1.0 / (float(((F - F.mean(0)) ** 2).sum(1).max().clamp(min=1e-12)) + float(l2))
     step *= 64.0  # optimistic start; backtracking below shrinks it when needed
     theta = torch.zeros(F.shape[1], dtype=torch.float64)
     y, t_k = theta.clone(), 1.0
@@ -302,3 +338,36 @@ def fit_reirl_proximal(
             break
         prev_obj = obj
     return theta
+
+
+def optimality_residual(
+    theta: torch.Tensor,
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    epsilon: float | torch.Tensor = 0.0,
+    *,
+    l2: float = 0.0,
+) -> float:
+    """How far ``theta`` is from maximizing the dual (6) (+ ``-l2/2 |theta|^2``): 0 at the optimum.
+
+    With ``r = f_hat - E_P[f] - l2 theta`` (Eq. 7 without its kink term), the optimality condition is
+    ``r_i = eps_i sign(theta_i)`` where ``theta_i != 0`` and ``|r_i| <= eps_i`` where ``theta_i = 0``;
+    the residual is the largest violation over i.
+
+    Example:
+        >>> F = torch.eye(2, dtype=torch.float64)
+        >>> fe = torch.tensor([0.75, 0.25], dtype=torch.float64)
+        >>> optimality_residual(fit_reirl_proximal(fe, F, epsilon=0.0, iterations=2000), fe, F) < 1e-4
+        True
+        >>> optimality_residual(torch.zeros(2, dtype=torch.float64), fe, F) > 0.2
+        True
+    """
+    th = theta.detach().to(torch.float64)
+    F = sample_counts.detach().to(torch.float64)
+    logits = F @ th + (0.0 if log_weights is None else log_weights.detach().to(torch.float64))
+    r = expert_counts.detach().to(torch.float64) - torch.softmax(logits, 0) @ F - l2 * th
+    eps = torch.as_tensor(epsilon, dtype=torch.float64).expand_as(r)
+    nonzero = th != 0
+    viol = torch.where(nonzero, (r - eps * torch.sign(th)).abs(), (r.abs() - eps).clamp(min=0.0))
+    return float(viol.max())

@@ -44,7 +44,8 @@ from reirl_torch import envs as _envs
 from reirl_torch.envs import make as make_env
 from reirl_torch.features import LinearReward, MLPFeatures
 from reirl_torch.features.factory import DEFAULT_TRUSTED_MODULES, build_feature_map, check_trusted, feature_class_paths
-from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon
+from reirl_torch.fit import ZERO_THETA_WARNING
+from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon, theta_zero_is_optimal
 from reirl_torch.objectives.distributed import global_mean, shard_bounds, shard_seed, shards_of_rank, world
 from reirl_torch import validation
 
@@ -761,6 +762,12 @@ class REIRLModule(L.LightningModule):
         return loss
 
     def on_fit_end(self) -> None:
+        cache = self._counts_cache
+        if cache is not None and not self.loss.distributed and bool((self.loss.epsilon > 0).any()):
+            inputs = cache[1]
+            if theta_zero_is_optimal(inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS],
+                                     inputs.get(keys.LOG_WEIGHTS, None), self.loss.epsilon):
+                warnings.warn(ZERO_THETA_WARNING, RuntimeWarning, stacklevel=2)
         self.loss.distributed = False  # a loss evaluated later on one rank must not wait for the others
         self._counts_cache = None
 

@@ -209,6 +209,11 @@ def test_cartpole_discrete_episodes_are_masked_and_weighted(tmp_path):
     want = hoeffding_epsilon(len(dm.expert), 0.1, 0.99, dm.expert.horizon, f.min(0).values, f.max(0).values)
     torch.testing.assert_close(hoef.loss.epsilon, want.to(hoef.loss.epsilon.dtype))
     assert hoef.loss.epsilon[bias].item() == 0 and (hoef.loss.epsilon[~bias] > 0).all()
+    # thresholds above every feature gap (delta near 1, random demonstrations): theta = 0 is the optimum
+    wide = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=0.99, l2=1.0, lbfgs_max_iter=3, epsilon=1e6)
+    with pytest.warns(RuntimeWarning, match="theta = 0 is the optimum"):
+        _trainer(tmp_path / "wide", 1).fit(wide, datamodule=dm)
+    assert wide.theta.abs().max() < 1e-3
 
 
 # ---------------------------------------------------------------- model-free adaptive rounds

@@ -212,3 +212,21 @@ def test_expert_recipe_keeps_the_settings_that_trained_the_shipped_expert(monkey
     assert ppo.RECOVERY_PRESETS["cartpole"]["gamma"] == 0.98  # users' `reirl recover` gets the calibrated one
     control.train_expert("pendulum", seed=0)  # no override: the preset itself
     assert seen["gamma"] == ppo.RECOVERY_PRESETS["pendulum"]["gamma"] and seen["batch"] == (32,)
+
+
+def test_thresholds_that_exceed_every_gap_give_theta_zero_and_a_warning():
+    """Seen on Pendulum seed 9 with delta 0.9: eps_i >= |f_hat_i - E_U f_i| for every i, so theta = 0 is the
+    optimum (a constant reward; PPO ended at -0.35). The fit says so; delta 0.1 on the same data does not."""
+    sd = control.run_seeds(9)
+    cfg = control.TASKS["pendulum"]
+    demos = control.load_demos("pendulum", cfg["num_demos"], seed=sd["demos"])
+    samples = control.uniform_samples("pendulum", cfg["num_samples"], seed=sd["samples"])
+    with pytest.warns(RuntimeWarning, match="theta = 0 is the optimum"):
+        reward, info = control.fit_reward("pendulum", demos, samples, hoeffding_delta=0.9)
+    assert info["theta_zero_optimal"] and reward.theta.abs().max() < 1e-3
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        _, tight = control.fit_reward("pendulum", demos, samples, hoeffding_delta=0.1)
+    assert not tight["theta_zero_optimal"] and max(abs(t) for t in tight["theta"]) > 1.0

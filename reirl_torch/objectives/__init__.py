@@ -15,6 +15,7 @@ from reirl_torch.objectives.functional import (
     log_importance_weights,
     negative_dual,
     normalized_log_weights,
+    theta_zero_is_optimal,
 )
 
 __all__ = [
@@ -30,6 +31,7 @@ __all__ = [
     "log_importance_weights",
     "negative_dual",
     "normalized_log_weights",
+    "theta_zero_is_optimal",
     "REIRLLoss",
 ]
 

@@ -40,6 +40,7 @@ __all__ = [
     "hoeffding_epsilon",
     "effective_sample_size",
     "normalized_log_weights",
+    "theta_zero_is_optimal",
 ]
 
 
@@ -416,3 +417,37 @@ def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
     # shift by the max so that 2 * lw cannot overflow
     lw = lw - lw.max()
     return torch.exp(2 * torch.logsumexp(lw, 0) - torch.logsumexp(2 * lw, 0))
+
+
+def theta_zero_is_optimal(
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None,
+    epsilon: torch.Tensor | float,
+) -> bool:
+    """Whether theta = 0 maximizes the dual (6) with thresholds ``epsilon``, whatever ``l2 >= 0`` is added.
+
+    At theta = 0, P(tau | theta) is the importance-weighted sample distribution, and the subgradient of
+    Eq. (7) contains 0 exactly when ``|f_hat_i - E_P f_i| <= eps_i`` for every i. The dual is concave, so
+    theta = 0 is then the maximizer. The learned reward is constant, and no policy can be recovered from
+    it: the thresholds (e.g. Hoeffding's bound with few demonstrations) exceed every feature gap.
+
+    Args:
+        expert_counts: ``[k]`` f_hat.
+        sample_counts: ``[N, k]`` sampled counts.
+        log_weights: ``[N]`` ln U/pi, or None (pi = U).
+        epsilon: scalar or ``[k]`` thresholds.
+
+    Example:
+        >>> F = torch.tensor([[0.0, 1.0], [1.0, 0.0]])
+        >>> theta_zero_is_optimal(torch.tensor([0.6, 0.5]), F, None, 0.2)
+        True
+        >>> theta_zero_is_optimal(torch.tensor([0.9, 0.5]), F, None, 0.2)
+        False
+    """
+    fs = sample_counts.detach().to(torch.float64)
+    lw = torch.zeros(fs.shape[0], dtype=torch.float64) if log_weights is None else log_weights.detach().to(torch.float64)
+    p = torch.softmax(lw, 0)
+    gap = expert_counts.detach().to(torch.float64) - p @ fs
+    eps = torch.as_tensor(epsilon, dtype=torch.float64)
+    return bool((gap.abs() <= eps).all())

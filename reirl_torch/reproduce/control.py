@@ -60,6 +60,12 @@ Protocol (declared before any run; :data:`TASKS` holds the numbers):
   features, gamma, ``l2 = 1``, L-BFGS, PPO): n = ``num_demos``, H = the demonstrations' horizon, and
   the per-step feature ranges over the valid steps of the demonstrations and the samples
   (:meth:`~reirl_torch.data.Trajectories.feature_range`, as ``REIRLModule(hoeffding_delta=)`` does).
+  The dual has kinks at theta_i = 0; it is maximized exactly by FISTA with soft thresholding
+  (:data:`HOEFFDING_SOLVER`, ``fit_reirl(optimizer="proximal")``). The rows were first declared and run
+  with L-BFGS (the ``reirl`` row's solver), which treats the kinks as smooth: on Pendulum seed 9 it
+  stalled at theta = 0 with an optimality residual (:func:`reirl_torch.fit.optimality_residual`) of 23
+  (the exact solution keeps a cos term). Those records were replaced by reruns with the exact solver
+  (the L-BFGS ones stay in ``benchmarks/control/hoeffding_lbfgs/``).
   The paper can be read two ways on delta, so both rows run: it calls delta "a confidence probability"
   (the formula is then a one-sided Hoeffding bound that holds with probability delta: ``delta = 0.9``,
   ``reirl_hoeffding_confidence``) and also "an upper bound on the probability that the difference ...
@@ -130,6 +136,8 @@ METHODS = ("reirl", "reirl_hoeffding", "reirl_hoeffding_confidence", "reirl_adap
            "reirl_bc_adaptive", "gail", "bc", "ppo_true")
 HOEFFDING_DELTAS = {"reirl_hoeffding": 0.1, "reirl_hoeffding_confidence": 0.9}
 """delta of Hoeffding's bound (section 4.1) per row: the two readings of the paper (module docstring)."""
+HOEFFDING_SOLVER = {"optimizer": "proximal", "max_iter": 5000}
+"""How the rows with eps > 0 maximize the dual: FISTA with exact soft thresholding (module docstring)."""
 ROUND_SETTINGS = {"reirl_adaptive": "adaptive", "reirl_bc": "bc_sampler", "reirl_bc_adaptive": "bc_adaptive"}
 """The TASKS entry holding each Lightning-pipeline RE-IRL row's sampling rounds."""
 PLOT_LABELS = {"reirl": "RE-IRL + PPO (uniform samples)",
@@ -364,13 +372,19 @@ def fit_reward(task: str, demos: Trajectories, samples: Trajectories, *,
         counts = samples.feature_counts(fm, cfg["gamma_counts"]).to(torch.float64)
     log_w = samples.log_importance_weights()
     eps = 0.0 if hoeffding_delta is None else hoeffding_thresholds(task, demos, samples, hoeffding_delta)
-    res = fit_reirl(expert, counts, log_w, eps, l2=cfg["l2"])
+    res = fit_reirl(expert, counts, log_w, eps, l2=cfg["l2"], **({} if hoeffding_delta is None else HOEFFDING_SOLVER))
     logits = counts @ res.theta + (0 if log_w is None else log_w.to(torch.float64))
     info = {"theta": [round(float(t), 4) for t in res.theta], "negative_dual": res.negative_dual,
             "converged": res.converged, "ess_tilted": float(effective_sample_size(logits))}
     if hoeffding_delta is not None:
+        from reirl_torch.objectives import theta_zero_is_optimal
+
+        from reirl_torch.fit import optimality_residual
+
+        info.update(solver=dict(HOEFFDING_SOLVER), optimality_residual=optimality_residual(res.theta, expert, counts, log_w, eps, l2=cfg["l2"]))
         info.update(hoeffding_delta=float(hoeffding_delta), epsilon=[round(float(e), 4) for e in eps],
-                    num_zero_theta=int((res.theta.abs() < 1e-2).sum()))
+                    num_zero_theta=int((res.theta.abs() < 1e-2).sum()),
+                    theta_zero_optimal=theta_zero_is_optimal(expert, counts, log_w, eps))
     return LinearReward(fm, res.theta.to(torch.get_default_dtype())), info
 
 
