@@ -214,19 +214,40 @@ def test_expert_recipe_keeps_the_settings_that_trained_the_shipped_expert(monkey
     assert seen["gamma"] == ppo.RECOVERY_PRESETS["pendulum"]["gamma"] and seen["batch"] == (32,)
 
 
-def test_thresholds_that_exceed_every_gap_give_theta_zero_and_a_warning():
-    """Seen on Pendulum seed 9 with delta 0.9: eps_i >= |f_hat_i - E_U f_i| for every i, so theta = 0 is the
-    optimum (a constant reward; PPO ended at -0.35). The fit says so; delta 0.1 on the same data does not."""
+def test_lbfgs_stalls_on_the_l1_kinks_and_the_proximal_solver_does_not():
+    """Seen on Pendulum seed 9 with delta 0.9: L-BFGS (which treats eps_i |theta_i| as smooth) returned
+    theta = 0, a constant reward, though the cos gap exceeds its threshold; it now warns with its optimality
+    residual. The control rows' exact solver (FISTA) satisfies Eq. (7)'s condition and keeps the cos term."""
+    from reirl_torch.fit import fit_reirl, optimality_residual
+    from reirl_torch.objectives import theta_zero_is_optimal
+
     sd = control.run_seeds(9)
     cfg = control.TASKS["pendulum"]
     demos = control.load_demos("pendulum", cfg["num_demos"], seed=sd["demos"])
     samples = control.uniform_samples("pendulum", cfg["num_samples"], seed=sd["samples"])
-    with pytest.warns(RuntimeWarning, match="theta = 0 is the optimum"):
-        reward, info = control.fit_reward("pendulum", demos, samples, hoeffding_delta=0.9)
-    assert info["theta_zero_optimal"] and reward.theta.abs().max() < 1e-3
-    import warnings
+    fm = control.feature_map("pendulum")
+    fe = demos.feature_counts(fm, cfg["gamma_counts"]).double().mean(0)
+    fs = samples.feature_counts(fm, cfg["gamma_counts"]).double()
+    eps = control.hoeffding_thresholds("pendulum", demos, samples, 0.9)
+    assert not theta_zero_is_optimal(fe, fs, None, eps)  # the cos gap (82) exceeds its eps (59)
+    with pytest.warns(RuntimeWarning, match="optimality condition"):
+        stalled = fit_reirl(fe, fs, None, eps, l2=cfg["l2"])
+    assert optimality_residual(stalled.theta, fe, fs, None, eps, l2=cfg["l2"]) > 1.0
+    reward, info = control.fit_reward("pendulum", demos, samples, hoeffding_delta=0.9)
+    assert info["solver"]["optimizer"] == "proximal" and not info["theta_zero_optimal"]
+    assert info["optimality_residual"] < 1e-2 and reward.theta[1] > 0  # the upright (cos) term survives
+    assert int((reward.theta.abs() > 0).sum()) < reward.theta.numel()  # exact zeros: the L1 term is exact
 
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", RuntimeWarning)
-        _, tight = control.fit_reward("pendulum", demos, samples, hoeffding_delta=0.1)
-    assert not tight["theta_zero_optimal"] and max(abs(t) for t in tight["theta"]) > 1.0
+
+def test_theta_zero_is_optimal_is_the_kkt_condition():
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives import theta_zero_is_optimal
+
+    F = torch.tensor([[0.0, 1.0], [1.0, 0.0], [0.5, 0.5]], dtype=torch.float64)
+    fe = torch.tensor([0.6, 0.4], dtype=torch.float64)  # the gap at theta = 0 is (0.1, -0.1)
+    assert theta_zero_is_optimal(fe, F, None, 0.1) and not theta_zero_is_optimal(fe, F, None, 0.09)
+    with pytest.warns(RuntimeWarning, match="theta = 0 is the optimum"):
+        res = fit_reirl(fe, F, None, 0.1, l2=1.0, optimizer="proximal")
+    assert torch.equal(res.theta, torch.zeros(2, dtype=torch.float64))
+    moved = fit_reirl(fe, F, None, 0.05, l2=1.0, optimizer="proximal")
+    assert moved.converged and moved.theta[0] > 0 > moved.theta[1]
