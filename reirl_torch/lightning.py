@@ -44,7 +44,7 @@ from reirl_torch import envs as _envs
 from reirl_torch.envs import make as make_env
 from reirl_torch.features import LinearReward, MLPFeatures
 from reirl_torch.features.factory import DEFAULT_TRUSTED_MODULES, build_feature_map, check_trusted, feature_class_paths
-from reirl_torch.fit import ZERO_THETA_WARNING
+from reirl_torch.fit import ZERO_THETA_WARNING, optimality_residual
 from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon, theta_zero_is_optimal
 from reirl_torch.objectives.distributed import global_mean, shard_bounds, shard_seed, shards_of_rank, world
 from reirl_torch import validation
@@ -765,9 +765,18 @@ class REIRLModule(L.LightningModule):
         cache = self._counts_cache
         if cache is not None and not self.loss.distributed and bool((self.loss.epsilon > 0).any()):
             inputs = cache[1]
-            if theta_zero_is_optimal(inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS],
-                                     inputs.get(keys.LOG_WEIGHTS, None), self.loss.epsilon):
+            fe, fs, lw = inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS], inputs.get(keys.LOG_WEIGHTS, None)
+            if theta_zero_is_optimal(fe, fs, lw, self.loss.epsilon):
                 warnings.warn(ZERO_THETA_WARNING, RuntimeWarning, stacklevel=2)
+            elif self.hparams.optimizer == "lbfgs":
+                residual = optimality_residual(self.theta, fe, fs, lw, self.loss.epsilon, l2=float(self.hparams.l2 or 0.0))
+                if residual > 1e-3 * (1.0 + float(fe.abs().max())):
+                    warnings.warn(
+                        f"REIRLModule(optimizer='lbfgs'): with epsilon > 0 the dual has kinks at theta_i = 0 that "
+                        f"L-BFGS treats as smooth; theta is {residual:.3g} away from Eq. (7)'s optimality condition "
+                        "(reirl_torch.fit.optimality_residual). Fit the same counts exactly with "
+                        "reirl_torch.fit.fit_reirl(..., optimizer='proximal'), or use optimizer='subgradient' "
+                        "(the paper's Eq. 8 ascent).", RuntimeWarning, stacklevel=2)
         self.loss.distributed = False  # a loss evaluated later on one rank must not wait for the others
         self._counts_cache = None
 

@@ -214,6 +214,18 @@ def test_cartpole_discrete_episodes_are_masked_and_weighted(tmp_path):
     with pytest.warns(RuntimeWarning, match="theta = 0 is the optimum"):
         _trainer(tmp_path / "wide", 1).fit(wide, datamodule=dm)
     assert wide.theta.abs().max() < 1e-3
+    # thresholds that bind on some features: L-BFGS treats the kinks as smooth and says how far it stopped
+    kinked = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=0.99, l2=1.0, lbfgs_max_iter=50, hoeffding_delta=0.9)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _trainer(tmp_path / "kinked", 1).fit(kinked, datamodule=dm)
+    from reirl_torch.fit import optimality_residual
+
+    fe = kinked.loss.counts(dm.expert).mean(0)
+    fs = kinked.loss.counts(dm.sampled[0])
+    residual = optimality_residual(kinked.theta, fe, fs, dm.sampled[0].log_importance_weights(), kinked.loss.epsilon, l2=1.0)
+    warned = [w for w in caught if "optimality condition" in str(w.message) or "theta = 0 is the optimum" in str(w.message)]
+    assert residual > 1.0 and len(warned) == 1 and "optimality condition" in str(warned[0].message)
 
 
 # ---------------------------------------------------------------- model-free adaptive rounds
