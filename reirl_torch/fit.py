@@ -26,7 +26,8 @@ from reirl_torch import validation
 from reirl_torch.objectives.distributed import average_gradients, sharded_negative_dual
 from reirl_torch.objectives.functional import negative_dual, theta_zero_is_optimal
 
-__all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal", "optimality_residual", "Eq8Subgradient", "OPTIMIZERS"]
+__all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal", "optimality_residual", "Eq8Subgradient", "ProximalGradient",
+           "OPTIMIZERS"]
 
 OPTIMIZERS = ("lbfgs", "subgradient", "proximal")
 ZERO_THETA_WARNING = (
@@ -102,6 +103,97 @@ class Eq8Subgradient(torch.optim.Optimizer):
                         e = torch.as_tensor(eps, dtype=p.dtype, device=p.device)
                         g = g + e * (p == 0).to(p.dtype)  # alpha_i = +1 at theta_i = 0 (Eq. 7)
                     p.add_(g, alpha=-group["lr"])
+        return first
+
+
+class ProximalGradient(torch.optim.Optimizer):
+    """Proximal gradient descent on ``-g(theta)`` (+ ``l2/2 |theta|^2``) with its L1 term exact (section 3, Eq. 6).
+
+    The closure must return the full loss, ``sum_i eps_i |theta_i|`` included (as ``REIRLLoss`` and
+    ``negative_dual`` do): the smooth part is that loss minus the L1 term, and its gradient the autograd
+    gradient minus ``eps * sign(theta)``. Each update is ``theta <- soft_threshold(theta - lr * grad, lr * eps)``
+    with a backtracking line search on the smooth part (the step halves until the quadratic upper bound
+    holds, then grows by 1.5 for the next update), so theta_i is exactly 0 wherever ``|gap_i| <= eps_i``.
+    One :meth:`step` runs up to ``steps_per_call`` updates (a Lightning epoch of one batch, like L-BFGS's
+    ``max_iter``) and stops early when the loss changes by less than ``tol`` (relative).
+
+    Args:
+        params: one parameter, theta (``[k]``).
+        epsilon: ``[k]`` (or scalar) thresholds of constraint (3).
+        lr: initial step size (adapted by the line search; kept between calls).
+        steps_per_call: updates per :meth:`step`.
+        tol: relative change of the loss that stops a call.
+
+    Example:
+        >>> from reirl_torch.objectives.functional import negative_dual
+        >>> theta = torch.zeros(2, dtype=torch.float64, requires_grad=True)
+        >>> fe, F, eps = torch.tensor([0.75, 0.25], dtype=torch.float64), torch.eye(2, dtype=torch.float64), 0.3
+        >>> opt = ProximalGradient([theta], epsilon=eps, steps_per_call=200)
+        >>> def closure():
+        ...     opt.zero_grad()
+        ...     loss = negative_dual(theta, fe, F, epsilon=eps)
+        ...     loss.backward()
+        ...     return loss
+        >>> _ = opt.step(closure)
+        >>> optimality_residual(theta, fe, F, None, eps) < 1e-6   # gap (0.25, -0.25) < 0.3: theta = 0
+        True
+    """
+
+    def __init__(self, params, epsilon: torch.Tensor | float, lr: float = 1.0, steps_per_call: int = 100,
+                 tol: float = 1e-12) -> None:
+        if not lr > 0:
+            raise ValueError(f"ProximalGradient: lr must be > 0, got {lr}")
+        if steps_per_call < 1:
+            raise ValueError(f"ProximalGradient: steps_per_call must be >= 1, got {steps_per_call}")
+        super().__init__(params, {"lr": float(lr), "epsilon": epsilon, "steps_per_call": int(steps_per_call),
+                                  "tol": float(tol)})
+        if len(self.param_groups) != 1 or len(self.param_groups[0]["params"]) != 1:
+            raise ValueError("ProximalGradient: optimizes theta alone (one parameter); a learnable feature map "
+                             "makes the dual non-convex: use optimizer='adam' or 'subgradient' for it.")
+
+    @torch.no_grad()
+    def step(self, closure=None):  # type: ignore[override]
+        if closure is None:
+            raise ValueError("ProximalGradient: step needs a closure that recomputes the loss and its gradient")
+        group = self.param_groups[0]
+        (p,) = group["params"]
+        state = self.state[p]
+        lr = float(state.get("lr", group["lr"]))
+        eps = torch.as_tensor(group["epsilon"], dtype=p.dtype, device=p.device).expand_as(p)
+
+        def evaluate() -> float:
+            with torch.enable_grad():
+                value = closure()
+            return float(value)
+
+        loss = evaluate()
+        first = torch.tensor(loss)
+        for _ in range(group["steps_per_call"]):
+            if p.grad is None or not math.isfinite(loss):
+                break
+            x = p.detach().clone()
+            smooth = loss - float((eps * x.abs()).sum())
+            g = p.grad.detach() - eps * torch.sign(x)
+            while True:
+                cand = x - lr * g
+                cand = torch.sign(cand) * (cand.abs() - lr * eps).clamp(min=0.0)
+                p.copy_(cand)
+                new = evaluate()
+                d = cand - x
+                bound = smooth + float((g * d).sum()) + float((d * d).sum()) / (2 * lr)
+                if math.isfinite(new) and new - float((eps * cand.abs()).sum()) <= bound + 1e-12 * (1 + abs(smooth)):
+                    break
+                lr *= 0.5
+                if lr < 1e-30:  # no decrease is representable: stay at x
+                    p.copy_(x)
+                    evaluate()
+                    state["lr"] = group["lr"]
+                    return first
+            done = abs(new - loss) <= group["tol"] * (1 + abs(loss))
+            loss, lr = new, lr * 1.5
+            if done:
+                break
+        state["lr"] = lr
         return first
 
 

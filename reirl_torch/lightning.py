@@ -566,9 +566,13 @@ class REIRLModule(L.LightningModule):
         optimizer: ``"lbfgs"`` (full batch; one epoch = one L-BFGS step of ``lbfgs_max_iter`` iterations)
             or ``"adam"`` or ``"subgradient"`` (the paper's Eq. (8) ascent from theta = 0 with a fixed step
             size ``lr``, ``alpha_i = +1`` at ``theta_i = 0`` (:class:`reirl_torch.fit.Eq8Subgradient`);
-            ``subgradient_steps`` steps per epoch, so ``max_epochs * subgradient_steps`` in all).
-        lr: learning rate (subgradient: the fixed step size).
-        lbfgs_max_iter: inner iterations per L-BFGS step.
+            ``subgradient_steps`` steps per epoch, so ``max_epochs * subgradient_steps`` in all) or
+            ``"proximal"`` (fixed feature maps: proximal gradient with exact soft thresholding of
+            ``sum_i eps_i |theta_i|``, :class:`reirl_torch.fit.ProximalGradient`, ``lbfgs_max_iter``
+            updates per epoch; use it when ``epsilon`` or ``hoeffding_delta`` is set: L-BFGS treats the
+            kinks at theta_i = 0 as smooth, can stall, and then warns at the end of the fit).
+        lr: learning rate (subgradient: the fixed step size; proximal: the initial step, adapted).
+        lbfgs_max_iter: inner iterations per L-BFGS step (proximal: updates per epoch).
         weight_decay: L2 on the feature map's weights (Adam only).
         l2: ``l2/2 |theta|^2`` added to -g(theta) (not in the paper; ``REIRLLoss(l2=...)``): keeps theta
             finite when the expert's counts lie outside the convex hull of the sampled counts, where the
@@ -620,6 +624,11 @@ class REIRLModule(L.LightningModule):
         model = env_model(env, env_kwargs)
         validation.check_features_for_env(features, env, model)
         self.feature_map = build_feature_map(features, model, trusted)
+        if optimizer == "proximal" and self._learnable_features():
+            raise ValueError(
+                "REIRLModule(optimizer='proximal') fits theta alone (the dual is convex in theta only); these "
+                f"features have learnable weights ({type(self.feature_map).__name__}). Use optimizer='adam' "
+                "(or 'subgradient') for a learnable feature map.")
         gamma = gamma if gamma is not None else (model.gamma if model is not None else 0.99)
         self.loss = REIRLLoss(self.feature_map, gamma=gamma, epsilon=epsilon, l2=l2)
         self._counts_cache: tuple[int, torch.Tensor, torch.Tensor] | None = None
@@ -817,6 +826,11 @@ class REIRLModule(L.LightningModule):
                 self.parameters(), lr=self.hparams.lr, max_iter=self.hparams.lbfgs_max_iter, history_size=20,
                 line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12,
             )
+        if self.hparams.optimizer == "proximal":
+            from reirl_torch.fit import ProximalGradient
+
+            return ProximalGradient([self.loss.theta], epsilon=self.loss.epsilon, lr=self.hparams.lr,
+                                    steps_per_call=self.hparams.lbfgs_max_iter)
         if self.hparams.optimizer == "subgradient":
             from reirl_torch.fit import Eq8Subgradient
 

@@ -226,6 +226,23 @@ def test_cartpole_discrete_episodes_are_masked_and_weighted(tmp_path):
     residual = optimality_residual(kinked.theta, fe, fs, dm.sampled[0].log_importance_weights(), kinked.loss.epsilon, l2=1.0)
     warned = [w for w in caught if "optimality condition" in str(w.message) or "theta = 0 is the optimum" in str(w.message)]
     assert residual > 1.0 and len(warned) == 1 and "optimality condition" in str(warned[0].message)
+    # the exact path: optimizer="proximal" meets the condition and matches fit_reirl's FISTA on the same counts
+    exact = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=0.99, l2=1.0, lbfgs_max_iter=2000,
+                        hoeffding_delta=0.9, optimizer="proximal")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _trainer(tmp_path / "exact", 2).fit(exact, datamodule=dm)
+    assert not [w for w in caught if "optimality condition" in str(w.message)]
+    lw = dm.sampled[0].log_importance_weights()
+    assert optimality_residual(exact.theta, fe, fs, lw, exact.loss.epsilon, l2=1.0) < 1e-3 * (1 + float(fe.abs().max()))
+    from reirl_torch.fit import fit_reirl
+
+    ref = fit_reirl(fe, fs, lw, exact.loss.epsilon.double(), l2=1.0, optimizer="proximal", max_iter=5000)
+    torch.testing.assert_close(exact.theta.double(), ref.theta, atol=1e-3, rtol=1e-3)
+    mlp = {"class_path": "reirl_torch.features.MLPFeatures",
+           "init_args": {"in_keys": [["next", "observation"]], "in_dims": [4], "num_features": 2, "hidden": [4]}}
+    with pytest.raises(ValueError, match="learnable"):
+        REIRLModule(env="gym:CartPole-v1", features=mlp, optimizer="proximal")
 
 
 # ---------------------------------------------------------------- model-free adaptive rounds
