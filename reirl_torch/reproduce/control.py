@@ -57,7 +57,7 @@ Protocol (declared before any run; :data:`TASKS` holds the numbers):
   the slack epsilon of constraint (3) to 0; the paper sets it by Hoeffding's bound (section 4.1),
   ``eps_i = sqrt(-ln(1 - delta) / (2 n)) (gamma^(H+1) - 1) / (gamma - 1) (max f_i - min f_i)``, and the
   dual (6) gets ``- sum_i eps_i |theta_i|``. Everything else is the ``reirl`` row's (its uniform samples,
-  features, gamma, ``l2 = 1``, L-BFGS, PPO): n = ``num_demos``, H = the demonstrations' horizon, and
+  features, gamma, ``l2 = 1``, PPO): n = ``num_demos``, H = the demonstrations' horizon, and
   the per-step feature ranges over the valid steps of the demonstrations and the samples
   (:meth:`~reirl_torch.data.Trajectories.feature_range`, as ``REIRLModule(hoeffding_delta=)`` does).
   The dual has kinks at theta_i = 0; it is maximized exactly by FISTA with soft thresholding
@@ -65,7 +65,7 @@ Protocol (declared before any run; :data:`TASKS` holds the numbers):
   with L-BFGS (the ``reirl`` row's solver), which treats the kinks as smooth: on Pendulum seed 9 it
   stalled at theta = 0 with an optimality residual (:func:`reirl_torch.fit.optimality_residual`) of 23
   (the exact solution keeps a cos term). Those records were replaced by reruns with the exact solver
-  (the L-BFGS ones stay in ``benchmarks/control/hoeffding_lbfgs/``).
+  (the L-BFGS ones stay in ``benchmarks/control/hoeffding_lbfgs/``; their optimality residuals were 0.98-103).
   The paper can be read two ways on delta, so both rows run: it calls delta "a confidence probability"
   (the formula is then a one-sided Hoeffding bound that holds with probability delta: ``delta = 0.9``,
   ``reirl_hoeffding_confidence``) and also "an upper bound on the probability that the difference ...
@@ -78,7 +78,8 @@ Protocol (declared before any run; :data:`TASKS` holds the numbers):
   (the expert's own recipe, no demonstrations). It measures how well this PPO holds the expert's level
   within the budget when the reward is the right one: the ceiling of every PPO-based row. The reason
   it was added: the ``reirl_hoeffding_confidence`` row's reward on calibration seed 100 was the survival
-  bonus alone (every state term thresholded to 0, i.e. CartPole's own reward up to scale) and its PPO
+  bonus alone (every state term thresholded to ~0 by the first, L-BFGS fit, i.e. CartPole's own reward
+  up to scale) and its PPO
   still moved between 0.78 and 0.97 over the run.
 * **GAIL**: PPO with the same settings on ``-log(1 - D)``, for the same total env steps as RE-IRL.
 * **BC**: maximum likelihood on the same demonstrations (0 env steps).
