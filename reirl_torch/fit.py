@@ -24,7 +24,7 @@ import torch
 
 from reirl_torch import validation
 from reirl_torch.objectives.distributed import average_gradients, sharded_negative_dual
-from reirl_torch.objectives.functional import negative_dual, theta_zero_is_optimal
+from reirl_torch.objectives.functional import negative_dual, optimality_residual, theta_zero_is_optimal
 
 __all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal", "optimality_residual", "Eq8Subgradient", "ProximalGradient",
            "OPTIMIZERS"]
@@ -431,35 +431,3 @@ def fit_reirl_proximal(
         prev_obj = obj
     return theta
 
-
-def optimality_residual(
-    theta: torch.Tensor,
-    expert_counts: torch.Tensor,
-    sample_counts: torch.Tensor,
-    log_weights: torch.Tensor | None = None,
-    epsilon: float | torch.Tensor = 0.0,
-    *,
-    l2: float = 0.0,
-) -> float:
-    """How far ``theta`` is from maximizing the dual (6) (+ ``-l2/2 |theta|^2``): 0 at the optimum.
-
-    With ``r = f_hat - E_P[f] - l2 theta`` (Eq. 7 without its kink term), the optimality condition is
-    ``r_i = eps_i sign(theta_i)`` where ``theta_i != 0`` and ``|r_i| <= eps_i`` where ``theta_i = 0``;
-    the residual is the largest violation over i.
-
-    Example:
-        >>> F = torch.eye(2, dtype=torch.float64)
-        >>> fe = torch.tensor([0.75, 0.25], dtype=torch.float64)
-        >>> optimality_residual(fit_reirl_proximal(fe, F, epsilon=0.0, iterations=2000), fe, F) < 1e-4
-        True
-        >>> optimality_residual(torch.zeros(2, dtype=torch.float64), fe, F) > 0.2
-        True
-    """
-    th = theta.detach().to(torch.float64)
-    F = sample_counts.detach().to(torch.float64)
-    logits = F @ th + (0.0 if log_weights is None else log_weights.detach().to(torch.float64))
-    r = expert_counts.detach().to(torch.float64) - torch.softmax(logits, 0) @ F - l2 * th
-    eps = torch.as_tensor(epsilon, dtype=torch.float64).expand_as(r)
-    nonzero = th != 0
-    viol = torch.where(nonzero, (r - eps * torch.sign(th)).abs(), (r.abs() - eps).clamp(min=0.0))
-    return float(viol.max())

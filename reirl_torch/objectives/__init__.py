@@ -15,6 +15,7 @@ from reirl_torch.objectives.functional import (
     log_importance_weights,
     negative_dual,
     normalized_log_weights,
+    optimality_residual,
     theta_zero_is_optimal,
 )
 
@@ -32,6 +33,7 @@ __all__ = [
     "negative_dual",
     "normalized_log_weights",
     "theta_zero_is_optimal",
+    "optimality_residual",
     "REIRLLoss",
 ]
 

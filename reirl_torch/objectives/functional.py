@@ -41,6 +41,7 @@ __all__ = [
     "effective_sample_size",
     "normalized_log_weights",
     "theta_zero_is_optimal",
+    "optimality_residual",
 ]
 
 
@@ -419,6 +420,40 @@ def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
     return torch.exp(2 * torch.logsumexp(lw, 0) - torch.logsumexp(2 * lw, 0))
 
 
+def optimality_residual(
+    theta: torch.Tensor,
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    epsilon: float | torch.Tensor = 0.0,
+    *,
+    l2: float = 0.0,
+) -> float:
+    """How far ``theta`` is from maximizing the dual (6) (+ ``-l2/2 |theta|^2``): 0 at the optimum.
+
+    With ``r = f_hat - E_P[f] - l2 theta`` (Eq. 7 without its kink term), the optimality condition is
+    ``r_i = eps_i sign(theta_i)`` where ``theta_i != 0`` and ``|r_i| <= eps_i`` where ``theta_i = 0``;
+    the residual is the largest violation over i.
+
+    Example:
+        >>> F = torch.eye(2, dtype=torch.float64)
+        >>> fe = torch.tensor([0.75, 0.25], dtype=torch.float64)
+        >>> theta = torch.log(fe) - torch.log(fe).mean()   # the exact maximizer with epsilon = 0, l2 = 0
+        >>> optimality_residual(theta, fe, F) < 1e-12
+        True
+        >>> optimality_residual(torch.zeros(2, dtype=torch.float64), fe, F)   # |0.75 - 0.5|
+        0.25
+    """
+    th = theta.detach().to(torch.float64)
+    F = sample_counts.detach().to(torch.float64)
+    lw = None if log_weights is None else log_weights.detach().to(torch.float64)
+    r = expert_counts.detach().to(torch.float64) - normalized_log_weights(th, F, lw).exp() @ F - l2 * th
+    eps = torch.as_tensor(epsilon, dtype=torch.float64).expand_as(r)
+    nonzero = th != 0
+    viol = torch.where(nonzero, (r - eps * torch.sign(th)).abs(), (r.abs() - eps).clamp(min=0.0))
+    return float(viol.max())
+
+
 def theta_zero_is_optimal(
     expert_counts: torch.Tensor,
     sample_counts: torch.Tensor,
@@ -428,9 +463,10 @@ def theta_zero_is_optimal(
     """Whether theta = 0 maximizes the dual (6) with thresholds ``epsilon``, whatever ``l2 >= 0`` is added.
 
     At theta = 0, P(tau | theta) is the importance-weighted sample distribution, and the subgradient of
-    Eq. (7) contains 0 exactly when ``|f_hat_i - E_P f_i| <= eps_i`` for every i. The dual is concave, so
-    theta = 0 is then the maximizer. The learned reward is constant, and no policy can be recovered from
-    it: the thresholds (e.g. Hoeffding's bound with few demonstrations) exceed every feature gap.
+    Eq. (7) contains 0 exactly when ``|f_hat_i - E_P f_i| <= eps_i`` for every i (:func:`optimality_residual`
+    of theta = 0 is 0). The dual is concave, so theta = 0 is then the maximizer. The learned reward is
+    constant, and no policy can be recovered from it: the thresholds (e.g. Hoeffding's bound with few
+    demonstrations) exceed every feature gap.
 
     Args:
         expert_counts: ``[k]`` f_hat.
@@ -445,9 +481,5 @@ def theta_zero_is_optimal(
         >>> theta_zero_is_optimal(torch.tensor([0.9, 0.5]), F, None, 0.2)
         False
     """
-    fs = sample_counts.detach().to(torch.float64)
-    lw = torch.zeros(fs.shape[0], dtype=torch.float64) if log_weights is None else log_weights.detach().to(torch.float64)
-    p = torch.softmax(lw, 0)
-    gap = expert_counts.detach().to(torch.float64) - p @ fs
-    eps = torch.as_tensor(epsilon, dtype=torch.float64)
-    return bool((gap.abs() <= eps).all())
+    zero = torch.zeros(sample_counts.shape[-1], dtype=torch.float64)
+    return optimality_residual(zero, expert_counts, sample_counts, log_weights, epsilon) == 0.0
