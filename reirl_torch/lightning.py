@@ -44,8 +44,8 @@ from reirl_torch import envs as _envs
 from reirl_torch.envs import make as make_env
 from reirl_torch.features import LinearReward, MLPFeatures
 from reirl_torch.features.factory import DEFAULT_TRUSTED_MODULES, build_feature_map, check_trusted, feature_class_paths
-from reirl_torch.fit import ZERO_THETA_WARNING, optimality_residual
-from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon, theta_zero_is_optimal
+from reirl_torch.fit import ZERO_THETA_WARNING
+from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon, optimality_residual, theta_zero_is_optimal
 from reirl_torch.objectives.distributed import global_mean, shard_bounds, shard_seed, shards_of_rank, world
 from reirl_torch import validation
 
