@@ -137,6 +137,24 @@ def test_pendulum_fit_runs_resumes_and_is_deterministic(tmp_path, demos_file):
         assert math.isfinite(a.diagnostics[name])
 
 
+def test_proximal_fit_with_hoeffding_eps_is_exact_deterministic_and_resumes(tmp_path, demos_file):
+    """optimizer='proximal' (exact L1): the same seed gives the same theta, a resumed fit (the line search's
+    step size is in the optimizer state) equals the straight one, and theta meets Eq. (7)'s condition."""
+    from reirl_torch.objectives import optimality_residual
+
+    kw = {"features": LINEAR, "gamma": 0.99, "l2": 1.0, "lbfgs_max_iter": 40, "hoeffding_delta": 0.5,
+          "optimizer": "proximal"}
+    a, dm = _fit(tmp_path / "a", demos_file, 4, kw)
+    b, _ = _fit(tmp_path / "b", demos_file, 4, kw)
+    assert torch.equal(a.theta, b.theta) and (a.loss.epsilon > 0).all()
+    _fit(tmp_path / "part", demos_file, 2, kw)
+    resumed, _ = _fit(tmp_path / "part", demos_file, 4, kw, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt")
+    assert torch.equal(resumed.theta, a.theta)
+    fe = a.loss.counts(dm.expert).mean(0)
+    fs = a.loss.counts(dm.sampled[0])
+    assert optimality_residual(a.theta, fe, fs, dm.mixture_log_weights(), a.loss.epsilon, l2=1.0) < 1e-3 * (1 + float(fe.abs().max()))
+
+
 def test_mlp_features_normalization_is_fitted_and_checkpointed(tmp_path, demos_file):
     kw = {"features": MLP, "gamma": 0.99, "l2": 1.0, "optimizer": "adam", "lr": 0.05, "weight_decay": 1e-4}
     a, dm = _fit(tmp_path / "a", demos_file, 4, kw)
