@@ -333,7 +333,7 @@ def fit_reirl(
     if optimizer == "proximal":
         th = fit_reirl_proximal(fe, fs, lw, eps, iterations=max_iter, tol=tol, l2=l2)
         with torch.no_grad():
-            final = float(dual(th, fe, fs, lw, eps)) + (0.5 * l2 * float((th * th).sum()) if l2 else 0.0)
+            final = float(dual(th, fe, fs, lw, eps))  # -g(theta), as the other optimizers report it
         residual = optimality_residual(th, fe, fs, lw, eps, l2=l2)
         return FitResult(theta=th.detach(), negative_dual=final, iterations=max_iter,
                          converged=residual <= 1e-4 * (1.0 + float(fe.abs().max())))
