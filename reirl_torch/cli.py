@@ -5,14 +5,17 @@
     reirl fit racetrack --ckpt_path runs/fit/racetrack/last.ckpt   # resume (continue) the newest fit
     reirl fit racetrack --ckpt_path runs/fit/racetrack/last.ckpt --trainer.max_epochs 40   # train further
     reirl evaluate --ckpt runs/fit/racetrack/last.ckpt   # the paper's metrics of a fitted reward
-    reirl recover --ckpt checkpoints/racetrack.ckpt      # PPO policy recovery from a fitted reward
-    reirl recover --ckpt checkpoints/racetrack.ckpt --out runs/recover   # PPO on the fitted reward; true return
+    reirl recover --ckpt checkpoints/racetrack.ckpt      # PPO on the fitted reward: policy.pt, config.json, recover.json
+    reirl recover --ckpt checkpoints/racetrack.ckpt --out my_policy      # the same, into my_policy/
     reirl reproduce racetrack|racetrack_long|gridworld|ball_in_cup|control|locomotion [--seeds S] [--samples 10,20,...] [--out DIR]
         (tabular: [--methods ...] [--features classes|onehot|spatial] [--reirl-optimizer lbfgs|subgradient]
          [--reirl-steps K] [--reirl-step-size A] [--reirl-l2 L] [--hoeffding-delta D])
 
 Every command writes under runs/<command>/<name>/version_<k>/ (a new k per run; runs/<command>/<name>/last
-links the newest; with --trainer.default_root_dir D, D/fit/<name>/version_<k>/) and prints where it wrote.
+links the newest; with --trainer.default_root_dir D, D/fit/<name>/version_<k>/; evaluate, recover and
+reproduce take --out DIR instead) and prints where it wrote. <name> is the recipe (fit), the checkpoint's
+run or file name (evaluate, recover: runs/fit/pendulum/last.ckpt -> pendulum) or the benchmark (reproduce).
+A run that fails before writing anything leaves no folder behind.
 User errors are one line on stderr, `reirl <command>: <message>` (REIRL_TRACEBACK=1 shows the traceback).
 """
 
@@ -21,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import warnings
 from pathlib import Path
@@ -141,6 +145,53 @@ def _quiet_lightning() -> None:
     # (the pytree FutureWarning of Lightning 2.6 is filtered where Lightning enters: reirl_torch.lightning)
 
 
+class _lightning_silenced:
+    """No Lightning INFO lines (the GPU/TPU banner, "Seed set to", logger tips) while a harness fits many
+    rewards in a row; warnings and errors still show."""
+
+    _NAMES = ("lightning.pytorch", "lightning.fabric")
+
+    def __enter__(self):
+        import logging
+
+        _quiet_lightning()
+        self._levels = {n: logging.getLogger(n).level for n in self._NAMES}
+        for n in self._NAMES:
+            logging.getLogger(n).setLevel(logging.WARNING)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import logging
+
+        for n, level in self._levels.items():
+            logging.getLogger(n).setLevel(level)
+
+
+def format_normalized_summary(records: list[dict], name: str, level: float = 0.9) -> str:
+    """The closing table of ``reirl reproduce control|locomotion``: per task and method, the final normalized
+    true return (the share of the way from random, 0, to the expert, 1; the README's headline), mean +- std
+    over seeds, and how many seeds reached ``level`` with the median env steps it took.
+
+    Example:
+        >>> rec = {"task": "cartpole", "method": "reirl", "final": 1.0, "env_steps": 10, "curve": [{"env_steps": 10, "normalized": 1.0}]}
+        >>> print(format_normalized_summary([rec], "control").splitlines()[-1])
+        cartpole   reirl                  1  1.000 +- 0.000         1 / 1                     10
+    """
+    from reirl_torch.reproduce.control import summarize
+
+    rows = summarize(records, level)
+    head = f"{'task':10s} {'method':18s} {'seeds':>5s}  {'final normalized':16s} {f'seeds >= {level}':>11s} {f'median steps to {level}':>22s}"
+    lines = [f"{name} summary: final normalized true return (0 = random, 1 = expert), mean +- std over seeds", head,
+             "-" * len(head)]
+    for r in rows:
+        steps = r.get(f"median_steps_to_{level}")
+        final = f"{r['final_mean']:.3f} +- {r['final_std']:.3f}"
+        reached = f"{r[f'seeds_reaching_{level}']} / {r['seeds']}"
+        lines.append(f"{r['task']:10s} {r['method']:18s} {r['seeds']:5d}  {final:16s} {reached:>11s} "
+                     f"{'-' if steps is None else f'{steps:.0f}':>22s}")
+    return "\n".join(lines)
+
+
 def _fit_argv(argv: list[str]) -> tuple[list[str], str | None]:
     """``reirl fit NAME ...`` -> ``--config recipes/NAME.yaml ...``; pops ``--name RUN`` (the run folder name)."""
     argv = list(argv)
@@ -193,6 +244,13 @@ def _fit_cli_class():
         nothing_to_do: str | None = None
         check_only: bool = False
 
+        init_args_overrides: list[tuple[str, list[str], str]] = []
+        started: dict = {}  # {"folder": version folder, "resumed": bool}, for _run_fit_cli's clean-up
+
+        def parse_arguments(self, parser, args) -> None:
+            super().parse_arguments(parser, args)
+            _apply_init_args_overrides(self.config, self.init_args_overrides)
+
         def add_arguments_to_parser(self, parser):  # one env setting drives data and model
             parser.link_arguments("data.env", "model.env")
             parser.link_arguments("data.env_kwargs", "model.env_kwargs")
@@ -231,6 +289,7 @@ def _fit_cli_class():
                 self.run_folder = runs.run_dir("fit", name, root=root, version=version)
                 os.environ[_RUN_FOLDER_VAR] = str(self.run_folder)  # inherited by the workers Lightning launches
             cfg.trainer.default_root_dir = str(self.run_folder)
+            self.started.update(folder=self.run_folder, resumed=self.resumed, existed=self.run_folder.exists())
 
         def _check_resumable(self, ckpt_path: str, max_epochs: int) -> None:
             from reirl_torch.checkpoints import is_lightning_alias, read_checkpoint
@@ -315,7 +374,10 @@ def _report_fit(folder: Path, model) -> None:
     link = folder.parent / "last.ckpt"
     print(f"theta = [{shown}{more}]")
     print(f"wrote {folder}/ (last.ckpt, metrics.csv, config.yaml, TensorBoard events); {link} -> {folder.name}/last.ckpt")
-    print(f"next: reirl evaluate --ckpt {link}")
+    if getattr(model, "model", None) is not None:  # an exact (tabular) model: plan with the reward
+        print(f"next: reirl evaluate --ckpt {link}")
+    else:  # no model to plan with: recover a policy with PPO, scored by the true return
+        print(f"next: reirl recover --ckpt {link}")
 
 
 class _ParsedOK(Exception):
@@ -335,22 +397,102 @@ def check_fit_args(argv: list[str]) -> None:
         return
 
 
+_INIT_ARGS = re.compile(r"^--((?:model|data)\.\w+)\.init_args\.([\w.]+)(?:=(.*))?$", re.S)
+
+
+def _pop_init_args_overrides(argv: list[str]) -> tuple[list[str], list[tuple[str, list[str], str]]]:
+    """``--model.features.init_args.degree 1`` -> ``("model.features", ["degree"], "1")``, removed from argv.
+
+    ``features``, ``sampling_policy`` and ``baseline`` are plain ``{class_path, init_args}`` dicts (they are
+    checked against the trusted modules before anything is imported), so jsonargparse does not expand their
+    ``init_args``; these overrides are applied to the parsed dict instead, as LightningCLI does for a class.
+    """
+    out, overrides, i = [], [], 0
+    while i < len(argv):
+        m = _INIT_ARGS.match(argv[i])
+        if m is None:
+            out.append(argv[i])
+            i += 1
+            continue
+        value = m.group(3)
+        if value is None:
+            if i + 1 >= len(argv):
+                raise ValueError(f"{argv[i]} needs a value, e.g. {argv[i]} 1")
+            value, i = argv[i + 1], i + 1
+        overrides.append((m.group(1), m.group(2).split("."), value))
+        i += 1
+    return out, overrides
+
+
+def _apply_init_args_overrides(config, overrides: list[tuple[str, list[str], str]]) -> None:
+    """Set each ``init_args`` entry in the parsed config (values read as YAML, as on the command line).
+
+    Raises:
+        ValueError: when the setting is not a ``{class_path, init_args}`` spec (naming it and the fix).
+    """
+    import copy
+
+    import yaml
+
+    for key, path, text in overrides:
+        full = f"fit.{key}" if "fit" in config else key
+        spec = config.get(full)
+        flag = f"--{key}.init_args.{'.'.join(path)}"
+        if not isinstance(spec, dict) or "class_path" not in spec:
+            raise ValueError(
+                f"{flag}: {key} is {spec!r}, not a {{class_path, init_args}} spec; give the whole spec, e.g. "
+                f"--{key} '{{class_path: reirl_torch.features.PolynomialFeatures, init_args: {{...}}}}'")
+        spec = copy.deepcopy(spec)
+        node = spec.setdefault("init_args", {})
+        for j, part in enumerate(path[:-1]):
+            nxt = node.get(part)
+            if isinstance(nxt, dict) and "class_path" in nxt and path[j + 1] != "init_args":
+                nxt = nxt.setdefault("init_args", {})  # a nested spec: --model.features.init_args.base.x
+            elif not isinstance(nxt, dict):
+                nxt = node[part] = {}
+            node = nxt
+        node[path[-1]] = yaml.safe_load(text)
+        config[full] = spec
+
+
+def _discard_failed_start(started: dict) -> None:
+    """A fit that failed before its first checkpoint leaves no run folder behind (a resume keeps its own)."""
+    import shutil
+
+    folder = started.get("folder")
+    if folder is None or started.get("resumed") or started.get("existed") or not Path(folder).is_dir():
+        return
+    if any(Path(folder).glob("*.ckpt")):
+        return
+    shutil.rmtree(folder, ignore_errors=True)
+    for parent in list(Path(folder).parents)[:3]:  # runs/fit/<name>, runs/fit, runs: those left empty
+        try:
+            parent.rmdir()
+        except OSError:
+            break
+
+
 def _run_fit_cli(argv: list[str], run_name: str | None = None, check_only: bool = False):
     from reirl_torch.lightning import REIRLDataModule, REIRLModule
 
     cls = _fit_cli_class()
-    cls.run_name, cls.check_only = run_name, check_only
+    argv, cls.init_args_overrides = _pop_init_args_overrides(argv)
+    cls.run_name, cls.check_only, cls.started = run_name, check_only, {}
     # `args` below come from this command line, so LightningCLI's "args and sys.argv both given" warning is
     # noise here; sys.argv itself must stay as it is (Lightning's DDP launcher re-runs it for the workers)
     warnings.filterwarnings("ignore", message=r"LightningCLI's args parameter is intended to run from within Python")
-    return cls(
-        REIRLModule,
-        REIRLDataModule,
-        args=["fit", *argv],
-        seed_everything_default=0,
-        save_config_kwargs={"overwrite": True},
-        trainer_defaults={"accelerator": "cpu", "devices": 1, "deterministic": True, "log_every_n_steps": 1, "max_epochs": 20},
-    )
+    try:
+        return cls(
+            REIRLModule,
+            REIRLDataModule,
+            args=["fit", *argv],
+            seed_everything_default=0,
+            save_config_kwargs={"overwrite": True},
+            trainer_defaults={"accelerator": "cpu", "devices": 1, "deterministic": True, "log_every_n_steps": 1, "max_epochs": 20},
+        )
+    except BaseException:
+        _discard_failed_start(cls.started)
+        raise
 
 
 def _fit(argv: list[str]) -> int:
@@ -376,6 +518,8 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--trust", action="append", metavar="MODULE",
                        help="also trust feature classes from MODULE (repeatable or comma-separated; reirl_torch is always "
                             "trusted; REIRL_TRUSTED_MODULES=a,b does the same for every command)")
+        p.add_argument("--out", default=None,
+                       help="folder for evaluate.json (default: runs/evaluate/<name>/version_<k>, a new k per run)")
         p.add_argument("--json", action="store_true", help="print JSON only")
         return p
     if command == "recover":
@@ -384,7 +528,9 @@ def build_parser(command: str) -> argparse.ArgumentParser:
             description="Train a PPO policy on a fitted reward; report its true return next to the expert's and random's.",
         )
         p.add_argument("--ckpt", required=True, help=CKPT_HELP + " (custom feature modules: REIRL_TRUSTED_MODULES=my_pkg)")
-        p.add_argument("--out", default=None, help="folder for policy.pt (weights-only, with its config) and recover.json")
+        p.add_argument("--out", default=None,
+                       help="folder for policy.pt (weights-only, with its config), config.json and recover.json (the "
+                            "summary) (default: runs/recover/<name>/version_<k>, a new k per run)")
         p.add_argument("--frames", type=_int_at_least(1, "--frames"), default=None, help="PPO budget in env steps (default: the env's preset)")
         p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=None, help="evaluation episodes (default: 10; 100 on tabular envs)")
         p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
@@ -421,12 +567,45 @@ def _evaluate(argv: list[str]) -> int:
     from reirl_torch.evaluation import evaluate_checkpoint
 
     res = evaluate_checkpoint(a.ckpt, num_trials=a.trials, horizon=a.horizon, seed=a.seed, trusted_modules=_trust_list(a.trust))
+    out = _out_folder("evaluate", a.ckpt, a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    record = {"checkpoint": str(a.ckpt), "trials": a.trials, "horizon": a.horizon, "seed": a.seed, **res}
+    tmp = out / ".evaluate.json.tmp"
+    tmp.write_text(json.dumps(record, indent=1))
+    os.replace(tmp, out / "evaluate.json")
+    _link_if_run(out, a.out)
     if a.json:
         print(json.dumps(res))
     else:
         for k, v in res.items():
             print(f"{k:>20}: {v}")
+        print(f"wrote {out / 'evaluate.json'}")
     return 0
+
+
+def _ckpt_run_name(ckpt: str) -> str:
+    """The run folder name of a checkpoint: ``checkpoints/racetrack.ckpt`` -> racetrack,
+    ``runs/fit/pendulum/last.ckpt`` and ``runs/fit/pendulum/version_3/last.ckpt`` -> pendulum."""
+    p = Path(ckpt)
+    if p.stem != "last" and not p.stem.startswith("epoch="):
+        return p.stem or "checkpoint"
+    q = p.parent
+    if q.name.startswith("version_"):
+        q = q.parent
+    return q.name or p.stem
+
+
+def _out_folder(command: str, ckpt: str, out: str | None) -> Path:
+    from reirl_torch import runs
+
+    return Path(out) if out else runs.run_dir(command, _ckpt_run_name(ckpt))
+
+
+def _link_if_run(out: Path, given: str | None) -> None:
+    if not given:
+        from reirl_torch import runs
+
+        runs.link_latest(out)
 
 
 def _recover(argv: list[str]) -> int:
@@ -436,16 +615,18 @@ def _recover(argv: list[str]) -> int:
     kwargs: dict = {"seed": a.seed, "progress": not a.quiet}
     if a.frames is not None:
         kwargs["total_frames"] = a.frames
+    out = _out_folder("recover", a.ckpt, a.out)  # made when the policy is saved: a failed run leaves none
     try:
-        res = recover_from_checkpoint(a.ckpt, out=a.out, eval_episodes=a.episodes, **kwargs)
+        res = recover_from_checkpoint(a.ckpt, out=out, eval_episodes=a.episodes, **kwargs)
     except ValueError as e:
         raise SystemExit(f"reirl recover: {e}") from None
+    _link_if_run(out, a.out)
     if a.json:
         print(json.dumps(res.summary()))
     else:
         print(res.report())
-        if a.out:
-            print(f"saved {Path(a.out) / 'policy.pt'} and {Path(a.out) / 'recover.json'}")
+        print(f"wrote {out}/ (policy.pt, config.json, recover.json)"
+              + ("" if a.out else f"; {out.parent / 'last'} -> {out.name}"))
     return 0
 
 
@@ -457,6 +638,20 @@ def _reproduce(argv: list[str]) -> int:
     from reirl_torch import runs
 
     out = Path(a.out) if a.out else runs.run_dir("reproduce", a.benchmark, create=True)
+    try:
+        _run_reproduction(a, out, samples)
+    except BaseException:
+        if not a.out and out.is_dir() and not any(out.iterdir()):  # a failed start leaves no empty run folder
+            out.rmdir()
+        raise
+    if not a.out:
+        runs.link_latest(out)
+    written = ", ".join(sorted(p.name for p in out.iterdir() if p.is_file()))
+    print(f"wrote {out}/ ({written})" + ("" if a.out else f"; {out.parent / 'last'} -> {out.name}"))
+    return 0
+
+
+def _run_reproduction(a: argparse.Namespace, out: Path, samples) -> None:
     kw: dict = {"seed": a.seed, "out": str(out), "quick": a.quick}
     if a.seeds is not None:
         kw["seeds"] = a.seeds
@@ -465,8 +660,10 @@ def _reproduce(argv: list[str]) -> int:
     if a.benchmark == "control":
         from reirl_torch.reproduce.control import reproduce_control
 
-        reproduce_control(seeds=a.seeds or (2 if a.quick else 5), seed=a.seed, out=out,
-                          frames=4096 if a.quick else None)
+        with _lightning_silenced():
+            records = reproduce_control(seeds=a.seeds or (2 if a.quick else 5), seed=a.seed, out=out,
+                                        frames=4096 if a.quick else None)
+        print(format_normalized_summary(records, "control"))
     elif a.benchmark == "locomotion":
         from reirl_torch.reproduce.locomotion import LOCOMOTION_METHODS, QUICK, reproduce_locomotion
 
@@ -474,8 +671,10 @@ def _reproduce(argv: list[str]) -> int:
         settings = dict(QUICK) if a.quick else None
         if a.from_scratch:
             settings = {**(settings or {}), "warm_start": None}
-        reproduce_locomotion(seeds=a.seeds or (1 if a.quick else 5), seed=a.seed, out=out, methods=methods,
-                             settings=settings)
+        with _lightning_silenced():
+            records = reproduce_locomotion(seeds=a.seeds or (1 if a.quick else 5), seed=a.seed, out=out,
+                                           methods=methods, settings=settings)
+        print(format_normalized_summary(records, "locomotion"))
     elif a.benchmark == "ball_in_cup":
         from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
 
@@ -488,11 +687,6 @@ def _reproduce(argv: list[str]) -> int:
         if a.methods:
             kw["methods"] = tuple(m.strip() for m in a.methods.split(","))
         reproduce_tabular(a.benchmark, demos=a.demos, features=a.features, reirl=reirl, **kw)
-    if not a.out:
-        runs.link_latest(out)
-    written = ", ".join(sorted(p.name for p in out.iterdir() if p.is_file()))
-    print(f"wrote {out}/ ({written})" + ("" if a.out else f"; {out.parent / 'last'} -> {out.name}"))
-    return 0
 
 
 COMMANDS = {"fit": _fit, "evaluate": _evaluate, "recover": _recover, "reproduce": _reproduce}

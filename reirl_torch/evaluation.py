@@ -67,7 +67,8 @@ def evaluate_checkpoint(
     module = load_reirl_checkpoint(path, trusted_modules=trusted_modules)
     model = module.model
     if model is None:
-        raise ValueError(f"checkpoint {path}: env {module.hparams.env!r} has no tabular model to plan with.")
+        raise ValueError(f"checkpoint {path}: env {module.hparams.env!r} has no tabular model to plan with; "
+                         f"recover a policy from the reward with PPO instead: reirl recover --ckpt {path}")
     kw = {"num_trials": num_trials, "seed": seed, "horizon": horizon}
     greedy = greedy_policy_of_reward(model, module.feature_map, module.theta.detach())
     learned = evaluate(model, greedy, **kw)

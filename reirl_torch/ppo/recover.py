@@ -11,7 +11,7 @@ import json
 import math
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -75,8 +75,8 @@ class RecoveryResult:
             if rec is not None:
                 out[f"{name}_return_mean"] = rec["mean"]
                 out[f"{name}_return_std"] = rec["std"]
-        if self.true_return is not None:
-            out["normalized_return"] = self.normalized_return
+        if self.true_return is not None:  # None (JSON null) without an expert to normalize by
+            out["normalized_return"] = self.normalized_return if math.isfinite(self.normalized_return) else None
             out["eval_episodes"] = self.true_return["num_episodes"]
         out.update(frames=self.frames, wall_time_s=round(self.wall_time_s, 2), cpu_time_s=round(self.cpu_time_s, 2))
         if isinstance(self.ppo_eval, dict):
@@ -94,7 +94,15 @@ class RecoveryResult:
                               ("random", self.random_return)):
                 if rec is not None:
                     lines.append(f"  {name:>16}: {rec['mean']:10.3f} +- {rec['std']:.3f}")
-            lines.append(f"  {'normalized':>16}: {self.normalized_return:10.3f}   (0 = random, 1 = expert)")
+            if math.isfinite(self.normalized_return):
+                lines.append(f"  {'normalized':>16}: {self.normalized_return:10.3f}   (0 = random, 1 = expert)")
+            elif self.expert_return is None:
+                env = getattr(self.config, "env", None) or "<env>"
+                lines.append(f"  {'normalized':>16}: not computed: no expert policy for env {env!r} to compare with "
+                             f"(give recover_any_env(expert_policy=...) a save_policy file, or ship "
+                             f"reirl_torch/data/{env}_expert.pt)")
+            else:
+                lines.append(f"  {'normalized':>16}: not computed: the expert's and random's returns are equal")
         if self.action_table is not None and math.isfinite(self.ratio):
             lines.append(f"paper protocol: PPO {self.ppo_true_reward_per_step:.4f} / planner "
                          f"{self.planner_true_reward_per_step:.4f} true reward per step = {self.ratio:.3f}")
@@ -426,8 +434,14 @@ def recover_from_checkpoint(
                               **ppo_kwargs)
     if out is not None:
         out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
         summary = res.summary()
         save_policy(out / "policy.pt", res.actor, res.config, extra={"checkpoint": str(ckpt_path), **summary})
+        config = {"checkpoint": str(ckpt_path), "env": env_name, "policy": asdict(res.config) if res.config else None,
+                  "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in ppo_kwargs.items()}}
+        tmp = out / ".config.json.tmp"
+        tmp.write_text(json.dumps(config, indent=1, default=str))
+        os.replace(tmp, out / "config.json")
         record = {
             "checkpoint": str(ckpt_path), "env": env_name, "summary": summary,
             "settings": {k: (list(v) if isinstance(v, tuple) else v) for k, v in ppo_kwargs.items()},

@@ -406,9 +406,13 @@ def _metrics_for(env_name: str) -> tuple[str, ...]:
 
 
 def format_table(records: list[dict], env_name: str) -> str:
-    """Plain-text table: one row per (method, x), mean +- std over seeds of each metric."""
-    metrics = _metrics_for(env_name)
-    sums = {m: summarize(records, m) for m in metrics}
+    """Plain-text table: one row per (method, x), mean +- std over seeds of the share of the expert's expected
+    return (the README's headline: J / J_expert per seed) and of each metric."""
+    expert = {r["seed"]: r["expected_return"] for r in records if r["method"] == "expert"}
+    share = [dict(r, share_of_expert=r["expected_return"] / expert[r["seed"]]) for r in records
+             if r.get("expected_return") is not None and expert.get(r["seed"])]
+    metrics = (("share_of_expert",) if share else ()) + tuple(_metrics_for(env_name))
+    sums = {m: summarize(share if m == "share_of_expert" else records, m) for m in metrics}
     order = list(REFERENCES) + list(METHODS)
     keys_ = sorted(sums["reward_per_step"], key=lambda k: (
         order.index(k[0]) if k[0] in order else len(order), -1 if k[1] is None else k[1]))
