@@ -23,6 +23,6 @@ model:
   l2: 1.0
 data:
   env: cartpole
-  demos_path: reirl_torch/data/cartpole_demos.pt
+  demos_path: package://reirl_torch/data/cartpole_demos.pt
   num_samples: 200
   num_envs: 200

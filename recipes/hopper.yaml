@@ -26,7 +26,7 @@ model:
   weight_decay: 0.0001
 data:
   env: hopper
-  demos_path: reirl_torch/data/hopper_demos.pt
+  demos_path: package://reirl_torch/data/hopper_demos.pt
   num_samples: 100
   num_envs: 100
   resample_every: 40
@@ -42,4 +42,4 @@ data:
     gamma: 0.99
     lmbda: 0.95
     standardize: scale
-    init_policy: reirl_torch/data/hopper_bc.pt
+    init_policy: package://reirl_torch/data/hopper_bc.pt

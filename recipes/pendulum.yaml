@@ -23,6 +23,6 @@ model:
   l2: 1.0
 data:
   env: pendulum
-  demos_path: reirl_torch/data/pendulum_demos.pt
+  demos_path: package://reirl_torch/data/pendulum_demos.pt
   num_samples: 100
   num_envs: 100

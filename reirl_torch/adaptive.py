@@ -295,13 +295,14 @@ def ppo_round_train(
     """
     try:
         from reirl_torch.ppo import load_policy, train_ppo
+        from reirl_torch.resources import resolve_path
     except ImportError as e:  # pragma: no cover - reirl_torch.ppo provides it
         raise ImportError(f"the 'ppo' round trainer needs reirl_torch.ppo.train_ppo: {e}") from e
     actor0 = None
     if previous is not None and warm_start:
         actor0 = ppo_round_actor(previous)
     elif previous is None and init_policy is not None:
-        actor0, _ = load_policy(init_policy, log_prob_key=keys.PPO_LOG_PROB)
+        actor0, _ = load_policy(resolve_path(init_policy, "init_policy"), log_prob_key=keys.PPO_LOG_PROB)
     result = train_ppo(env_fn(int(num_envs))(), reward, total_frames=int(total_frames), seed=int(seed), actor=actor0, **ppo_kwargs)
     config = _ppo_config_dict(result.actor.policy_config)
     weights = {k: v.detach().clone() for k, v in result.actor.state_dict().items()}

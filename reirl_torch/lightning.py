@@ -48,6 +48,7 @@ from reirl_torch.fit import ZERO_THETA_WARNING
 from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon, optimality_residual, theta_zero_is_optimal
 from reirl_torch.objectives.distributed import global_mean, shard_bounds, shard_seed, shards_of_rank, world
 from reirl_torch import validation
+from reirl_torch.resources import resolve_path
 
 __all__ = ["REIRLDataModule", "REIRLModule", "UnboundedDualError", "load_reirl_checkpoint", "fit_reward", "AtomicCheckpointIO"]
 
@@ -103,6 +104,17 @@ def env_model(env: str, env_kwargs: dict | None = None) -> Any:
     return _env_model_cached(env, frozen)
 
 
+def _subsample_demos(demos: Trajectories, num_demos: int | None, seed: int, path: str) -> Trajectories:
+    """``num_demos`` of the file's demonstrations, drawn without replacement by ``seed`` (None: all of them)."""
+    if num_demos is None or num_demos == len(demos):
+        return demos
+    if num_demos > len(demos):
+        raise ValueError(f"num_demos={num_demos} but demos_path {path} holds {len(demos)} demonstrations; give "
+                         f"num_demos <= {len(demos)}, or leave num_demos out to use all {len(demos)}.")
+    idx = torch.randperm(len(demos), generator=torch.Generator().manual_seed(int(seed)))[:num_demos]
+    return demos[idx.sort().values]
+
+
 class REIRLDataModule(L.LightningDataModule):
     """Expert demonstrations and trajectories sampled under a policy pi, as one full batch, on any env.
 
@@ -134,7 +146,8 @@ class REIRLDataModule(L.LightningDataModule):
     Args:
         env: registered env name ("racetrack", "gridworld", ...) or ``"gym:<gymnasium id>"``.
         env_kwargs: env kwargs (e.g. ``{"size": 50, "reward_seed": 0}``).
-        num_demos: expert demonstrations (paper: 10).
+        num_demos: expert demonstrations (default: the paper's 10; with ``demos_path``: every one in the file,
+            or this many of them drawn without replacement by the data seed).
         demo_horizon: their length (default: the paper's protocol for tabular envs, the file's horizon
             with ``demos_path``).
         demos_path: load demonstrations from a file written by ``Trajectories.save`` instead.
@@ -172,7 +185,7 @@ class REIRLDataModule(L.LightningDataModule):
         self,
         env: str = "racetrack",
         env_kwargs: dict | None = None,
-        num_demos: int = 10,
+        num_demos: int | None = None,
         demo_horizon: int | None = None,
         demos_path: str | None = None,
         num_samples: int = 100,
@@ -217,7 +230,7 @@ class REIRLDataModule(L.LightningDataModule):
         self.sampling_policy_spec = sampling_policy
         self.baseline_spec = baseline
         for name, value in (("num_demos", num_demos), ("num_samples", num_samples), ("num_envs", num_envs)):
-            if int(value) < 1:
+            if value is not None and int(value) < 1:
                 raise ValueError(f"{name} must be >= 1, got {value}.")
         if resample_every < 0:
             raise ValueError(f"resample_every must be >= 0 (0 = no adaptive rounds), got {resample_every}.")
@@ -336,7 +349,7 @@ class REIRLDataModule(L.LightningDataModule):
             self.add_samples(UniformPolicy(A), uniform, self.num_samples, seed=seed + 1)
             return
         if self.samples_path:
-            traj = Trajectories.load(self.samples_path)
+            traj = Trajectories.load(resolve_path(self.samples_path, "samples_path"))
             if keys.SAMPLING_LOG_PROB not in traj.td.keys():
                 raise ValueError(
                     f"samples file {self.samples_path} has no {keys.SAMPLING_LOG_PROB!r}: importance weights need "
@@ -348,13 +361,15 @@ class REIRLDataModule(L.LightningDataModule):
 
     def _demonstrations(self, seed: int) -> Trajectories:
         if self.demos_path:
-            return Trajectories.load(self.demos_path)
+            return _subsample_demos(Trajectories.load(resolve_path(self.demos_path, "demos_path")), self.num_demos,
+                                    seed, self.demos_path)
+        num_demos = 10 if self.num_demos is None else self.num_demos  # the paper's 10
         if self.tabular:
             from reirl_torch.protocol import expert_demonstrations
 
-            return expert_demonstrations(self.model, num_demos=self.num_demos, horizon=self.demo_horizon, seed=seed)
+            return expert_demonstrations(self.model, num_demos=num_demos, horizon=self.demo_horizon, seed=seed)
         if _envs.has_expert(self.env):
-            return self.collect(_envs.make_expert(self.env, **self.env_kwargs), self.num_demos, seed, self.demo_horizon, baseline=None)
+            return self.collect(_envs.make_expert(self.env, **self.env_kwargs), num_demos, seed, self.demo_horizon, baseline=None)
         raise ValueError(
             f"env {self.env!r} has no exact expert and no registered one: give the demonstrations in a file "
             "(demos_path=..., written by Trajectories.save, or a tensordict memmap folder)."

@@ -574,6 +574,11 @@ def _optimizer(value: Any, name: str) -> str:
 def _str_path(value: Any, name: str) -> Any:
     if not isinstance(value, (str, os.PathLike)):
         raise TypeError(f"{name} must be a file path, got {type(value).__name__}.")
+    from reirl_torch.resources import is_package_path, resolve_path
+
+    if is_package_path(value):  # a shipped file, package://reirl_torch/...: it must exist
+        resolve_path(value, name)
+        return value
     check_local_path(value, name)
     return value
 
@@ -593,7 +598,7 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "samples_path": _opt(_str_path),
     "subgradient_lr": _positive_real,
     "optimizer": _optimizer,
-    "num_demos": _positive_int,
+    "num_demos": _opt(_positive_int),
     "num_samples": _positive_int,
     "num_envs": _positive_int,
     "num_workers": _positive_int,

@@ -87,13 +87,15 @@ def _tiny_recipe(tmp_path, epochs):
 
     root = Path(__file__).resolve().parent.parent
     cfg = yaml.safe_load((root / "recipes" / "hopper.yaml").read_text())
-    demos = Trajectories.load(root / cfg["data"]["demos_path"])
+    from reirl_torch.resources import resolve_path
+
+    demos = Trajectories.load(resolve_path(cfg["data"]["demos_path"]))
     demos[:2].save(tmp_path / "demos.pt")
     cfg["trainer"].update(max_epochs=epochs, default_root_dir=str(tmp_path), logger=False, enable_progress_bar=False)
     cfg["data"].update(demos_path=str(tmp_path / "demos.pt"), num_samples=4, num_envs=4, resample_every=1, resample_size=2,
                        sample_horizon=100)
     cfg["data"]["round_kwargs"].update(total_frames=256, num_envs=2, frames_per_batch=128, minibatch_size=64, num_epochs=1,
-                                       init_policy=str(root / cfg["data"]["round_kwargs"]["init_policy"]))
+                                       init_policy=cfg["data"]["round_kwargs"]["init_policy"])  # package://, as shipped
     path = tmp_path / f"hopper_{epochs}.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path
