@@ -30,7 +30,14 @@ import torch
 
 from reirl_torch.validation import LIGHTNING_CKPT_ALIASES, check_local_path
 
-__all__ = ["atomic_save", "read_checkpoint", "verify_checkpoint_file"]
+__all__ = ["atomic_save", "read_checkpoint", "verify_checkpoint_file", "shippable_checkpoint", "SHIPPED_KEYS"]
+
+#: What a shipped checkpoint keeps: the weights, the hyperparameters that rebuild the module and its data, and
+#: Lightning's version/epoch records. Dropped: the callbacks' state (``ModelCheckpoint`` stores the absolute
+#: ``dirpath`` of the machine that wrote it), the optimizer and loop state, and the DataModule's data (only a
+#: resumed fit needs those; fit again from the recipe instead).
+SHIPPED_KEYS = ("epoch", "global_step", "pytorch-lightning_version", "state_dict", "hparams_name", "hyper_parameters",
+                "datamodule_hparams_name", "datamodule_hyper_parameters", "reirl_class_paths")
 
 
 def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
@@ -108,3 +115,19 @@ def read_checkpoint(path: Any, map_location: Any = "cpu", name: str = "checkpoin
 def is_lightning_alias(path: Any) -> bool:
     """``--ckpt_path last|best|hpc|registry``: names Lightning resolves to its own local files."""
     return isinstance(path, str) and path in LIGHTNING_CKPT_ALIASES
+
+
+def shippable_checkpoint(ckpt: dict, **datamodule_hparams: Any) -> dict:
+    """The part of a Lightning checkpoint a user of a shipped reward needs (:data:`SHIPPED_KEYS`).
+
+    ``datamodule_hparams`` replace entries of ``datamodule_hyper_parameters`` (e.g. ``demos_path`` as a
+    ``package://reirl_torch/...`` name instead of a path of the machine that fitted it).
+
+    Example:
+        >>> shippable_checkpoint({"state_dict": {}, "callbacks": {"ModelCheckpoint": {"dirpath": "/x"}}})
+        {'state_dict': {}}
+    """
+    out = {k: ckpt[k] for k in SHIPPED_KEYS if k in ckpt}
+    if datamodule_hparams:
+        out["datamodule_hyper_parameters"] = {**dict(out.get("datamodule_hyper_parameters") or {}), **datamodule_hparams}
+    return out
