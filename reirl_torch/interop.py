@@ -11,6 +11,11 @@ venv loads it by file path (``importlib.util.spec_from_file_location``) without 
   where that last step ended in a terminal state, from ``("next", "terminated")``; a time-limit cut is
   not terminal) and ``lengths`` ``[N]``. :func:`episodes` splits them back into per-episode dicts in
   imitation's ``Trajectory`` layout (``obs`` with ``L + 1`` rows, ``acts`` with ``L``, ``terminal``).
+* **Minari datasets** (:func:`save_minari_dataset`, :func:`load_minari_dataset`): demonstrations written to
+  and read from a local `Minari <https://minari.farama.org>`_ dataset (Farama's format for offline RL data;
+  ``pip install "reirl_torch[minari]"``), found under ``MINARI_DATASETS_PATH`` (default
+  ``~/.minari/datasets``). Nothing is ever downloaded: a dataset that is not local is an error.
+  ``REIRLDataModule(demos_path="minari:<dataset_id>")`` (``--data.demos_path minari:<id>``) reads one.
 * **Policies** (:func:`policy_to_arrays`, :func:`deterministic_action`): a ``tanh_normal`` actor built by
   :func:`reirl_torch.ppo.build_actor_critic` as its weights, input statistics and action box; the numpy
   forward computes the actor's deterministic action ``low + (high - low) (tanh(loc) + 1) / 2``.
@@ -43,6 +48,10 @@ __all__ = [
     "save_policy_arrays",
     "load_policy_arrays",
     "deterministic_action",
+    "MINARI_PREFIX",
+    "save_minari_dataset",
+    "load_minari_dataset",
+    "load_demonstrations_from",
 ]
 
 TRANSITIONS_FORMAT = "reirl_torch.transitions_npz/v1"
@@ -249,3 +258,163 @@ def deterministic_action(policy: dict[str, np.ndarray], obs: np.ndarray) -> np.n
             x = np.tanh(x)
     low, high = policy["low"], policy["high"]
     return low + (high - low) * (np.tanh(x) + 1.0) / 2.0
+
+
+# ------------------------------------------------------------------------------------------- Minari
+#: ``demos_path`` prefix of a local Minari dataset: ``minari:<dataset_id>`` (e.g. ``minari:cartpole/expert-v0``).
+MINARI_PREFIX = "minari:"
+
+
+def _minari():
+    try:
+        import minari
+    except ImportError as e:  # an optional extra
+        raise ImportError(f"Minari datasets need the minari package ({e}); install it with "
+                          "pip install \"reirl_torch[minari]\" (or pip install \"minari[hdf5]\").") from None
+    return minari
+
+
+def _box(values: np.ndarray):
+    from gymnasium import spaces
+
+    return spaces.Box(-np.inf, np.inf, shape=tuple(values.shape[1:]), dtype=np.float32)
+
+
+def save_minari_dataset(traj: Any, dataset_id: str, *, env: Any = None, observation_space: Any = None,
+                        action_space: Any = None, author: str | None = None, description: str | None = None,
+                        algorithm_name: str | None = None) -> Any:
+    """Write demonstrations as a new local Minari dataset ``dataset_id`` (one Minari episode per trajectory).
+
+    Each trajectory's real steps become one episode: ``observations`` ``[L + 1]`` (the last next
+    observation appended), ``actions`` ``[L]``, ``rewards`` (``("next", "reward")``, zeros without it), and
+    ``terminations`` / ``truncations`` on the last step (terminal when ``("next", "terminated")`` is set
+    there, else a time-limit cut).
+
+    Args:
+        traj: :class:`~reirl_torch.data.Trajectories` with observations, actions and next observations.
+        dataset_id: Minari id, ``[namespace/]name-v<k>`` (e.g. ``"cartpole/expert-v0"``); it must not exist.
+        env: a gymnasium id or env whose spaces and spec the dataset records (e.g. ``"CartPole-v1"``).
+        observation_space, action_space: the spaces, when ``env`` is not given (default: unbounded boxes of
+            the data's shapes; integer actions: ``Discrete(max action + 1)``).
+        author, description, algorithm_name: the dataset's metadata.
+
+    Returns:
+        the :class:`minari.MinariDataset` written.
+
+    Raises:
+        ValueError: when the dataset already exists locally (naming it and how to delete it), or the
+            trajectories lack a key (see :func:`trajectories_to_arrays`).
+        ImportError: without the ``minari`` package.
+
+    Example:
+        >>> from reirl_torch.protocol import expert_demonstrations  # doctest: +SKIP
+        >>> save_minari_dataset(demos, "cartpole/expert-v0", env="CartPole-v1")  # doctest: +SKIP
+    """
+    minari = _minari()
+    from gymnasium import spaces
+    from minari.data_collector import EpisodeBuffer
+
+    if dataset_id in minari.list_local_datasets():
+        raise ValueError(f"save_minari_dataset: a local Minari dataset {dataset_id!r} already exists; pick a new "
+                         f"id (bump -v<k>) or delete it first: minari.delete_dataset({dataset_id!r}).")
+    arrays = trajectories_to_arrays(traj)
+    buffers = []
+    for i, ep in enumerate(episodes(arrays)):
+        L = ep["acts"].shape[0]
+        ends = np.zeros(L, dtype=bool)
+        ends[-1] = True
+        buffers.append(EpisodeBuffer(
+            id=i, observations=ep["obs"].astype(np.float32), actions=ep["acts"],
+            rewards=list(np.asarray(ep.get("rews", np.zeros(L)), dtype=np.float64)),
+            terminations=list(ends & ep["terminal"]), truncations=list(ends & (not ep["terminal"])),
+        ))
+    if env is None:
+        acts = arrays["acts"]
+        observation_space = observation_space or _box(arrays["obs"])
+        if action_space is None:
+            action_space = spaces.Discrete(int(acts.max()) + 1) if acts.dtype.kind in "iu" else _box(acts)
+    return minari.create_dataset_from_buffers(
+        dataset_id, buffers, env=env, observation_space=observation_space, action_space=action_space,
+        author=author, description=description, algorithm_name=algorithm_name or "reirl_torch demonstrations",
+        data_format="hdf5",
+    )
+
+
+def load_minari_dataset(dataset_id: str, num_episodes: int | None = None) -> Any:
+    """Demonstrations ``[N, T]`` (masked, padded to the longest episode) from a local Minari dataset.
+
+    Keys: ``observation``, ``action`` (``int64 [N, T]`` for a ``Discrete`` space, ``float32 [N, T, a]`` for a
+    ``Box``), and under ``next``: ``observation``, ``reward``, ``terminated``, ``truncated``, ``done``.
+
+    Args:
+        dataset_id: a dataset in ``MINARI_DATASETS_PATH`` (``minari.list_local_datasets()``); the
+            ``minari:`` prefix is accepted. Never downloaded.
+        num_episodes: read only the first this many episodes (default: all).
+
+    Raises:
+        ValueError: for a dataset that is not local (naming the folder searched and how to make one), an
+            empty one, or observations/actions that are not flat arrays.
+        ImportError: without the ``minari`` package.
+
+    Example:
+        >>> demos = load_minari_dataset("cartpole/expert-v0")  # doctest: +SKIP
+    """
+    minari = _minari()
+    import torch
+    from gymnasium import spaces
+    from tensordict import TensorDict
+
+    from reirl_torch import keys
+    from reirl_torch.data import Trajectories
+
+    dataset_id = dataset_id[len(MINARI_PREFIX):] if dataset_id.startswith(MINARI_PREFIX) else dataset_id
+    local = minari.list_local_datasets()
+    if dataset_id not in local:
+        from minari.storage.datasets_root_dir import get_dataset_path
+
+        raise ValueError(
+            f"Minari dataset {dataset_id!r} is not in the local datasets folder {get_dataset_path()} (set "
+            f"MINARI_DATASETS_PATH to another folder); local datasets: {', '.join(sorted(local)) or '(none)'}. "
+            "Nothing is downloaded: fetch it yourself (minari download ...) or write one with save_minari_dataset.")
+    dataset = minari.load_dataset(dataset_id, download=False)
+    discrete = isinstance(dataset.action_space, spaces.Discrete)
+    items = []
+    for i, ep in enumerate(dataset.iterate_episodes()):
+        if num_episodes is not None and i >= num_episodes:
+            break
+        obs, acts = ep.observations, ep.actions
+        if not isinstance(obs, np.ndarray) or obs.ndim != 2 or not isinstance(acts, np.ndarray):
+            raise ValueError(f"Minari dataset {dataset_id!r} episode {ep.id}: observations must be a flat array "
+                             f"[L + 1, d] and actions an array (got {type(obs).__name__} / {type(acts).__name__}); "
+                             "dict or image observations need a feature map of their own.")
+        L = acts.shape[0]
+        term = torch.as_tensor(np.asarray(ep.terminations, dtype=bool)).reshape(L, 1)
+        trunc = torch.as_tensor(np.asarray(ep.truncations, dtype=bool)).reshape(L, 1)
+        action = torch.as_tensor(acts).long().reshape(L) if discrete else torch.as_tensor(acts, dtype=torch.float32).reshape(L, -1)
+        o = torch.as_tensor(obs, dtype=torch.float32)
+        items.append(TensorDict({
+            keys.OBSERVATION: o[:-1], keys.ACTION: action,
+            keys.NEXT: TensorDict({keys.OBSERVATION: o[1:], keys.TERMINATED: term, keys.TRUNCATED: trunc,
+                                   keys.DONE: term | trunc,
+                                   keys.REWARD: torch.as_tensor(np.asarray(ep.rewards), dtype=torch.float32).reshape(L, 1)}, [L]),
+        }, [L]))
+    if not items:
+        raise ValueError(f"Minari dataset {dataset_id!r} holds no episodes.")
+    return Trajectories.from_sequence(items, pad=True)
+
+
+def load_demonstrations_from(path: str | os.PathLike, name: str = "demos_path") -> Any:
+    """Demonstrations named the way ``demos_path`` names them: ``minari:<dataset_id>`` (a local Minari
+    dataset), ``package://reirl_torch/...`` (a shipped file) or a local ``Trajectories.save`` file / memmap
+    folder.
+
+    Example:
+        >>> load_demonstrations_from("package://reirl_torch/data/cartpole_demos.pt").num_trajectories
+        20
+    """
+    from reirl_torch.data import Trajectories
+    from reirl_torch.resources import resolve_path
+
+    if isinstance(path, str) and path.startswith(MINARI_PREFIX):
+        return load_minari_dataset(path)
+    return Trajectories.load(resolve_path(path, name))

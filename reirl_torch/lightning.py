@@ -150,7 +150,8 @@ class REIRLDataModule(L.LightningDataModule):
             or this many of them drawn without replacement by the data seed).
         demo_horizon: their length (default: the paper's protocol for tabular envs, the file's horizon
             with ``demos_path``).
-        demos_path: load demonstrations from a file written by ``Trajectories.save`` instead.
+        demos_path: load demonstrations from a file written by ``Trajectories.save`` (or a shipped one,
+            ``package://reirl_torch/data/<file>``), or a local Minari dataset ``minari:<dataset_id>``, instead.
         num_samples: N sampled trajectories for the importance-sampled ln Z.
         sample_horizon: their (longest) length (default = demo_horizon).
         num_envs: batched envs per collector worker.
@@ -361,8 +362,9 @@ class REIRLDataModule(L.LightningDataModule):
 
     def _demonstrations(self, seed: int) -> Trajectories:
         if self.demos_path:
-            return _subsample_demos(Trajectories.load(resolve_path(self.demos_path, "demos_path")), self.num_demos,
-                                    seed, self.demos_path)
+            from reirl_torch.interop import load_demonstrations_from
+
+            return _subsample_demos(load_demonstrations_from(self.demos_path), self.num_demos, seed, self.demos_path)
         num_demos = 10 if self.num_demos is None else self.num_demos  # the paper's 10
         if self.tabular:
             from reirl_torch.protocol import expert_demonstrations
