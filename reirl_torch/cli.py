@@ -397,7 +397,7 @@ def check_fit_args(argv: list[str]) -> None:
         return
 
 
-_INIT_ARGS = re.compile(r"^--((?:model|data)\.\w+)\.init_args\.([\w.]+)(?:=(.*))?$", re.S)
+_INIT_ARGS = re.compile(r"^--(model\.features|data\.sampling_policy|data\.baseline)\.init_args\.([\w.]+)(?:=(.*))?$", re.S)
 
 
 def _pop_init_args_overrides(argv: list[str]) -> tuple[list[str], list[tuple[str, list[str], str]]]:

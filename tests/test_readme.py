@@ -1,7 +1,8 @@
-"""The README runs as written: every ```python block is executed, every `reirl` / `python benchmarks/run.py`
-line of a ```bash block is parsed by the real CLI parser (a wrong flag fails here), and the "Bring your own"
-flows (a feature map of your own package from YAML, an env of your own through an entry point, the GPU
-flag) are run end to end from the README's own text."""
+"""The README and every docs/ page run as written: every ```python block is executed, every ```bash block is
+parsed by bash (``bash -n``) and each of its `reirl` / `python benchmarks/...` lines by the real CLI parser (a
+wrong flag fails here), every ```yaml / ```toml block parses, and the "Bring your own" flows (a feature map of
+your own package from YAML, an env of your own through an entry point, the GPU flag) are run end to end from
+the pages' own text."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import importlib
 import os
 import re
 import shlex
+import subprocess
 import sys
 from pathlib import Path
 
@@ -20,16 +22,27 @@ from reirl_torch import cli
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
+PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
 
 
-def readme_blocks(lang: str) -> list[tuple[int, str]]:
-    """``(line, code)`` of every fenced block of ``lang`` in the README."""
-    text = README.read_text()
+def page_blocks(page: Path, lang: str) -> list[tuple[int, str]]:
+    """``(line, code)`` of every fenced block of ``lang`` in ``page``."""
+    text = page.read_text()
     out = []
     for m in re.finditer(r"^```(\w*)\n(.*?)^```", text, re.S | re.M):
         if m.group(1) == lang:
             out.append((text[: m.start()].count("\n") + 1, m.group(2)))
     return out
+
+
+def readme_blocks(lang: str) -> list[tuple[int, str]]:
+    """``(line, code)`` of every fenced block of ``lang`` in the README."""
+    return page_blocks(README, lang)
+
+
+def doc_blocks(lang: str) -> list[tuple[str, str]]:
+    """``("page:line", code)`` of every fenced block of ``lang`` in the README and docs/."""
+    return [(f"{page.relative_to(ROOT)}:{n}", code) for page in PAGES for n, code in page_blocks(page, lang)]
 
 
 def command_lines(code: str) -> list[list[str]]:
@@ -49,32 +62,34 @@ def command_lines(code: str) -> list[list[str]]:
 
 
 def block_named(filename: str) -> str:
-    """The python block whose first line is ``# <filename>...`` (a file the README asks you to write)."""
-    for _, code in readme_blocks("python"):
+    """The python block whose first line is ``# <filename>...`` (a file the docs ask you to write)."""
+    for _, code in doc_blocks("python"):
         if code.startswith(f"# {filename}"):
             return code
-    raise AssertionError(f"README has no python block starting with '# {filename}'")
+    raise AssertionError(f"no python block of the README or docs/ starts with '# {filename}'")
 
 
 def bash_line(prefix: str) -> list[str]:
-    for _, code in readme_blocks("bash"):
+    for _, code in doc_blocks("bash"):
         for words in command_lines(code):
             if " ".join(words).startswith(prefix):
                 return words
-    raise AssertionError(f"README has no bash line starting with {prefix!r}")
+    raise AssertionError(f"no bash line of the README or docs/ starts with {prefix!r}")
 
 
-PY_BLOCKS = readme_blocks("python")
+PY_BLOCKS = doc_blocks("python")
 
 
-def test_readme_has_blocks():
-    assert len(PY_BLOCKS) >= 5 and readme_blocks("bash")
+def test_pages_have_blocks():
+    assert len(readme_blocks("python")) >= 2 and readme_blocks("bash") and len(PY_BLOCKS) >= 6
 
 
-@pytest.mark.parametrize("line,code", PY_BLOCKS, ids=[f"README.md:{n}" for n, _ in PY_BLOCKS])
-def test_python_block_runs(line, code, monkeypatch, capsys):
+@pytest.mark.parametrize("where,code", PY_BLOCKS, ids=[w for w, _ in PY_BLOCKS])
+def test_python_block_runs(where, code, monkeypatch, capsys, tmp_path):
     monkeypatch.chdir(ROOT)  # blocks use repository paths (checkpoints/, runs/)
-    exec(compile(code, f"README.md:{line}", "exec"), {"__name__": f"readme_block_{line}"})
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))  # a block that writes a dataset
+    module_name = "doc_block_" + re.sub(r"\W", "_", where)
+    exec(compile(code, where, "exec"), {"__name__": module_name})
     if "print(" in code:
         assert capsys.readouterr().out.strip(), "a block that prints printed nothing"
 
@@ -82,7 +97,7 @@ def test_python_block_runs(line, code, monkeypatch, capsys):
 def _check_command(words: list[str]) -> None:
     if words[0] == "reirl":
         cmd, rest = words[1], words[2:]
-        assert cmd in cli.COMMANDS, f"README uses unknown command {cmd!r}"
+        assert cmd in cli.COMMANDS, f"unknown command {cmd!r}"
         if cmd == "fit":
             cli.check_fit_args(rest)
         else:
@@ -93,18 +108,44 @@ def _check_command(words: list[str]) -> None:
             importlib.import_module("run").build_parser().parse_args(words[2:])
         finally:
             sys.path.remove(str(ROOT / "benchmarks"))
+    elif words[0] == "python" and len(words) > 1 and words[1].endswith(".py"):  # a script of the repository
+        assert (ROOT / words[1]).is_file(), f"{words[1]} does not exist"
+    elif words[:2] == ["python", "-m"] and words[2].startswith("reirl_torch"):
+        assert importlib.util.find_spec(words[2]) is not None, f"no module {words[2]}"
 
 
+BASH_BLOCKS = doc_blocks("bash")
 BASH_COMMANDS = [
-    (n, words) for n, code in readme_blocks("bash") for words in command_lines(code)
-    if words[0] == "reirl" or words[:2] == ["python", "benchmarks/run.py"]
+    (where, words) for where, code in BASH_BLOCKS for words in command_lines(code)
+    if words[0] in ("reirl", "python")
 ]
 
 
-@pytest.mark.parametrize("line,words", BASH_COMMANDS, ids=[f"README.md:{n}:{' '.join(w[:3])}" for n, w in BASH_COMMANDS])
-def test_bash_command_parses(line, words, monkeypatch):
+@pytest.mark.parametrize("where,code", BASH_BLOCKS, ids=[w for w, _ in BASH_BLOCKS])
+def test_bash_block_is_valid_bash(where, code):
+    proc = subprocess.run(["bash", "-n"], input=code, capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 0, f"{where}: {proc.stderr}"
+
+
+@pytest.mark.parametrize("where,words", BASH_COMMANDS, ids=[f"{w}:{' '.join(c[:3])}" for w, c in BASH_COMMANDS])
+def test_bash_command_parses(where, words, monkeypatch):
     monkeypatch.chdir(ROOT)
     _check_command(words)
+
+
+@pytest.mark.parametrize("lang", ["yaml", "toml"])
+def test_config_blocks_parse(lang):
+    import tomllib
+
+    import yaml
+
+    blocks = doc_blocks(lang)
+    assert blocks, f"no {lang} block in the README or docs/"
+    for where, code in blocks:
+        try:
+            yaml.safe_load(code) if lang == "yaml" else tomllib.loads(code)
+        except Exception as e:  # noqa: BLE001 - reported with the block's place
+            raise AssertionError(f"{where}: {e}") from None
 
 
 def test_bash_checker_rejects_a_wrong_flag():
@@ -114,6 +155,11 @@ def test_bash_checker_rejects_a_wrong_flag():
         _check_command(["reirl", "evaluate", "--checkpoint", "x.ckpt"])
     with pytest.raises(SystemExit):
         _check_command(["python", "benchmarks/run.py", "--fast"])
+    with pytest.raises(SystemExit):  # a nested override of a recipe that has no such class spec
+        _check_command(["reirl", "fit", "racetrack", "--model.featurez.init_args.degree", "1"])
+    with pytest.raises(AssertionError, match="does not exist"):
+        _check_command(["python", "benchmarks/bench_nothing.py"])
+    assert BASH_COMMANDS and any(w.startswith("docs/") for w, _ in BASH_COMMANDS)  # docs/ lines are checked too
 
 
 def test_setup_commands_are_first_and_two():
@@ -194,7 +240,7 @@ def test_own_env_through_entry_point(tmp_path, monkeypatch, capsys):
     """The README's my_envs.py + its entry point (a dist-info on sys.path, as `pip install -e .` makes)."""
     from reirl_torch import envs
 
-    toml = next(code for _, code in readme_blocks("toml") if "reirl_torch.envs" in code)
+    toml = next(code for _, code in doc_blocks("toml") if "reirl_torch.envs" in code)
     name, value = re.search(r'^(\w+)\s*=\s*"([^"]+)"', toml, re.M).groups()
     (tmp_path / "my_envs.py").write_text(block_named("my_envs.py"))
     dist = tmp_path / "my_envs_pkg-0.1.dist-info"
@@ -254,7 +300,7 @@ def test_demos_path_feeds_exactly_the_saved_demonstrations(tmp_path):
 def test_own_policy_samples_carry_exact_importance_weights():
     """The README's custom policy: ln U/pi of every trajectory is sum_t ln(1/A) - ln pi(a_t), with pi's 3:1 odds."""
     ns: dict = {"__name__": "readme_policy"}
-    code = next(c for _, c in readme_blocks("python") if "class Accelerating" in c)
+    code = next(c for _, c in doc_blocks("python") if "class Accelerating" in c)
     exec(compile(code, "README.md:Accelerating", "exec"), ns)
     samples, A = ns["samples"], ns["model"].num_actions
     a = samples.td.get("action")
