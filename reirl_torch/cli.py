@@ -574,8 +574,9 @@ def _evaluate(argv: list[str]) -> int:
     tmp.write_text(json.dumps(record, indent=1))
     os.replace(tmp, out / "evaluate.json")
     _link_if_run(out, a.out)
-    if a.json:
+    if a.json:  # stdout stays one JSON document; where it was saved goes to stderr
         print(json.dumps(res))
+        print(f"wrote {out / 'evaluate.json'}", file=sys.stderr)
     else:
         for k, v in res.items():
             print(f"{k:>20}: {v}")
@@ -621,12 +622,13 @@ def _recover(argv: list[str]) -> int:
     except ValueError as e:
         raise SystemExit(f"reirl recover: {e}") from None
     _link_if_run(out, a.out)
-    if a.json:
+    where = f"wrote {out}/ (policy.pt, config.json, recover.json)" + ("" if a.out else f"; {out.parent / 'last'} -> {out.name}")
+    if a.json:  # stdout stays one JSON document; where it was saved goes to stderr
         print(json.dumps(res.summary()))
+        print(where, file=sys.stderr)
     else:
         print(res.report())
-        print(f"wrote {out}/ (policy.pt, config.json, recover.json)"
-              + ("" if a.out else f"; {out.parent / 'last'} -> {out.name}"))
+        print(where)
     return 0
 
 
@@ -663,7 +665,8 @@ def _run_reproduction(a: argparse.Namespace, out: Path, samples) -> None:
         with _lightning_silenced():
             records = reproduce_control(seeds=a.seeds or (2 if a.quick else 5), seed=a.seed, out=out,
                                         frames=4096 if a.quick else None)
-        print(format_normalized_summary(records, "control"))
+        if records:  # the records of every (task, method, seed) the run holds
+            print(format_normalized_summary(records, "control"))
     elif a.benchmark == "locomotion":
         from reirl_torch.reproduce.locomotion import LOCOMOTION_METHODS, QUICK, reproduce_locomotion
 
@@ -674,7 +677,8 @@ def _run_reproduction(a: argparse.Namespace, out: Path, samples) -> None:
         with _lightning_silenced():
             records = reproduce_locomotion(seeds=a.seeds or (1 if a.quick else 5), seed=a.seed, out=out,
                                            methods=methods, settings=settings)
-        print(format_normalized_summary(records, "locomotion"))
+        if records:  # the records of every (task, method, seed) the run holds
+            print(format_normalized_summary(records, "locomotion"))
     elif a.benchmark == "ball_in_cup":
         from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
 
