@@ -154,6 +154,8 @@ class _lightning_silenced:
     def __enter__(self):
         import logging
 
+        import lightning.pytorch  # noqa: F401 - its import sets its loggers to INFO: import first, then quieten
+
         _quiet_lightning()
         self._levels = {n: logging.getLogger(n).level for n in self._NAMES}
         for n in self._NAMES:

@@ -203,29 +203,38 @@ def test_tabular_table_prints_shares_of_the_expert():
     assert "1.0000 +- 0.0000" in reirl
 
 
-def test_control_reproduction_is_quiet_and_ends_with_a_summary(tmp_path, monkeypatch, capfd):
-    """Fitting many rewards in a row prints no Lightning banner per fit, and the run ends with the table."""
-    import logging
+def test_control_reproduction_is_quiet_and_ends_with_a_summary(tmp_path):
+    """Fitting many rewards in a row prints no Lightning banner per fit, and the run ends with the table. From a
+    shell: Lightning is first imported inside the harness, as in a real run (its import sets its loggers)."""
+    import os
+    import subprocess
+    import sys
 
-    from reirl_torch.reproduce import control
+    code = f"""
+import sys
+from pathlib import Path
+from reirl_torch.reproduce import control
 
-    def fake(*, seeds, seed, out, frames):
-        for _ in range(3):  # what each fit of the harness does: a Trainer, a seed
-            lightning.pytorch.seed_everything(0)
-            lightning.pytorch.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False)
-        Path(out, "results.json").write_text("{}")
-        return [{"task": "cartpole", "method": m, "seed": s, "final": f, "env_steps": 100,
-                 "curve": [{"env_steps": 100, "normalized": f}]} for s in range(seeds) for m, f in (("reirl", 0.95), ("gail", 0.5))]
+def fake(*, seeds, seed, out, frames):
+    import lightning.pytorch as L
+    for _ in range(3):  # what each fit of the harness does: a seed, a Trainer
+        L.seed_everything(0)
+        L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False)
+    Path(out, "results.json").write_text("{{}}")
+    return [{{"task": "cartpole", "method": m, "seed": s, "final": f, "env_steps": 100,
+              "curve": [{{"env_steps": 100, "normalized": f}}]}} for s in range(seeds) for m, f in (("reirl", 0.95), ("gail", 0.5))]
 
-    monkeypatch.setattr(control, "reproduce_control", fake)
-    monkeypatch.chdir(tmp_path)
-    assert cli.main(["reproduce", "control", "--quick"]) == 0
-    out, err = capfd.readouterr()
-    text = out + err
+control.reproduce_control = fake
+from reirl_torch.cli import main
+sys.exit(main(["reproduce", "control", "--quick"]))
+"""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    text = proc.stdout + proc.stderr
     assert "GPU available" not in text and "Seed set" not in text and "litlogger" not in text, text
-    lines = out.splitlines()
+    lines = proc.stdout.splitlines()
     head = next(i for i, ln in enumerate(lines) if ln.startswith("control summary"))
     assert "0 = random, 1 = expert" in lines[head]
     reirl = next(ln for ln in lines[head:] if ln.startswith("cartpole   reirl"))
     assert "0.950 +- 0.000" in reirl and "2 / 2" in reirl
-    assert logging.getLogger("lightning.pytorch").getEffectiveLevel() <= logging.INFO  # restored afterwards
