@@ -182,14 +182,15 @@ def format_normalized_summary(records: list[dict], name: str, level: float = 0.9
     from reirl_torch.reproduce.control import summarize
 
     rows = summarize(records, level)
-    head = f"{'task':10s} {'method':18s} {'seeds':>5s}  {'final normalized':16s} {f'seeds >= {level}':>11s} {f'median steps to {level}':>22s}"
+    w = max([18, *(len(r["method"]) for r in rows)])
+    head = f"{'task':10s} {'method':{w}s} {'seeds':>5s}  {'final normalized':16s} {f'seeds >= {level}':>11s} {f'median steps to {level}':>22s}"
     lines = [f"{name} summary: final normalized true return (0 = random, 1 = expert), mean +- std over seeds", head,
              "-" * len(head)]
     for r in rows:
         steps = r.get(f"median_steps_to_{level}")
         final = f"{r['final_mean']:.3f} +- {r['final_std']:.3f}"
         reached = f"{r[f'seeds_reaching_{level}']} / {r['seeds']}"
-        lines.append(f"{r['task']:10s} {r['method']:18s} {r['seeds']:5d}  {final:16s} {reached:>11s} "
+        lines.append(f"{r['task']:10s} {r['method']:{w}s} {r['seeds']:5d}  {final:16s} {reached:>11s} "
                      f"{'-' if steps is None else f'{steps:.0f}':>22s}")
     return "\n".join(lines)
 
