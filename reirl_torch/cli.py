@@ -322,15 +322,31 @@ class _ParsedOK(Exception):
     pass
 
 
+def _prepare_fit_argv(argv: list[str]) -> tuple[list[str], str | None, list[str]]:
+    """``--trust`` popped, the recipe resolved, every class path checked (nothing imported), and the trusted
+    modules passed on as ``--model.trusted_modules`` (the only way that argument is set): returns
+    ``(argv, run name, trusted modules)``."""
+    from reirl_torch import trust
+
+    argv, extra = trust.pop_trust_args(argv)
+    trusted = list(trust.trusted_modules(extra))
+    argv, name = _fit_argv(argv)
+    trust.check_fit_class_paths(argv, trusted)
+    return [*argv, "--model.trusted_modules", json.dumps(trusted)], name, trusted
+
+
 def check_fit_args(argv: list[str]) -> None:
     """Parse and validate ``reirl fit`` arguments as ``reirl fit`` would, building and running nothing.
 
     Raises:
         SystemExit: with LightningCLI's message when an argument is wrong.
     """
-    argv, name = _fit_argv(argv)
+    from reirl_torch import trust
+
+    argv, name, trusted = _prepare_fit_argv(argv)
     try:
-        _run_fit_cli(argv, run_name=name, check_only=True)
+        with trust.trusting(trusted), trust.parser_guard(trusted):
+            _run_fit_cli(argv, run_name=name, check_only=True)
     except _ParsedOK:
         return
 
@@ -354,14 +370,23 @@ def _run_fit_cli(argv: list[str], run_name: str | None = None, check_only: bool 
 
 
 def _fit(argv: list[str]) -> int:
+    from reirl_torch import trust
+
     _quiet_lightning()
-    argv, name = _fit_argv(argv)
-    _run_fit_cli(argv, run_name=name)
+    argv, name, trusted = _prepare_fit_argv(argv)
+    with trust.trusting(trusted), trust.parser_guard(trusted):
+        _run_fit_cli(argv, run_name=name)
     return 0
 
 
 def _trust_list(values: list[str] | None) -> list[str]:
-    return [t.strip() for v in values or [] for t in v.split(",") if t.strip()]
+    from reirl_torch.trust import split_trust_values
+
+    return split_trust_values(values)
+
+
+TRUST_HELP = ("also trust classes from MODULE (repeatable or comma-separated; reirl_torch is always trusted; "
+              "REIRL_TRUSTED_MODULES=a,b does the same for every command)")
 
 
 def build_parser(command: str) -> argparse.ArgumentParser:
@@ -373,9 +398,7 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--horizon", type=_int_at_least(1, "--horizon"), default=None,
                        help="steps per trial (default: the paper's, 50 racetrack / 100 gridworld; required for other envs)")
         p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
-        p.add_argument("--trust", action="append", metavar="MODULE",
-                       help="also trust feature classes from MODULE (repeatable or comma-separated; reirl_torch is always "
-                            "trusted; REIRL_TRUSTED_MODULES=a,b does the same for every command)")
+        p.add_argument("--trust", action="append", metavar="MODULE", help=TRUST_HELP)
         p.add_argument("--json", action="store_true", help="print JSON only")
         return p
     if command == "recover":
@@ -383,7 +406,8 @@ def build_parser(command: str) -> argparse.ArgumentParser:
             prog="reirl recover", allow_abbrev=False,
             description="Train a PPO policy on a fitted reward; report its true return next to the expert's and random's.",
         )
-        p.add_argument("--ckpt", required=True, help=CKPT_HELP + " (custom feature modules: REIRL_TRUSTED_MODULES=my_pkg)")
+        p.add_argument("--ckpt", required=True, help=CKPT_HELP)
+        p.add_argument("--trust", action="append", metavar="MODULE", help=TRUST_HELP)
         p.add_argument("--out", default=None, help="folder for policy.pt (weights-only, with its config) and recover.json")
         p.add_argument("--frames", type=_int_at_least(1, "--frames"), default=None, help="PPO budget in env steps (default: the env's preset)")
         p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=None, help="evaluation episodes (default: 10; 100 on tabular envs)")
@@ -436,8 +460,11 @@ def _recover(argv: list[str]) -> int:
     kwargs: dict = {"seed": a.seed, "progress": not a.quiet}
     if a.frames is not None:
         kwargs["total_frames"] = a.frames
+    from reirl_torch.trust import trusting
+
     try:
-        res = recover_from_checkpoint(a.ckpt, out=a.out, eval_episodes=a.episodes, **kwargs)
+        with trusting(_trust_list(a.trust)):
+            res = recover_from_checkpoint(a.ckpt, out=a.out, eval_episodes=a.episodes, **kwargs)
     except ValueError as e:
         raise SystemExit(f"reirl recover: {e}") from None
     if a.json:

@@ -872,17 +872,15 @@ class REIRLModule(L.LightningModule):
 
 
 CLASS_PATHS_KEY = "reirl_class_paths"
-TRUSTED_ENV_VAR = "REIRL_TRUSTED_MODULES"
+from reirl_torch.trust import TRUSTED_ENV_VAR  # noqa: E402  (one spelling: reirl_torch.trust)
 
 
 def loader_trusted_modules(trusted_modules: list[str] | None = None) -> list[str]:
-    """``reirl_torch`` + ``trusted_modules`` + the comma-separated ``REIRL_TRUSTED_MODULES`` variable."""
-    extra = [t.strip() for t in os.environ.get(TRUSTED_ENV_VAR, "").split(",") if t.strip()]
-    out = list(DEFAULT_TRUSTED_MODULES)
-    for t in [*(trusted_modules or []), *extra]:
-        if t not in out:
-            out.append(t)
-    return out
+    """``reirl_torch`` + ``trusted_modules`` + ``--trust`` of the running command + ``REIRL_TRUSTED_MODULES``
+    (:func:`reirl_torch.trust.trusted_modules`)."""
+    from reirl_torch.trust import trusted_modules as _trusted
+
+    return list(_trusted(trusted_modules))
 
 
 def load_reirl_checkpoint(

@@ -337,10 +337,12 @@ def check_feature_spec(spec: Any, name: str = "features", trusted: tuple[str, ..
     if not isinstance(path, str) or not _CLASS_PATH.match(path):
         raise ValueError(f"{name}.class_path must be a dotted 'package.module.Class' name, got {path!r}.")
     if not any(path == t or path.startswith(t + ".") for t in trusted):
+        from reirl_torch.trust import trust_hint
+
+        hint = trust_hint(path.rpartition(".")[0])
         raise ValueError(
             f"{name}.class_path {path!r} lies outside the trusted modules {list(trusted)}; a checkpoint or "
-            "config cannot choose what gets imported. If you trust it, add its package to trusted_modules "
-            "(YAML: model.trusted_modules; CLI: --trust; Python: trusted_modules=[...])."
+            f"config cannot choose what gets imported. {hint[0].upper()}{hint[1:]} (Python: trusted_modules=[...])."
         )
     module_name = path.rpartition(".")[0]
     if module_name == "reirl_torch" or module_name.startswith("reirl_torch."):

@@ -137,12 +137,13 @@ def test_own_feature_map_from_yaml_needs_trust(tmp_path, monkeypatch, capsys):
     sys.modules.pop("my_features", None)
     argv = _fit_argv_from_readme("reirl fit racetrack --name speed", "--trainer.max_epochs", "3")
     # without the trust entry: one line, naming the module and how to trust it; nothing imported
-    i = argv.index("--model.trusted_modules")
+    assert "--trust" in argv, "the README's fit line must trust my_features the one way: --trust my_features"
+    i = argv.index("--trust")
     untrusted = argv[:i] + argv[i + 2 :]
     with pytest.raises(SystemExit) as e:
         cli.main(["fit", *untrusted])
     err = str(e.value.code)
-    assert "\n" not in err and "my_features" in err and "trusted_modules" in err and "Traceback" not in err
+    assert "\n" not in err and "--trust my_features" in err and "Traceback" not in err
     assert "my_features" not in sys.modules
     # as the README writes it: fits, prints theta, writes the checkpoint
     assert cli.main(["fit", *argv]) == 0

@@ -30,7 +30,6 @@ from reirl_torch.features import FeatureMap, TabularFeatures
 __all__ = ["build_feature_map", "build_component", "feature_class_paths", "check_trusted", "DEFAULT_TRUSTED_MODULES"]
 
 DEFAULT_TRUSTED_MODULES: tuple[str, ...] = ("reirl_torch",)
-_ALLOWED_PREFIX = "reirl_torch."  # components (sampling policy, baseline) built from specs
 
 
 def _is_trusted(module_name: str, trusted: tuple[str, ...]) -> bool:
@@ -78,12 +77,13 @@ def check_trusted(class_paths: list[str], trusted_modules=None, *, where: str = 
             raise ValueError(f"{where}: class_path {path!r} must be a dotted 'module.Class' string.")
         module_name = path.rpartition(".")[0]
         if not _is_trusted(module_name, trusted):
+            from reirl_torch.trust import trust_hint
+
             top = module_name.split(".")[0]
             raise ValueError(
                 f"{where} needs class {path!r} from module {module_name!r}, outside the trusted modules "
-                f"{list(trusted)}; nothing was imported. If you trust it, add {top!r}: "
-                f"'trusted_modules: [{', '.join([*trusted, top])}]' under model: in the YAML config, "
-                f"--trust {top} on the command line, or trusted_modules=[..., {top!r}] in Python."
+                f"{list(trusted)}; nothing was imported. {trust_hint(module_name)[0].upper()}{trust_hint(module_name)[1:]}"
+                f"; from Python, trusted_modules=[{top!r}]."
             )
 
 
@@ -138,23 +138,37 @@ def build_feature_map(spec: str | dict, model: TabularModel | None = None, trust
 def build_component(spec: dict, role: str = "component") -> Any:
     """Build a non-feature component (a sampling policy pi or a baseline U) from a ``class_path`` spec.
 
-    The same rule as feature maps: only classes under ``reirl_torch.`` are imported (a config or a
-    checkpoint must not pick what gets imported); ``init_args`` are passed as keyword arguments.
+    The same rule as feature maps: only ``torch.nn.Module`` classes of trusted modules
+    (:func:`reirl_torch.trust.trusted_modules`: ``reirl_torch``, ``--trust``, ``REIRL_TRUSTED_MODULES``) are
+    imported, never a function; ``init_args`` are passed as keyword arguments.
 
     Raises:
-        ValueError: naming ``role`` for a malformed spec or a class outside ``reirl_torch``.
+        ValueError: naming ``role`` for a malformed spec, a class outside the trusted modules (nothing is
+            imported then) or a class_path that is not a module class.
 
     Example:
         >>> build_component({"class_path": "reirl_torch.policies.UniformPolicy", "init_args": {"num_actions": 3}}).num_actions
         3
     """
-    if not isinstance(spec, dict) or "class_path" not in spec:
-        raise ValueError(f"{role} spec must be a dict with 'class_path' (and 'init_args'), got {spec!r}.")
+    import torch
+
+    from reirl_torch.trust import check_class_paths, collect_class_paths, trusted_modules
+
+    if not isinstance(spec, dict) or "class_path" not in spec or set(spec) - {"class_path", "init_args"}:
+        raise ValueError(f"{role} spec must be a dict with 'class_path' (and 'init_args') only, got {spec!r}.")
+    init_args = spec.get("init_args") or {}
+    if not isinstance(init_args, dict):
+        raise ValueError(f"{role}.init_args must be a dict of keyword arguments, got {init_args!r}.")
     path = spec["class_path"]
-    if not isinstance(path, str) or not path.startswith(_ALLOWED_PREFIX):
-        raise ValueError(f"{role} class_path {path!r} is outside {_ALLOWED_PREFIX}*; pass the object itself from Python instead.")
+    # the class and any class path nested in its arguments: trusted modules only, checked before any import
+    check_class_paths([path, *collect_class_paths(init_args)], trusted_modules(), where=role)
     module_name, _, cls_name = path.rpartition(".")
-    cls = getattr(importlib.import_module(module_name), cls_name, None)
-    if not callable(cls):
-        raise ValueError(f"{role} class_path {path!r} does not name a class.")
-    return cls(**dict(spec.get("init_args", {})))
+    try:
+        cls = getattr(importlib.import_module(module_name), cls_name, None)
+    except ImportError as e:
+        raise ValueError(f"{role} class_path {path!r}: module {module_name!r} cannot be imported ({e}).") from None
+    if not (isinstance(cls, type) and issubclass(cls, torch.nn.Module)):  # never a function (it would be called)
+        raise ValueError(
+            f"{role} class_path {path!r} must name a torch.nn.Module class (a policy / baseline module, e.g. "
+            f"reirl_torch.policies.UniformActionPolicy), got {type(cls).__name__ if cls is not None else 'nothing'}.")
+    return cls(**init_args)

@@ -1,0 +1,289 @@
+"""Which modules a config, a command line or a file may name: one list, one spelling.
+
+Nothing named in a YAML config, a command-line value or a checkpoint is imported or called unless it lives
+in a module the user trusted explicitly. ``reirl_torch`` is always trusted; a user adds their own package
+
+* on any command: ``--trust my_pkg`` (repeatable, or comma-separated: ``--trust my_pkg,other``), or
+* for every command of a shell: ``REIRL_TRUSTED_MODULES=my_pkg,other`` (the same list, read the same way),
+* from Python: ``trusted_modules=["my_pkg"]`` on the constructors and loaders.
+
+A config or a checkpoint cannot trust anything itself (a ``model.trusted_modules`` in a YAML file or on the
+command line that names a module not trusted by ``--trust`` / the variable is refused; a list saved in a
+checkpoint is ignored). For ``reirl fit`` the check runs twice
+before anything is built: a scan of the config files and command-line values for ``class_path`` entries
+(:func:`check_fit_class_paths`, a one-line error naming the module and ``--trust``), and jsonargparse's own
+import allowlist (:func:`parser_guard`: every import path the parser would import from a value must lie in
+a trusted module, or it is refused before import). Lightning's own callbacks and its two local loggers
+(CSV, TensorBoard) are allowed in ``trainer.callbacks`` / ``trainer.logger`` as well.
+
+Example:
+    >>> trusted_modules(["my_pkg"])
+    ('reirl_torch', 'my_pkg')
+    >>> is_trusted("my_pkg.features.Ring", ("reirl_torch", "my_pkg"))
+    True
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterable, Iterator
+from typing import Any
+
+__all__ = [
+    "TRUST_FLAG", "TRUSTED_ENV_VAR", "DEFAULT_TRUSTED_MODULES", "LIGHTNING_ALLOWED", "trusted_modules",
+    "split_trust_values", "pop_trust_args", "trust_hint", "is_trusted", "check_class_paths", "collect_class_paths",
+    "check_fit_class_paths", "parser_guard", "trusting",
+]
+
+TRUST_FLAG = "--trust"
+TRUSTED_ENV_VAR = "REIRL_TRUSTED_MODULES"
+DEFAULT_TRUSTED_MODULES: tuple[str, ...] = ("reirl_torch",)
+LIGHTNING_ALLOWED: tuple[str, ...] = (
+    "lightning.pytorch.callbacks",
+    "lightning.pytorch.loggers.CSVLogger",
+    "lightning.pytorch.loggers.csv_logs.CSVLogger",
+    "lightning.pytorch.loggers.TensorBoardLogger",
+    "lightning.pytorch.loggers.tensorboard.TensorBoardLogger",
+)
+"""Import paths ``reirl fit`` allows in ``trainer.callbacks`` / ``trainer.logger`` without ``--trust``."""
+
+_session: list[str] = []  # what --trust added for the command running now (see trusting)
+
+
+def split_trust_values(values: Iterable[str] | str | None, name: str = TRUST_FLAG) -> list[str]:
+    """``["a,b", "c"]`` -> ``["a", "b", "c"]``, each a dotted module name.
+
+    Raises:
+        ValueError: for a name that is not a dotted Python module name.
+    """
+    if values is None:
+        return []
+    if isinstance(values, str):
+        values = [values]
+    out: list[str] = []
+    for v in values:
+        for t in str(v).split(","):
+            t = t.strip()
+            if not t:
+                continue
+            if not all(part.isidentifier() for part in t.split(".")):
+                raise ValueError(f"{name} {t!r} is not a module name; give a package, e.g. {name} my_features.")
+            if t.split(".")[0] == "jsonargparse":
+                raise ValueError(f"{name} {t!r}: jsonargparse decides what is trusted and cannot be trusted itself.")
+            if t not in out:
+                out.append(t)
+    return out
+
+
+def trusted_modules(extra: Iterable[str] | None = None) -> tuple[str, ...]:
+    """``reirl_torch`` + ``extra`` + what ``--trust`` gave this command + ``REIRL_TRUSTED_MODULES``."""
+    out = list(DEFAULT_TRUSTED_MODULES)
+    env = split_trust_values(os.environ.get(TRUSTED_ENV_VAR, ""), name=TRUSTED_ENV_VAR)
+    for t in [*(extra or []), *_session, *env]:
+        if t not in out:
+            out.append(t)
+    return tuple(out)
+
+
+@contextlib.contextmanager
+def trusting(modules: Iterable[str]) -> Iterator[tuple[str, ...]]:
+    """Within the block, :func:`trusted_modules` includes ``modules`` (what ``--trust`` gave a command)."""
+    added = [m for m in modules if m not in _session]
+    _session.extend(added)
+    try:
+        yield trusted_modules()
+    finally:
+        for m in added:
+            _session.remove(m)
+
+
+def pop_trust_args(argv: list[str]) -> tuple[list[str], list[str]]:
+    """Remove every ``--trust X`` / ``--trust=X`` from ``argv``; returns ``(rest, modules)``.
+
+    Raises:
+        ValueError: for a ``--trust`` without a value.
+    """
+    rest, values = [], []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a == TRUST_FLAG:
+            if i + 1 >= len(argv) or argv[i + 1].startswith("-"):
+                raise ValueError(f"{TRUST_FLAG} needs a module name, e.g. {TRUST_FLAG} my_features.")
+            values.append(argv[i + 1])
+            i += 2
+            continue
+        if a.startswith(TRUST_FLAG + "="):
+            values.append(a.split("=", 1)[1])
+        else:
+            rest.append(a)
+        i += 1
+    return rest, split_trust_values(values)
+
+
+def trust_hint(module_name: str) -> str:
+    """The one way to trust ``module_name``'s package, as every message says it."""
+    top = module_name.split(".")[0]
+    return f"if you trust it, add {TRUST_FLAG} {top} to the command (or set {TRUSTED_ENV_VAR}={top})"
+
+
+def is_trusted(path: str, trusted: Iterable[str]) -> bool:
+    """Whether the dotted ``path`` is a trusted entry or lies under one."""
+    return any(path == t or path.startswith(t + ".") for t in trusted)
+
+
+def check_class_paths(paths: Iterable[Any], trusted: Iterable[str], where: str) -> None:
+    """Refuse any class path outside ``trusted``; nothing is imported.
+
+    Raises:
+        ValueError: naming the path, where it was found and how to trust its module.
+    """
+    trusted = tuple(trusted)
+    for path in paths:
+        if not isinstance(path, str) or "." not in path or not all(p.isidentifier() for p in path.split(".")):
+            raise ValueError(f"{where}: class_path {path!r} must be a dotted 'module.Class' string.")
+        if not is_trusted(path, trusted):
+            module = path.rpartition(".")[0]
+            raise ValueError(
+                f"{where} names {path!r} from module {module!r}, outside the trusted modules {list(trusted)}; "
+                f"nothing was imported. {trust_hint(module)[0].upper()}{trust_hint(module)[1:]}."
+            )
+
+
+def collect_class_paths(obj: Any) -> list[str]:
+    """Every ``class_path`` value in a nested structure of dicts and lists (YAML / JSON), importing nothing."""
+    out: list[Any] = []
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if k == "class_path":
+                out.append(v)
+            else:
+                out += collect_class_paths(v)
+    elif isinstance(obj, (list, tuple)):
+        for v in obj:
+            out += collect_class_paths(v)
+    return out
+
+
+# fit arguments whose plain string value names a class (jsonargparse resolves it as an import path)
+_CLASS_VALUED = ("trainer.callbacks", "trainer.logger", "trainer.plugins", "trainer.strategy", "trainer.accelerator",
+                 "trainer.profiler", "optimizer", "lr_scheduler", "data.sampling_policy", "data.baseline", "model.features")
+
+
+def _load_yaml(text: str) -> Any:
+    import yaml
+
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def _check_config_trust(value: Any, trusted: tuple[str, ...], where: str) -> None:
+    """A ``model.trusted_modules`` in a config (e.g. the ``config.yaml`` a fit saved) may only repeat what the
+    user trusts already: it never adds a module."""
+    if value is None:
+        return
+    names = value if isinstance(value, list) else [value]
+    for t in names:
+        if not (isinstance(t, str) and t in trusted):
+            raise ValueError(
+                f"{where} sets model.trusted_modules to {value!r}: a config or argument cannot trust a module "
+                f"({t!r} is not trusted); remove it and {trust_hint(str(t))}.")
+
+
+def check_fit_class_paths(argv: list[str], trusted: Iterable[str]) -> None:
+    """``reirl fit``'s scan, before the parser runs: every ``class_path`` in the ``--config`` files and in the
+    command-line values (and every class-valued argument given as a plain dotted name) lies in ``trusted``
+    (or :data:`LIGHTNING_ALLOWED`); a ``model.trusted_modules`` in a config or argument adds no module.
+
+    Raises:
+        ValueError: one line naming the entry and ``--trust``.
+    """
+    from pathlib import Path
+
+    allowed = (*tuple(trusted), *LIGHTNING_ALLOWED)
+    shown = tuple(trusted)
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if not a.startswith("--"):
+            i += 1
+            continue
+        if "=" in a:
+            key, value = a[2:].split("=", 1)
+            i += 1
+        elif i + 1 < len(argv) and not argv[i + 1].startswith("--"):
+            key, value = a[2:], argv[i + 1]
+            i += 2
+        else:
+            i += 1
+            continue
+        key = key.removesuffix("+")
+        if key == "config":
+            p = Path(value)
+            text = p.read_text() if p.is_file() else value
+            where = f"config {value}" if p.is_file() else "--config"
+            cfg = _load_yaml(text)
+            _check_config_trust(_get(cfg, "model.trusted_modules"), shown, where)
+            _check(collect_class_paths(cfg), allowed, shown, where)
+            for dotted in _CLASS_VALUED:  # plain dotted names where a class is expected
+                _check(_plain_names(_get(cfg, dotted)), allowed, shown, f"{where} ({dotted})")
+            continue
+        key = key.removeprefix("fit.")
+        parsed = _load_yaml(value)
+        where = f"--{key}"
+        if key == "model.trusted_modules":
+            _check_config_trust(parsed, shown, where)
+        elif key == "model":
+            _check_config_trust(_get({"model": parsed}, "model.trusted_modules"), shown, where)
+        if key.endswith(".class_path") or key == "class_path":
+            _check([value], allowed, shown, where)
+        elif key in _CLASS_VALUED:
+            _check(_plain_names(parsed), allowed, shown, where)
+        _check(collect_class_paths(parsed), allowed, shown, where)
+
+
+def _get(cfg: Any, dotted: str) -> Any:
+    if isinstance(cfg, dict) and isinstance(cfg.get("fit"), dict):
+        cfg = cfg["fit"]
+    for part in dotted.split("."):
+        if not isinstance(cfg, dict):
+            return None
+        cfg = cfg.get(part)
+    return cfg
+
+
+def _plain_names(value: Any) -> list[str]:
+    values = value if isinstance(value, list) else [value]
+    return [v for v in values if isinstance(v, str) and "." in v]
+
+
+def _check(paths: list[Any], allowed: tuple[str, ...], shown: tuple[str, ...], where: str) -> None:
+    for path in paths:
+        if isinstance(path, str) and is_trusted(path, allowed):
+            continue
+        check_class_paths([path], shown, where)
+
+
+@contextlib.contextmanager
+def parser_guard(trusted: Iterable[str]) -> Iterator[None]:
+    """While the block runs, jsonargparse imports an import path *given as a value* (a ``class_path``, a
+    callable, a type) only when it lies in ``trusted`` or :data:`LIGHTNING_ALLOWED`; anything else is
+    refused before it is imported (jsonargparse's ``import_path_denylist=["*"]`` with an allowlist). Paths
+    from code (type annotations, defaults) are not affected."""
+    from jsonargparse import set_parsing_settings
+    from jsonargparse._common import parsing_settings
+
+    names = ("import_path_verdicts", "import_paths_enforced", "instantiate_subclass_spec_in_any")
+    before = {k: parsing_settings.get(k) for k in names}
+    allow = [t for t in (*tuple(trusted), *LIGHTNING_ALLOWED) if t.split(".")[0] != "jsonargparse"]
+    # a class_path given to an ``Any``-typed argument stays a plain dict (built later by our checked
+    # factories, which build only classes of trusted modules), never instantiated by the parser
+    set_parsing_settings(import_path_denylist=["*"], import_path_allowlist=allow, instantiate_subclass_spec_in_any=False)
+    try:
+        yield
+    finally:
+        for k, v in before.items():
+            parsing_settings[k] = v
