@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -163,8 +164,11 @@ def _fit_argv(argv: list[str]) -> tuple[list[str], str | None]:
 
 
 def _completed_epochs(ckpt: dict) -> int:
+    """Epochs whose training ended in ``ckpt`` (it is written in the epoch-end hooks, before Lightning counts
+    the epoch as ``completed``; ``processed`` counts it already)."""
     try:
-        return int(ckpt["loops"]["fit_loop"]["epoch_progress"]["current"]["completed"])
+        progress = ckpt["loops"]["fit_loop"]["epoch_progress"]["current"]
+        return int(max(progress["completed"], progress.get("processed", 0)))
     except (KeyError, TypeError, ValueError):
         return int(ckpt.get("epoch", -1)) + 1
 
@@ -180,6 +184,13 @@ def _fit_cli_class():
 
     class RunCheckpoint(ModelCheckpoint):
         """``version_<k>/last.ckpt`` after every epoch, and ``runs/fit/<name>/last.ckpt`` linked to it."""
+
+        def on_train_epoch_end(self, trainer, pl_module) -> None:
+            # with save_top_k=0 Lightning writes last.ckpt only "when a top-k file was saved", i.e. never
+            # before the end; ours is written (atomically) at the end of every completed epoch, after the
+            # module's own epoch-end hook (adaptive rounds), so that a resume sees exactly that state
+            if not self._should_skip_saving_checkpoint(trainer):
+                self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
 
         def _save_checkpoint(self, trainer, filepath: str) -> None:
             super()._save_checkpoint(trainer, filepath)
@@ -268,12 +279,38 @@ def _fit_cli_class():
                 return
             if self.resumed:  # the earlier metrics.csv was set aside and is merged back below
                 warnings.filterwarnings("ignore", message=r"Experiment logs directory .* exists and is not empty")
-            self.trainer.fit(model, **kwargs)
+            from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+            try:
+                self.trainer.fit(model, **kwargs)
+            except SIGTERMException:  # Lightning stops at the next batch boundary and exits with status 0
+                raise _Interrupted(self.run_folder, "SIGTERM", 128 + signal.SIGTERM) from None
+            except SystemExit as e:  # Lightning's Ctrl-C handling ends in sys.exit(1)
+                if self.trainer.interrupted:
+                    raise _Interrupted(self.run_folder, "SIGINT (Ctrl-C)", 128 + signal.SIGINT) from None
+                raise e
             if self.trainer.is_global_zero:  # under DDP every rank runs this; one merges and reports
                 _merge_metrics(self.run_folder)
                 _report_fit(self.run_folder, model)
 
     return ReirlCLI
+
+
+class _Interrupted(Exception):
+    """A fit stopped by a signal: the last completed epoch's ``last.ckpt`` is on disk; exit non-zero."""
+
+    def __init__(self, folder: Path, signame: str, status: int) -> None:
+        ckpt = folder / "last.ckpt"
+        if ckpt.is_file():
+            from reirl_torch.checkpoints import read_checkpoint
+
+            done = _completed_epochs(read_checkpoint(ckpt))
+            what = (f"{ckpt} holds the last completed epoch ({done}); resume with "
+                    f"reirl fit <the same recipe and options> --ckpt_path {ckpt}")
+        else:
+            what = f"no epoch had completed, so there is no checkpoint in {folder}; start the fit again"
+        super().__init__(f"interrupted by {signame}: {what}")
+        self.status = status
 
 
 def _set_metrics_aside(folder: Path) -> None:
@@ -314,7 +351,13 @@ def _report_fit(folder: Path, model) -> None:
     more = f", ... ({len(theta)} in all)" if len(theta) > 12 else ""
     link = folder.parent / "last.ckpt"
     print(f"theta = [{shown}{more}]")
-    print(f"wrote {folder}/ (last.ckpt, metrics.csv, config.yaml, TensorBoard events); {link} -> {folder.name}/last.ckpt")
+    written = [f for f in ("last.ckpt", "metrics.csv", "config.yaml") if (folder / f).is_file()]
+    if any(folder.glob("events.out.tfevents.*")):
+        written.append("TensorBoard events")
+    if not (folder / "last.ckpt").is_file():  # e.g. --trainer.max_epochs 0: nothing was trained
+        print(f"wrote {folder}/ ({', '.join(written) or 'nothing'}); no epoch was trained, so no checkpoint was written")
+        return
+    print(f"wrote {folder}/ ({', '.join(written)}); {link} -> {folder.name}/last.ckpt")
     print(f"next: reirl evaluate --ckpt {link}")
 
 
@@ -542,6 +585,9 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"reirl: unknown command {cmd!r}; commands: {', '.join(COMMANDS)}")
     try:
         return COMMANDS[cmd](rest)
+    except _Interrupted as e:
+        print(f"reirl {cmd}: {e}", file=sys.stderr)
+        raise SystemExit(e.status) from None
     except (ValueError, TypeError) as e:
         if os.environ.get("REIRL_TRACEBACK"):
             raise
