@@ -847,6 +847,10 @@ class REIRLModule(L.LightningModule):
             lr=self.hparams.lr,
         )
 
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """A resumed fit (``--ckpt_path``) refuses a state with NaN / inf tensors before loading it."""
+        validation.check_state_finite(checkpoint.get("state_dict"), where="--ckpt_path checkpoint")
+
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """Record the class paths the checkpoint needs (checked against trusted modules on load)."""
         checkpoint[CLASS_PATHS_KEY] = feature_class_paths(self.hparams.features)
@@ -919,6 +923,7 @@ def load_reirl_checkpoint(
     hp["trusted_modules"] = trusted  # the loader's list, never the file's
     hp = validation.check_hparams(hp, REIRLModule.__init__, where=where, trusted=tuple(trusted))
     theta = state["loss.theta"]
+    validation.check_state_finite(state, where=f"checkpoint {path}")
     try:
         validation.check_theta(theta, "theta (loss.theta)")
     except (TypeError, ValueError) as e:

@@ -43,6 +43,7 @@ __all__ = [
     "check_tensor",
     "check_finite",
     "check_theta",
+    "check_state_finite",
     "check_log_probs",
     "check_samples_list",
     "check_reproduce_args",
@@ -200,6 +201,25 @@ def check_finite(name: str, t: torch.Tensor, fix: str = "clean or drop the offen
             f"{name} must be finite, but it has {bad.shape[0]} NaN/inf entries (first at index {first}: "
             f"{t[first].item()}); {fix}"
         )
+
+
+def check_state_finite(state: Any, where: str = "checkpoint") -> None:
+    """Every floating-point tensor of a module ``state_dict`` (feature tables, weights, theta) is finite.
+
+    Raises:
+        ValueError: naming the first key with NaN / inf entries.
+
+    Example:
+        >>> check_state_finite({"feature_map.table": torch.ones(2, 2)})
+    """
+    if not isinstance(state, Mapping):
+        raise ValueError(f"{where}: state_dict must be a dict of tensors, got {type(state).__name__}.")
+    for key, value in state.items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise ValueError(
+                f"{where}: {key!r} has {bad} NaN/inf entries of {value.numel()}; the file is damaged or was "
+                "written by a diverged fit. Refit, or resume from an earlier checkpoint.")
 
 
 def check_theta(theta: Any, name: str = "theta", k: int | None = None) -> torch.Tensor:

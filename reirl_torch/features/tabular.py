@@ -41,7 +41,9 @@ class TabularFeatures(FeatureMap):
             raise ValueError("table must be finite (it has NaN/inf entries).")
         # a float64 table stays float64 (exact counts for analysis); anything else becomes the default dtype
         dtype = table.dtype if table.dtype == torch.float64 else torch.get_default_dtype()
-        self.register_buffer("table", table.to(dtype))
+        # a copy, never a view of the caller's tensor (e.g. a cached env model's feature table): loading a
+        # checkpoint into this buffer must not write through into the env's ground truth
+        self.register_buffer("table", table.detach().to(dtype).clone())
         self.key = key
         self.in_keys = [key]
         self.num_features = table.shape[1]
