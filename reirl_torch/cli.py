@@ -174,6 +174,7 @@ def _completed_epochs(ckpt: dict) -> int:
 
 
 _RUN_FOLDER_VAR = "REIRL_RUN_FOLDER"
+_reserved: list[Path] = []  # run folders this process reserved (removed again if a failed start left them empty)
 
 
 def _fit_cli_class():
@@ -238,8 +239,10 @@ def _fit_cli_class():
             child = os.environ.get("LOCAL_RANK", "0") != "0" or os.environ.get("NODE_RANK", "0") != "0"
             if child and os.environ.get(_RUN_FOLDER_VAR):  # a DDP worker that Lightning launched: rank 0's folder
                 self.run_folder = Path(os.environ[_RUN_FOLDER_VAR])
-            else:
-                self.run_folder = runs.run_dir("fit", name, root=root, version=version)
+            else:  # a new run reserves its folder atomically (concurrent fits of one name get distinct ones)
+                self.run_folder = runs.run_dir("fit", name, root=root, version=version, create=True)
+                if version is None:
+                    _reserved.append(self.run_folder)
                 os.environ[_RUN_FOLDER_VAR] = str(self.run_folder)  # inherited by the workers Lightning launches
             cfg.trainer.default_root_dir = str(self.run_folder)
 
@@ -276,6 +279,10 @@ def _fit_cli_class():
         def fit(self, model, **kwargs):
             if self.nothing_to_do:
                 print(self.nothing_to_do)
+                if not self.resumed:  # the folder reserved for this run stays unused
+                    for p in sorted(self.run_folder.rglob("*"), reverse=True):
+                        p.unlink() if p.is_file() else p.rmdir()
+                    self.run_folder.rmdir()
                 return
             if self.resumed:  # the earlier metrics.csv was set aside and is merged back below
                 warnings.filterwarnings("ignore", message=r"Experiment logs directory .* exists and is not empty")
@@ -417,8 +424,18 @@ def _fit(argv: list[str]) -> int:
 
     _quiet_lightning()
     argv, name, trusted = _prepare_fit_argv(argv)
-    with trust.trusting(trusted), trust.parser_guard(trusted):
-        _run_fit_cli(argv, run_name=name)
+    try:
+        with trust.trusting(trusted), trust.parser_guard(trusted):
+            _run_fit_cli(argv, run_name=name)
+    except BaseException:
+        for folder in _reserved:  # a failed start leaves no empty version folder behind
+            try:
+                folder.rmdir()  # only when empty
+            except OSError:
+                pass
+        raise
+    finally:
+        _reserved.clear()
     return 0
 
 

@@ -43,7 +43,9 @@ def run_dir(command: str, name: str, *, root: str | os.PathLike = RUNS_ROOT, ver
         name: recipe / benchmark name (a single path component).
         root: the runs folder.
         version: reuse this version (a resumed fit), else the next free one.
-        create: make the folder.
+        create: make the folder. Without ``version`` the folder is *reserved* atomically: ``os.mkdir`` of
+            the next free ``version_<k>``, and on ``FileExistsError`` (another run took it meanwhile) the
+            next one, so concurrent runs of the same name always get distinct folders.
 
     Raises:
         ValueError: when ``name`` is empty or not a single path component.
@@ -51,13 +53,30 @@ def run_dir(command: str, name: str, *, root: str | os.PathLike = RUNS_ROOT, ver
     if not name or Path(name).name != name or name in (".", ".."):
         raise ValueError(f"run name {name!r} must be one path component (e.g. 'racetrack'), without '/'.")
     parent = Path(root) / command / name
-    if version is None:
-        done = _versions(parent)
-        version = done[-1] + 1 if done else 0
-    path = parent / f"version_{int(version)}"
-    if create:
-        path.mkdir(parents=True, exist_ok=True)
-    return path
+    if version is not None:
+        path = parent / f"version_{int(version)}"
+        if create:
+            path.mkdir(parents=True, exist_ok=True)
+        return path
+    done = _versions(parent)
+    k = done[-1] + 1 if done else 0
+    if not create:
+        return parent / f"version_{k}"
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"cannot create the run folder {parent} ({e.strerror}); choose a writable place "
+                         "(e.g. --trainer.default_root_dir DIR or --out DIR).") from None
+    while True:
+        path = parent / f"version_{k}"
+        try:
+            os.mkdir(path)  # atomic: exactly one process creates a given folder
+            return path
+        except FileExistsError:
+            k += 1
+        except OSError as e:
+            raise ValueError(f"cannot create the run folder {path} ({e.strerror}); choose a writable place "
+                             "(e.g. --trainer.default_root_dir DIR or --out DIR).") from None
 
 
 def version_of(path: str | os.PathLike) -> tuple[Path, int] | None:
