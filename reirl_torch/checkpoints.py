@@ -21,6 +21,7 @@ Example:
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 import zipfile
 from pathlib import Path
@@ -33,12 +34,51 @@ from reirl_torch.validation import LIGHTNING_CKPT_ALIASES, check_local_path
 __all__ = ["atomic_save", "read_checkpoint", "verify_checkpoint_file"]
 
 
+def _current_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _save_target(path: Path) -> tuple[Path, int]:
+    """Where :func:`atomic_save` writes and with which mode: a symlink is followed (its target is written,
+    so the link keeps pointing where it did); only a regular file (or nothing) may be there; an existing
+    file keeps its mode, a new one gets ``0o666 & ~umask``.
+
+    Raises:
+        ValueError: for a directory, a device, a FIFO, a socket or anything else that is not a regular file.
+    """
+    target = Path(os.path.realpath(path)) if path.is_symlink() else path
+    try:
+        st = os.stat(target)
+    except FileNotFoundError:
+        return target, 0o666 & ~_current_umask()
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a character device" if stat.S_ISCHR(st.st_mode)
+                else "a block device" if stat.S_ISBLK(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode)
+                else "a socket" if stat.S_ISSOCK(st.st_mode) else "not a regular file")
+        shown = f"{path} (-> {target})" if target != path else str(path)
+        raise ValueError(f"checkpoint path {shown} is {kind}; checkpoints are written to regular files only: "
+                         "give a file path (e.g. runs/my_fit/last.ckpt).")
+    return target, stat.S_IMODE(st.st_mode)
+
+
 def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save(obj, path)`` atomically (temp file in the same directory, fsync, ``os.replace``)."""
+    """``torch.save(obj, path)`` atomically (temp file in the same directory, fsync, ``os.replace``).
+
+    Only regular files are written: a symlinked ``path`` is followed (its target is replaced, the link
+    stays), a directory, device, FIFO or socket there is refused. A new file gets ``0o666 & ~umask``, an
+    existing one keeps its mode.
+
+    Raises:
+        ValueError: for a URL or a destination that is not a regular file.
+    """
     path = check_local_path(path, "checkpoint path")
+    path, mode = _save_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, mode)  # mkstemp makes 0600; the saved file honours the umask like any other
         with os.fdopen(fd, "wb") as f:
             torch.save(obj, f)
             f.flush()

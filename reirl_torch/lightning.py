@@ -923,11 +923,11 @@ def load_reirl_checkpoint(
     hp["trusted_modules"] = trusted  # the loader's list, never the file's
     hp = validation.check_hparams(hp, REIRLModule.__init__, where=where, trusted=tuple(trusted))
     theta = state["loss.theta"]
-    validation.check_state_finite(state, where=f"checkpoint {path}")
     try:
         validation.check_theta(theta, "theta (loss.theta)")
     except (TypeError, ValueError) as e:
         raise ValueError(f"{where}{e} The file is damaged or was written by a diverged fit; refit.") from None
+    validation.check_state_finite(state, where=f"checkpoint {path}")  # feature tables, weights
     eps = state.get("loss.epsilon")
     if isinstance(eps, torch.Tensor):
         if eps.ndim == 0:  # files written before epsilon was stored as [k]
