@@ -43,6 +43,7 @@ __all__ = [
     "check_tensor",
     "check_finite",
     "check_theta",
+    "check_action",
     "check_state_finite",
     "check_log_probs",
     "check_samples_list",
@@ -535,6 +536,79 @@ def check_rollout_actions(actions: Any, action_dim: int = 3) -> torch.Tensor:
             "observations silently. Check the policy / movement-primitive parameters."
         )
     return actions
+
+
+def check_action(spec: Any, action: Any, key: Any = "action", where: str = "env") -> torch.Tensor:
+    """One step's action against a (batched) TorchRL leaf spec, before the env steps: the shape
+    ``spec.shape`` (batch + action dims; a trailing 1 is accepted for an index), an integer index in
+    ``[0, n)`` for a ``Categorical(n)``, a finite float within ``[low, high]`` for a ``Bounded`` box, and
+    ``spec.is_in`` for any other spec. Raises rather than asserts, so it holds under ``python -O``.
+
+    Returns:
+        the action (an index of shape ``[..., 1]`` reshaped to the spec's shape).
+
+    Raises:
+        ValueError / TypeError: naming ``where``, the key, what was given and what the spec expects.
+
+    Example:
+        >>> from torchrl.data import Categorical
+        >>> check_action(Categorical(3, shape=(2,)), torch.tensor([0, 2])).tolist()
+        [0, 2]
+    """
+    from torchrl.data import Bounded, Categorical
+
+    expected = tuple(spec.shape)
+    if action is None:
+        raise ValueError(f"{where}: the input has no {key!r} entry; set it to a tensor of shape {expected} ({spec.dtype}).")
+    if not isinstance(action, torch.Tensor):
+        raise TypeError(f"{where}: action {key!r} must be a torch.Tensor of shape {expected}, got {type(action).__name__}.")
+    discrete = not spec.dtype.is_floating_point
+    if tuple(action.shape) != expected:
+        if discrete and action.shape[-1:] == (1,) and action.numel() == math.prod(expected) and isinstance(spec, Categorical):
+            action = action.reshape(expected)
+        else:
+            ev = _event_dims(spec)
+            raise ValueError(
+                f"{where}: action {key!r} has shape {tuple(action.shape)}, expected {expected} (batch "
+                f"{expected[:len(expected) - ev]} + action {expected[len(expected) - ev:]}); reshape the policy's output.")
+    if action.is_complex() or action.dtype == torch.bool and not spec.dtype == torch.bool:
+        raise TypeError(f"{where}: action {key!r} has dtype {action.dtype}; the action spec is {spec.dtype}.")
+    if discrete and action.is_floating_point():
+        raise TypeError(f"{where}: action {key!r} has dtype {action.dtype} (e.g. {action.flatten()[:3].tolist()}); this "
+                        f"action space is discrete ({spec.dtype}): pass integer indices (.long()), never a float.")
+    if isinstance(spec, Categorical):
+        n = int(spec.space.n)
+        if action.numel():
+            lo, hi = (v.item() for v in torch.aminmax(action))
+            if lo < 0 or hi >= n:
+                bad = action[(action < 0) | (action >= n)].flatten()[:5].tolist()
+                raise ValueError(f"{where}: action {key!r} must be an index in [0, {n}), got {bad}; fix the policy.")
+        return action
+    if not discrete:
+        if not bool(torch.isfinite(action).all()):
+            n_bad = int((~torch.isfinite(action)).sum())
+            raise ValueError(f"{where}: action {key!r} has {n_bad} NaN/inf entries; actions must be finite (check the policy).")
+        if isinstance(spec, Bounded):
+            low, high = spec.space.low.to(torch.float64), spec.space.high.to(torch.float64)
+            a = action.to(torch.float64)
+            tol = 1e-6 * torch.clamp(high - low, min=1.0)
+            out = (a < low - tol) | (a > high + tol)
+            if bool(out.any()):
+                raise ValueError(
+                    f"{where}: action {key!r} lies outside the action spec's box [{low.min().item():g}, "
+                    f"{high.max().item():g}] (e.g. {a[out].flatten()[:3].tolist()}); act inside it (e.g. a TanhNormal "
+                    "rescaled to the box): an env must not clip it, or the recorded action would not be the one executed.")
+        return action
+    if not bool(spec.is_in(action.to(spec.dtype))):
+        raise ValueError(f"{where}: action {key!r} is not in the action spec {type(spec).__name__}; fix the policy.")
+    return action
+
+
+def _event_dims(spec: Any) -> int:
+    """Action dims of a batched leaf spec (0 for an index, 1 for a box / one-hot)."""
+    from torchrl.data import Categorical
+
+    return 0 if isinstance(spec, Categorical) else 1 if len(spec.shape) else 0
 
 
 def check_actions_in_spec(spec: Any, action: torch.Tensor, batch_dims: int, key: Any = "action") -> None:

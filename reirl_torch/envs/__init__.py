@@ -187,14 +187,17 @@ test_kwargs.__test__ = False  # not a pytest test
 
 
 def make(name: str, **kwargs: Any) -> Any:
-    """Build the env registered under ``name`` with ``kwargs``.
+    """Build the env registered under ``name`` with ``kwargs``; every action is checked against its action
+    spec before the env steps (:mod:`reirl_torch.envs.action_check`).
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones).
     """
+    from reirl_torch.envs.action_check import with_action_check
+
     if name.startswith(GYM_PREFIX):
-        return make_gym(name[len(GYM_PREFIX):], **kwargs)
-    return _resolve(name)[0](**kwargs)
+        return with_action_check(make_gym(name[len(GYM_PREFIX):], **kwargs), name)
+    return with_action_check(_resolve(name)[0](**kwargs), name)
 
 
 def has_expert(name: str) -> bool:
