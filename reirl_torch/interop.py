@@ -123,16 +123,24 @@ def trajectories_to_arrays(traj: Any) -> dict[str, np.ndarray]:
 
 
 def _check_transitions(arrays: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
+    from reirl_torch.validation import UserError
+
     for name in (*_STEP_KEYS, "lengths"):
         if name not in arrays:
-            raise ValueError(f"{where}: missing array {name!r} (has {sorted(arrays)}).")
+            raise UserError(f"{where}: missing array {name!r} (has {sorted(arrays)}).")
     lengths = np.asarray(arrays["lengths"])
+    if lengths.ndim != 1 or lengths.size == 0 or lengths.dtype.kind not in "iu":
+        raise UserError(f"{where}: 'lengths' must be a non-empty 1-d integer array, got {lengths.dtype} {lengths.shape}.")
     S = int(lengths.sum())
     if (lengths < 1).any():
-        raise ValueError(f"{where}: every episode needs >= 1 step, got lengths {lengths.tolist()}.")
+        raise UserError(f"{where}: every episode needs >= 1 step, got lengths {lengths.tolist()}.")
     for name in (*_STEP_KEYS, *(("rews",) if "rews" in arrays else ())):
-        if arrays[name].shape[0] != S:
-            raise ValueError(f"{where}: {name!r} has {arrays[name].shape[0]} rows, expected sum(lengths) = {S}.")
+        if np.ndim(arrays[name]) == 0 or arrays[name].shape[0] != S:
+            raise UserError(f"{where}: {name!r} has shape {np.shape(arrays[name])}, expected {S} rows (sum(lengths)).")
+        if arrays[name].dtype.kind == "f" and not np.isfinite(arrays[name]).all():
+            raise UserError(f"{where}: {name!r} has NaN/inf entries.")
+    if arrays["dones"].dtype.kind not in "bui":
+        raise UserError(f"{where}: 'dones' must be boolean, got {arrays['dones'].dtype}.")
     ends = np.cumsum(lengths) - 1
     if not arrays["dones"][ends].all() or int(arrays["dones"].sum()) != len(lengths):
         raise ValueError(f"{where}: 'dones' must be True exactly on each episode's last step (lengths {lengths.tolist()}).")
@@ -150,13 +158,21 @@ def save_transitions(traj: Any, path: str | os.PathLike, **metadata: Any) -> Pat
 
 
 def _load_npz(path: str | os.PathLike, fmt: str) -> dict[str, np.ndarray]:
+    import zipfile
+
+    from reirl_torch.validation import MissingFileError, UserError
+
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"{path} does not exist.")
-    with np.load(path, allow_pickle=False) as f:
-        arrays = {k: f[k] for k in f.files}
+        raise MissingFileError(f"{path} does not exist (or is not a file); give the path of a {fmt!r} .npz file.")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}  # reads every member: a truncated or corrupt one fails here
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zipfile.LargeZipFile) as e:
+        raise UserError(f"{path} is not a readable .npz file (truncated or corrupt?): {type(e).__name__}: {e}. "
+                        "Write it again.") from None
     if str(arrays.get("format", "")) != fmt:
-        raise ValueError(f"{path} is not a {fmt!r} file (format {str(arrays.get('format'))!r}).")
+        raise UserError(f"{path} is not a {fmt!r} file (format {str(arrays.get('format'))!r}).")
     return arrays
 
 

@@ -32,6 +32,8 @@ from typing import Any
 import torch
 
 __all__ = [
+    "UserError",
+    "MissingFileError",
     "RULES",
     "check_real",
     "check_int",
@@ -295,6 +297,16 @@ def check_reproduce_args(seeds: Any = 1, samples: Any = (1,), demos: Any = 1, se
 
 # ---------------------------------------------------------------------------------------------- paths
 _URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*://")
+
+
+class UserError(ValueError):
+    """A mistake in what the user gave (a value, a name, a file, a folder), not a bug: its message names the
+    problem and the fix, and the ``reirl`` CLI prints it as one line (exit status 1). A ``ValueError``, so
+    code that catches those keeps working."""
+
+
+class MissingFileError(UserError, FileNotFoundError):
+    """A file or folder the user named does not exist (also a ``FileNotFoundError``)."""
 
 
 def check_local_path(path: Any, name: str = "checkpoint") -> Path:
@@ -595,8 +607,8 @@ def check_action(spec: Any, action: Any, key: Any = "action", where: str = "env"
             out = (a < low - tol) | (a > high + tol)
             if bool(out.any()):
                 raise ValueError(
-                    f"{where}: action {key!r} lies outside the action spec's box [{low.min().item():g}, "
-                    f"{high.max().item():g}] (e.g. {a[out].flatten()[:3].tolist()}); act inside it (e.g. a TanhNormal "
+                    f"{where}: action {key!r} is outside the box [{low.min().item():g}, "
+                    f"{high.max().item():g}] of the action spec (e.g. {a[out].flatten()[:3].tolist()}); act inside it (e.g. a TanhNormal "
                     "rescaled to the box): an env must not clip it, or the recorded action would not be the one executed.")
         return action
     if not bool(spec.is_in(action.to(spec.dtype))):
