@@ -16,46 +16,38 @@ Example:
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 from tensordict import TensorDictBase
-from torchrl.envs import Transform, TransformedEnv
 
 from reirl_torch.validation import check_action
 
-__all__ = ["ActionCheck", "with_action_check"]
-
-# wrapping an env made by make() in another TransformedEnv (a StepCounter, PPO's reward) merges the two,
-# as intended; TorchRL's notice about it would follow every collection on such an env
-warnings.filterwarnings("ignore", message=r"Nested TransformedEnvs are automatically unwrapped", category=UserWarning)
+__all__ = ["check_actions", "with_action_check"]
 
 
-class ActionCheck(Transform):
-    """A TorchRL transform that validates every action leaf of the parent env's ``full_action_spec`` on the
-    way in (``inv``), before the wrapped env steps."""
-
-    def __init__(self, name: str = "env") -> None:
-        super().__init__()
-        self.name = name
-
-    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase:
-        spec = self.parent.full_action_spec if self.parent is not None else None
-        if spec is None:
-            return tensordict
-        for key in spec.keys(True, True):
-            given = tensordict.get(key, None)
-            action = check_action(spec[key], given, key=key if isinstance(key, str) else tuple(key), where=self.name)
-            if action is not given:
-                tensordict.set(key, action)
-        return tensordict
+def check_actions(env: Any, tensordict: TensorDictBase, name: str) -> TensorDictBase:
+    """Every action leaf of ``env.full_action_spec`` in ``tensordict``, checked (a reshaped index is set back)."""
+    spec = env.full_action_spec
+    for key in spec.keys(True, True):
+        given = tensordict.get(key, None)
+        action = check_action(spec[key], given, key=key, where=name)
+        if action is not given:
+            tensordict = tensordict.clone(False).set(key, action)
+    return tensordict
 
 
 def with_action_check(env: Any, name: str) -> Any:
-    """``env`` wrapped in :class:`ActionCheck` (tabular envs check their actions themselves)."""
+    """``env`` itself, its ``_step`` preceded by :func:`check_actions` (tabular envs check their actions
+    themselves). The env keeps its type and transforms: nothing that wraps it later sees a difference."""
     from reirl_torch.envs.tabular import TabularEnv
 
-    if isinstance(env, TabularEnv) or isinstance(env, TransformedEnv) and any(
-            isinstance(t, ActionCheck) for t in getattr(env.transform, "transforms", [env.transform])):
+    if isinstance(env, TabularEnv) or getattr(env, "_reirl_action_check", False):
         return env
-    return TransformedEnv(env, ActionCheck(name))
+    unchecked = env._step
+
+    def _step(tensordict: TensorDictBase) -> TensorDictBase:
+        return unchecked(check_actions(env, tensordict, name))
+
+    env._step = _step
+    env._reirl_action_check = True
+    return env
