@@ -26,6 +26,8 @@ import sys
 import warnings
 from pathlib import Path
 
+from reirl_torch.validation import UserError
+
 __all__ = ["main", "recipe_dirs", "resolve_recipe", "build_parser", "check_fit_args"]
 
 REPRODUCIBLE = ("racetrack", "racetrack_long", "gridworld", "ball_in_cup", "control", "locomotion")
@@ -218,12 +220,14 @@ def _fit_cli_class():
                 return
             hp = check_resume_checkpoint(str(path), self.config[sub].model.get("trusted_modules"))
             if hp:
+                _check_same_env(str(path), hp, self.config[sub].data)
                 self.config = self.parser.parse_object({sub: {"model": hp}}, self.config)
 
         def before_instantiate_classes(self) -> None:
             if self.check_only:  # arguments parsed and validated: stop before building anything
                 raise _ParsedOK
             cfg = self.config[self.subcommand]
+            _check_trainer_settings(cfg.trainer)  # before a folder is reserved or anything is built
             name = self.run_name
             if name is None:
                 cfgs = cfg.get("config") or []
@@ -274,7 +278,12 @@ def _fit_cli_class():
                 ]
             extra = [self._get(self.config_init, c) for c in self._parser(self.subcommand).callback_keys]
             extra.append(RunCheckpoint(dirpath=str(folder), save_top_k=0, save_last=True, enable_version_counter=False))
-            return self._instantiate_trainer({**trainer_cfg, **kwargs}, extra)
+            from lightning.fabric.utilities.exceptions import MisconfigurationException
+
+            try:
+                return self._instantiate_trainer({**trainer_cfg, **kwargs}, extra)
+            except MisconfigurationException as e:  # Lightning's own "the user configured this wrongly"
+                raise UserError(f"trainer settings: {' '.join(str(e).split())} Fix the --trainer.* option it names.") from None
 
         def fit(self, model, **kwargs):
             if self.nothing_to_do:
@@ -301,6 +310,51 @@ def _fit_cli_class():
                 _report_fit(self.run_folder, model)
 
     return ReirlCLI
+
+
+def _check_trainer_settings(trainer) -> None:
+    """``--trainer.*`` values that Lightning would take for something else or fail on late.
+
+    Raises:
+        UserError: naming the option and a valid value.
+    """
+    import torch
+
+    get = trainer.get if hasattr(trainer, "get") else lambda k, d=None: getattr(trainer, k, d)
+    for name, minimum, meaning in (("max_epochs", 0, "0 trains nothing; Lightning's -1 (no limit) does not end a fit"),
+                                   ("min_epochs", 0, ""), ("max_steps", -1, "-1 means no limit"),
+                                   ("log_every_n_steps", 1, "")):
+        value = get(name, None)
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            raise UserError(f"--trainer.{name} {value!r} is invalid: it must be an integer >= {minimum}"
+                            + (f" ({meaning})" if meaning else "") + f"; e.g. --trainer.{name} {max(minimum, 20) if name == 'max_epochs' else max(minimum, 1)}.")
+    accelerator = get("accelerator", None)
+    if isinstance(accelerator, str):
+        wanted = accelerator.lower()
+        if wanted in ("gpu", "cuda") and not torch.cuda.is_available():
+            raise UserError(f"--trainer.accelerator {accelerator}: this machine has no CUDA GPU (torch "
+                            f"{torch.__version__}, torch.cuda.is_available() is False); use --trainer.accelerator cpu "
+                            "(the default) or install a CUDA build of torch on a GPU machine.")
+        if wanted == "mps" and not torch.backends.mps.is_available():
+            raise UserError(f"--trainer.accelerator {accelerator}: Apple MPS is not available here; use --trainer.accelerator cpu.")
+
+
+def _check_same_env(path: str, hp: dict, data) -> None:
+    """``--ckpt_path`` must be a fit of the env this config fits (the file's env would otherwise be mixed
+    with this config's data).
+
+    Raises:
+        UserError: naming both envs and the fix.
+    """
+    get = data.get if hasattr(data, "get") else lambda k, d=None: getattr(data, k, d)
+    mine, theirs = (get("env", None), dict(get("env_kwargs", None) or {})), (hp.get("env"), dict(hp.get("env_kwargs") or {}))
+    if mine != theirs:
+        raise UserError(
+            f"--ckpt_path {path} is a fit of env {theirs[0]!r} (env_kwargs {theirs[1]}), but this config fits "
+            f"{mine[0]!r} (env_kwargs {mine[1]}); resume with the recipe the checkpoint was fitted with, or give a "
+            "checkpoint of this recipe.")
 
 
 class _Interrupted(Exception):
@@ -585,14 +639,31 @@ def _reproduce(argv: list[str]) -> int:
 COMMANDS = {"fit": _fit, "evaluate": _evaluate, "recover": _recover, "reproduce": _reproduce}
 
 
+import errno as _errno
+
+_USER_OS_ERRORS = {
+    _errno.ENOSPC: "the disk is full: free space or write elsewhere (--trainer.default_root_dir DIR / --out DIR)",
+    _errno.EDQUOT: "the disk quota is exhausted: free space or write elsewhere (--trainer.default_root_dir DIR / --out DIR)",
+    _errno.EACCES: "permission denied: choose a folder you can write (--trainer.default_root_dir DIR / --out DIR)",
+    _errno.EPERM: "operation not permitted: choose a folder you can write (--trainer.default_root_dir DIR / --out DIR)",
+    _errno.EROFS: "the filesystem is read-only: write elsewhere (--trainer.default_root_dir DIR / --out DIR)",
+    _errno.ENOENT: "no such file or folder: check the path",
+    _errno.ENOTDIR: "a path component is a file, not a folder: check the path",
+    _errno.EISDIR: "a folder is where a file is expected: check the path",
+}
+
+
 def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split()) or type(e).__name__
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``reirl``. A user error (``ValueError`` / ``TypeError`` from validation) becomes one line,
-    ``reirl <command>: <message>``, on stderr (``SystemExit``, exit status 1); ``REIRL_TRACEBACK=1`` re-raises
-    it with its traceback. Argument errors are argparse's / LightningCLI's (exit status 2)."""
+    """Entry point of ``reirl``. A user error (:class:`reirl_torch.validation.UserError`, and ``ValueError`` /
+    ``TypeError`` from validation; a disk that is full, read-only or not writable) becomes one line,
+    ``reirl <command>: <message>``, on stderr (``SystemExit``, exit status 1). Anything else is a bug: one
+    line saying so (exit status 1), its traceback behind ``REIRL_TRACEBACK=1`` (which re-raises every error
+    with its traceback). A fit stopped by SIGTERM / Ctrl-C exits 143 / 130 after saying how to resume.
+    Argument errors are argparse's / LightningCLI's (exit status 2)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__)
@@ -605,10 +676,25 @@ def main(argv: list[str] | None = None) -> int:
     except _Interrupted as e:
         print(f"reirl {cmd}: {e}", file=sys.stderr)
         raise SystemExit(e.status) from None
-    except (ValueError, TypeError) as e:
+    except (UserError, ValueError, TypeError) as e:  # user errors: validation's UserError (and ValueError/TypeError)
         if os.environ.get("REIRL_TRACEBACK"):
             raise
         raise SystemExit(f"reirl {cmd}: {_one_line(e)}") from None  # printed as one line on stderr, exit status 1
+    except OSError as e:
+        if os.environ.get("REIRL_TRACEBACK"):
+            raise
+        if e.errno in _USER_OS_ERRORS:  # the machine refused a write/read the user asked for
+            where = f" {e.filename}" if e.filename else ""
+            raise SystemExit(f"reirl {cmd}: cannot write or read{where}: {e.strerror}; {_USER_OS_ERRORS[e.errno]}") from None
+        raise SystemExit(f"reirl {cmd}: internal error ({type(e).__name__}: {_one_line(e)}); this is a bug: rerun "
+                         "with REIRL_TRACEBACK=1 for the traceback and report it.") from None
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except Exception as e:  # noqa: BLE001 - a genuine bug: its traceback is kept behind REIRL_TRACEBACK=1
+        if os.environ.get("REIRL_TRACEBACK"):
+            raise
+        raise SystemExit(f"reirl {cmd}: internal error ({type(e).__name__}: {_one_line(e)}); this is a bug: rerun "
+                         "with REIRL_TRACEBACK=1 for the traceback and report it.") from None
 
 
 if __name__ == "__main__":

@@ -45,6 +45,7 @@ __all__ = [
     "check_tensor",
     "check_finite",
     "check_theta",
+    "check_gym_id",
     "check_action",
     "check_state_finite",
     "check_log_probs",
@@ -438,6 +439,7 @@ def check_env(env: Any, env_kwargs: Any = None) -> None:
     if env.startswith(_envs.GYM_PREFIX):  # any gymnasium id through TorchRL's GymEnv (kwargs go to GymEnv)
         if len(env) == len(_envs.GYM_PREFIX):
             raise ValueError(f"env {env!r} names no gymnasium id; write e.g. 'gym:Pendulum-v1'.")
+        check_gym_id(env[len(_envs.GYM_PREFIX):])
         if env_kwargs is not None:
             if not isinstance(env_kwargs, Mapping):
                 raise TypeError(f"env_kwargs must be a dict, got {type(env_kwargs).__name__} {env_kwargs!r}.")
@@ -686,6 +688,41 @@ def _str_path(value: Any, name: str) -> Any:
     return value
 
 
+def _existing_path(value: Any, name: str) -> Any:
+    """A local file or folder the user named as input, which must exist (checked before any work)."""
+    path = check_local_path(_str_path(value, name), name)
+    if not path.exists():
+        raise MissingFileError(f"{name} {value} does not exist (relative paths start at the working folder "
+                               f"{os.getcwd()}); give the path of an existing file or folder.")
+    return value
+
+
+def check_gym_id(env_id: str, where: str = "env") -> None:
+    """A ``gym:`` id must name a registered gymnasium env. The ``"module:Id"`` form (gymnasium imports
+    ``module`` to register it) is accepted only for a trusted module (``--trust``).
+
+    Raises:
+        UserError: for an unknown id (gymnasium's suggestion included) or an untrusted module.
+    """
+    if ":" in env_id:
+        from reirl_torch.trust import is_trusted, trust_hint, trusted_modules
+
+        module = env_id.split(":", 1)[0]
+        if not module or not all(p.isidentifier() for p in module.split(".")):
+            raise UserError(f"{where} 'gym:{env_id}': {module!r} is not a module name; write e.g. gym:Pendulum-v1.")
+        if not is_trusted(module, trusted_modules()):
+            raise UserError(f"{where} 'gym:{env_id}' would import module {module!r} (gymnasium's 'module:Id' form), "
+                            f"outside the trusted modules {list(trusted_modules())}; nothing was imported. "
+                            f"{trust_hint(module)[0].upper()}{trust_hint(module)[1:]}.")
+    import gymnasium
+
+    try:
+        gymnasium.spec(env_id)
+    except gymnasium.error.Error as e:
+        raise UserError(f"{where} 'gym:{env_id}' is not a registered gymnasium env ({' '.join(str(e).split())}); "
+                        "write an installed id, e.g. gym:Pendulum-v1 or gym:CartPole-v1.") from None
+
+
 #: Rules by argument name, shared by the constructors (``check_hparams``) and checkpoint loading.
 RULES: dict[str, Callable[[Any, str], Any]] = {
     "gamma": _opt(check_gamma),
@@ -698,7 +735,7 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "subgradient_steps": _positive_int,
     "max_theta_norm": _opt(_positive_real),
     "ess_warn_fraction": lambda v, n: check_real(v, n, low=0.0, high=1.0),
-    "samples_path": _opt(_str_path),
+    "samples_path": _opt(_existing_path),
     "subgradient_lr": _positive_real,
     "optimizer": _optimizer,
     "num_demos": _positive_int,
@@ -712,7 +749,7 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "max_rounds": _opt(_nonneg_int),
     "num_shards": _opt(_positive_int),
     "seed": _opt(_nonneg_int),
-    "demos_path": _opt(_str_path),
+    "demos_path": _opt(_existing_path),
 }
 
 

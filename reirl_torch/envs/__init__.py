@@ -115,6 +115,10 @@ def make_gym(env_id: str, batch_size: Any = None, seed: int | None = None, **kwa
 
     from torchrl.envs import GymEnv, SerialEnv
 
+    from reirl_torch.validation import check_gym_id
+
+    check_gym_id(env_id)  # unknown ids and untrusted "module:Id" forms, before gymnasium imports anything
+
     kwargs.setdefault("categorical_action_encoding", True)
     size = [] if batch_size is None else list(torch.Size(batch_size))
     if len(size) > 1:
