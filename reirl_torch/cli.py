@@ -91,6 +91,16 @@ def _int_at_least(minimum: int, name: str):
     return _arg(parse)
 
 
+def _seed_arg(text: str) -> int:
+    """``--seed``: an integer in [0, 2**32 - 1] (:func:`reirl_torch.seeding.check_seed`)."""
+    from reirl_torch.seeding import check_seed
+
+    try:
+        return check_seed(text, "--seed")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
 def check_resume_checkpoint(path: str | None, trusted_modules: list[str] | None = None) -> dict | None:
     """``reirl fit --ckpt_path``: refuse URLs and corrupt/truncated files and check the stored hparams,
     before Lightning touches the file (it is then read by ``AtomicCheckpointIO``, ``weights_only=True``).
@@ -215,6 +225,11 @@ def _fit_cli_class():
             """Lightning's own version merges the file's hyperparameters into the model config (which would let
             a file set ``trusted_modules``); ours checks the file first and never takes its trust list."""
             sub = self.config.get("subcommand")
+            seed = self.config[sub].get("seed_everything") if sub else None
+            if seed is not None and not isinstance(seed, bool):  # (before Lightning's seed_everything uses it)
+                from reirl_torch.seeding import check_seed
+
+                check_seed(seed, "--seed_everything")
             path = self.config[sub].get("ckpt_path") if sub else None
             if not path or self.check_only:  # check_fit_args parses the command line only
                 return
@@ -511,7 +526,7 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--trials", type=_int_at_least(1, "--trials"), default=None, help="evaluation trials (default: the paper's 1000)")
         p.add_argument("--horizon", type=_int_at_least(1, "--horizon"), default=None,
                        help="steps per trial (default: the paper's, 50 racetrack / 100 gridworld; required for other envs)")
-        p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
+        p.add_argument("--seed", type=_seed_arg, default=0)
         p.add_argument("--trust", action="append", metavar="MODULE", help=TRUST_HELP)
         p.add_argument("--json", action="store_true", help="print JSON only")
         return p
@@ -525,7 +540,7 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--out", default=None, help="folder for policy.pt (weights-only, with its config) and recover.json")
         p.add_argument("--frames", type=_int_at_least(1, "--frames"), default=None, help="PPO budget in env steps (default: the env's preset)")
         p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=None, help="evaluation episodes (default: 10; 100 on tabular envs)")
-        p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
+        p.add_argument("--seed", type=_seed_arg, default=0)
         p.add_argument("--quiet", action="store_true", help="no progress bar")
         p.add_argument("--json", action="store_true", help="print the summary as JSON")
         return p
@@ -537,11 +552,11 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--seeds", type=_int_at_least(1, "--seeds"), default=None, help="number of seeds (default: 5 tabular, 3 ball_in_cup)")
         p.add_argument("--samples", type=_arg(check_samples_list), default=None, help="comma-separated numbers of sampled trajectories, e.g. 10,20,50")
         p.add_argument("--demos", type=_int_at_least(1, "--demos"), default=10, help="expert demonstrations (tabular)")
-        p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0, help="base seed; run i uses BASE + i")
+        p.add_argument("--seed", type=_seed_arg, default=0, help="base seed; run i uses BASE + i")
         p.add_argument("--out", type=str, default=None,
                        help="output folder (default: runs/reproduce/<benchmark>/version_<k>, a new k per run)")
         p.add_argument("--quick", action="store_true", help="tiny smoke run")
-        p.add_argument("--methods", type=str, default=None, help="tabular, locomotion: comma-separated subset of the methods")
+        p.add_argument("--methods", type=str, default=None, help="tabular, control, locomotion: comma-separated subset of the methods")
         p.add_argument("--from-scratch", action="store_true",
                        help="locomotion: PPO rows start from a fresh actor instead of the BC actor (rows <method>_scratch)")
         p.add_argument("--features", type=str, default="classes", help="gridworld learner features: classes|onehot|spatial")
@@ -590,10 +605,48 @@ def _recover(argv: list[str]) -> int:
     return 0
 
 
+_TABULAR_OPTIONS = {"seeds", "samples", "demos", "seed", "out", "quick", "methods", "features", "reirl_optimizer",
+                    "reirl_steps", "reirl_step_size", "reirl_l2", "hoeffding_delta"}
+REPRODUCE_OPTIONS: dict[str, set[str]] = {
+    "racetrack": _TABULAR_OPTIONS - {"features"}, "racetrack_long": _TABULAR_OPTIONS - {"features"},
+    "gridworld": _TABULAR_OPTIONS,
+    "ball_in_cup": {"seeds", "samples", "seed", "out", "quick"},
+    "control": {"seeds", "seed", "out", "quick", "methods"},
+    "locomotion": {"seeds", "seed", "out", "quick", "methods", "from_scratch"},
+}
+"""The options each benchmark of ``reirl reproduce`` uses; any other given option is an error."""
+
+
+def _given_options(parser: argparse.ArgumentParser, argv: list[str]) -> dict[str, str]:
+    """``{dest: flag}`` of the options written on the command line (not their defaults)."""
+    out = {}
+    for token in argv:
+        flag = token.split("=", 1)[0]
+        action = parser._option_string_actions.get(flag)
+        if action is not None and action.dest != "help":
+            out[action.dest] = flag
+    return out
+
+
+def _methods(text: str, known: tuple[str, ...], benchmark: str) -> tuple[str, ...]:
+    methods = tuple(m.strip() for m in text.split(",") if m.strip())
+    unknown = [m for m in methods if m not in known]
+    if unknown or not methods:
+        raise UserError(f"reproduce {benchmark} --methods: unknown method(s) {unknown or [text]}; choose from "
+                        f"{', '.join(known)} (comma-separated).")
+    return methods
+
+
 def _reproduce(argv: list[str]) -> int:
-    a = build_parser("reproduce").parse_args(argv)
+    parser = build_parser("reproduce")
+    a = parser.parse_args(argv)
     if a.benchmark not in REPRODUCIBLE:
         raise SystemExit(f"reirl reproduce: unknown benchmark {a.benchmark!r}; known: {', '.join(REPRODUCIBLE)}")
+    unused = {d: f for d, f in _given_options(parser, argv).items() if d not in REPRODUCE_OPTIONS[a.benchmark]}
+    if unused:
+        used = sorted("--" + d.replace("_", "-") for d in REPRODUCE_OPTIONS[a.benchmark])
+        raise UserError(f"reproduce {a.benchmark} does not use {', '.join(sorted(unused.values()))}; it takes "
+                        f"{', '.join(used)}. Remove the option (it would be ignored).")
     samples = a.samples
     from reirl_torch import runs
 
@@ -604,14 +657,16 @@ def _reproduce(argv: list[str]) -> int:
     if samples is not None:
         kw["samples"] = samples
     if a.benchmark == "control":
-        from reirl_torch.reproduce.control import reproduce_control
+        from reirl_torch.reproduce.control import METHODS as CONTROL_METHODS, reproduce_control
 
-        reproduce_control(seeds=a.seeds or (2 if a.quick else 5), seed=a.seed, out=out,
+        methods = _methods(a.methods, CONTROL_METHODS, "control") if a.methods else CONTROL_METHODS
+        reproduce_control(seeds=a.seeds or (2 if a.quick else 5), seed=a.seed, out=out, methods=methods,
                           frames=4096 if a.quick else None)
     elif a.benchmark == "locomotion":
-        from reirl_torch.reproduce.locomotion import LOCOMOTION_METHODS, QUICK, reproduce_locomotion
+        from reirl_torch.reproduce.locomotion import CONTROL_METHODS, LOCOMOTION_METHODS, QUICK, reproduce_locomotion
 
-        methods = tuple(m.strip() for m in a.methods.split(",")) if a.methods else LOCOMOTION_METHODS
+        methods = (_methods(a.methods, LOCOMOTION_METHODS + CONTROL_METHODS, "locomotion") if a.methods
+                   else LOCOMOTION_METHODS)
         settings = dict(QUICK) if a.quick else None
         if a.from_scratch:
             settings = {**(settings or {}), "warm_start": None}
@@ -627,7 +682,9 @@ def _reproduce(argv: list[str]) -> int:
         reirl = {k: v for k, v in {"optimizer": a.reirl_optimizer, "steps": a.reirl_steps, "step_size": a.reirl_step_size,
                                    "l2": a.reirl_l2, "hoeffding_delta": a.hoeffding_delta}.items() if v is not None}
         if a.methods:
-            kw["methods"] = tuple(m.strip() for m in a.methods.split(","))
+            from reirl_torch.reproduce.tabular import METHODS as TABULAR_METHODS
+
+            kw["methods"] = _methods(a.methods, TABULAR_METHODS, a.benchmark)
         reproduce_tabular(a.benchmark, demos=a.demos, features=a.features, reirl=reirl, **kw)
     if not a.out:
         runs.link_latest(out)

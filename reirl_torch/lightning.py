@@ -987,7 +987,9 @@ def fit_reward(
         >>> fit_reward(REIRLModule(env="gridworld", env_kwargs={"size": 5}, l2=1.0), dm, max_epochs=1).theta.shape
         torch.Size([3])
     """
-    L.seed_everything(seed, verbose=False)
+    from reirl_torch.seeding import derive
+
+    L.seed_everything(derive(seed), verbose=False)
     settings: dict[str, Any] = dict(
         max_epochs=max_epochs,
         logger=not quiet,

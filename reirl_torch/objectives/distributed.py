@@ -96,7 +96,9 @@ def shard_seed(seed: int, shard: int) -> int:
     """
     if shard < 0:
         raise ValueError(f"shard must be >= 0, got {shard}.")
-    return int(seed) + _SHARD_SEED_STRIDE * int(shard)
+    from reirl_torch.seeding import derive
+
+    return derive(int(seed), _SHARD_SEED_STRIDE * int(shard))  # in [0, 2**32) for any seed
 
 
 def shards_of_rank(num_shards: int, rank: int, world_size: int) -> range:

@@ -206,9 +206,11 @@ reproduces them): CartPole's expert was trained with the preset before its 2026-
 
 def run_seeds(seed: int) -> dict[str, int]:
     """Distinct seed streams of run ``seed`` (a record depends only on its own (method, task, seed))."""
-    root = 1_000_003 * int(seed) + 17
-    return {"demos": root + 1, "samples": root + 2, "ppo": root + 3, "eval": root + 4, "bc": root + 5,
-            "rounds": root + 6}
+    from reirl_torch.seeding import derive
+
+    root = 1_000_003 * int(seed) + 17  # (derive: in range for every seed; unchanged below seed 4291)
+    return {"demos": derive(root, 1), "samples": derive(root, 2), "ppo": derive(root, 3), "eval": derive(root, 4),
+            "bc": derive(root, 5), "rounds": derive(root, 6)}
 
 
 def collect(env_name: str, policy: Any | None, num: int, *, seed: int, deterministic: bool = True,

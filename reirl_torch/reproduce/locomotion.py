@@ -208,7 +208,9 @@ def reirl_fit(task: str, demos_path: str | Path, *, seed: int, init_policy: str 
         from reirl_torch.ppo import load_policy
 
         extra = {"sampling_policy": load_policy(init_policy, log_prob_key=keys.SAMPLING_LOG_PROB)[0], "baseline": "sampling"}
-    L.seed_everything(seed, workers=False, verbose=False)
+    from reirl_torch.seeding import derive
+
+    L.seed_everything(derive(seed), workers=False, verbose=False)
     dm = REIRLDataModule(env=cfg["env"], demos_path=str(demos_path), num_samples=rc["num_samples"],
                          num_envs=rc["num_samples"], seed=seed, resample_every=rc["resample_every"],
                          resample_size=rc["resample_size"], round_trainer="ppo", round_kwargs=round_kwargs, **extra)
