@@ -230,6 +230,8 @@ def check_fit_class_paths(argv: list[str], trusted: Iterable[str]) -> None:
             _check(collect_class_paths(cfg), allowed, shown, where)
             for dotted in _CLASS_VALUED:  # plain dotted names where a class is expected
                 _check(_plain_names(_get(cfg, dotted)), allowed, shown, f"{where} ({dotted})")
+            for section in _PARSER_BUILT:  # callables named in the init_args the parser will build
+                _check(_import_like_strings(_get(cfg, section)), allowed, shown, f"{where} ({section})")
             continue
         key = key.removeprefix("fit.")
         parsed = _load_yaml(value)
@@ -243,6 +245,49 @@ def check_fit_class_paths(argv: list[str], trusted: Iterable[str]) -> None:
         elif key in _CLASS_VALUED:
             _check(_plain_names(parsed), allowed, shown, where)
         _check(collect_class_paths(parsed), allowed, shown, where)
+        if key.split(".")[0] in _PARSER_BUILT:
+            if isinstance(parsed, str) and any(key.startswith(c + ".") for c in _CLASS_VALUED):
+                _check(_import_like_strings({"init_args": {"v": parsed}}), allowed, shown, where)
+            _check(_import_like_strings(parsed if isinstance(parsed, (dict, list)) else {}), allowed, shown, where)
+
+
+_PARSER_BUILT = ("trainer", "optimizer", "lr_scheduler")  # sections whose class specs the parser instantiates
+
+
+def _import_like_strings(obj: Any) -> list[str]:
+    """Strings inside ``init_args`` that name an importable module's attribute (``os.system``): the parser
+    resolves such a value of a ``Callable``-typed argument by importing it. Only top-level modules are
+    located (``find_spec``: nothing runs)."""
+    import importlib.util
+    import re
+
+    out: list[str] = []
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            if k == "init_args":
+                for s in _strings(v):
+                    if re.fullmatch(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)+", s):
+                        try:
+                            found = importlib.util.find_spec(s.split(".")[0]) is not None
+                        except (ImportError, ValueError):
+                            found = False
+                        if found:
+                            out.append(s)
+            out += _import_like_strings(v)
+    elif isinstance(obj, list):
+        for v in obj:
+            out += _import_like_strings(v)
+    return out
+
+
+def _strings(obj: Any) -> list[str]:
+    if isinstance(obj, str):
+        return [obj]
+    if isinstance(obj, dict):
+        return [s for v in obj.values() for s in _strings(v)]
+    if isinstance(obj, list):
+        return [s for v in obj for s in _strings(v)]
+    return []
 
 
 def _get(cfg: Any, dotted: str) -> Any:
@@ -262,8 +307,8 @@ def _plain_names(value: Any) -> list[str]:
 
 def _check(paths: list[Any], allowed: tuple[str, ...], shown: tuple[str, ...], where: str) -> None:
     for path in paths:
-        if isinstance(path, str) and is_trusted(path, allowed):
-            continue
+        if isinstance(path, str) and (is_trusted(path, allowed) or path.isidentifier()):
+            continue  # (a bare class name is resolved by the parser among already imported subclasses)
         check_class_paths([path], shown, where)
 
 

@@ -84,6 +84,9 @@ CLI_FORMS = [
     ["--model.features", f"{{class_path: {EVIL}.X}}"],
     ["--model", f"{{features: {{class_path: {EVIL}.X}}}}"],
     ["--config", f"{{trainer: {{callbacks: [{EVIL}.X]}}}}"],
+    # a Callable argument of a trusted class: the parser would import the function named
+    ["--trainer.callbacks", "{class_path: lightning.pytorch.callbacks.LambdaCallback, init_args: {on_fit_start: os.system}}"],
+    ["--trainer.callbacks", "LambdaCallback", "--trainer.callbacks.on_fit_start", f"{EVIL}.X"],
 ]
 
 
@@ -103,6 +106,21 @@ def test_the_parser_itself_refuses_untrusted_imports(extra, tmp_path, evil, monk
         cli.main(["fit", "--config", _config(tmp_path), *extra])
     assert not evil.exists() and EVIL not in sys.modules
     assert not (tmp_path / "MARKER").exists() and not (tmp_path / "CALLED").exists()
+
+
+def test_lightning_callbacks_still_work(tmp_path, monkeypatch):
+    """Lightning's own callbacks need no --trust (by full path or by the parser's short name)."""
+    monkeypatch.chdir(tmp_path)
+    for spec in ("{class_path: lightning.pytorch.callbacks.EarlyStopping, init_args: {monitor: negative_dual}}",
+                 "{class_path: EarlyStopping, init_args: {monitor: negative_dual}}"):
+        assert cli.main(["fit", "--config", _config(tmp_path), "--model.l2", "1.0", "--trainer.callbacks", spec]) == 0
+
+
+def test_a_config_with_lambda_callback_is_refused(tmp_path, evil):
+    cb = [{"class_path": "lightning.pytorch.callbacks.LambdaCallback", "init_args": {"on_fit_start": "os.system"}}]
+    with pytest.raises(SystemExit, match="'os.system'.*--trust"):
+        cli.main(["fit", "--config", _config(tmp_path, trainer__callbacks=cb)])
+    _nothing_ran(tmp_path, evil)
 
 
 def test_trusted_functions_are_never_called(tmp_path, monkeypatch):
