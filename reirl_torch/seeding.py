@@ -42,8 +42,10 @@ def check_seed(value: Any, name: str = "seed") -> int:
             else:
                 raise ValueError
         except ValueError:
-            raise UserError(f"{name} must be an integer in [0, {MAX_SEED}], got {value!r}.") from None
-    if not 0 <= value <= MAX_SEED:
+            raise UserError(f"{name} must be an integer >= 0 (at most {MAX_SEED}), got {value!r}.") from None
+    if value < 0:
+        raise UserError(f"{name} must be an integer >= 0 (at most {MAX_SEED}), got {value}; e.g. {name} 0.")
+    if value > MAX_SEED:
         raise UserError(f"{name} must be in [0, {MAX_SEED}] (what numpy and Lightning accept), got {value}; "
                         f"e.g. {name} {value % SEED_LIMIT}.")
     return int(value)
