@@ -283,7 +283,7 @@ def check_reproduce_args(seeds: Any = 1, samples: Any = (1,), demos: Any = 1, se
     integers, ``demos >= 1``, a base ``seed >= 0`` (an empty run would write an empty results.json)."""
     check_int(seeds, "seeds", minimum=1, fix="a reproduction needs at least one seed (e.g. --seeds 5).")
     check_int(demos, "demos", minimum=1, fix="RE-IRL needs at least one expert demonstration.")
-    check_int(seed, "seed", minimum=0)
+    check_int(seed, "seed", minimum=0, maximum=_MAX_SEED, fix="seeds are in [0, 2**32 - 1].")
     if isinstance(samples, str):
         raise TypeError(f"samples must be a sequence of integers, got the string {samples!r}; use check_samples_list to parse it.")
     try:
@@ -421,7 +421,7 @@ def _check_env_kwarg(env: str, key: str, value: Any) -> None:
     elif key in ("max_steps", "max_episode_steps") and value is not None:
         check_int(value, where, minimum=1)
     elif key in ("seed", "reward_seed") and value is not None:
-        check_int(value, where, minimum=0)
+        check_int(value, where, minimum=0, maximum=_MAX_SEED, fix="seeds are in [0, 2**32 - 1].")
     elif key == "size" and env == "gridworld":
         check_int(value, where, minimum=2, maximum=MAX_GRID_SIZE,
                   fix=f"a {value}x{value} grid needs ~{1e-9 * 1024 * float(value) ** 2:.1f} GB of tables" if isinstance(value, int) else "")
@@ -688,6 +688,13 @@ def _str_path(value: Any, name: str) -> Any:
     return value
 
 
+_MAX_SEED = 2**32 - 1  # = reirl_torch.seeding.MAX_SEED (what numpy and Lightning's seed_everything accept)
+
+
+def _seed_value(value: Any, name: str) -> int:
+    return check_int(value, name, minimum=0, maximum=_MAX_SEED, fix="seeds are in [0, 2**32 - 1].")
+
+
 def _existing_path(value: Any, name: str) -> Any:
     """A local file or folder the user named as input, which must exist (checked before any work)."""
     path = check_local_path(_str_path(value, name), name)
@@ -748,7 +755,7 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "resample_size": _opt(_positive_int),
     "max_rounds": _opt(_nonneg_int),
     "num_shards": _opt(_positive_int),
-    "seed": _opt(_nonneg_int),
+    "seed": _opt(_seed_value),
     "demos_path": _opt(_existing_path),
 }
 

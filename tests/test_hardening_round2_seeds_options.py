@@ -97,3 +97,12 @@ def test_control_methods_are_passed_on(tmp_path, monkeypatch):
     monkeypatch.setattr(control, "reproduce_control", fake)
     assert cli.main(["reproduce", "control", "--methods", "reirl,gail", "--out", str(tmp_path / "out"), "--quick"]) == 0
     assert tuple(seen["methods"]) == ("reirl", "gail")
+
+
+@pytest.mark.parametrize("option", ["--data.seed", "--data.env_kwargs"])
+def test_config_seeds_out_of_range_are_refused(option, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    value = str(2**40) if option == "--data.seed" else f"{{reward_seed: {2**40}}}"
+    with pytest.raises(SystemExit, match=r"seed.* must be an integer in \[0, 4294967295\]"):
+        cli.main(["fit", "gridworld", option, value])
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").rglob("version_*"))

@@ -181,3 +181,20 @@ def test_trust_values_are_module_names():
             trust.split_trust_values([bad])
     with pytest.raises(ValueError, match="needs a module name"):
         trust.pop_trust_args(["--trust"])
+
+
+def test_checkpoint_cannot_name_a_gym_module(tmp_path, evil):
+    """gymnasium imports the module of a 'module:Id' env; a checkpoint naming one is refused unimported."""
+    import torch
+
+    from reirl_torch.lightning import load_reirl_checkpoint
+
+    ck = torch.load(trust.__file__.replace("reirl_torch/trust.py", "checkpoints/racetrack.ckpt"), weights_only=True)
+    ck["hyper_parameters"]["env"] = f"gym:{EVIL}:X-v0"
+    path = tmp_path / "gym.ckpt"
+    torch.save(ck, path)
+    with pytest.raises(ValueError, match=f"--trust {EVIL}"):
+        load_reirl_checkpoint(path)
+    with pytest.raises(SystemExit, match=f"--trust {EVIL}"):
+        cli.main(["evaluate", "--ckpt", str(path), "--trials", "2"])
+    assert not evil.exists() and EVIL not in sys.modules
