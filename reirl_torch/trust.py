@@ -151,18 +151,24 @@ def check_class_paths(paths: Iterable[Any], trusted: Iterable[str], where: str) 
             )
 
 
-def collect_class_paths(obj: Any) -> list[str]:
-    """Every ``class_path`` value in a nested structure of dicts and lists (YAML / JSON), importing nothing."""
+def collect_class_paths(obj: Any, _seen: set | None = None) -> list[str]:
+    """Every ``class_path`` value in a nested structure of dicts and lists (YAML / JSON), importing nothing
+    (a value shared through YAML aliases is visited once)."""
+    seen = set() if _seen is None else _seen
     out: list[Any] = []
+    if isinstance(obj, (dict, list, tuple)):
+        if id(obj) in seen:
+            return out
+        seen.add(id(obj))
     if isinstance(obj, dict):
         for k, v in obj.items():
             if k == "class_path":
                 out.append(v)
             else:
-                out += collect_class_paths(v)
+                out += collect_class_paths(v, seen)
     elif isinstance(obj, (list, tuple)):
         for v in obj:
-            out += collect_class_paths(v)
+            out += collect_class_paths(v, seen)
     return out
 
 
@@ -171,13 +177,30 @@ _CLASS_VALUED = ("trainer.callbacks", "trainer.logger", "trainer.plugins", "trai
                  "trainer.profiler", "optimizer", "lr_scheduler", "data.sampling_policy", "data.baseline", "model.features")
 
 
-def _load_yaml(text: str) -> Any:
+def _load_yaml(text: str, where: str = "a command-line value") -> Any:
     import yaml
 
     try:
-        return yaml.safe_load(text)
+        value = yaml.safe_load(text)
     except yaml.YAMLError:
         return text
+    _check_acyclic(value, where)
+    return value
+
+
+def _check_acyclic(obj: Any, where: str, _path: frozenset = frozenset(), _done: set | None = None) -> None:
+    """YAML aliases can make a structure contain itself; such a config is refused (nothing could walk it).
+    Each shared value is visited once, so an alias "bomb" costs linear time here."""
+    done = set() if _done is None else _done
+    if isinstance(obj, (dict, list)) and id(obj) not in done:
+        if id(obj) in _path:
+            from reirl_torch.validation import UserError
+
+            raise UserError(f"{where} contains itself (a YAML alias '*name' inside the value it names); write the "
+                            "value out instead of aliasing it.")
+        for v in obj.values() if isinstance(obj, dict) else obj:
+            _check_acyclic(v, where, _path | {id(obj)}, done)
+        done.add(id(obj))
 
 
 def _check_config_trust(value: Any, trusted: tuple[str, ...], where: str) -> None:
@@ -225,7 +248,7 @@ def check_fit_class_paths(argv: list[str], trusted: Iterable[str]) -> None:
             p = Path(value)
             text = p.read_text() if p.is_file() else value
             where = f"config {value}" if p.is_file() else "--config"
-            cfg = _load_yaml(text)
+            cfg = _load_yaml(text, where)
             _check_config_trust(_get(cfg, "model.trusted_modules"), shown, where)
             _check(collect_class_paths(cfg), allowed, shown, where)
             for dotted in _CLASS_VALUED:  # plain dotted names where a class is expected
@@ -254,7 +277,7 @@ def check_fit_class_paths(argv: list[str], trusted: Iterable[str]) -> None:
 _PARSER_BUILT = ("trainer", "optimizer", "lr_scheduler")  # sections whose class specs the parser instantiates
 
 
-def _import_like_strings(obj: Any) -> list[str]:
+def _import_like_strings(obj: Any, _seen: set | None = None) -> list[str]:
     """Strings inside ``init_args`` that name an importable module's attribute (``os.system``): the parser
     resolves such a value of a ``Callable``-typed argument by importing it. Only top-level modules are
     located (``find_spec``: nothing runs)."""
@@ -262,10 +285,15 @@ def _import_like_strings(obj: Any) -> list[str]:
     import re
 
     out: list[str] = []
+    seen = set() if _seen is None else _seen
+    if isinstance(obj, (dict, list)):
+        if id(obj) in seen:
+            return out
+        seen.add(id(obj))
     if isinstance(obj, dict):
         for k, v in obj.items():
             if k == "init_args":
-                for s in _strings(v):
+                for s in _strings(v, set()):
                     if re.fullmatch(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)+", s):
                         try:
                             found = importlib.util.find_spec(s.split(".")[0]) is not None
@@ -273,21 +301,21 @@ def _import_like_strings(obj: Any) -> list[str]:
                             found = False
                         if found:
                             out.append(s)
-            out += _import_like_strings(v)
+            out += _import_like_strings(v, seen)
     elif isinstance(obj, list):
         for v in obj:
-            out += _import_like_strings(v)
+            out += _import_like_strings(v, seen)
     return out
 
 
-def _strings(obj: Any) -> list[str]:
+def _strings(obj: Any, seen: set) -> list[str]:
     if isinstance(obj, str):
         return [obj]
-    if isinstance(obj, dict):
-        return [s for v in obj.values() for s in _strings(v)]
-    if isinstance(obj, list):
-        return [s for v in obj for s in _strings(v)]
-    return []
+    if not isinstance(obj, (dict, list)) or id(obj) in seen:
+        return []
+    seen.add(id(obj))
+    values = obj.values() if isinstance(obj, dict) else obj
+    return [s for v in values for s in _strings(v, seen)]
 
 
 def _get(cfg: Any, dotted: str) -> Any:

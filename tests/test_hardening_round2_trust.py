@@ -198,3 +198,25 @@ def test_checkpoint_cannot_name_a_gym_module(tmp_path, evil):
     with pytest.raises(SystemExit, match=f"--trust {EVIL}"):
         cli.main(["evaluate", "--ckpt", str(path), "--trials", "2"])
     assert not evil.exists() and EVIL not in sys.modules
+
+
+def test_hostile_yaml_aliases(tmp_path, monkeypatch):
+    """A config that contains itself is one line; an alias bomb is walked in linear time and then refused
+    by the parser's alias limit (nothing hangs, nothing runs)."""
+    import time
+
+    monkeypatch.chdir(tmp_path)
+    loop = tmp_path / "loop.yaml"
+    loop.write_text("data: &a\n  sampling_policy: *a\n")
+    with pytest.raises(SystemExit, match="contains itself"):
+        cli.main(["fit", "--config", str(loop)])
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 12)]
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text("\n".join(lines) + "\ntrainer:\n  callbacks: *a11\n")
+    start = time.perf_counter()
+    trust.check_fit_class_paths(["--config", str(bomb)], ("reirl_torch",))  # 9**12 paths, 12 lists
+    assert time.perf_counter() - start < 5.0
+    with pytest.raises(SystemExit):
+        cli.main(["fit", "--config", str(bomb)])
+    assert not (tmp_path / "runs").exists()
