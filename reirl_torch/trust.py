@@ -217,6 +217,17 @@ def _check_config_trust(value: Any, trusted: tuple[str, ...], where: str) -> Non
 
 
 def check_fit_class_paths(argv: list[str], trusted: Iterable[str]) -> None:
+    """See :func:`_scan_fit_class_paths`; a value nested too deeply to walk is refused in one line."""
+    try:
+        _scan_fit_class_paths(argv, trusted)
+    except RecursionError:
+        from reirl_torch.validation import UserError
+
+        raise UserError("a config or command-line value is nested too deeply to check (hundreds of levels); "
+                        "write it flat.") from None
+
+
+def _scan_fit_class_paths(argv: list[str], trusted: Iterable[str]) -> None:
     """``reirl fit``'s scan, before the parser runs: every ``class_path`` in the ``--config`` files and in the
     command-line values (and every class-valued argument given as a plain dotted name) lies in ``trusted``
     (or :data:`LIGHTNING_ALLOWED`); a ``model.trusted_modules`` in a config or argument adds no module.

@@ -219,4 +219,8 @@ def test_hostile_yaml_aliases(tmp_path, monkeypatch):
     assert time.perf_counter() - start < 5.0
     with pytest.raises(SystemExit):
         cli.main(["fit", "--config", str(bomb)])
+    deep = tmp_path / "deep.yaml"
+    deep.write_text("data: " + "[" * 5000 + "]" * 5000 + "\n")
+    with pytest.raises(SystemExit, match="nested too deeply"):
+        cli.main(["fit", "--config", str(deep)])
     assert not (tmp_path / "runs").exists()
