@@ -26,7 +26,7 @@ import sys
 import warnings
 from pathlib import Path
 
-from reirl_torch.validation import UserError
+from reirl_torch.errors import UserError
 
 __all__ = ["main", "recipe_dirs", "resolve_recipe", "build_parser", "check_fit_args"]
 

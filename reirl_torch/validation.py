@@ -300,14 +300,7 @@ def check_reproduce_args(seeds: Any = 1, samples: Any = (1,), demos: Any = 1, se
 _URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*://")
 
 
-class UserError(ValueError):
-    """A mistake in what the user gave (a value, a name, a file, a folder), not a bug: its message names the
-    problem and the fix, and the ``reirl`` CLI prints it as one line (exit status 1). A ``ValueError``, so
-    code that catches those keeps working."""
-
-
-class MissingFileError(UserError, FileNotFoundError):
-    """A file or folder the user named does not exist (also a ``FileNotFoundError``)."""
+from reirl_torch.errors import MissingFileError, UserError  # noqa: E402  (the user-error class, re-exported)
 
 
 def check_local_path(path: Any, name: str = "checkpoint") -> Path:
