@@ -25,9 +25,12 @@ import argparse
 import json
 import os
 import re
+import signal
 import sys
 import warnings
 from pathlib import Path
+
+from reirl_torch.errors import UserError
 
 __all__ = ["main", "recipe_dirs", "resolve_recipe", "build_parser", "check_fit_args"]
 
@@ -90,6 +93,16 @@ def _int_at_least(minimum: int, name: str):
         return check_int(value, name, minimum=minimum)
 
     return _arg(parse)
+
+
+def _seed_arg(text: str) -> int:
+    """``--seed``: an integer in [0, 2**32 - 1] (:func:`reirl_torch.seeding.check_seed`)."""
+    from reirl_torch.seeding import check_seed
+
+    try:
+        return check_seed(text, "--seed")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def check_resume_checkpoint(path: str | None, trusted_modules: list[str] | None = None) -> dict | None:
@@ -217,13 +230,17 @@ def _fit_argv(argv: list[str]) -> tuple[list[str], str | None]:
 
 
 def _completed_epochs(ckpt: dict) -> int:
+    """Epochs whose training ended in ``ckpt`` (it is written in the epoch-end hooks, before Lightning counts
+    the epoch as ``completed``; ``processed`` counts it already)."""
     try:
-        return int(ckpt["loops"]["fit_loop"]["epoch_progress"]["current"]["completed"])
+        progress = ckpt["loops"]["fit_loop"]["epoch_progress"]["current"]
+        return int(max(progress["completed"], progress.get("processed", 0)))
     except (KeyError, TypeError, ValueError):
         return int(ckpt.get("epoch", -1)) + 1
 
 
 _RUN_FOLDER_VAR = "REIRL_RUN_FOLDER"
+_reserved: list[Path] = []  # run folders this process reserved (removed again if a failed start left them empty)
 
 
 def _fit_cli_class():
@@ -234,6 +251,13 @@ def _fit_cli_class():
 
     class RunCheckpoint(ModelCheckpoint):
         """``version_<k>/last.ckpt`` after every epoch, and ``runs/fit/<name>/last.ckpt`` linked to it."""
+
+        def on_train_epoch_end(self, trainer, pl_module) -> None:
+            # with save_top_k=0 Lightning writes last.ckpt only "when a top-k file was saved", i.e. never
+            # before the end; ours is written (atomically) at the end of every completed epoch, after the
+            # module's own epoch-end hook (adaptive rounds), so that a resume sees exactly that state
+            if not self._should_skip_saving_checkpoint(trainer):
+                self._save_last_checkpoint(trainer, self._monitor_candidates(trainer))
 
         def _save_checkpoint(self, trainer, filepath: str) -> None:
             super()._save_checkpoint(trainer, filepath)
@@ -262,17 +286,24 @@ def _fit_cli_class():
             """Lightning's own version merges the file's hyperparameters into the model config (which would let
             a file set ``trusted_modules``); ours checks the file first and never takes its trust list."""
             sub = self.config.get("subcommand")
+            seed = self.config[sub].get("seed_everything") if sub else None
+            if seed is not None and not isinstance(seed, bool):  # (before Lightning's seed_everything uses it)
+                from reirl_torch.seeding import check_seed
+
+                check_seed(seed, "--seed_everything")
             path = self.config[sub].get("ckpt_path") if sub else None
             if not path or self.check_only:  # check_fit_args parses the command line only
                 return
             hp = check_resume_checkpoint(str(path), self.config[sub].model.get("trusted_modules"))
             if hp:
+                _check_same_env(str(path), hp, self.config[sub].data)
                 self.config = self.parser.parse_object({sub: {"model": hp}}, self.config)
 
         def before_instantiate_classes(self) -> None:
             if self.check_only:  # arguments parsed and validated: stop before building anything
                 raise _ParsedOK
             cfg = self.config[self.subcommand]
+            _check_trainer_settings(cfg.trainer)  # before a folder is reserved or anything is built
             name = self.run_name
             if name is None:
                 cfgs = cfg.get("config") or []
@@ -288,8 +319,10 @@ def _fit_cli_class():
             child = os.environ.get("LOCAL_RANK", "0") != "0" or os.environ.get("NODE_RANK", "0") != "0"
             if child and os.environ.get(_RUN_FOLDER_VAR):  # a DDP worker that Lightning launched: rank 0's folder
                 self.run_folder = Path(os.environ[_RUN_FOLDER_VAR])
-            else:
-                self.run_folder = runs.run_dir("fit", name, root=root, version=version)
+            else:  # a new run reserves its folder atomically (concurrent fits of one name get distinct ones)
+                self.run_folder = runs.run_dir("fit", name, root=root, version=version, create=True)
+                if version is None:
+                    _reserved.append(self.run_folder)
                 os.environ[_RUN_FOLDER_VAR] = str(self.run_folder)  # inherited by the workers Lightning launches
             cfg.trainer.default_root_dir = str(self.run_folder)
             self.started.update(folder=self.run_folder, resumed=self.resumed, existed=self.run_folder.exists())
@@ -322,20 +355,100 @@ def _fit_cli_class():
                 ]
             extra = [self._get(self.config_init, c) for c in self._parser(self.subcommand).callback_keys]
             extra.append(RunCheckpoint(dirpath=str(folder), save_top_k=0, save_last=True, enable_version_counter=False))
-            return self._instantiate_trainer({**trainer_cfg, **kwargs}, extra)
+            from lightning.fabric.utilities.exceptions import MisconfigurationException
+
+            try:
+                return self._instantiate_trainer({**trainer_cfg, **kwargs}, extra)
+            except MisconfigurationException as e:  # Lightning's own "the user configured this wrongly"
+                raise UserError(f"trainer settings: {' '.join(str(e).split())} Fix the --trainer.* option it names.") from None
 
         def fit(self, model, **kwargs):
             if self.nothing_to_do:
                 print(self.nothing_to_do)
+                if not self.resumed:  # the folder reserved for this run stays unused
+                    for p in sorted(self.run_folder.rglob("*"), reverse=True):
+                        p.unlink() if p.is_file() else p.rmdir()
+                    self.run_folder.rmdir()
                 return
             if self.resumed:  # the earlier metrics.csv was set aside and is merged back below
                 warnings.filterwarnings("ignore", message=r"Experiment logs directory .* exists and is not empty")
-            self.trainer.fit(model, **kwargs)
+            from lightning.pytorch.utilities.exceptions import SIGTERMException
+
+            try:
+                self.trainer.fit(model, **kwargs)
+            except SIGTERMException:  # Lightning stops at the next batch boundary and exits with status 0
+                raise _Interrupted(self.run_folder, "SIGTERM", 128 + signal.SIGTERM) from None
+            except SystemExit as e:  # Lightning's Ctrl-C handling ends in sys.exit(1)
+                if self.trainer.interrupted:
+                    raise _Interrupted(self.run_folder, "SIGINT (Ctrl-C)", 128 + signal.SIGINT) from None
+                raise e
             if self.trainer.is_global_zero:  # under DDP every rank runs this; one merges and reports
                 _merge_metrics(self.run_folder)
                 _report_fit(self.run_folder, model)
 
     return ReirlCLI
+
+
+def _check_trainer_settings(trainer) -> None:
+    """``--trainer.*`` values that Lightning would take for something else or fail on late.
+
+    Raises:
+        UserError: naming the option and a valid value.
+    """
+    import torch
+
+    get = trainer.get if hasattr(trainer, "get") else lambda k, d=None: getattr(trainer, k, d)
+    for name, minimum, meaning in (("max_epochs", 0, "0 trains nothing; Lightning's -1 (no limit) does not end a fit"),
+                                   ("min_epochs", 0, ""), ("max_steps", -1, "-1 means no limit"),
+                                   ("log_every_n_steps", 1, "")):
+        value = get(name, None)
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            raise UserError(f"--trainer.{name} {value!r} is invalid: it must be an integer >= {minimum}"
+                            + (f" ({meaning})" if meaning else "") + f"; e.g. --trainer.{name} {max(minimum, 20) if name == 'max_epochs' else max(minimum, 1)}.")
+    accelerator = get("accelerator", None)
+    if isinstance(accelerator, str):
+        wanted = accelerator.lower()
+        if wanted in ("gpu", "cuda") and not torch.cuda.is_available():
+            raise UserError(f"--trainer.accelerator {accelerator}: this machine has no CUDA GPU (torch "
+                            f"{torch.__version__}, torch.cuda.is_available() is False); use --trainer.accelerator cpu "
+                            "(the default) or install a CUDA build of torch on a GPU machine.")
+        if wanted == "mps" and not torch.backends.mps.is_available():
+            raise UserError(f"--trainer.accelerator {accelerator}: Apple MPS is not available here; use --trainer.accelerator cpu.")
+
+
+def _check_same_env(path: str, hp: dict, data) -> None:
+    """``--ckpt_path`` must be a fit of the env this config fits (the file's env would otherwise be mixed
+    with this config's data).
+
+    Raises:
+        UserError: naming both envs and the fix.
+    """
+    get = data.get if hasattr(data, "get") else lambda k, d=None: getattr(data, k, d)
+    mine, theirs = (get("env", None), dict(get("env_kwargs", None) or {})), (hp.get("env"), dict(hp.get("env_kwargs") or {}))
+    if mine != theirs:
+        raise UserError(
+            f"--ckpt_path {path} is a fit of env {theirs[0]!r} (env_kwargs {theirs[1]}), but this config fits "
+            f"{mine[0]!r} (env_kwargs {mine[1]}); resume with the recipe the checkpoint was fitted with, or give a "
+            "checkpoint of this recipe.")
+
+
+class _Interrupted(Exception):
+    """A fit stopped by a signal: the last completed epoch's ``last.ckpt`` is on disk; exit non-zero."""
+
+    def __init__(self, folder: Path, signame: str, status: int) -> None:
+        ckpt = folder / "last.ckpt"
+        if ckpt.is_file():
+            from reirl_torch.checkpoints import read_checkpoint
+
+            done = _completed_epochs(read_checkpoint(ckpt))
+            what = (f"{ckpt} holds the last completed epoch ({done}); resume with "
+                    f"reirl fit <the same recipe and options> --ckpt_path {ckpt}")
+        else:
+            what = f"no epoch had completed, so there is no checkpoint in {folder}; start the fit again"
+        super().__init__(f"interrupted by {signame}: {what}")
+        self.status = status
 
 
 def _set_metrics_aside(folder: Path) -> None:
@@ -376,7 +489,13 @@ def _report_fit(folder: Path, model) -> None:
     more = f", ... ({len(theta)} in all)" if len(theta) > 12 else ""
     link = folder.parent / "last.ckpt"
     print(f"theta = [{shown}{more}]")
-    print(f"wrote {folder}/ (last.ckpt, metrics.csv, config.yaml, TensorBoard events); {link} -> {folder.name}/last.ckpt")
+    written = [f for f in ("last.ckpt", "metrics.csv", "config.yaml") if (folder / f).is_file()]
+    if any(folder.glob("events.out.tfevents.*")):
+        written.append("TensorBoard events")
+    if not (folder / "last.ckpt").is_file():  # e.g. --trainer.max_epochs 0: nothing was trained
+        print(f"wrote {folder}/ ({', '.join(written) or 'nothing'}); no epoch was trained, so no checkpoint was written")
+        return
+    print(f"wrote {folder}/ ({', '.join(written)}); {link} -> {folder.name}/last.ckpt")
     if getattr(model, "model", None) is not None:  # an exact (tabular) model: plan with the reward
         print(f"next: reirl evaluate --ckpt {link}")
     else:  # no model to plan with: recover a policy with PPO, scored by the true return
@@ -387,15 +506,31 @@ class _ParsedOK(Exception):
     pass
 
 
+def _prepare_fit_argv(argv: list[str]) -> tuple[list[str], str | None, list[str]]:
+    """``--trust`` popped, the recipe resolved, every class path checked (nothing imported), and the trusted
+    modules passed on as ``--model.trusted_modules`` (the only way that argument is set): returns
+    ``(argv, run name, trusted modules)``."""
+    from reirl_torch import trust
+
+    argv, extra = trust.pop_trust_args(argv)
+    trusted = list(trust.trusted_modules(extra))
+    argv, name = _fit_argv(argv)
+    trust.check_fit_class_paths(argv, trusted)
+    return [*argv, "--model.trusted_modules", json.dumps(trusted)], name, trusted
+
+
 def check_fit_args(argv: list[str]) -> None:
     """Parse and validate ``reirl fit`` arguments as ``reirl fit`` would, building and running nothing.
 
     Raises:
         SystemExit: with LightningCLI's message when an argument is wrong.
     """
-    argv, name = _fit_argv(argv)
+    from reirl_torch import trust
+
+    argv, name, trusted = _prepare_fit_argv(argv)
     try:
-        _run_fit_cli(argv, run_name=name, check_only=True)
+        with trust.trusting(trusted), trust.parser_guard(trusted):
+            _run_fit_cli(argv, run_name=name, check_only=True)
     except _ParsedOK:
         return
 
@@ -499,14 +634,33 @@ def _run_fit_cli(argv: list[str], run_name: str | None = None, check_only: bool 
 
 
 def _fit(argv: list[str]) -> int:
+    from reirl_torch import trust
+
     _quiet_lightning()
-    argv, name = _fit_argv(argv)
-    _run_fit_cli(argv, run_name=name)
+    argv, name, trusted = _prepare_fit_argv(argv)
+    try:
+        with trust.trusting(trusted), trust.parser_guard(trusted):
+            _run_fit_cli(argv, run_name=name)
+    except BaseException:
+        for folder in _reserved:  # a failed start leaves no empty version folder behind
+            try:
+                folder.rmdir()  # only when empty
+            except OSError:
+                pass
+        raise
+    finally:
+        _reserved.clear()
     return 0
 
 
 def _trust_list(values: list[str] | None) -> list[str]:
-    return [t.strip() for v in values or [] for t in v.split(",") if t.strip()]
+    from reirl_torch.trust import split_trust_values
+
+    return split_trust_values(values)
+
+
+TRUST_HELP = ("also trust classes from MODULE (repeatable or comma-separated; reirl_torch is always trusted; "
+              "REIRL_TRUSTED_MODULES=a,b does the same for every command)")
 
 
 def build_parser(command: str) -> argparse.ArgumentParser:
@@ -517,10 +671,8 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--trials", type=_int_at_least(1, "--trials"), default=None, help="evaluation trials (default: the paper's 1000)")
         p.add_argument("--horizon", type=_int_at_least(1, "--horizon"), default=None,
                        help="steps per trial (default: the paper's, 50 racetrack / 100 gridworld; required for other envs)")
-        p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
-        p.add_argument("--trust", action="append", metavar="MODULE",
-                       help="also trust feature classes from MODULE (repeatable or comma-separated; reirl_torch is always "
-                            "trusted; REIRL_TRUSTED_MODULES=a,b does the same for every command)")
+        p.add_argument("--seed", type=_seed_arg, default=0)
+        p.add_argument("--trust", action="append", metavar="MODULE", help=TRUST_HELP)
         p.add_argument("--out", default=None,
                        help="folder for evaluate.json (default: runs/evaluate/<name>/version_<k>, a new k per run)")
         p.add_argument("--json", action="store_true", help="print JSON only")
@@ -530,13 +682,14 @@ def build_parser(command: str) -> argparse.ArgumentParser:
             prog="reirl recover", allow_abbrev=False,
             description="Train a PPO policy on a fitted reward; report its true return next to the expert's and random's.",
         )
-        p.add_argument("--ckpt", required=True, help=CKPT_HELP + " (custom feature modules: REIRL_TRUSTED_MODULES=my_pkg)")
+        p.add_argument("--ckpt", required=True, help=CKPT_HELP)
+        p.add_argument("--trust", action="append", metavar="MODULE", help=TRUST_HELP)
         p.add_argument("--out", default=None,
                        help="folder for policy.pt (weights-only, with its config), config.json and recover.json (the "
                             "summary) (default: runs/recover/<name>/version_<k>, a new k per run)")
         p.add_argument("--frames", type=_int_at_least(1, "--frames"), default=None, help="PPO budget in env steps (default: the env's preset)")
         p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=None, help="evaluation episodes (default: 10; 100 on tabular envs)")
-        p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0)
+        p.add_argument("--seed", type=_seed_arg, default=0)
         p.add_argument("--quiet", action="store_true", help="no progress bar")
         p.add_argument("--json", action="store_true", help="print the summary as JSON")
         return p
@@ -548,11 +701,11 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--seeds", type=_int_at_least(1, "--seeds"), default=None, help="number of seeds (default: 5 tabular, 3 ball_in_cup)")
         p.add_argument("--samples", type=_arg(check_samples_list), default=None, help="comma-separated numbers of sampled trajectories, e.g. 10,20,50")
         p.add_argument("--demos", type=_int_at_least(1, "--demos"), default=10, help="expert demonstrations (tabular)")
-        p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=0, help="base seed; run i uses BASE + i")
+        p.add_argument("--seed", type=_seed_arg, default=0, help="base seed; run i uses BASE + i")
         p.add_argument("--out", type=str, default=None,
                        help="output folder (default: runs/reproduce/<benchmark>/version_<k>, a new k per run)")
         p.add_argument("--quick", action="store_true", help="tiny smoke run")
-        p.add_argument("--methods", type=str, default=None, help="tabular, locomotion: comma-separated subset of the methods")
+        p.add_argument("--methods", type=str, default=None, help="tabular, control, locomotion: comma-separated subset of the methods")
         p.add_argument("--from-scratch", action="store_true",
                        help="locomotion: PPO rows start from a fresh actor instead of the BC actor (rows <method>_scratch)")
         p.add_argument("--features", type=str, default="classes", help="gridworld learner features: classes|onehot|spatial")
@@ -619,9 +772,12 @@ def _recover(argv: list[str]) -> int:
     kwargs: dict = {"seed": a.seed, "progress": not a.quiet}
     if a.frames is not None:
         kwargs["total_frames"] = a.frames
+    from reirl_torch.trust import trusting
+
     out = _out_folder("recover", a.ckpt, a.out)  # made when the policy is saved: a failed run leaves none
     try:
-        res = recover_from_checkpoint(a.ckpt, out=out, eval_episodes=a.episodes, **kwargs)
+        with trusting(_trust_list(a.trust)):
+            res = recover_from_checkpoint(a.ckpt, out=out, eval_episodes=a.episodes, **kwargs)
     except ValueError as e:
         raise SystemExit(f"reirl recover: {e}") from None
     _link_if_run(out, a.out)
@@ -635,10 +791,48 @@ def _recover(argv: list[str]) -> int:
     return 0
 
 
+_TABULAR_OPTIONS = {"seeds", "samples", "demos", "seed", "out", "quick", "methods", "features", "reirl_optimizer",
+                    "reirl_steps", "reirl_step_size", "reirl_l2", "hoeffding_delta"}
+REPRODUCE_OPTIONS: dict[str, set[str]] = {
+    "racetrack": _TABULAR_OPTIONS - {"features"}, "racetrack_long": _TABULAR_OPTIONS - {"features"},
+    "gridworld": _TABULAR_OPTIONS,
+    "ball_in_cup": {"seeds", "samples", "seed", "out", "quick"},
+    "control": {"seeds", "seed", "out", "quick", "methods"},
+    "locomotion": {"seeds", "seed", "out", "quick", "methods", "from_scratch"},
+}
+"""The options each benchmark of ``reirl reproduce`` uses; any other given option is an error."""
+
+
+def _given_options(parser: argparse.ArgumentParser, argv: list[str]) -> dict[str, str]:
+    """``{dest: flag}`` of the options written on the command line (not their defaults)."""
+    out = {}
+    for token in argv:
+        flag = token.split("=", 1)[0]
+        action = parser._option_string_actions.get(flag)
+        if action is not None and action.dest != "help":
+            out[action.dest] = flag
+    return out
+
+
+def _methods(text: str, known: tuple[str, ...], benchmark: str) -> tuple[str, ...]:
+    methods = tuple(m.strip() for m in text.split(",") if m.strip())
+    unknown = [m for m in methods if m not in known]
+    if unknown or not methods:
+        raise UserError(f"reproduce {benchmark} --methods: unknown method(s) {unknown or [text]}; choose from "
+                        f"{', '.join(known)} (comma-separated).")
+    return methods
+
+
 def _reproduce(argv: list[str]) -> int:
-    a = build_parser("reproduce").parse_args(argv)
+    parser = build_parser("reproduce")
+    a = parser.parse_args(argv)
     if a.benchmark not in REPRODUCIBLE:
         raise SystemExit(f"reirl reproduce: unknown benchmark {a.benchmark!r}; known: {', '.join(REPRODUCIBLE)}")
+    unused = {d: f for d, f in _given_options(parser, argv).items() if d not in REPRODUCE_OPTIONS[a.benchmark]}
+    if unused:
+        used = sorted("--" + d.replace("_", "-") for d in REPRODUCE_OPTIONS[a.benchmark])
+        raise UserError(f"reproduce {a.benchmark} does not use {', '.join(sorted(unused.values()))}; it takes "
+                        f"{', '.join(used)}. Remove the option (it would be ignored).")
     samples = a.samples
     from reirl_torch import runs
 
@@ -663,17 +857,19 @@ def _run_reproduction(a: argparse.Namespace, out: Path, samples) -> None:
     if samples is not None:
         kw["samples"] = samples
     if a.benchmark == "control":
-        from reirl_torch.reproduce.control import reproduce_control
+        from reirl_torch.reproduce.control import METHODS as CONTROL_METHODS, reproduce_control
 
+        methods = _methods(a.methods, CONTROL_METHODS, "control") if a.methods else CONTROL_METHODS
         with _lightning_silenced():
-            records = reproduce_control(seeds=a.seeds or (2 if a.quick else 5), seed=a.seed, out=out,
+            records = reproduce_control(seeds=a.seeds or (2 if a.quick else 5), seed=a.seed, out=out, methods=methods,
                                         frames=4096 if a.quick else None)
         if records:  # the records of every (task, method, seed) the run holds
             print(format_normalized_summary(records, "control"))
     elif a.benchmark == "locomotion":
-        from reirl_torch.reproduce.locomotion import LOCOMOTION_METHODS, QUICK, reproduce_locomotion
+        from reirl_torch.reproduce.locomotion import CONTROL_METHODS, LOCOMOTION_METHODS, QUICK, reproduce_locomotion
 
-        methods = tuple(m.strip() for m in a.methods.split(",")) if a.methods else LOCOMOTION_METHODS
+        methods = (_methods(a.methods, LOCOMOTION_METHODS + CONTROL_METHODS, "locomotion") if a.methods
+                   else LOCOMOTION_METHODS)
         settings = dict(QUICK) if a.quick else None
         if a.from_scratch:
             settings = {**(settings or {}), "warm_start": None}
@@ -692,11 +888,27 @@ def _run_reproduction(a: argparse.Namespace, out: Path, samples) -> None:
         reirl = {k: v for k, v in {"optimizer": a.reirl_optimizer, "steps": a.reirl_steps, "step_size": a.reirl_step_size,
                                    "l2": a.reirl_l2, "hoeffding_delta": a.hoeffding_delta}.items() if v is not None}
         if a.methods:
-            kw["methods"] = tuple(m.strip() for m in a.methods.split(","))
+            from reirl_torch.reproduce.tabular import METHODS as TABULAR_METHODS
+
+            kw["methods"] = _methods(a.methods, TABULAR_METHODS, a.benchmark)
         reproduce_tabular(a.benchmark, demos=a.demos, features=a.features, reirl=reirl, **kw)
 
 
 COMMANDS = {"fit": _fit, "evaluate": _evaluate, "recover": _recover, "reproduce": _reproduce}
+
+
+import errno as _errno
+
+_USER_OS_ERRORS = {
+    _errno.ENOSPC: "the disk is full: free space or write elsewhere (--trainer.default_root_dir DIR / --out DIR)",
+    _errno.EDQUOT: "the disk quota is exhausted: free space or write elsewhere (--trainer.default_root_dir DIR / --out DIR)",
+    _errno.EACCES: "permission denied: choose a folder you can write (--trainer.default_root_dir DIR / --out DIR)",
+    _errno.EPERM: "operation not permitted: choose a folder you can write (--trainer.default_root_dir DIR / --out DIR)",
+    _errno.EROFS: "the filesystem is read-only: write elsewhere (--trainer.default_root_dir DIR / --out DIR)",
+    _errno.ENOENT: "no such file or folder: check the path",
+    _errno.ENOTDIR: "a path component is a file, not a folder: check the path",
+    _errno.EISDIR: "a folder is where a file is expected: check the path",
+}
 
 
 def _one_line(e: BaseException) -> str:
@@ -704,9 +916,12 @@ def _one_line(e: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``reirl``. A user error (``ValueError`` / ``TypeError`` from validation) becomes one line,
-    ``reirl <command>: <message>``, on stderr (``SystemExit``, exit status 1); ``REIRL_TRACEBACK=1`` re-raises
-    it with its traceback. Argument errors are argparse's / LightningCLI's (exit status 2)."""
+    """Entry point of ``reirl``. A user error (:class:`reirl_torch.validation.UserError`, and ``ValueError`` /
+    ``TypeError`` from validation; a disk that is full, read-only or not writable) becomes one line,
+    ``reirl <command>: <message>``, on stderr (``SystemExit``, exit status 1). Anything else is a bug: one
+    line saying so (exit status 1), its traceback behind ``REIRL_TRACEBACK=1`` (which re-raises every error
+    with its traceback). A fit stopped by SIGTERM / Ctrl-C exits 143 / 130 after saying how to resume.
+    Argument errors are argparse's / LightningCLI's (exit status 2)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
         print(__doc__)
@@ -716,10 +931,28 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"reirl: unknown command {cmd!r}; commands: {', '.join(COMMANDS)}")
     try:
         return COMMANDS[cmd](rest)
-    except (ValueError, TypeError) as e:
+    except _Interrupted as e:
+        print(f"reirl {cmd}: {e}", file=sys.stderr)
+        raise SystemExit(e.status) from None
+    except (UserError, ValueError, TypeError) as e:  # user errors: validation's UserError (and ValueError/TypeError)
         if os.environ.get("REIRL_TRACEBACK"):
             raise
         raise SystemExit(f"reirl {cmd}: {_one_line(e)}") from None  # printed as one line on stderr, exit status 1
+    except OSError as e:
+        if os.environ.get("REIRL_TRACEBACK"):
+            raise
+        if e.errno in _USER_OS_ERRORS:  # the machine refused a write/read the user asked for
+            where = f" {e.filename}" if e.filename else ""
+            raise SystemExit(f"reirl {cmd}: cannot write or read{where}: {e.strerror}; {_USER_OS_ERRORS[e.errno]}") from None
+        raise SystemExit(f"reirl {cmd}: internal error ({type(e).__name__}: {_one_line(e)}); this is a bug: rerun "
+                         "with REIRL_TRACEBACK=1 for the traceback and report it.") from None
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except Exception as e:  # noqa: BLE001 - a genuine bug: its traceback is kept behind REIRL_TRACEBACK=1
+        if os.environ.get("REIRL_TRACEBACK"):
+            raise
+        raise SystemExit(f"reirl {cmd}: internal error ({type(e).__name__}: {_one_line(e)}); this is a bug: rerun "
+                         "with REIRL_TRACEBACK=1 for the traceback and report it.") from None
 
 
 if __name__ == "__main__":

@@ -864,6 +864,10 @@ class REIRLModule(L.LightningModule):
             lr=self.hparams.lr,
         )
 
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """A resumed fit (``--ckpt_path``) refuses a state with NaN / inf tensors before loading it."""
+        validation.check_state_finite(checkpoint.get("state_dict"), where="--ckpt_path checkpoint")
+
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """Record the class paths the checkpoint needs (checked against trusted modules on load)."""
         checkpoint[CLASS_PATHS_KEY] = feature_class_paths(self.hparams.features)
@@ -889,17 +893,15 @@ class REIRLModule(L.LightningModule):
 
 
 CLASS_PATHS_KEY = "reirl_class_paths"
-TRUSTED_ENV_VAR = "REIRL_TRUSTED_MODULES"
+from reirl_torch.trust import TRUSTED_ENV_VAR  # noqa: E402  (one spelling: reirl_torch.trust)
 
 
 def loader_trusted_modules(trusted_modules: list[str] | None = None) -> list[str]:
-    """``reirl_torch`` + ``trusted_modules`` + the comma-separated ``REIRL_TRUSTED_MODULES`` variable."""
-    extra = [t.strip() for t in os.environ.get(TRUSTED_ENV_VAR, "").split(",") if t.strip()]
-    out = list(DEFAULT_TRUSTED_MODULES)
-    for t in [*(trusted_modules or []), *extra]:
-        if t not in out:
-            out.append(t)
-    return out
+    """``reirl_torch`` + ``trusted_modules`` + ``--trust`` of the running command + ``REIRL_TRUSTED_MODULES``
+    (:func:`reirl_torch.trust.trusted_modules`)."""
+    from reirl_torch.trust import trusted_modules as _trusted
+
+    return list(_trusted(trusted_modules))
 
 
 def load_reirl_checkpoint(
@@ -942,6 +944,7 @@ def load_reirl_checkpoint(
         validation.check_theta(theta, "theta (loss.theta)")
     except (TypeError, ValueError) as e:
         raise ValueError(f"{where}{e} The file is damaged or was written by a diverged fit; refit.") from None
+    validation.check_state_finite(state, where=f"checkpoint {path}")  # feature tables, weights
     eps = state.get("loss.epsilon")
     if isinstance(eps, torch.Tensor):
         if eps.ndim == 0:  # files written before epsilon was stored as [k]
@@ -1001,7 +1004,9 @@ def fit_reward(
         >>> fit_reward(REIRLModule(env="gridworld", env_kwargs={"size": 5}, l2=1.0), dm, max_epochs=1).theta.shape
         torch.Size([3])
     """
-    L.seed_everything(seed, verbose=False)
+    from reirl_torch.seeding import derive
+
+    L.seed_everything(derive(seed), verbose=False)
     settings: dict[str, Any] = dict(
         max_epochs=max_epochs,
         logger=not quiet,

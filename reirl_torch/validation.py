@@ -32,6 +32,8 @@ from typing import Any
 import torch
 
 __all__ = [
+    "UserError",
+    "MissingFileError",
     "RULES",
     "check_real",
     "check_int",
@@ -43,6 +45,9 @@ __all__ = [
     "check_tensor",
     "check_finite",
     "check_theta",
+    "check_gym_id",
+    "check_action",
+    "check_state_finite",
     "check_log_probs",
     "check_samples_list",
     "check_reproduce_args",
@@ -202,6 +207,25 @@ def check_finite(name: str, t: torch.Tensor, fix: str = "clean or drop the offen
         )
 
 
+def check_state_finite(state: Any, where: str = "checkpoint") -> None:
+    """Every floating-point tensor of a module ``state_dict`` (feature tables, weights, theta) is finite.
+
+    Raises:
+        ValueError: naming the first key with NaN / inf entries.
+
+    Example:
+        >>> check_state_finite({"feature_map.table": torch.ones(2, 2)})
+    """
+    if not isinstance(state, Mapping):
+        raise ValueError(f"{where}: state_dict must be a dict of tensors, got {type(state).__name__}.")
+    for key, value in state.items():
+        if isinstance(value, torch.Tensor) and value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            bad = int((~torch.isfinite(value)).sum())
+            raise ValueError(
+                f"{where}: {key!r} has {bad} NaN/inf entries of {value.numel()}; the file is damaged or was "
+                "written by a diverged fit. Refit, or resume from an earlier checkpoint.")
+
+
 def check_theta(theta: Any, name: str = "theta", k: int | None = None) -> torch.Tensor:
     """Reward weights: a floating ``[k]`` tensor with finite entries (integer theta is refused: it would
     truncate the counts it multiplies)."""
@@ -259,7 +283,7 @@ def check_reproduce_args(seeds: Any = 1, samples: Any = (1,), demos: Any = 1, se
     integers, ``demos >= 1``, a base ``seed >= 0`` (an empty run would write an empty results.json)."""
     check_int(seeds, "seeds", minimum=1, fix="a reproduction needs at least one seed (e.g. --seeds 5).")
     check_int(demos, "demos", minimum=1, fix="RE-IRL needs at least one expert demonstration.")
-    check_int(seed, "seed", minimum=0)
+    check_int(seed, "seed", minimum=0, maximum=_MAX_SEED, fix="seeds are in [0, 2**32 - 1].")
     if isinstance(samples, str):
         raise TypeError(f"samples must be a sequence of integers, got the string {samples!r}; use check_samples_list to parse it.")
     try:
@@ -274,6 +298,9 @@ def check_reproduce_args(seeds: Any = 1, samples: Any = (1,), demos: Any = 1, se
 
 # ---------------------------------------------------------------------------------------------- paths
 _URL = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*://")
+
+
+from reirl_torch.errors import MissingFileError, UserError  # noqa: E402  (the user-error class, re-exported)
 
 
 def check_local_path(path: Any, name: str = "checkpoint") -> Path:
@@ -337,10 +364,12 @@ def check_feature_spec(spec: Any, name: str = "features", trusted: tuple[str, ..
     if not isinstance(path, str) or not _CLASS_PATH.match(path):
         raise ValueError(f"{name}.class_path must be a dotted 'package.module.Class' name, got {path!r}.")
     if not any(path == t or path.startswith(t + ".") for t in trusted):
+        from reirl_torch.trust import trust_hint
+
+        hint = trust_hint(path.rpartition(".")[0])
         raise ValueError(
             f"{name}.class_path {path!r} lies outside the trusted modules {list(trusted)}; a checkpoint or "
-            "config cannot choose what gets imported. If you trust it, add its package to trusted_modules "
-            "(YAML: model.trusted_modules; CLI: --trust; Python: trusted_modules=[...])."
+            f"config cannot choose what gets imported. {hint[0].upper()}{hint[1:]} (Python: trusted_modules=[...])."
         )
     module_name = path.rpartition(".")[0]
     if module_name == "reirl_torch" or module_name.startswith("reirl_torch."):
@@ -385,7 +414,7 @@ def _check_env_kwarg(env: str, key: str, value: Any) -> None:
     elif key in ("max_steps", "max_episode_steps") and value is not None:
         check_int(value, where, minimum=1)
     elif key in ("seed", "reward_seed") and value is not None:
-        check_int(value, where, minimum=0)
+        check_int(value, where, minimum=0, maximum=_MAX_SEED, fix="seeds are in [0, 2**32 - 1].")
     elif key == "size" and env == "gridworld":
         check_int(value, where, minimum=2, maximum=MAX_GRID_SIZE,
                   fix=f"a {value}x{value} grid needs ~{1e-9 * 1024 * float(value) ** 2:.1f} GB of tables" if isinstance(value, int) else "")
@@ -403,6 +432,7 @@ def check_env(env: Any, env_kwargs: Any = None) -> None:
     if env.startswith(_envs.GYM_PREFIX):  # any gymnasium id through TorchRL's GymEnv (kwargs go to GymEnv)
         if len(env) == len(_envs.GYM_PREFIX):
             raise ValueError(f"env {env!r} names no gymnasium id; write e.g. 'gym:Pendulum-v1'.")
+        check_gym_id(env[len(_envs.GYM_PREFIX):])
         if env_kwargs is not None:
             if not isinstance(env_kwargs, Mapping):
                 raise TypeError(f"env_kwargs must be a dict, got {type(env_kwargs).__name__} {env_kwargs!r}.")
@@ -515,6 +545,79 @@ def check_rollout_actions(actions: Any, action_dim: int = 3) -> torch.Tensor:
     return actions
 
 
+def check_action(spec: Any, action: Any, key: Any = "action", where: str = "env") -> torch.Tensor:
+    """One step's action against a (batched) TorchRL leaf spec, before the env steps: the shape
+    ``spec.shape`` (batch + action dims; a trailing 1 is accepted for an index), an integer index in
+    ``[0, n)`` for a ``Categorical(n)``, a finite float within ``[low, high]`` for a ``Bounded`` box, and
+    ``spec.is_in`` for any other spec. Raises rather than asserts, so it holds under ``python -O``.
+
+    Returns:
+        the action (an index of shape ``[..., 1]`` reshaped to the spec's shape).
+
+    Raises:
+        ValueError / TypeError: naming ``where``, the key, what was given and what the spec expects.
+
+    Example:
+        >>> from torchrl.data import Categorical
+        >>> check_action(Categorical(3, shape=(2,)), torch.tensor([0, 2])).tolist()
+        [0, 2]
+    """
+    from torchrl.data import Bounded, Categorical
+
+    expected = tuple(spec.shape)
+    if action is None:
+        raise ValueError(f"{where}: the input has no {key!r} entry; set it to a tensor of shape {expected} ({spec.dtype}).")
+    if not isinstance(action, torch.Tensor):
+        raise TypeError(f"{where}: action {key!r} must be a torch.Tensor of shape {expected}, got {type(action).__name__}.")
+    discrete = not spec.dtype.is_floating_point
+    if tuple(action.shape) != expected:
+        if discrete and action.shape[-1:] == (1,) and action.numel() == math.prod(expected) and isinstance(spec, Categorical):
+            action = action.reshape(expected)
+        else:
+            ev = _event_dims(spec)
+            raise ValueError(
+                f"{where}: action {key!r} has shape {tuple(action.shape)}, expected {expected} (batch "
+                f"{expected[:len(expected) - ev]} + action {expected[len(expected) - ev:]}); reshape the policy's output.")
+    if action.is_complex() or action.dtype == torch.bool and not spec.dtype == torch.bool:
+        raise TypeError(f"{where}: action {key!r} has dtype {action.dtype}; the action spec is {spec.dtype}.")
+    if discrete and action.is_floating_point():
+        raise TypeError(f"{where}: action {key!r} has dtype {action.dtype} (e.g. {action.flatten()[:3].tolist()}); this "
+                        f"action space is discrete ({spec.dtype}): pass integer indices (.long()), never a float.")
+    if isinstance(spec, Categorical):
+        n = int(spec.space.n)
+        if action.numel():
+            lo, hi = (v.item() for v in torch.aminmax(action))
+            if lo < 0 or hi >= n:
+                bad = action[(action < 0) | (action >= n)].flatten()[:5].tolist()
+                raise ValueError(f"{where}: action {key!r} must be an index in [0, {n}), got {bad}; fix the policy.")
+        return action
+    if not discrete:
+        if not bool(torch.isfinite(action).all()):
+            n_bad = int((~torch.isfinite(action)).sum())
+            raise ValueError(f"{where}: action {key!r} has {n_bad} NaN/inf entries; actions must be finite (check the policy).")
+        if isinstance(spec, Bounded):
+            low, high = spec.space.low.to(torch.float64), spec.space.high.to(torch.float64)
+            a = action.to(torch.float64)
+            tol = 1e-6 * torch.clamp(high - low, min=1.0)
+            out = (a < low - tol) | (a > high + tol)
+            if bool(out.any()):
+                raise ValueError(
+                    f"{where}: action {key!r} is outside the box [{low.min().item():g}, "
+                    f"{high.max().item():g}] of the action spec (e.g. {a[out].flatten()[:3].tolist()}); act inside it (e.g. a TanhNormal "
+                    "rescaled to the box): an env must not clip it, or the recorded action would not be the one executed.")
+        return action
+    if not bool(spec.is_in(action.to(spec.dtype))):
+        raise ValueError(f"{where}: action {key!r} is not in the action spec {type(spec).__name__}; fix the policy.")
+    return action
+
+
+def _event_dims(spec: Any) -> int:
+    """Action dims of a batched leaf spec (0 for an index, 1 for a box / one-hot)."""
+    from torchrl.data import Categorical
+
+    return 0 if isinstance(spec, Categorical) else 1 if len(spec.shape) else 0
+
+
 def check_actions_in_spec(spec: Any, action: torch.Tensor, batch_dims: int, key: Any = "action") -> None:
     """Recorded actions (``[*batch, *event]``, any leading batch dims) must lie in a TorchRL action spec:
     ``Categorical(n)``: integer in ``[0, n)``; ``Bounded``: finite and within ``[low, high]``; any other
@@ -583,6 +686,48 @@ def _str_path(value: Any, name: str) -> Any:
     return value
 
 
+_MAX_SEED = 2**32 - 1  # = reirl_torch.seeding.MAX_SEED (what numpy and Lightning's seed_everything accept)
+
+
+def _seed_value(value: Any, name: str) -> int:
+    return check_int(value, name, minimum=0, maximum=_MAX_SEED, fix="seeds are in [0, 2**32 - 1].")
+
+
+def _existing_path(value: Any, name: str) -> Any:
+    """A local file or folder the user named as input, which must exist (checked before any work)."""
+    path = check_local_path(_str_path(value, name), name)
+    if not path.exists():
+        raise MissingFileError(f"{name} {value} does not exist (relative paths start at the working folder "
+                               f"{os.getcwd()}); give the path of an existing file or folder.")
+    return value
+
+
+def check_gym_id(env_id: str, where: str = "env") -> None:
+    """A ``gym:`` id must name a registered gymnasium env. The ``"module:Id"`` form (gymnasium imports
+    ``module`` to register it) is accepted only for a trusted module (``--trust``).
+
+    Raises:
+        UserError: for an unknown id (gymnasium's suggestion included) or an untrusted module.
+    """
+    if ":" in env_id:
+        from reirl_torch.trust import is_trusted, trust_hint, trusted_modules
+
+        module = env_id.split(":", 1)[0]
+        if not module or not all(p.isidentifier() for p in module.split(".")):
+            raise UserError(f"{where} 'gym:{env_id}': {module!r} is not a module name; write e.g. gym:Pendulum-v1.")
+        if not is_trusted(module, trusted_modules()):
+            raise UserError(f"{where} 'gym:{env_id}' would import module {module!r} (gymnasium's 'module:Id' form), "
+                            f"outside the trusted modules {list(trusted_modules())}; nothing was imported. "
+                            f"{trust_hint(module)[0].upper()}{trust_hint(module)[1:]}.")
+    import gymnasium
+
+    try:
+        gymnasium.spec(env_id)
+    except gymnasium.error.Error as e:
+        raise UserError(f"{where} 'gym:{env_id}' is not a registered gymnasium env ({' '.join(str(e).split())}); "
+                        "write an installed id, e.g. gym:Pendulum-v1 or gym:CartPole-v1.") from None
+
+
 #: Rules by argument name, shared by the constructors (``check_hparams``) and checkpoint loading.
 RULES: dict[str, Callable[[Any, str], Any]] = {
     "gamma": _opt(check_gamma),
@@ -595,7 +740,7 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "subgradient_steps": _positive_int,
     "max_theta_norm": _opt(_positive_real),
     "ess_warn_fraction": lambda v, n: check_real(v, n, low=0.0, high=1.0),
-    "samples_path": _opt(_str_path),
+    "samples_path": _opt(_existing_path),
     "subgradient_lr": _positive_real,
     "optimizer": _optimizer,
     "num_demos": _opt(_positive_int),
@@ -608,8 +753,8 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "resample_size": _opt(_positive_int),
     "max_rounds": _opt(_nonneg_int),
     "num_shards": _opt(_positive_int),
-    "seed": _opt(_nonneg_int),
-    "demos_path": _opt(_str_path),
+    "seed": _opt(_seed_value),
+    "demos_path": _opt(_existing_path),
 }
 
 

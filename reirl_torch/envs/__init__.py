@@ -115,6 +115,10 @@ def make_gym(env_id: str, batch_size: Any = None, seed: int | None = None, **kwa
 
     from torchrl.envs import GymEnv, SerialEnv
 
+    from reirl_torch.validation import check_gym_id
+
+    check_gym_id(env_id)  # unknown ids and untrusted "module:Id" forms, before gymnasium imports anything
+
     kwargs.setdefault("categorical_action_encoding", True)
     size = [] if batch_size is None else list(torch.Size(batch_size))
     if len(size) > 1:
@@ -187,14 +191,17 @@ test_kwargs.__test__ = False  # not a pytest test
 
 
 def make(name: str, **kwargs: Any) -> Any:
-    """Build the env registered under ``name`` with ``kwargs``.
+    """Build the env registered under ``name`` with ``kwargs``; every action is checked against its action
+    spec before the env steps (:mod:`reirl_torch.envs.action_check`).
 
     Raises:
         ValueError: for an unknown name (the message lists the known ones).
     """
+    from reirl_torch.envs.action_check import with_action_check
+
     if name.startswith(GYM_PREFIX):
-        return make_gym(name[len(GYM_PREFIX):], **kwargs)
-    return _resolve(name)[0](**kwargs)
+        return with_action_check(make_gym(name[len(GYM_PREFIX):], **kwargs), name)
+    return with_action_check(_resolve(name)[0](**kwargs), name)
 
 
 def has_expert(name: str) -> bool:
