@@ -319,13 +319,15 @@ def _fit_cli_class():
             child = os.environ.get("LOCAL_RANK", "0") != "0" or os.environ.get("NODE_RANK", "0") != "0"
             if child and os.environ.get(_RUN_FOLDER_VAR):  # a DDP worker that Lightning launched: rank 0's folder
                 self.run_folder = Path(os.environ[_RUN_FOLDER_VAR])
+                existed = True
             else:  # a new run reserves its folder atomically (concurrent fits of one name get distinct ones)
+                existed = version is not None and runs.run_dir("fit", name, root=root, version=version).exists()
                 self.run_folder = runs.run_dir("fit", name, root=root, version=version, create=True)
                 if version is None:
                     _reserved.append(self.run_folder)
                 os.environ[_RUN_FOLDER_VAR] = str(self.run_folder)  # inherited by the workers Lightning launches
             cfg.trainer.default_root_dir = str(self.run_folder)
-            self.started.update(folder=self.run_folder, resumed=self.resumed, existed=self.run_folder.exists())
+            self.started.update(folder=self.run_folder, resumed=self.resumed, existed=existed)
 
         def _check_resumable(self, ckpt_path: str, max_epochs: int) -> None:
             from reirl_torch.checkpoints import is_lightning_alias, read_checkpoint

@@ -694,7 +694,19 @@ def _seed_value(value: Any, name: str) -> int:
 
 
 def _existing_path(value: Any, name: str) -> Any:
-    """A local file or folder the user named as input, which must exist (checked before any work)."""
+    """A local file or folder the user named as input, which must exist (checked before any work).
+
+    ``package://reirl_torch/...`` names a shipped file (resolved, and it must exist); ``minari:<dataset_id>``
+    names a local Minari dataset, which its loader checks (it never downloads)."""
+    from reirl_torch.resources import is_package_path, resolve_path
+
+    if is_package_path(value):
+        resolve_path(value, name)
+        return value
+    if isinstance(value, str) and value.startswith("minari:"):
+        if not value[len("minari:"):].strip():
+            raise UserError(f"{name} {value!r} names no dataset; give minari:<dataset_id>, e.g. minari:cartpole/expert-v0.")
+        return value
     path = check_local_path(_str_path(value, name), name)
     if not path.exists():
         raise MissingFileError(f"{name} {value} does not exist (relative paths start at the working folder "

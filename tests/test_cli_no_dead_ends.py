@@ -215,7 +215,7 @@ import sys
 from pathlib import Path
 from reirl_torch.reproduce import control
 
-def fake(*, seeds, seed, out, frames):
+def fake(*, seeds, seed, out, frames, methods=None):
     import lightning.pytorch as L
     for _ in range(3):  # what each fit of the harness does: a seed, a Trainer
         L.seed_everything(0)
