@@ -24,10 +24,11 @@ import torch
 
 from reirl_torch import validation
 from reirl_torch.objectives.distributed import average_gradients, sharded_negative_dual
-from reirl_torch.objectives.functional import negative_dual, optimality_residual, theta_zero_is_optimal
+from reirl_torch.objectives.diagnostics import RESIDUAL_TOL, FitDiagnostics, fit_diagnostics, hull_meets_epsilon_box
+from reirl_torch.objectives.functional import count_scale, negative_dual, optimality_residual, theta_zero_is_optimal
 
 __all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal", "optimality_residual", "Eq8Subgradient", "ProximalGradient",
-           "OPTIMIZERS"]
+           "OPTIMIZERS", "DEFAULT_L2", "FitDiagnostics", "fit_diagnostics", "warn_if_untrusted"]
 
 OPTIMIZERS = ("lbfgs", "subgradient", "proximal")
 ZERO_THETA_WARNING = (
@@ -203,15 +204,31 @@ class FitResult:
 
     Attributes:
         theta: ``[k]`` fitted reward weights (float64).
-        negative_dual: final ``-g(theta)``.
-        iterations: L-BFGS iterations taken.
-        converged: True when the gradient-norm/step tolerance was met before ``max_iter``.
+        negative_dual: final ``-g(theta)`` (without the l2 term).
+        iterations: optimizer iterations taken.
+        converged: the Eq. (7) residual (relative to the counts' unit) is below the tolerance
+            (``diagnostics.converged``); never "the step budget ran out" nor "theta stopped moving".
+        diagnostics: :class:`~reirl_torch.objectives.diagnostics.FitDiagnostics` (bounded, residual,
+            tilted ESS, max weight, status).
+        selection: the held-out selection table of ``regularization="auto"`` (see
+            :func:`reirl_torch.selection.select_regularization`), else None.
+        l2: the prior strength of this fit (the chosen one under ``regularization="auto"``).
+        epsilon: the thresholds of this fit (``[k]`` list or scalar; the chosen ones under ``"auto"``).
     """
 
     theta: torch.Tensor
     negative_dual: float
     iterations: int
     converged: bool
+    diagnostics: FitDiagnostics | None = None
+    selection: dict | None = None
+    l2: float = 0.0
+    epsilon: float | list[float] = 0.0
+
+    @property
+    def status(self) -> str:
+        """``"ok"``, ``"unbounded"`` or ``"unconverged"`` (:attr:`FitDiagnostics.status`)."""
+        return self.diagnostics.status if self.diagnostics is not None else ("ok" if self.converged else "unconverged")
 
 
 def _check_fit_args(expert_counts: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None, epsilon) -> None:
@@ -226,6 +243,20 @@ def _check_fit_args(expert_counts: torch.Tensor, sample_counts: torch.Tensor, lo
     negative_dual(torch.zeros(expert_counts.shape[0], dtype=torch.float64), expert_counts, sample_counts, log_weights, epsilon)
 
 
+def warn_if_untrusted(diagnostics: FitDiagnostics, where: str, stacklevel: int = 3) -> None:
+    """One ``RuntimeWarning`` saying what is wrong and what to change, when the fit is not a result."""
+    problem = diagnostics.problem()
+    if problem is not None:
+        warnings.warn(f"{where}: {problem}", RuntimeWarning, stacklevel=stacklevel)
+
+
+DEFAULT_L2 = 1.0
+"""The library's default prior strength ``l2`` (``fit_reirl``, ``REIRLModule``, the recipes and the
+reproductions): ``l2/2 |theta|^2`` keeps the dual bounded when ``f_hat`` is outside the sampled hull (few
+samples, many features) at a cost of ``l2 theta`` in Eq. (7). ``regularization="auto"`` chooses it from
+held-out demonstrations instead."""
+
+
 def fit_reirl(
     expert_counts: torch.Tensor,
     sample_counts: torch.Tensor,
@@ -233,86 +264,176 @@ def fit_reirl(
     epsilon: float | torch.Tensor = 0.0,
     *,
     theta_init: torch.Tensor | None = None,
-    max_iter: int = 500,
-    tol: float = 1e-10,
-    l2: float = 0.0,
+    max_iter: int = 5000,
+    tol: float = RESIDUAL_TOL,
+    l2: float | None = None,
     optimizer: str = "lbfgs",
     steps: int = 100,
     step_size: float = 0.01,
     distributed: bool = False,
+    regularization: str | None = None,
+    expert_trajectory_counts: torch.Tensor | None = None,
+    selection_grid: dict | None = None,
+    seed: int = 0,
+    warn: bool = True,
+    hull_test: bool = True,
 ) -> FitResult:
-    """Maximize the RE-IRL dual g(theta) (minimize :func:`negative_dual`) in float64.
+    """Maximize the RE-IRL dual g(theta) (minimize :func:`negative_dual`) in float64, to a tolerance.
 
-    ``optimizer="lbfgs"`` (default): L-BFGS to convergence. ``optimizer="subgradient"``: the paper's
-    plain ascent along Eq. (8) from ``theta_init`` (default 0) with ``alpha_i = +1`` at ``theta_i = 0``,
-    a fixed ``step_size`` and a fixed number of ``steps`` (:class:`Eq8Subgradient`); it needs no
-    bounded dual (the number of steps is the regularizer), and ``max_iter``/``tol`` are unused.
-    ``optimizer="proximal"``: FISTA with exact soft thresholding of ``sum_i eps_i |theta_i|``
-    (:func:`fit_reirl_proximal`, ``max_iter`` iterations at most); use it whenever ``epsilon > 0``:
-    L-BFGS treats the kinks at ``theta_i = 0`` as smooth and can stall (it then warns, with its
-    distance to the optimality condition, :func:`optimality_residual`). ``converged`` is then
-    "the optimality residual is below ``1e-4 (1 + max |f_hat|)``".
+    The fit runs until the Eq. (7) optimality residual, in the counts' own unit
+    (:func:`~reirl_torch.objectives.functional.optimality_residual` with ``relative=True``), is at most
+    ``tol``, or until the safety cap of ``max_iter`` iterations; ``converged`` says which. It is solved on
+    counts centred at ``f_hat`` and divided by their unit (:func:`~reirl_torch.objectives.functional.count_scale`),
+    which leaves the dual's value unchanged and makes the fit scale-invariant: counts x 1e20 or x 1e-8 give
+    the same theta up to that factor and the same verdict. Every result carries
+    :func:`~reirl_torch.objectives.diagnostics.fit_diagnostics` (``bounded`` by an exact LP test,
+    ``optimality_residual``, ``tilted_ess``, ``max_weight``); an unbounded or unconverged fit warns, saying what
+    to change. An unbounded dual (``l2 = 0`` and ``f_hat``'s epsilon box outside the sampled hull) is
+    detected before any step: theta is then ``theta_init`` (zeros), ``status == "unbounded"``, and it is not a result.
 
-    The objective is convex in theta (section 4.2), so the result does not depend on a seed. When the
-    expert's counts lie outside the convex hull of the sampled counts (common with few samples) the dual
-    is unbounded: with ``l2 = 0`` L-BFGS's line search then drives theta . f to overflow and this
-    function raises ``ValueError`` (the message says so). ``l2 > 0`` (a Gaussian prior on theta, not in
-    the paper; ``REIRLModule`` and the recipes use 1.0) always gives a finite, unique maximizer;
-    ``epsilon > 0`` bounds it only when the separation margin is below epsilon.
+    ``optimizer="lbfgs"`` (default): L-BFGS. ``optimizer="proximal"``: FISTA with exact soft thresholding of
+    ``sum_i eps_i |theta_i|`` (:func:`fit_reirl_proximal`); use it whenever ``epsilon > 0``: L-BFGS treats
+    the kinks at ``theta_i = 0`` as smooth and can stall (then ``converged`` is False).
+    ``optimizer="subgradient"``: the paper's plain ascent along Eq. (8) from ``theta_init`` (default 0) with
+    ``alpha_i = +1`` at ``theta_i = 0``, a fixed ``step_size`` and a fixed number of ``steps``
+    (:class:`Eq8Subgradient`); it is the paper's schedule, not a solver, and ``converged`` reports whether it
+    happened to meet the tolerance.
+
+    ``l2`` (a Gaussian prior on theta, not in the paper; None: :data:`DEFAULT_L2` = 1.0 for ``"lbfgs"`` and
+    ``"proximal"``, 0 for ``"subgradient"``, the paper's schedule whose step count regularizes) always gives
+    a finite, unique maximizer. ``regularization="auto"`` chooses ``l2`` and an epsilon scale from held-out
+    demonstrations (:func:`reirl_torch.selection.select_regularization`: K-fold over the demonstrations'
+    counts ``expert_trajectory_counts`` and over the samples, scored by the held-out log-likelihood
+    ``theta . f(tau) - ln Z_hat(theta)``; default grid :data:`reirl_torch.selection.DEFAULT_GRID`:
+    ``l2 in {0.01, 0.1, 1, 10, 100, 1000}`` x epsilon scale ``{0, 1}`` (scale 1 = the given ``epsilon``)),
+    then fits all the data with the choice; the table is ``result.selection``.
 
     Args:
-        expert_counts: ``[k]`` mean expert counts f_hat.
+        expert_counts: ``[k]`` mean expert counts f_hat (with ``"auto"``: the mean of
+            ``expert_trajectory_counts``).
         sample_counts: ``[N, k]`` sampled counts.
         log_weights: ``[N]`` ln U/pi, or None for samples from U.
         epsilon: slack of constraint (3).
         theta_init: starting point (default zeros).
-        max_iter: L-BFGS iterations.
-        tol: tolerance on gradient and step size.
-        l2: optional ``l2/2 * |theta|^2`` added to the objective (not in the paper; 0 by default).
+        max_iter: safety cap on the iterations (L-BFGS / FISTA).
+        tol: tolerance on the relative Eq. (7) residual (default :data:`RESIDUAL_TOL`).
+        l2: ``l2/2 * |theta|^2`` added to the objective (None: see above).
         optimizer: ``"lbfgs"``, ``"subgradient"`` or ``"proximal"`` (:data:`OPTIMIZERS`).
         steps: number of Eq. (8) steps (subgradient only).
         step_size: fixed step size (subgradient only).
         distributed: ``sample_counts``/``log_weights`` are this rank's shard of the samples (under
             ``torchrun``, an initialized ``torch.distributed``); ``expert_counts`` is the global f_hat. The
             loss is :func:`~reirl_torch.objectives.distributed.sharded_negative_dual` and the gradients are
-            averaged over ranks, so every rank takes the same L-BFGS (or subgradient) steps as one process on all the data.
+            averaged over ranks, so every rank takes the same L-BFGS (or subgradient) steps as one process on
+            all the data. The LP test needs every sample, so ``diagnostics.bounded`` is None then.
+        regularization: None (use ``l2``/``epsilon`` as given) or ``"auto"``.
+        expert_trajectory_counts: ``[n, k]`` per-demonstration counts (required by ``"auto"``).
+        selection_grid: ``{"l2": [...], "epsilon_scale": [...], "folds": K}`` overriding the default grid.
+        seed: seed of the fold assignment (``"auto"`` only).
+        warn: warn when the fit is not trusted.
+        hull_test: with ``l2 > 0``, still run the LP for ``diagnostics.hull_feasible`` (whether the data alone
+            bound the dual); the held-out rule's fold fits skip it.
 
     Returns:
-        :class:`FitResult` (subgradient: ``iterations = steps``, ``converged = False``: a fixed
-        schedule, not a convergence test).
+        :class:`FitResult`.
 
     Example:
         >>> fe = torch.tensor([1.0, 0.0], dtype=torch.float64)
         >>> F = torch.eye(2, dtype=torch.float64)
-        >>> fit_reirl(fe, F, optimizer="subgradient", steps=1, step_size=0.1).theta
+        >>> fit_reirl(fe, F, optimizer="subgradient", steps=1, step_size=0.1, warn=False).theta
         tensor([ 0.0500, -0.0500], dtype=torch.float64)
+        >>> res = fit_reirl(torch.tensor([0.75, 0.25]), F, l2=0.0)
+        >>> res.converged, res.diagnostics.bounded, res.theta.round(decimals=4)
+        (True, True, tensor([ 0.5493, -0.5493], dtype=torch.float64))
     """
     if optimizer not in OPTIMIZERS:
         raise ValueError(f"fit_reirl: optimizer must be one of {OPTIMIZERS}, got {optimizer!r}")
+    if regularization not in (None, "auto", "fixed"):
+        raise ValueError(f"fit_reirl: regularization must be None, 'fixed' or 'auto', got {regularization!r}")
     _check_fit_args(expert_counts, sample_counts, log_weights, epsilon)
+    if l2 is None:
+        l2 = 0.0 if optimizer == "subgradient" else DEFAULT_L2
     validation.check_l2(l2)
     max_iter = validation.check_int(max_iter, "max_iter", minimum=1)
     validation.check_real(tol, "tol", low=0.0)
     if theta_init is not None:
         validation.check_theta(theta_init, "theta_init", k=expert_counts.shape[0])
+    if regularization == "auto":
+        from reirl_torch.selection import select_regularization
+
+        if expert_trajectory_counts is None:
+            raise ValueError("fit_reirl(regularization='auto'): pass expert_trajectory_counts, the [n, k] counts of "
+                             "each demonstration (the rule holds demonstrations out).")
+        if distributed:
+            raise ValueError("fit_reirl(regularization='auto') needs every sample in one process; use distributed=False.")
+        table = select_regularization(expert_trajectory_counts, sample_counts, log_weights, epsilon,
+                                      grid=selection_grid, seed=seed, optimizer=optimizer, tol=tol, max_iter=max_iter)
+        eps_c = torch.as_tensor(epsilon, dtype=torch.float64) * table["choice"]["epsilon_scale"]
+        res = fit_reirl(expert_trajectory_counts.to(torch.float64).mean(0), sample_counts, log_weights, eps_c,
+                        theta_init=theta_init, max_iter=max_iter, tol=tol, l2=table["choice"]["l2"],
+                        optimizer="proximal" if table["choice"]["epsilon_scale"] > 0 and optimizer == "lbfgs" else optimizer,
+                        steps=steps, step_size=step_size, warn=warn)
+        res.selection = table
+        return res
     dtype = torch.float64
     fe = expert_counts.detach().to(dtype)
     fs = sample_counts.detach().to(dtype)
     lw = None if log_weights is None else log_weights.detach().to(dtype)
     eps = torch.as_tensor(epsilon, dtype=dtype)
-    theta = torch.zeros(fe.shape[0], dtype=dtype) if theta_init is None else theta_init.detach().to(dtype).clone()
-    theta.requires_grad_(True)
+    k = fe.shape[0]
+    eps_out: float | list[float] = float(eps) if eps.ndim == 0 else [float(e) for e in eps]
+    # the fit is solved in the counts' own unit: f' = (f - f_hat) / s, theta' = s theta, eps' = eps / s,
+    # l2' = l2 / s^2 (theta . f - theta . f_hat, the l1 and the l2 terms are unchanged)
+    scale = count_scale(fe, fs)
+    if distributed:
+        s_t = torch.tensor(scale if scale != 1.0 or bool((fs != fe).any()) else 0.0, dtype=dtype)
+        torch.distributed.all_reduce(s_t, op=torch.distributed.ReduceOp.MAX)
+        scale = float(s_t) if float(s_t) > 0 else 1.0
+    fs_n = (fs - fe) / scale
+    fe_n = torch.zeros(k, dtype=dtype)
+    eps_n = eps / scale
+    l2_n = float(l2) / scale ** 2
+    theta0 = torch.zeros(k, dtype=dtype) if theta_init is None else theta_init.detach().to(dtype) * scale
+
+    feasible: bool | None = None
+
+    def diagnose(th_n: torch.Tensor) -> FitDiagnostics:
+        th = th_n / scale
+        if distributed:
+            return _sharded_diagnostics(th_n, fs_n, lw, eps_n, l2_n, tol, scale)
+        return fit_diagnostics(th, fe, fs, lw, eps, l2=l2, tolerance=tol, hull_test=hull_test, hull_feasible=feasible)
+
+    def residual(th_n: torch.Tensor) -> float:  # relative Eq. (7) residual, in the normalized unit (cheap: no LP)
+        if distributed:
+            return _sharded_diagnostics(th_n, fs_n, lw, eps_n, l2_n, tol, scale).optimality_residual
+        return optimality_residual(th_n, fe_n, fs_n, lw, eps_n, l2=l2_n)
+
+    def result(th_n: torch.Tensor, iterations: int, diag: FitDiagnostics) -> FitResult:
+        th = (th_n / scale).detach()
+        with torch.no_grad():
+            final = float(dual(th_n.detach(), fe_n, fs_n, lw, eps_n))  # -g(theta): invariant to the change of unit
+        if warn:
+            warn_if_untrusted(diag, f"fit_reirl(optimizer={optimizer!r})", stacklevel=4)
+        return FitResult(theta=th, negative_dual=final, iterations=iterations, converged=diag.converged,
+                         diagnostics=diag, l2=float(l2), epsilon=eps_out)
+
     dual = sharded_negative_dual if distributed else negative_dual
     if not distributed and bool((eps > 0).any()) and theta_zero_is_optimal(fe, fs, lw, eps):
         warnings.warn(ZERO_THETA_WARNING, RuntimeWarning, stacklevel=2)
+    if optimizer != "subgradient" and not distributed and not l2 > 0:
+        feasible = hull_meets_epsilon_box(fe, fs, lw, eps)
+        if not feasible:
+            return result(theta0, 0, diagnose(theta0))  # unbounded: no step is a result (the warning says so)
+    theta = theta0.clone().requires_grad_(True)
+
     def closure_for(opt: torch.optim.Optimizer, eps_: torch.Tensor) -> Callable[[], torch.Tensor]:
         """The loss -g(theta) (+ l2/2 |theta|^2) and its gradient, averaged over ranks when sharded."""
 
         def closure() -> torch.Tensor:
             opt.zero_grad()
-            loss = dual(theta, fe, fs, lw, eps_)
-            if l2:
-                loss = loss + 0.5 * l2 * (theta * theta).sum()
+            loss = dual(theta, fe_n, fs_n, lw, eps_)
+            if l2_n:
+                loss = loss + 0.5 * l2_n * (theta * theta).sum()
             loss.backward()
             if distributed:
                 average_gradients([theta])
@@ -323,39 +444,114 @@ def fit_reirl(
     if optimizer == "subgradient":
         if steps < 0 or not step_size > 0:
             raise ValueError(f"fit_reirl(subgradient): steps must be >= 0 and step_size > 0, got {steps}, {step_size}")
-        eps_k = eps.expand(fe.shape).clone()
-        sub = Eq8Subgradient([theta], lr=step_size, epsilon=eps_k, steps_per_call=max(int(steps), 1))
+        # the paper's schedule is stated in the original unit: a step of step_size on theta is step_size * s^2
+        # on theta' (the gradient in theta' is 1/s of the one in theta)
+        eps_k = eps_n.expand(fe.shape).clone()
+        sub = Eq8Subgradient([theta], lr=step_size * scale ** 2, epsilon=eps_k, steps_per_call=max(int(steps), 1))
         if steps > 0:
             sub.step(closure_for(sub, eps_k))
-        with torch.no_grad():
-            final = float(dual(theta, fe, fs, lw, eps_k))
-        return FitResult(theta=theta.detach(), negative_dual=final, iterations=int(steps), converged=False)
+        th = theta.detach()
+        return result(th, int(steps), diagnose(th))
     if optimizer == "proximal":
-        th = fit_reirl_proximal(fe, fs, lw, eps, iterations=max_iter, tol=tol, l2=l2)
-        with torch.no_grad():
-            final = float(dual(th, fe, fs, lw, eps))  # -g(theta), as the other optimizers report it
-        residual = optimality_residual(th, fe, fs, lw, eps, l2=l2)
-        return FitResult(theta=th.detach(), negative_dual=final, iterations=max_iter,
-                         converged=residual <= 1e-4 * (1.0 + float(fe.abs().max())))
+        th, iters = _fista(fe_n, fs_n, lw, eps_n, l2_n, theta0, max_iter, tol)
+        return result(th, iters, diagnose(th))
     opt = torch.optim.LBFGS(
-        [theta], lr=1.0, max_iter=max_iter, tolerance_grad=tol, tolerance_change=tol * 1e-2,
+        [theta], lr=1.0, max_iter=LBFGS_CHUNK, tolerance_grad=1e-3 * tol, tolerance_change=1e-16,
         history_size=20, line_search_fn="strong_wolfe",
     )
-    opt.step(closure_for(opt, eps))
-    state = opt.state[opt._params[0]]
-    iterations = int(state.get("n_iter", 0))
-    with torch.no_grad():
-        final = float(dual(theta, fe, fs, lw, eps))
-    if not distributed and bool((eps > 0).any()):
-        residual = optimality_residual(theta.detach(), fe, fs, lw, eps, l2=l2)
-        if residual > 1e-3 * (1.0 + float(fe.abs().max())):
-            warnings.warn(
-                f"fit_reirl(optimizer='lbfgs'): with epsilon > 0 the dual has kinks at theta_i = 0 that L-BFGS "
-                f"treats as smooth; it stopped {residual:.3g} away from the optimality condition of Eq. (7) "
-                "(it can stall at theta = 0 when a step along -gradient crosses the kinks uphill). Use "
-                "optimizer='proximal' (FISTA, exact soft thresholding) for an exact solution.",
-                RuntimeWarning, stacklevel=2)
-    return FitResult(theta=theta.detach(), negative_dual=final, iterations=iterations, converged=iterations < max_iter)
+    closure = closure_for(opt, eps_n)
+    iterations = 0
+    while residual(theta.detach()) > tol and iterations < max_iter:
+        opt.param_groups[0]["max_iter"] = min(LBFGS_CHUNK, max_iter - iterations)
+        opt.step(closure)
+        done = int(opt.state[opt._params[0]].get("n_iter", 0))
+        progressed = done > iterations
+        iterations = done
+        if not progressed:
+            break  # L-BFGS cannot move (its own tolerances): the residual says whether that is the optimum
+    return result(theta.detach(), iterations, diagnose(theta.detach()))
+
+
+LBFGS_CHUNK = 25
+"""L-BFGS iterations between two checks of the residual in :func:`fit_reirl`."""
+
+
+def _sharded_diagnostics(th_n, fs_n, lw, eps_n, l2_n, tol, scale) -> FitDiagnostics:
+    """Residual (from the rank-averaged gradient of the smooth part) and ESS of the global tilted distribution;
+    the LP needs every sample, so ``bounded`` is None."""
+    th = th_n.detach().clone().requires_grad_(True)
+    loss = sharded_negative_dual(th, torch.zeros_like(th), fs_n, lw, 0.0) + 0.5 * l2_n * (th * th).sum()
+    loss.backward()
+    average_gradients([th])
+    r = -th.grad.detach()
+    e = torch.as_tensor(eps_n, dtype=r.dtype).expand_as(r)
+    t = th.detach()
+    viol = torch.where(t != 0, (r - e * torch.sign(t)).abs(), (r.abs() - e).clamp(min=0.0))
+    residual = float(viol.max())  # already in the counts' unit
+    logits = fs_n @ t + (0.0 if lw is None else lw)
+    stats = torch.stack([torch.logsumexp(logits, 0), torch.logsumexp(2 * logits, 0), logits.max(),
+                         torch.tensor(float(fs_n.shape[0]), dtype=logits.dtype)])
+    gathered = [torch.empty_like(stats) for _ in range(torch.distributed.get_world_size())]
+    torch.distributed.all_gather(gathered, stats)
+    G = torch.stack(gathered)
+    lz, lz2 = torch.logsumexp(G[:, 0], 0), torch.logsumexp(G[:, 1], 0)
+    return FitDiagnostics(bounded=None, hull_feasible=None, optimality_residual=residual, tolerance=float(tol),
+                          converged=residual <= tol, tilted_ess=float(torch.exp(2 * lz - lz2)),
+                          max_weight=float(torch.exp(G[:, 2].max() - lz)), num_samples=int(G[:, 3].sum()),
+                          theta_norm=float(t.norm() / scale))
+
+
+def _fista(fe, F, lw, eps, l2, theta0, iterations, residual_tol, objective_tol: float = 0.0) -> tuple[torch.Tensor, int]:
+    """FISTA with backtracking and adaptive restart on ``-theta . f_hat + ln Z(theta) + l2/2 |theta|^2``
+    plus ``sum_i eps_i |theta_i|`` (exact prox). Stops when the Eq. (7) residual of ``theta`` is
+    ``<= residual_tol`` (relative to :func:`count_scale`; checked every 10 iterations), when the objective
+    changes by less than ``objective_tol`` (relative; 0 disables it) or after ``iterations``.
+    Returns ``(theta, iterations taken)``."""
+    scale = count_scale(fe, F)
+
+    def smooth(th: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        th = th.detach().requires_grad_(True)
+        val = negative_dual(th, fe, F, lw, 0.0)
+        if l2:
+            val = val + 0.5 * l2 * (th * th).sum()
+        (g,) = torch.autograd.grad(val, th)
+        return val.detach(), g
+
+    def prox(v: torch.Tensor, step: float) -> torch.Tensor:
+        return torch.sign(v) * (v.abs() - step * eps).clamp(min=0.0)
+
+    step = 1.0 / (float(((F - F.mean(0)) ** 2).sum(1).max().clamp(min=1e-300)) + float(l2))
+    step *= 64.0  # optimistic start; backtracking below shrinks it when needed
+    theta = theta0.clone()
+    y, t_k = theta.clone(), 1.0
+    prev_obj = math.inf
+    it = 0
+    for it in range(1, iterations + 1):
+        if residual_tol is not None and it % 10 == 1 and it > 1 and (
+                optimality_residual(theta, fe, F, lw, eps, l2=l2) / scale <= residual_tol):
+            return theta, it - 1
+        fy, gy = smooth(y)
+        while True:
+            cand = prox(y - step * gy, step)
+            fc, _ = smooth(cand)
+            d = cand - y
+            if fc <= fy + gy @ d + (d @ d) / (2 * step) + 1e-12 * (1 + abs(float(fy))):
+                break
+            step *= 0.5
+            if step < 1e-300:
+                return theta, it
+        obj = float(fc + (eps * cand.abs()).sum())
+        if obj > prev_obj:  # adaptive restart (O'Donoghue & Candes): momentum overshot, restart from theta
+            y, t_k = theta.clone(), 1.0
+            continue
+        t_next = (1 + math.sqrt(1 + 4 * t_k * t_k)) / 2
+        y = cand + ((t_k - 1) / t_next) * (cand - theta)
+        theta, t_k = cand, t_next
+        step *= 1.2  # let the step grow back after a backtrack
+        if objective_tol and abs(prev_obj - obj) < objective_tol * (1 + abs(obj)):
+            break
+        prev_obj = obj
+    return theta, it
 
 
 def fit_reirl_proximal(
@@ -366,6 +562,7 @@ def fit_reirl_proximal(
     iterations: int = 300,
     tol: float = 1e-7,
     l2: float = 0.0,
+    residual_tol: float | None = None,
 ) -> torch.Tensor:
     """Maximize the RE-IRL dual g(theta) with its L1 term exactly: FISTA with backtracking.
 
@@ -378,7 +575,9 @@ def fit_reirl_proximal(
     ascent of section 4.2 converges to. The step size starts at 1 / (largest per-sample squared feature
     deviation) and backtracks, so any feature scale is stable (features should still be standardized
     so that one eps fits all). ``l2 > 0`` adds ``l2/2 |theta|^2`` to the smooth part (as in
-    :func:`fit_reirl`); ``fit_reirl(optimizer="proximal")`` calls this function.
+    :func:`fit_reirl`). It stops when the objective changes by less than ``tol`` (relative), or, with
+    ``residual_tol``, when the relative Eq. (7) residual is below it; ``fit_reirl(optimizer="proximal")``
+    runs the same iteration to the residual tolerance and reports its diagnostics (prefer it).
 
     Returns:
         ``[k]`` theta.
@@ -395,39 +594,8 @@ def fit_reirl_proximal(
     validation.check_l2(l2)
     fhat = expert_counts.to(torch.float64)
     F = sample_counts.to(torch.float64)
+    lw = None if log_weights is None else log_weights.to(torch.float64)
     eps = torch.as_tensor(epsilon, dtype=torch.float64)
-
-    def smooth(th: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        th = th.detach().requires_grad_(True)
-        val = negative_dual(th, fhat, F, log_weights, 0.0)
-        if l2:
-            val = val + 0.5 * l2 * (th * th).sum()
-        (g,) = torch.autograd.grad(val, th)
-        return val.detach(), g
-
-    def prox(v: torch.Tensor, step: float) -> torch.Tensor:
-        return torch.sign(v) * (v.abs() - step * eps).clamp(min=0.0)
-
-    step = 1.0 / (float(((F - F.mean(0)) ** 2).sum(1).max().clamp(min=1e-12)) + float(l2))
-    step *= 64.0  # optimistic start; backtracking below shrinks it when needed
-    theta = torch.zeros(F.shape[1], dtype=torch.float64)
-    y, t_k = theta.clone(), 1.0
-    prev_obj = math.inf
-    for _ in range(iterations):
-        fy, gy = smooth(y)
-        while True:
-            cand = prox(y - step * gy, step)
-            fc, _ = smooth(cand)
-            d = cand - y
-            if fc <= fy + gy @ d + (d @ d) / (2 * step) + 1e-12:
-                break
-            step *= 0.5
-        t_next = (1 + math.sqrt(1 + 4 * t_k * t_k)) / 2
-        y = cand + ((t_k - 1) / t_next) * (cand - theta)
-        theta, t_k = cand, t_next
-        obj = float(fc + (eps * theta.abs()).sum())
-        if abs(prev_obj - obj) < tol * (1 + abs(obj)):
-            break
-        prev_obj = obj
+    theta, _ = _fista(fhat, F, lw, eps, float(l2), torch.zeros(F.shape[1], dtype=torch.float64), iterations,
+                      residual_tol, objective_tol=tol)
     return theta
-

@@ -42,6 +42,7 @@ __all__ = [
     "normalized_log_weights",
     "theta_zero_is_optimal",
     "optimality_residual",
+    "count_scale",
 ]
 
 
@@ -420,6 +421,25 @@ def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
     return torch.exp(2 * torch.logsumexp(lw, 0) - torch.logsumexp(2 * lw, 0))
 
 
+def count_scale(expert_counts: torch.Tensor, sample_counts: torch.Tensor) -> float:
+    """The unit of the feature counts: ``max_{i,j} |f^tau_ji - f_hat_i|``, the largest deviation of a sampled
+    count from the expert's (1.0 when every sample equals ``f_hat``).
+
+    :func:`optimality_residual` (``relative=True``) divides by it, so that counts rescaled by any ``c > 0``
+    (x 1e20 or x 1e-8) give the same verdict; shifting every count by one vector leaves it unchanged too.
+    (``1 + max |f_hat|`` is not such a unit: with counts x 1e-8 it passes a residual of 19% of ``|f_hat|``.)
+
+    Example:
+        >>> count_scale(torch.tensor([1.0, 0.0]), torch.eye(2))
+        1.0
+        >>> count_scale(1e-8 * torch.tensor([1.0, 0.0]), 1e-8 * torch.eye(2))
+        1e-08
+    """
+    fe = expert_counts.detach().to(torch.float64)
+    dev = float((sample_counts.detach().to(torch.float64) - fe).abs().max())
+    return dev if dev > 0 and math.isfinite(dev) else 1.0
+
+
 def optimality_residual(
     theta: torch.Tensor,
     expert_counts: torch.Tensor,
@@ -428,12 +448,16 @@ def optimality_residual(
     epsilon: float | torch.Tensor = 0.0,
     *,
     l2: float = 0.0,
+    relative: bool = False,
 ) -> float:
     """How far ``theta`` is from maximizing the dual (6) (+ ``-l2/2 |theta|^2``): 0 at the optimum.
 
     With ``r = f_hat - E_P[f] - l2 theta`` (Eq. 7 without its kink term), the optimality condition is
     ``r_i = eps_i sign(theta_i)`` where ``theta_i != 0`` and ``|r_i| <= eps_i`` where ``theta_i = 0``;
-    the residual is the largest violation over i.
+    the residual is the largest violation over i (the max-norm distance of ``r`` from ``eps * d|theta|``).
+    ``relative=True`` divides it by :func:`count_scale` (the counts' own unit), which makes it
+    scale-invariant: this is the number :func:`reirl_torch.objectives.diagnostics.fit_diagnostics`
+    compares with a tolerance.
 
     Example:
         >>> F = torch.eye(2, dtype=torch.float64)
@@ -451,7 +475,8 @@ def optimality_residual(
     eps = torch.as_tensor(epsilon, dtype=torch.float64).expand_as(r)
     nonzero = th != 0
     viol = torch.where(nonzero, (r - eps * torch.sign(th)).abs(), (r.abs() - eps).clamp(min=0.0))
-    return float(viol.max())
+    out = float(viol.max())
+    return out / count_scale(expert_counts, F) if relative else out
 
 
 def theta_zero_is_optimal(

@@ -1,0 +1,216 @@
+"""Whether a RE-IRL fit can be trusted: bounded dual, Eq. (7) residual, tilted ESS (plain torch + scipy).
+
+One function, :func:`fit_diagnostics`, is called by :func:`reirl_torch.fit.fit_reirl`, by
+``REIRLModule`` (``reirl fit`` prints it) and by every ``reirl reproduce`` record. It reports
+
+* ``bounded``: the dual g(theta) (6) is bounded above. With ``l2 = 0`` that holds if and only if the
+  epsilon-box around f_hat meets the convex hull of the sampled counts with ``w_j > 0``: some ``lambda >= 0``,
+  ``sum_j lambda_j = 1`` has ``|f_hat_i - sum_j lambda_j f_ji| <= eps_i`` for every i. This is decided
+  exactly by a linear feasibility problem (:func:`hull_meets_epsilon_box`, HiGHS), never by watching
+  ``|theta|``. With ``l2 > 0`` the dual is always bounded (``hull_feasible`` still says whether the data
+  alone bound it).
+* ``optimality_residual``: Eq. (7)'s violation at theta in the counts' own unit
+  (:func:`~reirl_torch.objectives.functional.optimality_residual` with ``relative=True``), and
+  ``converged``: that residual is ``<= tolerance`` (:data:`RESIDUAL_TOL` by default).
+* ``tilted_ess`` / ``max_weight``: Kish effective sample size and largest self-normalized weight of the
+  fitted distribution ``p_j ∝ w_j exp(theta . f_j)``; an ESS of ~1 means ln Z rests on one trajectory.
+
+Example:
+    >>> import torch
+    >>> F = torch.eye(2, dtype=torch.float64)
+    >>> d = fit_diagnostics(torch.zeros(2, dtype=torch.float64), torch.tensor([1.5, -0.5]), F)
+    >>> d.bounded, d.converged, d.status        # f_hat = (1.5, -0.5) lies outside the segment [e1, e2]
+    (False, False, 'unbounded')
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import torch
+
+from reirl_torch.objectives.functional import (
+    count_scale,
+    effective_sample_size,
+    normalized_log_weights,
+    optimality_residual,
+)
+
+__all__ = ["RESIDUAL_TOL", "FitDiagnostics", "fit_diagnostics", "hull_meets_epsilon_box", "FIT_STATUSES"]
+
+RESIDUAL_TOL = 1e-6
+"""Default tolerance on the relative Eq. (7) residual (``optimality_residual / count_scale``): a fit is
+``converged`` when its residual is at most this. 1e-6 of the counts' unit is far below any sampling
+error of ``f_hat`` (which is ``O(1/sqrt(n))`` of it) and reachable in float64 by L-BFGS/FISTA."""
+
+FIT_STATUSES = ("ok", "unbounded", "unconverged")
+"""``FitDiagnostics.status``: a record whose status is not ``"ok"`` is a failed fit, not a result."""
+
+
+@dataclass(frozen=True)
+class FitDiagnostics:
+    """Trust diagnostics of one RE-IRL fit (see the module docstring).
+
+    Attributes:
+        bounded: the dual (with its l2 term) is bounded above; None when not tested (sharded samples).
+        hull_feasible: the epsilon-box around f_hat meets the hull of the counts with w_j > 0 (the data alone
+            bound the dual); None when not tested.
+        optimality_residual: Eq. (7) residual divided by ``count_scale`` (scale-invariant).
+        tolerance: the tolerance ``converged`` was decided with.
+        converged: ``optimality_residual <= tolerance``.
+        tilted_ess: Kish ESS of ``p_j ∝ w_j exp(theta . f_j)``.
+        max_weight: ``max_j p_j``.
+        num_samples: N.
+        theta_norm: ``|theta|_2``.
+    """
+
+    bounded: bool | None
+    hull_feasible: bool | None
+    optimality_residual: float
+    tolerance: float
+    converged: bool
+    tilted_ess: float
+    max_weight: float
+    num_samples: int
+    theta_norm: float
+
+    @property
+    def status(self) -> str:
+        """``"unbounded"`` (bounded is False), else ``"unconverged"`` (not converged), else ``"ok"``."""
+        if self.bounded is False:
+            return "unbounded"
+        return "ok" if self.converged else "unconverged"
+
+    @property
+    def trusted(self) -> bool:
+        """The fit is a result: bounded (or untested) and converged."""
+        return self.status == "ok"
+
+    def as_dict(self) -> dict:
+        """Plain values (JSON-able), ``status`` included."""
+        return {**asdict(self), "status": self.status}
+
+    def problem(self) -> str | None:
+        """What is wrong and what to change (None when :attr:`trusted`)."""
+        if self.status == "unbounded":
+            return (
+                "the RE-IRL dual is unbounded: the expert's counts f_hat (within the epsilon box) lie outside the "
+                f"convex hull of the {self.num_samples} sampled counts (exact LP test), so g(theta) grows without "
+                "limit and theta is not a result. Change one of: l2 > 0 (or regularization='auto'), more samples "
+                "(or samples closer to the expert), a larger epsilon, or fewer features than samples."
+            )
+        if self.status == "unconverged":
+            return (
+                f"the RE-IRL fit did not converge: its Eq. (7) optimality residual is {self.optimality_residual:.3g} "
+                f"of the counts' unit, above the tolerance {self.tolerance:g}, so theta is not the maximizer of the "
+                "dual. Raise the iteration cap (max_iter / max_epochs), use optimizer='proximal' when epsilon > 0, "
+                "or add l2 > 0 when the optimum is at infinity (f_hat on the boundary of the sampled hull)."
+            )
+        return None
+
+
+def hull_meets_epsilon_box(
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    epsilon: float | torch.Tensor = 0.0,
+) -> bool:
+    """Exact test of section 4.2's boundedness: does ``{f : |f - f_hat| <= eps}`` meet ``conv{f_j : w_j > 0}``?
+
+    A linear feasibility problem in ``lambda`` (one variable per distinct sampled count vector), solved by
+    ``scipy.optimize.linprog`` (HiGHS) on counts centred at ``f_hat`` and divided by :func:`count_scale`
+    (so the verdict does not depend on the counts' unit).
+
+    Example:
+        >>> F = torch.eye(2, dtype=torch.float64)
+        >>> hull_meets_epsilon_box(torch.tensor([0.5, 0.5]), F), hull_meets_epsilon_box(torch.tensor([1.2, 0.0]), F)
+        (True, False)
+        >>> hull_meets_epsilon_box(torch.tensor([1.2, 0.0]), F, epsilon=0.2)
+        True
+    """
+    import numpy as np
+    from scipy.optimize import linprog
+
+    fe = expert_counts.detach().to(torch.float64).cpu()
+    F = sample_counts.detach().to(torch.float64).cpu()
+    if log_weights is not None:
+        F = F[log_weights.detach().cpu() > float("-inf")]
+    if F.shape[0] == 0:
+        return False
+    scale = count_scale(fe, F)
+    D = torch.unique((F - fe) / scale, dim=0).numpy()  # [M, k] centred, unit-free; duplicates removed
+    eps = (torch.as_tensor(epsilon, dtype=torch.float64).expand(fe.shape) / scale).numpy()
+    m, k = D.shape
+    # |D^T lambda| <= eps  <=>  D^T lambda <= eps and -D^T lambda <= eps
+    A_ub = np.vstack([D.T, -D.T])
+    b_ub = np.concatenate([eps, eps])
+    res = linprog(np.zeros(m), A_ub=A_ub, b_ub=b_ub, A_eq=np.ones((1, m)), b_eq=np.ones(1),
+                  bounds=(0, None), method="highs")
+    if res.status == 2:  # infeasible
+        return False
+    if res.status == 0:
+        return True
+    raise RuntimeError(f"hull_meets_epsilon_box: the LP solver did not decide feasibility ({res.message}); "
+                       "report this with the counts' shape " f"{tuple(F.shape)}.")
+
+
+def fit_diagnostics(
+    theta: torch.Tensor,
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    epsilon: float | torch.Tensor = 0.0,
+    *,
+    l2: float = 0.0,
+    tolerance: float = RESIDUAL_TOL,
+    test_bounded: bool = True,
+    hull_test: bool = True,
+    hull_feasible: bool | None = None,
+) -> FitDiagnostics:
+    """Trust diagnostics of ``theta`` as a fit of the dual (6) (+ ``-l2/2 |theta|^2``) on these counts.
+
+    Args:
+        theta: ``[k]`` fitted weights.
+        expert_counts: ``[k]`` f_hat.
+        sample_counts: ``[N, k]`` sampled counts.
+        log_weights: ``[N]`` ln U/pi, or None (pi = U).
+        epsilon: thresholds of constraint (3).
+        l2: the prior strength the fit used.
+        tolerance: on the relative residual (default :data:`RESIDUAL_TOL`).
+        test_bounded: run the LP (False: ``bounded = hull_feasible = None``, e.g. for a rank's shard).
+        hull_test: run the LP also when ``l2 > 0`` (where the dual is bounded anyway and the LP only says
+            whether the data alone bound it); False leaves ``hull_feasible = None`` there.
+        hull_feasible: the LP's answer when the caller already has it (not recomputed).
+
+    Returns:
+        :class:`FitDiagnostics`.
+
+    Example:
+        >>> F = torch.eye(2, dtype=torch.float64)
+        >>> fe = torch.tensor([0.75, 0.25], dtype=torch.float64)
+        >>> d = fit_diagnostics(torch.log(fe) - torch.log(fe).mean(), fe, F)
+        >>> d.status, round(d.tilted_ess, 3), d.max_weight
+        ('ok', 1.6, 0.75)
+    """
+    th = theta.detach().to(torch.float64)
+    fe = expert_counts.detach().to(torch.float64)
+    fs = sample_counts.detach().to(torch.float64)
+    lw = None if log_weights is None else log_weights.detach().to(torch.float64)
+    residual = optimality_residual(th, fe, fs, lw, epsilon, l2=l2, relative=True)
+    logp = normalized_log_weights(th, fs, lw)
+    feasible = hull_feasible
+    if feasible is None and test_bounded and (hull_test or not l2 > 0):
+        feasible = hull_meets_epsilon_box(fe, fs, lw, epsilon)
+    bounded = None if not test_bounded else (True if l2 > 0 else bool(feasible))
+    return FitDiagnostics(
+        bounded=bounded,
+        hull_feasible=feasible,
+        optimality_residual=residual if math.isfinite(residual) else float("inf"),
+        tolerance=float(tolerance),
+        converged=bool(residual <= tolerance),
+        tilted_ess=float(effective_sample_size(logp)),
+        max_weight=float(logp.max().exp()),
+        num_samples=int(fs.shape[0]),
+        theta_norm=float(th.norm()),
+    )
