@@ -314,8 +314,25 @@ def _report_fit(folder: Path, model) -> None:
     more = f", ... ({len(theta)} in all)" if len(theta) > 12 else ""
     link = folder.parent / "last.ckpt"
     print(f"theta = [{shown}{more}]")
+    _print_trust(model)
     print(f"wrote {folder}/ (last.ckpt, metrics.csv, config.yaml, TensorBoard events); {link} -> {folder.name}/last.ckpt")
     print(f"next: reirl evaluate --ckpt {link}")
+
+
+def _print_trust(model) -> None:
+    """The fit's trust diagnostics (reirl_torch.objectives.diagnostics) and the auto-regularization choice."""
+    d = getattr(model, "fit_diagnostics", None)
+    if d is not None:
+        print(f"fit: {d.status} (bounded={d.bounded}, optimality_residual={d.optimality_residual:.3g} "
+              f"<= {d.tolerance:g}: converged={d.converged}, tilted_ess={d.tilted_ess:.1f} of {d.num_samples}, "
+              f"max_weight={d.max_weight:.3g})")
+        if d.problem():
+            print(f"warning: not a result: {d.problem()}")
+    sel = getattr(model, "selection", None)
+    if sel:
+        c = sel["choice"]
+        print(f"regularization=auto: l2={c['l2']:g}, epsilon_scale={c['epsilon_scale']:g} "
+              f"(held-out score {c['mean']:.4g} +- {c['se']:.2g}; {sel['folds']}-fold, {len(sel['grid'])} settings)")
 
 
 class _ParsedOK(Exception):

@@ -453,23 +453,33 @@ def fit_reirl(
         th = theta.detach()
         return result(th, int(steps), diagnose(th))
     if optimizer == "proximal":
-        th, iters = _fista(fe_n, fs_n, lw, eps_n, l2_n, theta0, max_iter, tol)
+        th, iters = _fista(fe_n, fs_n, lw, eps_n, l2_n, theta0, max_iter, tol, distributed=distributed,
+                           residual_fn=residual)
         return result(th, iters, diagnose(th))
     opt = torch.optim.LBFGS(
         [theta], lr=1.0, max_iter=LBFGS_CHUNK, tolerance_grad=1e-3 * tol, tolerance_change=1e-16,
         history_size=20, line_search_fn="strong_wolfe",
     )
     closure = closure_for(opt, eps_n)
-    iterations = 0
-    while residual(theta.detach()) > tol and iterations < max_iter:
+    iterations, r, best, stalled = 0, residual(theta.detach()), math.inf, 0
+    while r > tol and iterations < max_iter:
         opt.param_groups[0]["max_iter"] = min(LBFGS_CHUNK, max_iter - iterations)
         opt.step(closure)
         done = int(opt.state[opt._params[0]].get("n_iter", 0))
         progressed = done > iterations
         iterations = done
-        if not progressed:
-            break  # L-BFGS cannot move (its own tolerances): the residual says whether that is the optimum
-    return result(theta.detach(), iterations, diagnose(theta.detach()))
+        r = residual(theta.detach())
+        stalled = stalled + 1 if r > 0.5 * best else 0
+        best = min(best, r)
+        if not progressed or stalled >= 4:
+            break  # L-BFGS cannot move, or no longer reduces the residual (e.g. at the kinks of epsilon > 0)
+    th = theta.detach()
+    if r > tol and bool((eps_n > 0).any()) and iterations < max_iter:
+        # L-BFGS treats the kinks at theta_i = 0 as smooth and stalls near them: finish with the exact prox
+        th, more = _fista(fe_n, fs_n, lw, eps_n, l2_n, th, max_iter - iterations, tol, distributed=distributed,
+                          residual_fn=residual)
+        iterations += more
+    return result(th, iterations, diagnose(th))
 
 
 LBFGS_CHUNK = 25
@@ -501,34 +511,45 @@ def _sharded_diagnostics(th_n, fs_n, lw, eps_n, l2_n, tol, scale) -> FitDiagnost
                           theta_norm=float(t.norm() / scale))
 
 
-def _fista(fe, F, lw, eps, l2, theta0, iterations, residual_tol, objective_tol: float = 0.0) -> tuple[torch.Tensor, int]:
+def _fista(fe, F, lw, eps, l2, theta0, iterations, residual_tol, objective_tol: float = 0.0, *,
+           distributed: bool = False, residual_fn: Callable[[torch.Tensor], float] | None = None) -> tuple[torch.Tensor, int]:
     """FISTA with backtracking and adaptive restart on ``-theta . f_hat + ln Z(theta) + l2/2 |theta|^2``
     plus ``sum_i eps_i |theta_i|`` (exact prox). Stops when the Eq. (7) residual of ``theta`` is
     ``<= residual_tol`` (relative to :func:`count_scale`; checked every 10 iterations), when the objective
     changes by less than ``objective_tol`` (relative; 0 disables it) or after ``iterations``.
-    Returns ``(theta, iterations taken)``."""
+    ``distributed``: ``F``/``lw`` are this rank's shard (the loss is ``sharded_negative_dual``, the gradient
+    averaged over ranks, ``residual_fn`` the global residual). Returns ``(theta, iterations taken)``."""
     scale = count_scale(fe, F)
+    dual = sharded_negative_dual if distributed else negative_dual
+    if residual_fn is None:
+        def residual_fn(th: torch.Tensor) -> float:
+            return optimality_residual(th, fe, F, lw, eps, l2=l2) / scale
 
     def smooth(th: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         th = th.detach().requires_grad_(True)
-        val = negative_dual(th, fe, F, lw, 0.0)
+        val = dual(th, fe, F, lw, 0.0)
         if l2:
             val = val + 0.5 * l2 * (th * th).sum()
         (g,) = torch.autograd.grad(val, th)
+        if distributed:
+            torch.distributed.all_reduce(g)
+            g = g / torch.distributed.get_world_size()
         return val.detach(), g
 
     def prox(v: torch.Tensor, step: float) -> torch.Tensor:
         return torch.sign(v) * (v.abs() - step * eps).clamp(min=0.0)
 
-    step = 1.0 / (float(((F - F.mean(0)) ** 2).sum(1).max().clamp(min=1e-300)) + float(l2))
+    spread = ((F - F.mean(0)) ** 2).sum(1).max().clamp(min=1e-300)
+    if distributed:
+        torch.distributed.all_reduce(spread, op=torch.distributed.ReduceOp.MAX)
+    step = 1.0 / (float(spread) + float(l2))
     step *= 64.0  # optimistic start; backtracking below shrinks it when needed
     theta = theta0.clone()
     y, t_k = theta.clone(), 1.0
     prev_obj = math.inf
     it = 0
     for it in range(1, iterations + 1):
-        if residual_tol is not None and it % 10 == 1 and it > 1 and (
-                optimality_residual(theta, fe, F, lw, eps, l2=l2) / scale <= residual_tol):
+        if residual_tol is not None and it % 10 == 1 and it > 1 and residual_fn(theta) <= residual_tol:
             return theta, it - 1
         fy, gy = smooth(y)
         while True:

@@ -44,8 +44,9 @@ from reirl_torch import envs as _envs
 from reirl_torch.envs import make as make_env
 from reirl_torch.features import LinearReward, MLPFeatures
 from reirl_torch.features.factory import DEFAULT_TRUSTED_MODULES, build_feature_map, check_trusted, feature_class_paths
-from reirl_torch.fit import ZERO_THETA_WARNING
+from reirl_torch.fit import DEFAULT_L2, ZERO_THETA_WARNING, warn_if_untrusted
 from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon, optimality_residual, theta_zero_is_optimal
+from reirl_torch.objectives.diagnostics import RESIDUAL_TOL, FitDiagnostics, fit_diagnostics
 from reirl_torch.objectives.distributed import global_mean, shard_bounds, shard_seed, shards_of_rank, world
 from reirl_torch import validation
 
@@ -574,9 +575,18 @@ class REIRLModule(L.LightningModule):
         lr: learning rate (subgradient: the fixed step size; proximal: the initial step, adapted).
         lbfgs_max_iter: inner iterations per L-BFGS step (proximal: updates per epoch).
         weight_decay: L2 on the feature map's weights (Adam only).
-        l2: ``l2/2 |theta|^2`` added to -g(theta) (not in the paper; ``REIRLLoss(l2=...)``): keeps theta
-            finite when the expert's counts lie outside the convex hull of the sampled counts, where the
-            dual is unbounded.
+        l2: ``l2/2 |theta|^2`` added to -g(theta) (not in the paper; ``REIRLLoss(l2=...)``; None:
+            :data:`reirl_torch.fit.DEFAULT_L2` = 1.0, or 0 for ``optimizer="subgradient"``, the paper's
+            schedule, as in :func:`reirl_torch.fit.fit_reirl`): keeps theta finite when the expert's counts lie outside
+            the convex hull of the sampled counts, where the dual is unbounded.
+        regularization: None (``l2`` and ``epsilon`` as given) or ``"auto"``: at the start of the fit, choose
+            ``l2`` and an epsilon scale by the K-fold held-out rule of :func:`reirl_torch.selection.select_regularization`
+            (default grid :data:`reirl_torch.selection.DEFAULT_GRID`: l2 in {0.01, 0.1, 1, 10, 100, 1000} x
+            epsilon scale {0, 1}, 5 folds over the demonstrations and the samples); the table is
+            ``selection`` and is saved in the checkpoint. Needs a fixed feature map.
+        residual_tol: the fit stops (``trainer.should_stop``) at the end of the first epoch whose Eq. (7)
+            residual, relative to the counts' unit, is at most this (no adaptive round pending); ``max_epochs``
+            is only a safety cap. ``fit_diagnostics`` then says whether it converged.
         subgradient_steps: Eq. (8) steps per epoch (``optimizer="subgradient"`` only).
         max_theta_norm: |theta| beyond which the dual is taken to be unbounded on these samples
             (:class:`UnboundedDualError`, saying what to change); None disables the check.
@@ -606,11 +616,13 @@ class REIRLModule(L.LightningModule):
         lr: float = 1.0,
         lbfgs_max_iter: int = 20,
         weight_decay: float = 0.0,
-        l2: float = 0.0,
+        l2: float | None = None,
         subgradient_steps: int = 1,
         max_theta_norm: float | None = 1e4,
         ess_warn_fraction: float = ESS_WARN_FRACTION,
         trusted_modules: list[str] | None = None,
+        regularization: str | None = None,
+        residual_tol: float = RESIDUAL_TOL,
     ) -> None:
         trusted = list(DEFAULT_TRUSTED_MODULES if trusted_modules is None else trusted_modules)
         check_trusted(feature_class_paths(features), trusted, where="REIRLModule(features=...)")  # before any import
@@ -630,6 +642,8 @@ class REIRLModule(L.LightningModule):
                 f"features have learnable weights ({type(self.feature_map).__name__}). Use optimizer='adam' "
                 "(or 'subgradient') for a learnable feature map.")
         gamma = gamma if gamma is not None else (model.gamma if model is not None else 0.99)
+        if l2 is None:
+            l2 = 0.0 if optimizer == "subgradient" else DEFAULT_L2
         self.loss = REIRLLoss(self.feature_map, gamma=gamma, epsilon=epsilon, l2=l2)
         self._counts_cache: tuple[int, torch.Tensor, torch.Tensor] | None = None
         self.diagnostics: dict[str, float] = {}
@@ -637,6 +651,10 @@ class REIRLModule(L.LightningModule):
         self.min_ess_fraction: float | None = None
         self._ess_warned = False
         self.history: list[dict] = []
+        self.fit_diagnostics: FitDiagnostics | None = None
+        """Trust diagnostics of the last fit (set at its end; saved in checkpoints)."""
+        self.selection: dict | None = None
+        """The held-out selection table of ``regularization="auto"`` (saved in checkpoints)."""
 
     @property
     def theta(self) -> torch.Tensor:
@@ -716,6 +734,54 @@ class REIRLModule(L.LightningModule):
                 torch.distributed.all_reduce(fmax, op=torch.distributed.ReduceOp.MAX)
             eps = hoeffding_epsilon(len(expert), self.hparams.hoeffding_delta, self.loss.gamma, expert.horizon, fmin, fmax)
             self.loss.epsilon.copy_(eps.to(self.loss.epsilon.dtype))
+        if self.hparams.regularization == "auto" and dm is not None:
+            if self.selection is None:
+                self._select_regularization(dm)
+            elif self.hparams.hoeffding_delta is not None:  # resumed: epsilon was just recomputed from delta
+                self.loss.epsilon.mul_(float(self.selection["choice"]["epsilon_scale"]))
+
+    def _select_regularization(self, dm: REIRLDataModule) -> None:
+        """``regularization="auto"``: the held-out rule on this data, then ``l2``/``epsilon`` set to its choice."""
+        from reirl_torch.selection import select_regularization
+
+        if self._learnable_features() or self.loss.distributed:
+            raise ValueError("REIRLModule(regularization='auto') needs a fixed feature map on one process (it refits "
+                             "theta for every fold and setting); set model.l2 by hand for learnable features or DDP.")
+        batch = dm.batch()
+        with torch.no_grad():
+            demos = self.loss.counts(batch[keys.EXPERT])
+            sampled = Trajectories(batch[keys.SAMPLED], validate=False)
+            counts = self.loss.counts(sampled)
+            lw = batch.get(keys.LOG_WEIGHTS, None)
+            if lw is None:
+                lw = sampled.log_importance_weights()
+        table = select_regularization(demos, counts, lw, self.loss.epsilon.detach(), seed=_global_seed(dm.seed))
+        self.selection = table
+        self.loss.l2 = float(table["choice"]["l2"])
+        self.loss.epsilon.mul_(float(table["choice"]["epsilon_scale"]))
+
+    def current_diagnostics(self) -> FitDiagnostics | None:
+        """:func:`~reirl_torch.objectives.diagnostics.fit_diagnostics` of theta on the current data (None off a
+        single process or before any batch)."""
+        cache = self._counts_cache
+        if self.loss.distributed:
+            return None
+        if cache is None:
+            batch = getattr(self, "_last_batch", None)
+            if batch is None:
+                return None
+            with torch.no_grad():
+                fe = self.loss.counts(batch[keys.EXPERT]).mean(0)
+                sampled = Trajectories(batch[keys.SAMPLED], validate=False)
+                fs = self.loss.counts(sampled)
+                lw = batch.get(keys.LOG_WEIGHTS, None)
+                if lw is None:
+                    lw = sampled.log_importance_weights()
+        else:
+            inputs = cache[1]
+            fe, fs, lw = inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS], inputs.get(keys.LOG_WEIGHTS, None)
+        return fit_diagnostics(self.theta.detach(), fe.detach(), fs.detach(), None if lw is None else lw.detach(),
+                               self.loss.epsilon.detach(), l2=float(self.loss.l2), tolerance=self.hparams.residual_tol)
 
     def check_bounded(self, loss: torch.Tensor | None = None) -> None:
         """Raise :class:`UnboundedDualError` when theta has run off (|theta| > max_theta_norm) or the loss
@@ -724,7 +790,7 @@ class REIRLModule(L.LightningModule):
         norm = float(self.theta.detach().norm())
         bad_loss = loss is not None and not bool(torch.isfinite(loss.detach()))
         if bad_loss or (limit is not None and norm > limit) or not math.isfinite(norm):
-            l2 = self.hparams.l2
+            l2 = self.loss.l2
             raise UnboundedDualError(
                 f"the RE-IRL dual looks unbounded on these samples: |theta| = {norm:.3g}"
                 + (f" > max_theta_norm = {limit:g}" if limit is not None and norm > limit else "")
@@ -739,8 +805,9 @@ class REIRLModule(L.LightningModule):
     def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor:
         # |theta| is checked after each optimizer step (on_train_epoch_end), not here: an L-BFGS line search
         # may try (and reject) far points
+        self._last_batch = batch
         out = self.loss(self._inputs(batch))
-        loss = out["loss_dual"] + out["loss_l2"] if self.hparams.l2 else out["loss_dual"]
+        loss = out["loss_dual"] + out["loss_l2"] if self.loss.l2 else out["loss_dual"]
         if not bool(torch.isfinite(loss.detach())):
             self.check_bounded(loss)
         logged = {
@@ -778,7 +845,7 @@ class REIRLModule(L.LightningModule):
             if theta_zero_is_optimal(fe, fs, lw, self.loss.epsilon):
                 warnings.warn(ZERO_THETA_WARNING, RuntimeWarning, stacklevel=2)
             elif self.hparams.optimizer == "lbfgs":
-                residual = optimality_residual(self.theta, fe, fs, lw, self.loss.epsilon, l2=float(self.hparams.l2 or 0.0))
+                residual = optimality_residual(self.theta, fe, fs, lw, self.loss.epsilon, l2=float(self.loss.l2))
                 if residual > 1e-3 * (1.0 + float(fe.abs().max())):
                     warnings.warn(
                         f"REIRLModule(optimizer='lbfgs'): with epsilon > 0 the dual has kinks at theta_i = 0 that "
@@ -786,12 +853,28 @@ class REIRLModule(L.LightningModule):
                         "(reirl_torch.fit.optimality_residual). Fit the same counts exactly with "
                         "reirl_torch.fit.fit_reirl(..., optimizer='proximal'), or use optimizer='subgradient' "
                         "(the paper's Eq. 8 ascent).", RuntimeWarning, stacklevel=2)
+        self.fit_diagnostics = self.current_diagnostics()
+        if self.fit_diagnostics is not None:
+            warn_if_untrusted(self.fit_diagnostics, "REIRLModule", stacklevel=2)
+        self._last_batch = None
         self.loss.distributed = False  # a loss evaluated later on one rank must not wait for the others
         self._counts_cache = None
+
+    def _rounds_pending(self, dm) -> bool:
+        if dm is None or not getattr(dm, "resample_every", 0):
+            return False
+        max_rounds = getattr(dm, "max_rounds", None)
+        return max_rounds is None or len(dm.sampled) - 1 < max_rounds
 
     def on_train_epoch_end(self) -> None:
         self.check_bounded()
         dm = self.trainer.datamodule
+        # convergence, not budgets: stop at the first epoch that meets the residual tolerance (for a learnable
+        # feature map this is theta's optimality for the current features)
+        if not self.loss.distributed and not self._rounds_pending(dm):
+            diag = self.current_diagnostics_residual()
+            if diag is not None and diag <= self.hparams.residual_tol:
+                self.trainer.should_stop = True
         self.history.append({  # this epoch's fit, before any round it triggers adds samples
             "epoch": int(self.current_epoch),
             "num_samples": sum(len(t) for t in dm.sampled) if dm is not None and getattr(dm, "sampled", None) else None,
@@ -847,9 +930,30 @@ class REIRLModule(L.LightningModule):
             lr=self.hparams.lr,
         )
 
+    def current_diagnostics_residual(self) -> float | None:
+        """The relative Eq. (7) residual of theta on the cached counts (cheap: no LP); None without them."""
+        cache = self._counts_cache
+        if cache is None:
+            d = self.current_diagnostics() if getattr(self, "_last_batch", None) is not None else None
+            return None if d is None else d.optimality_residual
+        inputs = cache[1]
+        fe, fs, lw = inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS], inputs.get(keys.LOG_WEIGHTS, None)
+        return optimality_residual(self.theta.detach(), fe, fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2),
+                                   relative=True)
+
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        """Record the class paths the checkpoint needs (checked against trusted modules on load)."""
+        """Record the class paths the checkpoint needs (checked against trusted modules on load), the held-out
+        selection table and the last fit's diagnostics (plain values: loadable with ``weights_only=True``)."""
         checkpoint[CLASS_PATHS_KEY] = feature_class_paths(self.hparams.features)
+        checkpoint[SELECTION_KEY] = self.selection
+        diag = self.fit_diagnostics
+        if diag is None and self._counts_cache is not None:
+            diag = self.current_diagnostics()
+        checkpoint[DIAGNOSTICS_KEY] = None if diag is None else diag.as_dict()
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """Restore the selection (and with it the chosen l2; epsilon is in the state dict)."""
+        _restore_selection(self, checkpoint)
 
     @classmethod
     def load_from_checkpoint(  # type: ignore[override]
@@ -872,6 +976,19 @@ class REIRLModule(L.LightningModule):
 
 
 CLASS_PATHS_KEY = "reirl_class_paths"
+SELECTION_KEY = "reirl_selection"
+DIAGNOSTICS_KEY = "reirl_fit_diagnostics"
+
+
+def _restore_selection(module: REIRLModule, checkpoint: dict[str, Any]) -> None:
+    table = checkpoint.get(SELECTION_KEY)
+    if table is None:
+        return
+    if not isinstance(table, dict) or not isinstance(table.get("choice"), dict) or "l2" not in table["choice"]:
+        raise ValueError(f"checkpoint: {SELECTION_KEY!r} must be the selection table of regularization='auto' "
+                         "(a dict with a 'choice' holding 'l2'); the file is damaged: refit.")
+    module.selection = table
+    module.loss.l2 = validation.check_l2(table["choice"]["l2"], "selection l2")
 TRUSTED_ENV_VAR = "REIRL_TRUSTED_MODULES"
 
 
@@ -938,6 +1055,15 @@ def load_reirl_checkpoint(
         module.load_state_dict(state)
     except (TypeError, RuntimeError, ValueError, KeyError) as e:
         raise ValueError(f"{where}does not match REIRLModule({hp}): {e}") from None
+    try:
+        _restore_selection(module, ckpt)
+    except ValueError as e:
+        raise ValueError(f"{where}{e}") from None
+    diag = ckpt.get(DIAGNOSTICS_KEY)
+    if isinstance(diag, dict):
+        fields = {k: diag[k] for k in FitDiagnostics.__dataclass_fields__ if k in diag}
+        if len(fields) == len(FitDiagnostics.__dataclass_fields__):
+            module.fit_diagnostics = FitDiagnostics(**fields)
     module.eval()
     return module
 

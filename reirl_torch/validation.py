@@ -583,7 +583,7 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "gamma": _opt(check_gamma),
     "epsilon": lambda v, n: check_epsilon(v, n),
     "hoeffding_delta": _opt(check_delta),
-    "l2": check_l2,
+    "l2": _opt(check_l2),
     "lr": _positive_real,
     "weight_decay": _nonneg_real,
     "lbfgs_max_iter": _positive_int,
@@ -605,7 +605,17 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "num_shards": _opt(_positive_int),
     "seed": _opt(_nonneg_int),
     "demos_path": _opt(_str_path),
+    "regularization": lambda v, n: _regularization(v, n),
+    "residual_tol": _positive_real,
 }
+
+
+def _regularization(value: Any, name: str) -> Any:
+    """``regularization``: None (l2/epsilon as given) or ``"auto"`` (held-out selection)."""
+    if value not in (None, "auto"):
+        raise ValueError(f"{name} must be None or 'auto' (choose l2 and the epsilon scale from held-out "
+                         f"demonstrations), got {value!r}.")
+    return value
 
 
 def check_trusted_modules(value: Any, name: str = "trusted_modules") -> tuple[str, ...]:

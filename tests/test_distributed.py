@@ -110,7 +110,9 @@ def test_two_process_ddp_fit_equals_the_one_process_fit(tmp_path):
     assert single["lbfgs"]["epsilon"][0] > 0 and single["subgradient"]["epsilon"][0] > 0  # Hoeffding exercised
     for r in ranks:  # plain torch: value and averaged gradient of the sharded dual on random data
         assert r["functional"]["value_error"] < 1e-12 and r["functional"]["grad_error"] < 1e-12
-        assert r["functional"]["fit_reirl_theta_error"] < 1e-9  # plain-torch L-BFGS, fit_reirl(distributed=True)
+        # plain-torch L-BFGS, fit_reirl(distributed=True): both stop once the Eq. (7) residual is <= 1e-6 of the
+        # counts' unit, possibly at different iterations; with l2 = 0.5 both are then within ~1e-6 of the optimum
+        assert r["functional"]["fit_reirl_theta_error"] < 1e-5
         assert r["functional"]["subgradient_theta_error"] < 1e-9  # and the paper's Eq. (8) ascent
     assert ranks[0]["functional"]["fit_reirl_theta"] == ranks[1]["functional"]["fit_reirl_theta"]
 

@@ -44,7 +44,7 @@ def test_records_do_not_depend_on_the_samples_list(tmp_path, small_gridworld):
                 if r["method"] in ("expert", "random") or 12 in (r["num_samples"], r["num_demos"])}
 
     sa, sb = shared(a), shared(b)
-    assert set(sa) == set(sb) and len(sa) == 2 * (2 + 5)
+    assert set(sa) == set(sb) and len(sa) == 2 * (2 + 6)
     for k in sa:
         assert json.dumps(sa[k]) == json.dumps(sb[k]), k
 
@@ -57,13 +57,17 @@ def test_reproduce_quick_writes_results_and_figure(tmp_path, env_name, small_gri
     assert on_disk == json.loads(json.dumps(records))
     assert (tmp_path / "figure.png").stat().st_size > 10_000
     methods = {r["method"] for r in on_disk}
-    assert methods == {"reirl", "maxent", "mmp", "mmp_sarsa", "knn", "expert", "random"}
+    assert methods == {"reirl", "reirl_auto", "maxent", "mmp", "mmp_sarsa", "knn", "expert", "random"}
     for r in on_disk:
         assert {"method", "num_samples", "num_demos", "seed", *METRICS} <= set(r)
         assert isinstance(r["reward_per_step"], float) and isinstance(r["expected_return"], float)
         assert r["offtrack_rate"] is None  # gridworld has no off-track feature
-        if r["method"] in ("reirl", "maxent", "mmp", "mmp_sarsa"):
+        if r["method"] in ("reirl", "reirl_auto", "maxent", "mmp", "mmp_sarsa"):
             assert -1.0 <= r["reward_correlation"] <= 1.0
+        if r["method"] in ("reirl", "reirl_auto"):  # every RE-IRL record says whether it is a result
+            assert r["status"] in ("ok", "unbounded", "unconverged") and r["fit_diagnostics"]["status"] == r["status"]
+    auto = [r for r in on_disk if r["method"] == "reirl_auto"]
+    assert auto and all(r["selection"]["choice"]["l2"] == r["l2"] for r in auto)
     knn = [r for r in on_disk if r["method"] == "knn"]
     assert knn and all(r["num_samples"] is None and r["num_demos"] == 10 for r in knn)
     summ = summarize(on_disk)

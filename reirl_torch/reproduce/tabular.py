@@ -55,8 +55,13 @@ __all__ = [
     "METHODS", "FIGURE2_REIRL", "ENVS", "GRIDWORLD_FEATURES", "learner_view",
 ]
 
-METHODS = ("reirl", "maxent", "mmp", "mmp_sarsa", "knn")
-IRL_METHODS = ("reirl", "maxent", "mmp")
+METHODS = ("reirl", "reirl_auto", "maxent", "mmp", "mmp_sarsa", "knn")
+"""``reirl``: the figure's declared settings (:data:`FIGURE2_REIRL`); ``reirl_auto``: the same fit with ``l2``
+(and the epsilon scale, when ``hoeffding_delta`` is set) chosen by the held-out rule
+(``fit_reirl(regularization="auto")``, :mod:`reirl_torch.selection`), declared before any run."""
+IRL_METHODS = ("reirl", "reirl_auto", "maxent", "mmp")
+FAILED = "failed"
+"""Table cell of a (method, N) whose every fit failed (unbounded or unconverged: not a result)."""
 REFERENCES = ("expert", "random")
 METRICS = ("expected_return", "reward_per_step", "steps_to_goal", "offtrack_rate")
 QUICK = {"seeds": 2, "samples": (10, 20), "eval_trials": 100, "mmp_steps": 3, "maxent_iter": 30}
@@ -105,6 +110,17 @@ def run_seeds(base: int, run: int, n: int | None = None) -> dict[str, int]:
 def _counts(model: TabularModel, trajectories) -> torch.Tensor:
     """``[N, k]`` discounted counts of the model's reward features (``("next", FEATURE_INDEX)`` rows), float64."""
     return trajectories.feature_counts(TabularFeatures(model.feature_table.to(torch.float64)), model.gamma)
+
+
+def fit_reirl_record(fit) -> dict[str, Any]:
+    """The trust fields of a RE-IRL record from a :class:`reirl_torch.fit.FitResult`: ``status`` (``"ok"``, or
+    ``"unbounded"`` / ``"unconverged"``: a failed fit, left out of every table and mean), ``fit_diagnostics``,
+    the ``l2``/``epsilon`` used and, under ``regularization="auto"``, the ``selection`` table."""
+    out = {"status": fit.status, "fit_diagnostics": None if fit.diagnostics is None else fit.diagnostics.as_dict(),
+           "l2": fit.l2}
+    if fit.selection is not None:
+        out["selection"] = fit.selection
+    return out
 
 
 def fit_reirl_theta(
@@ -169,7 +185,7 @@ def _reward_correlation(model: TabularModel, view: TabularModel, theta: torch.Te
 
 
 def _record(method: str, n_samples, n_demos, seed: int, ev: dict[str, Any], **extra) -> dict[str, Any]:
-    rec = {"method": method, "num_samples": n_samples, "num_demos": n_demos, "seed": seed}
+    rec = {"method": method, "num_samples": n_samples, "num_demos": n_demos, "seed": seed, "status": "ok"}
     for m in METRICS:
         v = ev.get(m)
         rec[m] = None if v is None else float(v)
@@ -294,7 +310,8 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
         sd = run_seeds(seed, run)
         ev_kw = {"num_trials": eval_trials, "horizon": eval_h, "seed": sd["eval"]}
         demo = protocol.expert_demonstrations(model, demos, H, seed=sd["demos"])
-        expert_counts = _counts(view, demo).mean(0)
+        demo_counts = _counts(view, demo)
+        expert_counts = demo_counts.mean(0)
         epsilon = 0.0
         if reirl_opts.get("hoeffding_delta") is not None:
             from reirl_torch.objectives import hoeffding_epsilon
@@ -314,16 +331,24 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
         for n in samples:
             sdn = run_seeds(seed, run, n)
             sub = None
-            if "reirl" in methods or "maxent" in methods:
+            if "reirl" in methods or "reirl_auto" in methods or "maxent" in methods:
                 sub = protocol.uniform_samples(model, n, H, seed=sdn["samples"])
-            if "reirl" in methods:
-                theta = timed("reirl_fit", fit_reirl_theta, expert_counts, _counts(view, sub),
-                              sub.log_importance_weights(), epsilon, l2=reirl_opts["l2"], **reirl_fit)
+            for method in ("reirl", "reirl_auto"):
+                if method not in methods:
+                    continue
+                from reirl_torch.fit import fit_reirl
+
+                auto = {"regularization": "auto", "expert_trajectory_counts": demo_counts, "seed": sdn["samples"]} \
+                    if method == "reirl_auto" else {}
+                fit = timed(f"{method}_fit", fit_reirl, expert_counts, _counts(view, sub), sub.log_importance_weights(),
+                            epsilon, l2=reirl_opts["l2"], warn=False, **reirl_fit, **auto)
+                theta = fit.theta
                 actions = timed("plan", protocol.plan_reward, view, theta)
                 ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
-                records.append(_record("reirl", n, demos, run, ev, theta=_list(theta), features=features,
-                                       reward_correlation=_reward_correlation(model, view, theta), **reirl_extra))
-                tick(f"reirl N={n}")
+                records.append(_record(method, n, demos, run, ev, theta=_list(theta), features=features,
+                                       reward_correlation=_reward_correlation(model, view, theta), **reirl_extra,
+                                       **fit_reirl_record(fit)))
+                tick(f"{method} N={n}")
             if "maxent" in methods:
                 t0 = time.perf_counter()
                 learned = learn_model(sub, view)
@@ -388,11 +413,22 @@ def _x(rec: dict) -> int | None:
     return rec["num_demos"] if rec["method"] == "knn" else rec["num_samples"]
 
 
+def failed_counts(records: list[dict]) -> dict[tuple[str, int | None], tuple[int, int]]:
+    """``{(method, x): (failed fits, all fits)}``: a record whose ``status`` is not ``"ok"`` is a failed fit."""
+    out: dict[tuple[str, int | None], list[int]] = defaultdict(lambda: [0, 0])
+    for r in records:
+        k = (r["method"], None if r["method"] in REFERENCES else _x(r))
+        out[k][1] += 1
+        out[k][0] += int(r.get("status", "ok") != "ok")
+    return {k: (v[0], v[1]) for k, v in out.items()}
+
+
 def summarize(records: list[dict], metric: str = "reward_per_step") -> dict[tuple[str, int | None], tuple[float, float, int]]:
-    """``{(method, x): (mean, std, n_seeds)}`` of ``metric`` (x = num_samples, or num_demos for k-NN)."""
+    """``{(method, x): (mean, std, n_seeds)}`` of ``metric`` (x = num_samples, or num_demos for k-NN) over
+    the fits that are results: failed fits (``status != "ok"``) are left out (see :func:`failed_counts`)."""
     groups: dict[tuple[str, int | None], list[float]] = defaultdict(list)
     for r in records:
-        if r.get(metric) is not None:
+        if r.get(metric) is not None and r.get("status", "ok") == "ok":
             groups[(r["method"], None if r["method"] in REFERENCES else _x(r))].append(r[metric])
     out = {}
     for k, v in groups.items():
@@ -409,18 +445,23 @@ def format_table(records: list[dict], env_name: str) -> str:
     """Plain-text table: one row per (method, x), mean +- std over seeds of each metric."""
     metrics = _metrics_for(env_name)
     sums = {m: summarize(records, m) for m in metrics}
+    failed = failed_counts(records)
     order = list(REFERENCES) + list(METHODS)
-    keys_ = sorted(sums["reward_per_step"], key=lambda k: (
+    keys_ = sorted(set(sums["reward_per_step"]) | {k for k, v in failed.items() if v[0]}, key=lambda k: (
         order.index(k[0]) if k[0] in order else len(order), -1 if k[1] is None else k[1]))
-    head = f"{'method':9s} {'x':>6s} " + " ".join(f"{m:>22s}" for m in metrics) + "  seeds"
+    head = f"{'method':10s} {'x':>6s} " + " ".join(f"{m:>22s}" for m in metrics) + "  seeds  failed"
     lines = [f"Figure 2 ({env_name}); x = sampled trajectories (k-NN: demonstrations)", head, "-" * len(head)]
     for k in keys_:
         cells = []
         for m in metrics:
             v = sums[m].get(k)
             cells.append(f"{v[0]:>11.4f} +- {v[1]:<7.4f}" if v else f"{'-':>22s}")
+            if not v and failed.get(k, (0, 0))[0]:
+                cells[-1] = f"{FAILED:>22s}"
         x = "-" if k[1] is None else str(k[1])
-        lines.append(f"{k[0]:9s} {x:>6s} " + " ".join(cells) + f"  {sums['reward_per_step'][k][2]}")
+        n_ok = sums["reward_per_step"][k][2] if k in sums["reward_per_step"] else 0
+        f = failed.get(k, (0, 0))
+        lines.append(f"{k[0]:10s} {x:>6s} " + " ".join(cells) + f"  {n_ok:5d}  {f[0]}/{f[1]}")
     return "\n".join(lines)
 
 
@@ -429,10 +470,10 @@ TITLES = {"expected_return": "expected return d0 . V^pi (exact)", "reward_per_st
 YLABELS = {"expected_return": "J = d0 . V^pi (true reward, gamma 0.99)", "reward_per_step": "reward / step",
            "steps_to_goal": "steps (horizon if never)", "offtrack_rate": "off-track steps / steps"}
 STYLE = {  # color, marker, line style: every method stays visible where lines overlap
-    "reirl": ("C0", "o", "-"), "maxent": ("C1", "s", "-"), "mmp": ("C2", "^", "--"),
+    "reirl": ("C0", "o", "-"), "reirl_auto": ("C5", "P", "-"), "maxent": ("C1", "s", "-"), "mmp": ("C2", "^", "--"),
     "mmp_sarsa": ("C4", "v", ":"), "knn": ("C3", "D", "-."),
 }
-LABELS = {"reirl": "RE-IRL (model-free)", "maxent": "MaxEnt (learned model)", "mmp": "MMP reward, planned with true model",
+LABELS = {"reirl": "RE-IRL (model-free)", "reirl_auto": "RE-IRL, l2 from held-out demos", "maxent": "MaxEnt (learned model)", "mmp": "MMP reward, planned with true model",
           "mmp_sarsa": "MMP's own SARSA policy (model-free)", "knn": "k-NN (x = expert demos)",
           "expert": "expert", "random": "uniform random"}
 
@@ -494,9 +535,14 @@ def markdown_tables(records: list[dict], env_name: str) -> str:
         summ = summarize(share if metric == "share_of_expert" else records, metric)
         lines = [f"**{metric}** (mean ± std over seeds; k-NN: x = expert demonstrations)", "",
                  "| method | " + " | ".join(str(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+        failed = failed_counts(records)
         for m in METHODS:
-            if any(k[0] == m for k in summ):
-                cells = [("{:.4f} ± {:.4f}".format(*summ[(m, x)][:2]) if (m, x) in summ else "-") for x in xs]
+            if any(k[0] == m for k in summ) or any(k[0] == m and v[0] for k, v in failed.items()):
+                cells = []
+                for x in xs:
+                    nf, nall = failed.get((m, x), (0, 0))
+                    cell = "{:.4f} ± {:.4f}".format(*summ[(m, x)][:2]) if (m, x) in summ else (FAILED if nf else "-")
+                    cells.append(cell + (f" ({nf}/{nall} failed)" if nf and (m, x) in summ else ""))
                 lines.append(f"| {m} | " + " | ".join(cells) + " |")
         for ref in REFERENCES:
             if (ref, None) in summ:
