@@ -31,7 +31,7 @@ def run(quick: bool = False, verbose: bool = False, seeds: int = 5, tasks: str =
             "unit": "normalized return",
             "anchor": "issue 9: RE-IRL + PPO >= 0.9 on CartPole and Pendulum from 10 demonstrations",
             "target": TARGET if s["method"].startswith("reirl") else None,
-            "passed": (s["final_mean"] >= TARGET) if s["method"].startswith("reirl") else None,
+            "passed": (s["final_mean"] is not None and s["final_mean"] >= TARGET) if s["method"].startswith("reirl") else None,
         })
     return out
 

@@ -34,7 +34,7 @@ def run(quick: bool = False, verbose: bool = False, seeds: int = 5, budget: int 
             "unit": "normalized return",
             "anchor": "issue 10: RE-IRL + PPO >= 0.8 on Hopper and >= GAIL at the same env-step budget",
             "target": TARGET if s["method"] == "reirl" else None,
-            "passed": (s["final_mean"] >= TARGET) if s["method"] == "reirl" else None,
+            "passed": (s["final_mean"] is not None and s["final_mean"] >= TARGET) if s["method"] == "reirl" else None,
         })
     return out
 

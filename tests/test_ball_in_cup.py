@@ -226,12 +226,19 @@ def test_mmp_policy_search_counts_rollouts_and_learns():
 def test_quick_reproduce(tmp_path):
     recs = reproduce_ball_in_cup(quick=True, out=tmp_path, verbose=False)
     methods = {r["method"] for r in recs}
-    assert methods == {"reirl", "mmp", "expert_reward", "random_theta", "in_cup_only"}
+    assert methods == {"reirl", "reirl_auto", "mmp", "expert_reward", "random_theta", "in_cup_only"}
     for r in recs:
-        assert 0.0 <= r["success_rate"] <= 1.0 and -1.0 <= r["spearman"] <= 1.0
-        assert r["num_samples"] in (30, 60) or (r["num_samples"] is None and r["method"] not in ("reirl", "mmp"))
+        # a failed fit (unbounded / unconverged dual) is recorded without a success rate: it is not a result
+        assert (0.0 <= r["success_rate"] <= 1.0) if r["status"] == "ok" else r["success_rate"] is None
+        assert -1.0 <= r["spearman"] <= 1.0
+        assert r["num_samples"] in (30, 60) or (r["num_samples"] is None and r["method"] not in ("reirl", "reirl_auto", "mmp"))
     for r in recs:
-        if r["method"] == "reirl":
+        if r["method"] in ("reirl", "reirl_auto"):
+            assert r["status"] == r["fit_diagnostics"]["status"]
+        if r["method"] == "reirl_auto":  # the held-out rule bounds the dual with its chosen l2 > 0
+            assert r["status"] == "ok" and r["selection"]["choice"]["l2"] == r["l2"] > 0
+        if r["method"] == "reirl" and r["status"] != "ok":  # e.g. N = 30 samples of 290 features and no l2
+            assert r["status"] in ("unbounded", "unconverged") and "failed" in format_table(recs)
             assert r["rollouts"] == r["num_samples"] and 0.0 <= r["sample_success"] <= 1.0
             assert 1.0 <= r["ess_fit"] <= r["ess"] <= r["num_samples"]
         if r["method"] == "mmp":  # 2 steps x N policy-search rollouts + its standardizing batch of N // 3

@@ -230,9 +230,12 @@ def test_lbfgs_stalls_on_the_l1_kinks_and_the_proximal_solver_does_not():
     fs = samples.feature_counts(fm, cfg["gamma_counts"]).double()
     eps = control.hoeffding_thresholds("pendulum", demos, samples, 0.9)
     assert not theta_zero_is_optimal(fe, fs, None, eps)  # the cos gap (82) exceeds its eps (59)
-    with pytest.warns(RuntimeWarning, match="optimality condition"):
-        stalled = fit_reirl(fe, fs, None, eps, l2=cfg["l2"])
-    assert optimality_residual(stalled.theta, fe, fs, None, eps, l2=cfg["l2"]) > 1.0
+    # fit_reirl's L-BFGS no longer stops there: it runs to the residual tolerance, finishing with the exact
+    # prox where L-BFGS stalls at the kinks, and reports it converged only when Eq. (7) holds
+    lbfgs = fit_reirl(fe, fs, None, eps, l2=cfg["l2"])
+    assert lbfgs.converged and lbfgs.diagnostics.optimality_residual <= lbfgs.diagnostics.tolerance
+    assert optimality_residual(lbfgs.theta, fe, fs, None, eps, l2=cfg["l2"], relative=True) <= 1e-6
+    assert lbfgs.theta[1] > 0  # the cos term is kept
     reward, info = control.fit_reward("pendulum", demos, samples, hoeffding_delta=0.9)
     assert info["solver"]["optimizer"] == "proximal" and not info["theta_zero_optimal"]
     assert info["optimality_residual"] < 1e-2 and reward.theta[1] > 0  # the upright (cos) term survives

@@ -58,7 +58,7 @@ from reirl_torch.envs.ball_in_cup import (
     shaped_objective,
     trajectory_outcome,
 )
-from reirl_torch.fit import fit_reirl_proximal
+from reirl_torch.fit import fit_reirl, fit_reirl_proximal
 from reirl_torch.objectives import effective_sample_size
 
 __all__ = [
@@ -111,7 +111,11 @@ Set by the compute budget (MMP uses 5 N rollouts per fit; the whole reproduction
 ESS_FLOOR = 0.05
 """``baseline="broad"``: weights whose ESS is below 5 % of N are tempered to reach it."""
 
-METHODS = ("reirl", "mmp")
+METHODS = ("reirl", "reirl_auto", "mmp")
+"""``reirl``: the paper's setting (Hoeffding epsilon, no l2); ``reirl_auto``: the same samples with ``l2`` and
+the epsilon scale (0 or 1 x Hoeffding's) chosen by the held-out rule (``fit_reirl(regularization="auto")``,
+:data:`reirl_torch.selection.DEFAULT_GRID`), declared before any run. A fit whose dual is unbounded or that
+did not converge is recorded with its ``status`` and no success rate (it is not a result; no search is run)."""
 CONTROLS = ("expert_reward", "random_theta", "in_cup_only")
 SAMPLES = (100, 300, 1000)
 """Default N grid: 100 (the point that must be below the best), 1000 (the paper's 100 % claim), and
@@ -587,6 +591,7 @@ def reproduce_ball_in_cup(
             "method": method,
             "num_samples": n,
             "seed": run["seed"],
+            "status": "ok",
             "success_rate": rate,
             "rollouts": rollouts,
             "test_rollouts": test_rollouts,
@@ -598,7 +603,8 @@ def reproduce_ball_in_cup(
         records.append(rec)
         save()
         log(
-            f"seed {run['seed']} N={n}: {method} success {rate:.3f} spearman {rec['spearman']:+.3f} "
+            f"seed {run['seed']} N={n}: {method} "
+            + (f"success {rate:.3f}" if rate is not None else f"FAILED FIT ({rec['status']})") + f" spearman {rec['spearman']:+.3f} "
             f"rollouts {rollouts}" + ("" if sample_success is None else f" (samples catching {sample_success:.3f})")
             + "".join(f" {k}={v}" for k, v in extra.items() if k in ("ess", "ess_fit", "temper"))
         )
@@ -628,8 +634,8 @@ def reproduce_ball_in_cup(
     for N in samples:  # N outer, runs inner: an interrupted run still has every seed of the small N
         for run in runs:
             rs = run["seed"]
-            if "reirl" in methods:
-                z_s = pi.sample(N, _generator(rs, "reirl", N))
+            for method in [m for m in ("reirl", "reirl_auto") if m in methods]:
+                z_s = pi.sample(N, _generator(rs, "reirl", N))  # the same samples for both rows
                 ev = task.evaluate(z_s)
                 mean, std = _standardizer(ev["counts"])
                 F = (ev["counts"] - mean) / std
@@ -645,16 +651,26 @@ def reproduce_ball_in_cup(
                     eps = torch.full((F.shape[1],), float(epsilon), dtype=torch.float64)
                 varied = (F.max(0).values - F.min(0).values) > 0
                 theta = torch.zeros(F.shape[1], dtype=torch.float64)
-                theta[varied] = fit_reirl_theta(fhat[varied], F[:, varied], None if baseline == "sampling" else log_w,
-                                                epsilon=eps[varied])
+                auto = {} if method == "reirl" else {
+                    "regularization": "auto", "seed": rs,
+                    "expert_trajectory_counts": ((expert_counts_raw - mean) / std)[:, varied]}
+                fit = fit_reirl(fhat[varied], F[:, varied], None if baseline == "sampling" else log_w, eps[varied],
+                                optimizer="proximal", l2=0.0, warn=False, **auto)
+                theta[varied] = fit.theta
                 ess_fit = float(effective_sample_size(F @ theta + log_w))
-                rate, tr = _run_search(task, run, _linear_reward(task, theta, mean, std),
-                                       _generator(rs, "reirl-search", N), search)
-                record("reirl", N, run, rate, tr, N, float(ev["caught"].double().mean()),
+                trust = {"status": fit.status, "fit_diagnostics": fit.diagnostics.as_dict(), "l2": fit.l2,
+                         **({"selection": fit.selection} if fit.selection is not None else {})}
+                if fit.status == "ok":
+                    rate, tr = _run_search(task, run, _linear_reward(task, theta, mean, std),
+                                           _generator(rs, f"{method}-search", N) if method != "reirl"
+                                           else _generator(rs, "reirl-search", N), search)
+                else:  # not a result: no success rate is reported for it
+                    rate, tr = None, 0
+                record(method, N, run, rate, tr, N, float(ev["caught"].double().mean()),
                        ((run["eval"]["counts"] - mean) / std) @ theta,
                        ess=round(ess, 1), ess_fit=round(ess_fit, 1), temper=round(temper, 4),
                        nonzero=int((theta != 0).sum()), theta_norm=round(float(theta.norm()), 3),
-                       key_weights=_key_weights(theta, num_bases))
+                       key_weights=_key_weights(theta, num_bases), **trust)
             if "mmp" in methods:
                 g = _generator(rs, "mmp", N)
                 state: dict = {"caught": 0, "seen": 0}
@@ -696,10 +712,11 @@ def reproduce_ball_in_cup(
 
 
 def summarize(records: list[dict], metric: str = "success_rate") -> dict[tuple[str, int | None], tuple[float, float, int]]:
-    """``{(method, N): (mean, std, runs)}`` of ``metric`` (std over runs, ddof 0; controls have N = None)."""
+    """``{(method, N): (mean, std, runs)}`` of ``metric`` (std over runs, ddof 0; controls have N = None) over
+    the fits that are results (``status == "ok"``)."""
     groups: dict[tuple[str, int | None], list[float]] = {}
     for r in records:
-        if r.get(metric) is None:
+        if r.get(metric) is None or r.get("status", "ok") != "ok":  # a failed fit is not a result
             continue
         n = None if r["num_samples"] is None else int(r["num_samples"])
         groups.setdefault((r["method"], n), []).append(float(r[metric]))
@@ -723,8 +740,13 @@ def format_table(records: list[dict]) -> str:
     """
     cols = ("success_rate", "sample_success", "spearman")
     sums = {c: summarize(records, c) for c in cols + ("rollouts",)}
+    failed: dict[tuple[str, int | None], list[int]] = {}
+    for r in records:
+        f = failed.setdefault((r["method"], r["num_samples"]), [0, 0])
+        f[0] += int(r.get("status", "ok") != "ok")
+        f[1] += 1
     head = (f"{'method':13s} {'N':>5s} {'success (7 starts)':>18s} {'samples catching':>18s} "
-            f"{'Spearman vs true':>17s} {'rollouts':>9s}  runs")
+            f"{'Spearman vs true':>17s} {'rollouts':>9s}  runs" + ("  failed" if any(v[0] for v in failed.values()) else ""))
     lines = ["Figure 4 (ball-in-a-cup); N = sampled trajectories (MMP: policy-search rollouts per step)", head,
              "-" * len(head)]
     for key, (_, _, n_runs) in sums["success_rate"].items():
@@ -735,7 +757,13 @@ def format_table(records: list[dict]) -> str:
             cells.append(f"{fmt.format(v[0], v[1]):>18s}" if v else f"{'-':>18s}")
         ro = sums["rollouts"].get(key)
         n = "-" if key[1] is None else str(key[1])
-        lines.append(f"{key[0]:13s} {n:>5s} " + " ".join(cells) + f" {ro[0] if ro else 0:>9.0f} {n_runs:>5d}")
+        f = failed.get(key, [0, 0])
+        lines.append(f"{key[0]:13s} {n:>5s} " + " ".join(cells) + f" {ro[0] if ro else 0:>9.0f} {n_runs:>5d}"
+                     + (f"  {f[0]}/{f[1]}" if f[0] else ""))
+    for key, (nf, nall) in failed.items():  # every fit of this row failed: the row says so
+        if nf and key not in sums["success_rate"]:
+            n = "-" if key[1] is None else str(key[1])
+            lines.append(f"{key[0]:13s} {n:>5s} {'failed':>18s} {'-':>18s} {'-':>18s} {0:>9d} {0:>5d}  {nf}/{nall}")
     return "\n".join(lines)
 
 
@@ -748,8 +776,8 @@ def plot_figure4(records: list[dict], path: str | Path) -> None:
 
     stats = summarize(records)
     fig, ax = plt.subplots(figsize=(6.0, 4.0))
-    labels = {"reirl": "RE IRL", "mmp": "MMP (model-free, policy search)"}
-    styles = {"reirl": "o-", "mmp": "s-"}
+    labels = {"reirl": "RE IRL", "reirl_auto": "RE IRL, l2 from held-out demos", "mmp": "MMP (model-free, policy search)"}
+    styles = {"reirl": "o-", "reirl_auto": "P-", "mmp": "s-"}
     xs = sorted({n for (_, n) in stats if n is not None}) or [1]
     for m in METHODS:
         pts = sorted((n, mu, sd) for (mm, n), (mu, sd, _) in stats.items() if mm == m and n is not None)
@@ -795,7 +823,8 @@ def plot_weights(records: list[dict], path: str | Path, num_samples: int | None 
     for ax, feat in zip(axes, ("in_cup", "distance")):
         for m, st in (("reirl", "o-"), ("mmp", "s-")):
             w = [r["key_weights"][feat] for r in records
-                 if r["method"] == m and r["num_samples"] == num_samples and "key_weights" in r]
+                 if r["method"] == m and r["num_samples"] == num_samples and "key_weights" in r
+                 and r.get("status", "ok") == "ok"]
             if not w:
                 continue
             t = torch.tensor(w, dtype=torch.float64)

@@ -133,15 +133,19 @@ __all__ = [
 ]
 
 DATA = Path(__file__).resolve().parent.parent / "data"
-METHODS = ("reirl", "reirl_hoeffding", "reirl_hoeffding_confidence", "reirl_adaptive", "reirl_bc",
+METHODS = ("reirl", "reirl_auto", "reirl_hoeffding", "reirl_hoeffding_confidence", "reirl_adaptive", "reirl_bc",
            "reirl_bc_adaptive", "gail", "bc", "ppo_true")
+"""``reirl_auto`` (declared 2026-12-18 before any run): the ``reirl`` row's samples, features and PPO with
+``l2`` chosen by the held-out rule (``fit_reirl(regularization="auto")``, :data:`reirl_torch.selection.DEFAULT_GRID`,
+epsilon 0). Every RE-IRL record carries ``status`` (``"ok"``, ``"unbounded"``, ``"unconverged"``) and the
+fit's diagnostics; :func:`summarize` leaves failed fits out of the means and counts them."""
 HOEFFDING_DELTAS = {"reirl_hoeffding": 0.1, "reirl_hoeffding_confidence": 0.9}
 """delta of Hoeffding's bound (section 4.1) per row: the two readings of the paper (module docstring)."""
 HOEFFDING_SOLVER = {"optimizer": "proximal", "max_iter": 5000}
 """How the rows with eps > 0 maximize the dual: FISTA with exact soft thresholding (module docstring)."""
 ROUND_SETTINGS = {"reirl_adaptive": "adaptive", "reirl_bc": "bc_sampler", "reirl_bc_adaptive": "bc_adaptive"}
 """The TASKS entry holding each Lightning-pipeline RE-IRL row's sampling rounds."""
-PLOT_LABELS = {"reirl": "RE-IRL + PPO (uniform samples)",
+PLOT_LABELS = {"reirl": "RE-IRL + PPO (uniform samples)", "reirl_auto": "RE-IRL, l2 from held-out demos, + PPO",
                "reirl_hoeffding": "RE-IRL, Hoeffding eps (delta 0.1), + PPO",
                "reirl_hoeffding_confidence": "RE-IRL, Hoeffding eps (delta 0.9), + PPO", "reirl_adaptive": "RE-IRL, PPO rounds + PPO",
                "reirl_bc": "RE-IRL, uniform + BC samples, + PPO",
@@ -355,12 +359,14 @@ def hoeffding_thresholds(task: str, demos: Trajectories, samples: Trajectories, 
 
 
 def fit_reward(task: str, demos: Trajectories, samples: Trajectories, *,
-               hoeffding_delta: float | None = None, settings: dict | None = None) -> tuple[Any, dict]:
+               hoeffding_delta: float | None = None, settings: dict | None = None,
+               regularization: str | None = None, seed: int = 0) -> tuple[Any, dict]:
     """RE-IRL (:func:`reirl_torch.fit.fit_reirl`, Eq. 8 with pi = U) -> ``(LinearReward, info)``.
 
     ``hoeffding_delta``: the slack eps of constraint (3) from :func:`hoeffding_thresholds` with this
     delta (the dual gets ``- sum_i eps_i |theta_i|``); None: eps = 0. ``settings`` overrides
-    ``TASKS[task]`` (``l2``, ``gamma_counts``; sensitivity runs).
+    ``TASKS[task]`` (``l2``, ``gamma_counts``; sensitivity runs). ``regularization="auto"``: ``l2`` by the
+    held-out rule (seeded by ``seed``). ``info`` holds the fit's ``status`` and ``fit_diagnostics``.
     """
     from reirl_torch.features import LinearReward
     from reirl_torch.fit import fit_reirl
@@ -369,14 +375,21 @@ def fit_reward(task: str, demos: Trajectories, samples: Trajectories, *,
     cfg = {**TASKS[task], **(settings or {})}
     fm = feature_map(task)
     with torch.no_grad():
-        expert = demos.feature_counts(fm, cfg["gamma_counts"]).to(torch.float64).mean(0)
+        per_demo = demos.feature_counts(fm, cfg["gamma_counts"]).to(torch.float64)
+        expert = per_demo.mean(0)
         counts = samples.feature_counts(fm, cfg["gamma_counts"]).to(torch.float64)
     log_w = samples.log_importance_weights()
     eps = 0.0 if hoeffding_delta is None else hoeffding_thresholds(task, demos, samples, hoeffding_delta)
-    res = fit_reirl(expert, counts, log_w, eps, l2=cfg["l2"], **({} if hoeffding_delta is None else HOEFFDING_SOLVER))
+    auto = {} if regularization is None else {"regularization": regularization, "expert_trajectory_counts": per_demo,
+                                              "seed": seed}
+    res = fit_reirl(expert, counts, log_w, eps, l2=cfg["l2"], warn=False,
+                    **({} if hoeffding_delta is None else HOEFFDING_SOLVER), **auto)
     logits = counts @ res.theta + (0 if log_w is None else log_w.to(torch.float64))
     info = {"theta": [round(float(t), 4) for t in res.theta], "negative_dual": res.negative_dual,
-            "converged": res.converged, "ess_tilted": float(effective_sample_size(logits))}
+            "converged": res.converged, "ess_tilted": float(effective_sample_size(logits)),
+            "status": res.status, "fit_diagnostics": res.diagnostics.as_dict(), "l2": res.l2}
+    if res.selection is not None:
+        info["selection"] = res.selection
     if hoeffding_delta is not None:
         from reirl_torch.objectives import theta_zero_is_optimal
 
@@ -463,6 +476,8 @@ def fit_reward_adaptive(task: str, demos: Trajectories, samples: Trajectories, *
         "round_sizes": dm.round_sizes(),
         "round_lengths_mean": [round(float(t.mask.sum(-1).double().mean()), 1) for t in dm.sampled],
         "log_weights_finite": bool(torch.isfinite(log_w).all()),
+        "status": module.fit_diagnostics.status if module.fit_diagnostics is not None else "ok",
+        "fit_diagnostics": None if module.fit_diagnostics is None else module.fit_diagnostics.as_dict(),
         "log_weights_range": [float(log_w.min()), float(log_w.max())],
         "per_epoch": [{"epoch": h["epoch"], "num_samples": h["num_samples"], "ess": round(h["ess"], 3),
                        "negative_dual": round(h["negative_dual"], 3), "feature_gap": round(h["feature_gap"], 4),
@@ -530,10 +545,11 @@ def run_one(task: str, method: str, seed: int, *, frames: int | None = None, pro
     else:
         sample_steps = 0
         before: list[dict] = []  # evaluations before the final PPO (adaptive rounds), env steps included
-        if method == "reirl" or method in HOEFFDING_DELTAS:
+        if method in ("reirl", "reirl_auto") or method in HOEFFDING_DELTAS:
             samples = uniform_samples(task, cfg["num_samples"], seed=sd["samples"])
             sample_steps = int(samples.mask.sum())
-            reward, info = fit_reward(task, demos, samples, hoeffding_delta=HOEFFDING_DELTAS.get(method), settings=cfg)
+            reward, info = fit_reward(task, demos, samples, hoeffding_delta=HOEFFDING_DELTAS.get(method), settings=cfg,
+                                      regularization="auto" if method == "reirl_auto" else None, seed=sd["samples"])
             rec["fit"] = info
             res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), reward, seed=sd["ppo"],
                             standardize=standardize, eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
@@ -583,6 +599,7 @@ def run_one(task: str, method: str, seed: int, *, frames: int | None = None, pro
                           for e in res.evaluations]
         rec.update(curve=curve, final=curve[-1]["normalized"], env_steps=curve[-1]["env_steps"],
                    sample_steps=sample_steps, ppo_frames=res.frames)
+    rec["status"] = rec.get("fit", {}).get("status", "ok")  # a failed RE-IRL fit is not a result
     rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
     return rec
 
@@ -618,15 +635,20 @@ def summarize(records: list[dict], level: float = 0.9) -> list[dict]:
     out = []
     for task in sorted({r["task"] for r in records}):
         for method in _methods_of(records):
-            rs = [r for r in records if r["task"] == task and r["method"] == method]
+            every = [r for r in records if r["task"] == task and r["method"] == method]
+            rs = [r for r in every if r.get("status", "ok") == "ok"]  # failed fits are not results
+            if not every:
+                continue
             if not rs:
+                out.append({"task": task, "method": method, "seeds": 0, "failed": len(every), "final_mean": None,
+                            "final_std": None, "final_per_seed": [], "status": "failed"})
                 continue
             finals = [r["final"] for r in rs]
             steps = [steps_to(r["curve"], level) for r in rs]
             reached = [s for s in steps if s is not None]
             stay = [s for s in (steps_to_stay(r["curve"], level) for r in rs) if s is not None]
             out.append({
-                "task": task, "method": method, "seeds": len(rs),
+                "task": task, "method": method, "seeds": len(rs), "failed": len(every) - len(rs),
                 "final_mean": statistics.fmean(finals), "final_std": statistics.stdev(finals) if len(rs) > 1 else 0.0,
                 "final_per_seed": [round(f, 3) for f in finals],
                 f"seeds_reaching_{level}": len(reached),
@@ -654,7 +676,7 @@ def plot(records: list[dict], path: Path, labels: dict[str, str] | None = None) 
     for ax, task in zip(axes[0], tasks):
         for i, method in enumerate(_methods_of(records)):
             color = f"C{i}"
-            rs = [r for r in records if r["task"] == task and r["method"] == method]
+            rs = [r for r in records if r["task"] == task and r["method"] == method and r.get("status", "ok") == "ok"]
             if not rs:
                 continue
             if method == "bc":

@@ -240,6 +240,9 @@ def reirl_fit(task: str, demos_path: str | Path, *, seed: int, init_policy: str 
         "round_mean_log_weight": [round(float(log_w[a:b].mean()), 2) for a, b in zip(bounds, bounds[1:])],
         "round_weight_mass": [float(p[a:b].sum()) for a, b in zip(bounds, bounds[1:])],
         "round_mean_length": [round(float(t.mask.sum(-1).double().mean()), 1) for t in dm.sampled],
+        # the trust diagnostics of the fit (theta's optimality for the final features; a failed fit is not a result)
+        "status": module.fit_diagnostics.status if module.fit_diagnostics is not None else "ok",
+        "fit_diagnostics": None if module.fit_diagnostics is None else module.fit_diagnostics.as_dict(),
     }
     return module, dm, info
 
@@ -335,6 +338,7 @@ def run_one(task: str, method: str, seed: int, *, budget: int | None = None, set
               for e in res.evaluations]
     rec.update(curve=curve, final=curve[-1]["normalized"], env_steps=curve[-1]["env_steps"],
                ppo_frames=res.frames, bc_final_nll=nll[-1])
+    rec["status"] = rec.get("fit", {}).get("status", "ok")  # summarize leaves failed RE-IRL fits out of the means
     rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
     return rec
 
