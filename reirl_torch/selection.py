@@ -10,8 +10,11 @@ samples. :func:`select_regularization` applies the declared rule:
 3. score it by the held-out demonstrations' mean ``theta . f(tau) - ln Z_hat(theta)``, where ``Z_hat`` uses
    the held-out samples only (a theta that over-fits the sampled tail would otherwise look good, because
    ``ln Z_hat`` on the samples it was fitted to is under-estimated);
-4. choose the best mean over the folds or, the "one standard error" rule, the simplest setting (largest
-   ``l2``, then largest epsilon scale) whose mean is within one standard error of the best. A setting any of
+4. choose the simplest setting (largest ``l2``, then largest epsilon scale) whose mean is within one
+   standard error of the best mean (the "one standard error" rule). The standard error is that of the
+   fold-wise difference to the best setting (paired: every setting is scored on the same folds, so the
+   fold-to-fold spread they share cancels); with unpaired errors the band is so wide that the rule picks
+   the most regularized setting whenever the signal is weak (measured on the synthetic task of the tests). A setting any of
    whose fold fits is unbounded or unconverged is not eligible.
 
 The rule needs no true reward and no test start, so it is legitimate in every reproduction.
@@ -101,7 +104,8 @@ def select_regularization(
 
     Returns:
         A JSON-able table: ``rule``, ``folds``, ``seed``, ``grid`` (one row per setting: ``l2``,
-        ``epsilon_scale``, ``mean``, ``se``, ``fold_scores``, ``eligible``), ``best`` and ``choice``
+        ``epsilon_scale``, ``mean``, ``se``, ``fold_scores``, ``eligible``, ``se_of_difference_to_best``),
+        ``best`` and ``choice``
         (``l2``, ``epsilon_scale``, ``mean``, ``se``).
 
     Raises:
@@ -159,12 +163,19 @@ def select_regularization(
         raise ValueError("regularization='auto': no setting of the grid gave a bounded, converged fit on every fold "
                          f"(grid {grid}); widen the grid (larger l2) or sample more trajectories.")
     best = max(ok, key=lambda r: r["mean"])
-    within = [r for r in ok if r["mean"] >= best["mean"] - (best["se"] or 0.0)]
+
+    def paired_se(r: dict) -> float:  # standard error of the fold-wise difference to the best setting
+        d = torch.tensor(best["fold_scores"], dtype=torch.float64) - torch.tensor(r["fold_scores"], dtype=torch.float64)
+        return float(d.std(unbiased=True) / math.sqrt(K))
+
+    for r in rows:
+        r["se_of_difference_to_best"] = paired_se(r) if r["eligible"] else None
+    within = [r for r in ok if best["mean"] - r["mean"] <= r["se_of_difference_to_best"]]
     choice = max(within, key=lambda r: (r["l2"], r["epsilon_scale"]))
     pick = lambda r: {"l2": r["l2"], "epsilon_scale": r["epsilon_scale"], "mean": r["mean"], "se": r["se"]}  # noqa: E731
     return {
         "rule": f"{K}-fold over demonstrations and samples; score = mean held-out theta.f(tau) - ln Z_hat(theta) on "
-                "held-out samples; choice = largest l2 (then epsilon scale) within one standard error of the best mean",
+                "held-out samples; choice = largest l2 (then epsilon scale) within one paired standard error of the best mean",
         "folds": K,
         "seed": int(seed),
         "grid": rows,

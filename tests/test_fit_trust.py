@@ -1,0 +1,206 @@
+"""A fit that can be trusted: exact boundedness test, convergence to the Eq. (7) residual at any scale of
+the counts, the held-out selection of l2, and failed fits marked as failed in records and tables."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import pytest
+import torch
+
+from reirl_torch.fit import fit_reirl
+from reirl_torch.objectives.diagnostics import RESIDUAL_TOL, fit_diagnostics, hull_meets_epsilon_box
+from reirl_torch.objectives.functional import negative_dual, optimality_residual
+from reirl_torch.selection import select_regularization
+
+D = torch.float64
+
+
+def _problem(seed: int, n: int = 400, k: int = 5):
+    g = torch.Generator().manual_seed(seed)
+    F = torch.rand(n, k, generator=g, dtype=D)
+    lw = 0.3 * torch.randn(n, generator=g, dtype=D)
+    fe = F[:10].mean(0) + 0.02 * torch.randn(k, generator=g, dtype=D)
+    return fe, F, lw
+
+
+# ------------------------------------------------------------------------------------------- bounded
+def test_unbounded_dual_is_detected_exactly_and_said_so():
+    """f_hat = (1.5, -0.5) lies outside the segment between the two sampled counts e1, e2: g(theta) grows
+    without limit along theta = t (1, -1); the LP says so before any step, and the fit says it is unbounded."""
+    F = torch.eye(2, dtype=D)
+    fe = torch.tensor([1.5, -0.5], dtype=D)
+    d = torch.tensor([1.0, -1.0], dtype=D)
+    g = [-float(negative_dual(t * d, fe, F)) for t in (1.0, 10.0, 100.0)]
+    assert g[0] < g[1] < g[2] and g[2] > 100  # the certificate: the dual really is unbounded
+    assert not hull_meets_epsilon_box(fe, F)
+    assert hull_meets_epsilon_box(fe, F, epsilon=0.5)  # the box |f - f_hat| <= 0.5 reaches e1
+    with pytest.warns(RuntimeWarning, match="dual is unbounded.*outside the convex hull.*l2 > 0"):
+        res = fit_reirl(fe, F, l2=0.0)
+    assert res.status == "unbounded" and not res.converged and res.diagnostics.bounded is False
+    assert torch.isfinite(res.theta).all()
+    # a sample with weight 0 (ln w = -inf) is not in the hull
+    F3 = torch.tensor([[1.0, 0.0], [0.0, 1.0], [2.0, -1.0]], dtype=D)
+    assert hull_meets_epsilon_box(fe, F3) and not hull_meets_epsilon_box(fe, F3, torch.tensor([0.0, 0.0, -math.inf], dtype=D))
+    # with l2 > 0 the same data give a bounded, converged fit (the prior bounds it; the data alone do not)
+    reg = fit_reirl(fe, F, l2=1.0)
+    assert reg.status == "ok" and reg.diagnostics.bounded and reg.diagnostics.hull_feasible is False
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_more_features_than_samples_is_unbounded(seed):
+    """k >= N: the hull of N points has no interior in R^k, so a generic f_hat is outside it (the
+    ball-in-a-cup case, 290 features and N = 100)."""
+    g = torch.Generator().manual_seed(seed)
+    F = torch.randn(8, 12, generator=g, dtype=D)
+    fe = torch.randn(12, generator=g, dtype=D)
+    diag = fit_diagnostics(torch.zeros(12, dtype=D), fe, F)
+    assert diag.bounded is False and diag.status == "unbounded" and "unbounded" in diag.problem()
+
+
+# ------------------------------------------------------------------------------------------- converged
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("optimizer,epsilon", [("lbfgs", 0.0), ("lbfgs", 0.02), ("proximal", 0.02)])
+def test_converged_fit_meets_the_residual_tolerance(seed, optimizer, epsilon):
+    fe, F, lw = _problem(seed)
+    res = fit_reirl(fe, F, lw, epsilon, l2=0.1, optimizer=optimizer)
+    assert res.converged and res.status == "ok"
+    r = optimality_residual(res.theta, fe, F, lw, epsilon, l2=0.1, relative=True)
+    assert r <= RESIDUAL_TOL and res.diagnostics.optimality_residual == pytest.approx(r)
+    assert 1.0 <= res.diagnostics.tilted_ess <= F.shape[0] and 0 < res.diagnostics.max_weight <= 1
+    # a tighter tolerance is honoured too (the fit runs until it holds, not for a number of steps)
+    tight = fit_reirl(fe, F, lw, epsilon, l2=0.1, optimizer=optimizer, tol=1e-7, max_iter=500, warn=False)
+    assert tight.diagnostics.optimality_residual <= 1e-7 or not tight.converged
+
+
+def test_a_step_budget_that_runs_out_is_not_converged():
+    fe, F, lw = _problem(3)
+    with pytest.warns(RuntimeWarning, match="did not converge.*Raise the iteration cap"):
+        res = fit_reirl(fe, F, lw, l2=0.01, max_iter=1)
+    assert not res.converged and res.status == "unconverged"
+    assert res.diagnostics.optimality_residual > RESIDUAL_TOL
+
+
+@pytest.mark.parametrize("scale", [1e20, 1e8, 1e-8])
+@pytest.mark.parametrize("optimizer,epsilon", [("lbfgs", 0.0), ("proximal", 0.02)])
+def test_scale_invariance(scale, optimizer, epsilon):
+    """Counts x 1e20 / 1e8 / 1e-8 (epsilon alike, l2 = 0): the same verdict, theta scaled by 1 / scale, and
+    never theta = 0 with converged = True."""
+    fe, F, lw = _problem(4)
+    ref = fit_reirl(fe, F, lw, epsilon, l2=0.0, optimizer=optimizer)
+    res = fit_reirl(fe * scale, F * scale, lw, epsilon * scale, l2=0.0, optimizer=optimizer)
+    assert ref.converged and res.converged and res.status == ref.status == "ok"
+    torch.testing.assert_close(res.theta * scale, ref.theta, rtol=1e-4, atol=1e-6)
+    assert res.theta.abs().max() > 0
+    assert res.diagnostics.optimality_residual <= RESIDUAL_TOL
+    # theta = 0 is far from optimal at every scale, and the residual says so in the counts' own unit
+    zero = fit_diagnostics(torch.zeros_like(fe), fe * scale, F * scale, lw, epsilon * scale)
+    assert not zero.converged
+    assert zero.optimality_residual == pytest.approx(fit_diagnostics(torch.zeros_like(fe), fe, F, lw, epsilon).optimality_residual, rel=1e-6)
+
+
+# ------------------------------------------------------------------------------------------- selection
+def _synthetic(seed: int, n: int, signal: float, M: int = 5000, N: int = 1000, k: int = 4):
+    """Q uniform on M known trajectories; demonstrations from P*(tau) ∝ exp(theta* . f); N samples from Q.
+    The true held-out log-likelihood of a theta is exact here (Z over the whole support)."""
+    g = torch.Generator().manual_seed(seed)
+    S = torch.randn(M, k, generator=g, dtype=D)
+    theta_star = torch.randn(k, generator=g, dtype=D)
+    theta_star = theta_star / theta_star.norm() * signal
+    p = torch.softmax(S @ theta_star, 0)
+    demos = S[torch.multinomial(p, n, replacement=True, generator=g)]
+    F = S[torch.randint(0, M, (N,), generator=g)]
+
+    def true_log_likelihood(theta: torch.Tensor) -> float:
+        return float(p @ S @ theta - (torch.logsumexp(S @ theta, 0) - math.log(M)))
+
+    return demos, F, true_log_likelihood
+
+
+GRID = [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_selection_picks_the_largest_l2_when_the_expert_is_q(seed):
+    """theta* = 0 (the demonstrations are Q's): every theta != 0 lowers the likelihood, the right l2 is the
+    grid's largest."""
+    demos, F, _ = _synthetic(seed, n=50, signal=0.0)
+    table = select_regularization(demos, F, grid={"l2": GRID}, seed=seed)
+    assert table["choice"]["l2"] == max(GRID)
+    assert len(table["grid"]) == len(GRID) and all(r["eligible"] for r in table["grid"])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_selection_matches_the_oracle_l2_on_a_known_task(seed):
+    """A strong reward and 300 demonstrations: the rule's l2 is small, and its fit is within 0.05 nats of
+    the best true log-likelihood over the grid (the oracle, which knows P*)."""
+    demos, F, true_ll = _synthetic(seed, n=300, signal=1.5)
+    table = select_regularization(demos, F, grid={"l2": GRID}, seed=seed)
+    scores = {l2: true_ll(fit_reirl(demos.mean(0), F, l2=l2, warn=False).theta) for l2 in GRID}
+    assert table["choice"]["l2"] <= 1.0
+    assert max(scores.values()) - scores[table["choice"]["l2"]] < 0.05
+    # the same seed gives the same table; fit_reirl(regularization="auto") stores it and fits with its choice
+    res = fit_reirl(demos.mean(0), F, regularization="auto", expert_trajectory_counts=demos, seed=seed,
+                    selection_grid={"l2": GRID})
+    assert res.selection == table and res.l2 == table["choice"]["l2"] and res.converged
+
+
+def test_selection_refuses_what_it_cannot_hold_out():
+    F = torch.rand(20, 3, dtype=D)
+    with pytest.raises(ValueError, match="at least 2 demonstrations"):
+        select_regularization(F[:1], F)
+    with pytest.raises(ValueError, match="expert_trajectory_counts"):
+        fit_reirl(F[:3].mean(0), F, regularization="auto")
+
+
+# ------------------------------------------------------------------------------------------- records
+def test_a_record_of_an_unbounded_fit_is_marked_failed():
+    from reirl_torch.reproduce import control
+    from reirl_torch.reproduce.tabular import fit_reirl_record, format_table, markdown_tables, summarize
+
+    F = torch.eye(2, dtype=D)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bad = fit_reirl(torch.tensor([1.5, -0.5], dtype=D), F, l2=0.0)
+    good = fit_reirl(torch.tensor([0.75, 0.25], dtype=D), F, l2=0.0)
+    base = {"method": "reirl", "num_demos": 10, "expected_return": 1.0, "reward_per_step": 0.5,
+            "steps_to_goal": None, "offtrack_rate": None}
+    recs = [{**base, "num_samples": 10, "seed": 0, **fit_reirl_record(bad)},
+            {**base, "num_samples": 20, "seed": 0, **fit_reirl_record(good)}]
+    assert recs[0]["status"] == "unbounded" and recs[0]["fit_diagnostics"]["bounded"] is False
+    assert recs[1]["status"] == "ok"
+    summ = summarize(recs)
+    assert ("reirl", 10) not in summ and ("reirl", 20) in summ  # the failed fit is not a result
+    row = [line for line in format_table(recs, "gridworld").splitlines() if line.startswith("reirl") and " 10 " in line]
+    assert row and "failed" in row[0] and "1/1" in row[0]
+    assert "failed" in markdown_tables(recs, "gridworld")
+    # the control harness leaves it out of its means as well
+    crec = [{"task": "t", "method": "reirl", "seed": s, "final": f, "curve": [{"env_steps": 1, "normalized": f}],
+             "env_steps": 1, "status": st} for s, f, st in ((0, 0.9, "ok"), (1, 0.1, "unbounded"))]
+    (s,) = control.summarize(crec)
+    assert s["final_mean"] == pytest.approx(0.9) and s["failed"] == 1 and s["seeds"] == 1
+
+
+# ------------------------------------------------------------------------------------------- Lightning
+def test_module_stops_on_the_residual_and_stores_diagnostics_and_selection(tmp_path):
+    import lightning.pytorch as L
+
+    from reirl_torch.lightning import REIRLDataModule, REIRLModule, load_reirl_checkpoint
+
+    grid = {"size": 5}
+    dm = REIRLDataModule(env="gridworld", env_kwargs=grid, num_demos=8, num_samples=64, demo_horizon=10,
+                         sample_horizon=10, num_envs=8, seed=3)
+    module = REIRLModule(env="gridworld", env_kwargs=grid, regularization="auto")
+    trainer = L.Trainer(max_epochs=200, logger=False, enable_progress_bar=False, enable_model_summary=False,
+                        default_root_dir=str(tmp_path), accelerator="cpu", deterministic=True)
+    trainer.fit(module, datamodule=dm)
+    assert trainer.current_epoch < 200  # stopped on the residual, not by the epoch cap
+    d = module.fit_diagnostics
+    assert d is not None and d.converged and d.status == "ok" and d.optimality_residual <= d.tolerance
+    assert module.selection is not None and module.loss.l2 == module.selection["choice"]["l2"]
+    path = tmp_path / "fit.ckpt"
+    trainer.save_checkpoint(path)
+    back = load_reirl_checkpoint(path)
+    assert back.selection == module.selection and back.loss.l2 == module.loss.l2
+    assert back.fit_diagnostics == d
