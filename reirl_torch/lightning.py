@@ -56,6 +56,12 @@ ESS_WARN_FRACTION = 0.05
 """A fit whose effective sample size falls below this fraction of N is reported (warning + ``low_ess``)."""
 
 
+MODULE_RESIDUAL_TOL = 10 * RESIDUAL_TOL
+"""``REIRLModule``'s default ``residual_tol`` (1e-5): its theta is a float32 parameter, whose rounding alone
+leaves a relative Eq. (7) residual of ~1e-6 when |theta| is ~50 (measured on the gridworld MLP recipe);
+:func:`reirl_torch.fit.fit_reirl` works in float64 and uses 1e-6."""
+
+
 class UnboundedDualError(ValueError):
     """The RE-IRL dual is unbounded on these samples: theta runs off to infinity (-g(theta) -> -inf)."""
 
@@ -572,7 +578,13 @@ class REIRLModule(L.LightningModule):
             ``sum_i eps_i |theta_i|``, :class:`reirl_torch.fit.ProximalGradient`, ``lbfgs_max_iter``
             updates per epoch; use it when ``epsilon`` or ``hoeffding_delta`` is set: L-BFGS treats the
             kinks at theta_i = 0 as smooth, can stall, and then warns at the end of the fit).
-        lr: learning rate (subgradient: the fixed step size; proximal: the initial step, adapted).
+            ``"bilevel"`` (learnable feature maps): every step solves theta*(phi) exactly for the current
+            feature weights phi (:func:`reirl_torch.fit.fit_reirl`, to ``residual_tol``, warm-started), then
+            takes one Adam step on phi along the partial gradient of -g at theta* (the envelope theorem:
+            ``d/dphi min_theta L(theta, phi) = dL/dphi (theta*(phi), phi)``, no unrolling). The reward's scale
+            is then the optimum's, never lr x epochs.
+        lr: learning rate (subgradient: the fixed step size; proximal: the initial step, adapted; bilevel:
+            Adam's on phi).
         lbfgs_max_iter: inner iterations per L-BFGS step (proximal: updates per epoch).
         weight_decay: L2 on the feature map's weights (Adam only).
         l2: ``l2/2 |theta|^2`` added to -g(theta) (not in the paper; ``REIRLLoss(l2=...)``; None:
@@ -584,7 +596,8 @@ class REIRLModule(L.LightningModule):
             (default grid :data:`reirl_torch.selection.DEFAULT_GRID`: l2 in {0.01, 0.1, 1, 10, 100, 1000} x
             epsilon scale {0, 1}, 5 folds over the demonstrations and the samples); the table is
             ``selection`` and is saved in the checkpoint. Needs a fixed feature map.
-        residual_tol: the fit stops (``trainer.should_stop``) at the end of the first epoch whose Eq. (7)
+        residual_tol: (default :data:`MODULE_RESIDUAL_TOL`) the fit stops (``trainer.should_stop``) at the end
+            of the first epoch whose Eq. (7)
             residual, relative to the counts' unit, is at most this (no adaptive round pending); ``max_epochs``
             is only a safety cap. ``fit_diagnostics`` then says whether it converged.
         subgradient_steps: Eq. (8) steps per epoch (``optimizer="subgradient"`` only).
@@ -622,7 +635,7 @@ class REIRLModule(L.LightningModule):
         ess_warn_fraction: float = ESS_WARN_FRACTION,
         trusted_modules: list[str] | None = None,
         regularization: str | None = None,
-        residual_tol: float = RESIDUAL_TOL,
+        residual_tol: float = MODULE_RESIDUAL_TOL,
     ) -> None:
         trusted = list(DEFAULT_TRUSTED_MODULES if trusted_modules is None else trusted_modules)
         check_trusted(feature_class_paths(features), trusted, where="REIRLModule(features=...)")  # before any import
@@ -802,10 +815,33 @@ class REIRLModule(L.LightningModule):
                 "behaviour, or use fewer / bounded features."
             )
 
+    def _solve_theta(self, batch: TensorDict) -> None:
+        """Bilevel inner problem: theta*(phi) for the current feature weights, exactly (to residual_tol)."""
+        from reirl_torch.fit import fit_reirl
+
+        with torch.no_grad():
+            fe = self.loss.counts(batch[keys.EXPERT]).mean(0)
+            sampled = Trajectories(batch[keys.SAMPLED], validate=False)
+            fs = self.loss.counts(sampled)
+            lw = batch.get(keys.LOG_WEIGHTS, None)
+            if lw is None:
+                lw = sampled.log_importance_weights()
+        theta0 = self.theta.detach().to(torch.float64)
+        res = fit_reirl(fe, fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2), tol=self.hparams.residual_tol,
+                        theta_init=theta0 if bool(torch.isfinite(theta0).all()) else None, warn=False,
+                        optimizer="proximal" if bool((self.loss.epsilon > 0).any()) else "lbfgs", hull_test=False)
+        with torch.no_grad():
+            self.loss.theta.copy_(res.theta.to(self.loss.theta.dtype))
+        self._inner_status = res.status
+
     def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor:
         # |theta| is checked after each optimizer step (on_train_epoch_end), not here: an L-BFGS line search
         # may try (and reject) far points
         self._last_batch = batch
+        if self.hparams.optimizer == "bilevel":
+            if self.loss.distributed:
+                raise ValueError("REIRLModule(optimizer='bilevel') runs on one process; use optimizer='adam' under DDP.")
+            self._solve_theta(batch)
         out = self.loss(self._inputs(batch))
         loss = out["loss_dual"] + out["loss_l2"] if self.loss.l2 else out["loss_dual"]
         if not bool(torch.isfinite(loss.detach())):
@@ -853,6 +889,8 @@ class REIRLModule(L.LightningModule):
                         "(reirl_torch.fit.optimality_residual). Fit the same counts exactly with "
                         "reirl_torch.fit.fit_reirl(..., optimizer='proximal'), or use optimizer='subgradient' "
                         "(the paper's Eq. 8 ascent).", RuntimeWarning, stacklevel=2)
+        if self.hparams.optimizer == "bilevel" and getattr(self, "_last_batch", None) is not None:
+            self._solve_theta(self._last_batch)  # theta*(phi) for the final feature weights
         self.fit_diagnostics = self.current_diagnostics()
         if self.fit_diagnostics is not None:
             warn_if_untrusted(self.fit_diagnostics, "REIRLModule", stacklevel=2)
@@ -871,7 +909,9 @@ class REIRLModule(L.LightningModule):
         dm = self.trainer.datamodule
         # convergence, not budgets: stop at the first epoch that meets the residual tolerance (for a learnable
         # feature map this is theta's optimality for the current features)
-        if not self.loss.distributed and not self._rounds_pending(dm):
+        if not self.loss.distributed and not self._rounds_pending(dm) and self.hparams.optimizer != "bilevel":
+            # (bilevel: theta is optimal for the current features after every step; the outer problem on phi
+            # is non-convex and runs to max_epochs)
             diag = self.current_diagnostics_residual()
             if diag is not None and diag <= self.hparams.residual_tol:
                 self.trainer.should_stop = True
@@ -914,6 +954,12 @@ class REIRLModule(L.LightningModule):
 
             return ProximalGradient([self.loss.theta], epsilon=self.loss.epsilon, lr=self.hparams.lr,
                                     steps_per_call=self.hparams.lbfgs_max_iter)
+        if self.hparams.optimizer == "bilevel":
+            rest = [p for p in self.feature_map.parameters() if p.requires_grad]
+            if not rest:
+                raise ValueError("REIRLModule(optimizer='bilevel') learns a feature map; these features are fixed: use "
+                                 "optimizer='lbfgs' (theta alone is a convex problem).")
+            return torch.optim.Adam(rest, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
         if self.hparams.optimizer == "subgradient":
             from reirl_torch.fit import Eq8Subgradient
 

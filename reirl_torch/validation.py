@@ -566,8 +566,8 @@ def _nonneg_int(value: Any, name: str) -> int:
 
 
 def _optimizer(value: Any, name: str) -> str:
-    if value not in ("lbfgs", "adam", "subgradient", "proximal"):
-        raise ValueError(f"{name} must be 'lbfgs', 'adam', 'subgradient' or 'proximal', got {value!r}.")
+    if value not in ("lbfgs", "adam", "subgradient", "proximal", "bilevel"):
+        raise ValueError(f"{name} must be 'lbfgs', 'adam', 'subgradient', 'proximal' or 'bilevel', got {value!r}.")
     return value
 
 

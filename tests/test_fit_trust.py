@@ -204,3 +204,35 @@ def test_module_stops_on_the_residual_and_stores_diagnostics_and_selection(tmp_p
     back = load_reirl_checkpoint(path)
     assert back.selection == module.selection and back.loss.l2 == module.loss.l2
     assert back.fit_diagnostics == d
+
+
+def test_bilevel_fit_keeps_theta_exactly_optimal_for_the_learned_features(tmp_path):
+    """optimizer='bilevel': theta*(phi) is solved to the tolerance at every step and for the final phi, so
+    the fit's Eq. (7) residual meets it, while the feature weights phi move (outer steps)."""
+    import lightning.pytorch as L
+
+    from reirl_torch.fit import fit_reirl as exact_fit
+    from reirl_torch.lightning import REIRLDataModule, REIRLModule
+    from reirl_torch import keys
+    from reirl_torch.data import Trajectories
+
+    spec = {"class_path": "reirl_torch.features.MLPFeatures",
+            "init_args": {"in_keys": [["next", "observation"]], "in_dims": [2], "num_features": 4, "hidden": [16]}}
+    L.seed_everything(0)
+    dm = REIRLDataModule(env="gridworld", env_kwargs={"size": 5}, num_demos=8, num_samples=32, demo_horizon=10,
+                         sample_horizon=10, num_envs=8, seed=0)
+    module = REIRLModule(env="gridworld", env_kwargs={"size": 5}, features=spec, optimizer="bilevel", lr=0.05)
+    before = [p.detach().clone() for p in module.feature_map.parameters()]
+    L.Trainer(max_epochs=4, logger=False, enable_progress_bar=False, enable_model_summary=False,
+              default_root_dir=str(tmp_path), accelerator="cpu").fit(module, datamodule=dm)
+    assert any(not torch.equal(b, p) for b, p in zip(before, module.feature_map.parameters()))
+    d = module.fit_diagnostics
+    assert d is not None and d.converged and d.optimality_residual <= d.tolerance
+    batch = dm.batch()
+    with torch.no_grad():
+        fe = module.loss.counts(batch[keys.EXPERT]).mean(0)
+        fs = module.loss.counts(Trajectories(batch[keys.SAMPLED], validate=False))
+    ref = exact_fit(fe, fs, l2=module.loss.l2)
+    torch.testing.assert_close(module.theta.double(), ref.theta, rtol=1e-3, atol=1e-4)
+    with pytest.raises(ValueError, match="bilevel.*fixed"):
+        REIRLModule(env="gridworld", env_kwargs={"size": 5}, optimizer="bilevel").configure_optimizers()

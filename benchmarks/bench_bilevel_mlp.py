@@ -1,0 +1,71 @@
+"""The gridworld MLP recipe (recipes/gridworld_mlp.yaml) fitted jointly (Adam, as shipped) and bilevel
+(``REIRLModule(optimizer="bilevel")``: exact theta*(phi) every step, Adam on phi by the envelope theorem):
+exact expected return of the greedy policy of the learned reward over the expert's, on 5 seeds.
+
+Declared before the run: the recipe's data, features, l2 (1.0), lr (0.01), weight decay and epoch cap
+(300) unchanged; only the optimizer differs; seeds 0-4 (``seed_everything`` and the data module's seed).
+
+    python benchmarks/bench_bilevel_mlp.py [--seeds 5] [--epochs 300] [--optimizers adam bilevel]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+import warnings
+from pathlib import Path
+
+import yaml
+
+
+def run(optimizer: str, seed: int, epochs: int) -> dict:
+    import lightning.pytorch as L
+
+    from reirl_torch.evaluation import greedy_policy_of_reward
+    from reirl_torch.lightning import REIRLDataModule, REIRLModule
+    from reirl_torch.protocol import expected_return, expert_policy
+
+    cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "recipes" / "gridworld_mlp.yaml").read_text())
+    model_kw = {**cfg["model"], "optimizer": optimizer}
+    L.seed_everything(seed, verbose=False)
+    dm = REIRLDataModule(**{**cfg["data"], "seed": seed})
+    module = REIRLModule(env=cfg["data"]["env"], env_kwargs=cfg["data"]["env_kwargs"], **model_kw)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        trainer = L.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                            enable_model_summary=False, accelerator="cpu", deterministic=True)
+        trainer.fit(module, datamodule=dm)
+    model = module.model
+    greedy = greedy_policy_of_reward(model, module.feature_map, module.theta.detach())
+    share = float(expected_return(model, greedy) / expected_return(model, expert_policy(model)))
+    d = module.fit_diagnostics
+    return {"optimizer": optimizer, "seed": seed, "share_of_expert": share, "epochs": int(trainer.current_epoch),
+            "theta_norm": float(module.theta.detach().norm()), "status": None if d is None else d.status,
+            "residual": None if d is None else d.optimality_residual, "wall_s": round(time.perf_counter() - t0, 1)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--epochs", type=int, default=300)
+    p.add_argument("--optimizers", nargs="+", default=["adam", "bilevel"])
+    p.add_argument("--out", default=None)
+    a = p.parse_args()
+    recs = []
+    for opt in a.optimizers:
+        for s in range(a.seeds):
+            r = run(opt, s, a.epochs)
+            print(json.dumps(r), flush=True)
+            recs.append(r)
+        v = [r["share_of_expert"] for r in recs if r["optimizer"] == opt]
+        print(f"{opt}: share of the expert's exact return {statistics.fmean(v):.3f} +- "
+              f"{statistics.stdev(v) if len(v) > 1 else 0.0:.3f} over {len(v)} seeds", flush=True)
+    if a.out:
+        Path(a.out).write_text(json.dumps(recs, indent=1))
+
+
+if __name__ == "__main__":
+    main()
