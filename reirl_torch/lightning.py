@@ -773,9 +773,10 @@ class REIRLModule(L.LightningModule):
         self.loss.l2 = float(table["choice"]["l2"])
         self.loss.epsilon.mul_(float(table["choice"]["epsilon_scale"]))
 
-    def current_diagnostics(self) -> FitDiagnostics | None:
+    def current_diagnostics(self, hull_test: bool = True) -> FitDiagnostics | None:
         """:func:`~reirl_torch.objectives.diagnostics.fit_diagnostics` of theta on the current data (None off a
-        single process or before any batch)."""
+        single process or before any batch); ``hull_test=False`` skips the LP where ``l2 > 0`` makes it
+        informational only (checkpoints written during the fit)."""
         cache = self._counts_cache
         if self.loss.distributed:
             return None
@@ -794,7 +795,8 @@ class REIRLModule(L.LightningModule):
             inputs = cache[1]
             fe, fs, lw = inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS], inputs.get(keys.LOG_WEIGHTS, None)
         return fit_diagnostics(self.theta.detach(), fe.detach(), fs.detach(), None if lw is None else lw.detach(),
-                               self.loss.epsilon.detach(), l2=float(self.loss.l2), tolerance=self.hparams.residual_tol)
+                               self.loss.epsilon.detach(), l2=float(self.loss.l2), tolerance=self.hparams.residual_tol,
+                               hull_test=hull_test)
 
     def check_bounded(self, loss: torch.Tensor | None = None) -> None:
         """Raise :class:`UnboundedDualError` when theta has run off (|theta| > max_theta_norm) or the loss
@@ -993,8 +995,8 @@ class REIRLModule(L.LightningModule):
         checkpoint[CLASS_PATHS_KEY] = feature_class_paths(self.hparams.features)
         checkpoint[SELECTION_KEY] = self.selection
         diag = self.fit_diagnostics
-        if diag is None and self._counts_cache is not None:
-            diag = self.current_diagnostics()
+        if diag is None and self._counts_cache is not None:  # a checkpoint written during the fit
+            diag = self.current_diagnostics(hull_test=False)
         checkpoint[DIAGNOSTICS_KEY] = None if diag is None else diag.as_dict()
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:

@@ -60,7 +60,7 @@ def held_out_log_likelihood(theta: torch.Tensor, demo_counts: torch.Tensor, samp
 
     Example:
         >>> held_out_log_likelihood(torch.zeros(2), torch.eye(2), torch.eye(2))
-        tensor([0., 0.])
+        tensor([0., 0.], dtype=torch.float64)
     """
     th = theta.detach().to(torch.float64)
     logits = sample_counts.to(torch.float64) @ th

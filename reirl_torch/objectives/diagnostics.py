@@ -190,7 +190,7 @@ def fit_diagnostics(
         >>> F = torch.eye(2, dtype=torch.float64)
         >>> fe = torch.tensor([0.75, 0.25], dtype=torch.float64)
         >>> d = fit_diagnostics(torch.log(fe) - torch.log(fe).mean(), fe, F)
-        >>> d.status, round(d.tilted_ess, 3), d.max_weight
+        >>> d.status, round(d.tilted_ess, 3), round(d.max_weight, 3)
         ('ok', 1.6, 0.75)
     """
     th = theta.detach().to(torch.float64)

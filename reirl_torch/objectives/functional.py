@@ -432,7 +432,7 @@ def count_scale(expert_counts: torch.Tensor, sample_counts: torch.Tensor) -> flo
     Example:
         >>> count_scale(torch.tensor([1.0, 0.0]), torch.eye(2))
         1.0
-        >>> count_scale(1e-8 * torch.tensor([1.0, 0.0]), 1e-8 * torch.eye(2))
+        >>> count_scale(1e-8 * torch.tensor([1.0, 0.0], dtype=torch.float64), 1e-8 * torch.eye(2, dtype=torch.float64))
         1e-08
     """
     fe = expert_counts.detach().to(torch.float64)
