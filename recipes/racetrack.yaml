@@ -17,6 +17,8 @@ model:
   # state; docs/reproduction.md reports RE-IRL against it (steps 1..1000) and against l2, chosen from nothing.
   optimizer: lbfgs
   lr: 1.0
+  # l2 = 1.0 is the library default (reirl_torch.fit.DEFAULT_L2); `--model.regularization auto` chooses l2 from
+  # held-out demonstrations instead (docs/fit_trust.md). Fits stop once Eq. (7) holds; max_epochs is a cap.
   l2: 1.0
 data:
   env: racetrack
