@@ -428,6 +428,8 @@ def count_scale(expert_counts: torch.Tensor, sample_counts: torch.Tensor) -> flo
     :func:`optimality_residual` (``relative=True``) divides by it, so that counts rescaled by any ``c > 0``
     (x 1e20 or x 1e-8) give the same verdict; shifting every count by one vector leaves it unchanged too.
     (``1 + max |f_hat|`` is not such a unit: with counts x 1e-8 it passes a residual of 19% of ``|f_hat|``.)
+    It is at least 1e-9 of the counts' magnitude: counts equal to ``f_hat`` to float precision (e.g. the
+    saturated outputs of a learned feature map) have no unit of their own.
 
     Example:
         >>> count_scale(torch.tensor([1.0, 0.0]), torch.eye(2))
@@ -436,7 +438,11 @@ def count_scale(expert_counts: torch.Tensor, sample_counts: torch.Tensor) -> flo
         1e-08
     """
     fe = expert_counts.detach().to(torch.float64)
-    dev = float((sample_counts.detach().to(torch.float64) - fe).abs().max())
+    F = sample_counts.detach().to(torch.float64)
+    dev = float((F - fe).abs().max())
+    # counts that equal f_hat to float precision have no unit of their own: floor at 1e-9 of their magnitude
+    floor = 1e-9 * max(float(fe.abs().max()), float(F.abs().max()))
+    dev = max(dev, floor)
     return dev if dev > 0 and math.isfinite(dev) else 1.0
 
 
