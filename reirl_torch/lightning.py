@@ -44,8 +44,9 @@ from reirl_torch import envs as _envs
 from reirl_torch.envs import make as make_env
 from reirl_torch.features import LinearReward, MLPFeatures
 from reirl_torch.features.factory import DEFAULT_TRUSTED_MODULES, build_feature_map, check_trusted, feature_class_paths
-from reirl_torch.fit import ZERO_THETA_WARNING
+from reirl_torch.fit import DEFAULT_L2, ZERO_THETA_WARNING, warn_if_untrusted
 from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon, optimality_residual, theta_zero_is_optimal
+from reirl_torch.objectives.diagnostics import RESIDUAL_TOL, FitDiagnostics, fit_diagnostics
 from reirl_torch.objectives.distributed import global_mean, shard_bounds, shard_seed, shards_of_rank, world
 from reirl_torch import validation
 from reirl_torch.resources import resolve_path
@@ -54,6 +55,12 @@ __all__ = ["REIRLDataModule", "REIRLModule", "UnboundedDualError", "load_reirl_c
 
 ESS_WARN_FRACTION = 0.05
 """A fit whose effective sample size falls below this fraction of N is reported (warning + ``low_ess``)."""
+
+
+MODULE_RESIDUAL_TOL = 10 * RESIDUAL_TOL
+"""``REIRLModule``'s default ``residual_tol`` (1e-5): its theta is a float32 parameter, whose rounding alone
+leaves a relative Eq. (7) residual of ~1e-6 when |theta| is ~50 (measured on the gridworld MLP recipe);
+:func:`reirl_torch.fit.fit_reirl` works in float64 and uses 1e-6."""
 
 
 class UnboundedDualError(ValueError):
@@ -588,12 +595,28 @@ class REIRLModule(L.LightningModule):
             ``sum_i eps_i |theta_i|``, :class:`reirl_torch.fit.ProximalGradient`, ``lbfgs_max_iter``
             updates per epoch; use it when ``epsilon`` or ``hoeffding_delta`` is set: L-BFGS treats the
             kinks at theta_i = 0 as smooth, can stall, and then warns at the end of the fit).
-        lr: learning rate (subgradient: the fixed step size; proximal: the initial step, adapted).
+            ``"bilevel"`` (learnable feature maps): every step solves theta*(phi) exactly for the current
+            feature weights phi (:func:`reirl_torch.fit.fit_reirl`, to ``residual_tol``, warm-started), then
+            takes one Adam step on phi along the partial gradient of -g at theta* (the envelope theorem:
+            ``d/dphi min_theta L(theta, phi) = dL/dphi (theta*(phi), phi)``, no unrolling). The reward's scale
+            is then the optimum's, never lr x epochs.
+        lr: learning rate (subgradient: the fixed step size; proximal: the initial step, adapted; bilevel:
+            Adam's on phi).
         lbfgs_max_iter: inner iterations per L-BFGS step (proximal: updates per epoch).
         weight_decay: L2 on the feature map's weights (Adam only).
-        l2: ``l2/2 |theta|^2`` added to -g(theta) (not in the paper; ``REIRLLoss(l2=...)``): keeps theta
-            finite when the expert's counts lie outside the convex hull of the sampled counts, where the
-            dual is unbounded.
+        l2: ``l2/2 |theta|^2`` added to -g(theta) (not in the paper; ``REIRLLoss(l2=...)``; None:
+            :data:`reirl_torch.fit.DEFAULT_L2` = 1.0, or 0 for ``optimizer="subgradient"``, the paper's
+            schedule, as in :func:`reirl_torch.fit.fit_reirl`): keeps theta finite when the expert's counts lie outside
+            the convex hull of the sampled counts, where the dual is unbounded.
+        regularization: None (``l2`` and ``epsilon`` as given) or ``"auto"``: at the start of the fit, choose
+            ``l2`` and an epsilon scale by the K-fold held-out rule of :func:`reirl_torch.selection.select_regularization`
+            (default grid :data:`reirl_torch.selection.DEFAULT_GRID`: l2 in {0.01, 0.1, 1, 10, 100, 1000} x
+            epsilon scale {0, 1}, 5 folds over the demonstrations and the samples); the table is
+            ``selection`` and is saved in the checkpoint. Needs a fixed feature map.
+        residual_tol: (default :data:`MODULE_RESIDUAL_TOL`) the fit stops (``trainer.should_stop``) at the end
+            of the first epoch whose Eq. (7)
+            residual, relative to the counts' unit, is at most this (no adaptive round pending); ``max_epochs``
+            is only a safety cap. ``fit_diagnostics`` then says whether it converged.
         subgradient_steps: Eq. (8) steps per epoch (``optimizer="subgradient"`` only).
         max_theta_norm: |theta| beyond which the dual is taken to be unbounded on these samples
             (:class:`UnboundedDualError`, saying what to change); None disables the check.
@@ -623,11 +646,13 @@ class REIRLModule(L.LightningModule):
         lr: float = 1.0,
         lbfgs_max_iter: int = 20,
         weight_decay: float = 0.0,
-        l2: float = 0.0,
+        l2: float | None = None,
         subgradient_steps: int = 1,
         max_theta_norm: float | None = 1e4,
         ess_warn_fraction: float = ESS_WARN_FRACTION,
         trusted_modules: list[str] | None = None,
+        regularization: str | None = None,
+        residual_tol: float = MODULE_RESIDUAL_TOL,
     ) -> None:
         trusted = list(DEFAULT_TRUSTED_MODULES if trusted_modules is None else trusted_modules)
         check_trusted(feature_class_paths(features), trusted, where="REIRLModule(features=...)")  # before any import
@@ -647,6 +672,8 @@ class REIRLModule(L.LightningModule):
                 f"features have learnable weights ({type(self.feature_map).__name__}). Use optimizer='adam' "
                 "(or 'subgradient') for a learnable feature map.")
         gamma = gamma if gamma is not None else (model.gamma if model is not None else 0.99)
+        if l2 is None:
+            l2 = 0.0 if optimizer == "subgradient" else DEFAULT_L2
         self.loss = REIRLLoss(self.feature_map, gamma=gamma, epsilon=epsilon, l2=l2)
         self._counts_cache: tuple[int, torch.Tensor, torch.Tensor] | None = None
         self.diagnostics: dict[str, float] = {}
@@ -654,6 +681,10 @@ class REIRLModule(L.LightningModule):
         self.min_ess_fraction: float | None = None
         self._ess_warned = False
         self.history: list[dict] = []
+        self.fit_diagnostics: FitDiagnostics | None = None
+        """Trust diagnostics of the last fit (set at its end; saved in checkpoints)."""
+        self.selection: dict | None = None
+        """The held-out selection table of ``regularization="auto"`` (saved in checkpoints)."""
 
     @property
     def theta(self) -> torch.Tensor:
@@ -733,6 +764,56 @@ class REIRLModule(L.LightningModule):
                 torch.distributed.all_reduce(fmax, op=torch.distributed.ReduceOp.MAX)
             eps = hoeffding_epsilon(len(expert), self.hparams.hoeffding_delta, self.loss.gamma, expert.horizon, fmin, fmax)
             self.loss.epsilon.copy_(eps.to(self.loss.epsilon.dtype))
+        if self.hparams.regularization == "auto" and dm is not None:
+            if self.selection is None:
+                self._select_regularization(dm)
+            elif self.hparams.hoeffding_delta is not None:  # resumed: epsilon was just recomputed from delta
+                self.loss.epsilon.mul_(float(self.selection["choice"]["epsilon_scale"]))
+
+    def _select_regularization(self, dm: REIRLDataModule) -> None:
+        """``regularization="auto"``: the held-out rule on this data, then ``l2``/``epsilon`` set to its choice."""
+        from reirl_torch.selection import select_regularization
+
+        if self._learnable_features() or self.loss.distributed:
+            raise ValueError("REIRLModule(regularization='auto') needs a fixed feature map on one process (it refits "
+                             "theta for every fold and setting); set model.l2 by hand for learnable features or DDP.")
+        batch = dm.batch()
+        with torch.no_grad():
+            demos = self.loss.counts(batch[keys.EXPERT])
+            sampled = Trajectories(batch[keys.SAMPLED], validate=False)
+            counts = self.loss.counts(sampled)
+            lw = batch.get(keys.LOG_WEIGHTS, None)
+            if lw is None:
+                lw = sampled.log_importance_weights()
+        table = select_regularization(demos, counts, lw, self.loss.epsilon.detach(), seed=_global_seed(dm.seed))
+        self.selection = table
+        self.loss.l2 = float(table["choice"]["l2"])
+        self.loss.epsilon.mul_(float(table["choice"]["epsilon_scale"]))
+
+    def current_diagnostics(self, hull_test: bool = True) -> FitDiagnostics | None:
+        """:func:`~reirl_torch.objectives.diagnostics.fit_diagnostics` of theta on the current data (None off a
+        single process or before any batch); ``hull_test=False`` skips the LP where ``l2 > 0`` makes it
+        informational only (checkpoints written during the fit)."""
+        cache = self._counts_cache
+        if self.loss.distributed:
+            return None
+        if cache is None:
+            batch = getattr(self, "_last_batch", None)
+            if batch is None:
+                return None
+            with torch.no_grad():
+                fe = self.loss.counts(batch[keys.EXPERT]).mean(0)
+                sampled = Trajectories(batch[keys.SAMPLED], validate=False)
+                fs = self.loss.counts(sampled)
+                lw = batch.get(keys.LOG_WEIGHTS, None)
+                if lw is None:
+                    lw = sampled.log_importance_weights()
+        else:
+            inputs = cache[1]
+            fe, fs, lw = inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS], inputs.get(keys.LOG_WEIGHTS, None)
+        return fit_diagnostics(self.theta.detach(), fe.detach(), fs.detach(), None if lw is None else lw.detach(),
+                               self.loss.epsilon.detach(), l2=float(self.loss.l2), tolerance=self.hparams.residual_tol,
+                               hull_test=hull_test)
 
     def check_bounded(self, loss: torch.Tensor | None = None) -> None:
         """Raise :class:`UnboundedDualError` when theta has run off (|theta| > max_theta_norm) or the loss
@@ -741,7 +822,7 @@ class REIRLModule(L.LightningModule):
         norm = float(self.theta.detach().norm())
         bad_loss = loss is not None and not bool(torch.isfinite(loss.detach()))
         if bad_loss or (limit is not None and norm > limit) or not math.isfinite(norm):
-            l2 = self.hparams.l2
+            l2 = self.loss.l2
             raise UnboundedDualError(
                 f"the RE-IRL dual looks unbounded on these samples: |theta| = {norm:.3g}"
                 + (f" > max_theta_norm = {limit:g}" if limit is not None and norm > limit else "")
@@ -753,11 +834,35 @@ class REIRLModule(L.LightningModule):
                 "behaviour, or use fewer / bounded features."
             )
 
+    def _solve_theta(self, batch: TensorDict) -> None:
+        """Bilevel inner problem: theta*(phi) for the current feature weights, exactly (to residual_tol)."""
+        from reirl_torch.fit import fit_reirl
+
+        with torch.no_grad():
+            fe = self.loss.counts(batch[keys.EXPERT]).mean(0)
+            sampled = Trajectories(batch[keys.SAMPLED], validate=False)
+            fs = self.loss.counts(sampled)
+            lw = batch.get(keys.LOG_WEIGHTS, None)
+            if lw is None:
+                lw = sampled.log_importance_weights()
+        theta0 = self.theta.detach().to(torch.float64)
+        res = fit_reirl(fe, fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2), tol=self.hparams.residual_tol,
+                        theta_init=theta0 if bool(torch.isfinite(theta0).all()) else None, warn=False,
+                        optimizer="proximal" if bool((self.loss.epsilon > 0).any()) else "lbfgs", hull_test=False)
+        with torch.no_grad():
+            self.loss.theta.copy_(res.theta.to(self.loss.theta.dtype))
+        self._inner_status = res.status
+
     def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor:
         # |theta| is checked after each optimizer step (on_train_epoch_end), not here: an L-BFGS line search
         # may try (and reject) far points
+        self._last_batch = batch
+        if self.hparams.optimizer == "bilevel":
+            if self.loss.distributed:
+                raise ValueError("REIRLModule(optimizer='bilevel') runs on one process; use optimizer='adam' under DDP.")
+            self._solve_theta(batch)
         out = self.loss(self._inputs(batch))
-        loss = out["loss_dual"] + out["loss_l2"] if self.hparams.l2 else out["loss_dual"]
+        loss = out["loss_dual"] + out["loss_l2"] if self.loss.l2 else out["loss_dual"]
         if not bool(torch.isfinite(loss.detach())):
             self.check_bounded(loss)
         logged = {
@@ -795,7 +900,7 @@ class REIRLModule(L.LightningModule):
             if theta_zero_is_optimal(fe, fs, lw, self.loss.epsilon):
                 warnings.warn(ZERO_THETA_WARNING, RuntimeWarning, stacklevel=2)
             elif self.hparams.optimizer == "lbfgs":
-                residual = optimality_residual(self.theta, fe, fs, lw, self.loss.epsilon, l2=float(self.hparams.l2 or 0.0))
+                residual = optimality_residual(self.theta, fe, fs, lw, self.loss.epsilon, l2=float(self.loss.l2))
                 if residual > 1e-3 * (1.0 + float(fe.abs().max())):
                     warnings.warn(
                         f"REIRLModule(optimizer='lbfgs'): with epsilon > 0 the dual has kinks at theta_i = 0 that "
@@ -803,12 +908,32 @@ class REIRLModule(L.LightningModule):
                         "(reirl_torch.fit.optimality_residual). Fit the same counts exactly with "
                         "reirl_torch.fit.fit_reirl(..., optimizer='proximal'), or use optimizer='subgradient' "
                         "(the paper's Eq. 8 ascent).", RuntimeWarning, stacklevel=2)
+        if self.hparams.optimizer == "bilevel" and getattr(self, "_last_batch", None) is not None:
+            self._solve_theta(self._last_batch)  # theta*(phi) for the final feature weights
+        self.fit_diagnostics = self.current_diagnostics()
+        if self.fit_diagnostics is not None:
+            warn_if_untrusted(self.fit_diagnostics, "REIRLModule", stacklevel=2)
+        self._last_batch = None
         self.loss.distributed = False  # a loss evaluated later on one rank must not wait for the others
         self._counts_cache = None
+
+    def _rounds_pending(self, dm) -> bool:
+        if dm is None or not getattr(dm, "resample_every", 0):
+            return False
+        max_rounds = getattr(dm, "max_rounds", None)
+        return max_rounds is None or len(dm.sampled) - 1 < max_rounds
 
     def on_train_epoch_end(self) -> None:
         self.check_bounded()
         dm = self.trainer.datamodule
+        # convergence, not budgets: stop at the first epoch that meets the residual tolerance (for a learnable
+        # feature map this is theta's optimality for the current features)
+        if not self.loss.distributed and not self._rounds_pending(dm) and self.hparams.optimizer != "bilevel":
+            # (bilevel: theta is optimal for the current features after every step; the outer problem on phi
+            # is non-convex and runs to max_epochs)
+            diag = self.current_diagnostics_residual()
+            if diag is not None and diag <= self.hparams.residual_tol:
+                self.trainer.should_stop = True
         self.history.append({  # this epoch's fit, before any round it triggers adds samples
             "epoch": int(self.current_epoch),
             "num_samples": sum(len(t) for t in dm.sampled) if dm is not None and getattr(dm, "sampled", None) else None,
@@ -848,6 +973,12 @@ class REIRLModule(L.LightningModule):
 
             return ProximalGradient([self.loss.theta], epsilon=self.loss.epsilon, lr=self.hparams.lr,
                                     steps_per_call=self.hparams.lbfgs_max_iter)
+        if self.hparams.optimizer == "bilevel":
+            rest = [p for p in self.feature_map.parameters() if p.requires_grad]
+            if not rest:
+                raise ValueError("REIRLModule(optimizer='bilevel') learns a feature map; these features are fixed: use "
+                                 "optimizer='lbfgs' (theta alone is a convex problem).")
+            return torch.optim.Adam(rest, lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
         if self.hparams.optimizer == "subgradient":
             from reirl_torch.fit import Eq8Subgradient
 
@@ -864,13 +995,32 @@ class REIRLModule(L.LightningModule):
             lr=self.hparams.lr,
         )
 
-    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        """A resumed fit (``--ckpt_path``) refuses a state with NaN / inf tensors before loading it."""
-        validation.check_state_finite(checkpoint.get("state_dict"), where="--ckpt_path checkpoint")
+    def current_diagnostics_residual(self) -> float | None:
+        """The relative Eq. (7) residual of theta on the cached counts (cheap: no LP); None without them."""
+        cache = self._counts_cache
+        if cache is None:
+            d = self.current_diagnostics() if getattr(self, "_last_batch", None) is not None else None
+            return None if d is None else d.optimality_residual
+        inputs = cache[1]
+        fe, fs, lw = inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS], inputs.get(keys.LOG_WEIGHTS, None)
+        return optimality_residual(self.theta.detach(), fe, fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2),
+                                   relative=True)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
-        """Record the class paths the checkpoint needs (checked against trusted modules on load)."""
+        """Record the class paths the checkpoint needs (checked against trusted modules on load), the held-out
+        selection table and the last fit's diagnostics (plain values: loadable with ``weights_only=True``)."""
         checkpoint[CLASS_PATHS_KEY] = feature_class_paths(self.hparams.features)
+        checkpoint[SELECTION_KEY] = self.selection
+        diag = self.fit_diagnostics
+        if diag is None and self._counts_cache is not None:  # a checkpoint written during the fit
+            diag = self.current_diagnostics(hull_test=False)
+        checkpoint[DIAGNOSTICS_KEY] = None if diag is None else diag.as_dict()
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """A resumed fit (``--ckpt_path``) refuses a state with NaN / inf tensors before loading it, then restores
+        the selection (and with it the chosen l2; epsilon is in the state dict)."""
+        validation.check_state_finite(checkpoint.get("state_dict"), where="--ckpt_path checkpoint")
+        _restore_selection(self, checkpoint)
 
     @classmethod
     def load_from_checkpoint(  # type: ignore[override]
@@ -893,6 +1043,21 @@ class REIRLModule(L.LightningModule):
 
 
 CLASS_PATHS_KEY = "reirl_class_paths"
+SELECTION_KEY = "reirl_selection"
+DIAGNOSTICS_KEY = "reirl_fit_diagnostics"
+
+
+def _restore_selection(module: REIRLModule, checkpoint: dict[str, Any]) -> None:
+    table = checkpoint.get(SELECTION_KEY)
+    if table is None:
+        return
+    if not isinstance(table, dict) or not isinstance(table.get("choice"), dict) or "l2" not in table["choice"]:
+        raise ValueError(f"checkpoint: {SELECTION_KEY!r} must be the selection table of regularization='auto' "
+                         "(a dict with a 'choice' holding 'l2'); the file is damaged: refit.")
+    module.selection = table
+    module.loss.l2 = validation.check_l2(table["choice"]["l2"], "selection l2")
+
+
 from reirl_torch.trust import TRUSTED_ENV_VAR  # noqa: E402  (one spelling: reirl_torch.trust)
 
 
@@ -958,6 +1123,15 @@ def load_reirl_checkpoint(
         module.load_state_dict(state)
     except (TypeError, RuntimeError, ValueError, KeyError) as e:
         raise ValueError(f"{where}does not match REIRLModule({hp}): {e}") from None
+    try:
+        _restore_selection(module, ckpt)
+    except ValueError as e:
+        raise ValueError(f"{where}{e}") from None
+    diag = ckpt.get(DIAGNOSTICS_KEY)
+    if isinstance(diag, dict):
+        fields = {k: diag[k] for k in FitDiagnostics.__dataclass_fields__ if k in diag}
+        if len(fields) == len(FitDiagnostics.__dataclass_fields__):
+            module.fit_diagnostics = FitDiagnostics(**fields)
     module.eval()
     return module
 

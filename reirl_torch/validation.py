@@ -669,8 +669,8 @@ def _nonneg_int(value: Any, name: str) -> int:
 
 
 def _optimizer(value: Any, name: str) -> str:
-    if value not in ("lbfgs", "adam", "subgradient", "proximal"):
-        raise ValueError(f"{name} must be 'lbfgs', 'adam', 'subgradient' or 'proximal', got {value!r}.")
+    if value not in ("lbfgs", "adam", "subgradient", "proximal", "bilevel"):
+        raise ValueError(f"{name} must be 'lbfgs', 'adam', 'subgradient', 'proximal' or 'bilevel', got {value!r}.")
     return value
 
 
@@ -745,7 +745,7 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "gamma": _opt(check_gamma),
     "epsilon": lambda v, n: check_epsilon(v, n),
     "hoeffding_delta": _opt(check_delta),
-    "l2": check_l2,
+    "l2": _opt(check_l2),
     "lr": _positive_real,
     "weight_decay": _nonneg_real,
     "lbfgs_max_iter": _positive_int,
@@ -767,7 +767,17 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "num_shards": _opt(_positive_int),
     "seed": _opt(_seed_value),
     "demos_path": _opt(_existing_path),
+    "regularization": lambda v, n: _regularization(v, n),
+    "residual_tol": _positive_real,
 }
+
+
+def _regularization(value: Any, name: str) -> Any:
+    """``regularization``: None (l2/epsilon as given) or ``"auto"`` (held-out selection)."""
+    if value not in (None, "auto"):
+        raise ValueError(f"{name} must be None or 'auto' (choose l2 and the epsilon scale from held-out "
+                         f"demonstrations), got {value!r}.")
+    return value
 
 
 def check_trusted_modules(value: Any, name: str = "trusted_modules") -> tuple[str, ...]:
