@@ -25,7 +25,7 @@ from reirl_torch.envs.ball_in_cup import FRAME_SKIP
 from reirl_torch.reproduce.ball_in_cup import BallInCupTask, load_demos
 
 ANCHOR_RAW = "raw mujoco.rollout, 2 threads, persistent pool: ~385 two-second trajectories/s (design doc)"
-ANCHOR_RATIO = "batched rollouts incl. 290 features >= 80% of raw mujoco.rollout throughput (issue 6)"
+ANCHOR_RATIO = "batched rollouts incl. 290 features >= 80% of raw mujoco.rollout throughput"
 
 
 def run(quick: bool = False) -> list[dict]:

@@ -1,4 +1,4 @@
-"""Benchmark: RE-IRL + PPO vs GAIL and BC on CartPole-v1 and Pendulum-v1 (issue 9), 5 seeds.
+"""Benchmark: RE-IRL + PPO vs GAIL and BC on CartPole-v1 and Pendulum-v1, 5 seeds.
 
 Writes ``benchmarks/control/results.json`` and ``benchmarks/control/control.png`` (normalized true return,
 0 = random, 1 = expert, against env steps). The protocol is in :mod:`reirl_torch.reproduce.control`.
@@ -29,7 +29,7 @@ def run(quick: bool = False, verbose: bool = False, seeds: int = 5, tasks: str =
                     f"{s[f'median_steps_to_{TARGET}']}, seeds reaching it {s[f'seeds_reaching_{TARGET}']})",
             "value": s["final_mean"],
             "unit": "normalized return",
-            "anchor": "issue 9: RE-IRL + PPO >= 0.9 on CartPole and Pendulum from 10 demonstrations",
+            "anchor": "RE-IRL + PPO >= 0.9 on CartPole and Pendulum from 10 demonstrations",
             "target": TARGET if s["method"].startswith("reirl") else None,
             "passed": (s["final_mean"] is not None and s["final_mean"] >= TARGET) if s["method"].startswith("reirl") else None,
         })

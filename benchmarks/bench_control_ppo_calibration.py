@@ -1,4 +1,4 @@
-"""Calibration of the CartPole PPO stage on the *true* reward (issue 9), seeds 100-104 only.
+"""Calibration of the CartPole PPO stage on the *true* reward, seeds 100-104 only.
 
 Why: the ``ppo_true`` control row of ``reirl reproduce control`` (PPO with
 ``RECOVERY_PRESETS["cartpole"]`` on CartPole's own reward, 100k frames) ended at 0.44 and 0.47 of the

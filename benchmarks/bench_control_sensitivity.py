@@ -1,4 +1,4 @@
-"""Sensitivity of the paper's RE-IRL row on Pendulum to l2 and to N (issue 9), seeds 0-9.
+"""Sensitivity of the paper's RE-IRL row on Pendulum to l2 and to N, seeds 0-9.
 
 Why: on seeds 5-9 the ``reirl`` row of ``reirl reproduce control`` ends at 0.81 +- 0.31 on Pendulum
 (0.90 +- 0.23 over seeds 0-9). Its fits rest on one or two of the 100 uniform samples (tilted ESS

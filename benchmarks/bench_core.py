@@ -44,7 +44,7 @@ def run(quick: bool = False) -> list[dict]:
             "name": f"negative_dual+backward N={N} k={k} float32 ({torch.get_num_threads()} threads)",
             "value": t_dual,
             "unit": "s",
-            "anchor": "issue 2: <= 0.5 s at N=1e6, k=290 on 2 cores" + (" (scaled to N)" if quick else ""),
+            "anchor": "<= 0.5 s at N=1e6, k=290 on 2 cores" + (" (scaled to N)" if quick else ""),
             "target": target,
             "passed": t_dual <= target,
         },

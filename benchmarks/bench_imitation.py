@@ -1,4 +1,4 @@
-"""Benchmark: imitation 1.0.1's GAIL and AIRL on Hopper-v4 from our Hopper demonstrations (issue 10).
+"""Benchmark: imitation 1.0.1's GAIL and AIRL on Hopper-v4 from our Hopper demonstrations.
 
 imitation pins gymnasium 0.29 and stable-baselines3 2.2, so it runs in its own venv (``runs/imitation_venv``,
 built by ``--setup``; never the project venv). This script runs in the project venv: it exports each seed's

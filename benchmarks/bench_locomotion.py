@@ -1,4 +1,4 @@
-"""Benchmark: RE-IRL + PPO vs GAIL and BC on MuJoCo Hopper-v5 (issue 10), 5 seeds, the same env-step budget.
+"""Benchmark: RE-IRL + PPO vs GAIL and BC on MuJoCo Hopper-v5, 5 seeds, the same env-step budget.
 
 Writes ``benchmarks/locomotion/results.json`` and ``benchmarks/locomotion/locomotion.png`` (normalized true
 return, 0 = random, 1 = expert, against env steps); the summary and the figure also read
@@ -32,7 +32,7 @@ def run(quick: bool = False, verbose: bool = False, seeds: int = 5, budget: int 
                     f"{s['final_std']:.3f}; per seed {s['final_per_seed']}; {s['env_steps']} env steps)",
             "value": s["final_mean"],
             "unit": "normalized return",
-            "anchor": "issue 10: RE-IRL + PPO >= 0.8 on Hopper and >= GAIL at the same env-step budget",
+            "anchor": "RE-IRL + PPO >= 0.8 on Hopper and >= GAIL at the same env-step budget",
             "target": TARGET if s["method"] == "reirl" else None,
             "passed": (s["final_mean"] is not None and s["final_mean"] >= TARGET) if s["method"] == "reirl" else None,
         })

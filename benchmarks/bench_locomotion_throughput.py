@@ -1,4 +1,4 @@
-"""Benchmark: env steps/s of our collection path on Hopper-v5 against a bare gymnasium vector env (issue 10).
+"""Benchmark: env steps/s of our collection path on Hopper-v5 against a bare gymnasium vector env.
 
 * **bare**: ``gymnasium.make_vec("Hopper-v5", num_envs=B, vectorization_mode="sync")``, actions from
   ``action_space.sample()`` (numpy, no torch at all).
@@ -78,7 +78,7 @@ def run(quick: bool = False, verbose: bool = False, batch: int = 32, steps: int 
             print(f"[throughput] repeat {r}: bare {bare[-1]:.0f}  ours {ours[-1]:.0f}  gym:Hopper-v5 SerialEnv "
                   f"{serial[-1]:.0f} steps/s", flush=True)
     b, o, s = (float(np.median(x)) for x in (bare, ours, serial))
-    anchor = "issue 10: collection path >= 80% of a bare gymnasium vector env of the same task and batch"
+    anchor = "collection path >= 80% of a bare gymnasium vector env of the same task and batch"
     return [
         {"name": f"Hopper-v5 bare gymnasium SyncVectorEnv, B={batch} (median of {repeats})", "value": b,
          "unit": "env steps/s", "anchor": anchor, "target": None, "passed": None},

@@ -1,4 +1,4 @@
-"""Benchmark: PPO policy recovery from a learned reward on the racetrack (issue 4).
+"""Benchmark: PPO policy recovery from a learned reward on the racetrack.
 
 Target: with the learned reward ``theta . f``, the greedy TorchRL-PPO policy reaches >= 80 % of the
 exact planner's TRUE reward per step under the SAME theta (paper protocol: 10^3 trials of 50 steps),
@@ -48,7 +48,7 @@ SEEDS = (0, 1, 2)
 FIX_SEEDS = tuple(range(10))
 FIX_FRAMES: int | None = None
 """PPO frames of the warm-started runs (None: PPO_CONFIG's 2M; ``--fix-frames=N`` overrides)."""
-"""The stand-still fix (issue 9) is measured on 10 seeds: target >= 0.8 of the planner on >= 9 of them."""
+"""The stand-still fix is measured on 10 seeds: target >= 0.8 of the planner on >= 9 of them."""
 BC_WARM_START: dict = {"bc_epochs": 200}
 """Fix declared before the 10-seed run: behaviour-clone the PPO actor from the SAME 10 demonstrations the
 reward was fitted on (200 epochs of maximum likelihood), then the generic PPO_CONFIG. Reason: the
@@ -118,7 +118,7 @@ def run_case(label: str, theta_fn, config: dict, seeds, verbose: bool = False,
             f"per seed {[round(r['ratio'], 3) for r in rows]})",
             "value": ratio,
             "unit": "ratio",
-            "anchor": "issue 4: PPO policy on the learned reward >= 80% of the planner's true reward per step",
+            "anchor": "PPO policy on the learned reward >= 80% of the planner's true reward per step",
             "target": TARGET_RATIO,
             "passed": ratio >= TARGET_RATIO,
         },
@@ -143,7 +143,7 @@ def run_case(label: str, theta_fn, config: dict, seeds, verbose: bool = False,
             f"shared machine: noisy)",
             "value": wall,
             "unit": "s",
-            "anchor": "issue 4: budget <= 10 min on 2 cores",
+            "anchor": "budget <= 10 min on 2 cores",
             "target": TARGET_WALL_S,
             "passed": wall <= TARGET_WALL_S,
         },
@@ -152,7 +152,7 @@ def run_case(label: str, theta_fn, config: dict, seeds, verbose: bool = False,
         "name": f"{tag}: seeds with PPO / planner >= {TARGET_RATIO} (of {n})",
         "value": n_ok,
         "unit": "seeds",
-        "anchor": "issue 9: >= 0.8 of the planner on >= 9 of 10 seeds",
+        "anchor": ">= 0.8 of the planner on >= 9 of 10 seeds",
         "target": 9 if n >= 10 else None,
         "passed": (n_ok >= 9) if n >= 10 else None,
     })

@@ -1,4 +1,4 @@
-"""Benchmark: the RE-IRL dual sharded over processes (issue 14): peak memory per rank and wall time.
+"""Benchmark: the RE-IRL dual sharded over processes: peak memory per rank and wall time.
 
 ``negative_dual`` + backward at N sampled trajectories x k = 290 float32 features, once in one process
 and once sharded over ``--world`` processes (gloo, ``sharded_negative_dual`` + ``average_gradients``),
@@ -6,7 +6,7 @@ each in a fresh process so that its peak resident set (``ru_maxrss``) is its own
 generated in fixed chunks of rows, each from its own seed, so the union of the shards is exactly the
 single-process matrix: the loss and the gradient are compared too.
 
-Target (issue 14): at N = 4e6, k = 290 (4.6 GB of counts) each of 2 ranks peaks at about half of the
+Target: at N = 4e6, k = 290 (4.6 GB of counts) each of 2 ranks peaks at about half of the
 single process (<= 0.6 x counts as the pass mark).
 
 Usage:
@@ -133,10 +133,10 @@ def run(quick: bool = False, n: int | None = None, world: int = 2) -> list[dict]
          "anchor": f"counts alone {single['counts_gib']:.2f} GiB; {single['rss_after_imports_gib']:.2f} GiB after imports",
          "target": None, "passed": None},
         {"name": f"{world} processes: peak RSS of the largest rank, {label}", "value": per_rank, "unit": "GiB",
-         "anchor": f"issue 14: about 1/{world} of the single process", "target": None, "passed": None},
+         "anchor": f"about 1/{world} of the single process", "target": None, "passed": None},
         {"name": f"{world} processes: (peak - after-imports RSS) of the largest rank / the single process's, {label}",
          "value": net_rank / net_single, "unit": "x",
-         "anchor": f"issue 14: about 1/{world} (pass: <= {1.2 / world:.2f}; judged at N >= 1e6, where the counts dominate)",
+         "anchor": f"about 1/{world} (pass: <= {1.2 / world:.2f}; judged at N >= 1e6, where the counts dominate)",
          "target": 1.2 / world, "passed": (net_rank / net_single <= 1.2 / world) if n >= 1_000_000 else None},
         {"name": f"1 process: negative_dual+backward ({single['threads']} threads), {label}", "value": single["seconds"],
          "unit": "s", "anchor": "best of 3", "target": None, "passed": None},

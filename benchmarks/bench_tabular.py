@@ -1,8 +1,8 @@
-"""Benchmark: batched tabular stepping and value iteration (issue 3).
+"""Benchmark: batched tabular stepping and value iteration.
 
 * ``TabularEnv.step`` throughput on the racetrack at B = 1, 64, 4096: the loop a rollout runs
   (``td = env.step(td)["next"]`` with a fresh action tensor each step; action generation excluded),
-  with the action-spec check on (issue 13). Target: >= 10M steps/s at B = 4096 on 2 cores. The same
+  with the action-spec check on. Target: >= 10M steps/s at B = 4096 on 2 cores. The same
   loop over the unchecked internal step, interleaved, gives the check's overhead (informative).
 * The same MDP as a plain gymnasium-API single env stepped in a Python loop
   (:class:`reirl_torch.envs.GymTabularEnv`). Target: the batched env >= 100x faster.
@@ -86,7 +86,7 @@ def run(quick: bool = False) -> list[dict]:
                 "name": f"TabularEnv.step racetrack B={B} ({threads} threads)",
                 "value": rates[B],
                 "unit": "steps/s",
-                "anchor": "issue 3: >= 10M steps/s at B=4096 on 2 cores" if B == 4096 else "informative",
+                "anchor": ">= 10M steps/s at B=4096 on 2 cores" if B == 4096 else "informative",
                 "target": target,
                 "passed": (rates[B] >= target) if target else None,
             }
@@ -96,7 +96,7 @@ def run(quick: bool = False) -> list[dict]:
             "name": "action-spec check overhead at B=4096 (1 - checked / unchecked steps/s)",
             "value": 1.0 - rates[4096] / unchecked,
             "unit": "fraction",
-            "anchor": "informative (issue 13: validation on, the 10M target above still holds)",
+            "anchor": "informative (validation on, the 10M target above still holds)",
             "target": None,
             "passed": None,
         }
@@ -117,7 +117,7 @@ def run(quick: bool = False) -> list[dict]:
             "name": "speed-up TabularEnv B=4096 over the gymnasium loop",
             "value": ratio,
             "unit": "x",
-            "anchor": "issue 3: >= 100x the plain gymnasium single-env loop",
+            "anchor": ">= 100x the plain gymnasium single-env loop",
             "target": 100.0,
             "passed": ratio >= 100.0,
         }
@@ -143,7 +143,7 @@ def run(quick: bool = False) -> list[dict]:
             "name": f"value_iteration racetrack to tol 1e-8 ({res.iterations} backups)",
             "value": best,
             "unit": "s",
-            "anchor": "issue 3: <= 0.5 s",
+            "anchor": "<= 0.5 s",
             "target": 0.5,
             "passed": best <= 0.5,
         }

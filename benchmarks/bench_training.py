@@ -1,4 +1,4 @@
-"""Benchmarks of the training stack (issue 4), multi-seed, through the Lightning adapter.
+"""Benchmarks of the training stack, multi-seed, through the Lightning adapter.
 
 1. Adaptive sampling vs uniform sampling: RE-IRL reward ratio (learned / expert reward per step) at
    equal total numbers of sampled trajectories, on the 50x50 gridworld where uniform samples rarely
@@ -68,7 +68,7 @@ def run(quick: bool = False) -> list[dict]:
         records.append({
             "name": f"gridworld 50x50, {total} sampled trajectories: adaptive ({n0} uniform + {rounds - 1} x {n0} P-matching sampler)",
             "value": statistics.mean(ada), "std": statistics.pstdev(ada), "seeds": list(seeds), "unit": "ratio",
-            "anchor": f"{_ms(ada)}; issue 4: adaptive should match uniform with fewer samples ({time.perf_counter() - t0:.0f} s)",
+            "anchor": f"{_ms(ada)}; adaptive should match uniform with fewer samples ({time.perf_counter() - t0:.0f} s)",
             "target": None, "passed": None,
         })
     # neural features vs class indicators, 100 uniform samples

@@ -1,4 +1,4 @@
-"""Ball-in-a-cup (issue 6): model, env, batched path, demonstrations, features, protocol."""
+"""Ball-in-a-cup: model, env, batched path, demonstrations, features, protocol."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The GPU path (issue 14): core loss, a Lightning fit and a PPO smoke run; skipped without CUDA.
+"""The GPU path: core loss, a Lightning fit and a PPO smoke run; skipped without CUDA.
 
 Everything moves with ``accelerator="gpu"`` and no code change: the feature map's tables and theta move
 with the module, Lightning moves the TensorDict batch (trajectories, weights), the counts are computed

@@ -1,4 +1,4 @@
-"""The RE-IRL dual sharded over processes, and its Lightning DDP wiring (issue 14)."""
+"""The RE-IRL dual sharded over processes, and its Lightning DDP wiring."""
 
 from __future__ import annotations
 
@@ -137,7 +137,7 @@ def test_datamodule_takes_its_shards_from_the_trainer_and_refuses_adaptive_sampl
 
 
 def test_cli_fit_under_ddp_writes_one_run_folder_and_reports_once(tmp_path):
-    """`reirl fit racetrack --trainer.strategy ddp --trainer.devices 2` end to end (issue 12's run layout under
+    """`reirl fit racetrack --trainer.strategy ddp --trainer.devices 2` end to end (the run layout under
     DDP): one version folder, a `last` link, a loadable checkpoint, and one report (rank 0), not one per rank."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MPLBACKEND": "Agg",
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}

@@ -1,4 +1,4 @@
-"""Hardening (issue 13), ball-in-a-cup: simulator and env guards run before MuJoCo sees the input."""
+"""Hardening, ball-in-a-cup: simulator and env guards run before MuJoCo sees the input."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Hardening (issue 13), checkpoints: local only, integrity, hparams checked without imports, atomic writes."""
+"""Hardening, checkpoints: local only, integrity, hparams checked without imports, atomic writes."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Hardening (issue 13), CLI: argument errors before any work (argparse exit code 2, one message)."""
+"""Hardening, CLI: argument errors before any work (argparse exit code 2, one message)."""
 
 from __future__ import annotations
 

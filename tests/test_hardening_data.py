@@ -1,4 +1,4 @@
-"""Hardening (issue 13), data: the ``Trajectories`` constructor under garbage, log-probabilities, atomic save."""
+"""Hardening, data: the ``Trajectories`` constructor under garbage, log-probabilities, atomic save."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Hardening (issue 13), envs: actions are checked against the action spec on every public path."""
+"""Hardening, envs: actions are checked against the action spec on every public path."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Hardening (issue 13), fit: settings that would train garbage are refused by the constructors."""
+"""Hardening, fit: settings that would train garbage are refused by the constructors."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Hardening (issue 13), objective: numerics and bad inputs of the functional objectives and REIRLLoss."""
+"""Hardening, objective: numerics and bad inputs of the functional objectives and REIRLLoss."""
 
 from __future__ import annotations
 

@@ -41,7 +41,7 @@ def test_gridworld_figure2(tmp_path):
 
 
 def test_ball_in_cup_figure4(tmp_path):
-    """Issue 11 protocol, seeds 0-2 (records equal the default run's at these N; docs/ball_in_cup.md)."""
+    """The ball-in-a-cup protocol, seeds 0-2 (records equal the default run's at these N; docs/ball_in_cup.md)."""
     from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
 
     recs = reproduce_ball_in_cup(seeds=3, samples=(100, 1000), seed=0, out=tmp_path, verbose=False)

@@ -1,7 +1,7 @@
 """The reproductions call :func:`reirl_torch.fit.fit_reirl` on precomputed counts (hundreds of fits per figure);
 users call ``REIRLDataModule`` / ``REIRLModule`` (Lightning). On a reproduction's own data, both give the same theta.
 
-Issue 9 asks that the reproductions either run through the user-facing framework or say why they don't. They
+The project asks that the reproductions either run through the user-facing framework or say why they don't. They
 don't (one Trainer per (method, N, seed) record would only add overhead to a fixed-counts convex fit); this
 test is the evidence that the two paths are one estimator: Figure 2's RE-IRL record, fitted through the
 Lightning path from the same demonstrations and samples (``demos_path`` / ``samples_path``), lands on the

@@ -1,4 +1,4 @@
-"""MuJoCo locomotion against the field (issue 10): Hopper-v5, RE-IRL + PPO next to GAIL and BC.
+"""MuJoCo locomotion against the field: Hopper-v5, RE-IRL + PPO next to GAIL and BC.
 
 The task is registered into :data:`reirl_torch.reproduce.control.TASKS` (``"hopper"``), so the expert,
 demonstrations, references, records, summary and figure are the control harness's

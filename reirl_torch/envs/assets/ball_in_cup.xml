@@ -1,4 +1,4 @@
-<!-- Ball-in-a-cup, 3D (reirl_torch, issue 6). See docs/ball_in_cup.md.
+<!-- Ball-in-a-cup, 3D (reirl_torch). See docs/ball_in_cup.md.
   Cup: translation-only body on 3 slide joints (x, y, z), gravity compensated, 2 kg; ring of 16 thin boxes
   (inner radius 4 cm, depth 8 cm) plus a bottom plate; body origin = centre of the inner bottom surface.
   Action = commanded Cartesian cup acceleration [m/s^2]: each axis is an integrator-dyntype actuator
