@@ -9,6 +9,7 @@ import threading
 from pathlib import Path
 
 import pytest
+import torch
 
 from reirl_torch import runs
 
@@ -66,4 +67,7 @@ def test_two_concurrent_fits_of_one_name(tmp_path):
         d = tmp_path / "runs/fit/same" / f
         assert (d / "last.ckpt").is_file() and (d / "config.yaml").is_file()
         rows = (d / "metrics.csv").read_text().strip().splitlines()
-        assert len(rows) == 1 + 2  # header + this run's own two epochs, nothing of the other run
+        # header + one row per epoch this run trained (it may stop early on the residual), nothing of the other
+        epochs = torch.load(d / "last.ckpt", weights_only=True)["epoch"] + 1
+        assert 1 <= epochs <= 2 and len(rows) == 1 + epochs, rows
+        assert [int(r.split(",")[0]) for r in rows[1:]] == list(range(epochs))
