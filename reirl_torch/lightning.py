@@ -801,13 +801,7 @@ class REIRLModule(L.LightningModule):
             batch = getattr(self, "_last_batch", None)
             if batch is None:
                 return None
-            with torch.no_grad():
-                fe = self.loss.counts(batch[keys.EXPERT]).mean(0)
-                sampled = Trajectories(batch[keys.SAMPLED], validate=False)
-                fs = self.loss.counts(sampled)
-                lw = batch.get(keys.LOG_WEIGHTS, None)
-                if lw is None:
-                    lw = sampled.log_importance_weights()
+            fe, fs, lw = self._batch_counts(batch)
         else:
             inputs = cache[1]
             fe, fs, lw = inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS], inputs.get(keys.LOG_WEIGHTS, None)
@@ -834,10 +828,8 @@ class REIRLModule(L.LightningModule):
                 "behaviour, or use fewer / bounded features."
             )
 
-    def _solve_theta(self, batch: TensorDict) -> None:
-        """Bilevel inner problem: theta*(phi) for the current feature weights, exactly (to residual_tol)."""
-        from reirl_torch.fit import fit_reirl
-
+    def _batch_counts(self, batch: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(f_hat [k], sample counts [N, k], ln U/pi [N])`` of a batch under the current feature map."""
         with torch.no_grad():
             fe = self.loss.counts(batch[keys.EXPERT]).mean(0)
             sampled = Trajectories(batch[keys.SAMPLED], validate=False)
@@ -845,6 +837,13 @@ class REIRLModule(L.LightningModule):
             lw = batch.get(keys.LOG_WEIGHTS, None)
             if lw is None:
                 lw = sampled.log_importance_weights()
+        return fe, fs, lw
+
+    def _solve_theta(self, batch: TensorDict) -> None:
+        """Bilevel inner problem: theta*(phi) for the current feature weights, exactly (to residual_tol)."""
+        from reirl_torch.fit import fit_reirl
+
+        fe, fs, lw = self._batch_counts(batch)
         theta0 = self.theta.detach().to(torch.float64)
         res = fit_reirl(fe, fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2), tol=self.hparams.residual_tol,
                         theta_init=theta0 if bool(torch.isfinite(theta0).all()) else None, warn=False,
