@@ -83,16 +83,50 @@ def _arg(type_check):
 
 
 def _int_at_least(minimum: int, name: str):
-    from reirl_torch.validation import check_int
+    from reirl_torch.validation import check_int, check_trajectory_budget
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise ValueError(f"{name} must be an integer, got {text!r}.") from None
-        return check_int(value, name, minimum=minimum)
+        value = check_int(value, name, minimum=minimum)
+        check_trajectory_budget(value, None, f"{name} {value}")  # a count this machine could never hold
+        return value
 
     return _arg(parse)
+
+
+def _positive_real_arg(name: str):
+    from reirl_torch.validation import check_real
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"{name} must be a number, got {text!r}.") from None
+        return check_real(value, name, low=0.0, low_open=True)
+
+    return _arg(parse)
+
+
+def _choice_arg(name: str, choices: tuple[str, ...]):
+    def parse(text: str) -> str:
+        if text not in choices:
+            raise ValueError(f"{name} must be one of {', '.join(choices)}, got {text!r}.")
+        return text
+
+    return _arg(parse)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, except that a bad *value* of a known option is one line ``reirl <cmd>: ...`` with exit status
+    1 (the usage text and status 2 stay for misspelt or missing options)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        if message.startswith("argument ") and ": " in message and "expected one argument" not in message:
+            raise SystemExit(f"{self.prog}: {message.split(': ', 1)[1]}")
+        super().error(message)
 
 
 def _seed_arg(text: str) -> int:
@@ -666,7 +700,7 @@ TRUST_HELP = ("also trust classes from MODULE (repeatable or comma-separated; re
 def build_parser(command: str) -> argparse.ArgumentParser:
     """The argparse parser of ``reirl evaluate | recover | reproduce`` (``fit`` is LightningCLI's)."""
     if command == "evaluate":
-        p = argparse.ArgumentParser(prog="reirl evaluate", allow_abbrev=False, description="The paper's metrics of a fitted reward checkpoint.")
+        p = _Parser(prog="reirl evaluate", allow_abbrev=False, description="The paper's metrics of a fitted reward checkpoint.")
         p.add_argument("--ckpt", required=True, help=CKPT_HELP)
         p.add_argument("--trials", type=_int_at_least(1, "--trials"), default=None, help="evaluation trials (default: the paper's 1000)")
         p.add_argument("--horizon", type=_int_at_least(1, "--horizon"), default=None,
@@ -678,7 +712,7 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--json", action="store_true", help="print JSON only")
         return p
     if command == "recover":
-        p = argparse.ArgumentParser(
+        p = _Parser(
             prog="reirl recover", allow_abbrev=False,
             description="Train a PPO policy on a fitted reward; report its true return next to the expert's and random's.",
         )
@@ -694,7 +728,7 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--json", action="store_true", help="print the summary as JSON")
         return p
     if command == "reproduce":
-        p = argparse.ArgumentParser(prog="reirl reproduce", allow_abbrev=False, description="Regenerate the paper's figures.")
+        p = _Parser(prog="reirl reproduce", allow_abbrev=False, description="Regenerate the paper's figures.")
         p.add_argument("benchmark", help=f"one of {', '.join(REPRODUCIBLE)}")
         from reirl_torch.validation import check_samples_list
 
@@ -708,10 +742,10 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--methods", type=str, default=None, help="tabular, control, locomotion: comma-separated subset of the methods")
         p.add_argument("--from-scratch", action="store_true",
                        help="locomotion: PPO rows start from a fresh actor instead of the BC actor (rows <method>_scratch)")
-        p.add_argument("--features", type=str, default="classes", help="gridworld learner features: classes|onehot|spatial")
-        p.add_argument("--reirl-optimizer", type=str, default=None, help="tabular RE-IRL: lbfgs|subgradient")
-        p.add_argument("--reirl-steps", type=int, default=None, help="tabular RE-IRL subgradient: number of Eq. 8 steps")
-        p.add_argument("--reirl-step-size", type=float, default=None, help="tabular RE-IRL subgradient: fixed step size")
+        p.add_argument("--features", type=_choice_arg("--features", ("classes", "onehot", "spatial")), default="classes", help="gridworld learner features: classes|onehot|spatial")
+        p.add_argument("--reirl-optimizer", type=_choice_arg("--reirl-optimizer", ("lbfgs", "subgradient")), default=None, help="tabular RE-IRL: lbfgs|subgradient")
+        p.add_argument("--reirl-steps", type=_int_at_least(1, "--reirl-steps"), default=None, help="tabular RE-IRL subgradient: number of Eq. 8 steps")
+        p.add_argument("--reirl-step-size", type=_positive_real_arg("--reirl-step-size"), default=None, help="tabular RE-IRL subgradient: fixed step size")
         p.add_argument("--reirl-l2", type=float, default=None, help="tabular RE-IRL: l2 prior weight")
         p.add_argument("--hoeffding-delta", type=float, default=None, help="tabular RE-IRL: epsilon from Hoeffding with this delta")
         return p
@@ -720,6 +754,10 @@ def build_parser(command: str) -> argparse.ArgumentParser:
 
 def _evaluate(argv: list[str]) -> int:
     a = build_parser("evaluate").parse_args(argv)
+    if a.trials is not None and a.horizon is not None:
+        from reirl_torch.validation import check_trajectory_budget
+
+        check_trajectory_budget(a.trials, a.horizon, "--trials x --horizon")
     from reirl_torch.evaluation import evaluate_checkpoint
 
     res = evaluate_checkpoint(a.ckpt, num_trials=a.trials, horizon=a.horizon, seed=a.seed, trusted_modules=_trust_list(a.trust))

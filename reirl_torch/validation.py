@@ -274,8 +274,36 @@ def check_samples_list(text: Any, name: str = "--samples") -> tuple[int, ...]:
             raise ValueError(f"{name}: {p!r} is not an integer; pass e.g. {name} 10,20,50.") from None
         if n < 1:
             raise ValueError(f"{name}: every number of sampled trajectories must be >= 1, got {n} in {text!r}.")
+        check_trajectory_budget(n, None, f"{name} {n}")
         out.append(n)
     return tuple(out)
+
+
+BYTES_PER_STEP = 8  # the least one recorded step costs (one float64 / int64 action, nothing else)
+
+
+def _memory_bytes() -> int:
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return 2**40  # unknown: 1 TiB
+
+
+def check_trajectory_budget(count: Any, horizon: Any, name: str) -> None:
+    """Refuse a number of trajectories (times their horizon) that cannot fit this machine's memory even at
+    :data:`BYTES_PER_STEP` bytes per step, before any work (else: an allocation error or a run that never ends).
+
+    Example:
+        >>> check_trajectory_budget(100, 50, "num_samples")
+    """
+    if count is None or isinstance(count, bool) or not isinstance(count, numbers.Integral):
+        return
+    steps = int(count) * (int(horizon) if isinstance(horizon, numbers.Integral) and not isinstance(horizon, bool) else 1)
+    need, have = steps * BYTES_PER_STEP, _memory_bytes()
+    if need > have:
+        h = f" x horizon {int(horizon)}" if isinstance(horizon, numbers.Integral) and not isinstance(horizon, bool) else ""
+        raise ValueError(f"{name}: {int(count)} trajectories{h} = {steps} steps need at least {need} bytes "
+                         f"({BYTES_PER_STEP} per step), more than this machine's {have} bytes of memory; use a smaller number.")
 
 
 def check_reproduce_args(seeds: Any = 1, samples: Any = (1,), demos: Any = 1, seed: Any = 0) -> None:
@@ -813,6 +841,9 @@ def check_hparams(
                 rule(v, k)
             else:
                 check_plain_data(v, k)
+        for count, horizon in (("num_demos", "demo_horizon"), ("num_samples", "sample_horizon"), ("resample_size", "sample_horizon")):
+            if count in hp or horizon in hp:
+                check_trajectory_budget(hp.get(count, 1), hp.get(horizon), f"{count}/{horizon}")
         if "env" in hp:
             check_env(hp["env"], hp.get("env_kwargs"))
         elif hp.get("env_kwargs") is not None and not isinstance(hp["env_kwargs"], Mapping):

@@ -25,8 +25,8 @@ from reirl_torch.cli import main as cli_main
 def test_reproduce_refuses_bad_arguments(tmp_path, capsys, bench, args, match):
     with pytest.raises(SystemExit) as e:
         cli_main(["reproduce", bench, "--out", str(tmp_path / "out"), *args])
-    assert e.value.code == 2
-    assert match in capsys.readouterr().err
+    assert isinstance(e.value.code, str) and "\n" not in e.value.code  # one line, exit status 1
+    assert match in e.value.code
     assert not (tmp_path / "out").exists()  # nothing was run or written
 
 
@@ -53,8 +53,8 @@ def test_reproduce_ball_in_cup_api_refuses_empty_runs(tmp_path, kw, match):
 def test_evaluate_and_recover_refuse_non_positive_budgets(tmp_path, capsys, cmd, flag):
     with pytest.raises(SystemExit) as e:
         cli_main([cmd, "--ckpt", str(tmp_path / "x.ckpt"), flag, "0"])
-    assert e.value.code == 2
-    assert f"{flag} must be an integer >= 1" in capsys.readouterr().err
+    assert isinstance(e.value.code, str) and "\n" not in e.value.code  # one line, exit status 1
+    assert f"{flag} must be an integer >= 1" in e.value.code
 
 
 @pytest.mark.parametrize(
@@ -80,8 +80,8 @@ def test_fit_refuses_settings_that_train_garbage(tmp_path, override, match):
 def test_negative_seed_is_refused(tmp_path, capsys, cmd):
     with pytest.raises(SystemExit) as e:
         cli_main([cmd, "--ckpt", str(tmp_path / "x.ckpt"), "--seed", "-1"])
-    assert e.value.code == 2
-    assert "--seed must be an integer >= 0" in capsys.readouterr().err
+    assert isinstance(e.value.code, str) and "\n" not in e.value.code  # one line, exit status 1
+    assert "--seed must be an integer >= 0" in e.value.code
 
 
 @pytest.mark.parametrize("kw, exc", [(dict(num_demos=0), ValueError), (dict(num_demos=2.5), TypeError)])

@@ -1,0 +1,105 @@
+"""Red-team pass over the round-2 hardening classes: hostile or careless inputs that still failed, one
+test per fix (each failed before its fix: a traceback / allocation error, a run that never ended, a
+two-line argparse usage error with exit status 2, or a bad value accepted)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from reirl_torch import cli
+from reirl_torch.lightning import REIRLDataModule
+from reirl_torch.validation import BYTES_PER_STEP, _memory_bytes, check_trajectory_budget
+
+ROOT = Path(__file__).resolve().parent.parent
+CKPT = str(ROOT / "checkpoints" / "gridworld.ckpt")
+HUGE = str(10**14)  # 10**14 steps x 8 bytes = 800 TB: more than any machine this runs on
+
+
+def _one_line_exit_1(argv: list[str], capsys, *needles: str) -> str:
+    with pytest.raises(SystemExit) as e:
+        cli.main(argv)
+    message = e.value.code
+    assert isinstance(message, str), f"{argv}: exit status {message!r}, expected a one-line message (status 1)"
+    assert "\n" not in message and message.startswith("reirl "), message
+    assert "internal error" not in message, message
+    for n in needles:
+        assert n in message, (n, message)
+    assert "usage:" not in capsys.readouterr().err
+    return message
+
+
+# ------------------------------------------------------------------------------------------ huge counts
+@pytest.mark.parametrize("argv, needle", [
+    (["fit", "gridworld", "--data.num_demos", HUGE], "num_demos"),
+    (["fit", "gridworld", "--data.num_samples", HUGE], "num_samples"),
+    (["fit", "gridworld", "--data.demo_horizon", HUGE], "demo_horizon"),
+    (["fit", "gridworld", "--data.sample_horizon", HUGE], "sample_horizon"),
+    (["evaluate", "--ckpt", CKPT, "--trials", HUGE], "--trials"),
+    (["evaluate", "--ckpt", CKPT, "--horizon", HUGE], "--horizon"),
+    (["evaluate", "--ckpt", CKPT, "--trials", "1000000", "--horizon", "100000000"], "--trials x --horizon"),
+    (["recover", "--ckpt", CKPT, "--frames", HUGE], "--frames"),
+    (["reproduce", "gridworld", "--samples", f"10,{HUGE}"], "--samples"),
+    (["reproduce", "gridworld", "--demos", HUGE], "--demos"),
+])
+def test_huge_counts_are_one_line_before_any_work(argv, needle, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _one_line_exit_1(argv, capsys, needle, "memory", "smaller number")
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").rglob("*.ckpt"))
+
+
+def test_huge_counts_refused_by_the_constructor_too():
+    with pytest.raises(ValueError, match="num_samples"):
+        REIRLDataModule(env="gridworld", env_kwargs={"size": 5}, num_samples=10**15)
+    with pytest.raises(ValueError, match="demo_horizon"):
+        REIRLDataModule(env="gridworld", env_kwargs={"size": 5}, num_demos=10, demo_horizon=10**13)
+    REIRLDataModule(env="gridworld", env_kwargs={"size": 5}, num_demos=10, demo_horizon=100, num_samples=1000)
+
+
+def test_budget_is_the_machine_memory():
+    have = _memory_bytes()
+    fits = have // BYTES_PER_STEP
+    check_trajectory_budget(fits, None, "n")  # exactly at the limit: accepted
+    with pytest.raises(ValueError, match="bytes of memory"):
+        check_trajectory_budget(fits + 1, None, "n")
+    with pytest.raises(ValueError, match="horizon 2"):
+        check_trajectory_budget(fits // 2 + 1, 2, "n")
+
+
+# ------------------------------------------------------------------ reproduce options that were unchecked
+@pytest.mark.parametrize("option, value", [
+    ("--reirl-steps", "0"), ("--reirl-steps", "-3"), ("--reirl-steps", "2.5"),
+    ("--reirl-step-size", "0"), ("--reirl-step-size", "-1"), ("--reirl-step-size", "nan"), ("--reirl-step-size", "inf"),
+    ("--reirl-step-size", "abc"),
+    ("--reirl-optimizer", "adam"), ("--features", "bogus"),
+])
+def test_reproduce_tabular_options_are_checked_up_front(option, value, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _one_line_exit_1(["reproduce", "gridworld", option, value, "--quick"], capsys, option)
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").rglob("*"))
+
+
+# ------------------------------------------------- a bad value of a known option: one line, exit status 1
+@pytest.mark.parametrize("argv, needle", [
+    (["evaluate", "--ckpt", CKPT, "--seed", "-1"], "--seed"),
+    (["evaluate", "--ckpt", CKPT, "--seed", str(2**64)], "--seed"),
+    (["evaluate", "--ckpt", CKPT, "--seed", "x"], "--seed"),
+    (["evaluate", "--ckpt", CKPT, "--trials", "0"], "--trials"),
+    (["recover", "--ckpt", CKPT, "--seed", "-5"], "--seed"),
+    (["recover", "--ckpt", CKPT, "--episodes", "0"], "--episodes"),
+    (["reproduce", "gridworld", "--seeds", "0"], "--seeds"),
+    (["reproduce", "gridworld", "--samples", "10,-5"], "--samples"),
+    (["reproduce", "gridworld", "--seed", str(2**32)], "--seed"),
+])
+def test_bad_option_value_is_one_line_exit_1(argv, needle, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _one_line_exit_1(argv, capsys, needle)
+
+
+def test_misspelt_option_keeps_usage_and_status_2(capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main(["evaluate", "--ckpt", CKPT, "--samplez", "5"])
+    assert e.value.code == 2
+    assert "usage:" in capsys.readouterr().err
