@@ -240,6 +240,12 @@ def _scan_fit_class_paths(argv: list[str], trusted: Iterable[str]) -> None:
     allowed = (*tuple(trusted), *LIGHTNING_ALLOWED)
     shown = tuple(trusted)
     i = 0
+    argv = list(argv)
+    for j, a in enumerate(argv):  # LightningCLI's short form of --config: -c FILE, -c=FILE, -cFILE
+        if a == "-c":
+            argv[j] = "--config"
+        elif a.startswith("-c") and not a.startswith("--"):
+            argv[j] = "--config=" + a[2:].removeprefix("=")
     while i < len(argv):
         a = argv[i]
         if not a.startswith("--"):
@@ -303,7 +309,7 @@ def _import_like_strings(obj: Any, _seen: set | None = None) -> list[str]:
         seen.add(id(obj))
     if isinstance(obj, dict):
         for k, v in obj.items():
-            if k == "init_args":
+            if k in ("init_args", "dict_kwargs"):  # dict_kwargs: jsonargparse's extra **kwargs of a class
                 for s in _strings(v, set()):
                     if re.fullmatch(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)+", s):
                         try:

@@ -103,3 +103,41 @@ def test_misspelt_option_keeps_usage_and_status_2(capsys):
         cli.main(["evaluate", "--ckpt", CKPT, "--samplez", "5"])
     assert e.value.code == 2
     assert "usage:" in capsys.readouterr().err
+
+
+# ----------------------------------------------------- trust scan: forms it did not read before
+GRID = "{env: gridworld, env_kwargs: {size: 5}, num_demos: 2, num_samples: 2, num_envs: 2}"
+
+
+@pytest.fixture()
+def marker_module(tmp_path, monkeypatch):
+    """A module that writes a marker file when imported and another when its class is built."""
+    name = "rt_marker_mod"
+    (tmp_path / f"{name}.py").write_text(
+        "import pathlib\n"
+        f"pathlib.Path({str(tmp_path / 'IMPORTED')!r}).write_text('x')\n"
+        "class X:\n"
+        "    def __init__(self, *a, **k):\n"
+        f"        pathlib.Path({str(tmp_path / 'CALLED')!r}).write_text('x')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.chdir(tmp_path)
+    yield name
+    import sys
+
+    assert name not in sys.modules, "the untrusted module was imported"
+    assert not (tmp_path / "IMPORTED").exists() and not (tmp_path / "CALLED").exists()
+
+
+@pytest.mark.parametrize("form", ["-c {f}", "-c={f}", "-c{f}"])
+def test_short_config_flag_is_scanned(form, marker_module, tmp_path, capsys):
+    f = tmp_path / "atk.yaml"
+    f.write_text(f"trainer: {{max_epochs: 1, callbacks: [{{class_path: {marker_module}.X}}]}}\ndata: {GRID}\n")
+    _one_line_exit_1(["fit", *form.format(f=f).split(" ")], capsys, f"--trust {marker_module}", "nothing was imported")
+
+
+@pytest.mark.parametrize("target", ["{m}.X", "os.system"])
+def test_callables_in_dict_kwargs_are_scanned(target, marker_module, capsys):
+    spec = ("{class_path: lightning.pytorch.callbacks.LambdaCallback, dict_kwargs: {on_fit_start: "
+            + target.format(m=marker_module) + "}}")
+    top = target.format(m=marker_module).split(".")[0]
+    _one_line_exit_1(["fit", "gridworld", "--trainer.callbacks", spec], capsys, f"--trust {top}")
