@@ -20,6 +20,7 @@ Example:
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 import tempfile
@@ -55,11 +56,16 @@ def _save_target(path: Path) -> tuple[Path, int]:
     Raises:
         ValueError: for a directory, a device, a FIFO, a socket or anything else that is not a regular file.
     """
-    target = Path(os.path.realpath(path)) if path.is_symlink() else path
     try:
+        target = Path(os.path.realpath(path, strict=False)) if path.is_symlink() else path
         st = os.stat(target)
     except FileNotFoundError:
         return target, 0o666 & ~_current_umask()
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise ValueError(f"checkpoint path {path} is a symlink loop (a link that leads back to itself); remove "
+                             "the link or give another file path.") from None
+        raise
     if not stat.S_ISREG(st.st_mode):
         kind = ("a directory" if stat.S_ISDIR(st.st_mode) else "a character device" if stat.S_ISCHR(st.st_mode)
                 else "a block device" if stat.S_ISBLK(st.st_mode) else "a FIFO" if stat.S_ISFIFO(st.st_mode)
@@ -80,6 +86,9 @@ def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
     Raises:
         ValueError: for a URL or a destination that is not a regular file.
     """
+    if isinstance(path, (str, os.PathLike)) and os.fspath(path).endswith(("/", os.sep)):  # "out/" names a folder
+        raise ValueError(f"checkpoint path {os.fspath(path)} ends in '/', so it names a directory; checkpoints are "
+                         "written to regular files only: give a file path (e.g. runs/my_fit/last.ckpt).")
     path = check_local_path(path, "checkpoint path")
     path, mode = _save_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)

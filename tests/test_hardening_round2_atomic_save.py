@@ -93,3 +93,24 @@ def test_symlink_to_a_device_is_refused(tmp_path):
     with pytest.raises(ValueError, match="character device"):
         atomic_save(OBJ, link)
     assert link.is_symlink() and os.readlink(link) == "/dev/null"
+
+
+@pytest.mark.parametrize("links", [("a", "b"), ("self",)])
+def test_symlink_loop_is_a_clear_error(tmp_path, links):
+    """A link chain that leads back to itself: one ValueError naming the loop (was a raw ELOOP OSError)."""
+    from reirl_torch.checkpoints import atomic_save
+
+    names = [tmp_path / n for n in links]
+    for here, there in zip(names, names[1:] + names[:1]):
+        os.symlink(there, here)
+    with pytest.raises(ValueError, match="symlink loop"):
+        atomic_save({"x": 1}, names[0])
+    assert all(p.is_symlink() for p in names) and sorted(os.listdir(tmp_path)) == sorted(links)
+
+
+def test_trailing_slash_names_a_directory_not_a_file(tmp_path):
+    from reirl_torch.checkpoints import atomic_save
+
+    with pytest.raises(ValueError, match="ends in '/'"):
+        atomic_save({"x": 1}, str(tmp_path / "out") + "/")
+    assert not (tmp_path / "out").exists()
