@@ -754,6 +754,7 @@ def build_parser(command: str) -> argparse.ArgumentParser:
 
 def _evaluate(argv: list[str]) -> int:
     a = build_parser("evaluate").parse_args(argv)
+    _check_out_arg(a.out)
     if a.trials is not None and a.horizon is not None:
         from reirl_torch.validation import check_trajectory_budget
 
@@ -803,8 +804,25 @@ def _link_if_run(out: Path, given: str | None) -> None:
         runs.link_latest(out)
 
 
+def _check_out_arg(out: str | None) -> None:
+    """``--out DIR`` must name a folder (new or existing), checked before any work."""
+    if out is None:
+        return
+    if not out.strip():
+        raise UserError("--out is empty; give a folder path (e.g. --out my_results) or leave --out out.")
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise UserError(f"--out {out} is an existing file, not a folder; give a folder path (new or existing).")
+    for parent in p.parents:  # a file where a parent folder should be
+        if parent.exists():
+            if not parent.is_dir():
+                raise UserError(f"--out {out}: {parent} is a file, not a folder; give a folder path.")
+            break
+
+
 def _recover(argv: list[str]) -> int:
     a = build_parser("recover").parse_args(argv)
+    _check_out_arg(a.out)
     from reirl_torch.ppo import recover_from_checkpoint
 
     kwargs: dict = {"seed": a.seed, "progress": not a.quiet}
@@ -864,6 +882,7 @@ def _methods(text: str, known: tuple[str, ...], benchmark: str) -> tuple[str, ..
 def _reproduce(argv: list[str]) -> int:
     parser = build_parser("reproduce")
     a = parser.parse_args(argv)
+    _check_out_arg(a.out)
     if a.benchmark not in REPRODUCIBLE:
         raise SystemExit(f"reirl reproduce: unknown benchmark {a.benchmark!r}; known: {', '.join(REPRODUCIBLE)}")
     unused = {d: f for d, f in _given_options(parser, argv).items() if d not in REPRODUCE_OPTIONS[a.benchmark]}
@@ -946,6 +965,9 @@ _USER_OS_ERRORS = {
     _errno.ENOENT: "no such file or folder: check the path",
     _errno.ENOTDIR: "a path component is a file, not a folder: check the path",
     _errno.EISDIR: "a folder is where a file is expected: check the path",
+    _errno.EEXIST: "a file is where a folder is expected: give a folder path that is free or a folder",
+    _errno.ENAMETOOLONG: "a file or folder name is too long: use a shorter name (--name / --out)",
+    _errno.ELOOP: "a symlink on the path leads back to itself: remove the link or use another path",
 }
 
 

@@ -141,3 +141,20 @@ def test_callables_in_dict_kwargs_are_scanned(target, marker_module, capsys):
             + target.format(m=marker_module) + "}}")
     top = target.format(m=marker_module).split(".")[0]
     _one_line_exit_1(["fit", "gridworld", "--trainer.callbacks", spec], capsys, f"--trust {top}")
+
+
+# ------------------------------------------------------------- --out that cannot be a folder
+@pytest.mark.parametrize("cmd", [["evaluate", "--ckpt", CKPT], ["recover", "--ckpt", CKPT], ["reproduce", "gridworld", "--quick"]])
+@pytest.mark.parametrize("out, needle", [("afile", "existing file"), ("afile/sub", "is a file"), ("", "--out is empty")])
+def test_out_that_is_not_a_folder_is_one_line_before_any_work(cmd, out, needle, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "afile").write_text("mine")
+    _one_line_exit_1([*cmd, "--out", out], capsys, needle)
+    assert (tmp_path / "afile").read_text() == "mine"
+    assert not (tmp_path / "runs").exists()
+
+
+def test_name_too_long_and_eexist_are_user_errors():
+    import errno
+
+    assert {errno.EEXIST, errno.ENAMETOOLONG, errno.ELOOP} <= set(cli._USER_OS_ERRORS)
