@@ -26,6 +26,7 @@ Example:
 from __future__ import annotations
 
 import functools
+import inspect
 import math
 import os
 import warnings
@@ -944,6 +945,11 @@ def load_reirl_checkpoint(
         validation.check_theta(theta, "theta (loss.theta)")
     except (TypeError, ValueError) as e:
         raise ValueError(f"{where}{e} The file is damaged or was written by a diverged fit; refit.") from None
+    limit = hp.get("max_theta_norm", inspect.signature(REIRLModule.__init__).parameters["max_theta_norm"].default)
+    norm = float(theta.detach().double().norm())
+    if limit is not None and not norm <= float(limit):  # a fit stops (UnboundedDualError) before |theta| gets here
+        raise ValueError(f"{where}|theta| = {norm:g} exceeds the module's max_theta_norm = {float(limit):g}, which no "
+                         "fit of it can produce: the dual was unbounded or the file was edited; refit.")
     validation.check_state_finite(state, where=f"checkpoint {path}")  # feature tables, weights
     eps = state.get("loss.epsilon")
     if isinstance(eps, torch.Tensor):

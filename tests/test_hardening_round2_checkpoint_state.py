@@ -68,3 +68,22 @@ def test_resume_from_non_finite_state_is_refused(tmp_path, monkeypatch):
         cli.main(["fit", "racetrack", "--ckpt_path", str(path), "--trainer.max_epochs", "30",
                   "--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false"])
     assert "NaN/inf" in str(e.value.code) and "\n" not in str(e.value.code)
+
+
+@pytest.mark.parametrize("scale, refused", [(1e38, True), (1e5, True), (1.0, False)])
+def test_theta_beyond_max_theta_norm_is_refused(tmp_path, scale, refused):
+    """A finite theta no fit of the module could produce (|theta| > max_theta_norm: the fit would have stopped
+    as unbounded) is refused at load; evaluate reported metrics for |theta| = 1.7e38 before."""
+    ckpt = torch.load(SHIPPED, weights_only=True)
+    theta = ckpt["state_dict"]["loss.theta"]
+    ckpt["state_dict"]["loss.theta"] = torch.full_like(theta, scale)
+    path = tmp_path / "big.ckpt"
+    torch.save(ckpt, path)
+    if refused:
+        with pytest.raises(ValueError, match="max_theta_norm"):
+            load_reirl_checkpoint(path)
+        with pytest.raises(SystemExit, match="max_theta_norm"):
+            cli.main(["evaluate", "--ckpt", str(path), "--trials", "2", "--out", str(tmp_path / "out")])
+        assert not (tmp_path / "out").exists()
+    else:
+        assert torch.equal(load_reirl_checkpoint(path).loss.theta.detach(), torch.full_like(theta, scale))
