@@ -140,14 +140,21 @@ def _check_transitions(arrays: dict[str, np.ndarray], where: str) -> dict[str, n
     lengths = np.asarray(arrays["lengths"])
     if lengths.ndim != 1 or lengths.size == 0 or lengths.dtype.kind not in "iu":
         raise UserError(f"{where}: 'lengths' must be a non-empty 1-d integer array, got {lengths.dtype} {lengths.shape}.")
-    S = int(lengths.sum())
     if (lengths < 1).any():
         raise UserError(f"{where}: every episode needs >= 1 step, got lengths {lengths.tolist()}.")
+    S = sum(int(n) for n in lengths.tolist())  # Python ints: a crafted int64/uint64 sum cannot wrap around
     for name in (*_STEP_KEYS, *(("rews",) if "rews" in arrays else ())):
         if np.ndim(arrays[name]) == 0 or arrays[name].shape[0] != S:
             raise UserError(f"{where}: {name!r} has shape {np.shape(arrays[name])}, expected {S} rows (sum(lengths)).")
+        if arrays[name].dtype.kind not in "biuf":
+            raise UserError(f"{where}: {name!r} must hold real numbers (bool, int or float), got dtype "
+                            f"{arrays[name].dtype}; write it again with numeric arrays.")
         if arrays[name].dtype.kind == "f" and not np.isfinite(arrays[name]).all():
             raise UserError(f"{where}: {name!r} has NaN/inf entries.")
+    obs, nxt = arrays["obs"], arrays["next_obs"]
+    if obs.ndim < 2 or nxt.shape != obs.shape:
+        raise UserError(f"{where}: 'obs' must be [steps, obs_dim] and 'next_obs' the same shape, got {obs.shape} and "
+                        f"{nxt.shape}; write it again with save_transitions.")
     if arrays["dones"].dtype.kind not in "bui":
         raise UserError(f"{where}: 'dones' must be boolean, got {arrays['dones'].dtype}.")
     ends = np.cumsum(lengths) - 1

@@ -8,6 +8,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+import re
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -124,3 +126,41 @@ def test_malformed_npz_names_it(tmp_path, mutate):
     np.savez(npz, **arrays)
     with pytest.raises(UserError, match="t.npz"):
         load_transitions(npz)
+
+
+def _transitions(tmp_path, name, **changes):
+    import numpy as np
+
+    from reirl_torch.interop import TRANSITIONS_FORMAT
+
+    dones = np.zeros(10, bool)
+    dones[[4, 9]] = True
+    arrays = dict(format=np.asarray(TRANSITIONS_FORMAT), obs=np.zeros((10, 3), np.float32),
+                  next_obs=np.zeros((10, 3), np.float32), acts=np.zeros((10, 1), np.float32), dones=dones,
+                  terminated=dones, lengths=np.array([5, 5]))
+    arrays.update(changes)
+    path = tmp_path / f"{name}.npz"
+    np.savez(path, **arrays)
+    return path
+
+
+@pytest.mark.parametrize("name, change, needle", [
+    ("obs_str", lambda np: dict(obs=np.array([["a"] * 3] * 10)), "real numbers"),
+    ("obs_complex", lambda np: dict(obs=np.zeros((10, 3), np.complex64)), "real numbers"),
+    ("acts_complex_nan", lambda np: dict(acts=np.full((10, 1), np.nan + 0j, np.complex64)), "real numbers"),
+    ("rews_str", lambda np: dict(rews=np.array(["a"] * 10)), "real numbers"),
+    ("obs_1d", lambda np: dict(obs=np.zeros(10, np.float32)), "[steps, obs_dim]"),
+    ("next_obs_width", lambda np: dict(next_obs=np.zeros((10, 4), np.float32)), "same shape"),
+    ("lengths_wrap", lambda np: dict(lengths=np.array([2**63 - 1, 2**63 - 1, 12], dtype=np.int64)), "expected"),
+])
+def test_transition_files_with_bad_dtypes_shapes_or_wrapping_lengths_are_named(tmp_path, name, change, needle):
+    """Each was accepted (or ended in a numpy error without the file name) before."""
+    import numpy as np
+
+    from reirl_torch.interop import episodes, load_transitions
+
+    load_transitions(_transitions(tmp_path, "valid"))  # the unchanged file loads
+    path = _transitions(tmp_path, name, **change(np))
+    with pytest.raises(ValueError, match=re.escape(needle)) as e:
+        episodes(load_transitions(path))
+    assert str(path) in str(e.value)
