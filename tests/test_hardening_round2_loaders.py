@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from pathlib import Path
 
 import numpy as np
-import re
-
 import pytest
 import torch
 from tensordict import TensorDict
