@@ -721,6 +721,15 @@ def _seed_value(value: Any, name: str) -> int:
     return check_int(value, name, minimum=0, maximum=_MAX_SEED, fix="seeds are in [0, 2**32 - 1].")
 
 
+def _round_trainer(value: Any, name: str) -> str:
+    from reirl_torch.adaptive import round_trainers
+
+    if not isinstance(value, str) or value not in round_trainers():
+        raise ValueError(f"{name} must be a registered round trainer {round_trainers()}, got {value!r}; register yours "
+                         "with reirl_torch.adaptive.register_round_trainer(name, train, rebuild).")
+    return value
+
+
 def _existing_path(value: Any, name: str) -> Any:
     """A local file or folder the user named as input, which must exist (checked before any work)."""
     path = check_local_path(_str_path(value, name), name)
@@ -783,6 +792,7 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "num_shards": _opt(_positive_int),
     "seed": _opt(_seed_value),
     "demos_path": _opt(_existing_path),
+    "round_trainer": _round_trainer,
 }
 
 

@@ -158,3 +158,18 @@ def test_name_too_long_and_eexist_are_user_errors():
     import errno
 
     assert {errno.EEXIST, errno.ENAMETOOLONG, errno.ELOOP} <= set(cli._USER_OS_ERRORS)
+
+
+# --------------------------------------------------- constructor numbers / names (same rules as the CLI)
+@pytest.mark.parametrize("value", ["foo", 3, None])
+def test_unknown_round_trainer_is_refused_at_construction(value):
+    """Was accepted and failed only when the first adaptive round started (after the first fit)."""
+    with pytest.raises(ValueError, match="registered round trainer"):
+        REIRLDataModule(env="gridworld", env_kwargs={"size": 5}, resample_every=1, round_trainer=value)
+    REIRLDataModule(env="gridworld", env_kwargs={"size": 5}, resample_every=1, round_trainer="ppo")
+
+
+def test_unknown_round_trainer_from_the_cli_is_one_line(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _one_line_exit_1(["fit", "gridworld", "--data.resample_every", "1", "--data.round_trainer", "foo"], capsys,
+                     "round_trainer", "register_round_trainer")
