@@ -672,6 +672,8 @@ def _run_fit_cli(argv: list[str], run_name: str | None = None, check_only: bool 
     # `args` below come from this command line, so LightningCLI's "args and sys.argv both given" warning is
     # noise here; sys.argv itself must stay as it is (Lightning's DDP launcher re-runs it for the workers)
     warnings.filterwarnings("ignore", message=r"LightningCLI's args parameter is intended to run from within Python")
+    from argparse import ArgumentError
+
     try:
         return cls(
             REIRLModule,
@@ -680,10 +682,24 @@ def _run_fit_cli(argv: list[str], run_name: str | None = None, check_only: bool 
             seed_everything_default=0,
             save_config_kwargs={"overwrite": True},
             trainer_defaults={"accelerator": "cpu", "devices": 1, "deterministic": True, "log_every_n_steps": 1, "max_epochs": 20},
+            parser_kwargs={"exit_on_error": False, "fit": {"exit_on_error": False}},
         )
+    except ArgumentError as e:
+        _discard_failed_start(cls.started)
+        raise _fit_parse_error(e) from None
     except BaseException:
         _discard_failed_start(cls.started)
         raise
+
+
+def _fit_parse_error(error: BaseException) -> BaseException:
+    """LightningCLI's parse error as one line: a misspelt or unknown option keeps the parser's exit status 2
+    (:class:`SystemExit`), a value of the wrong type or out of range is a :class:`UserError` (exit 1)."""
+    text = " ".join(str(error).split())
+    if re.search(r"unrecognized arguments|unrecognized option|ambiguous option", text, re.I):
+        print(f"reirl fit: {text}. Check the spelling; `reirl fit --help` lists every option.", file=sys.stderr)
+        return SystemExit(2)
+    return UserError(f"{text}. Give a value of that type (`reirl fit --help` lists every option with its type).")
 
 
 def _fit(argv: list[str]) -> int:

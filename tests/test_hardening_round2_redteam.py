@@ -5,6 +5,8 @@ two-line argparse usage error with exit status 2, or a bad value accepted)."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -173,3 +175,25 @@ def test_unknown_round_trainer_from_the_cli_is_one_line(capsys, tmp_path, monkey
     monkeypatch.chdir(tmp_path)
     _one_line_exit_1(["fit", "gridworld", "--data.resample_every", "1", "--data.round_trainer", "foo"], capsys,
                      "round_trainer", "register_round_trainer")
+
+
+@pytest.mark.parametrize("args, key", [
+    (["--data.num_demos", "abc"], "data.num_demos"),
+    (["--model.lr", "nan"], "model.lr"),
+    (["--trainer.max_epochs", "abc"], "trainer.max_epochs"),
+])
+def test_fit_value_of_the_wrong_type_is_one_line_exit_1(tmp_path, args, key):
+    proc = subprocess.run([sys.executable, "-m", "reirl_torch.cli", "fit", "racetrack", *args], cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("reirl fit: ") and key in lines[0] and "--help" in lines[0], lines
+    assert not (tmp_path / "runs").exists()
+
+
+def test_fit_misspelt_option_keeps_exit_2_in_one_line(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "reirl_torch.cli", "fit", "racetrack", "--model.lrr", "1"], cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--model.lrr" in lines[0] and "spelling" in lines[0], lines
