@@ -7,9 +7,14 @@ samples. :func:`select_regularization` applies the declared rule:
 1. split the demonstrations into K folds, and the samples into K folds as well;
 2. for every setting of the grid (``l2`` x epsilon scale), fit theta on the other K - 1 folds of both
    (:func:`reirl_torch.fit.fit_reirl`, to its residual tolerance);
-3. score it by the held-out demonstrations' mean ``theta . f(tau) - ln Z_hat(theta)``, where ``Z_hat`` uses
-   the held-out samples only (a theta that over-fits the sampled tail would otherwise look good, because
-   ``ln Z_hat`` on the samples it was fitted to is under-estimated);
+3. score it by the held-out demonstrations' mean ``theta . f(tau_d) - ln Z_hat_d(theta)``, where ``Z_hat_d``
+   uses the held-out samples only (a theta that over-fits the sampled tail would otherwise look good,
+   because ``ln Z_hat`` on the samples it was fitted to is under-estimated) *and the held-out demonstration
+   itself* (:func:`held_out_log_likelihood`: ``Z_hat_d = (sum_j w_j e^{theta.f_j} + w_d e^{theta.f_d}) /
+   (sum_j w_j + w_d)``, as in guided cost learning). Without the demonstration's own term, a held-out
+   demonstration outside the hull of the held-out samples' counts has a score that grows without bound
+   as |theta| grows toward it, and the rule drifts to the grid's smallest l2; with it, the score is at
+   most ``ln((sum_j w_j + w_d) / w_d)`` (``ln(M + 1)`` for equal weights);
 4. choose the simplest setting (largest ``l2``, then largest epsilon scale) whose mean is within one
    standard error of the best mean (the "one standard error" rule). The standard error is that of the
    fold-wise difference to the best setting (paired: every setting is scored on the same folds, so the
@@ -53,21 +58,57 @@ DEFAULT_FOLDS = 5
 
 
 def held_out_log_likelihood(theta: torch.Tensor, demo_counts: torch.Tensor, sample_counts: torch.Tensor,
-                            log_weights: torch.Tensor | None = None) -> torch.Tensor:
-    """``theta . f(tau_d) - ln Z_hat(theta)`` for each demonstration d, ``[n]``.
+                            log_weights: torch.Tensor | None = None, demo_log_weights: torch.Tensor | None = None,
+                            *, demo_in_normalizer: bool = True) -> torch.Tensor:
+    """``theta . f(tau_d) - ln Z_hat_d(theta)`` for each demonstration d, ``[n]``.
 
-    ``ln Z_hat = logsumexp_j(theta . f_j + ln w_j) - ln N`` over the given samples (the held-out ones).
+    With ``demo_in_normalizer=True`` (the rule's score) demonstration d is one of the background samples
+    of its own normalizer, as in guided cost learning and noise-contrastive estimation:
+
+        ``Z_hat_d(theta) = (sum_j w_j exp(theta . f_j) + w_d exp(theta . f_d)) / (sum_j w_j + w_d)``
+
+    over the given (held-out) samples j = 1..M, computed with ``logsumexp``. ``w_j = U/pi`` of sample j
+    (``exp(log_weights)``, 1 when None: samples from U). ``w_d`` is the demonstration's own ``U/pi``:
+    ``exp(demo_log_weights)`` when the sampler's log-probability of the demonstration is known; when
+    ``log_weights`` is None the sampler is U itself, so ``w_d = 1`` exactly; otherwise (a sampler pi that
+    cannot score the demonstration) ``w_d`` is the mean sample weight ``(1/M) sum_j w_j`` (the weight an
+    average sample carries, so the demonstration counts as one more of the M samples). Because the
+    demonstration's own term is in ``Z_hat_d``, the score is at most ``ln((sum_j w_j + w_d) / w_d)``
+    (``ln(M + 1)`` with the mean weight) for every theta, including a demonstration outside the hull of
+    the samples' counts, where the plain estimate lets the score grow without bound along the separating
+    direction. As M grows the added term's share vanishes, so the estimate stays consistent.
+
+    With ``demo_in_normalizer=False`` it is the plain estimate ``ln Z_hat = logsumexp_j(theta . f_j + ln w_j)
+    - ln M`` of earlier versions (unbounded above when ``f_d`` is outside the samples' hull); it is kept for
+    comparison.
 
     Example:
         >>> held_out_log_likelihood(torch.zeros(2), torch.eye(2), torch.eye(2))
         tensor([0., 0.], dtype=torch.float64)
+        >>> far = torch.tensor([[1.5, -0.5]])
+        >>> held_out_log_likelihood(torch.tensor([100.0, -100.0]), far, torch.eye(2), demo_in_normalizer=False)
+        tensor([100.6931], dtype=torch.float64)
+        >>> float(held_out_log_likelihood(torch.tensor([100.0, -100.0]), far, torch.eye(2))) <= math.log(3)
+        True
     """
     th = theta.detach().to(torch.float64)
-    logits = sample_counts.to(torch.float64) @ th
-    if log_weights is not None:
-        logits = logits + log_weights.to(torch.float64)
-    log_z = torch.logsumexp(logits, 0) - math.log(sample_counts.shape[0])
-    return demo_counts.to(torch.float64) @ th - log_z
+    F = sample_counts.to(torch.float64)
+    M = F.shape[0]
+    lw = torch.zeros(M, dtype=torch.float64) if log_weights is None else log_weights.detach().to(torch.float64)
+    logits = F @ th + lw
+    theta_f_d = demo_counts.to(torch.float64) @ th
+    if not demo_in_normalizer:
+        return theta_f_d - (torch.logsumexp(logits, 0) - math.log(M))
+    if demo_log_weights is not None:
+        lw_d = demo_log_weights.detach().to(torch.float64).expand_as(theta_f_d)
+    elif log_weights is None:
+        lw_d = torch.zeros_like(theta_f_d)
+    else:
+        lw_d = torch.full_like(theta_f_d, float(torch.logsumexp(lw, 0) - math.log(M)))
+    log_sum_w = torch.logsumexp(lw, 0)
+    log_num = torch.logaddexp(torch.logsumexp(logits, 0).expand_as(theta_f_d), theta_f_d + lw_d)
+    log_den = torch.logaddexp(log_sum_w.expand_as(lw_d), lw_d)
+    return theta_f_d - (log_num - log_den)
 
 
 def _folds(n: int, k: int, generator: torch.Generator) -> list[torch.Tensor]:
@@ -81,6 +122,7 @@ def select_regularization(
     log_weights: torch.Tensor | None = None,
     epsilon: float | torch.Tensor = 0.0,
     *,
+    demo_log_weights: torch.Tensor | None = None,
     grid: dict | None = None,
     folds: int | None = None,
     seed: int = 0,
@@ -95,6 +137,9 @@ def select_regularization(
         sample_counts: ``[N, k]`` sampled counts (N >= K).
         log_weights: ``[N]`` ln U/pi, or None.
         epsilon: the thresholds the epsilon scale multiplies (scalar or ``[k]``).
+        demo_log_weights: ``[n]`` ln U/pi of each demonstration under the sampler, when the sampler can
+            score them; None means ``w_d = 1`` when ``log_weights`` is None (samples from U) and the mean
+            sample weight otherwise (:func:`held_out_log_likelihood`).
         grid: ``{"l2": [...], "epsilon_scale": [...]}`` (and optionally ``"folds"``).
         folds: K (default ``grid["folds"]`` or :data:`DEFAULT_FOLDS`, at most n).
         seed: seed of the fold assignment (the same seed gives the same table).
@@ -138,6 +183,12 @@ def select_regularization(
     D = demo_counts.detach().to(torch.float64)
     F = sample_counts.detach().to(torch.float64)
     lw = None if log_weights is None else log_weights.detach().to(torch.float64)
+    if demo_log_weights is not None:
+        validation.check_tensor(demo_log_weights, "demo_log_weights")
+        if demo_log_weights.shape != (n,):
+            raise ValueError(f"select_regularization: demo_log_weights must be [n] = [{n}] (ln U/pi of each demonstration), "
+                             f"got {tuple(demo_log_weights.shape)}; pass one value per demonstration or None.")
+    lw_d = None if demo_log_weights is None else demo_log_weights.detach().to(torch.float64)
     rows = []
     for l2 in l2s:
         for scale in scales:
@@ -151,7 +202,8 @@ def select_regularization(
                 res = fit_reirl(D[d_in].mean(0), F[s_in], None if lw is None else lw[s_in], eps * scale, l2=l2,
                                 optimizer=opt, max_iter=max_iter, warn=False, hull_test=False, **kw)
                 eligible = eligible and res.status == "ok"
-                ll = held_out_log_likelihood(res.theta, D[demo_folds[i]], F[s_out], None if lw is None else lw[s_out])
+                ll = held_out_log_likelihood(res.theta, D[demo_folds[i]], F[s_out], None if lw is None else lw[s_out],
+                                             None if lw_d is None else lw_d[demo_folds[i]])
                 scores.append(float(ll.mean()))
             t = torch.tensor(scores, dtype=torch.float64)
             mean = float(t.mean())
@@ -174,8 +226,8 @@ def select_regularization(
     choice = max(within, key=lambda r: (r["l2"], r["epsilon_scale"]))
     pick = lambda r: {"l2": r["l2"], "epsilon_scale": r["epsilon_scale"], "mean": r["mean"], "se": r["se"]}  # noqa: E731
     return {
-        "rule": f"{K}-fold over demonstrations and samples; score = mean held-out theta.f(tau) - ln Z_hat(theta) on "
-                "held-out samples; choice = largest l2 (then epsilon scale) within one paired standard error of the best mean",
+        "rule": f"{K}-fold over demonstrations and samples; score = mean held-out theta.f(tau_d) - ln Z_hat_d(theta), "
+                "Z_hat_d over the held-out samples and the held-out demonstration itself; choice = largest l2 (then epsilon scale) within one paired standard error of the best mean",
         "folds": K,
         "seed": int(seed),
         "grid": rows,

@@ -146,6 +146,58 @@ def test_selection_matches_the_oracle_l2_on_a_known_task(seed):
     assert res.selection == table and res.l2 == table["choice"]["l2"] and res.converged
 
 
+def test_held_out_score_is_bounded_when_the_demo_is_outside_the_sample_hull():
+    """Held-out samples at e1, e2 and (0.5, 0.5); a held-out demonstration at (1.5, -0.5) lies outside their
+    hull. Along theta = t (1, -1) the plain score theta.f_d - ln Z_hat grows like t without bound; with the
+    demonstration in its own normalizer it stays below ln(M + 1) and tends to it, for equal weights and
+    for importance weights (the demonstration's own, or the samples' mean)."""
+    from reirl_torch.selection import held_out_log_likelihood
+
+    F = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.5, 0.5]], dtype=D)
+    demo = torch.tensor([[1.5, -0.5]], dtype=D)
+    assert not hull_meets_epsilon_box(demo[0], F, None, 0.0)
+    direction = torch.tensor([1.0, -1.0], dtype=D)
+    ts = [1.0, 10.0, 100.0, 1000.0]
+    old = [float(held_out_log_likelihood(t * direction, demo, F, demo_in_normalizer=False)) for t in ts]
+    new = [float(held_out_log_likelihood(t * direction, demo, F)) for t in ts]
+    assert all(b - a > 0.5 * (tb - ta) for a, b, ta, tb in zip(old, old[1:], ts, ts[1:]))  # grows like t
+    assert old[-1] > 900
+    assert all(math.isfinite(v) and v <= math.log(4) + 1e-12 for v in new)
+    assert new[-1] == pytest.approx(math.log(4), abs=1e-9)
+    lw = torch.tensor([0.0, -1.0, 0.5], dtype=D)
+    mean_w = float(lw.exp().mean())
+    for t in ts:
+        v = float(held_out_log_likelihood(t * direction, demo, F, lw))  # w_d = mean sample weight
+        assert v <= math.log((float(lw.exp().sum()) + mean_w) / mean_w) + 1e-12
+        v_d = float(held_out_log_likelihood(t * direction, demo, F, lw, torch.tensor([-2.0], dtype=D)))
+        assert v_d <= math.log((float(lw.exp().sum()) + math.exp(-2.0)) / math.exp(-2.0)) + 1e-12
+    # a demonstration inside the hull: exp(theta.f_d) <= max_j exp(theta.f_j) <= M Z_old, so the demo's own
+    # term moves the score by less than ln 2 at any theta (it changes the estimate, not its boundedness)
+    inside = torch.tensor([[0.6, 0.4]], dtype=D)
+    for t in ts:
+        a = float(held_out_log_likelihood(t * direction, inside, F, demo_in_normalizer=False))
+        b = float(held_out_log_likelihood(t * direction, inside, F))
+        assert a - math.log(2 * 3 / 4) - 1e-12 <= b <= a + math.log(4 / 3) + 1e-12
+
+
+def test_selection_no_longer_drifts_to_the_smallest_l2_on_an_outside_hull_task():
+    """Demonstrations outside the samples' hull (all samples have f_1 + f_2 <= 1, the demonstrations ~1.4):
+    the plain score rises without bound as l2 falls, so the old rule chooses the grid's smallest l2; with the
+    demonstration in the normalizer the score is bounded by ln(M + 1) and every held-out fold stays finite."""
+    from reirl_torch.selection import held_out_log_likelihood
+
+    g = torch.Generator().manual_seed(0)
+    F = torch.rand(200, 2, generator=g, dtype=D)
+    F = F[F.sum(1) <= 1.0]
+    demos = 0.7 + 0.05 * torch.randn(10, 2, generator=g, dtype=D)
+    table = select_regularization(demos, F, grid={"l2": GRID}, seed=0)
+    M = max(len(F) // table["folds"] + 1, 1)
+    assert all(s <= math.log(M + 1) + 1e-9 for r in table["grid"] for s in r["fold_scores"])
+    thetas = {l2: fit_reirl(demos.mean(0), F, l2=l2, warn=False).theta for l2 in GRID}
+    old = [float(held_out_log_likelihood(thetas[l2], demos, F, demo_in_normalizer=False).mean()) for l2 in GRID]
+    assert old == sorted(old, reverse=True) and old[0] > 10 * max(abs(old[-1]), 1.0)
+
+
 def test_selection_refuses_what_it_cannot_hold_out():
     F = torch.rand(20, 3, dtype=D)
     with pytest.raises(ValueError, match="at least 2 demonstrations"):
