@@ -2,10 +2,13 @@
 (``REIRLModule(optimizer="bilevel")``: exact theta*(phi) every step, Adam on phi by the envelope theorem):
 exact expected return of the greedy policy of the learned reward over the expert's, on 5 seeds.
 
-Declared before the run: the recipe's data, features, l2 (1.0), lr (0.01), weight decay and epoch cap
-(300) unchanged; only the optimizer differs; seeds 0-4 (``seed_everything`` and the data module's seed).
+Declared before the run: the recipe's data, features, l2 (1.0), lr (0.01) and weight decay unchanged;
+only the optimizer (and the epoch cap given) differs; seeds 0-4 (``seed_everything`` and the data module's
+seed). ``--config`` runs another recipe of the same form (e.g. the earlier raw (x, y) input), and
+``--num-samples`` overrides its number of sampled trajectories.
 
-    python benchmarks/bench_bilevel_mlp.py [--seeds 5] [--epochs 300] [--optimizers adam bilevel]
+    python benchmarks/bench_bilevel_mlp.py [--seeds 5] [--epochs 100] [--optimizers adam bilevel]
+        [--config RECIPE.yaml] [--num-samples N]
 """
 
 from __future__ import annotations
@@ -19,15 +22,19 @@ from pathlib import Path
 
 import yaml
 
+DEFAULT_CONFIG = str(Path(__file__).resolve().parents[1] / "recipes" / "gridworld_mlp.yaml")
 
-def run(optimizer: str, seed: int, epochs: int) -> dict:
+
+def run(optimizer: str, seed: int, epochs: int, config: str = DEFAULT_CONFIG, num_samples: int | None = None) -> dict:
     import lightning.pytorch as L
 
     from reirl_torch.evaluation import greedy_policy_of_reward
     from reirl_torch.lightning import REIRLDataModule, REIRLModule
     from reirl_torch.protocol import expected_return, expert_policy
 
-    cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "recipes" / "gridworld_mlp.yaml").read_text())
+    cfg = yaml.safe_load(Path(config).read_text())
+    if num_samples is not None:
+        cfg["data"]["num_samples"] = int(num_samples)
     model_kw = {**cfg["model"], "optimizer": optimizer}
     L.seed_everything(seed, verbose=False)
     dm = REIRLDataModule(**{**cfg["data"], "seed": seed})
@@ -42,7 +49,7 @@ def run(optimizer: str, seed: int, epochs: int) -> dict:
     greedy = greedy_policy_of_reward(model, module.feature_map, module.theta.detach())
     share = float(expected_return(model, greedy) / expected_return(model, expert_policy(model)))
     d = module.fit_diagnostics
-    return {"optimizer": optimizer, "seed": seed, "share_of_expert": share, "epochs": int(trainer.current_epoch),
+    return {"config": Path(config).name, "num_samples": cfg["data"]["num_samples"], "optimizer": optimizer, "seed": seed, "share_of_expert": share, "epochs": int(trainer.current_epoch),
             "theta_norm": float(module.theta.detach().norm()), "status": None if d is None else d.status,
             "residual": None if d is None else d.optimality_residual, "wall_s": round(time.perf_counter() - t0, 1)}
 
@@ -52,12 +59,14 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--epochs", type=int, default=300)
     p.add_argument("--optimizers", nargs="+", default=["adam", "bilevel"])
+    p.add_argument("--config", default=DEFAULT_CONFIG, help="recipe (default recipes/gridworld_mlp.yaml)")
+    p.add_argument("--num-samples", type=int, default=None, help="override the recipe's data.num_samples")
     p.add_argument("--out", default=None)
     a = p.parse_args()
     recs = []
     for opt in a.optimizers:
         for s in range(a.seeds):
-            r = run(opt, s, a.epochs)
+            r = run(opt, s, a.epochs, a.config, a.num_samples)
             print(json.dumps(r), flush=True)
             recs.append(r)
         v = [r["share_of_expert"] for r in recs if r["optimizer"] == opt]

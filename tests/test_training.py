@@ -234,3 +234,34 @@ def test_subgradient_module_matches_fit_reirl_eq8_ascent(tmp_path):
     assert ref.iterations == 10 and module.theta.abs().sum() > 0
     with pytest.raises(ValueError, match="optimizer"):
         REIRLModule(env="gridworld", env_kwargs=GRID, optimizer="sgd")
+
+
+def test_gridworld_cell_class_observation_and_an_mlp_over_it_represents_the_reward():
+    """observation="cell_classes" gives each cell's goal / -1 / 0 indicators (whatever ``features`` is); an
+    MLPFeatures over them, fitted by regression to the true reward (the capacity oracle of the MLP recipe),
+    plans the expert's exact return. Bad values are refused, naming the choices."""
+    from torch import nn
+
+    from reirl_torch.envs import make_gridworld_model
+    from reirl_torch.features import MLPFeatures
+    from reirl_torch.protocol import expected_return, expert_policy, greedy_policy
+
+    m = make_gridworld_model(size=12, reward_seed=3, observation="cell_classes")
+    assert torch.equal(m.observation_table, m.feature_table)
+    onehot = make_gridworld_model(size=12, reward_seed=3, features="onehot", observation="cell_classes")
+    assert torch.equal(onehot.observation_table, m.feature_table)
+    assert make_gridworld_model(size=12, reward_seed=3).observation_table.shape == (144, 2)
+    with pytest.raises(ValueError, match="'xy' or 'cell_classes'"):
+        make_gridworld_model(size=4, observation="pixels")
+    torch.manual_seed(0)
+    fm = MLPFeatures([("next", keys.OBSERVATION)], [3], num_features=4, hidden=[16])
+    theta = nn.Parameter(torch.zeros(4))
+    x, y = torch.eye(3), m.true_theta  # the three distinct inputs (goal, -1 cell, 0 cell), weighted equally
+    opt = torch.optim.Adam(list(fm.net.parameters()) + [theta], lr=0.03)
+    for _ in range(1500):
+        opt.zero_grad()
+        loss = ((fm.net(x) @ theta - y) ** 2).mean()
+        loss.backward()
+        opt.step()
+    share = expected_return(m, greedy_policy(m, theta.detach(), fm)) / expected_return(m, expert_policy(m))
+    assert float(loss.detach()) < 1e-2 and float(share) > 0.99

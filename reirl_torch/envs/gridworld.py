@@ -39,7 +39,8 @@ MOVES = ((0, 1), (1, 0), (0, -1), (-1, 0))  # N, E, S, W as (dx, dy)
 
 
 def make_gridworld_model(
-    size: int = 50, reward_seed: int = 0, features: str = "classes", gamma: float = 0.99
+    size: int = 50, reward_seed: int = 0, features: str = "classes", gamma: float = 0.99,
+    observation: str = "xy",
 ) -> TabularModel:
     """Build the section-5.2 gridworld.
 
@@ -48,6 +49,10 @@ def make_gridworld_model(
         reward_seed: seed of the random -1/0 cell rewards.
         features: ``"classes"`` (goal / -1 / 0 indicators, default) or ``"onehot"`` (one per cell).
         gamma: discount (paper: 0.99).
+        observation: what ``observation`` holds for a cell (the input of learned feature maps such as
+            ``MLPFeatures``): ``"xy"`` (default: the cell's (x, y) scaled to [0, 1]) or ``"cell_classes"``
+            (the cell's per-cell state features: goal / -1 / 0 indicators, the rows of the ``"classes"``
+            feature table, whatever ``features`` is).
 
     Example:
         >>> make_gridworld_model(size=4, features="onehot").feature_table.shape
@@ -55,6 +60,8 @@ def make_gridworld_model(
     """
     if size < 2:
         raise ValueError(f"make_gridworld_model: size must be >= 2, got {size}")
+    if observation not in ("xy", "cell_classes"):
+        raise ValueError(f"make_gridworld_model: observation must be 'xy' or 'cell_classes', got {observation!r}")
     if features not in ("classes", "onehot"):
         raise ValueError(f"make_gridworld_model: features must be 'classes' or 'onehot', got {features!r}")
     N = size
@@ -78,10 +85,11 @@ def make_gridworld_model(
     g = torch.Generator().manual_seed(int(reward_seed))
     cell_reward = -(torch.rand(S, generator=g) < 1 / 3).float()
     cell_reward[goal] = 1.0
+    cls = torch.where(cell_reward < 0, 1, 2)
+    cls[goal] = 0
+    class_table = torch.nn.functional.one_hot(cls, 3).float()
     if features == "classes":
-        cls = torch.where(cell_reward < 0, 1, 2)
-        cls[goal] = 0
-        feature_table = torch.nn.functional.one_hot(cls, 3).float()
+        feature_table = class_table
         true_theta = torch.tensor([1.0, -1.0, 0.0])
         names = ["goal", "minus_one_cell", "zero_cell"]
     else:
@@ -98,7 +106,7 @@ def make_gridworld_model(
         true_theta=true_theta,
         initial=torch.full((S,), 1.0 / S),
         gamma=gamma,
-        observation_table=torch.stack([xs, ys], -1).float() / (N - 1),
+        observation_table=torch.stack([xs, ys], -1).float() / (N - 1) if observation == "xy" else class_table.clone(),
         feature_names=names,
         goal_states=goal_states,
         goal_feature=0 if features == "classes" else None,
@@ -121,6 +129,8 @@ class GridworldEnv(TabularEnv):
     def __init__(
         self, batch_size: Any = (4096,), *, size: int = 50, reward_seed: int = 0, features: str = "classes",
         gamma: float = 0.99, max_steps: int | None = None, seed: int | None = 0, device: Any = "cpu",
+        observation: str = "xy",
     ) -> None:
-        model = make_gridworld_model(size=size, reward_seed=reward_seed, features=features, gamma=gamma)
+        model = make_gridworld_model(size=size, reward_seed=reward_seed, features=features, gamma=gamma,
+                                     observation=observation)
         super().__init__(model, batch_size, max_steps=max_steps, seed=seed, device=device)
