@@ -202,6 +202,8 @@ def test_selection_refuses_what_it_cannot_hold_out():
     F = torch.rand(20, 3, dtype=D)
     with pytest.raises(ValueError, match="at least 2 demonstrations"):
         select_regularization(F[:1], F)
+    with pytest.raises(ValueError, match="demo_log_weights must be"):
+        select_regularization(F[:4], F, demo_log_weights=torch.zeros(3, dtype=D))
     with pytest.raises(ValueError, match="expert_trajectory_counts"):
         fit_reirl(F[:3].mean(0), F, regularization="auto")
 
