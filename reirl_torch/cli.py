@@ -82,7 +82,7 @@ def _arg(type_check):
     return parse
 
 
-def _int_at_least(minimum: int, name: str):
+def _int_at_least(minimum: int, name: str, maximum: int | None = None):
     from reirl_torch.validation import check_int, check_trajectory_budget
 
     def parse(text: str) -> int:
@@ -90,7 +90,7 @@ def _int_at_least(minimum: int, name: str):
             value = int(text)
         except ValueError:
             raise ValueError(f"{name} must be an integer, got {text!r}.") from None
-        value = check_int(value, name, minimum=minimum)
+        value = check_int(value, name, minimum=minimum, maximum=maximum)
         check_trajectory_budget(value, None, f"{name} {value}")  # a count this machine could never hold
         return value
 
@@ -656,7 +656,12 @@ def _discard_failed_start(started: dict) -> None:
     if any(Path(folder).glob("*.ckpt")):
         return
     shutil.rmtree(folder, ignore_errors=True)
-    for parent in list(Path(folder).parents)[:3]:  # runs/fit/<name>, runs/fit, runs: those left empty
+    _remove_empty_parents(Path(folder))
+
+
+def _remove_empty_parents(folder: Path) -> None:
+    """``runs/<command>/<name>``, ``runs/<command>``, ``runs`` above a removed run folder: those left empty."""
+    for parent in list(folder.parents)[:3]:
         try:
             parent.rmdir()
         except OSError:
@@ -779,7 +784,7 @@ def build_parser(command: str) -> argparse.ArgumentParser:
                        help="locomotion: PPO rows start from a fresh actor instead of the BC actor (rows <method>_scratch)")
         p.add_argument("--features", type=_choice_arg("--features", ("classes", "onehot", "spatial")), default="classes", help="gridworld learner features: classes|onehot|spatial")
         p.add_argument("--reirl-optimizer", type=_choice_arg("--reirl-optimizer", ("lbfgs", "subgradient")), default=None, help="tabular RE-IRL: lbfgs|subgradient")
-        p.add_argument("--reirl-steps", type=_int_at_least(1, "--reirl-steps"), default=None, help="tabular RE-IRL subgradient: number of Eq. 8 steps")
+        p.add_argument("--reirl-steps", type=_int_at_least(1, "--reirl-steps", maximum=10**7), default=None, help="tabular RE-IRL subgradient: number of Eq. 8 steps")
         p.add_argument("--reirl-step-size", type=_positive_real_arg("--reirl-step-size"), default=None, help="tabular RE-IRL subgradient: fixed step size")
         p.add_argument("--reirl-l2", type=float, default=None, help="tabular RE-IRL: l2 prior weight")
         p.add_argument("--hoeffding-delta", type=float, default=None, help="tabular RE-IRL: epsilon from Hoeffding with this delta")
@@ -934,6 +939,7 @@ def _reproduce(argv: list[str]) -> int:
     except BaseException:
         if not a.out and out.is_dir() and not any(out.iterdir()):  # a failed start leaves no empty run folder
             out.rmdir()
+            _remove_empty_parents(out)
         raise
     if not a.out:
         runs.link_latest(out)

@@ -354,7 +354,7 @@ def fit_reirl(
     if l2 is None:
         l2 = 0.0 if optimizer == "subgradient" else DEFAULT_L2
     validation.check_l2(l2)
-    max_iter = validation.check_int(max_iter, "max_iter", minimum=1)
+    max_iter = validation.check_iterations(max_iter, "max_iter")
     validation.check_real(tol, "tol", low=0.0)
     if theta_init is not None:
         validation.check_theta(theta_init, "theta_init", k=expert_counts.shape[0])
@@ -610,7 +610,7 @@ def fit_reirl_proximal(
         tensor([0.7500, 0.2500], dtype=torch.float64)
     """
     _check_fit_args(expert_counts, sample_counts, log_weights, epsilon)
-    iterations = validation.check_int(iterations, "iterations", minimum=1)
+    iterations = validation.check_iterations(iterations, "iterations")
     validation.check_real(tol, "tol", low=0.0)
     validation.check_l2(l2)
     fhat = expert_counts.to(torch.float64)

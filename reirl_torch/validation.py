@@ -309,7 +309,8 @@ def check_trajectory_budget(count: Any, horizon: Any, name: str) -> None:
 def check_reproduce_args(seeds: Any = 1, samples: Any = (1,), demos: Any = 1, seed: Any = 0) -> None:
     """Arguments of the reproductions: ``seeds >= 1`` runs, ``samples`` a non-empty list of positive
     integers, ``demos >= 1``, a base ``seed >= 0`` (an empty run would write an empty results.json)."""
-    check_int(seeds, "seeds", minimum=1, fix="a reproduction needs at least one seed (e.g. --seeds 5).")
+    check_int(seeds, "seeds", minimum=1, maximum=MAX_SEEDS,
+              fix=f"a reproduction runs every method once per seed: give 1 to {MAX_SEEDS:,} (e.g. --seeds 5).")
     check_int(demos, "demos", minimum=1, fix="RE-IRL needs at least one expert demonstration.")
     check_int(seed, "seed", minimum=0, maximum=_MAX_SEED, fix="seeds are in [0, 2**32 - 1].")
     if isinstance(samples, str):
@@ -692,6 +693,25 @@ def _positive_int(value: Any, name: str) -> int:
     return check_int(value, name, minimum=1)
 
 
+MAX_ITERATIONS = 10**7
+"""The most iterations one call of a solver may be given (L-BFGS / subgradient steps per epoch, ``max_iter``):
+fits stop on the residual tolerance, so this is only a guard against a typo that would never finish."""
+
+MAX_SEEDS = 10_000
+"""The most seeds one reproduction may run (each seed is a full run of every method)."""
+
+
+def check_iterations(value: Any, name: str) -> int:
+    """An iteration count in ``[1, MAX_ITERATIONS]``.
+
+    Example:
+        >>> check_iterations(300, "lbfgs_max_iter")
+        300
+    """
+    return check_int(value, name, minimum=1, maximum=MAX_ITERATIONS,
+                     fix=f"fits stop on the residual tolerance; give at most {MAX_ITERATIONS:,} (a few thousand is plenty).")
+
+
 def _nonneg_int(value: Any, name: str) -> int:
     return check_int(value, name, minimum=0)
 
@@ -785,8 +805,8 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "l2": _opt(check_l2),
     "lr": _positive_real,
     "weight_decay": _nonneg_real,
-    "lbfgs_max_iter": _positive_int,
-    "subgradient_steps": _positive_int,
+    "lbfgs_max_iter": check_iterations,
+    "subgradient_steps": check_iterations,
     "max_theta_norm": _opt(_positive_real),
     "ess_warn_fraction": lambda v, n: check_real(v, n, low=0.0, high=1.0),
     "samples_path": _opt(_existing_path),

@@ -197,3 +197,30 @@ def test_fit_misspelt_option_keeps_exit_2_in_one_line(tmp_path):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "--model.lrr" in lines[0] and "spelling" in lines[0], lines
+
+
+def test_iteration_counts_that_would_never_finish_are_refused_everywhere():
+    import torch
+
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.lightning import REIRLModule
+    from reirl_torch.validation import MAX_ITERATIONS
+
+    with pytest.raises(ValueError, match=r"lbfgs_max_iter .*residual tolerance"):
+        REIRLModule(features={"class_path": "reirl_torch.features.TabularFeatures", "init_args": {"table": [[1.0]]}},
+                    lbfgs_max_iter=10**30)
+    with pytest.raises(ValueError, match="max_iter"):
+        fit_reirl(torch.zeros(2), torch.eye(2), max_iter=MAX_ITERATIONS + 1)
+    assert fit_reirl(torch.tensor([0.5, 0.5]), torch.eye(2), max_iter=MAX_ITERATIONS).converged
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--reirl-steps", str(10**30)], "--reirl-steps"),
+    (["--seeds", str(10**6)], "seeds"),
+])
+def test_reproduce_counts_that_would_never_finish_are_one_line(tmp_path, args, needle):
+    proc = subprocess.run([sys.executable, "-m", "reirl_torch.cli", "reproduce", "racetrack", *args], cwd=tmp_path,
+                          env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and not (tmp_path / "runs").exists(), lines
