@@ -38,7 +38,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -47,6 +46,7 @@ from tensordict.nn import TensorDictModuleBase
 
 from reirl_torch import keys
 from reirl_torch.envs.model import TabularModel
+from reirl_torch.rounds import _ROUND_TRAINERS, RoundTrainer, _trainer, register_round_trainer, round_trainers  # noqa: F401  (re-exported)
 
 __all__ = [
     "reirl_trajectory_policy",
@@ -183,49 +183,6 @@ def mixture_of_rounds(baseline_log_probs: torch.Tensor, round_log_probs: torch.T
     return baseline_log_probs.to(torch.float64) - log_mix
 
 
-@dataclass
-class RoundTrainer:
-    """How a model-free adaptive round gets its sampling policy.
-
-    Attributes:
-        train: ``train(env_fn, reward, *, seed, previous, **kwargs) -> (policy, state)``: a policy for the
-            learned ``reward`` (a :class:`reirl_torch.features.LinearReward`) on envs ``env_fn(batch)()``
-            (``env_fn(batch)`` is a zero-argument factory of a batch-``[batch]`` env),
-            warm-started from the ``previous`` round's state (None in the first round); ``policy`` writes
-            ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB`` and evaluates recorded actions
-            (``reirl_torch.collection.policy_log_prob``); ``state`` is a plain dict (tensors, numbers,
-            strings: checkpoint-safe) from which ``rebuild`` makes the same policy.
-        rebuild: ``rebuild(state, env) -> policy`` (``env``: a batch-[1] env for the specs).
-    """
-
-    train: Callable[..., tuple[Any, dict]]
-    rebuild: Callable[[dict, Any], Any]
-
-
-_ROUND_TRAINERS: dict[str, RoundTrainer] = {}
-
-
-def register_round_trainer(name: str, train: Callable[..., tuple[Any, dict]], rebuild: Callable[[dict, Any], Any]) -> None:
-    """Register a round trainer under ``name`` (``REIRLDataModule(round_trainer=name)``)."""
-    if not (callable(train) and callable(rebuild)):
-        raise TypeError(f"register_round_trainer({name!r}): train and rebuild must be callable.")
-    _ROUND_TRAINERS[name] = RoundTrainer(train, rebuild)
-
-
-def round_trainers() -> list[str]:
-    """Registered round trainer names ("ppo" is built in)."""
-    return sorted(_ROUND_TRAINERS)
-
-
-def _trainer(name: str) -> RoundTrainer:
-    if name not in _ROUND_TRAINERS:
-        raise ValueError(
-            f"unknown round trainer {name!r}; registered: {sorted(_ROUND_TRAINERS)}. Register one with "
-            "reirl_torch.adaptive.register_round_trainer(name, train, rebuild)."
-        )
-    return _ROUND_TRAINERS[name]
-
-
 def model_free_round(module: Any, dm: Any) -> Any:
     """One adaptive round on any env: train a policy on the module's current reward, collect
     ``dm.resample_size`` trajectories under it and add them to ``dm`` (mixture weights updated).
@@ -233,7 +190,7 @@ def model_free_round(module: Any, dm: Any) -> Any:
     The trainer is ``dm.round_trainer`` (a registered name), with ``dm.round_kwargs``; round m is seeded
     with ``seed + 1000 m`` (as the tabular rounds).
     """
-    from reirl_torch.lightning import _global_seed
+    from reirl_torch.seeding import global_seed as _global_seed
 
     name = dm.round_trainer
     trainer = _trainer(name)
@@ -264,7 +221,7 @@ def _ppo_config_dict(config: Any) -> dict:
 
 
 def _ppo_actor(config: dict, log_prob_key: str) -> Any:
-    from reirl_torch.ppo import PolicyConfig, build_actor_critic
+    from reirl_torch.ppo.networks import PolicyConfig, build_actor_critic
 
     cfg = dict(config)
     cfg["hidden"] = tuple(cfg["hidden"])
@@ -294,7 +251,8 @@ def ppo_round_train(
     dict), weights and the env steps PPO used (``frames``: an adaptive fit's env-step budget counts them).
     """
     try:
-        from reirl_torch.ppo import load_policy, train_ppo
+        from reirl_torch.ppo.evaluate import load_policy
+        from reirl_torch.ppo.loop import train_ppo
         from reirl_torch.resources import resolve_path
     except ImportError as e:  # pragma: no cover - reirl_torch.ppo provides it
         raise ImportError(f"the 'ppo' round trainer needs reirl_torch.ppo.train_ppo: {e}") from e

@@ -51,6 +51,7 @@ from reirl_torch.objectives.diagnostics import RESIDUAL_TOL, FitDiagnostics, fit
 from reirl_torch.objectives.distributed import global_mean, shard_bounds, shard_seed, shards_of_rank, world
 from reirl_torch import validation
 from reirl_torch.resources import resolve_path
+from reirl_torch.seeding import global_seed
 
 __all__ = ["REIRLDataModule", "REIRLModule", "UnboundedDualError", "load_reirl_checkpoint", "fit_reward", "AtomicCheckpointIO"]
 
@@ -81,11 +82,7 @@ warnings.filterwarnings(
 )
 
 
-def _global_seed(seed: int | None) -> int:
-    """Seeds live in one place: ``seed_everything`` (``PL_GLOBAL_SEED``) unless given explicitly."""
-    if seed is not None:
-        return int(seed)
-    return int(os.environ.get("PL_GLOBAL_SEED", 0))
+_global_seed = global_seed  # the one definition lives in reirl_torch.seeding
 
 
 @functools.lru_cache(maxsize=8)

@@ -14,9 +14,10 @@ Example:
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
-__all__ = ["SEED_LIMIT", "MAX_SEED", "derive", "check_seed"]
+__all__ = ["SEED_LIMIT", "MAX_SEED", "derive", "check_seed", "global_seed"]
 
 SEED_LIMIT = 2**32
 MAX_SEED = SEED_LIMIT - 1
@@ -33,7 +34,7 @@ def check_seed(value: Any, name: str = "seed") -> int:
     Raises:
         UserError: naming the option and the range.
     """
-    from reirl_torch.validation import UserError
+    from reirl_torch.errors import UserError
 
     if isinstance(value, bool) or not isinstance(value, int):
         try:
@@ -49,3 +50,10 @@ def check_seed(value: Any, name: str = "seed") -> int:
         raise UserError(f"{name} must be in [0, {MAX_SEED}] (what numpy and Lightning accept), got {value}; "
                         f"e.g. {name} {value % SEED_LIMIT}.")
     return int(value)
+
+
+def global_seed(seed: int | None) -> int:
+    """Seeds live in one place: ``seed_everything`` (``PL_GLOBAL_SEED``) unless given explicitly."""
+    if seed is not None:
+        return int(seed)
+    return int(os.environ.get("PL_GLOBAL_SEED", 0))

@@ -194,7 +194,7 @@ def _check_acyclic(obj: Any, where: str, _path: frozenset = frozenset(), _done: 
     done = set() if _done is None else _done
     if isinstance(obj, (dict, list)) and id(obj) not in done:
         if id(obj) in _path:
-            from reirl_torch.validation import UserError
+            from reirl_torch.errors import UserError
 
             raise UserError(f"{where} contains itself (a YAML alias '*name' inside the value it names); write the "
                             "value out instead of aliasing it.")
@@ -221,7 +221,7 @@ def check_fit_class_paths(argv: list[str], trusted: Iterable[str]) -> None:
     try:
         _scan_fit_class_paths(argv, trusted)
     except RecursionError:
-        from reirl_torch.validation import UserError
+        from reirl_torch.errors import UserError
 
         raise UserError("a config or command-line value is nested too deeply to check (hundreds of levels); "
                         "write it flat.") from None

@@ -454,7 +454,7 @@ def _check_env_kwarg(env: str, key: str, value: Any) -> None:
 def check_env(env: Any, env_kwargs: Any = None) -> None:
     """``env`` must be a registered env name and ``env_kwargs`` plain data with keys its factory accepts
     and values within the documented ranges (checked before anything is built)."""
-    from reirl_torch import envs as _envs
+    from reirl_torch.envs import registry as _envs  # names only; the envs are built elsewhere
 
     if not isinstance(env, str):
         raise TypeError(f"env must be a registered env name (str), got {type(env).__name__} {env!r}.")
@@ -742,7 +742,7 @@ def _seed_value(value: Any, name: str) -> int:
 
 
 def _round_trainer(value: Any, name: str) -> str:
-    from reirl_torch.adaptive import round_trainers
+    from reirl_torch.rounds import round_trainers
 
     if not isinstance(value, str) or value not in round_trainers():
         raise ValueError(f"{name} must be a registered round trainer {round_trainers()}, got {value!r}; register yours "

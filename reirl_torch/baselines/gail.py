@@ -102,7 +102,8 @@ def gail(
     """
     from torchrl.objectives import GAILLoss
 
-    from reirl_torch.ppo import policy_config_for, train_ppo
+    from reirl_torch.ppo.loop import train_ppo
+    from reirl_torch.ppo.networks import policy_config_for
 
     config = policy_config_for(env)
     discrete = config.kind == "categorical"

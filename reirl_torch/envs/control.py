@@ -260,7 +260,7 @@ def shipped_expert(task: str) -> Any:
 
     from tensordict.nn import TensorDictModuleBase
 
-    from reirl_torch.ppo import load_policy
+    from reirl_torch.ppo.evaluate import load_policy
 
     path = Path(__file__).resolve().parent.parent / "data" / f"{task}_expert.pt"
     actor, _ = load_policy(path, log_prob_key=keys.SAMPLING_LOG_PROB)

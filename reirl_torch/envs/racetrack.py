@@ -323,9 +323,11 @@ def uniform_finish_share(track: str = "racetrack", num: int = 1000, horizon: int
         True
     """
     from reirl_torch.policies import UniformPolicy
-    from reirl_torch.protocol import rollout_trajectories
 
     model = _cached_model(0.99, track)
-    td = rollout_trajectories(model, UniformPolicy(model.num_actions), num, horizon, seed=seed, as_tensordict=True)
+    policy = UniformPolicy(model.num_actions)
+    policy.set_seed(seed + 1)  # as reirl_torch.protocol.rollout_trajectories seeds it (env: seed, policy: seed + 1)
+    with torch.no_grad():
+        td = TabularEnv(model, batch_size=[num], seed=seed).rollout(horizon, policy, break_when_any_done=False, auto_reset=True)
     finish = (model.feature_table[:, 0] > 0)[td.get(("next", "feature_index"))]
     return float(finish.any(-1).double().mean())
