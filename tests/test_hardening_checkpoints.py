@@ -126,7 +126,7 @@ def test_crafted_hparams_are_refused_before_any_work(tmp_path, hp, match, monkey
         raise AssertionError("an env or model was built before the hparams were validated")
 
     import reirl_torch.envs.gridworld as gridworld_mod
-    import reirl_torch.lightning as lightning_mod
+    import reirl_torch.lightning.datamodule as lightning_mod  # where make_env is called
 
     with monkeypatch.context() as m:
         m.setattr(gridworld_mod, "make_gridworld_model", no_work)

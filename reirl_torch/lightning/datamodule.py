@@ -1,0 +1,540 @@
+"""The Lightning data adapter: :class:`REIRLDataModule` (demonstrations, sampled trajectories, their
+importance weights, adaptive rounds) for any TorchRL env.
+
+Part of the Lightning adapters (:mod:`reirl_torch.lightning` re-exports every name); the sampling itself is
+:mod:`reirl_torch.collection`, the weights' baseline and mixtures :mod:`reirl_torch.adaptive`.
+
+Example:
+    >>> dm = REIRLDataModule(env="gridworld", env_kwargs={"size": 5}, num_demos=4, num_samples=16,
+    ...                      demo_horizon=10, sample_horizon=10, num_envs=8)
+    >>> dm.setup("fit"); tuple(dm.batch()["sampled"].batch_size)
+    (16, 10)
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import warnings
+from typing import Any
+
+import lightning.pytorch as L
+import torch
+from tensordict import TensorDict
+from torch.utils.data import DataLoader
+
+from reirl_torch import keys
+from reirl_torch.data import Trajectories
+from reirl_torch import envs as _envs
+from reirl_torch.envs import make as make_env
+from reirl_torch.objectives.distributed import shard_bounds, shard_seed, shards_of_rank, world
+from reirl_torch import validation
+from reirl_torch.resources import resolve_path
+from reirl_torch.seeding import global_seed
+
+__all__ = ["REIRLDataModule", "env_model"]
+
+def _is_plain(value: Any) -> bool:
+    """Whether a constructor argument is a plain (checkpoint-safe) value."""
+    return value is None or isinstance(value, (str, int, float, bool, dict, list, tuple))
+
+# Lightning 2.6's own utilities/_pytree.py constructs torch's deprecated ``LeafSpec()`` for every dataloader
+# it flattens (Lightning-AI/pytorch-lightning#21326), so each fit warned. Nothing of ours is deprecated; this
+# one message, raised from that one Lightning module, is silenced (the filter matches both).
+warnings.filterwarnings(
+    "ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated", category=FutureWarning,
+    module=r"lightning\.pytorch\.utilities\._pytree",
+)
+
+
+_global_seed = global_seed  # the one definition lives in reirl_torch.seeding
+
+
+@functools.lru_cache(maxsize=8)
+def _env_model_cached(env: str, frozen_kwargs: tuple) -> Any:
+    if env.startswith(_envs.GYM_PREFIX):
+        return None
+    from reirl_torch.envs import TabularEnv, _resolve
+
+    factory = _resolve(env)[0]
+    if isinstance(factory, type) and not issubclass(factory, TabularEnv):
+        return None  # e.g. ball_in_cup (a MujocoEnv): no tabular model, and nothing is built
+    return getattr(make_env(env, batch_size=[1], **dict(frozen_kwargs)), "model", None)
+
+
+def env_model(env: str, env_kwargs: dict | None = None) -> Any:
+    """The exact ``TabularModel`` of a registered env (None for envs without one)."""
+    try:
+        frozen = tuple(sorted((env_kwargs or {}).items()))
+        hash(frozen)
+    except TypeError:  # unhashable kwargs (lists): no cache
+        if env.startswith(_envs.GYM_PREFIX):
+            return None
+        return getattr(make_env(env, batch_size=[1], **dict(env_kwargs or {})), "model", None)
+    return _env_model_cached(env, frozen)
+
+
+def _subsample_demos(demos: Trajectories, num_demos: int | None, seed: int, path: str) -> Trajectories:
+    """``num_demos`` of the file's demonstrations, drawn without replacement by ``seed`` (None: all of them)."""
+    if num_demos is None or num_demos == len(demos):
+        return demos
+    if num_demos > len(demos):
+        raise ValueError(f"num_demos={num_demos} but demos_path {path} holds {len(demos)} demonstrations; give "
+                         f"num_demos <= {len(demos)}, or leave num_demos out to use all {len(demos)}.")
+    idx = torch.randperm(len(demos), generator=torch.Generator().manual_seed(int(seed)))[:num_demos]
+    return demos[idx.sort().values]
+
+
+class REIRLDataModule(L.LightningDataModule):
+    """Expert demonstrations and trajectories sampled under a policy pi, as one full batch, on any env.
+
+    The collector runs in ``setup`` (outside the DataLoader); every epoch yields the same batch
+    ``TensorDict(expert=[M, T], sampled=[N, T], log_weights=[N])``.
+
+    * **Demonstrations**: ``demos_path`` (a ``Trajectories.save`` file or a tensordict memmap folder), else
+      the env's exact expert (tabular envs: value iteration on the true reward), else the expert policy
+      registered with ``reirl_torch.envs.register(..., expert=...)``.
+    * **Samples**: ``num_samples`` trajectories collected under the sampling policy pi (default: uniform
+      over the action spec), or read from ``samples_path`` (they must hold ``keys.SAMPLING_LOG_PROB``). On
+      envs that terminate early the trajectories are whole episodes of at most ``sample_horizon`` steps,
+      padded and masked.
+    * **Baseline U** of Eq. (2): ``None``/``"uniform"``: the uniform density over a bounded action spec
+      (discrete: ``ln U = -ln A``; a box: ``-sum_i ln(high_i - low_i)``; unbounded actions raise and ask for
+      U); ``"sampling"``: U = the first round's pi, so that round 0's weights are exactly 1 (the learned
+      reward then reweights trajectories relative to pi); or a module with ``log_prob(observation,
+      action)`` / ``log_prob_td(td)``.
+    * **Weights** ``ln w(tau) = ln U(tau) - ln sum_m (N_m / N) pi_m(tau)`` from the per-step log-probs the
+      collector recorded (one round: ``sum_t ln U - ln pi``).
+
+    With ``resample_every > 0`` (adaptive sampling, beyond the paper) :class:`REIRLModule` adds rounds of
+    trajectories from a policy for its current reward: on tabular envs the policy with the action
+    conditionals of P(tau | theta) (``reirl_torch.adaptive``); elsewhere PPO on the current reward
+    (``reirl_torch.adaptive.model_free_round``). Every round is kept and weighted as a mixture; the
+    per-round log-probabilities of every stored trajectory are part of the state (checkpoints), so a
+    resumed fit restores the rounds exactly.
+
+    Args:
+        env: registered env name ("racetrack", "gridworld", ...) or ``"gym:<gymnasium id>"``.
+        env_kwargs: env kwargs (e.g. ``{"size": 50, "reward_seed": 0}``).
+        num_demos: expert demonstrations (default: the paper's 10; with ``demos_path``: every one in the file,
+            or this many of them drawn without replacement by the data seed).
+        demo_horizon: their length (default: the paper's protocol for tabular envs, the file's horizon
+            with ``demos_path``).
+        demos_path: load demonstrations from a file written by ``Trajectories.save`` (or a shipped one,
+            ``package://reirl_torch/data/<file>``), or a local Minari dataset ``minari:<dataset_id>``, instead.
+        num_samples: N sampled trajectories for the importance-sampled ln Z.
+        sample_horizon: their (longest) length (default = demo_horizon).
+        num_envs: batched envs per collector worker.
+        num_workers: collector processes per rank (TorchRL's ``MultiSyncCollector`` when > 1; tabular envs).
+        num_shards: the sampled trajectories are this many shards, shard i collected with its own seed
+            ``shard_seed(seed + 1, i)``; under a multi-process Trainer (``strategy="ddp"``) each rank
+            collects and holds only its ``num_shards / world_size`` shards, and the dual is combined
+            over ranks (``reirl_torch.objectives.distributed``). Default: the number of processes. The
+            same ``num_shards`` gives the same data, hence the same fit, on any number of processes.
+        seed: data seed; default: the ``seed_everything`` seed.
+        resample_every: epochs between adaptive re-sampling rounds (0 = off, the paper's setting).
+        max_rounds: at most this many adaptive rounds after the first samples (None: a round every
+            ``resample_every`` epochs, up to the last epoch). With ``max_epochs = (max_rounds + 1) *
+            resample_every`` the last ``resample_every`` epochs fit theta on all rounds and no round's
+            policy is trained only to be thrown away.
+        resample_size: trajectories per round (default num_samples).
+        sampling_policy: pi of the first round: None (uniform over the action spec), a
+            ``{"class_path": "reirl_torch...", "init_args": {...}}`` spec, or (from Python) any TensorDict
+            module writing ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB``. A module is not saved in the
+            checkpoint's hyper-parameters: pass it again to resume.
+        baseline: U (see above).
+        samples_path: read the first round's samples from this file instead of collecting them.
+        round_trainer: model-free adaptive rounds: the registered trainer of each round's policy
+            (``reirl_torch.adaptive.register_round_trainer``; "ppo": PPO on the current learned reward).
+        round_kwargs: its keyword arguments (e.g. PPO's ``frames``).
+
+    Example:
+        >>> dm = REIRLDataModule(env="gym:Pendulum-v1", demos_path=None, num_samples=4, demo_horizon=20)  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        env: str = "racetrack",
+        env_kwargs: dict | None = None,
+        num_demos: int | None = None,
+        demo_horizon: int | None = None,
+        demos_path: str | None = None,
+        num_samples: int = 100,
+        sample_horizon: int | None = None,
+        num_envs: int = 64,
+        num_workers: int = 1,
+        seed: int | None = None,
+        resample_every: int = 0,
+        resample_size: int | None = None,
+        max_rounds: int | None = None,
+        num_shards: int | None = None,
+        sampling_policy: Any = None,
+        baseline: Any = None,
+        samples_path: str | None = None,
+        round_trainer: str = "ppo",
+        round_kwargs: dict | None = None,
+    ) -> None:
+        validation.check_hparams(
+            {k: v for k, v in locals().items() if k not in ("self", "__class__")
+             and not (k in ("sampling_policy", "baseline") and not _is_plain(v))},  # modules, from Python
+            type(self).__init__,
+        )
+        super().__init__()
+        self.save_hyperparameters(ignore=[n for n, v in (("sampling_policy", sampling_policy), ("baseline", baseline)) if not _is_plain(v)])
+        if num_shards is not None and (num_shards < 1 or num_shards > num_samples):
+            raise ValueError(f"num_shards must be in [1, num_samples={num_samples}], got {num_shards}.")
+        self.num_shards = num_shards
+        self.env = env
+        self.env_kwargs = dict(env_kwargs or {})
+        self.num_demos = num_demos
+        self.demos_path = demos_path
+        self.samples_path = samples_path
+        self.num_samples = num_samples
+        self.num_envs = num_envs
+        self.num_workers = num_workers
+        self.seed = seed
+        self.resample_every = resample_every
+        self.resample_size = resample_size or num_samples
+        self.max_rounds = max_rounds
+        self.round_trainer = round_trainer
+        self.round_kwargs = dict(round_kwargs or {})
+        self.sampling_policy_spec = sampling_policy
+        self.baseline_spec = baseline
+        for name, value in (("num_demos", num_demos), ("num_samples", num_samples), ("num_envs", num_envs)):
+            if value is not None and int(value) < 1:
+                raise ValueError(f"{name} must be >= 1, got {value}.")
+        if resample_every < 0:
+            raise ValueError(f"resample_every must be >= 0 (0 = no adaptive rounds), got {resample_every}.")
+        from reirl_torch.protocol import PAPER_PROTOCOL
+
+        proto = PAPER_PROTOCOL.get(env, {})
+        self.demo_horizon = demo_horizon or proto.get("demo_horizon")
+        if self.demo_horizon is None and demos_path is None:
+            raise ValueError(
+                f"demo_horizon is required for env {env!r} (no paper protocol default): the length of the expert's "
+                "episodes (e.g. demo_horizon: 200), or give demos_path."
+            )
+        self.sample_horizon = sample_horizon or self.demo_horizon
+        self.expert: Trajectories | None = None
+        self.sampled: list[Trajectories] = []
+        self.sampling_log_tables: list[torch.Tensor] = []  # tabular adaptive rounds: ln pi_m(a|s), [S, A] / [H, S, A]
+        # model-free path: every round's policy, and ln pi_m(tau_j) [M, N] / ln U(tau_j) [N] of every trajectory
+        self.round_policies: list[Any] = []
+        self.round_log_probs: torch.Tensor | None = None
+        self.baseline_log_probs: torch.Tensor | None = None
+        self.round_states: list[dict] = []  # plain state of each model-free round's policy (checkpoints)
+        self._batch: TensorDict | None = None
+        self._pi0: Any = None
+        self._baseline: Any = None
+
+    # ------------------------------------------------------------------ env / policies
+    @property
+    def model(self):
+        return env_model(self.env, self.env_kwargs)
+
+    def rank_world(self) -> tuple[int, int]:
+        """``(global_rank, world_size)`` of the attached Trainer (else of ``torch.distributed``; else (0, 1))."""
+        trainer = getattr(self, "trainer", None)
+        if trainer is not None:
+            return int(trainer.global_rank), int(trainer.world_size)
+        return world()
+
+    @property
+    def tabular(self) -> bool:
+        """True on envs with an exact tabular model and the paper's default pi = U = uniform."""
+        return self.model is not None
+
+    @property
+    def model_free(self) -> bool:
+        """True when weights are tracked per trajectory and round (any env, any pi / U)."""
+        return not (self.tabular and self.sampling_policy_spec is None and self.baseline_spec is None and self.samples_path is None)
+
+    def env_fn(self, batch: int):
+        return functools.partial(make_env, self.env, batch_size=[batch], **self.env_kwargs)
+
+    def probe_env(self):
+        """One (batch [1]) env, for its specs."""
+        if getattr(self, "_probe", None) is None:
+            self._probe = self.env_fn(1)()
+        return self._probe
+
+    def _build(self, spec: Any, role: str) -> Any:
+        if not isinstance(spec, (dict, str)):
+            return spec
+        from reirl_torch.features.factory import build_component
+
+        return build_component(spec, role=role)
+
+    def sampling_policy(self) -> Any:
+        """pi of the first round (built once)."""
+        if self._pi0 is None:
+            if self.sampling_policy_spec is None:
+                from reirl_torch.policies import UniformActionPolicy, UniformPolicy
+
+                if self.tabular:
+                    self._pi0 = UniformPolicy(self.model.num_actions)
+                else:
+                    env = self.probe_env()
+                    self._pi0 = UniformActionPolicy(env.action_spec, batch_dims=len(env.batch_size))
+            else:
+                self._pi0 = self._build(self.sampling_policy_spec, "sampling_policy")
+        return self._pi0
+
+    def baseline(self) -> Any:
+        """U of Eq. (2); ``None`` means U = the first round's pi (``baseline="sampling"``)."""
+        if self._baseline is None and self.baseline_spec != "sampling":
+            if self.baseline_spec in (None, "uniform"):
+                from reirl_torch.policies import UniformActionPolicy, UniformPolicy
+
+                if self.tabular:
+                    self._baseline = UniformPolicy(self.model.num_actions)
+                else:
+                    env = self.probe_env()
+                    try:
+                        self._baseline = UniformActionPolicy(env.action_spec, batch_dims=len(env.batch_size))
+                    except ValueError as e:
+                        raise ValueError(f"env {self.env!r}: {e}") from e
+            else:
+                self._baseline = self._build(self.baseline_spec, "baseline")
+                if not (hasattr(self._baseline, "log_prob") or hasattr(self._baseline, "log_prob_td")):
+                    raise TypeError(
+                        f"baseline {type(self._baseline).__name__} must define log_prob(observation, action) or "
+                        "log_prob_td(td) giving ln U(a|s)."
+                    )
+        return self._baseline
+
+    # ------------------------------------------------------------------ data
+    def setup(self, stage: str | None = None) -> None:
+        if self.expert is not None:
+            return
+        seed = _global_seed(self.seed)
+        self.expert = self._demonstrations(seed)
+        if self.demo_horizon is None:
+            self.demo_horizon = self.expert.horizon
+            self.sample_horizon = self.sample_horizon or self.demo_horizon
+        if not self.model_free:  # the paper's tabular setting: pi = U = uniform, weights 1 (unchanged)
+            from reirl_torch.policies import UniformPolicy
+
+            A = self.model.num_actions
+            uniform = torch.full((self.model.num_states, A), -math.log(A))
+            self.add_samples(UniformPolicy(A), uniform, self.num_samples, seed=seed + 1)
+            return
+        if self.samples_path:
+            traj = Trajectories.load(resolve_path(self.samples_path, "samples_path"))
+            if keys.SAMPLING_LOG_PROB not in traj.td.keys():
+                raise ValueError(
+                    f"samples file {self.samples_path} has no {keys.SAMPLING_LOG_PROB!r}: importance weights need "
+                    "ln pi(a_t|s_t) of every recorded action."
+                )
+            self.add_round(self.sampling_policy() if self.sampling_policy_spec is not None else None, traj=traj)
+        else:
+            self.add_round(self.sampling_policy(), self.num_samples, seed=seed + 1)
+
+    def _demonstrations(self, seed: int) -> Trajectories:
+        if self.demos_path:
+            from reirl_torch.interop import load_demonstrations_from
+
+            return _subsample_demos(load_demonstrations_from(self.demos_path), self.num_demos, seed, self.demos_path)
+        num_demos = 10 if self.num_demos is None else self.num_demos  # the paper's 10
+        if self.tabular:
+            from reirl_torch.protocol import expert_demonstrations
+
+            return expert_demonstrations(self.model, num_demos=num_demos, horizon=self.demo_horizon, seed=seed)
+        if _envs.has_expert(self.env):
+            return self.collect(_envs.make_expert(self.env, **self.env_kwargs), num_demos, seed, self.demo_horizon, baseline=None)
+        raise ValueError(
+            f"env {self.env!r} has no exact expert and no registered one: give the demonstrations in a file "
+            "(demos_path=..., written by Trajectories.save, or a tensordict memmap folder)."
+        )
+
+    def collect(self, policy: Any, num: int, seed: int, horizon: int | None = None, baseline: Any = "default") -> Trajectories:
+        """``num`` trajectories under ``policy`` (with ln U recorded unless ``baseline=None``)."""
+        from reirl_torch.collection import collect_episodes, collect_trajectories
+
+        horizon = horizon or self.sample_horizon
+        if baseline == "default":
+            baseline = self.baseline()
+        env_fn = self.env_fn(min(self.num_envs, num))
+        if self.tabular:  # fixed horizon, no early termination
+            return collect_trajectories(env_fn, policy, num, horizon, baseline=baseline, seed=seed, num_workers=self.num_workers)
+        if self.num_workers > 1:
+            raise ValueError(f"num_workers={self.num_workers}: episode collection on {self.env!r} runs in one process; set num_workers=1.")
+        return collect_episodes(env_fn, policy, num, horizon, baseline=baseline, seed=seed)
+
+    def _collect_shards(self, policy: Any, num: int, seed: int) -> Trajectories:
+        """This rank's shards of ``num`` trajectories (shard i seeded ``shard_seed(seed, i)``, as the tabular path)."""
+        rank, world_size = self.rank_world()
+        num_shards = self.num_shards or world_size
+        if num_shards == 1:
+            return self.collect(policy, num, seed)
+        if world_size > 1 and self.resample_every:
+            raise ValueError(
+                f"resample_every={self.resample_every} (adaptive sampling) is not supported on {world_size} "
+                "processes yet: its mixture weights need every round's global sizes. Use one process or resample_every=0."
+            )
+        parts = []
+        for shard in shards_of_rank(num_shards, rank, world_size):
+            start, stop = shard_bounds(num, shard, num_shards)
+            parts.append(self.collect(policy, stop - start, shard_seed(seed, shard)))
+        return parts[0] if len(parts) == 1 else Trajectories.cat(parts)
+
+    def add_samples(self, policy: torch.nn.Module, log_table: torch.Tensor, num: int, seed: int) -> Trajectories:
+        """Collect this rank's shards of ``num`` trajectories under ``policy`` (ln pi(a|s) table ``log_table``), keep them.
+
+        The ``num`` trajectories are ``num_shards`` shards; shard i is collected with ``shard_seed(seed, i)``.
+        """
+        from reirl_torch.collection import collect_trajectories
+
+        rank, world_size = self.rank_world()
+        if world_size > 1 and self.resample_every:
+            raise ValueError(
+                f"resample_every={self.resample_every} (adaptive sampling) is not supported on {world_size} "
+                "processes yet: its mixture weights need every round's global sizes. Use one process or resample_every=0."
+            )
+        num_shards = self.num_shards or world_size
+        parts = []
+        for shard in shards_of_rank(num_shards, rank, world_size):
+            start, stop = shard_bounds(num, shard, num_shards)
+            parts.append(
+                collect_trajectories(
+                    self.env_fn(min(self.num_envs, stop - start)), policy, stop - start, self.sample_horizon,
+                    seed=shard_seed(seed, shard), num_workers=self.num_workers,
+                )
+            )
+        traj = parts[0] if len(parts) == 1 else Trajectories.cat(parts)
+        self.sampled.append(traj)
+        self.sampling_log_tables.append(log_table.to(torch.float64))
+        self._batch = None
+        return traj
+
+    def add_round(
+        self, policy: Any, num: int | None = None, seed: int = 0, traj: Trajectories | None = None, state: dict | None = None
+    ) -> Trajectories:
+        """Model-free rounds: collect ``num`` trajectories under ``policy`` (or take ``traj``) and update
+        the ``[M, N]`` table of ln pi_m(tau_j), for the new trajectories under every earlier round's
+        policy and for every stored trajectory under the new policy.
+
+        Args:
+            policy: this round's pi_m (None only for samples read from a file in round 0, whose policy is
+                unknown: then no further rounds can be added).
+            num: trajectories to collect.
+            seed: collection seed.
+            traj: already collected trajectories (their ``keys.SAMPLING_LOG_PROB`` is pi_m's).
+            state: plain description of the policy (stored in checkpoints to rebuild it on resume).
+        """
+        from reirl_torch.collection import baseline_log_prob, policy_log_prob
+
+        if self.round_policies and any(p is None for p in self.round_policies):
+            raise ValueError("the first round's samples came from a file with an unknown policy: adaptive rounds need it; pass sampling_policy.")
+        collected = traj is None
+        if collected:
+            traj = self._collect_shards(policy, int(num), seed)
+        if self.sampled:
+            first = set(self.sampled[0].td.keys(True, True))
+            if set(traj.td.keys(True, True)) != first:
+                common = first & set(traj.td.keys(True, True))
+                traj = Trajectories(traj.td.select(*common), validate=False)
+                for i, t in enumerate(self.sampled):
+                    self.sampled[i] = Trajectories(t.td.select(*common), validate=False)
+        td = traj.td
+        mask = traj.mask
+        f64 = torch.float64
+
+        def total(lp: torch.Tensor, t: TensorDictBase = td, m: torch.Tensor = mask) -> torch.Tensor:
+            lp = lp.reshape(m.shape).to(f64)
+            if torch.isnan(lp[m]).any():
+                raise ValueError("a policy gave NaN log-probabilities for recorded actions.")
+            return torch.where(m, lp, torch.zeros((), dtype=f64)).sum(-1)
+
+        own = total(td.get(keys.SAMPLING_LOG_PROB))  # recorded by the collector: the executed action's ln pi_m
+        if self.baseline_spec == "sampling":
+            log_u = own if not self.sampled else total(policy_log_prob(self.round_policies[0], td))
+        elif collected:  # the collector recorded ln U of the executed actions
+            log_u = total(td.get(keys.BASELINE_LOG_PROB))
+        else:  # read from a file: evaluate our U on its recorded actions
+            lu = baseline_log_prob(self.baseline(), td)
+            td.set(keys.BASELINE_LOG_PROB, torch.where(mask, lu.to(torch.float32), 0.0))
+            log_u = total(lu)
+        rows_new = [total(policy_log_prob(p, td)) for p in self.round_policies] + [own]
+        if self.sampled:
+            old = Trajectories.cat(self.sampled)
+            col_old = total(policy_log_prob(policy, old.td), old.td, old.mask)
+            table = torch.cat([torch.cat([self.round_log_probs, col_old[None]], 0), torch.stack(rows_new)], 1)
+            self.baseline_log_probs = torch.cat([self.baseline_log_probs, log_u])
+        else:
+            table = own[None]
+            self.baseline_log_probs = log_u
+        self.round_log_probs = table
+        self.sampled.append(traj)
+        self.round_policies.append(policy)
+        self.round_states.append(dict(state or {}))
+        self._batch = None
+        return traj
+
+    def round_sizes(self) -> list[int]:
+        return [len(t) for t in self.sampled]
+
+    def mixture_log_weights(self) -> torch.Tensor:
+        """``[N]`` ln U(tau) - ln sum_m (N_m/N) pi_m(tau) over all kept rounds."""
+        if self.model_free:
+            from reirl_torch.adaptive import mixture_of_rounds
+
+            return mixture_of_rounds(self.baseline_log_probs, self.round_log_probs, self.round_sizes())
+        from reirl_torch.adaptive import mixture_log_weights
+
+        td = Trajectories.cat(self.sampled).td
+        S, A = self.model.num_states, self.model.num_actions
+        return mixture_log_weights(
+            td.get(keys.STATE), td.get(keys.ACTION), td.get(keys.STEP_COUNT), td.get(keys.MASK),
+            self.sampling_log_tables, [len(t) for t in self.sampled], torch.full((S, A), -math.log(A)),
+        )
+
+    def batch(self) -> TensorDict:
+        if self._batch is None:
+            sampled = Trajectories.cat(self.sampled)
+            content = {keys.EXPERT: self.expert.td, keys.SAMPLED: sampled.td}
+            if len(self.sampled) > 1 or self.model_free:
+                content[keys.LOG_WEIGHTS] = self.mixture_log_weights().to(torch.get_default_dtype())
+            self._batch = TensorDict(content, [])
+        return self._batch
+
+    def train_dataloader(self) -> DataLoader:
+        return DataLoader([0], batch_size=1, collate_fn=lambda _: self.batch(), num_workers=0)
+
+    def state_dict(self) -> dict:
+        """The adaptively added rounds are part of the fit's state: a resumed fit must see them.
+
+        Stored as plain tensors (checkpoints load with ``weights_only=True``): the trajectories of every
+        round after the first (regenerated from the seed), the tabular rounds' log-policy tables, and on
+        the model-free path the ``[M, N]`` ln pi_m(tau_j) table, ln U(tau_j) and each round policy's
+        plain state (e.g. its config and weights).
+        """
+        out = {
+            "rounds": [t.td.to_dict() for t in self.sampled[1:]],
+            "batch_sizes": [list(t.td.batch_size) for t in self.sampled[1:]],
+            "log_tables": self.sampling_log_tables[1:],
+        }
+        if self.model_free and self.round_log_probs is not None:
+            out["round_log_probs"] = self.round_log_probs.clone()
+            out["baseline_log_probs"] = self.baseline_log_probs.clone()
+            out["round_states"] = self.round_states[1:]
+        return out
+
+    def load_state_dict(self, state: dict) -> None:
+        if self.expert is None:
+            self.setup("fit")
+        del self.sampled[1:], self.sampling_log_tables[1:], self.round_policies[1:], self.round_states[1:]
+        for data, size in zip(state.get("rounds", []), state.get("batch_sizes", [])):
+            self.sampled.append(Trajectories(TensorDict.from_dict(data, batch_size=size), validate=False))
+        self.sampling_log_tables.extend(state.get("log_tables", []))  # tabular rounds (empty on the model-free path)
+        if "round_log_probs" in state:
+            from reirl_torch.adaptive import rebuild_round_policy
+
+            self.round_log_probs = state["round_log_probs"]
+            self.baseline_log_probs = state["baseline_log_probs"]
+            for st in state.get("round_states", []):
+                self.round_policies.append(rebuild_round_policy(self, st))
+                self.round_states.append(st)
+        self._batch = None
+
+
