@@ -17,7 +17,6 @@ import torch
 from reirl_torch.lightning import REIRLDataModule, REIRLModule, fit_reward
 
 ENV_KWARGS = {"size": 5}
-NUM_SHARDS = 2  # the data are the same shards whatever the number of processes
 MLP = {"class_path": "reirl_torch.features.MLPFeatures",
        "init_args": {"in_keys": [["next", "observation"]], "in_dims": [2], "num_features": 4, "hidden": [16]}}
 
@@ -46,7 +45,7 @@ def fits(devices: int) -> dict:
         ("mlp", dict(optimizer="adam", lr=0.01, l2=1.0, features=MLP), 4),  # gradients reach the feature map
     ):
         dm = REIRLDataModule(env="gridworld", env_kwargs=ENV_KWARGS, num_demos=4, num_samples=50,
-                             demo_horizon=10, num_envs=25, num_shards=NUM_SHARDS)
+                             demo_horizon=10, num_envs=25)  # no num_shards: the default chunks
         torch.manual_seed(0)  # the MLP's initial weights
         module = RecordingModule(env="gridworld", env_kwargs=ENV_KWARGS, **hp)
         fit_reward(module, dm, max_epochs=epochs, seed=3, **trainer_kwargs)

@@ -41,8 +41,10 @@ def test_shard_bounds_cover_every_row_once():
 
 def test_shards_of_rank_and_seeds():
     assert [list(shards_of_rank(4, r, 2)) for r in range(2)] == [[0, 1], [2, 3]]
-    with pytest.raises(ValueError, match="multiple of the world size 2"):
-        shards_of_rank(3, 0, 2)
+    assert [list(shards_of_rank(4, r, 3)) for r in range(3)] == [[0, 1], [2], [3]]  # every chunk, once
+    assert [list(shards_of_rank(3, r, 2)) for r in range(2)] == [[0, 1], [2]]
+    with pytest.raises(ValueError, match="at least 3"):
+        shards_of_rank(2, 0, 3)
     assert shard_seed(5, 0) == 5 and len({shard_seed(5, i) for i in range(100)}) == 100
 
 
@@ -64,22 +66,29 @@ def test_sharded_dual_without_a_process_group_is_the_dual():
 
 def test_datamodule_shards_are_seeded_per_shard_and_shard0_is_the_unsharded_data():
     from reirl_torch.lightning import REIRLDataModule
+    from reirl_torch.objectives.distributed import DEFAULT_NUM_SHARDS
 
     kw = dict(env="gridworld", env_kwargs={"size": 5}, num_demos=2, num_samples=9, demo_horizon=6, num_envs=9)
-    plain, one, two = (REIRLDataModule(**kw, num_shards=s) for s in (None, 1, 2))
-    for dm in (plain, one, two):
+    plain, one, two, default = (REIRLDataModule(**kw, num_shards=s) for s in (None, 1, 2, DEFAULT_NUM_SHARDS))
+    for dm in (plain, one, two, default):
         dm.setup("fit")
-    a, b, c = (torch.cat([t.td["action"] for t in dm.sampled]) for dm in (plain, one, two))
-    assert torch.equal(a, b)  # the default is one shard on one process: results are unchanged
-    assert c.shape == a.shape  # 5 + 4 trajectories from two differently seeded shards
+    a, b, c, d = (torch.cat([t.td["action"] for t in dm.sampled]) for dm in (plain, one, two, default))
+    assert plain.num_chunks(9) == DEFAULT_NUM_SHARDS and torch.equal(a, d)  # the default: fixed chunks
+    assert plain.num_chunks(2) == 2  # never more chunks than trajectories
+    assert not torch.equal(a, b)  # chunked draws are not one draw of all 9
+    assert c.shape == a.shape == b.shape  # 5 + 4 trajectories from two differently seeded shards
     assert not torch.equal(c[5:], c[:4])  # shard 1 has its own seed, not a copy of shard 0's draws
+    one5 = REIRLDataModule(**{**kw, "num_samples": 5}, num_shards=1)
+    one5.setup("fit")
+    assert torch.equal(c[:5], one5.sampled[0].td["action"])  # shard 0 keeps the seed: the 1-shard draw of its 5
     with pytest.raises(ValueError, match="num_shards"):
         REIRLDataModule(**kw, num_shards=10)
 
 
 def test_two_process_ddp_fit_equals_the_one_process_fit(tmp_path):
-    """2 processes, Trainer(strategy="ddp", accelerator="cpu", devices=2), gloo; float64 so that the
-    comparison is of the math, not of float32 rounding (see docs: L-BFGS amplifies 1e-7 differences)."""
+    """2 processes, Trainer(strategy="ddp", accelerator="cpu", devices=2), gloo, against 1 process, with no
+    shard setting: the default chunks make the data the same; float64 so that the comparison is of the math,
+    not of float32 rounding (see docs: L-BFGS amplifies 1e-7 differences)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1",
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     procs = {}
@@ -98,7 +107,8 @@ def test_two_process_ddp_fit_equals_the_one_process_fit(tmp_path):
     assert ranks[0]["world_size"] == 2
     for name in ("lbfgs", "adam", "subgradient", "mlp"):
         r0, r1, one = ranks[0][name], ranks[1][name], single[name]
-        assert one["local_samples"] == 50 and r0["local_samples"] == r1["local_samples"] == 25
+        # 50 trajectories in 4 chunks of 13, 13, 12, 12: rank 0 takes chunks 0-1, rank 1 chunks 2-3
+        assert one["local_samples"] == 50 and (r0["local_samples"], r1["local_samples"]) == (26, 24)
         assert r0["theta"] == r1["theta"], "theta differs across ranks"
         assert r0["losses"] == r1["losses"]
         assert len(r0["losses"]) == len(one["losses"]) > 3, name
@@ -123,13 +133,21 @@ def test_datamodule_takes_its_shards_from_the_trainer_and_refuses_adaptive_sampl
     from reirl_torch.lightning import REIRLDataModule
 
     kw = dict(env="gridworld", env_kwargs={"size": 5}, num_demos=2, num_samples=9, demo_horizon=6, num_envs=9)
-    both = REIRLDataModule(**kw, num_shards=2)
-    both.setup("fit")
-    rank1 = REIRLDataModule(**kw)
-    rank1.trainer = SimpleNamespace(global_rank=1, world_size=2)  # what a 2-process Trainer attaches
-    rank1.setup("fit")
-    assert len(rank1.sampled[0]) == 4  # shard 1 of 9 = rows 5..8
-    torch.testing.assert_close(rank1.sampled[0].td["action"], both.sampled[0].td["action"][5:])
+    single = REIRLDataModule(**kw)  # no num_shards: 4 chunks of 3, 2, 2, 2 trajectories
+    single.setup("fit")
+    actions = single.sampled[0].td["action"]
+    for world_size, rows in ((2, [(0, 5), (5, 9)]), (3, [(0, 5), (5, 7), (7, 9)])):
+        for rank, (start, stop) in enumerate(rows):
+            dm = REIRLDataModule(**kw)
+            dm.trainer = SimpleNamespace(global_rank=rank, world_size=world_size)  # what a DDP Trainer attaches
+            dm.setup("fit")
+            assert len(dm.sampled[0]) == stop - start, (world_size, rank)
+            torch.testing.assert_close(dm.sampled[0].td["action"], actions[start:stop])  # the same trajectories
+            torch.testing.assert_close(dm.sampled[0].td["state"], single.sampled[0].td["state"][start:stop])
+    five = REIRLDataModule(**kw)
+    five.trainer = SimpleNamespace(global_rank=0, world_size=5)
+    with pytest.raises(ValueError, match="num_shards to at least 5"):
+        five.setup("fit")
     adaptive = REIRLDataModule(**kw, resample_every=2)
     adaptive.trainer = SimpleNamespace(global_rank=0, world_size=2)
     with pytest.raises(ValueError, match="resample_every=2"):

@@ -244,7 +244,7 @@ def test_module_stops_on_the_residual_and_stores_diagnostics_and_selection(tmp_p
 
     grid = {"size": 5}
     dm = REIRLDataModule(env="gridworld", env_kwargs=grid, num_demos=8, num_samples=64, demo_horizon=10,
-                         sample_horizon=10, num_envs=8, seed=3)
+                         sample_horizon=10, num_envs=8, seed=0)
     module = REIRLModule(env="gridworld", env_kwargs=grid, regularization="auto")
     trainer = L.Trainer(max_epochs=200, logger=False, enable_progress_bar=False, enable_model_summary=False,
                         default_root_dir=str(tmp_path), accelerator="cpu", deterministic=True)

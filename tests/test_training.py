@@ -82,10 +82,12 @@ def test_same_seed_same_theta_and_checkpoint_roundtrip(tmp_path):
 
 
 def test_resumed_fit_ends_at_same_theta(tmp_path):
-    full, _ = _fit(tmp_path / "full", 6)
+    full, full_trainer = _fit(tmp_path / "full", 6)
     _fit(tmp_path / "part", 3)  # "interrupted" after 3 epochs
     resumed, trainer = _fit(tmp_path / "part", 6, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt")
-    assert trainer.current_epoch == 6
+    # the resumed fit runs past the interruption and stops where the uninterrupted one did (the epoch cap, or
+    # the first epoch whose Eq. (7) residual meets the tolerance)
+    assert trainer.current_epoch == full_trainer.current_epoch > 3
     torch.testing.assert_close(resumed.theta, full.theta, rtol=0, atol=0)
 
 

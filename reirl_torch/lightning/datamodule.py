@@ -27,7 +27,7 @@ from reirl_torch import keys
 from reirl_torch.data import Trajectories
 from reirl_torch import envs as _envs
 from reirl_torch.envs import make as make_env
-from reirl_torch.objectives.distributed import shard_bounds, shard_seed, shards_of_rank, world
+from reirl_torch.objectives.distributed import default_num_shards, shard_bounds, shard_seed, shards_of_rank, world
 from reirl_torch import validation
 from reirl_torch.resources import resolve_path
 from reirl_torch.seeding import global_seed
@@ -126,11 +126,13 @@ class REIRLDataModule(L.LightningDataModule):
         sample_horizon: their (longest) length (default = demo_horizon).
         num_envs: batched envs per collector worker.
         num_workers: collector processes per rank (TorchRL's ``MultiSyncCollector`` when > 1; tabular envs).
-        num_shards: the sampled trajectories are this many shards, shard i collected with its own seed
-            ``shard_seed(seed + 1, i)``; under a multi-process Trainer (``strategy="ddp"``) each rank
-            collects and holds only its ``num_shards / world_size`` shards, and the dual is combined
-            over ranks (``reirl_torch.objectives.distributed``). Default: the number of processes. The
-            same ``num_shards`` gives the same data, hence the same fit, on any number of processes.
+        num_shards: every collection of N trajectories is drawn in this many fixed chunks (shards), chunk i
+            with its own seed ``shard_seed(seed + 1, i)``; under a multi-process Trainer
+            (``strategy="ddp"``) each rank collects and holds only a contiguous block of the chunks, and the
+            dual is combined over ranks (``reirl_torch.objectives.distributed``). Default:
+            ``min(N, DEFAULT_NUM_SHARDS)`` = ``min(N, 4)``, fixed by the recipe, never by the number of
+            processes, so 1 process and any number of ranks up to the chunks hold the same trajectories
+            and give the same fit.
         seed: data seed; default: the ``seed_everything`` seed.
         resample_every: epochs between adaptive re-sampling rounds (0 = off, the paper's setting).
         max_rounds: at most this many adaptive rounds after the first samples (None: a round every
@@ -361,11 +363,15 @@ class REIRLDataModule(L.LightningDataModule):
             raise ValueError(f"num_workers={self.num_workers}: episode collection on {self.env!r} runs in one process; set num_workers=1.")
         return collect_episodes(env_fn, policy, num, horizon, baseline=baseline, seed=seed)
 
+    def num_chunks(self, num: int) -> int:
+        """The chunks of a collection of ``num`` trajectories: ``num_shards``, else ``min(num, 4)``."""
+        return self.num_shards or default_num_shards(num)
+
     def _collect_shards(self, policy: Any, num: int, seed: int) -> Trajectories:
         """This rank's shards of ``num`` trajectories (shard i seeded ``shard_seed(seed, i)``, as the tabular path)."""
         rank, world_size = self.rank_world()
-        num_shards = self.num_shards or world_size
-        if num_shards == 1:
+        num_shards = self.num_chunks(num)
+        if num_shards == 1 and world_size == 1:
             return self.collect(policy, num, seed)
         if world_size > 1 and self.resample_every:
             raise ValueError(
@@ -391,7 +397,7 @@ class REIRLDataModule(L.LightningDataModule):
                 f"resample_every={self.resample_every} (adaptive sampling) is not supported on {world_size} "
                 "processes yet: its mixture weights need every round's global sizes. Use one process or resample_every=0."
             )
-        num_shards = self.num_shards or world_size
+        num_shards = self.num_chunks(num)
         parts = []
         for shard in shards_of_rank(num_shards, rank, world_size):
             start, stop = shard_bounds(num, shard, num_shards)

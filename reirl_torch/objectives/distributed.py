@@ -44,6 +44,8 @@ __all__ = [
     "shard_bounds",
     "shard_seed",
     "shards_of_rank",
+    "DEFAULT_NUM_SHARDS",
+    "default_num_shards",
     "global_count",
     "global_mean",
     "sharded_log_partition",
@@ -101,23 +103,44 @@ def shard_seed(seed: int, shard: int) -> int:
     return derive(int(seed), _SHARD_SEED_STRIDE * int(shard))  # in [0, 2**32) for any seed
 
 
-def shards_of_rank(num_shards: int, rank: int, world_size: int) -> range:
-    """Data shards that ``rank`` collects when the data are ``num_shards`` shards over ``world_size`` ranks.
+DEFAULT_NUM_SHARDS = 4
+"""Chunks of a sample set when the recipe names none (fewer when there are fewer trajectories): any 1 to 4
+processes then hold the same trajectories; more processes need ``data.num_shards`` >= their number. Each
+chunk costs one collector start (~0.1-0.3 s on a CPU), hence not more by default."""
 
-    The sample set is defined by ``num_shards`` (not by the number of processes), so the same
-    ``num_shards`` gives the same trajectories, and the same fit, on any ``world_size`` dividing it.
+
+def default_num_shards(num: int) -> int:
+    """The number of chunks of ``num`` trajectories: ``min(num, DEFAULT_NUM_SHARDS)``, fixed by the sample
+    set alone (never by the number of processes).
 
     Example:
-        >>> list(shards_of_rank(4, 1, 2))
-        [2, 3]
+        >>> default_num_shards(100), default_num_shards(3)
+        (4, 3)
     """
-    if num_shards < 1 or num_shards % world_size:
+    if num < 1:
+        raise ValueError(f"num must be >= 1 trajectories, got {num}.")
+    return min(int(num), DEFAULT_NUM_SHARDS)
+
+
+def shards_of_rank(num_shards: int, rank: int, world_size: int) -> range:
+    """Data chunks (shards) that ``rank`` collects when the data are ``num_shards`` chunks over ``world_size``
+    ranks: a contiguous block of them, the blocks' sizes differing by at most one.
+
+    The sample set is defined by ``num_shards`` (not by the number of processes): chunk i is drawn with its
+    own seed ``shard_seed(seed, i)`` by whichever rank takes it, so the same ``num_shards`` gives the same
+    trajectories, and the same fit, on any ``world_size <= num_shards``.
+
+    Example:
+        >>> list(shards_of_rank(4, 1, 2)), list(shards_of_rank(4, 2, 3))
+        ([2, 3], [3])
+    """
+    if num_shards < world_size:
         raise ValueError(
-            f"num_shards={num_shards} must be a positive multiple of the world size {world_size} (each rank "
-            f"collects num_shards / world_size shards); set data.num_shards to a multiple of {world_size}."
+            f"num_shards={num_shards} chunks cannot be spread over {world_size} ranks (every rank takes at least "
+            f"one); set data.num_shards to at least {world_size}, or use fewer processes."
         )
-    per = num_shards // world_size
-    return range(rank * per, (rank + 1) * per)
+    start, stop = shard_bounds(num_shards, rank, world_size)
+    return range(start, stop)
 
 
 def global_count(n_local: int, device: torch.device | str = "cpu", group: dist.ProcessGroup | None = None) -> int:
