@@ -11,6 +11,7 @@ package's public face): ``reirl_torch.ppo`` (the facade, recovery included) sits
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -178,6 +179,13 @@ def test_no_import_goes_up_a_layer():
 def test_no_import_circle():
     cycle = find_cycle(import_graph())
     assert cycle is None, "import circle: " + " -> ".join(cycle)
+
+
+def test_the_layers_are_described_in_the_docs():
+    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    headings = {h.strip().lower() for h in re.findall(r"^#+\s*\d*\.?\s*(.+)$", text, flags=re.M)}
+    missing = [name for name in LAYER_NAMES if name not in headings]
+    assert not missing, f"docs/architecture.md has no section for the layers {missing}"
 
 
 # The checker itself must see what it is meant to see: a circle through a function-local import, a relative
