@@ -56,6 +56,7 @@ __all__ = [
     "RoundTrainer",
     "register_round_trainer",
     "round_trainers",
+    "exact_model_round",
     "model_free_round",
     "rebuild_round_policy",
     "ppo_round_actor",
@@ -181,6 +182,21 @@ def mixture_of_rounds(baseline_log_probs: torch.Tensor, round_log_probs: torch.T
     sizes = torch.tensor(round_sizes, dtype=torch.float64)
     log_mix = torch.logsumexp(round_log_probs.to(torch.float64) + (sizes / sizes.sum()).log().unsqueeze(-1), 0)
     return baseline_log_probs.to(torch.float64) - log_mix
+
+
+def exact_model_round(module: Any, dm: Any) -> Any:
+    """One adaptive round on an env with an exact model (the paper's tabular setting): the policy with the
+    action conditionals of P(tau | theta) for the module's current reward (:func:`reirl_trajectory_policy`),
+    ``dm.resample_size`` trajectories under it added to ``dm`` with their ``[H, S, A]`` log-policy table;
+    round m is seeded with ``seed + 1000 m``."""
+    from reirl_torch.rewards import outcome_reward_table
+    from reirl_torch.seeding import global_seed as _global_seed
+
+    model = dm.model
+    reward = outcome_reward_table(model, module.feature_map, module.theta)
+    log_pi = reirl_trajectory_policy(model, reward, dm.sample_horizon, gamma=module.loss.gamma)  # [H, S, A]
+    seed = _global_seed(dm.seed) + 1000 * (len(dm.sampled) + 1)
+    return dm.add_samples(TimeIndexedPolicy(log_pi), log_pi, dm.resample_size, seed=seed)
 
 
 def model_free_round(module: Any, dm: Any) -> Any:

@@ -477,6 +477,14 @@ class REIRLDataModule(L.LightningDataModule):
         self._batch = None
         return traj
 
+    def adaptive_round(self, module: Any) -> None:
+        """Add one adaptive round of samples for ``module``'s current reward: on the paper's tabular setting
+        the exact P(tau | theta) policy from the env's model (:func:`reirl_torch.adaptive.exact_model_round`),
+        else a trained policy (:func:`reirl_torch.adaptive.model_free_round`)."""
+        from reirl_torch.adaptive import exact_model_round, model_free_round
+
+        (model_free_round if self.model_free else exact_model_round)(module, self)
+
     def round_sizes(self) -> list[int]:
         return [len(t) for t in self.sampled]
 

@@ -420,20 +420,7 @@ class REIRLModule(L.LightningModule):
             return
         if getattr(dm, "max_rounds", None) is not None and len(dm.sampled) - 1 >= dm.max_rounds:
             return
-        if dm.model_free:
-            from reirl_torch.adaptive import model_free_round
-
-            model_free_round(self, dm)
-            self._counts_cache = None
-            return
-        from reirl_torch.adaptive import TimeIndexedPolicy, reirl_trajectory_policy
-        from reirl_torch.rewards import outcome_reward_table
-
-        model = dm.model
-        reward = outcome_reward_table(model, self.feature_map, self.theta)
-        log_pi = reirl_trajectory_policy(model, reward, dm.sample_horizon, gamma=self.loss.gamma)  # [H, S, A]
-        seed = _global_seed(dm.seed) + 1000 * (len(dm.sampled) + 1)
-        dm.add_samples(TimeIndexedPolicy(log_pi), log_pi, dm.resample_size, seed=seed)
+        dm.adaptive_round(self)  # the data module's kind of round (exact-model or model-free)
         self._counts_cache = None
 
     def configure_optimizers(self):
