@@ -115,6 +115,8 @@ from tensordict import TensorDict
 
 from reirl_torch import envs, keys
 from reirl_torch.data import Trajectories
+from reirl_torch.reproduce import harness
+from reirl_torch.reproduce.harness import finished_records  # noqa: F401  (re-exported: control.finished_records)
 
 __all__ = [
     "TASKS",
@@ -706,23 +708,9 @@ def plot(records: list[dict], path: Path, labels: dict[str, str] | None = None) 
     plt.close(fig)
 
 
-def finished_records(path: Path, **settings: Any) -> list[dict]:
-    """The records of an earlier harness run in ``path`` (a ``results.json``) if it ran with ``settings``, else none.
-
-    A rerun skips those (a record depends only on its own (task, method, seed) and the settings).
-    """
-    if path.is_file():
-        old = json.loads(path.read_text())
-        if all(old.get(k) == v for k, v in settings.items()):
-            return old.get("records", [])
-    return []
-
-
 def write_records(path: Path, records: list[dict], **header: Any) -> None:
     """Write ``header`` + ``records`` + their :func:`summarize` to ``path``, atomically (temp file, replace)."""
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({**header, "records": records, "summary": summarize(records)}, indent=1, default=str))
-    tmp.replace(path)
+    harness.write_records(path, records, summarize(records), **header)
 
 
 def task_settings() -> dict[str, dict[str, Any]]:
@@ -755,17 +743,17 @@ def reproduce_control(
     current = json.loads(json.dumps(task_settings(), default=str))  # as the header stores it
     old_tasks = (json.loads(path.read_text()).get("tasks") or {}) if path.is_file() else {}
     records = [r for r in finished_records(path, frames=frames) if old_tasks.get(r["task"]) == current[r["task"]]]
-    done = {(r["task"], r["method"], r["seed"]) for r in records}
-    for task in tasks:
-        for s in range(seed, seed + seeds):
-            for method in methods:
-                if (task, method, s) in done:
-                    continue
-                rec = run_one(task, method, s, frames=frames)
-                records.append(rec)
-                if verbose:
-                    print(f"[control] {task} {method} seed {s}: final normalized {rec['final']:.3f} "
-                          f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
-                write_records(path, records, frames=frames, tasks=task_settings())
+
+    def report(key: tuple, rec: dict) -> None:
+        if verbose:
+            print(f"[control] {key[0]} {key[1]} seed {key[2]}: final normalized {rec['final']:.3f} "
+                  f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
+
+    grid = [(task, method, s) for task in tasks for s in range(seed, seed + seeds) for method in methods]
+    records = harness.run_grid(
+        grid, lambda key: run_one(key[0], key[1], key[2], frames=frames), path,
+        key_of=lambda r: (r["task"], r["method"], r["seed"]), summarize=summarize,
+        header=dict(frames=frames, tasks=task_settings()), records=records, on_record=report,
+    )
     plot(records, out / "control.png")
     return records

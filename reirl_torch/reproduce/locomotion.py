@@ -47,7 +47,7 @@ from typing import Any, Sequence
 import torch
 
 from reirl_torch import envs, keys
-from reirl_torch.reproduce import control
+from reirl_torch.reproduce import control, harness
 
 __all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "CONTROL_METHODS", "SurvivalReward", "TrueReward", "row_name", "task_settings", "make_bc_policy", "reirl_fit", "ess_calibration", "run_one", "reproduce_locomotion", "load_records"]
 
@@ -384,20 +384,20 @@ def reproduce_locomotion(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "results.json"
-    records = control.finished_records(path, budget=budget, settings=settings)
-    done = {(r["task"], r["method"], r["seed"]) for r in records}
-    for task in tasks:
-        for s in range(seed, seed + seeds):
-            for method in methods:
-                if (task, row_name(method, task_settings(task, settings)["warm_start"]), s) in done:
-                    continue
-                rec = run_one(task, method, s, budget=budget, settings=settings)
-                records.append(rec)
-                if verbose:
-                    print(f"[locomotion] {task} {method} seed {s}: final normalized {rec['final']:.3f} "
-                          f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
-                control.write_records(path, records, budget=budget, settings=settings,
-                                      tasks={t: task_settings(t, settings) for t in tasks})
+
+    def report(key: tuple, rec: dict) -> None:
+        if verbose:
+            print(f"[locomotion] {key[0]} {key[1]} seed {key[2]}: final normalized {rec['final']:.3f} "
+                  f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
+
+    harness.run_grid(
+        [(task, method, s) for task in tasks for s in range(seed, seed + seeds) for method in methods],
+        lambda key: run_one(key[0], key[1], key[2], budget=budget, settings=settings), path,
+        key_of=lambda r: (r["task"], r["method"], r["seed"]), summarize=control.summarize,
+        header=dict(budget=budget, settings=settings, tasks={t: task_settings(t, settings) for t in tasks}),
+        resume_settings=dict(budget=budget, settings=settings), on_record=report,
+        skip=lambda key: (key[0], row_name(key[1], task_settings(key[0], settings)["warm_start"]), key[2]),
+    )
     everything = load_records(out)
     control.plot(everything, out / "locomotion.png", labels=PLOT_LABELS)
     return everything

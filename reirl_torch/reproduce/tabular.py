@@ -49,6 +49,7 @@ from reirl_torch.baselines import MMP, KNNPolicy, MaxEntIRL, learn_model
 from reirl_torch.envs.model import TabularModel
 from reirl_torch.features import TabularFeatures
 from reirl_torch.policies import TabularPolicy
+from reirl_torch.reproduce import harness
 
 __all__ = [
     "reproduce_tabular", "run_seeds", "fit_reirl_theta", "summarize", "plot_figure", "format_table",
@@ -389,14 +390,14 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
         bar.close()
     wall = time.perf_counter() - t_start
     cpu = time.process_time() - cpu_start
-    (out / "results.json").write_text(json.dumps(records, indent=1))
+    harness.write_json(out / "results.json", records, indent=1)
     meta = {
         "env": env_name, "seeds": seeds, "samples": list(samples), "demos": demos, "base_seed": seed,
         "quick": quick, "eval_trials": eval_trials, "eval_horizon": eval_h, "demo_horizon": H,
         "features": features, "reirl": reirl_opts, "mmp_steps": mmp_steps, "maxent_iter": maxent_iter,
         "wall_s": wall, "process_cpu_s": cpu, "timings_s": dict(timings), "methods": list(methods),
     }
-    (out / "meta.json").write_text(json.dumps(meta, indent=1))
+    harness.write_json(out / "meta.json", meta, indent=1)
     plot_figure(records, env_name, out / "figure.png")
     print(format_table(records, env_name))
     print(f"wall time {wall:.1f} s (process CPU {cpu:.1f} s); " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
