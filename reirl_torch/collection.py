@@ -30,7 +30,18 @@ from torchrl.envs import EnvBase, StepCounter, TransformedEnv
 
 from reirl_torch import keys
 from reirl_torch.data import Trajectories
+from reirl_torch.seeding import derive
 from reirl_torch.validation import check_actions_in_spec, check_int
+
+FIRST_RESET_SEED_OFFSET = 104_729
+"""A TorchRL ``Collector`` resets its env when it is built, before its own ``set_seed``: the env is seeded with
+``derive(seed, FIRST_RESET_SEED_OFFSET)`` first, so that the first episodes' start states depend on the
+collection's seed (they came from the env's construction seed, the same for every collection, before), and
+differ from those of the resets after ``set_seed(seed)``."""
+
+
+def _seed_first_reset(env: EnvBase, seed: int) -> None:
+    env.set_seed(derive(seed, FIRST_RESET_SEED_OFFSET))
 
 __all__ = ["collect_trajectories", "collect_episodes", "baseline_log_prob", "policy_log_prob", "BaselinePolicy"]
 
@@ -175,6 +186,7 @@ def collect_trajectories(
         torch.manual_seed(seed)
         if num_workers == 1:
             worker_policy = _SeededPolicyFactory(policy, seed + 7919)()
+            _seed_first_reset(probe, seed)
             collector = Collector(
                 _with_horizon(probe, horizon),
                 worker_policy,
@@ -270,6 +282,7 @@ def collect_episodes(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         worker_policy = _SeededPolicyFactory(policy, seed + 7919)()
+        _seed_first_reset(env, seed)
         collector = Collector(
             env,
             worker_policy,
