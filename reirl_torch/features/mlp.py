@@ -1,8 +1,11 @@
-"""``MLPFeatures``: learned (neural) reward features."""
+"""``MLPFeatures``: learned (neural) reward features, and the reward-space prior of bilevel fits
+(:class:`RewardPrior`)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
@@ -12,7 +15,7 @@ from torch import nn
 from reirl_torch import keys
 from reirl_torch.features.base import FeatureMap, _get
 
-__all__ = ["MLPFeatures"]
+__all__ = ["MLPFeatures", "RewardPrior"]
 
 
 class MLPFeatures(FeatureMap):
@@ -174,8 +177,124 @@ class MLPFeatures(FeatureMap):
     def normalization_fitted(self) -> bool:
         return bool(self.input_count > 0)
 
-    def features(self, td: TensorDictBase) -> torch.Tensor:
-        x = self.raw_inputs(td)
+    def features_of_inputs(self, x: torch.Tensor) -> torch.Tensor:
+        """``[..., k]`` features of raw (concatenated, one-hot encoded) inputs ``x`` (:meth:`raw_inputs`)."""
+        x = x.to(self.net[0].weight.dtype)
         if self.normalize:
             x = (x - self.input_loc.to(x.dtype)) / self.input_scale.to(x.dtype)
         return self.net(x)
+
+    def features(self, td: TensorDictBase) -> torch.Tensor:
+        return self.features_of_inputs(self.raw_inputs(td))
+
+
+@dataclass
+class RewardPrior:
+    """The prior ``l2/2 * mean_u (theta . f_phi(u))^2`` over the distinct inputs u of the data, for bilevel fits.
+
+    With a learnable feature map, ``l2/2 |theta|^2`` does not regularize the reward: the outer steps on phi
+    can make the features larger, saturate them or align them, so that the same reward costs a smaller
+    ``|theta|``. Where the expert's counts lie outside the hull of the sampled counts in some direction (the
+    gridworld's goal, which uniform samples rarely enter), the likelihood grows without bound along it, and the
+    outer steps then spend every feature on that direction. This prior is on the reward's values instead: it is
+    the same for every phi that gives the same reward on the data's inputs. In the whitened basis
+    ``f~(u) = sqrt(m) P[u]`` of the features over the m distinct inputs (``F_U / sqrt(m) = P S R^T``, the thin SVD;
+    ``mean_u f~ f~^T = I``) it is the plain ``l2/2 |theta~|^2`` with ``theta~ = S R^T theta``, so the inner problem is
+    :func:`reirl_torch.fit.fit_reirl` on the whitened counts. The inputs are the distinct rows of the raw inputs of
+    every real step (demonstrations and samples), each counted once: a prior on the reward of each input (state),
+    not of each visit, so that a rarely visited input (the goal) is regularized like any other. For one
+    indicator feature per input it is ``l2 / m`` times the plain prior.
+
+    ``outer_residual``: the Eq. (7) residual (relative, :func:`~reirl_torch.objectives.functional.optimality_residual`)
+    of the reward ``r(u) = theta . f(u)`` as a reward of the inputs themselves, i.e. of the fit with one indicator
+    feature per distinct input and prior ``l2 / m``. That problem is convex and no feature map can do better
+    than its optimum, so a residual below the tolerance certifies that the outer problem is solved (globally),
+    whatever phi is. It reaches 0 when the features span every reward on the m inputs (m <= k, as for discrete
+    inputs); with more distinct inputs than features (continuous inputs) it need not.
+
+    Cost: ``[N, m]`` visit counts; m is the number of distinct inputs, which for continuous inputs is every
+    step of the data, and the prior then is per step. Meant for discrete (finitely many) inputs.
+
+    Attributes:
+        inputs: ``[m, d]`` the distinct raw inputs.
+        expert_visits: ``[m]`` mean discounted visits of each input by the demonstrations (float64).
+        sample_visits: ``[N, m]`` discounted visits by each sampled trajectory (float64).
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from reirl_torch.data import Trajectories
+        >>> fm = MLPFeatures([("next", "observation")], [2], num_features=3, hidden=[8], normalize=False)
+        >>> obs = torch.tensor([[[1.0, 0.0], [0.0, 1.0]], [[0.0, 1.0], [0.0, 1.0]]])
+        >>> t = Trajectories(TensorDict({"next": {"observation": obs}, "mask": torch.ones(2, 2, dtype=torch.bool)}, [2, 2]), validate=False)
+        >>> prior = RewardPrior.from_trajectories(fm, t, t, gamma=0.5)
+        >>> prior.inputs.shape, prior.sample_visits.tolist()
+        (torch.Size([2, 2]), [[0.5, 1.0], [1.5, 0.0]])
+    """
+
+    inputs: torch.Tensor
+    expert_visits: torch.Tensor
+    sample_visits: torch.Tensor
+
+    @classmethod
+    @torch.no_grad()
+    def from_trajectories(cls, feature_map: MLPFeatures, expert, sampled, gamma: float) -> "RewardPrior":
+        """Distinct inputs and discounted visit counts (``sum_t gamma^t [x_t = u]``, real steps only) of the
+        demonstrations ``expert`` and the samples ``sampled`` (:class:`reirl_torch.data.Trajectories`)."""
+        if not isinstance(feature_map, MLPFeatures):
+            raise ValueError(f"RewardPrior needs MLPFeatures (distinct raw inputs), got {type(feature_map).__name__}; "
+                             "use l2_on='theta' for other feature maps.")
+        xs, masks = [], []
+        for t in (expert, sampled):
+            xs.append(feature_map.raw_inputs(t.td).to(torch.float64))
+            masks.append(t.mask)
+        real = torch.cat([x[m] for x, m in zip(xs, masks)])
+        inputs, inverse = torch.unique(real, dim=0, return_inverse=True)
+        m = inputs.shape[0]
+        visits, start = [], 0
+        for x, mask in zip(xs, masks):
+            n, T = mask.shape
+            idx = torch.zeros(n, T, dtype=torch.long)
+            count = int(mask.sum())
+            idx[mask] = inverse[start:start + count]
+            start += count
+            w = torch.where(mask, float(gamma) ** torch.arange(T, dtype=torch.float64), torch.zeros((), dtype=torch.float64))
+            visits.append(torch.zeros(n, m, dtype=torch.float64).scatter_add_(1, idx, w))
+        return cls(inputs.to(feature_map.net[0].weight.dtype), visits[0].mean(0), visits[1])
+
+    @property
+    def num_inputs(self) -> int:
+        return int(self.inputs.shape[0])
+
+    def mean_squared_reward(self, feature_map: MLPFeatures, theta: torch.Tensor) -> torch.Tensor:
+        """``mean_u (theta . f_phi(u))^2``, differentiable in phi (the outer step's prior term)."""
+        return (feature_map.features_of_inputs(self.inputs) @ theta.to(self.inputs.dtype)).pow(2).mean()
+
+    @torch.no_grad()
+    def basis(self, feature_map: MLPFeatures) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(sqrt(m) P [m, r], R [k, r], S [r])`` of the thin SVD ``F_U / sqrt(m) = P S R^T`` (float64), with
+        the numerical rank r: singular values above ``S_max * max(m, k) * eps`` of the features' dtype (the
+        convention of ``numpy.linalg.matrix_rank``)."""
+        F = feature_map.features_of_inputs(self.inputs)
+        eps = torch.finfo(F.dtype).eps
+        F = F.to(torch.float64)
+        m = F.shape[0]
+        P, S, Rh = torch.linalg.svd(F / math.sqrt(m), full_matrices=False)
+        keep = S > S.max() * max(F.shape) * eps
+        return P[:, keep] * math.sqrt(m), Rh[keep].T, S[keep]
+
+    @torch.no_grad()
+    def whitened_counts(self, feature_map: MLPFeatures) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(f~_hat [r], f~ of the samples [N, r], R [k, r], S [r])``: the counts in the whitened basis, where
+        the prior is the plain ``l2/2 |theta~|^2``; ``theta = R (theta~ / S)``."""
+        Pm, R, S = self.basis(feature_map)
+        return self.expert_visits @ Pm, self.sample_visits @ Pm, R, S
+
+    @torch.no_grad()
+    def outer_residual(self, feature_map: MLPFeatures, theta: torch.Tensor, log_weights: torch.Tensor | None,
+                       l2: float) -> float:
+        """The relative Eq. (7) residual of the reward ``theta . f(u)`` on the inputs themselves (class docstring)."""
+        from reirl_torch.objectives.functional import optimality_residual
+
+        r = feature_map.features_of_inputs(self.inputs).to(torch.float64) @ theta.detach().to(torch.float64)
+        return optimality_residual(r, self.expert_visits, self.sample_visits, log_weights, 0.0,
+                                   l2=float(l2) / self.num_inputs, relative=True)
