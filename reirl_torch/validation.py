@@ -825,9 +825,54 @@ RULES: dict[str, Callable[[Any, str], Any]] = {
     "seed": _opt(_seed_value),
     "demos_path": _opt(_existing_path),
     "regularization": lambda v, n: _regularization(v, n),
+    "l2_on": lambda v, n: _l2_on(v, n),
     "residual_tol": _positive_real,
     "round_trainer": _round_trainer,
 }
+
+
+def _l2_on(value: Any, name: str) -> str:
+    """``l2_on``: ``"theta"`` (the prior ``l2/2 |theta|^2``) or ``"reward"`` (``l2/2 mean_u r(u)^2`` over the
+    distinct inputs: ``reirl_torch.features.mlp.RewardPrior``)."""
+    if value not in ("theta", "reward"):
+        raise ValueError(f"{name} must be 'theta' (l2/2 |theta|^2) or 'reward' (l2/2 times the mean squared reward over "
+                         f"the data's distinct inputs; learnable MLPFeatures with optimizer='bilevel'), got {value!r}.")
+    return value
+
+
+def check_l2_on(l2_on: str, optimizer: str, feature_map: Any, epsilon: Any, hoeffding_delta: Any, l2: float,
+                regularization: Any) -> str:
+    """The combination ``l2_on="reward"`` needs: optimizer ``"bilevel"``, an ``MLPFeatures`` feature map, no epsilon
+    (the epsilon box is in the features' own basis, which the prior's whitened basis does not keep), ``l2 > 0``
+    and no ``regularization="auto"``. Raises before any work, naming the setting and the fix.
+
+    Example:
+        >>> check_l2_on("theta", "lbfgs", None, 0.0, None, 1.0, None)
+        'theta'
+    """
+    _l2_on(l2_on, "l2_on")
+    if l2_on == "theta":
+        return l2_on
+    from reirl_torch.features.mlp import MLPFeatures
+
+    where = "REIRLModule(l2_on='reward')"
+    if optimizer != "bilevel":
+        raise ValueError(f"{where} is the prior of the bilevel fit of a learnable feature map; got optimizer={optimizer!r}. "
+                         "Use optimizer='bilevel', or l2_on='theta'.")
+    if not isinstance(feature_map, MLPFeatures):
+        raise ValueError(f"{where} needs MLPFeatures (the prior is over their distinct raw inputs); got "
+                         f"{type(feature_map).__name__}. Use features: reirl_torch.features.MLPFeatures, or l2_on='theta'.")
+    if hoeffding_delta is not None or bool((torch.as_tensor(epsilon) != 0).any()):
+        raise ValueError(f"{where} needs epsilon = 0 and hoeffding_delta = None (got epsilon={epsilon!r}, "
+                         f"hoeffding_delta={hoeffding_delta!r}): the epsilon box is in the features' basis. Drop them, or "
+                         "use l2_on='theta'.")
+    if not l2 > 0:
+        raise ValueError(f"{where} needs l2 > 0, got l2={l2!r}: the prior is what keeps the reward finite. Give l2 > 0 "
+                         "(e.g. 1.0).")
+    if regularization is not None:
+        raise ValueError(f"{where} with regularization={regularization!r}: the held-out selection needs a fixed feature "
+                         "map. Set l2 by hand (regularization: null).")
+    return l2_on
 
 
 def _regularization(value: Any, name: str) -> Any:
