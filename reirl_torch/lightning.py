@@ -614,6 +614,13 @@ class REIRLModule(L.LightningModule):
             (default grid :data:`reirl_torch.selection.DEFAULT_GRID`: l2 in {0.01, 0.1, 1, 10, 100, 1000} x
             epsilon scale {0, 1}, 5 folds over the demonstrations and the samples); the table is
             ``selection`` and is saved in the checkpoint. Needs a fixed feature map.
+        l2_on: ``"theta"`` (default): the prior is ``l2/2 |theta|^2``. ``"reward"`` (``optimizer="bilevel"`` with
+            ``MLPFeatures``, epsilon = 0): the prior is ``l2/2`` times the mean squared reward ``(theta . f(u))^2``
+            over the distinct inputs u of the data (:class:`reirl_torch.features.mlp.RewardPrior`), the same for
+            every feature weights phi that give the same reward, so the outer steps cannot shrink it by rescaling
+            or aligning the features. The fit then also stops on the outer problem: at the first step whose
+            reward, as a reward of the inputs themselves, meets Eq. (7) to ``residual_tol``
+            (``outer_residual``; no feature map can do better), and no step is taken on phi there.
         residual_tol: (default :data:`MODULE_RESIDUAL_TOL`) the fit stops (``trainer.should_stop``) at the end
             of the first epoch whose Eq. (7)
             residual, relative to the counts' unit, is at most this (no adaptive round pending); ``max_epochs``
@@ -654,6 +661,7 @@ class REIRLModule(L.LightningModule):
         trusted_modules: list[str] | None = None,
         regularization: str | None = None,
         residual_tol: float = MODULE_RESIDUAL_TOL,
+        l2_on: str = "theta",
     ) -> None:
         trusted = list(DEFAULT_TRUSTED_MODULES if trusted_modules is None else trusted_modules)
         check_trusted(feature_class_paths(features), trusted, where="REIRLModule(features=...)")  # before any import
@@ -675,7 +683,11 @@ class REIRLModule(L.LightningModule):
         gamma = gamma if gamma is not None else (model.gamma if model is not None else 0.99)
         if l2 is None:
             l2 = 0.0 if optimizer == "subgradient" else DEFAULT_L2
+        validation.check_l2_on(l2_on, optimizer, self.feature_map, epsilon, hoeffding_delta, l2, regularization)
         self.loss = REIRLLoss(self.feature_map, gamma=gamma, epsilon=epsilon, l2=l2)
+        self.outer_residual: float | None = None
+        """``l2_on="reward"``: the outer problem's residual at the last inner solve (``RewardPrior.outer_residual``)."""
+        self._reward_prior: tuple[int, Any] | None = None
         self._counts_cache: tuple[int, torch.Tensor, torch.Tensor] | None = None
         self.diagnostics: dict[str, float] = {}
         self.low_ess = False
@@ -798,6 +810,14 @@ class REIRLModule(L.LightningModule):
         cache = self._counts_cache
         if self.loss.distributed:
             return None
+        if self.hparams.l2_on == "reward" and getattr(self, "_last_batch", None) is not None:
+            # the prior is the plain l2 in the whitened basis (RewardPrior): Eq. (7) there
+            prior = self._reward_prior[1]
+            fe, fs, R, S = prior.whitened_counts(self.feature_map)
+            lw = self._batch_counts(self._last_batch)[2]
+            theta = S * (R.T @ self.theta.detach().to(torch.float64))
+            return fit_diagnostics(theta, fe, fs, None if lw is None else lw.detach(), 0.0, l2=float(self.loss.l2),
+                                   tolerance=self.hparams.residual_tol, hull_test=hull_test)
         if cache is None:
             batch = getattr(self, "_last_batch", None)
             if batch is None:
@@ -846,6 +866,24 @@ class REIRLModule(L.LightningModule):
 
         fe, fs, lw = self._batch_counts(batch)
         theta0 = self.theta.detach().to(torch.float64)
+        if self.hparams.l2_on == "reward":  # l2/2 mean_u r(u)^2: the plain l2 on the whitened counts (RewardPrior)
+            from reirl_torch.features.mlp import RewardPrior
+
+            if self._reward_prior is None or self._reward_prior[0] != id(batch):
+                self._reward_prior = (id(batch), RewardPrior.from_trajectories(
+                    self.feature_map, Trajectories(batch[keys.EXPERT], validate=False),
+                    Trajectories(batch[keys.SAMPLED], validate=False), self.loss.gamma))
+            prior = self._reward_prior[1]
+            fe_w, fs_w, R, S = prior.whitened_counts(self.feature_map)
+            init = S * (R.T @ theta0) if bool(torch.isfinite(theta0).all()) else None
+            res = fit_reirl(fe_w, fs_w, lw, 0.0, l2=float(self.loss.l2), tol=self.hparams.residual_tol, theta_init=init,
+                            warn=False, hull_test=False)
+            theta = R @ (res.theta / S)
+            with torch.no_grad():
+                self.loss.theta.copy_(theta.to(self.loss.theta.dtype))
+            self._inner_status = res.status
+            self.outer_residual = prior.outer_residual(self.feature_map, theta, lw, float(self.loss.l2))
+            return
         res = fit_reirl(fe, fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2), tol=self.hparams.residual_tol,
                         theta_init=theta0 if bool(torch.isfinite(theta0).all()) else None, warn=False,
                         optimizer="proximal" if bool((self.loss.epsilon > 0).any()) else "lbfgs", hull_test=False)
@@ -863,6 +901,12 @@ class REIRLModule(L.LightningModule):
             self._solve_theta(batch)
         out = self.loss(self._inputs(batch))
         loss = out["loss_dual"] + out["loss_l2"] if self.loss.l2 else out["loss_dual"]
+        outer_done = False
+        if self.hparams.l2_on == "reward":  # the prior on the reward, differentiable in phi (theta* fixed: envelope)
+            out["loss_l2"] = 0.5 * float(self.loss.l2) * self._reward_prior[1].mean_squared_reward(
+                self.feature_map, self.theta.detach())
+            loss = out["loss_dual"] + out["loss_l2"]
+            outer_done = self.outer_residual is not None and self.outer_residual <= self.hparams.residual_tol
         if not bool(torch.isfinite(loss.detach())):
             self.check_bounded(loss)
         logged = {
@@ -870,6 +914,8 @@ class REIRLModule(L.LightningModule):
             "loss_l2": out["loss_l2"].detach(),
             **{k: out[k] for k in ("ess", "ess_fraction", "feature_gap", "max_weight", "log_weight_spread", "theta_norm")},
         }
+        if self.outer_residual is not None:
+            logged["outer_residual"] = torch.tensor(self.outer_residual)
         self.diagnostics = {k: float(v) for k, v in logged.items()}
         frac = self.diagnostics["ess_fraction"]
         self.min_ess_fraction = frac if self.min_ess_fraction is None else min(self.min_ess_fraction, frac)
@@ -890,6 +936,8 @@ class REIRLModule(L.LightningModule):
             logged, prog_bar=True, on_step=True, on_epoch=False, batch_size=1,
             sync_dist=self.loss.distributed,  # the values are already global: averaging keeps them
         )
+        if outer_done:  # the outer problem is solved: no step on phi (and the fit stops at this epoch's end)
+            return None
         return loss
 
     def on_fit_end(self) -> None:
@@ -913,7 +961,15 @@ class REIRLModule(L.LightningModule):
         self.fit_diagnostics = self.current_diagnostics()
         if self.fit_diagnostics is not None:
             warn_if_untrusted(self.fit_diagnostics, "REIRLModule", stacklevel=2)
+        if self.hparams.l2_on == "reward" and self.outer_residual is not None and self.outer_residual > self.hparams.residual_tol:
+            warnings.warn(
+                f"REIRLModule(l2_on='reward'): the outer problem did not converge: the reward's Eq. (7) residual on the "
+                f"data's {self._reward_prior[1].num_inputs} distinct inputs is {self.outer_residual:.3g} > residual_tol = "
+                f"{self.hparams.residual_tol:g} after {self.current_epoch} epochs. Raise trainer.max_epochs, or give the "
+                "feature map more features than there are distinct inputs (num_features); with continuous inputs "
+                "the residual need not reach the tolerance.", RuntimeWarning, stacklevel=2)
         self._last_batch = None
+        self._reward_prior = None
         self.loss.distributed = False  # a loss evaluated later on one rank must not wait for the others
         self._counts_cache = None
 
@@ -934,6 +990,9 @@ class REIRLModule(L.LightningModule):
             diag = self.current_diagnostics_residual()
             if diag is not None and diag <= self.hparams.residual_tol:
                 self.trainer.should_stop = True
+        if (self.hparams.optimizer == "bilevel" and self.hparams.l2_on == "reward" and not self._rounds_pending(dm)
+                and self.outer_residual is not None and self.outer_residual <= self.hparams.residual_tol):
+            self.trainer.should_stop = True  # the outer problem's Eq. (7) holds on the inputs (RewardPrior)
         self.history.append({  # this epoch's fit, before any round it triggers adds samples
             "epoch": int(self.current_epoch),
             "num_samples": sum(len(t) for t in dm.sampled) if dm is not None and getattr(dm, "sampled", None) else None,
