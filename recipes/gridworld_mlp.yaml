@@ -1,17 +1,17 @@
 # Neural reward features on the gridworld: an MLP over the entered cell's per-cell state features, the
 # goal / -1 / 0 indicators of the cell (env_kwargs observation: cell_classes puts them in `observation`),
 # 3 inputs -> 64 -> 64 -> 8 sigmoid features, fitted bilevel (exact theta*(phi) to the residual tolerance at
-# every step, one Adam step on the MLP by the envelope theorem; docs/fit_trust.md).
-# Measured, seeds 0-4 (share of the expert's exact expected return, greedy policy of the learned reward):
-#   0.816 +- 0.101 (0.982, 0.734, 0.739, 0.799, 0.826), every fit status ok; 40-70 s per fit on 2 CPU cores.
-#   python benchmarks/bench_bilevel_mlp.py --seeds 5 --epochs 100 --optimizers bilevel
-# This is below the 0.9 target. The MLP can represent the true reward exactly (3 distinct inputs); what is
-# missing is regularization: the outer steps drive the fit toward the unregularized likelihood optimum
-# (|theta| = 21-55), whose goal / -1 trade-off plans worse than the linear class fit with l2 = 1
-# (recipes/gridworld.yaml). The earlier input, the raw (x, y) of the cell (observation: xy, in_dims [2]),
-# gives 0.596 +- 0.057 bilevel and 0.212 +- 0.957 with joint Adam: the reward is a random -1 / 0 pattern
-# over the cells, which an MLP on coordinates cannot represent even when regressed on the true reward of
-# every cell (greedy share -0.25 +- 0.10), and a goal-only reward already gives 0.63.
+# every step, Adam steps on the MLP by the envelope theorem; docs/fit_trust.md).
+# The prior is on the reward, not on theta (l2_on: reward): l2/2 times the mean squared reward theta . f(u) over
+# the distinct inputs u of the data (here the 3 cell classes), which no rescaling or alignment of the features
+# can shrink. Declared before the confirmation run, with the reason: with l2/2 |theta|^2 instead, the outer
+# steps saturate all 8 sigmoid features into goal indicators (uniform samples almost never enter the goal, so
+# the likelihood grows without bound along it and only the prior limits it): the -1 / 0 distinction is lost
+# and the fit plans like a goal-only reward (0.816 +- 0.101 on seeds 0-4). l2 = 1 is the library default,
+# unchanged. The fit stops when the reward meets Eq. (7) as a reward of the inputs themselves (the outer
+# problem's residual, which no feature map can beat); max_epochs is only a safety cap.
+# Measured (share of the expert's exact expected return, greedy policy of the learned reward): see
+# docs/fit_trust.md; python benchmarks/bench_bilevel_mlp.py --seeds 10 --epochs 100 --optimizers bilevel
 #   reirl fit --config recipes/gridworld_mlp.yaml && reirl evaluate --ckpt runs/fit/gridworld_mlp/last.ckpt
 # Output (set by `reirl fit`): runs/fit/<recipe>/version_<k>/{last.ckpt,metrics.csv,config.yaml,events*},
 # runs/fit/<recipe>/last.ckpt -> the newest version's last.ckpt.
@@ -29,6 +29,7 @@ model:
   optimizer: bilevel
   lr: 0.01
   l2: 1.0
+  l2_on: reward
   weight_decay: 0.0001
 data:
   env: gridworld
