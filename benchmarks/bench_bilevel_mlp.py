@@ -1,14 +1,20 @@
-"""The gridworld MLP recipe (recipes/gridworld_mlp.yaml) fitted jointly (Adam, as shipped) and bilevel
+"""The gridworld MLP recipe (recipes/gridworld_mlp.yaml) fitted jointly (Adam) and bilevel
 (``REIRLModule(optimizer="bilevel")``: exact theta*(phi) every step, Adam on phi by the envelope theorem):
-exact expected return of the greedy policy of the learned reward over the expert's, on 5 seeds.
+exact expected return of the greedy policy of the learned reward over the expert's, on several seeds.
 
-Declared before the run: the recipe's data, features, l2 (1.0), lr (0.01) and weight decay unchanged;
-only the optimizer (and the epoch cap given) differs; seeds 0-4 (``seed_everything`` and the data module's
-seed). ``--config`` runs another recipe of the same form (e.g. the earlier raw (x, y) input), and
-``--num-samples`` overrides its number of sampled trajectories.
+Declared before the run: the recipe's data, features, l2 (1.0), l2_on (``reward``: the prior on the reward
+over the data's distinct inputs), lr (0.01) and weight decay unchanged; only the optimizer (and the epoch cap
+given) differs; the run seed sets ``seed_everything`` and the data module's seed (demonstrations, samples,
+MLP initialization), while the gridworld (``env_kwargs.reward_seed``) stays the recipe's unless
+``--reward-seed`` names another one. ``--l2-on theta`` gives the earlier prior ``l2/2 |theta|^2``.
+``--config`` runs another recipe of the same form (e.g. the earlier raw (x, y) input), and ``--num-samples``
+overrides its number of sampled trajectories. Each record has the share, the fit's status, Eq. (7) residual,
+tilted ESS, |theta|, the RMS reward over the inputs, the outer residual (l2_on reward), the epochs run and
+the wall time of the fit.
 
-    python benchmarks/bench_bilevel_mlp.py [--seeds 5] [--epochs 100] [--optimizers adam bilevel]
-        [--config RECIPE.yaml] [--num-samples N]
+    python benchmarks/bench_bilevel_mlp.py [--seeds 5 | --seed-list 10 11 12] [--epochs 100]
+        [--optimizers adam bilevel] [--l2-on theta|reward] [--reward-seed R] [--config RECIPE.yaml]
+        [--num-samples N] [--out records.json]
 """
 
 from __future__ import annotations
@@ -52,6 +58,7 @@ def run(optimizer: str, seed: int, epochs: int, config: str = DEFAULT_CONFIG, nu
         trainer = L.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False, enable_progress_bar=False,
                             enable_model_summary=False, accelerator="cpu", deterministic=True)
         trainer.fit(module, datamodule=dm)
+    wall_s = round(time.perf_counter() - t0, 1)  # the fit (with its data collection), not the evaluation
     model = module.model
     greedy = greedy_policy_of_reward(model, module.feature_map, module.theta.detach())
     share = float(expected_return(model, greedy) / expected_return(model, expert_policy(model)))
@@ -61,7 +68,23 @@ def run(optimizer: str, seed: int, epochs: int, config: str = DEFAULT_CONFIG, nu
             "share_of_expert": share, "epochs": int(trainer.current_epoch),
             "theta_norm": float(module.theta.detach().norm()), "status": None if d is None else d.status,
             "residual": None if d is None else d.optimality_residual, "tilted_ess": None if d is None else d.tilted_ess,
-            "outer_residual": module.outer_residual, "wall_s": round(time.perf_counter() - t0, 1)}
+            "outer_residual": module.outer_residual, "reward_rms": reward_rms(module, dm),
+            "wall_s": wall_s}
+
+
+def reward_rms(module, dm) -> float:
+    """Root mean squared learned reward over the distinct inputs of the data (the scale the reward prior bounds)."""
+    import torch
+
+    from reirl_torch import keys
+    from reirl_torch.data import Trajectories
+    from reirl_torch.features.mlp import RewardPrior
+
+    batch = dm.batch()
+    prior = RewardPrior.from_trajectories(module.feature_map, Trajectories(batch[keys.EXPERT], validate=False),
+                                          Trajectories(batch[keys.SAMPLED], validate=False), module.loss.gamma)
+    with torch.no_grad():
+        return float(prior.mean_squared_reward(module.feature_map, module.theta.detach()).sqrt())
 
 
 def main() -> None:
