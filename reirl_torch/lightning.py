@@ -835,11 +835,17 @@ class REIRLModule(L.LightningModule):
         is not finite: the dual is unbounded on these samples."""
         limit = self.hparams.max_theta_norm
         norm = float(self.theta.detach().norm())
+        if self.hparams.l2_on == "reward" and self._reward_prior is not None:
+            # the prior bounds the reward, not theta (nearly collinear features need a large theta for a finite
+            # reward): the check is on the root mean squared reward over the inputs
+            with torch.no_grad():
+                norm = float(self._reward_prior[1].mean_squared_reward(self.feature_map, self.theta.detach()).sqrt())
         bad_loss = loss is not None and not bool(torch.isfinite(loss.detach()))
         if bad_loss or (limit is not None and norm > limit) or not math.isfinite(norm):
             l2 = self.loss.l2
             raise UnboundedDualError(
-                f"the RE-IRL dual looks unbounded on these samples: |theta| = {norm:.3g}"
+                f"the RE-IRL dual looks unbounded on these samples: "
+                + ("the RMS reward on the inputs" if self.hparams.l2_on == "reward" else "|theta|") + f" = {norm:.3g}"
                 + (f" > max_theta_norm = {limit:g}" if limit is not None and norm > limit else "")
                 + (f", loss = {float(loss.detach()):.3g}" if bad_loss else "")
                 + f" (epoch {self.current_epoch}, l2 = {l2:g}). The expert's feature counts lie outside the convex hull "
