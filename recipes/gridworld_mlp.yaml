@@ -10,8 +10,11 @@
 # and the fit plans like a goal-only reward (0.816 +- 0.101 on seeds 0-4). l2 = 1 is the library default,
 # unchanged. The fit stops when the reward meets Eq. (7) as a reward of the inputs themselves (the outer
 # problem's residual, which no feature map can beat); max_epochs is only a safety cap.
-# Measured (share of the expert's exact expected return, greedy policy of the learned reward): see
-# docs/fit_trust.md; python benchmarks/bench_bilevel_mlp.py --seeds 10 --epochs 100 --optimizers bilevel
+# Measured (share of the expert's exact expected return, greedy policy of the learned reward; every fit status
+# ok, Eq. (7) and outer residual <= 1e-5, 1 epoch, 2-6 s per fit): 0.940 +- 0.040 on run seeds 0-4, 0.921 +- 0.023
+# on seeds 5-9 (development seeds 10-14: 0.951 +- 0.031); on another gridworld (reward_seed 1), 0.794 +- 0.287,
+# where one seed (0.286) fails as the linear class fit does at every l2 (docs/fit_trust.md).
+#   python benchmarks/bench_bilevel_mlp.py --seeds 10 --epochs 100 --optimizers bilevel
 #   reirl fit --config recipes/gridworld_mlp.yaml && reirl evaluate --ckpt runs/fit/gridworld_mlp/last.ckpt
 # Output (set by `reirl fit`): runs/fit/<recipe>/version_<k>/{last.ckpt,metrics.csv,config.yaml,events*},
 # runs/fit/<recipe>/last.ckpt -> the newest version's last.ckpt.
