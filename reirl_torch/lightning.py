@@ -810,7 +810,7 @@ class REIRLModule(L.LightningModule):
         cache = self._counts_cache
         if self.loss.distributed:
             return None
-        if self.hparams.l2_on == "reward" and getattr(self, "_last_batch", None) is not None:
+        if self.hparams.l2_on == "reward" and getattr(self, "_last_batch", None) is not None and self._reward_prior is not None:
             # the prior is the plain l2 in the whitened basis (RewardPrior): Eq. (7) there
             prior = self._reward_prior[1]
             fe, fs, R, S = prior.whitened_counts(self.feature_map)
