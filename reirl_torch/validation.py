@@ -853,13 +853,11 @@ def check_l2_on(l2_on: str, optimizer: str, feature_map: Any, epsilon: Any, hoef
     _l2_on(l2_on, "l2_on")
     if l2_on == "theta":
         return l2_on
-    from reirl_torch.features.mlp import MLPFeatures
-
     where = "REIRLModule(l2_on='reward')"
     if optimizer != "bilevel":
         raise ValueError(f"{where} is the prior of the bilevel fit of a learnable feature map; got optimizer={optimizer!r}. "
                          "Use optimizer='bilevel', or l2_on='theta'.")
-    if not isinstance(feature_map, MLPFeatures):
+    if not callable(getattr(feature_map, "features_of_inputs", None)):  # MLPFeatures (duck-typed: no upward import)
         raise ValueError(f"{where} needs MLPFeatures (the prior is over their distinct raw inputs); got "
                          f"{type(feature_map).__name__}. Use features: reirl_torch.features.MLPFeatures, or l2_on='theta'.")
     if hoeffding_delta is not None or bool((torch.as_tensor(epsilon) != 0).any()):
