@@ -232,8 +232,10 @@ def test_cartpole_discrete_episodes_are_masked_and_weighted(tmp_path):
     with pytest.warns(RuntimeWarning, match="theta = 0 is the optimum"):
         _trainer(tmp_path / "wide", 1).fit(wide, datamodule=dm)
     assert wide.theta.abs().max() < 1e-3
-    # thresholds that bind on some features: L-BFGS treats the kinks as smooth and says how far it stopped
+    # thresholds that bind on some features: torch's L-BFGS step (what a DDP fit takes; forced here on one
+    # process) treats the kinks as smooth and says how far it stopped
     kinked = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=0.99, l2=1.0, lbfgs_max_iter=50, hoeffding_delta=0.9)
+    kinked._exact_theta_solve = lambda: False  # the torch L-BFGS step that DDP fits take
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         _trainer(tmp_path / "kinked", 1).fit(kinked, datamodule=dm)
@@ -244,6 +246,13 @@ def test_cartpole_discrete_episodes_are_masked_and_weighted(tmp_path):
     residual = optimality_residual(kinked.theta, fe, fs, dm.sampled[0].log_importance_weights(), kinked.loss.epsilon, l2=1.0)
     warned = [w for w in caught if "optimality condition" in str(w.message) or "theta = 0 is the optimum" in str(w.message)]
     assert residual > 1.0 and len(warned) == 1 and "optimality condition" in str(warned[0].message)
+    # the default on one process: fit_reirl's exact solve, whose solver handles the kinks
+    solved = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=0.99, l2=1.0, hoeffding_delta=0.9)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _trainer(tmp_path / "solved", 3).fit(solved, datamodule=dm)
+    assert not [w for w in caught if "optimality condition" in str(w.message)]
+    assert solved.fit_diagnostics.converged
     # the exact path: optimizer="proximal" meets the condition and matches fit_reirl's FISTA on the same counts
     exact = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=0.99, l2=1.0, lbfgs_max_iter=2000,
                         hoeffding_delta=0.9, optimizer="proximal")
@@ -325,13 +334,15 @@ def test_model_free_rounds_mixture_weights_and_exact_resume(tmp_path, demos_file
 
 
 def test_max_rounds_stops_the_rounds_and_history_keeps_every_epoch(tmp_path, demos_file):
-    """max_rounds = 2 with a round after every epoch: epochs 0 and 1 add rounds, epochs 2 and 3 only fit."""
+    """max_rounds = 2 with a round after every epoch: epochs 0 and 1 add rounds, epoch 2 only fits, and the fit
+    stops there (theta solved exactly, no round pending) although max_epochs is 4."""
     kw = {"features": LINEAR, "gamma": 0.99, "l2": 1.0, "lbfgs_max_iter": 3}
     dm_kw = {"resample_every": 1, "resample_size": 8, "max_rounds": 2, "round_trainer": "test_grid", "sampling_policy": None}
     module, dm = _fit(tmp_path / "r", demos_file, 4, kw, dm_kw)
     assert dm.round_sizes() == [16, 8, 8] and dm.round_log_probs.shape == (3, 32)
-    assert [h["epoch"] for h in module.history] == [0, 1, 2, 3]
-    assert [h["num_samples"] for h in module.history] == [16, 24, 32, 32]  # each epoch's fit, before its round
+    assert [h["epoch"] for h in module.history] == [0, 1, 2]
+    assert [h["num_samples"] for h in module.history] == [16, 24, 32]  # each epoch's fit, before its round
+    assert module.fit_diagnostics.converged
     assert module.history[-1]["theta"] == module.theta.tolist()
     assert all(0 < h["ess"] <= h["num_samples"] + 1e-9 for h in module.history)
     with pytest.raises(ValueError, match="max_rounds"):

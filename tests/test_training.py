@@ -82,9 +82,11 @@ def test_same_seed_same_theta_and_checkpoint_roundtrip(tmp_path):
 
 
 def test_resumed_fit_ends_at_same_theta(tmp_path):
-    full, full_trainer = _fit(tmp_path / "full", 6)
-    _fit(tmp_path / "part", 3)  # "interrupted" after 3 epochs
-    resumed, trainer = _fit(tmp_path / "part", 6, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt")
+    # a fit that takes several epochs (Adam steps; the default lbfgs solves theta exactly in its first epoch)
+    kw = {"optimizer": "adam", "lr": 0.05, "l2": 1.0}
+    full, full_trainer = _fit(tmp_path / "full", 6, module_kw=kw)
+    _fit(tmp_path / "part", 3, module_kw=kw)  # "interrupted" after 3 epochs
+    resumed, trainer = _fit(tmp_path / "part", 6, module_kw=kw, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt")
     # the resumed fit runs past the interruption and stops where the uninterrupted one did (the epoch cap, or
     # the first epoch whose Eq. (7) residual meets the tolerance)
     assert trainer.current_epoch == full_trainer.current_epoch > 3
@@ -267,3 +269,16 @@ def test_gridworld_cell_class_observation_and_an_mlp_over_it_represents_the_rewa
         opt.step()
     share = expected_return(m, greedy_policy(m, theta.detach(), fm)) / expected_return(m, expert_policy(m))
     assert float(loss.detach()) < 1e-2 and float(share) > 0.99
+
+
+def test_lbfgs_fit_of_a_fixed_feature_map_is_exact_whatever_the_epoch_cap(tmp_path):
+    """optimizer='lbfgs' on fixed features (one process) solves theta with fit_reirl at every epoch: one epoch
+    already meets the residual tolerance, and theta equals fit_reirl's on the same counts."""
+    from reirl_torch.fit import fit_reirl
+
+    module, trainer = _fit(tmp_path, 1)
+    d = module.fit_diagnostics
+    assert d is not None and d.converged and d.optimality_residual <= module.hparams.residual_tol
+    fe, fs, lw = module._batch_counts(trainer.datamodule.batch())
+    ref = fit_reirl(fe, fs, lw, 0.0, l2=1.0, tol=module.hparams.residual_tol, warn=False)
+    torch.testing.assert_close(module.theta.to(torch.float64), ref.theta, rtol=1e-4, atol=1e-5)

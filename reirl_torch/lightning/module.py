@@ -46,6 +46,11 @@ leaves a relative Eq. (7) residual of ~1e-6 when |theta| is ~50 (measured on the
 :func:`reirl_torch.fit.fit_reirl` works in float64 and uses 1e-6."""
 
 
+_UNBOUNDED_FIX = ("Change one of: add or raise l2 (model.l2, e.g. 1.0), sample more trajectories (data.num_samples), "
+                  "sample closer to the expert (adaptive rounds: data.resample_every), use a baseline U / sampling "
+                  "policy that covers the expert's behaviour, or use fewer / bounded features.")
+
+
 class UnboundedDualError(ValueError):
     """The RE-IRL dual is unbounded on these samples: theta runs off to infinity (-g(theta) -> -inf)."""
 
@@ -62,14 +67,18 @@ class REIRLModule(L.LightningModule):
         epsilon: slack of constraint (3); ignored when ``hoeffding_delta`` is set.
         hoeffding_delta: set epsilon by Hoeffding's bound (section 4.1) with this delta, from the
             number and length of the demonstrations and the feature ranges seen in the data.
-        optimizer: ``"lbfgs"`` (full batch; one epoch = one L-BFGS step of ``lbfgs_max_iter`` iterations)
+        optimizer: ``"lbfgs"`` (full batch; for a fixed feature map on one process every epoch solves theta
+            exactly, :func:`reirl_torch.fit.fit_reirl` in float64 in the counts' unit to ``residual_tol``,
+            warm-started, so the fit ends converged whatever ``max_epochs``; under DDP or with learnable
+            features one epoch = one torch L-BFGS step of ``lbfgs_max_iter`` iterations)
             or ``"adam"`` or ``"subgradient"`` (the paper's Eq. (8) ascent from theta = 0 with a fixed step
             size ``lr``, ``alpha_i = +1`` at ``theta_i = 0`` (:class:`reirl_torch.fit.Eq8Subgradient`);
             ``subgradient_steps`` steps per epoch, so ``max_epochs * subgradient_steps`` in all) or
             ``"proximal"`` (fixed feature maps: proximal gradient with exact soft thresholding of
             ``sum_i eps_i |theta_i|``, :class:`reirl_torch.fit.ProximalGradient`, ``lbfgs_max_iter``
             updates per epoch; use it when ``epsilon`` or ``hoeffding_delta`` is set: L-BFGS treats the
-            kinks at theta_i = 0 as smooth, can stall, and then warns at the end of the fit).
+            kinks at theta_i = 0 as smooth, can stall, and then warns at the end of the fit; for a fixed
+            feature map on one process it is the exact solve as ``"lbfgs"``, whose solver handles the kinks).
             ``"bilevel"`` (learnable feature maps): every step solves theta*(phi) exactly for the current
             feature weights phi (:func:`reirl_torch.fit.fit_reirl`, to ``residual_tol``, warm-started), then
             takes one Adam step on phi along the partial gradient of -g at theta* (the envelope theorem:
@@ -323,10 +332,7 @@ class REIRLModule(L.LightningModule):
                 + (f" > max_theta_norm = {limit:g}" if limit is not None and norm > limit else "")
                 + (f", loss = {float(loss.detach()):.3g}" if bad_loss else "")
                 + f" (epoch {self.current_epoch}, l2 = {l2:g}). The expert's feature counts lie outside the convex hull "
-                "of the sampled counts, so -g(theta) -> -inf as theta grows. Change one of: add or raise l2 "
-                "(model.l2, e.g. 1.0), sample more trajectories (data.num_samples), sample closer to the expert "
-                "(adaptive rounds: data.resample_every), use a baseline U / sampling policy that covers the expert's "
-                "behaviour, or use fewer / bounded features."
+                "of the sampled counts, so -g(theta) -> -inf as theta grows. " + _UNBOUNDED_FIX
             )
 
     def _batch_counts(self, batch: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -341,7 +347,8 @@ class REIRLModule(L.LightningModule):
         return fe, fs, lw
 
     def _solve_theta(self, batch: TensorDict) -> None:
-        """Bilevel inner problem: theta*(phi) for the current feature weights, exactly (to residual_tol)."""
+        """theta*(phi) for the current feature weights (bilevel inner problem; for fixed features the whole
+        fit), exactly: :func:`reirl_torch.fit.fit_reirl` to ``residual_tol``, warm-started from theta."""
         from reirl_torch.fit import fit_reirl
 
         fe, fs, lw = self._batch_counts(batch)
@@ -367,6 +374,11 @@ class REIRLModule(L.LightningModule):
         res = fit_reirl(fe, fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2), tol=self.hparams.residual_tol,
                         theta_init=theta0 if bool(torch.isfinite(theta0).all()) else None, warn=False,
                         optimizer="proximal" if bool((self.loss.epsilon > 0).any()) else "lbfgs", hull_test=False)
+        if res.status == "unbounded":  # the exact LP test (fit_reirl), before any step: not a result
+            raise UnboundedDualError(
+                f"the RE-IRL dual is unbounded on these samples (epoch {self.current_epoch}, l2 = {float(self.loss.l2):g}): "
+                f"the expert's feature counts (within the epsilon box) lie outside the convex hull of the "
+                f"{fs.shape[0]} sampled counts (exact LP test), so -g(theta) -> -inf as theta grows. " + _UNBOUNDED_FIX)
         with torch.no_grad():
             self.loss.theta.copy_(res.theta.to(self.loss.theta.dtype))
         self._inner_status = res.status
@@ -378,6 +390,8 @@ class REIRLModule(L.LightningModule):
         if self.hparams.optimizer == "bilevel":
             if self.loss.distributed:
                 raise ValueError("REIRLModule(optimizer='bilevel') runs on one process; use optimizer='adam' under DDP.")
+            self._solve_theta(batch)
+        elif getattr(self, "_exact", False):  # convergence, not budgets: theta exactly optimal for these samples
             self._solve_theta(batch)
         out = self.loss(self._inputs(batch))
         loss = out["loss_dual"] + out["loss_l2"] if self.loss.l2 else out["loss_dual"]
@@ -488,7 +502,18 @@ class REIRLModule(L.LightningModule):
         dm.adaptive_round(self)  # the data module's kind of round (exact-model or model-free)
         self._counts_cache = None
 
+    def _exact_theta_solve(self) -> bool:
+        """Whether every epoch solves theta exactly (``lbfgs`` / ``proximal``, fixed features, one process)."""
+        trainer = self._trainer
+        world = trainer.world_size if trainer is not None else 1
+        return self.hparams.optimizer in ("lbfgs", "proximal") and not self._learnable_features() and world == 1
+
     def configure_optimizers(self):
+        if self._exact_theta_solve():  # theta is set by fit_reirl in training_step: no torch optimizer step
+            warnings.filterwarnings("ignore", message=r".*configure_optimizers.*returned.*None.*")
+            self._exact = True
+            return None
+        self._exact = False
         if self.hparams.optimizer == "lbfgs":
             return torch.optim.LBFGS(
                 self.parameters(), lr=self.hparams.lr, max_iter=self.hparams.lbfgs_max_iter, history_size=20,
