@@ -111,7 +111,8 @@ def test_two_process_ddp_fit_equals_the_one_process_fit(tmp_path):
         assert one["local_samples"] == 50 and (r0["local_samples"], r1["local_samples"]) == (26, 24)
         assert r0["theta"] == r1["theta"], "theta differs across ranks"
         assert r0["losses"] == r1["losses"]
-        assert len(r0["losses"]) == len(one["losses"]) > 3, name
+        # lbfgs on fixed features solves theta exactly in its first epoch, on the gathered counts under DDP
+        assert len(r0["losses"]) == len(one["losses"]) >= (1 if name == "lbfgs" else 4), name
         assert max(abs(x - y) for x, y in zip(r0["theta"], one["theta"])) < 1e-6, (name, r0["theta"], one["theta"])
         assert max(abs(x - y) for x, y in zip(r0["losses"], one["losses"])) < 1e-6
         assert r0["epsilon"] == pytest.approx(one["epsilon"], abs=1e-12)  # Hoeffding ranges over all ranks

@@ -67,10 +67,11 @@ class REIRLModule(L.LightningModule):
         epsilon: slack of constraint (3); ignored when ``hoeffding_delta`` is set.
         hoeffding_delta: set epsilon by Hoeffding's bound (section 4.1) with this delta, from the
             number and length of the demonstrations and the feature ranges seen in the data.
-        optimizer: ``"lbfgs"`` (full batch; for a fixed feature map on one process every epoch solves theta
+        optimizer: ``"lbfgs"`` (full batch; for a fixed feature map every epoch solves theta
             exactly, :func:`reirl_torch.fit.fit_reirl` in float64 in the counts' unit to ``residual_tol``,
-            warm-started, so the fit ends converged whatever ``max_epochs``; under DDP or with learnable
-            features one epoch = one torch L-BFGS step of ``lbfgs_max_iter`` iterations)
+            warm-started, so the fit ends converged whatever ``max_epochs``; under DDP every rank solves the
+            same problem on the gathered counts; with learnable features one epoch = one torch L-BFGS step
+            of ``lbfgs_max_iter`` iterations)
             or ``"adam"`` or ``"subgradient"`` (the paper's Eq. (8) ascent from theta = 0 with a fixed step
             size ``lr``, ``alpha_i = +1`` at ``theta_i = 0`` (:class:`reirl_torch.fit.Eq8Subgradient`);
             ``subgradient_steps`` steps per epoch, so ``max_epochs * subgradient_steps`` in all) or
@@ -78,7 +79,7 @@ class REIRLModule(L.LightningModule):
             ``sum_i eps_i |theta_i|``, :class:`reirl_torch.fit.ProximalGradient`, ``lbfgs_max_iter``
             updates per epoch; use it when ``epsilon`` or ``hoeffding_delta`` is set: L-BFGS treats the
             kinks at theta_i = 0 as smooth, can stall, and then warns at the end of the fit; for a fixed
-            feature map on one process it is the exact solve as ``"lbfgs"``, whose solver handles the kinks).
+            feature map it is the exact solve as ``"lbfgs"``, whose solver handles the kinks).
             ``"bilevel"`` (learnable feature maps): every step solves theta*(phi) exactly for the current
             feature weights phi (:func:`reirl_torch.fit.fit_reirl`, to ``residual_tol``, warm-started), then
             takes one Adam step on phi along the partial gradient of -g at theta* (the envelope theorem:
@@ -371,6 +372,7 @@ class REIRLModule(L.LightningModule):
             self._inner_status = res.status
             self.outer_residual = prior.outer_residual(self.feature_map, theta, lw, float(self.loss.l2))
             return
+        fs, lw = self._all_sample_counts(fs, lw)
         res = fit_reirl(fe, fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2), tol=self.hparams.residual_tol,
                         theta_init=theta0 if bool(torch.isfinite(theta0).all()) else None, warn=False,
                         optimizer="proximal" if bool((self.loss.epsilon > 0).any()) else "lbfgs", hull_test=False)
@@ -382,6 +384,7 @@ class REIRLModule(L.LightningModule):
         with torch.no_grad():
             self.loss.theta.copy_(res.theta.to(self.loss.theta.dtype))
         self._inner_status = res.status
+        self._inner_converged = res.diagnostics is not None and bool(res.diagnostics.converged)
 
     def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor:
         # |theta| is checked after each optimizer step (on_train_epoch_end), not here: an L-BFGS line search
@@ -484,6 +487,9 @@ class REIRLModule(L.LightningModule):
             diag = self.current_diagnostics_residual()
             if diag is not None and diag <= self.hparams.residual_tol:
                 self.trainer.should_stop = True
+        if (getattr(self, "_exact", False) and self.loss.distributed and getattr(self, "_inner_converged", False)
+                and not self._rounds_pending(dm)):
+            self.trainer.should_stop = True  # DDP: every rank solved the same gathered problem to the tolerance
         if (self.hparams.optimizer == "bilevel" and self.hparams.l2_on == "reward" and not self._rounds_pending(dm)
                 and self.outer_residual is not None and self.outer_residual <= self.hparams.residual_tol):
             self.trainer.should_stop = True  # the outer problem's Eq. (7) holds on the inputs (RewardPrior)
@@ -503,10 +509,21 @@ class REIRLModule(L.LightningModule):
         self._counts_cache = None
 
     def _exact_theta_solve(self) -> bool:
-        """Whether every epoch solves theta exactly (``lbfgs`` / ``proximal``, fixed features, one process)."""
-        trainer = self._trainer
-        world = trainer.world_size if trainer is not None else 1
-        return self.hparams.optimizer in ("lbfgs", "proximal") and not self._learnable_features() and world == 1
+        """Whether every epoch solves theta exactly (``lbfgs`` / ``proximal`` on a fixed feature map)."""
+        return self.hparams.optimizer in ("lbfgs", "proximal") and not self._learnable_features()
+
+    def _all_sample_counts(self, fs: torch.Tensor, lw: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """Under DDP: every rank's sample counts and ln U/pi, concatenated in rank order, which is the one-process
+        order (rank r holds the consecutive chunks r takes), so every rank solves the same problem as one process."""
+        if not self.loss.distributed:
+            return fs, lw
+        import torch.distributed as dist
+
+        parts: list[Any] = [None] * dist.get_world_size()
+        dist.all_gather_object(parts, (fs.cpu(), None if lw is None else lw.cpu()))
+        fs = torch.cat([q[0] for q in parts]).to(fs.device)
+        lw = None if parts[0][1] is None else torch.cat([q[1] for q in parts]).to(fs.device)
+        return fs, lw
 
     def configure_optimizers(self):
         if self._exact_theta_solve():  # theta is set by fit_reirl in training_step: no torch optimizer step
