@@ -232,8 +232,8 @@ def test_cartpole_discrete_episodes_are_masked_and_weighted(tmp_path):
     with pytest.warns(RuntimeWarning, match="theta = 0 is the optimum"):
         _trainer(tmp_path / "wide", 1).fit(wide, datamodule=dm)
     assert wide.theta.abs().max() < 1e-3
-    # thresholds that bind on some features: torch's L-BFGS step (forced here on a fixed feature map;
-    # process) treats the kinks as smooth and says how far it stopped
+    # thresholds that bind on some features: torch's L-BFGS step (forced here on a fixed feature map)
+    # treats the kinks as smooth and says how far it stopped
     kinked = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=0.99, l2=1.0, lbfgs_max_iter=50, hoeffding_delta=0.9)
     kinked._exact_theta_solve = lambda: False  # the torch L-BFGS step (what learnable feature maps take)
     with warnings.catch_warnings(record=True) as caught:
