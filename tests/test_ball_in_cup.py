@@ -21,7 +21,7 @@ from reirl_torch.envs.ball_in_cup import (
     trajectory_outcome,
 )
 from reirl_torch.reproduce.ball_in_cup import (
-    PERTURBATION_NORM,
+    REGIMES,
     BallInCupTask,
     ExplorationMixture,
     fit_reirl_theta,
@@ -103,21 +103,51 @@ def test_movement_primitive_ends_at_rest(task):
     assert torch.allclose(a[..., :2].norm(dim=-1), ar[..., :2].norm(dim=-1), atol=1e-9)
 
 
-def test_demos_catch_and_perturbed_miss(task):
+def test_demos_catch_vary_and_held_out_share_no_base(task):
     demos = load_demos()
-    assert demos["params"].shape[0] == 17
-    assert sorted(torch.cat([demos["expert_index"], demos["heldout_index"]]).tolist()) == list(range(17))
+    n_exp, n_held = len(demos["expert_index"]), len(demos["heldout_index"])
+    assert (n_exp, n_held) == (10, 21) and demos["params"].shape[0] == 31
+    assert sorted(torch.cat([demos["expert_index"], demos["heldout_index"]]).tolist()) == list(range(31))
     out = task.evaluate(demos["params"])
-    assert bool(out["clean"].all()), "all 17 synthesized movements are clean catches"
+    assert bool(out["clean"].all()), "every synthesized movement is a clean catch"
+    # held-out movements share no base catch with the demonstrations
+    assert not set(demos["base"][demos["heldout_index"]].tolist()) & set(demos["base"][demos["expert_index"]].tolist())
+    # timing varies: re-timed by 0.85-1.15, entry steps spread over more than 0.1 s
+    assert float(demos["warp"].min()) >= 0.85 and float(demos["warp"].max()) <= 1.15
+    assert int(out["entry_step"].max() - out["entry_step"].min()) > 10
     held = demos["params"][demos["heldout_index"]]
-    zp, tries = perturb_movements(task, held, torch.Generator().manual_seed(0))
-    outp = task.evaluate(zp)
-    assert not bool(outp["caught"].any())
-    assert bool((outp["rim_distance"] >= 0.03).all())
-    assert torch.allclose((zp - held).norm(dim=1), torch.full((7,), PERTURBATION_NORM, dtype=torch.float64))
-    assert bool((tries >= 1).all())
+    for norm in REGIMES.values():
+        zp, tries = perturb_movements(task, held, torch.Generator().manual_seed(0), norm=norm)
+        outp = task.evaluate(zp)
+        assert not bool(outp["caught"].any())
+        assert bool((outp["rim_distance"] >= 0.03).all())
+        assert torch.allclose((zp - held).norm(dim=1), torch.full((n_held,), norm, dtype=torch.float64))
+        assert bool((tries >= 1).all())
     with pytest.raises(ValueError, match="norm"):
         perturb_movements(task, held, torch.Generator().manual_seed(0), norm=-1.0)
+
+
+def test_time_warp_keeps_rest_and_retimes():
+    mp = MovementPrimitive()
+    z = load_demos()["params"][:2]
+    assert torch.allclose(mp.time_warp(z, 1.0), z, atol=1e-8)
+    a = mp.accelerations(mp.time_warp(z, 1.1))
+    assert float(a.sum(1).abs().max()) < 1e-9  # the cup still ends at rest
+    # the slower movement's cup path has its peak speed later
+    v, vw = mp.accelerations(z).cumsum(1).norm(dim=-1), a.cumsum(1).norm(dim=-1)
+    assert bool((vw.argmax(1) > v.argmax(1)).all())
+    with pytest.raises(ValueError, match="factor"):
+        mp.time_warp(z, 0.0)
+
+
+def test_search_check_reaches_the_catch_from_the_catch(task):
+    from reirl_torch.reproduce.ball_in_cup import evaluate_reward, true_objective
+
+    held = load_demos()["params"][load_demos()["heldout_index"]][:3]
+    small = {"population": 4, "elites": 2, "iterations": 2, "std_floor_fraction": 0.25}
+    res = evaluate_reward(task, true_objective(), held, held, 2.0, torch.Generator().manual_seed(0), small)
+    # the search's first candidate is its start: starting at the catch, it reaches the catch's own reward
+    assert res["search_reaches"] == 1.0 and res["starts"] == 3 and res["test_rollouts"] == 3 * 4 * 2 + 3
 
 
 def test_features_shape_and_names(task):
@@ -198,7 +228,30 @@ def test_spearman():
     assert spearman(torch.ones(3), a[:3]) == 0.0
 
 
-def test_mmp_policy_search_counts_rollouts_and_learns():
+def test_mmp_hinge_solve_is_certified_optimal():
+    from reirl_torch.baselines.mmp_continuous import mmp_hinge_solve
+
+    g = torch.Generator().manual_seed(0)
+    F = torch.randn(60, 5, generator=g, dtype=torch.float64)
+    fhat = torch.randn(5, generator=g, dtype=torch.float64) + 1.0
+    loss = (F - fhat).abs().mean(1)
+    lam = 0.1
+
+    def c(th):
+        return 0.5 * lam * th @ th + (F @ th + loss).max() - th @ fhat
+
+    sol = mmp_hinge_solve(fhat, F, loss, regularization=lam, tol=1e-9)
+    assert sol.converged and sol.gap <= 1e-9 * max(1.0, abs(sol.objective))
+    assert float(c(sol.theta)) == pytest.approx(sol.objective)
+    # no perturbation lowers the objective (it is the minimum up to the certified gap)
+    for _ in range(50):
+        d = 1e-3 * torch.randn(5, generator=g, dtype=torch.float64)
+        assert float(c(sol.theta + d)) >= sol.objective - 1e-9
+    with pytest.raises(ValueError, match="regularization"):
+        mmp_hinge_solve(fhat, F, loss, regularization=0.0)
+
+
+def test_mmp_policy_search_counts_rollouts_converges_and_learns():
     from reirl_torch.baselines.mmp_continuous import mmp_policy_search
 
     # 1-D movements z; features = closeness to +1 and to -1; the expert sits at +1.
@@ -212,13 +265,17 @@ def test_mmp_policy_search_counts_rollouts_and_learns():
         return counts(z)
 
     explore = lambda m, g: 2 * torch.randn(m, 1, generator=g, dtype=torch.float64)  # noqa: E731
-    res = mmp_policy_search(counts(torch.ones(1, 1))[0], counts_of, explore, rollouts_per_step=30, steps=6,
+    res = mmp_policy_search(counts(torch.ones(1, 1))[0], counts_of, explore, rollouts_per_step=30, steps=20,
                             generator=torch.Generator().manual_seed(0))
-    assert res.rollouts == sum(calls) == 6 * 30 and len(res.hinge) == 6
+    assert res.rollouts == sum(calls) == 30 * res.rounds and res.converged and res.rounds < 20
+    assert len(res.violation) == res.rounds - 1 and res.violation[-1] <= 0.01
     grid = torch.linspace(-2, 2, 81, dtype=torch.float64)[:, None]
     assert float(grid[(counts(grid) @ res.theta).argmax()]) > 0.0  # the learned reward prefers the expert side
     one = torch.ones(1, 1, dtype=torch.float64)
     assert float(((counts(one) - counts(-one)) @ res.theta)[0]) > 0
+    capped = mmp_policy_search(counts(torch.ones(1, 1))[0], counts, explore, rollouts_per_step=30, steps=1,
+                               generator=torch.Generator().manual_seed(0))
+    assert not capped.converged and capped.rounds == 1  # one round cannot check convergence: reported as such
     with pytest.raises(ValueError, match="rollouts_per_step"):
         mmp_policy_search(torch.zeros(2), counts_of, explore, rollouts_per_step=2)
 
@@ -226,33 +283,37 @@ def test_mmp_policy_search_counts_rollouts_and_learns():
 def test_quick_reproduce(tmp_path):
     recs = reproduce_ball_in_cup(quick=True, out=tmp_path, verbose=False)
     methods = {r["method"] for r in recs}
-    assert methods == {"reirl", "reirl_auto", "mmp", "expert_reward", "random_theta", "in_cup_only"}
+    assert methods == {"reirl", "reirl_auto", "mmp", "mean_difference", "true_objective", "random_theta"}
+    assert {r["regime"] for r in recs} == set(REGIMES)
     for r in recs:
-        # a failed fit (unbounded / unconverged dual) is recorded without a success rate: it is not a result
-        assert (0.0 <= r["success_rate"] <= 1.0) if r["status"] == "ok" else r["success_rate"] is None
+        # a failed fit (unbounded dual / unconverged fit or hinge) is recorded without a success rate
+        if r["status"] == "ok":
+            assert 0.0 <= r["success_rate"] <= 1.0 and r["successes"] == round(r["success_rate"] * r["starts"])
+            assert 0.0 <= r["search_reaches"] <= 1.0 and r["test_rollouts"] > 0
+        else:
+            assert r["success_rate"] is None and r["search_reaches"] is None and r["test_rollouts"] == 0
         assert -1.0 <= r["spearman"] <= 1.0
-        assert r["num_samples"] in (30, 60) or (r["num_samples"] is None and r["method"] not in ("reirl", "reirl_auto", "mmp"))
-    for r in recs:
+        assert r["num_samples"] in (30, 60) or (r["num_samples"] is None and r["method"] in ("true_objective", "random_theta"))
         if r["method"] in ("reirl", "reirl_auto"):
             assert r["status"] == r["fit_diagnostics"]["status"]
-        if r["method"] == "reirl_auto":  # the held-out rule bounds the dual with its chosen l2 > 0
-            assert r["status"] == "ok" and r["selection"]["choice"]["l2"] == r["l2"] > 0
-        if r["method"] == "reirl" and r["status"] != "ok":  # e.g. N = 30 samples of 290 features and no l2
-            assert r["status"] in ("unbounded", "unconverged") and "failed" in format_table(recs)
             assert r["rollouts"] == r["num_samples"] and 0.0 <= r["sample_success"] <= 1.0
-            assert 1.0 <= r["ess_fit"] <= r["ess"] <= r["num_samples"]
-        if r["method"] == "mmp":  # 2 steps x N policy-search rollouts + its standardizing batch of N // 3
-            assert r["rollouts"] == 2 * r["num_samples"] + r["num_samples"] // 3
-        if r["method"] == "expert_reward":
+        if r["method"] == "reirl_auto" and r["status"] == "ok":
+            assert r["selection"]["choice"]["l2"] == r["l2"] > 0
+        if r["method"] == "reirl":  # N = 30 / 60 samples of 290 features and no l2: the dual is unbounded
+            assert r["status"] == "unbounded"
+        if r["method"] == "mmp":  # rounds x N policy-search rollouts + its standardizing batch of N // 3
+            assert r["rollouts"] == r["rounds"] * 3 * (r["num_samples"] // 3) + r["num_samples"] // 3
+            assert r["status"] == ("ok" if r["converged"] else "unconverged")
+        if r["method"] == "true_objective":
             assert r["spearman"] == pytest.approx(1.0)
+    table = format_table(recs)
+    assert "failed" in table and "random_theta" in table and "mean_difference" in table
     saved = json.loads((tmp_path / "results.json").read_text())
-    assert saved[0].keys() >= {"method", "num_samples", "seed", "success_rate", "rollouts", "sample_success"}
+    assert len(saved) == len(recs) and saved[0].keys() >= {"method", "num_samples", "seed", "regime", "success_rate"}
     assert (tmp_path / "figure.png").stat().st_size > 1000 and (tmp_path / "weights.png").stat().st_size > 1000
     assert math.isfinite(recs[0]["elapsed_s"]) and recs[0]["cpu_s"] > 0
-    table = format_table(recs)
-    assert "random_theta" in table and "reirl" in table and "mmp" in table
-    # a record depends only on its own (method, N, seed): RE-IRL alone gives the same RE-IRL records
-    alone = reproduce_ball_in_cup(quick=True, out=tmp_path / "alone", verbose=False, methods=("reirl",))
-    pick = lambda rs: [(r["num_samples"], r["success_rate"], r["spearman"], r["ess_fit"]) for r in rs  # noqa: E731
-                       if r["method"] == "reirl"]
+    # a record depends only on its own (method, N, seed, regime): the mean difference alone gives the same records
+    alone = reproduce_ball_in_cup(quick=True, out=tmp_path / "alone", verbose=False, methods=("mean_difference",))
+    pick = lambda rs: [(r["num_samples"], r["regime"], r["success_rate"], r["spearman"]) for r in rs  # noqa: E731
+                       if r["method"] == "mean_difference"]
     assert pick(alone) == pick(recs)

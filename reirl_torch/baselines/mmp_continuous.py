@@ -10,10 +10,15 @@ reinforcement learning ("At each step of the subgradient descent in MMP, a near-
 using the reinforcement learning algorithm SARSA, which requires a large number of additional sampled
 trajectories"). Two planners are provided:
 
-* :func:`mmp_policy_search` (the paper's model-free MMP, used by Figure 4): at every subgradient step a
-  policy search (cross-entropy search over movement parameters, started from the exploration
-  distribution) runs on the loss-augmented reward ``theta . f + l`` and consumes ``rollouts_per_step``
-  NEW rollouts; ``tau*`` is its best trajectory. Every rollout is counted.
+* :func:`mmp_policy_search` (the paper's model-free MMP, used by Figure 4): a cutting-plane MMP. Each
+  round solves the hinge exactly over every trajectory found so far (:func:`mmp_hinge_solve`, a
+  convex QP solved in its dual with a duality-gap certificate: the stable replacement of fixed
+  ``lr / sqrt(t)`` steps, which let |theta| reach 1e7), then runs a policy search (cross-entropy search
+  over movement parameters, started from the exploration distribution) on the loss-augmented reward
+  ``theta . f + l`` with ``rollouts_per_step`` NEW rollouts (the paper's SARSA trials per subgradient
+  step). It stops when that search finds no trajectory whose loss-augmented score exceeds the best one
+  already in the pool by more than ``tol`` times the hinge (the hinge has converged: no violated
+  constraint is left for the planner to find), and says whether it did. Every rollout is counted.
 * :func:`mmp_subgradient`: the planner is the loss-augmented best of a FIXED set of sampled trajectories
   (no rollouts of its own); kept as the cheap variant and for tests.
 
@@ -36,7 +41,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-__all__ = ["mmp_subgradient", "mmp_policy_search", "MMPResult"]
+__all__ = ["mmp_subgradient", "mmp_hinge_solve", "mmp_policy_search", "MMPResult", "HingeSolution"]
 
 
 def mmp_subgradient(
@@ -80,18 +85,124 @@ def mmp_subgradient(
 
 
 @dataclass
+class HingeSolution:
+    """Exact minimizer of the MMP hinge over a finite set of trajectories (:func:`mmp_hinge_solve`).
+
+    Attributes:
+        theta: ``[k]`` minimizer ``(f_hat - sum_j alpha_j f_j) / lambda``.
+        objective: the hinge ``c(theta)`` at ``theta``.
+        gap: duality gap ``c(theta) - D(alpha)`` (>= 0; an upper bound on ``c(theta) - min c``).
+        converged: ``gap <= tol * max(1, |objective|)``.
+        iterations: pairwise Frank-Wolfe iterations used.
+    """
+
+    theta: torch.Tensor
+    objective: float
+    gap: float
+    converged: bool
+    iterations: int
+
+
+def mmp_hinge_solve(
+    expert_counts: torch.Tensor,
+    counts: torch.Tensor,
+    loss: torch.Tensor,
+    *,
+    regularization: float = 0.1,
+    tol: float = 1e-6,
+    max_iter: int = 100_000,
+) -> HingeSolution:
+    """Minimize ``c(theta) = lambda/2 |theta|^2 + max_j [theta . f_j + l_j] - theta . f_hat`` exactly.
+
+    The dual of this QP is ``max_{alpha in simplex} sum_j alpha_j l_j - |f_hat - F^T alpha|^2 / (2 lambda)``
+    with ``theta(alpha) = (f_hat - F^T alpha) / lambda``; it is solved by pairwise Frank-Wolfe with exact
+    line search (linear convergence on the simplex). The Frank-Wolfe gap
+    ``max_j s_j - alpha . s`` (``s_j = theta . f_j + l_j``) equals the duality gap ``c(theta) - D(alpha)``,
+    so ``converged`` is a certificate, not a step budget.
+
+    Args:
+        expert_counts: ``[k]`` f_hat.
+        counts: ``[M, k]`` feature counts of the candidate trajectories.
+        loss: ``[M]`` loss l_j of each candidate.
+        regularization: lambda > 0.
+        tol: relative duality-gap tolerance.
+        max_iter: safety cap.
+
+    Returns:
+        :class:`HingeSolution`.
+
+    Example:
+        >>> F = torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
+        >>> sol = mmp_hinge_solve(torch.tensor([1.0, 0.0], dtype=torch.float64), F, torch.tensor([0.0, 1.0], dtype=torch.float64))
+        >>> sol.converged, int((F @ sol.theta).argmax())
+        (True, 0)
+    """
+    F = counts.to(torch.float64)
+    fhat = expert_counts.to(torch.float64)
+    l = loss.to(torch.float64)
+    if F.ndim != 2 or F.shape[1:] != fhat.shape or l.shape != F.shape[:1] or F.shape[0] == 0:
+        raise ValueError(f"counts must be [M >= 1, k] with expert_counts [k] and loss [M]; got {tuple(F.shape)}, "
+                         f"{tuple(fhat.shape)} and {tuple(l.shape)}.")
+    lam = float(regularization)
+    if not (lam > 0 and math.isfinite(lam)):
+        raise ValueError(f"regularization (lambda) must be a positive finite number, got {regularization!r}.")
+    M = F.shape[0]
+    alpha = torch.zeros(M, dtype=torch.float64)
+    s0 = (F @ (fhat / lam)) + l  # scores at alpha = 0 direction; start at the best vertex
+    j0 = int(s0.argmax())
+    alpha[j0] = 1.0
+    m = F[j0].clone()
+    gap = math.inf
+    it = 0
+    for it in range(1, int(max_iter) + 1):
+        theta = (fhat - m) / lam
+        s = F @ theta + l
+        j = int(s.argmax())
+        active = alpha > 0
+        s_act = torch.where(active, s, torch.full_like(s, math.inf))
+        a = int(s_act.argmin())
+        gap = float(s[j] - alpha @ s)
+        obj = 0.5 * lam * float(theta @ theta) + float(s[j]) - float(theta @ fhat)
+        if gap <= tol * max(1.0, abs(obj)):
+            return HingeSolution(theta, obj, max(gap, 0.0), True, it)
+        if j == a:
+            break
+        d = F[j] - F[a]
+        dd = float(d @ d)
+        gamma = float(alpha[a]) if dd == 0.0 else min(float(alpha[a]), lam * float(s[j] - s[a]) / dd)
+        alpha[j] += gamma
+        alpha[a] -= gamma
+        if alpha[a] < 1e-15:
+            alpha[a] = 0.0
+        m = m + gamma * d
+    theta = (fhat - alpha @ F) / lam
+    s = F @ theta + l
+    obj = 0.5 * lam * float(theta @ theta) + float(s.max()) - float(theta @ fhat)
+    gap = float(s.max() - alpha @ s)
+    return HingeSolution(theta, obj, max(gap, 0.0), gap <= tol * max(1.0, abs(obj)), it)
+
+
+@dataclass
 class MMPResult:
     """Outcome of :func:`mmp_policy_search`.
 
     Attributes:
-        theta: ``[k]`` averaged iterate (the learned reward weights).
-        rollouts: every rollout the inner policy searches consumed (``steps * rollouts_per_step``).
-        hinge: the loss-augmented margin ``max [theta.f + l] - theta.f_hat`` found at each step.
+        theta: ``[k]`` the learned reward weights (the exact hinge minimizer over the final pool).
+        rollouts: every rollout the policy searches consumed (``rounds * rollouts_per_step``, rounded down to
+            whole search iterations).
+        hinge: the hinge ``c(theta)`` over the pool after each round's exact solve.
+        violation: per round, how much the round's best new loss-augmented score exceeded the pool's best
+            (relative to the hinge); the planner found no violated constraint when it is <= ``tol``.
+        converged: the last round found no violated constraint (and its QP solve was certified).
+        rounds: rounds run.
     """
 
     theta: torch.Tensor
     rollouts: int
     hinge: list[float] = field(default_factory=list)
+    violation: list[float] = field(default_factory=list)
+    converged: bool = False
+    rounds: int = 0
 
 
 def mmp_policy_search(
@@ -104,36 +215,40 @@ def mmp_policy_search(
     search_iterations: int = 3,
     elites: int | float = 0.1,
     std_floor: float = 0.1,
-    lr: float = 1.0,
     regularization: float = 0.1,
     loss_scale: float = 1.0,
+    tol: float = 0.01,
+    initial_counts: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
 ) -> MMPResult:
-    """Model-free MMP: subgradient descent whose planner is a policy search with its own rollouts.
+    """Model-free MMP by cutting planes: exact hinge solves over the trajectories found, a policy search per round.
 
-    At subgradient step ``t`` (step size ``lr / sqrt(t)``) the planner maximizes the loss-augmented reward
-    ``theta_t . f(tau) + loss_scale * l(tau)`` by a cross-entropy search over movement parameters: its
-    first iteration draws candidates from the exploration distribution (``sample_exploration``), each later
-    iteration from the diagonal Gaussian fitted to the previous iteration's elites (std floored at
-    ``std_floor``). The ``rollouts_per_step`` budget is split evenly over ``search_iterations``; ``tau*``
-    is the best candidate seen, and ``theta <- theta - lr/sqrt(t) (lambda theta + f(tau*) - f_hat)``.
+    Round ``r`` (at most ``steps``): (1) ``theta_r`` = the exact hinge minimizer over the pool of every
+    trajectory seen so far (:func:`mmp_hinge_solve`; the pool starts with ``initial_counts``, or with the
+    first round's search when None, then theta = 0); (2) a cross-entropy policy search maximizes the
+    loss-augmented reward ``theta_r . f(tau) + loss_scale * l(tau)`` with ``rollouts_per_step`` new
+    rollouts (first iteration from the exploration distribution, later ones from the diagonal Gaussian of
+    the previous iteration's elites, std floored at ``std_floor``); (3) if its best score exceeds the
+    pool's best by at most ``tol * max(1, hinge)`` the hinge has converged (stop); else the new rollouts
+    join the pool.
 
     Args:
         expert_counts: ``[k]`` expert feature counts ``f_hat`` (in the same units ``counts_of`` returns).
         counts_of: ``[M, P]`` movement parameters -> ``[M, k]`` feature counts (simulates M rollouts).
         sample_exploration: ``(M, generator) -> [M, P]`` draws from the exploration distribution.
-        rollouts_per_step: rollouts the policy search may use per subgradient step (Figure 4's x-axis).
-        steps: subgradient steps.
-        search_iterations: cross-entropy iterations per step.
+        rollouts_per_step: rollouts the policy search may use per round (Figure 4's x-axis).
+        steps: maximal number of rounds (a cap; ``converged`` says whether it was reached first).
+        search_iterations: cross-entropy iterations per round.
         elites: elite count (int) or fraction of the iteration's candidates (float in (0, 1)).
         std_floor: lower bound of the search std per parameter.
-        lr: base step size.
         regularization: lambda.
         loss_scale: weight of l(tau).
+        tol: relative violation below which the hinge counts as converged.
+        initial_counts: ``[M0, k]`` counts of trajectories already simulated (e.g. a standardizing batch).
         generator: torch RNG (exploration draws and search noise).
 
     Returns:
-        :class:`MMPResult` (averaged theta, rollouts used, hinge per step).
+        :class:`MMPResult`.
 
     Example:
         >>> import torch
@@ -141,8 +256,8 @@ def mmp_policy_search(
         >>> counts = lambda z: torch.stack([-(z - 1).pow(2).sum(1), -(z + 1).pow(2).sum(1)], 1)
         >>> explore = lambda m, g: torch.randn(m, 1, generator=g, dtype=torch.float64)
         >>> res = mmp_policy_search(fhat, counts, explore, rollouts_per_step=30, steps=5)
-        >>> res.rollouts, res.theta.shape
-        (150, torch.Size([2]))
+        >>> res.rollouts <= 150, res.theta.shape
+        (True, torch.Size([2]))
     """
     if expert_counts.ndim != 1:
         raise ValueError(f"expert_counts must be [k], got shape {tuple(expert_counts.shape)}.")
@@ -156,26 +271,45 @@ def mmp_policy_search(
     n_el = min(max(n_el, 2), per_iter)
     g = generator if generator is not None else torch.Generator().manual_seed(0)
     fhat = expert_counts.to(torch.float64)
+
+    def loss_of(F: torch.Tensor) -> torch.Tensor:
+        return loss_scale * (F - fhat).abs().mean(1)
+
+    pool = None if initial_counts is None else initial_counts.to(torch.float64)
     theta = torch.zeros_like(fhat)
-    avg = torch.zeros_like(fhat)
+    sol_ok = True
     used = 0
-    hinge: list[float] = []
-    for t in range(1, int(steps) + 1):
-        best_s, best_f = -math.inf, None
+    res = MMPResult(theta=theta, rollouts=0)
+    for r in range(1, int(steps) + 1):
+        if pool is not None:
+            sol = mmp_hinge_solve(fhat, pool, loss_of(pool), regularization=regularization)
+            theta, sol_ok = sol.theta, sol.converged
+            res.hinge.append(sol.objective)
+            pool_best = float((pool @ theta + loss_of(pool)).max())
         cand = sample_exploration(per_iter, g).to(torch.float64)
+        new = []
+        best_new = -math.inf
         for it in range(int(search_iterations)):
             if it > 0:
                 cand = mu + sd * torch.randn(per_iter, mu.shape[0], generator=g, dtype=torch.float64)
             F = counts_of(cand).to(torch.float64)
             used += cand.shape[0]
-            score = F @ theta + loss_scale * (F - fhat).abs().mean(1)
-            top = int(score.argmax())
-            if float(score[top]) > best_s:
-                best_s, best_f = float(score[top]), F[top]
+            new.append(F)
+            score = F @ theta + loss_of(F)
+            best_new = max(best_new, float(score.max()))
             el = cand[score.argsort(descending=True)[:n_el]]
             mu, sd = el.mean(0), el.std(0).clamp(min=std_floor)
-        hinge.append(best_s - float(theta @ fhat))
-        grad = regularization * theta + best_f - fhat
-        theta = theta - (lr / t**0.5) * grad
-        avg += (theta - avg) / t
-    return MMPResult(theta=avg, rollouts=used, hinge=hinge)
+        res.rounds = r
+        if pool is not None:
+            v = (best_new - pool_best) / max(1.0, abs(res.hinge[-1]))
+            res.violation.append(v)
+            if v <= tol and sol_ok:
+                res.converged = True
+                break
+        pool = torch.cat([pool] + new) if pool is not None else torch.cat(new)
+    else:
+        sol = mmp_hinge_solve(fhat, pool, loss_of(pool), regularization=regularization)
+        theta = sol.theta
+        res.hinge.append(sol.objective)
+    res.theta, res.rollouts = theta, used
+    return res

@@ -1,35 +1,37 @@
 """Figure 4 of the paper: ball-in-a-cup success rate vs. number of sampled trajectories (section 5.3).
 
-Protocol (the settings are module constants, declared with their reasons; details in docs/ball_in_cup.md):
+Protocol (every setting is a module constant, declared with its reason before the runs; details and
+results in docs/ball_in_cup.md). The experiment is split into *methods* (each learns a reward from the
+demonstrations and its own rollouts: :func:`learn_reirl`, :func:`learn_mean_difference`,
+:func:`learn_mmp`, :func:`learn_random_theta`, the true objective) and one *metric*
+(:func:`evaluate_reward`: the local test search from perturbed held-out starts under that reward, and
+whether the search reached the reward of the held-out catch itself).
 
-1. 17 synthesized successful movements (``reirl_torch/data/ball_in_cup_demos.pt``, made by
-   ``recipes/ball_in_cup/make_demos.py``): 10 expert demonstrations, 7 held out.
+1. Movements (``reirl_torch/data/ball_in_cup_demos.pt``, made by ``recipes/ball_in_cup/make_demos.py``):
+   clean catches that vary in direction, timing (re-timed by 0.85-1.15) and shape (noise + local
+   repair); 10 expert demonstrations from *demonstration bases*, 21 held-out movements from *held-out
+   bases*: no held-out movement shares a base catch with a demonstration.
 2. Exploration distribution ``pi`` (:class:`ExplorationMixture`): an equal mixture over the 10
-   demonstrations and the scales :data:`SAMPLE_SCALES` of ``N(z_d, s^2 I)`` in movement-parameter space,
-   i.e. the demonstrations with exploration noise from fine to broad; only ~1-2 % of its movements catch
-   (``sample_success`` is recorded per N). The open-loop dynamics are deterministic given z (nominal
-   start), so trajectory densities are parameter densities and D(tau) cancels in Eq. (8): the log
-   importance weights are exactly ``ln U(z) - ln pi(z)``. Baselines U (``baseline=``):
-   ``"sampling"`` (default): U = pi, weights 1 (the baseline policy is the user's exploration policy);
-   ``"broad"``: U = the broadest component ``(1/10) sum_d N(z_d, s_max^2 I)``, exact log-mixture weights
-   (bounded by ``len(SAMPLE_SCALES)`` because U is a component of pi), tempered (``ln w <- tau ln w``, the
-   largest tau with ESS >= :data:`ESS_FLOOR` N) if they collapse. The ESS is recorded for every fit.
-3. RE-IRL: N movements from pi; the 290 time-localized features (29 x 10 Gaussians) summed over the 200
-   steps (gamma = 1) and standardized with the N samples' mean/std; theta minimizes
-   ``reirl_torch.objectives.negative_dual`` + ``sum_i eps_i |theta_i|`` (FISTA), Hoeffding eps (section 4.1).
-   Features constant over the N samples get theta_i = 0 (the samples say nothing about them).
-4. Model-free MMP (:func:`reirl_torch.baselines.mmp_continuous.mmp_policy_search`): :data:`MMP_STEPS`
-   subgradient steps; at each, a cross-entropy policy search started from pi consumes N NEW rollouts on the
-   loss-augmented reward (N = the x-axis, as SARSA's trials in Figure 2), so MMP uses ``MMP_STEPS * N``.
-5. Test: each of the 7 held-out movements is perturbed by the fixed parameter norm
-   :data:`PERTURBATION_NORM` in a random direction (re-drawn until it misses the rim centre by >= 3 cm);
-   a local CEM search (:data:`SEARCH`) scored ONLY by the learned reward theta . f runs from each start;
-   success = its best movement catches the ball. Controls (per run seed, independent of N):
-   ``expert_reward`` (the same search on the true shaped objective), ``random_theta`` (a reward with
-   theta ~ N(0, I) on the standardized features: must fail) and ``in_cup_only`` (the sparse proxy
-   reward, the summed in-cup indicator: does the test need shaping?).
-6. Every record also has ``spearman``: the rank correlation of its reward with the true shaped objective
-   over 210 held-out movements (the 7 held-out movements perturbed by norms in [0, 2 * PERTURBATION_NORM]).
+   demonstrations and the scales :data:`SAMPLE_SCALES` of ``N(z_d, s^2 I)`` in movement-parameter space.
+   The open-loop dynamics are deterministic given z (nominal start), so trajectory densities are parameter
+   densities and D(tau) cancels in Eq. (8). U = pi (the baseline policy is the user's exploration policy):
+   importance weights 1.
+3. Methods, all on the 290 time-localized feature counts (29 x 10 Gaussians, gamma = 1) standardized with
+   the method's own samples:
+   ``reirl`` (the paper: Hoeffding epsilon of section 4.1, delta = 0.1, no l2; FISTA);
+   ``reirl_auto`` (the same samples; l2 and epsilon scale chosen by the declared held-out-demonstration
+   rule, ``fit_reirl(regularization="auto")``); a fit that is unbounded or unconverged
+   (``fit_diagnostics``) is a failed fit: recorded with its status and no success rate;
+   ``mmp`` (model-free MMP, :func:`reirl_torch.baselines.mmp_continuous.mmp_policy_search`: cutting-plane
+   rounds of an exact hinge solve and a policy search of N new rollouts, until the hinge converges;
+   unconverged = failed fit);
+   controls: ``mean_difference`` (theta = f_hat - E_pi f on the same N samples, no fit), ``random_theta``
+   (theta ~ N(0, I)), ``true_objective`` (the shaped objective the demonstrations were made with).
+4. Test (:func:`evaluate_reward`), two declared regimes (:data:`REGIMES`): each of the 21 held-out
+   movements is perturbed by a fixed parameter norm in a random direction (re-drawn until it misses the
+   rim centre by >= 3 cm), per run seed; a local CEM search (:data:`SEARCH`) scored ONLY by the reward
+   under test runs from each start; success = its best movement catches the ball. The search check: the
+   share of starts whose best movement scores at least the held-out catch's own score under that reward.
 
 Example:
     >>> from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
@@ -43,6 +45,7 @@ import math
 import time
 import zlib
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -64,20 +67,31 @@ from reirl_torch.objectives import effective_sample_size
 __all__ = [
     "DEMOS_PATH",
     "SAMPLE_SCALES",
+    "REGIMES",
     "PERTURBATION_NORM",
     "SEARCH",
-    "MMP_STEPS",
+    "MMP",
+    "HOEFFDING_DELTA",
     "ESS_FLOOR",
     "METHODS",
     "CONTROLS",
+    "SAMPLES",
+    "SEEDS",
+    "AUTO_GRID",
     "load_demos",
     "BallInCupTask",
     "ExplorationMixture",
+    "LearnedReward",
     "cem_search",
     "fit_reirl_theta",
     "perturb_movements",
     "spearman",
-    "calibrate_perturbation",
+    "hoeffding_epsilon",
+    "learn_reirl",
+    "learn_mean_difference",
+    "learn_mmp",
+    "learn_random_theta",
+    "evaluate_reward",
     "reproduce_ball_in_cup",
     "summarize",
     "format_table",
@@ -86,27 +100,33 @@ __all__ = [
 ]
 
 SAMPLE_SCALES: tuple[float, ...] = (0.5, 1.0, 2.0)
-"""Exploration scales of pi (per-parameter std around each demonstration). Declared before any RE-IRL run:
-measured catch rates of N(z_d, s^2 I) are 4.5 % (s = 0.5), 0-0.7 % (1.0) and 0 % (2.0), so the mixture
-catches ~2 % of the time ("only a small share may already catch") while still covering near-misses
-(0.5), broad variations (2.0, parameter norm ~13 = the distance to the held-out movements) and between."""
+"""Exploration scales of pi (per-parameter std around each demonstration): fine to broad exploration noise
+around the demonstrations, so that only a small share of pi's movements catch (declared before any run)."""
 
-PERTURBATION_NORM = 8.0
-"""Parameter norm of the held-out starts' perturbation, declared before the runs by the rule of
-:func:`calibrate_perturbation` (calibration seeds 900-901, true and random-theta rewards only, no IRL):
-the largest norm of the grid (2, 4, 6, 8) for which the search on the true shaped objective recovers
->= 6/7 on average while the random-theta search recovers <= 1/7. Measured (true / random theta, mean of
-the 2 seeds): norm 2: 1.00 / 0.14; 4: 1.00 / 0.00; 6: 0.86 / 0.00; 8: 0.93 / 0.00 -> 8. The previous
-protocol perturbed by the smallest multiple of 0.25 that missed (norms 0.5-4)."""
+REGIMES: dict[str, float] = {"slight": 2.0, "hard": 8.0}
+"""The two declared perturbation regimes (parameter norm of the held-out starts' perturbation), fixed before
+any run of this protocol. ``slight``: the paper's "perturbed slightly ensuring that the ball is not directly
+caught": norm 2 (i.i.d. noise of std 0.25 per parameter, norm ~1.6, still catches 18 % of the time; norm 2
+is the smallest norm of the earlier calibration grid, where a random-theta search still recovered 1/7).
+``hard``: norm 8, the largest norm of that grid at which a search on the true objective recovered >= 6/7
+(calibration seeds 900-901, no IRL)."""
 
-SEARCH = {"population": 20, "elites": 5, "iterations": 10, "std_floor_fraction": 0.25}
-"""Local test search (CEM) per start: 200 rollouts; initial std PERTURBATION_NORM / sqrt(42) per parameter
-(the search's sphere has the perturbation's radius), floored at 1/4 of it (exploration floor)."""
+PERTURBATION_NORM = REGIMES["hard"]
+"""The hard regime's norm (default of :func:`perturb_movements`)."""
 
-MMP_STEPS = 5
-"""Subgradient steps of model-free MMP; each runs a policy search with N rollouts (3 CEM iterations of N/3).
-Set by the compute budget (MMP uses 5 N rollouts per fit; the whole reproduction must stay <= 15 min on
-2 cores), not by results."""
+SEARCH = {"population": 10, "elites": 3, "iterations": 8, "std_floor_fraction": 0.25}
+"""Local test search (CEM) per start, the same for every method and control: 80 rollouts per start;
+initial std = the regime's norm / sqrt(42) per parameter (the search's sphere has the perturbation's
+radius), floored at 1/4 of it (exploration floor). Set by the 30-minute budget (21 starts x 2 regimes x
+every method and N x 5 seeds), before any run."""
+
+MMP = {"max_rounds": 6, "search_iterations": 3, "regularization": 0.1, "tol": 0.01}
+"""Model-free MMP (:func:`~reirl_torch.baselines.mmp_continuous.mmp_policy_search`): at most 6 rounds of
+N new policy-search rollouts each (3 CEM iterations of N/3), lambda = 0.1 (as before), converged when a
+round's search finds no loss-augmented score more than 1 % of the hinge above the pool's best."""
+
+HOEFFDING_DELTA = 0.1
+"""delta of the paper's Hoeffding epsilon (section 4.1), n = 10 demonstrations."""
 
 ESS_FLOOR = 0.05
 """``baseline="broad"``: weights whose ESS is below 5 % of N are tempered to reach it."""
@@ -114,22 +134,36 @@ ESS_FLOOR = 0.05
 METHODS = ("reirl", "reirl_auto", "mmp")
 """``reirl``: the paper's setting (Hoeffding epsilon, no l2); ``reirl_auto``: the same samples with ``l2`` and
 the epsilon scale (0 or 1 x Hoeffding's) chosen by the held-out rule (``fit_reirl(regularization="auto")``,
-:data:`reirl_torch.selection.DEFAULT_GRID`), declared before any run. A fit whose dual is unbounded or that
-did not converge is recorded with its ``status`` and no success rate (it is not a result; no search is run)."""
-CONTROLS = ("expert_reward", "random_theta", "in_cup_only")
-SAMPLES = (100, 300, 1000)
-"""Default N grid: 100 (the point that must be below the best), 1000 (the paper's 100 % claim), and
-300 between; three runs (the paper's) of this grid fit the 15-minute budget."""
+:data:`reirl_torch.selection.DEFAULT_GRID`); ``mmp``: model-free MMP. A fit that is unbounded or
+unconverged is recorded with its ``status`` and no success rate (it is not a result; no search is run)."""
+CONTROLS = ("mean_difference", "random_theta", "true_objective")
+"""``mean_difference`` (theta = f_hat - E_pi f, no fit; depends on N), ``random_theta`` (must fail),
+``true_objective`` (the search on the shaped objective: is the test passable?)."""
+OPTIONAL = ("in_cup_only",)
+"""Not in the default run: the sparse proxy reward (summed in-cup indicator)."""
+
+SAMPLES = (100, 1000)
+"""Default N grid: 100 (fewer samples than the 290 features) and 1000 (the paper's 100 % claim); N = 300 was
+dropped for the 30-minute budget (``--samples 100,300,1000`` runs it)."""
+
+AUTO_GRID = {"epsilon_scale": [0.0]}
+"""The held-out rule's grid here: :data:`reirl_torch.selection.DEFAULT_GRID`'s six l2 values with epsilon
+scale 0 only (the Hoeffding epsilon is the ``reirl`` row). Declared for cost before the runs: with the
+epsilon-scale-1 half of the grid the 60 FISTA fold fits took 487 s for one N = 1000 fit on development
+seed 100 (128 s with scale 0 only, on the shared machine)."""
+SEEDS = 5
+"""Default number of run seeds (reported: 0-4; development used seeds 100-101)."""
 
 DEMOS_PATH = Path(__file__).resolve().parent.parent / "data" / "ball_in_cup_demos.pt"
 
 
 def load_demos(path: str | Path = DEMOS_PATH) -> dict:
-    """Load the 17 synthesized movements (plain tensors; ``torch.load(weights_only=True)``).
+    """Load the synthesized movements (plain tensors; ``torch.load(weights_only=True)``).
 
-    Keys: ``params`` ``[17, 42]`` float64 movement parameters, ``expert_index`` ``[10]``,
-    ``heldout_index`` ``[7]``, plus the recorded ``observation``/``next_observation``/``action`` and
-    movement-primitive settings (``num_bases``, ``duration``).
+    Keys: ``params`` ``[M, 42]`` float64 movement parameters, ``expert_index`` ``[10]``,
+    ``heldout_index`` ``[21]``, ``base`` (the base catch of each movement; held-out and demonstration
+    bases are disjoint), ``angle``, ``warp``, plus the recorded ``observation``/``next_observation``/``action``
+    and movement-primitive settings (``num_bases``, ``duration``).
     """
     path = Path(path)
     if not path.exists():
@@ -419,64 +453,178 @@ def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
     return 0.0 if den == 0.0 else round(float(ra @ rb) / den, 6)
 
 
-def _run_search(task: BallInCupTask, run: dict, score: Callable[[torch.Tensor], torch.Tensor],
-                g: torch.Generator, search: dict) -> tuple[float, int]:
-    """CEM from the run's 7 perturbed starts under ``score``; ``(success rate, rollouts used)``."""
-    before = task.num_rollouts
-    z_best, _ = cem_search(
-        score,
-        run["z_start"],
-        run["std0"],
-        population=search["population"],
-        elites=search["elites"],
-        iterations=search["iterations"],
-        std_floor=search["std_floor_fraction"] * run["std0"],
-        generator=g,
-    )
-    rate = float(task.evaluate(z_best)["caught"].to(torch.float64).mean())
-    return rate, task.num_rollouts - before
+
+def _linear_score(theta: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> Callable[[dict], torch.Tensor]:
+    return lambda ev: ((ev["counts"] - mean) / std) @ theta
 
 
-def _linear_reward(task: BallInCupTask, theta: torch.Tensor, mean: torch.Tensor, std: torch.Tensor):
-    return lambda z: ((task.evaluate(z)["counts"] - mean) / std) @ theta
+# ----------------------------------------------------------------------------------------------------
+# Methods: each returns a LearnedReward (a score of simulated movements) and how it was learned
+# ----------------------------------------------------------------------------------------------------
 
 
-def calibrate_perturbation(
-    norms: Sequence[float] = (2.0, 4.0, 6.0, 8.0),
-    seeds: Sequence[int] = (900, 901),
-    search: dict | None = None,
-    verbose: bool = True,
-) -> list[dict]:
-    """The rule that declares :data:`PERTURBATION_NORM`, run once, BEFORE the reproduction (no IRL involved).
+@dataclass
+class LearnedReward:
+    """A reward to test, with its provenance.
 
-    For each norm and calibration seed: perturb the 7 held-out movements (:func:`perturb_movements`), run
-    the test search on (a) the true shaped objective and (b) a random-theta reward (theta ~ N(0, I) on
-    standardized features; standardizer from 300 draws of pi). The declared norm is the largest one whose
-    mean true-reward success is >= 6/7 and random-theta success <= 1/7.
+    Attributes:
+        method: method name.
+        score: ``evaluate`` output dict -> ``[B]`` reward of each movement (higher is better).
+        status: ``"ok"``, or ``"unbounded"`` / ``"unconverged"`` (a failed fit: not tested).
+        rollouts: rollouts the method used to learn.
+        sample_success: share of those rollouts that caught the ball (None when it used none).
+        theta: ``[290]`` weights on standardized counts (None for the true objective).
+        info: method-specific diagnostics recorded with the result.
+    """
+
+    method: str
+    score: Callable[[dict], torch.Tensor]
+    status: str = "ok"
+    rollouts: int = 0
+    sample_success: float | None = None
+    theta: torch.Tensor | None = None
+    info: dict = field(default_factory=dict)
+
+
+def hoeffding_epsilon(F: torch.Tensor, n_demos: int, delta: float = HOEFFDING_DELTA) -> torch.Tensor:
+    """Section 4.1's thresholds ``eps_i = sqrt(-ln(1 - delta) / (2 n)) * range_i`` over the samples' counts ``F``."""
+    return math.sqrt(-math.log(1.0 - delta) / (2 * n_demos)) * (F.max(0).values - F.min(0).values)
+
+
+def _samples(task: "BallInCupTask", pi: "ExplorationMixture", n: int, g: torch.Generator) -> dict:
+    z = pi.sample(n, g)
+    ev = task.evaluate(z)
+    mean, std = _standardizer(ev["counts"])
+    return {"z": z, "ev": ev, "mean": mean, "std": std, "F": (ev["counts"] - mean) / std}
+
+
+def learn_reirl(samples: dict, expert_counts: torch.Tensor, *, rule: str = "paper", seed: int = 0,
+                epsilon: float | None = None, delta: float = HOEFFDING_DELTA) -> LearnedReward:
+    """RE-IRL on the N samples of ``samples`` (U = pi, weights 1), counts standardized with them.
+
+    ``rule="paper"``: the paper's Hoeffding epsilon (or ``epsilon``), no l2. ``rule="auto"``: l2 and the
+    epsilon scale (0 or 1 x the same epsilon) from the held-out-demonstration rule of
+    :func:`reirl_torch.selection.select_regularization`. Features constant over the samples get theta_i = 0.
+    The fit's ``status`` is :func:`reirl_torch.objectives.diagnostics.fit_diagnostics`'s.
+    """
+    F, mean, std = samples["F"], samples["mean"], samples["std"]
+    demos = (expert_counts - mean) / std
+    fhat = demos.mean(0)
+    eps = (hoeffding_epsilon(F, demos.shape[0], delta) if epsilon is None
+           else torch.full((F.shape[1],), float(epsilon), dtype=torch.float64))
+    varied = (F.max(0).values - F.min(0).values) > 0
+    auto = {} if rule == "paper" else {"regularization": "auto", "seed": seed, "selection_grid": AUTO_GRID,
+                                        "expert_trajectory_counts": demos[:, varied]}
+    # the paper's L1 problem by FISTA; the held-out rule's grid by L-BFGS where its epsilon scale is 0 (FISTA
+    # where it is 1), the same solvers the card's pipeline uses
+    fit = fit_reirl(fhat[varied], F[:, varied], None, eps[varied], optimizer="proximal" if rule == "paper" else "lbfgs",
+                    l2=0.0, warn=False, **auto)
+    theta = torch.zeros(F.shape[1], dtype=torch.float64)
+    theta[varied] = fit.theta
+    info = {"status": fit.status, "fit_diagnostics": fit.diagnostics.as_dict(), "l2": fit.l2,
+            "ess_fit": round(float(effective_sample_size(F @ theta)), 1), "nonzero": int((theta != 0).sum()),
+            "theta_norm": round(float(theta.norm()), 3)}
+    if fit.selection is not None:
+        info["selection"] = fit.selection
+        info["epsilon_scale"] = fit.selection["choice"]["epsilon_scale"]
+    return LearnedReward("reirl" if rule == "paper" else "reirl_auto", _linear_score(theta, mean, std),
+                         status=fit.status, rollouts=F.shape[0],
+                         sample_success=float(samples["ev"]["caught"].double().mean()), theta=theta, info=info)
+
+
+def learn_mean_difference(samples: dict, expert_counts: torch.Tensor) -> LearnedReward:
+    """The control ``theta = f_hat - E_pi f`` on standardized counts (no fit; the first step of Eq. (8))."""
+    theta = ((expert_counts - samples["mean"]) / samples["std"]).mean(0) - samples["F"].mean(0)
+    return LearnedReward("mean_difference", _linear_score(theta, samples["mean"], samples["std"]),
+                         rollouts=samples["F"].shape[0],
+                         sample_success=float(samples["ev"]["caught"].double().mean()), theta=theta,
+                         info={"theta_norm": round(float(theta.norm()), 3)})
+
+
+def learn_mmp(task: "BallInCupTask", pi: "ExplorationMixture", expert_counts: torch.Tensor, n: int,
+              g: torch.Generator, settings: dict | None = None) -> LearnedReward:
+    """Model-free MMP with N policy-search rollouts per round (the paper's SARSA trials per step).
+
+    MMP standardizes with a first batch of N // 3 of its own exploration rollouts, which also start its
+    pool of trajectories. ``status`` is ``"unconverged"`` when the cap of rounds was hit before the hinge
+    converged (a failed fit).
+    """
+    from reirl_torch.baselines.mmp_continuous import mmp_policy_search
+
+    s = {**MMP, **(settings or {})}
+    state = {"caught": 0, "seen": 0}
+
+    def counts_of(z: torch.Tensor) -> torch.Tensor:
+        e = task.evaluate(z)
+        state["caught"] += int(e["caught"].sum())
+        state["seen"] += z.shape[0]
+        if "mean" not in state:
+            state["mean"], state["std"] = _standardizer(e["counts"])
+        return (e["counts"] - state["mean"]) / state["std"]
+
+    F0 = counts_of(pi.sample(max(n // 3, 2), g))
+    fhat = ((expert_counts - state["mean"]) / state["std"]).mean(0)
+    res = mmp_policy_search(fhat, counts_of, pi.sample, rollouts_per_step=n, steps=s["max_rounds"],
+                            search_iterations=s["search_iterations"], regularization=s["regularization"],
+                            tol=s["tol"], initial_counts=F0, generator=g)
+    theta = res.theta
+    return LearnedReward("mmp", _linear_score(theta, state["mean"], state["std"]),
+                         status="ok" if res.converged else "unconverged", rollouts=res.rollouts + F0.shape[0],
+                         sample_success=state["caught"] / state["seen"], theta=theta,
+                         info={"status": "ok" if res.converged else "unconverged", "converged": res.converged,
+                               "rounds": res.rounds, "hinge": [round(h, 4) for h in res.hinge],
+                               "violation": [round(v, 5) for v in res.violation],
+                               "nonzero": int((theta != 0).sum()), "theta_norm": round(float(theta.norm()), 3)})
+
+
+def learn_random_theta(task: "BallInCupTask", pi: "ExplorationMixture", g: torch.Generator, n: int = 300) -> LearnedReward:
+    """The control theta ~ N(0, I) on counts standardized with ``n`` draws of pi (must fail)."""
+    mean, std = _standardizer(task.evaluate(pi.sample(n, g))["counts"])
+    theta = torch.randn(mean.shape[0], generator=g, dtype=torch.float64)
+    return LearnedReward("random_theta", _linear_score(theta, mean, std), rollouts=n, theta=theta)
+
+
+def true_objective() -> LearnedReward:
+    """The control: the shaped objective the demonstrations were synthesized with."""
+    return LearnedReward("true_objective", lambda ev: ev["shaped"])
+
+
+def in_cup_only(num_bases: int) -> LearnedReward:
+    """Optional control: the sparse proxy reward (raw summed in-cup indicator)."""
+    theta = torch.zeros(len(FEATURE_NAMES) * num_bases, dtype=torch.float64)
+    theta.view(len(FEATURE_NAMES), num_bases)[FEATURE_NAMES.index("in_cup")] = 1.0
+    return LearnedReward("in_cup_only", lambda ev: ev["counts"] @ theta, theta=theta)
+
+
+# ----------------------------------------------------------------------------------------------------
+# The metric: local search from perturbed held-out starts under the reward, and the search check
+# ----------------------------------------------------------------------------------------------------
+
+
+def evaluate_reward(task: "BallInCupTask", reward: LearnedReward, starts: torch.Tensor, catches: torch.Tensor,
+                    norm: float, g: torch.Generator, search: dict | None = None,
+                    catch_eval: dict | None = None) -> dict:
+    """CEM from each start under ``reward.score`` only; success = the best movement catches.
+
+    The search check: ``search_reaches`` is the share of starts whose best movement scores at least as high
+    as the (unperturbed) held-out catch it was perturbed from, under the same reward: where it is low,
+    the search, not the reward, limits the success rate.
 
     Returns:
-        One record per (norm, seed): ``{"norm", "seed", "true", "random_theta"}`` success rates.
+        ``{"success_rate", "successes", "starts", "search_reaches", "test_rollouts"}``.
     """
     search = dict(SEARCH if search is None else search)
-    task = BallInCupTask()
-    demos = load_demos()
-    z_all = demos["params"].to(torch.float64)
-    z_exp, z_held = z_all[demos["expert_index"]], z_all[demos["heldout_index"]]
-    pi = ExplorationMixture(z_exp, SAMPLE_SCALES)
-    out = []
-    for norm in norms:
-        for s in seeds:
-            z_start, _ = perturb_movements(task, z_held, _generator(s, "perturb"), norm=norm)
-            std0 = torch.full((z_held.shape[0], 1), norm / math.sqrt(z_all.shape[1]), dtype=torch.float64)
-            run = {"z_start": z_start, "std0": std0}
-            true_rate, _ = _run_search(task, run, lambda z: task.evaluate(z)["shaped"], _generator(s, "expert"), search)
-            mean, std = _standardizer(task.evaluate(pi.sample(300, _generator(s, "control")))["counts"])
-            theta_r = torch.randn(mean.shape[0], generator=_generator(s, "random_theta"), dtype=torch.float64)
-            rnd, _ = _run_search(task, run, _linear_reward(task, theta_r, mean, std), _generator(s, "random"), search)
-            out.append({"norm": float(norm), "seed": int(s), "true": true_rate, "random_theta": rnd})
-            if verbose:
-                print(f"[calibrate] norm {norm} seed {s}: true {true_rate:.3f} random_theta {rnd:.3f}", flush=True)
-    return out
+    score = lambda z: reward.score(task.evaluate(z))  # noqa: E731
+    before = task.num_rollouts
+    std0 = torch.full((starts.shape[0], 1), norm / math.sqrt(starts.shape[1]), dtype=torch.float64)
+    z_best, s_best = cem_search(score, starts, std0, population=search["population"], elites=search["elites"],
+                                iterations=search["iterations"], std_floor=search["std_floor_fraction"] * std0,
+                                generator=g)
+    caught = task.evaluate(z_best)["caught"]
+    s_catch = reward.score(catch_eval if catch_eval is not None else task.evaluate(catches))
+    return {"success_rate": float(caught.double().mean()), "successes": int(caught.sum()),
+            "starts": int(starts.shape[0]), "search_reaches": float((s_best >= s_catch).double().mean()),
+            "test_rollouts": task.num_rollouts - before}
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -490,63 +638,60 @@ def _key_weights(theta: torch.Tensor, num_bases: int) -> dict[str, list[float]]:
 
 
 def reproduce_ball_in_cup(
-    seeds: int = 3,
+    seeds: int = SEEDS,
     samples: Sequence[int] = SAMPLES,
     seed: int = 0,
     out: str | Path = "runs/ball_in_cup",
     quick: bool = False,
     *,
     sample_scales: Sequence[float] = SAMPLE_SCALES,
-    baseline: str = "sampling",
-    perturbation_norm: float = PERTURBATION_NORM,
+    regimes: dict[str, float] | None = None,
     epsilon: float | None = None,
-    delta: float = 0.1,
+    delta: float = HOEFFDING_DELTA,
     search: dict | None = None,
-    mmp_steps: int = MMP_STEPS,
+    mmp: dict | None = None,
     methods: Sequence[str] = METHODS + CONTROLS,
     verbose: bool = True,
 ) -> list[dict]:
     """Run the Figure-4 protocol; write ``out/results.json``, ``out/figure.png`` and ``out/weights.png``.
 
     Args:
-        seeds: independent runs (3 in the paper); run r uses seed ``seed + r``.
-        samples: numbers N of sampled trajectories (MMP: rollouts of its policy search per step).
+        seeds: independent runs; run r uses seed ``seed + r`` (:data:`SEEDS`).
+        samples: numbers N of sampled trajectories (MMP: rollouts of its policy search per round).
         seed: base seed.
         out: output directory.
-        quick: tiny end-to-end run for tests (1 seed, N in (30, 60), tiny search, 2 MMP steps): seconds.
+        quick: tiny end-to-end run for smoke tests (1 seed, N in (30, 60), 6 starts, tiny search, 2 MMP
+            rounds): about a minute.
         sample_scales: exploration scales of pi (:data:`SAMPLE_SCALES`).
-        baseline: ``"sampling"`` (U = pi, log weights 0) or ``"broad"`` (U = the broadest component of pi,
-            exact weights, tempered below :data:`ESS_FLOOR`).
-        perturbation_norm: parameter norm of the held-out starts' perturbation (:data:`PERTURBATION_NORM`).
-        epsilon: L1 threshold eps_i of constraint (3) on standardized features; ``None`` (default) uses
-            Hoeffding's bound of section 4.1, ``eps_i = sqrt(-ln(1 - delta) / (2 n)) * range_i`` with n = 10
-            demonstrations and range_i the range of feature count i over the sampled trajectories.
+        regimes: ``{name: perturbation norm}`` (:data:`REGIMES`).
+        epsilon: L1 threshold on standardized features; ``None`` (default) uses Hoeffding's bound.
         delta: the confidence probability of that bound.
-        search: test search settings (default :data:`SEARCH`).
-        mmp_steps: subgradient steps of MMP (:data:`MMP_STEPS`).
-        methods: which of "reirl", "mmp", "expert_reward", "random_theta", "in_cup_only" to run.
+        search: test search settings (:data:`SEARCH`).
+        mmp: MMP settings (:data:`MMP`).
+        methods: which of :data:`METHODS`, :data:`CONTROLS` and :data:`OPTIONAL` to run.
         verbose: print progress and the summary table.
 
     Returns:
-        Records ``{"method", "num_samples", "seed", "success_rate", "rollouts", "test_rollouts",
-        "sample_success", "spearman", ...}`` (RE-IRL adds ``ess``, ``ess_fit``, ``temper``).
+        One record per (method, N, seed, regime): ``method, num_samples, seed, regime, status,
+        success_rate, successes, starts, search_reaches, rollouts, test_rollouts, sample_success,
+        spearman, perturbation_norm`` and the method's diagnostics.
     """
-    from reirl_torch.baselines.mmp_continuous import mmp_policy_search
-
     from reirl_torch.validation import check_reproduce_args
 
     check_reproduce_args(seeds, samples, 1, seed)
-    if baseline not in ("sampling", "broad"):
-        raise ValueError(f"baseline must be 'sampling' or 'broad', got {baseline!r}.")
-    unknown = set(methods) - set(METHODS + CONTROLS)
+    unknown = set(methods) - set(METHODS + CONTROLS + OPTIONAL)
     if unknown:
-        raise ValueError(f"unknown methods {sorted(unknown)}; known: {METHODS + CONTROLS}.")
+        raise ValueError(f"unknown methods {sorted(unknown)}; known: {METHODS + CONTROLS + OPTIONAL}.")
     samples = tuple(int(n) for n in samples)
     if min(samples) < 6:
         raise ValueError(f"every N must be >= 6 (MMP's policy search needs >= 2 rollouts per iteration); got samples={samples}.")
+    regimes = dict(REGIMES if regimes is None else regimes)
     search = dict(SEARCH if search is None else search)
+    mmp = {**MMP, **(mmp or {})}
+    num_starts = None
     if quick:
-        seeds, samples, mmp_steps = 1, (30, 60), 2
+        seeds, samples, num_starts = 1, (30, 60), 6
+        mmp["max_rounds"] = 2
         search = {"population": 6, "elites": 2, "iterations": 2, "std_floor_fraction": 0.25}
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -554,14 +699,13 @@ def reproduce_ball_in_cup(
     demos = load_demos()
     z_all = demos["params"].to(torch.float64)
     z_exp = z_all[demos["expert_index"]]
-    z_held = z_all[demos["heldout_index"]]
+    z_held = z_all[demos["heldout_index"]][:num_starts]
     task = BallInCupTask()
     P = z_all.shape[1]
     num_bases = task.feature_map.num_features // len(FEATURE_NAMES)
     pi = ExplorationMixture(z_exp, sample_scales)
-    U = ExplorationMixture(z_exp, (max(sample_scales),))
-    expert_counts_raw = task.evaluate(z_exp)["counts"]
-    n_demos = z_exp.shape[0]
+    expert_counts = task.evaluate(z_exp)["counts"]
+    catch_eval = task.evaluate(z_held)
     records: list[dict] = []
 
     def log(msg: str) -> None:
@@ -571,132 +715,61 @@ def reproduce_ball_in_cup(
     def save() -> None:
         (out / "results.json").write_text(json.dumps(records, indent=1))
 
-    # per run: perturbed starts and the held-out evaluation set of the rank correlation (both N-independent)
     runs = []
     for r in range(seeds):
-        run_seed = seed + r
-        z_start, tries = perturb_movements(task, z_held, _generator(run_seed, "perturb"), norm=perturbation_norm)
-        g = _generator(run_seed, "spearman")
-        k = 5 if quick else 30  # movements per held-out start in the rank-correlation set
-        radii = torch.rand(z_held.shape[0], k, 1, generator=g, dtype=torch.float64) * 2 * perturbation_norm
+        rs = seed + r
+        starts = {}
+        for name, norm in regimes.items():
+            starts[name], tries = perturb_movements(task, z_held, _generator(rs, "perturb", name), norm=norm)
+            log(f"seed {rs}: {name} starts (norm {norm}) after {int(tries.sum())} direction draws")
+        g = _generator(rs, "spearman")
+        k = 3 if quick else 10  # movements per held-out start in the rank-correlation set
+        radii = torch.rand(z_held.shape[0], k, 1, generator=g, dtype=torch.float64) * 2 * max(regimes.values())
         z_eval = (z_held[:, None] + radii * _unit_directions(z_held.shape[0] * k, P, g).reshape(-1, k, P)).reshape(-1, P)
-        ev = task.evaluate(z_eval)
-        std0 = torch.full((z_held.shape[0], 1), perturbation_norm / math.sqrt(P), dtype=torch.float64)
-        runs.append({"seed": run_seed, "z_start": z_start, "std0": std0, "eval": ev})
-        log(f"seed {run_seed}: starts perturbed by norm {perturbation_norm} (direction draws {tries.tolist()})")
+        runs.append({"seed": rs, "starts": starts, "eval": task.evaluate(z_eval)})
 
-    def record(method: str, n: int | None, run: dict, rate: float, test_rollouts: int, rollouts: int,
-               sample_success: float | None, reward_on_eval: torch.Tensor, **extra) -> dict:
-        rec = {
-            "method": method,
-            "num_samples": n,
-            "seed": run["seed"],
-            "status": "ok",
-            "success_rate": rate,
-            "rollouts": rollouts,
-            "test_rollouts": test_rollouts,
-            "sample_success": sample_success,
-            "spearman": spearman(reward_on_eval, run["eval"]["shaped"]),
-            "perturbation_norm": perturbation_norm,
-            **extra,
-        }
-        records.append(rec)
-        save()
-        log(
-            f"seed {run['seed']} N={n}: {method} "
-            + (f"success {rate:.3f}" if rate is not None else f"FAILED FIT ({rec['status']})") + f" spearman {rec['spearman']:+.3f} "
-            f"rollouts {rollouts}" + ("" if sample_success is None else f" (samples catching {sample_success:.3f})")
-            + "".join(f" {k}={v}" for k, v in extra.items() if k in ("ess", "ess_fit", "temper"))
-        )
-        return rec
-
-    # controls: independent of N (num_samples = None)
-    for run in runs:
+    def test(reward: LearnedReward, n: int | None, run: dict) -> None:
         rs = run["seed"]
-        if "expert_reward" in methods:
-            rate, tr = _run_search(task, run, lambda z: task.evaluate(z)["shaped"], _generator(rs, "expert"), search)
-            record("expert_reward", None, run, rate, tr, 0, None, run["eval"]["shaped"])
-        if "random_theta" in methods or "in_cup_only" in methods:
-            z_c = pi.sample(300 if not quick else 30, _generator(rs, "control"))
-            mean, std = _standardizer(task.evaluate(z_c)["counts"])
+        base = {"method": reward.method, "num_samples": n, "seed": rs, "status": reward.status,
+                "rollouts": reward.rollouts, "sample_success": reward.sample_success,
+                "spearman": spearman(reward.score(run["eval"]), run["eval"]["shaped"]), **reward.info}
+        if reward.theta is not None and reward.method != "in_cup_only":
+            base["key_weights"] = _key_weights(reward.theta, num_bases)
+        for name, norm in regimes.items():
+            rec = {**base, "regime": name, "perturbation_norm": norm}
+            if reward.status == "ok":
+                rec.update(evaluate_reward(task, reward, run["starts"][name], z_held, norm,
+                                           _generator(rs, reward.method, n, name, "search"), search, catch_eval))
+            else:  # not a result: no success rate is reported for it
+                rec.update({"success_rate": None, "successes": None, "starts": int(z_held.shape[0]),
+                            "search_reaches": None, "test_rollouts": 0})
+            records.append(rec)
+            log(f"seed {rs} N={n} {name}: {reward.method} "
+                + (f"success {rec['success_rate']:.3f} search reaches {rec['search_reaches']:.2f}"
+                   if rec["success_rate"] is not None else f"FAILED FIT ({reward.status})")
+                + f" spearman {rec['spearman']:+.3f} rollouts {reward.rollouts}"
+                + "".join(f" {k}={reward.info[k]}" for k in ("l2", "epsilon_scale", "rounds") if k in reward.info))
+        save()
+
+    for run in runs:  # runs outer: an interrupted run has every N and method of its first seeds
+        rs = run["seed"]
+        if "true_objective" in methods:  # controls independent of N (num_samples = None)
+            test(true_objective(), None, run)
         if "random_theta" in methods:
-            theta_r = torch.randn(mean.shape[0], generator=_generator(rs, "random_theta"), dtype=torch.float64)
-            rate, tr = _run_search(task, run, _linear_reward(task, theta_r, mean, std), _generator(rs, "random"), search)
-            record("random_theta", None, run, rate, tr, len(z_c), None,
-                   ((run["eval"]["counts"] - mean) / std) @ theta_r)
+            test(learn_random_theta(task, pi, _generator(rs, "random_theta"), 30 if quick else 300), None, run)
         if "in_cup_only" in methods:
-            theta_c = torch.zeros(mean.shape[0], dtype=torch.float64)
-            theta_c.view(len(FEATURE_NAMES), num_bases)[FEATURE_NAMES.index("in_cup")] = 1.0
-            cup = lambda z: task.evaluate(z)["counts"] @ theta_c  # noqa: E731 (raw counts: summed in-cup steps)
-            rate, tr = _run_search(task, run, cup, _generator(rs, "in_cup_only"), search)
-            record("in_cup_only", None, run, rate, tr, 0, None, run["eval"]["counts"] @ theta_c)
-
-    for N in samples:  # N outer, runs inner: an interrupted run still has every seed of the small N
-        for run in runs:
-            rs = run["seed"]
-            for method in [m for m in ("reirl", "reirl_auto") if m in methods]:
-                z_s = pi.sample(N, _generator(rs, "reirl", N))  # the same samples for both rows
-                ev = task.evaluate(z_s)
-                mean, std = _standardizer(ev["counts"])
-                F = (ev["counts"] - mean) / std
-                fhat = ((expert_counts_raw - mean) / std).mean(0)
-                if baseline == "sampling":
-                    log_w, temper = torch.zeros(N, dtype=torch.float64), 1.0
-                else:
-                    log_w, temper = _tempered(U.log_prob(z_s) - pi.log_prob(z_s), ESS_FLOOR)
-                ess = float(effective_sample_size(log_w))
-                if epsilon is None:
-                    eps = math.sqrt(-math.log(1.0 - delta) / (2 * n_demos)) * (F.max(0).values - F.min(0).values)
-                else:
-                    eps = torch.full((F.shape[1],), float(epsilon), dtype=torch.float64)
-                varied = (F.max(0).values - F.min(0).values) > 0
-                theta = torch.zeros(F.shape[1], dtype=torch.float64)
-                auto = {} if method == "reirl" else {
-                    "regularization": "auto", "seed": rs,
-                    "expert_trajectory_counts": ((expert_counts_raw - mean) / std)[:, varied]}
-                fit = fit_reirl(fhat[varied], F[:, varied], None if baseline == "sampling" else log_w, eps[varied],
-                                optimizer="proximal", l2=0.0, warn=False, **auto)
-                theta[varied] = fit.theta
-                ess_fit = float(effective_sample_size(F @ theta + log_w))
-                trust = {"status": fit.status, "fit_diagnostics": fit.diagnostics.as_dict(), "l2": fit.l2,
-                         **({"selection": fit.selection} if fit.selection is not None else {})}
-                if fit.status == "ok":
-                    rate, tr = _run_search(task, run, _linear_reward(task, theta, mean, std),
-                                           _generator(rs, f"{method}-search", N) if method != "reirl"
-                                           else _generator(rs, "reirl-search", N), search)
-                else:  # not a result: no success rate is reported for it
-                    rate, tr = None, 0
-                record(method, N, run, rate, tr, N, float(ev["caught"].double().mean()),
-                       ((run["eval"]["counts"] - mean) / std) @ theta,
-                       ess=round(ess, 1), ess_fit=round(ess_fit, 1), temper=round(temper, 4),
-                       nonzero=int((theta != 0).sum()), theta_norm=round(float(theta.norm()), 3),
-                       key_weights=_key_weights(theta, num_bases), **trust)
+            test(in_cup_only(num_bases), None, run)
+        for N in samples:
+            if {"reirl", "reirl_auto", "mean_difference"} & set(methods):
+                smp = _samples(task, pi, N, _generator(rs, "reirl", N))  # the same samples for these rows
+                if "reirl" in methods:
+                    test(learn_reirl(smp, expert_counts, rule="paper", epsilon=epsilon, delta=delta), N, run)
+                if "reirl_auto" in methods:
+                    test(learn_reirl(smp, expert_counts, rule="auto", seed=rs, epsilon=epsilon, delta=delta), N, run)
+                if "mean_difference" in methods:
+                    test(learn_mean_difference(smp, expert_counts), N, run)
             if "mmp" in methods:
-                g = _generator(rs, "mmp", N)
-                state: dict = {"caught": 0, "seen": 0}
-
-                def counts_of(z: torch.Tensor, state=state) -> torch.Tensor:
-                    e = task.evaluate(z)
-                    state["caught"] += int(e["caught"].sum())
-                    state["seen"] += z.shape[0]
-                    if "mean" not in state:  # MMP's own standardizer: its first batch of exploration rollouts
-                        state["mean"], state["std"] = _standardizer(e["counts"])
-                    return (e["counts"] - state["mean"]) / state["std"]
-
-                # MMP's standardizer (and so its f_hat) comes from a first batch of its own exploration rollouts
-                F0 = counts_of(pi.sample(max(N // 3, 2), g))
-                fhat_m = ((expert_counts_raw - state["mean"]) / state["std"]).mean(0)
-                res = mmp_policy_search(
-                    fhat_m, counts_of, pi.sample, rollouts_per_step=N, steps=mmp_steps, search_iterations=3,
-                    generator=g,
-                )
-                theta_m = res.theta
-                rate, tr = _run_search(task, run, _linear_reward(task, theta_m, state["mean"], state["std"]),
-                                       _generator(rs, "mmp-search", N), search)
-                record("mmp", N, run, rate, tr, res.rollouts + F0.shape[0], state["caught"] / state["seen"],
-                       ((run["eval"]["counts"] - state["mean"]) / state["std"]) @ theta_m,
-                       steps=mmp_steps, nonzero=int((theta_m != 0).sum()),
-                       theta_norm=round(float(theta_m.norm()), 3), key_weights=_key_weights(theta_m, num_bases))
+                test(learn_mmp(task, pi, expert_counts, N, _generator(rs, "mmp", N), mmp), N, run)
     elapsed, cpu = time.time() - t_start, time.process_time() - c_start
     for rec in records:
         rec["elapsed_s"] = round(elapsed, 1)
@@ -711,134 +784,178 @@ def reproduce_ball_in_cup(
     return records
 
 
-def summarize(records: list[dict], metric: str = "success_rate") -> dict[tuple[str, int | None], tuple[float, float, int]]:
-    """``{(method, N): (mean, std, runs)}`` of ``metric`` (std over runs, ddof 0; controls have N = None) over
-    the fits that are results (``status == "ok"``)."""
-    groups: dict[tuple[str, int | None], list[float]] = {}
+# ----------------------------------------------------------------------------------------------------
+# Summaries
+# ----------------------------------------------------------------------------------------------------
+
+
+def _t95(n: int) -> float:
+    from scipy.stats import t
+
+    return float(t.ppf(0.975, n - 1)) if n > 1 else math.nan
+
+
+def summarize(records: list[dict], metric: str = "success_rate") -> dict[tuple, dict]:
+    """``{(regime, method, N): {"mean", "std", "ci95", "runs", "failed", "fits", "pooled"}}`` of ``metric``.
+
+    Over the records that are results (``status == "ok"``): mean and std (ddof 1) over run seeds, the
+    half-width of the 95 % t-interval of the mean over seeds, and for the success rate the pooled
+    ``successes / starts``. ``failed`` counts the failed fits of the group, ``fits`` all of its records.
+    """
+    groups: dict[tuple, dict] = {}
     for r in records:
-        if r.get(metric) is None or r.get("status", "ok") != "ok":  # a failed fit is not a result
+        key = (r.get("regime"), r["method"], None if r["num_samples"] is None else int(r["num_samples"]))
+        g = groups.setdefault(key, {"vals": [], "failed": 0, "fits": 0, "succ": 0, "starts": 0})
+        g["fits"] += 1
+        if r.get("status", "ok") != "ok":
+            g["failed"] += 1
             continue
-        n = None if r["num_samples"] is None else int(r["num_samples"])
-        groups.setdefault((r["method"], n), []).append(float(r[metric]))
+        if r.get(metric) is not None:
+            g["vals"].append(float(r[metric]))
+            if metric == "success_rate" and r.get("successes") is not None:
+                g["succ"] += int(r["successes"])
+                g["starts"] += int(r["starts"])
+    order = list(METHODS + CONTROLS + OPTIONAL)
+    reg_order = list(REGIMES)
     out = {}
-    order = list(METHODS + CONTROLS)
-    for key in sorted(groups, key=lambda k: (order.index(k[0]) if k[0] in order else 99, k[1] or 0)):
-        t = torch.tensor(groups[key], dtype=torch.float64)
-        out[key] = (float(t.mean()), float(t.std(unbiased=False)), len(groups[key]))
+    for key in sorted(groups, key=lambda k: (reg_order.index(k[0]) if k[0] in reg_order else 99,
+                                             order.index(k[1]) if k[1] in order else 99, k[2] or 0)):
+        g = groups[key]
+        v = torch.tensor(g["vals"], dtype=torch.float64)
+        n = len(g["vals"])
+        sd = float(v.std()) if n > 1 else 0.0
+        out[key] = {"mean": float(v.mean()) if n else math.nan, "std": sd,
+                    "ci95": _t95(n) * sd / math.sqrt(n) if n > 1 else math.nan, "runs": n,
+                    "failed": g["failed"], "fits": g["fits"],
+                    "pooled": (g["succ"], g["starts"]) if g["starts"] else None}
     return out
 
 
 def format_table(records: list[dict]) -> str:
-    """Plain-text summary: one row per (method, N), mean +- std over runs of success, sample success,
-    rank correlation with the true objective, and the mean rollouts each method used to learn.
+    """Plain-text summary per regime: one row per (method, N): success mean +- std over seeds [95 % CI],
+    pooled successes, search check, failed fits, mean rollouts to learn, Spearman with the true objective.
 
     Example:
-        >>> recs = [{"method": "reirl", "num_samples": 100, "seed": 0, "success_rate": 0.5,
-        ...          "sample_success": 0.01, "spearman": 0.4, "rollouts": 100}]
+        >>> recs = [{"method": "reirl", "num_samples": 100, "seed": s, "regime": "hard", "success_rate": 0.5,
+        ...          "successes": 1, "starts": 2, "search_reaches": 1.0, "spearman": 0.4, "rollouts": 100,
+        ...          "sample_success": 0.01} for s in range(2)]
         >>> print(format_table(recs).splitlines()[-1])
-        reirl           100     0.500 +- 0.000     0.010 +- 0.000    +0.400 +- 0.000       100     1
+        reirl                100   0.500 +- 0.000 [+-0.000]      2/4      1.00        -       100   +0.40
     """
-    cols = ("success_rate", "sample_success", "spearman")
-    sums = {c: summarize(records, c) for c in cols + ("rollouts",)}
-    failed: dict[tuple[str, int | None], list[int]] = {}
-    for r in records:
-        f = failed.setdefault((r["method"], r["num_samples"]), [0, 0])
-        f[0] += int(r.get("status", "ok") != "ok")
-        f[1] += 1
-    head = (f"{'method':13s} {'N':>5s} {'success (7 starts)':>18s} {'samples catching':>18s} "
-            f"{'Spearman vs true':>17s} {'rollouts':>9s}  runs" + ("  failed" if any(v[0] for v in failed.values()) else ""))
-    lines = ["Figure 4 (ball-in-a-cup); N = sampled trajectories (MMP: policy-search rollouts per step)", head,
-             "-" * len(head)]
-    for key, (_, _, n_runs) in sums["success_rate"].items():
-        cells = []
-        for c in cols:
-            v = sums[c].get(key)
-            fmt = "{:+.3f} +- {:.3f}" if c == "spearman" else "{:.3f} +- {:.3f}"
-            cells.append(f"{fmt.format(v[0], v[1]):>18s}" if v else f"{'-':>18s}")
-        ro = sums["rollouts"].get(key)
-        n = "-" if key[1] is None else str(key[1])
-        f = failed.get(key, [0, 0])
-        lines.append(f"{key[0]:13s} {n:>5s} " + " ".join(cells) + f" {ro[0] if ro else 0:>9.0f} {n_runs:>5d}"
-                     + (f"  {f[0]}/{f[1]}" if f[0] else ""))
-    for key, (nf, nall) in failed.items():  # every fit of this row failed: the row says so
-        if nf and key not in sums["success_rate"]:
-            n = "-" if key[1] is None else str(key[1])
-            lines.append(f"{key[0]:13s} {n:>5s} {'failed':>18s} {'-':>18s} {'-':>18s} {0:>9d} {0:>5d}  {nf}/{nall}")
-    return "\n".join(lines)
+    succ, reach, spear, ro = (summarize(records, m) for m in ("success_rate", "search_reaches", "spearman", "rollouts"))
+    head = (f"{'method':16s} {'N':>5s}   {'success (seeds) [95% CI]':26s} {'pooled':>8s} {'reaches':>9s} "
+            f"{'failed':>8s} {'rollouts':>9s} {'Spearman':>7s}")
+    lines = []
+    for regime in dict.fromkeys(k[0] for k in succ):
+        norm = next((r.get("perturbation_norm") for r in records if r.get("regime") == regime), None)
+        lines += [f"Figure 4 (ball-in-a-cup), regime {regime!s} (perturbation norm {norm}); "
+                  "N = sampled trajectories (MMP: policy-search rollouts per round)", head, "-" * len(head)]
+        for key, s in succ.items():
+            if key[0] != regime:
+                continue
+            n = "-" if key[2] is None else str(key[2])
+            if s["runs"]:
+                ci = f"[+-{s['ci95']:.3f}]" if s["runs"] > 1 else "[-]"
+                cell = f"{s['mean']:.3f} +- {s['std']:.3f} {ci}"
+                pooled = f"{s['pooled'][0]}/{s['pooled'][1]}" if s["pooled"] else "-"
+                rr = reach.get(key)
+                rch = f"{rr['mean']:.2f}" if rr and rr["runs"] else "-"
+            else:
+                cell, pooled, rch = "failed", "-", "-"
+            failed = f"{s['failed']}/{s['fits']}" if s["failed"] else "-"
+            rv, sp = ro.get(key), spear.get(key)
+            rol = f"{rv['mean']:.0f}" if rv and rv["runs"] else "-"
+            spc = f"{sp['mean']:+.2f}" if sp and sp["runs"] else "-"
+            lines.append(f"{key[1]:16s} {n:>5s}   {cell:26s} {pooled:>8s} {rch:>9s} {failed:>8s} {rol:>9s} {spc:>7s}")
+        lines.append("")
+    return "\n".join(lines).rstrip()
+
+
+_LABELS = {"reirl": "RE IRL (Hoeffding eps, paper)", "reirl_auto": "RE IRL (held-out rule)",
+           "mmp": "MMP (model-free)", "mean_difference": "f_hat - E_pi f (no fit)"}
+_STYLES = {"reirl": "o-", "reirl_auto": "P-", "mmp": "s-", "mean_difference": "d--"}
 
 
 def plot_figure4(records: list[dict], path: str | Path) -> None:
-    """Figure 4: success rate vs. N (log x), mean +- std over runs; controls as horizontal bands."""
+    """Figure 4: success vs. N and vs. rollouts used to learn (log x), per regime; mean and 95 % CI over
+    seeds; controls as horizontal lines; failed fits marked at the bottom."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     stats = summarize(records)
-    fig, ax = plt.subplots(figsize=(6.0, 4.0))
-    labels = {"reirl": "RE IRL", "reirl_auto": "RE IRL, l2 from held-out demos", "mmp": "MMP (model-free, policy search)"}
-    styles = {"reirl": "o-", "reirl_auto": "P-", "mmp": "s-"}
-    xs = sorted({n for (_, n) in stats if n is not None}) or [1]
-    for m in METHODS:
-        pts = sorted((n, mu, sd) for (mm, n), (mu, sd, _) in stats.items() if mm == m and n is not None)
-        if pts:
-            n, mu, sd = zip(*pts)
-            ax.errorbar(n, mu, yerr=sd, fmt=styles[m], capsize=3, label=labels[m])
-    ctl = {"expert_reward": ("k:", "search on the true reward"), "random_theta": ("r--", "random theta (control)"),
-           "in_cup_only": ("g-.", "in-cup indicator only")}
-    for m, (st, lab) in ctl.items():
-        v = stats.get((m, None))
-        if v is not None:
-            ax.plot([xs[0], xs[-1]], [v[0], v[0]], st, label=f"{lab}: {v[0]:.2f}")
-    ax.set_xscale("log")
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_xlabel("sampled trajectories N (MMP: rollouts per subgradient step)")
-    ax.set_ylabel("success rate (7 perturbed starts)")
-    ax.set_title("Ball-in-a-cup (Figure 4), mean +- std over runs")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize=7)
+    rollouts = summarize(records, "rollouts")
+    regimes = list(dict.fromkeys(k[0] for k in stats)) or [None]
+    fig, axes = plt.subplots(len(regimes), 2, figsize=(11.0, 3.8 * len(regimes)), squeeze=False)
+    for row, regime in zip(axes, regimes):
+        for col, ax in enumerate(row):
+            xs = []
+            for m in METHODS + ("mean_difference",):
+                pts = []
+                for (rg, mm, n), s in stats.items():
+                    if rg != regime or mm != m or n is None:
+                        continue
+                    x = n if col == 0 else (rollouts[(rg, mm, n)]["mean"] if rollouts[(rg, mm, n)]["runs"] else None)
+                    if s["runs"] and x is not None:
+                        pts.append((x, s["mean"], 0.0 if math.isnan(s["ci95"]) else s["ci95"]))
+                    elif s["failed"]:
+                        ax.plot([n if col == 0 else n], [-0.03], "x", color="gray")
+                xs += [p[0] for p in pts]
+                if pts:
+                    pts.sort()
+                    x, mu, ci = zip(*pts)
+                    ax.errorbar(x, mu, yerr=ci, fmt=_STYLES[m], capsize=3, label=_LABELS[m])
+            xs = sorted(xs) or [1.0, 10.0]
+            for m, st in (("true_objective", "k:"), ("random_theta", "r--"), ("in_cup_only", "g-.")):
+                s = stats.get((regime, m, None))
+                if s is not None and s["runs"]:
+                    ax.plot([xs[0], xs[-1]], [s["mean"]] * 2, st, label=f"{m}: {s['mean']:.2f}")
+            ax.set_xscale("log")
+            ax.set_ylim(-0.06, 1.05)
+            ax.set_xlabel("sampled trajectories N (MMP: rollouts per round)" if col == 0
+                          else "rollouts used to learn (RE IRL: N; MMP: all rounds)")
+            ax.set_ylabel("success rate")
+            ax.set_title(f"regime {regime}: success vs " + ("N" if col == 0 else "total rollouts"), fontsize=9)
+            ax.grid(alpha=0.3)
+            ax.legend(loc="best", fontsize=6)
+    fig.suptitle("Ball-in-a-cup (Figure 4), mean and 95 % CI over seeds (x at the bottom: failed fits)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def plot_weights(records: list[dict], path: str | Path, num_samples: int | None = None) -> None:
-    """Learned time-localized weights of ``in_cup`` and ``distance`` (ball-rim) over the time bases.
-
-    RE-IRL next to MMP at ``num_samples`` (default: the largest N <= 1000 in the records), mean +- std over
-    runs; theta acts on standardized counts, so weights are comparable across features.
-    """
+    """Learned time-localized weights of ``in_cup`` and ``distance`` (ball-rim) over the time bases at
+    ``num_samples`` (default: the largest N), RE-IRL (held-out rule) next to MMP and the mean difference;
+    mean +- std over runs (one regime's records: the weights do not depend on it)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    have = sorted({r["num_samples"] for r in records if r["method"] in METHODS and "key_weights" in r})
+    recs = [r for r in records if r.get("regime") in (None, next(iter(REGIMES)))] or records
+    have = sorted({r["num_samples"] for r in recs if r["method"] in METHODS and "key_weights" in r})
     if not have:
         return
-    if num_samples is None:
-        small = [n for n in have if n <= 1000]
-        num_samples = small[-1] if small else have[0]
-    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.6), sharey=False)
+    num_samples = have[-1] if num_samples is None else num_samples
+    fig, axes = plt.subplots(1, 2, figsize=(9.0, 3.6))
     for ax, feat in zip(axes, ("in_cup", "distance")):
-        for m, st in (("reirl", "o-"), ("mmp", "s-")):
-            w = [r["key_weights"][feat] for r in records
-                 if r["method"] == m and r["num_samples"] == num_samples and "key_weights" in r
-                 and r.get("status", "ok") == "ok"]
+        for m in ("reirl_auto", "mmp", "mean_difference"):
+            w = [r["key_weights"][feat] for r in recs if r["method"] == m and r["num_samples"] == num_samples
+                 and "key_weights" in r and r.get("status", "ok") == "ok"]
             if not w:
                 continue
             t = torch.tensor(w, dtype=torch.float64)
+            t = t / t.abs().max(1, keepdim=True).values.clamp(min=1e-12)  # scale-free: the search ranks only
             x = torch.arange(t.shape[1]) + 1
-            mu, sd = t.mean(0), t.std(0, unbiased=False)
-            ax.errorbar(x.tolist(), mu.tolist(), yerr=sd.tolist(), fmt=st, capsize=2,
-                        label=f"{'RE IRL' if m == 'reirl' else 'MMP'} ({len(w)} runs)")
+            ax.errorbar(x.tolist(), t.mean(0).tolist(), yerr=t.std(0, unbiased=False).tolist(), fmt=_STYLES[m],
+                        capsize=2, label=f"{_LABELS[m]} ({len(w)} runs)")
         ax.axhline(0.0, color="k", lw=0.5)
-        ax.set_title(f"theta of '{feat}' (N = {num_samples})" + (" (ball-rim distance)" if feat == "distance" else ""),
-                     fontsize=9)
+        ax.set_title(f"theta of '{feat}' (N = {num_samples}), scaled to max |.| = 1", fontsize=9)
         ax.set_xlabel("time basis (centres 0 ... 2 s)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
-    axes[0].set_ylabel("weight on standardized counts")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=110)
     plt.close(fig)

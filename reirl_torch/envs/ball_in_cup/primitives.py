@@ -48,6 +48,40 @@ class MovementPrimitive:
         zz = z.to(torch.float64).reshape(*z.shape[:-1], 3, self.params_per_axis)
         return torch.einsum("tp,...ap->...ta", self.basis, zz)
 
+    def time_warp(self, z: torch.Tensor, factor: float) -> torch.Tensor:
+        """Re-time movements: the cup path of ``z`` traversed ``factor`` times slower (> 1) or faster (< 1).
+
+        The warped acceleration profile is ``a'(t) = a(t / factor) / factor^2`` (the same cup path on a
+        stretched clock), projected by least squares onto this primitive's bases (which keep
+        ``sum_k a(t_k) = 0``, so the cup still ends at rest). The ball does not follow the same path on the
+        new clock (gravity does not rescale): a warped catch is a new movement that usually needs a local
+        repair to catch again (``recipes/ball_in_cup/make_demos.py``).
+
+        Args:
+            z: ``[..., num_params]`` movement parameters.
+            factor: positive finite time-scaling factor.
+
+        Returns:
+            ``[..., num_params]`` parameters of the re-timed movement.
+
+        Example:
+            >>> mp = MovementPrimitive()
+            >>> z = torch.randn(2, mp.num_params, dtype=torch.float64)
+            >>> bool(torch.allclose(mp.time_warp(z, 1.0), z, atol=1e-8))
+            True
+        """
+        factor = float(factor)
+        if not (factor > 0 and factor == factor and factor != float("inf")):
+            raise ValueError(f"time_warp: factor must be a positive finite number, got {factor!r}.")
+        t = torch.arange(self.horizon, dtype=torch.float64) * CONTROL_DT / factor
+        c = torch.linspace(0.0, self.duration, self.num_bases, dtype=torch.float64)
+        h = self.duration / (self.num_bases - 1)
+        warped_basis = torch.exp(-0.5 * ((t[:, None] - c[None]) / h) ** 2) @ self.null / factor**2  # [T, nb-1]
+        zz = z.to(torch.float64).reshape(*z.shape[:-1], 3, self.params_per_axis)
+        a = torch.einsum("tp,...ap->...at", warped_basis, zz)  # [..., 3, T]
+        sol = torch.linalg.lstsq(self.basis, a.reshape(-1, self.horizon).T).solution  # [nb-1, M]
+        return sol.T.reshape(z.shape).to(z.dtype)
+
     def rotate(self, z: torch.Tensor, angle: float | torch.Tensor) -> torch.Tensor:
         """Rotate movements about the vertical axis by ``angle`` radians."""
         zz = z.reshape(*z.shape[:-1], 3, self.params_per_axis).clone()
