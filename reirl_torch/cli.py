@@ -772,7 +772,7 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("benchmark", help=f"one of {', '.join(REPRODUCIBLE)}")
         from reirl_torch.validation import check_samples_list
 
-        p.add_argument("--seeds", type=_int_at_least(1, "--seeds"), default=None, help="number of seeds (default: 5 tabular, 3 ball_in_cup)")
+        p.add_argument("--seeds", type=_int_at_least(1, "--seeds"), default=None, help="number of seeds (default: 5 tabular, 5 ball_in_cup)")
         p.add_argument("--samples", type=_arg(check_samples_list), default=None, help="comma-separated numbers of sampled trajectories, e.g. 10,20,50")
         p.add_argument("--demos", type=_int_at_least(1, "--demos"), default=10, help="expert demonstrations (tabular)")
         p.add_argument("--seed", type=_seed_arg, default=0, help="base seed; run i uses BASE + i")
