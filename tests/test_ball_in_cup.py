@@ -317,3 +317,44 @@ def test_quick_reproduce(tmp_path):
     pick = lambda rs: [(r["num_samples"], r["regime"], r["success_rate"], r["spearman"]) for r in rs  # noqa: E731
                        if r["method"] == "mean_difference"]
     assert pick(alone) == pick(recs)
+
+
+def _synthetic_samples(n: int, k: int = 12, seed: int = 0) -> tuple[dict, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    counts = torch.randn(n, k, generator=g, dtype=torch.float64) * torch.linspace(0.5, 50.0, k, dtype=torch.float64)
+    demos = counts[:10].clone() * 0.3 + 2.0  # 10 "demonstrations" near the samples
+    mean, std = counts.mean(0), counts.std(0)
+    return {"F": (counts - mean) / std, "mean": mean, "std": std,
+            "ev": {"caught": torch.zeros(n, dtype=torch.bool), "counts": counts}}, demos
+
+
+@pytest.mark.parametrize("rule", ["paper", "auto"])
+def test_reirl_rows_are_the_library_fit_and_its_diagnostics(rule):
+    """The reproduction's RE-IRL rows are ``reirl_torch.fit.fit_reirl`` on the standardized counts, and their
+    status is ``fit_diagnostics``'s verdict on the returned theta."""
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives.diagnostics import fit_diagnostics
+    from reirl_torch.reproduce.ball_in_cup import AUTO_GRID, hoeffding_epsilon, learn_reirl
+
+    smp, demos = _synthetic_samples(400)
+    rew = learn_reirl(smp, demos, rule=rule, seed=3)
+    fd = (demos - smp["mean"]) / smp["std"]
+    eps = hoeffding_epsilon(smp["F"], 10)
+    auto = {} if rule == "paper" else {"regularization": "auto", "seed": 3, "selection_grid": AUTO_GRID,
+                                        "expert_trajectory_counts": fd}
+    ref = fit_reirl(fd.mean(0), smp["F"], None, eps, optimizer="proximal" if rule == "paper" else "lbfgs",
+                    l2=0.0, warn=False, **auto)
+    assert torch.allclose(rew.theta, ref.theta) and rew.status == ref.status == rew.info["fit_diagnostics"]["status"]
+    diag = fit_diagnostics(rew.theta, fd.mean(0), smp["F"], None, eps * (rew.info.get("epsilon_scale", 1.0)),
+                           l2=rew.info["l2"])
+    assert diag.status == rew.status
+    # the learned score is theta . standardized counts of whatever is simulated
+    assert torch.allclose(rew.score(smp["ev"]), smp["F"] @ rew.theta)
+
+
+def test_reirl_paper_row_with_fewer_samples_than_features_is_a_failed_fit():
+    from reirl_torch.reproduce.ball_in_cup import learn_reirl
+
+    smp, demos = _synthetic_samples(8, k=12)  # 8 samples, 12 features: f_hat's epsilon box misses the hull
+    rew = learn_reirl(smp, demos * 5.0, rule="paper")
+    assert rew.status == "unbounded" and rew.info["fit_diagnostics"]["bounded"] is False
