@@ -358,3 +358,20 @@ def test_reirl_paper_row_with_fewer_samples_than_features_is_a_failed_fit():
     smp, demos = _synthetic_samples(8, k=12)  # 8 samples, 12 features: f_hat's epsilon box misses the hull
     rew = learn_reirl(smp, demos * 5.0, rule="paper")
     assert rew.status == "unbounded" and rew.info["fit_diagnostics"]["bounded"] is False
+
+
+def test_demonstrations_ship_as_a_trajectories_file(task):
+    from reirl_torch.data import load_demonstrations
+    from reirl_torch.lightning import REIRLDataModule
+    from reirl_torch.reproduce.ball_in_cup import TRAJECTORIES_PATH
+
+    demos = load_demos()
+    traj = load_demonstrations(TRAJECTORIES_PATH)
+    assert tuple(traj.td.batch_size) == (10, HORIZON)
+    # the same movements as the reproduction's demonstrations: equal feature counts
+    ref = task.evaluate(demos["params"][demos["expert_index"]])["counts"]
+    assert torch.allclose(task.counts(traj.td), ref)
+    # the card's data module takes them (the horizon comes from the file)
+    dm = REIRLDataModule(env="ball_in_cup", demos_path="package://reirl_torch/data/ball_in_cup_demo_trajectories.pt",
+                         num_samples=10)
+    assert dm.demos_path.endswith("ball_in_cup_demo_trajectories.pt")

@@ -15,7 +15,8 @@ catch with the demonstrations:
    [:data:`WARP_RANGE`] (:meth:`MovementPrimitive.time_warp`), adds N(0, :data:`SHAPE_NOISE`^2 I) to its
    42 parameters, and repairs it with a local CEM on the shaped objective (:data:`REPAIR`). It is kept if
    the repaired movement is a clean catch; otherwise a new draw is made (at most 8 per movement).
-4. 10 demonstration movements (``expert_index``) and 21 held-out movements (``heldout_index``).
+4. 10 demonstration movements (``expert_index``) and 21 held-out movements (``heldout_index``); the 10
+   demonstrations are also written as a ``Trajectories`` file (``ball_in_cup_demo_trajectories.pt``).
 
 Run: ``PYTHONPATH=. python recipes/ball_in_cup/make_demos.py [--max-seeds 12] [--out PATH]``
 (base CEM ~14 s per seed on a quiet 2-core machine, repairs ~2 min). ``--reuse-bases FILE`` takes the base
@@ -35,7 +36,7 @@ import torch
 
 from reirl_torch import keys
 from reirl_torch.envs.ball_in_cup import trajectory_outcome
-from reirl_torch.reproduce.ball_in_cup import DEMOS_PATH, BallInCupTask, cem_search
+from reirl_torch.reproduce.ball_in_cup import DEMOS_PATH, TRAJECTORIES_PATH, BallInCupTask, cem_search, save_demo_trajectories
 
 NUM_DEMOS = 10
 NUM_HELDOUT = 21
@@ -137,6 +138,8 @@ def main(argv: list[str] | None = None) -> None:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(data, args.out)
+    if args.out == DEMOS_PATH:  # the demonstrations as a Trajectories file as well (REIRLDataModule demos_path)
+        print(f"wrote {save_demo_trajectories(TRAJECTORIES_PATH, data)}")
     print(f"wrote {args.out}: {len(params)} clean catches from {len(bases)} bases (demo bases {demo_b}, held-out "
           f"bases {held_b}); entry steps {o['entry_step'].tolist()} in {time.time() - t0:.0f}s")
 

@@ -66,6 +66,8 @@ from reirl_torch.objectives import effective_sample_size
 
 __all__ = [
     "DEMOS_PATH",
+    "TRAJECTORIES_PATH",
+    "save_demo_trajectories",
     "SAMPLE_SCALES",
     "REGIMES",
     "PERTURBATION_NORM",
@@ -172,6 +174,26 @@ def load_demos(path: str | Path = DEMOS_PATH) -> dict:
             "`python recipes/ball_in_cup/make_demos.py`."
         )
     return torch.load(path, weights_only=True)
+
+
+TRAJECTORIES_PATH = Path(__file__).resolve().parent.parent / "data" / "ball_in_cup_demo_trajectories.pt"
+
+
+def save_demo_trajectories(path: str | Path = TRAJECTORIES_PATH, demos: dict | None = None) -> Path:
+    """Write the 10 expert demonstrations as a ``reirl_torch.data.Trajectories`` file (``[10, 200]``, the
+    env's keys), the format ``REIRLDataModule(demos_path=...)`` and ``load_demonstrations`` read; the
+    demonstrations' horizon (200 steps) comes from the file.
+
+    Example:
+        >>> from reirl_torch.data import load_demonstrations
+        >>> load_demonstrations(TRAJECTORIES_PATH).td.batch_size  # doctest: +SKIP
+        torch.Size([10, 200])
+    """
+    from reirl_torch.data import Trajectories
+
+    demos = load_demos() if demos is None else demos
+    td = BallInCupSimulator().rollout(MovementPrimitive().accelerations(demos["params"][demos["expert_index"]]))
+    return Trajectories(td).save(path)
 
 
 # ----------------------------------------------------------------------------------------------------
