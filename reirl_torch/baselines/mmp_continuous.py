@@ -94,6 +94,7 @@ class HingeSolution:
         gap: duality gap ``c(theta) - D(alpha)`` (>= 0; an upper bound on ``c(theta) - min c``).
         converged: ``gap <= tol * max(1, |objective|)``.
         iterations: pairwise Frank-Wolfe iterations used.
+        alpha: ``[M]`` dual weights on the candidates.
     """
 
     theta: torch.Tensor
@@ -101,6 +102,7 @@ class HingeSolution:
     gap: float
     converged: bool
     iterations: int
+    alpha: torch.Tensor | None = None
 
 
 def mmp_hinge_solve(
@@ -111,6 +113,7 @@ def mmp_hinge_solve(
     regularization: float = 0.1,
     tol: float = 1e-6,
     max_iter: int = 100_000,
+    alpha_init: torch.Tensor | None = None,
 ) -> HingeSolution:
     """Minimize ``c(theta) = lambda/2 |theta|^2 + max_j [theta . f_j + l_j] - theta . f_hat`` exactly.
 
@@ -127,9 +130,11 @@ def mmp_hinge_solve(
         regularization: lambda > 0.
         tol: relative duality-gap tolerance.
         max_iter: safety cap.
+        alpha_init: ``[M]`` warm start on the simplex (e.g. the previous solve's weights padded with zeros
+            for new candidates); default: the best vertex at theta = f_hat / lambda.
 
     Returns:
-        :class:`HingeSolution`.
+        :class:`HingeSolution` (with ``alpha``, the dual weights, for the next warm start).
 
     Example:
         >>> F = torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
@@ -147,11 +152,13 @@ def mmp_hinge_solve(
     if not (lam > 0 and math.isfinite(lam)):
         raise ValueError(f"regularization (lambda) must be a positive finite number, got {regularization!r}.")
     M = F.shape[0]
-    alpha = torch.zeros(M, dtype=torch.float64)
-    s0 = (F @ (fhat / lam)) + l  # scores at alpha = 0 direction; start at the best vertex
-    j0 = int(s0.argmax())
-    alpha[j0] = 1.0
-    m = F[j0].clone()
+    if alpha_init is not None and alpha_init.shape == (M,) and float(alpha_init.sum()) > 0:
+        alpha = alpha_init.to(torch.float64).clamp(min=0.0)
+        alpha = alpha / alpha.sum()
+    else:
+        alpha = torch.zeros(M, dtype=torch.float64)
+        alpha[int(((F @ (fhat / lam)) + l).argmax())] = 1.0  # start at the best vertex
+    m = alpha @ F
     gap = math.inf
     it = 0
     for it in range(1, int(max_iter) + 1):
@@ -164,7 +171,7 @@ def mmp_hinge_solve(
         gap = float(s[j] - alpha @ s)
         obj = 0.5 * lam * float(theta @ theta) + float(s[j]) - float(theta @ fhat)
         if gap <= tol * max(1.0, abs(obj)):
-            return HingeSolution(theta, obj, max(gap, 0.0), True, it)
+            return HingeSolution(theta, obj, max(gap, 0.0), True, it, alpha)
         if j == a:
             break
         d = F[j] - F[a]
@@ -179,7 +186,7 @@ def mmp_hinge_solve(
     s = F @ theta + l
     obj = 0.5 * lam * float(theta @ theta) + float(s.max()) - float(theta @ fhat)
     gap = float(s.max() - alpha @ s)
-    return HingeSolution(theta, obj, max(gap, 0.0), gap <= tol * max(1.0, abs(obj)), it)
+    return HingeSolution(theta, obj, max(gap, 0.0), gap <= tol * max(1.0, abs(obj)), it, alpha)
 
 
 @dataclass
@@ -218,6 +225,8 @@ def mmp_policy_search(
     regularization: float = 0.1,
     loss_scale: float = 1.0,
     tol: float = 0.01,
+    solve_tol: float = 1e-4,
+    solve_max_iter: int = 5000,
     initial_counts: torch.Tensor | None = None,
     generator: torch.Generator | None = None,
 ) -> MMPResult:
@@ -244,6 +253,9 @@ def mmp_policy_search(
         regularization: lambda.
         loss_scale: weight of l(tau).
         tol: relative violation below which the hinge counts as converged.
+        solve_tol: relative duality-gap tolerance of each exact hinge solve (warm-started from the last).
+        solve_max_iter: iteration cap of each solve; a round whose solve missed ``solve_tol`` cannot
+            count as converged.
         initial_counts: ``[M0, k]`` counts of trajectories already simulated (e.g. a standardizing batch).
         generator: torch RNG (exploration draws and search noise).
 
@@ -276,14 +288,17 @@ def mmp_policy_search(
         return loss_scale * (F - fhat).abs().mean(1)
 
     pool = None if initial_counts is None else initial_counts.to(torch.float64)
+    alpha = None
     theta = torch.zeros_like(fhat)
     sol_ok = True
     used = 0
     res = MMPResult(theta=theta, rollouts=0)
     for r in range(1, int(steps) + 1):
         if pool is not None:
-            sol = mmp_hinge_solve(fhat, pool, loss_of(pool), regularization=regularization)
-            theta, sol_ok = sol.theta, sol.converged
+            warm = None if alpha is None else torch.cat([alpha, alpha.new_zeros(pool.shape[0] - alpha.shape[0])])
+            sol = mmp_hinge_solve(fhat, pool, loss_of(pool), regularization=regularization, tol=solve_tol,
+                                  max_iter=solve_max_iter, alpha_init=warm)
+            theta, sol_ok, alpha = sol.theta, sol.converged, sol.alpha
             res.hinge.append(sol.objective)
             pool_best = float((pool @ theta + loss_of(pool)).max())
         cand = sample_exploration(per_iter, g).to(torch.float64)
@@ -308,7 +323,9 @@ def mmp_policy_search(
                 break
         pool = torch.cat([pool] + new) if pool is not None else torch.cat(new)
     else:
-        sol = mmp_hinge_solve(fhat, pool, loss_of(pool), regularization=regularization)
+        warm = None if alpha is None else torch.cat([alpha, alpha.new_zeros(pool.shape[0] - alpha.shape[0])])
+        sol = mmp_hinge_solve(fhat, pool, loss_of(pool), regularization=regularization, tol=solve_tol,
+                              max_iter=solve_max_iter, alpha_init=warm)
         theta = sol.theta
         res.hinge.append(sol.objective)
     res.theta, res.rollouts = theta, used
