@@ -114,7 +114,7 @@ def test_demos_catch_vary_and_held_out_share_no_base(task):
     assert not set(demos["base"][demos["heldout_index"]].tolist()) & set(demos["base"][demos["expert_index"]].tolist())
     # timing varies: re-timed by 0.85-1.15, entry steps spread over more than 0.1 s
     assert float(demos["warp"].min()) >= 0.85 and float(demos["warp"].max()) <= 1.15
-    assert int(out["entry_step"].max() - out["entry_step"].min()) > 10
+    assert int(demos["entry_step"].max() - demos["entry_step"].min()) > 10
     held = demos["params"][demos["heldout_index"]]
     for norm in REGIMES.values():
         zp, tries = perturb_movements(task, held, torch.Generator().manual_seed(0), norm=norm)
@@ -147,7 +147,7 @@ def test_search_check_reaches_the_catch_from_the_catch(task):
     small = {"population": 4, "elites": 2, "iterations": 2, "std_floor_fraction": 0.25}
     res = evaluate_reward(task, true_objective(), held, held, 2.0, torch.Generator().manual_seed(0), small)
     # the search's first candidate is its start: starting at the catch, it reaches the catch's own reward
-    assert res["search_reaches"] == 1.0 and res["starts"] == 3 and res["test_rollouts"] == 3 * 4 * 2 + 3
+    assert res["search_reaches"] == 1.0 and res["starts"] == 3 and res["test_rollouts"] == 3 * 4 * 2 + 3 + 3  # search, final check, the catches
 
 
 def test_features_shape_and_names(task):
