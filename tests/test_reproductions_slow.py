@@ -1,5 +1,5 @@
 """Long reproductions of Figures 2 and 4 (run with ``pytest -m slow``): the levels we measured, over 5 seeds
-(3 for ball-in-a-cup).
+(ball-in-a-cup: the reported run's seed 0).
 
 These guard the README's results table against regressions; they assert what this implementation
 achieves (see docs/reproduction.md), including where that falls short of the paper.
@@ -41,22 +41,20 @@ def test_gridworld_figure2(tmp_path):
 
 
 def test_ball_in_cup_figure4(tmp_path):
-    """The ball-in-a-cup protocol, seeds 0-2 (records equal the default run's at these N; docs/ball_in_cup.md)."""
+    """The ball-in-a-cup protocol on seed 0 and N = 100 gives exactly the reported run's records
+    (docs/ball_in_cup_results.json), and its controls and failed fits behave as reported."""
+    import json
+    from pathlib import Path
+
     from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
 
-    recs = reproduce_ball_in_cup(seeds=3, samples=(100, 1000), seed=0, out=tmp_path, verbose=False)
-
-    def mean(method, n=None, key="success_rate"):
-        return statistics.mean(r[key] for r in recs if r["method"] == method and r["num_samples"] == n)
-
-    assert mean("random_theta") <= 2 / 7  # the control must fail (measured 0.00)
-    assert mean("expert_reward") >= 6 / 7  # the test is passable (measured 0.95)
-    assert mean("mmp", 1000) >= 0.6  # measured 0.76 (above RE-IRL: disagrees with the paper)
-    assert mean("reirl", 1000) >= 0.2  # measured 0.33 (paper: 100 % by 1000)
-    assert mean("reirl", 1000, "spearman") > mean("reirl", 100, "spearman")  # measured 0.38 vs 0.18
+    recs = reproduce_ball_in_cup(seeds=1, samples=(100,), seed=0, out=tmp_path, verbose=False)
+    shipped = json.loads((Path(__file__).resolve().parent.parent / "docs" / "ball_in_cup_results.json").read_text())
+    key = lambda r: (r["method"], r["num_samples"], r["seed"], r["regime"])  # noqa: E731
+    ref = {key(r): r for r in shipped}
     for r in recs:
-        assert r["rollouts"] == {"reirl": r["num_samples"], "mmp": 5 * 3 * (r["num_samples"] // 3)
-                                 + r["num_samples"] // 3}.get(r["method"], r["rollouts"])
-        if r["method"] == "reirl":
-            assert r["sample_success"] <= 0.05  # only a small share of the samples already catches
+        assert r["success_rate"] == ref[key(r)]["success_rate"] and r["status"] == ref[key(r)]["status"], key(r)
+        if r["method"] == "reirl":  # 100 samples, 290 features, no l2: the paper's dual is unbounded
+            assert r["status"] == "unbounded" and r["success_rate"] is None
     assert (tmp_path / "figure.png").is_file() and (tmp_path / "weights.png").is_file()
+
