@@ -35,7 +35,7 @@ whether the search reached the reward of the held-out catch itself).
 
 Example:
     >>> from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
-    >>> recs = reproduce_ball_in_cup(quick=True, out="/tmp/bic")  # doctest: +SKIP
+    >>> recs = reproduce_ball_in_cup(quick=True, out="runs/bic")  # doctest: +SKIP
 """
 
 from __future__ import annotations
