@@ -81,6 +81,43 @@ def test_reproduce_quick_writes_results_and_figure(tmp_path, env_name, small_gri
         assert m in table
 
 
+def test_an_interrupted_reproduction_resumes_to_the_same_bytes(tmp_path, small_gridworld, monkeypatch):
+    """The harness writes results.json after every group (run, N); a rerun with the same settings keeps
+    the finished groups, runs only the rest, and ends with the bytes of an uninterrupted run."""
+    from reirl_torch.reproduce import tabular
+
+    kw = dict(env_name="gridworld", seeds=2, samples=(5, 12), quick=True, progress=False, eval_trials=20,
+              methods=("reirl", "knn"))
+    reproduce_tabular(out=tmp_path / "whole", **kw)
+    whole = (tmp_path / "whole" / "results.json").read_bytes()
+    assert "| method | 5 | 12 |" in (tmp_path / "whole" / "table.md").read_text()
+    calls = []
+    real = tabular.protocol.uniform_samples
+
+    def interrupted(model, n, horizon, seed):
+        calls.append(n)
+        if len(calls) == 3:  # the third group of samples: (run 1, N=5)
+            raise KeyboardInterrupt
+        return real(model, n, horizon, seed=seed)
+
+    monkeypatch.setattr(tabular.protocol, "uniform_samples", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        reproduce_tabular(out=tmp_path / "cut", **kw)
+    kept = json.loads((tmp_path / "cut" / "results.json").read_text())
+    assert {(r["seed"], r["num_samples"] or r["num_demos"]) for r in kept if r["method"] not in ("expert", "random")} \
+        == {(0, 5), (0, 12)}  # run 0 done, and run 1's references
+    assert sorted((r["seed"], r["method"]) for r in kept if r["method"] in ("expert", "random")) == [
+        (0, "expert"), (0, "random"), (1, "expert"), (1, "random")]
+    calls.clear()
+    monkeypatch.setattr(tabular.protocol, "uniform_samples", lambda *a, **k: (calls.append(a[1]), real(*a, **k))[1])
+    reproduce_tabular(out=tmp_path / "cut", **kw)
+    assert calls == [5, 12]  # only run 1's groups were run again
+    assert (tmp_path / "cut" / "results.json").read_bytes() == whole
+    calls.clear()
+    reproduce_tabular(out=tmp_path / "cut", **{**kw, "eval_trials": 21})  # other settings: no resume
+    assert calls == [5, 12, 5, 12]
+
+
 def test_reproduce_rejects_unknown_env(tmp_path):
     with pytest.raises(ValueError, match="env_name"):
         reproduce_tabular("mountaincar", out=tmp_path, progress=False)

@@ -640,7 +640,7 @@ def summarize(records: list[dict], level: float = 0.9) -> list[dict]:
     for task in sorted({r["task"] for r in records}):
         for method in _methods_of(records):
             every = [r for r in records if r["task"] == task and r["method"] == method]
-            rs = [r for r in every if r.get("status", "ok") == "ok"]  # failed fits are not results
+            rs = [r for r in every if harness.is_result(r)]  # failed fits are not results
             if not every:
                 continue
             if not rs:
@@ -653,7 +653,7 @@ def summarize(records: list[dict], level: float = 0.9) -> list[dict]:
             stay = [s for s in (steps_to_stay(r["curve"], level) for r in rs) if s is not None]
             out.append({
                 "task": task, "method": method, "seeds": len(rs), "failed": len(every) - len(rs),
-                "final_mean": statistics.fmean(finals), "final_std": statistics.stdev(finals) if len(rs) > 1 else 0.0,
+                **dict(zip(("final_mean", "final_std"), harness.mean_std(finals))),
                 "final_per_seed": [round(f, 3) for f in finals],
                 f"seeds_reaching_{level}": len(reached),
                 f"median_steps_to_{level}": statistics.median(reached) if reached else None,
@@ -670,42 +670,39 @@ def plot(records: list[dict], path: Path, labels: dict[str, str] | None = None) 
     ``labels`` overrides :data:`PLOT_LABELS` per method (a harness whose ``reirl`` row differs, e.g. Hopper's).
     """
     names = {**PLOT_LABELS, **(labels or {})}
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     tasks = sorted({r["task"] for r in records})
-    fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 4), squeeze=False)
-    for ax, task in zip(axes[0], tasks):
-        for i, method in enumerate(_methods_of(records)):
-            color = f"C{i}"
-            rs = [r for r in records if r["task"] == task and r["method"] == method and r.get("status", "ok") == "ok"]
-            if not rs:
-                continue
-            if method == "bc":
-                v = [r["final"] for r in rs]
-                m, s = statistics.fmean(v), (statistics.stdev(v) if len(v) > 1 else 0.0)
-                ax.axhline(m, color=color, ls="--", label=f"BC (0 env steps): {m:.2f}")
-                ax.axhspan(m - s, m + s, color=color, alpha=0.1)
-                continue
-            n = min(len(r["curve"]) for r in rs)
-            x = [statistics.fmean(r["curve"][i]["env_steps"] for r in rs) for i in range(n)]
-            ys = [[r["curve"][i]["normalized"] for r in rs] for i in range(n)]
-            m = [statistics.fmean(y) for y in ys]
-            s = [statistics.stdev(y) if len(y) > 1 else 0.0 for y in ys]
-            label = names.get(method, method)
-            ax.plot(x, m, color=color, marker="o", ms=3, label=label)
-            ax.fill_between(x, [a - b for a, b in zip(m, s)], [a + b for a, b in zip(m, s)], color=color, alpha=0.15)
-        ax.axhline(1.0, color="k", lw=0.5)
-        ax.axhline(0.0, color="k", lw=0.5)
-        ax.set_title(f"{task}: {len({r['seed'] for r in records if r['task'] == task})} seeds, 10 demonstrations")
-        ax.set_xlabel("env steps (RE-IRL: every sample + every PPO frame)")
-        ax.set_ylabel("normalized true return (0 random, 1 expert)")
-        ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    with harness.figure(path, len(tasks), panel_size=(5.5, 4), dpi=120) as (_, axes):
+        for ax, task in zip(axes, tasks):
+            _draw_task(ax, task, records, names)
+
+
+def _draw_task(ax: Any, task: str, records: list[dict], names: dict[str, str]) -> None:
+    """One panel of :func:`plot`: normalized return vs env steps of every method on ``task``."""
+    for i, method in enumerate(_methods_of(records)):
+        color = f"C{i}"
+        rs = [r for r in records if r["task"] == task and r["method"] == method and harness.is_result(r)]
+        if not rs:
+            continue
+        if method == "bc":
+            v = [r["final"] for r in rs]
+            m, s = harness.mean_std(v)
+            ax.axhline(m, color=color, ls="--", label=f"BC (0 env steps): {m:.2f}")
+            ax.axhspan(m - s, m + s, color=color, alpha=0.1)
+            continue
+        n = min(len(r["curve"]) for r in rs)
+        x = [statistics.fmean(r["curve"][i]["env_steps"] for r in rs) for i in range(n)]
+        ys = [[r["curve"][i]["normalized"] for r in rs] for i in range(n)]
+        m = [statistics.fmean(y) for y in ys]
+        s = [statistics.stdev(y) if len(y) > 1 else 0.0 for y in ys]
+        label = names.get(method, method)
+        ax.plot(x, m, color=color, marker="o", ms=3, label=label)
+        ax.fill_between(x, [a - b for a, b in zip(m, s)], [a + b for a, b in zip(m, s)], color=color, alpha=0.15)
+    ax.axhline(1.0, color="k", lw=0.5)
+    ax.axhline(0.0, color="k", lw=0.5)
+    ax.set_title(f"{task}: {len({r['seed'] for r in records if r['task'] == task})} seeds, 10 demonstrations")
+    ax.set_xlabel("env steps (RE-IRL: every sample + every PPO frame)")
+    ax.set_ylabel("normalized true return (0 random, 1 expert)")
+    ax.legend(loc="lower right", fontsize=8)
 
 
 def write_records(path: Path, records: list[dict], **header: Any) -> None:

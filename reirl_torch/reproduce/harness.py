@@ -5,12 +5,25 @@ A reproduction is a grid of runs, one record (a plain dict) per run. A domain su
 * its runs: ``run_one(key) -> record`` for every key of the grid (e.g. ``(task, method, seed)``), seeded from
   the key alone, so that a record depends on nothing but its key and the run's settings;
 * its metric: ``summarize(records)``, the table written with the records;
-* its figure: ``plot(records, path)``, drawn once at the end.
+* its figure: the panels it draws on the axes of :func:`figure` (one panel per task or metric), saved once
+  at the end.
 
-The harness writes ``results.json`` after every record, atomically ({header..., "records", "summary"}), skips
-the keys a previous run with the same settings already finished (an interrupted reproduction resumes where
-it stopped), and draws the figure once. ``reirl_torch.reproduce.control`` and ``.locomotion`` run on it;
-``.tabular`` writes its files through it; ``.ball_in_cup`` keeps its own loop for now.
+The harness owns everything around them:
+
+* **records and resumable results** (:func:`run_grid`): ``results.json`` is written after every record (or
+  group of records: ``run_one`` may return a list), atomically, and a rerun skips the keys a previous run
+  with the same settings already finished, so an interrupted reproduction resumes where it stopped. The
+  file is ``{header..., "records", "summary"}`` (:func:`write_records`), or what the domain's ``write``
+  writes (the tabular reproduction keeps its plain list of records).
+* **seeds** (:func:`derive_seed`): a run's seeds are a hash of (the domain's tag, the base seed, the run, the
+  stream, N), so a record depends only on its own key, never on which other keys are in the grid.
+* **tables** (:func:`mean_std`, :func:`group_stats`, :func:`markdown_table`, :func:`write_table`): mean and
+  sample standard deviation over the seeds of the fits that are results (a failed fit, ``status != "ok"``, is
+  left out and counted), as markdown written beside ``results.json``.
+* **figures** (:func:`figure`): the Agg backend, the panel grid, the saving and the closing.
+
+``reirl_torch.reproduce.control``, ``.locomotion`` and ``.tabular`` run on it; ``.ball_in_cup`` keeps its own
+loop for now (``docs/architecture.md`` says how it plugs in).
 
 Example:
     >>> import tempfile, pathlib
@@ -30,12 +43,19 @@ Example:
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import json
-from collections.abc import Callable, Hashable, Iterable
+import statistics
+from collections import defaultdict
+from collections.abc import Callable, Hashable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["finished_records", "write_records", "write_json", "run_grid"]
+__all__ = [
+    "finished_records", "write_records", "write_json", "run_grid", "derive_seed", "mean_std", "group_stats",
+    "markdown_table", "markdown_row", "write_table", "is_result", "figure",
+]
 
 
 def finished_records(path: Path, **settings: Any) -> list[dict]:
@@ -66,9 +86,114 @@ def write_records(path: Path, records: list[dict], summary: Any = None, **header
     tmp.replace(path)
 
 
+def derive_seed(tag: str, base: int, run: int, stream: str, n: int | None = None) -> int:
+    """A 48-bit seed of stream ``stream`` of run ``run`` (and size ``n``) of base seed ``base``, for domain ``tag``.
+
+    The hash of the five values only: a record seeded from its own key never depends on the rest of the grid.
+
+    Example:
+        >>> derive_seed("demo", 0, 1, "samples", 10) == derive_seed("demo", 0, 1, "samples", 10)
+        True
+        >>> derive_seed("demo", 0, 1, "samples", 10) == derive_seed("demo", 0, 1, "samples", 20)
+        False
+    """
+    digest = hashlib.sha256(f"{tag}|{int(base)}|{int(run)}|{stream}|{n}".encode()).digest()
+    return int.from_bytes(digest[:6], "little")
+
+
+def is_result(record: dict) -> bool:
+    """Whether a record counts in the tables: a failed fit (``status`` unbounded / unconverged) does not."""
+    return record.get("status", "ok") == "ok"
+
+
+def mean_std(values: Sequence[float], ddof: int = 1) -> tuple[float, float]:
+    """Mean and standard deviation of the per-seed values of one table cell: the sample std (``ddof=1``; 0 for
+    one value), or the population std with ``ddof=0``.
+
+    Example:
+        >>> mean_std([1.0, 3.0]), mean_std([1.0, 3.0], ddof=0)
+        ((2.0, 1.4142135623730951), (2.0, 1.0))
+    """
+    values = [float(v) for v in values]
+    if ddof not in (0, 1):
+        raise ValueError(f"ddof must be 0 (population std) or 1 (sample std), got {ddof!r}.")
+    if ddof == 0:
+        return statistics.fmean(values), statistics.pstdev(values)
+    return statistics.fmean(values), (statistics.stdev(values) if len(values) > 1 else 0.0)
+
+
+def group_stats(
+    records: Iterable[dict], group_of: Callable[[dict], Hashable], value_of: Callable[[dict], Any], ddof: int = 1,
+) -> dict[Hashable, tuple[float, float, int]]:
+    """``{group: (mean, std, n)}`` of ``value_of(record)`` over the records that are results (:func:`is_result`)
+    and have a value (not None), grouped by ``group_of`` (e.g. (method, N)), in order of first appearance;
+    ``ddof`` as in :func:`mean_std`.
+
+    Example:
+        >>> rs = [{"m": "a", "v": 1.0}, {"m": "a", "v": 3.0}, {"m": "a", "v": 9.0, "status": "unbounded"}]
+        >>> group_stats(rs, lambda r: r["m"], lambda r: r["v"])
+        {'a': (2.0, 1.4142135623730951, 2)}
+    """
+    groups: dict[Hashable, list[float]] = defaultdict(list)
+    for r in records:
+        v = value_of(r)
+        if v is not None and is_result(r):
+            groups[group_of(r)].append(v)
+    return {k: (*mean_std(v, ddof), len(v)) for k, v in groups.items()}
+
+
+def markdown_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> list[str]:
+    """The lines of a markdown table: the header, the rule, one line per row (cells as ``str``).
+
+    Example:
+        >>> markdown_table(["method", "10"], [["reirl", "0.5"]])
+        ['| method | 10 |', '|---|---|', '| reirl | 0.5 |']
+    """
+    return [markdown_row(header), "|---" * len(header) + "|"] + [markdown_row(row) for row in rows]
+
+
+def markdown_row(cells: Sequence[Any]) -> str:
+    """One line of a markdown table (:func:`markdown_table`)."""
+    return "| " + " | ".join(str(c) for c in cells) + " |"
+
+
+def write_table(path: Path, text: str, *, echo: bool = False) -> Path:
+    """Write a reproduction's table ``text`` beside its ``results.json`` (atomically); print it with ``echo``."""
+    path = Path(path)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text if text.endswith("\n") else text + "\n")
+    tmp.replace(path)
+    if echo:
+        print(text)
+    return path
+
+
+@contextlib.contextmanager
+def figure(path: Path, panels: int, *, panel_size: tuple[float, float], dpi: int, rows: int = 1,
+           layout: dict[str, Any] | None = None) -> Iterator[tuple[Any, list]]:
+    """``with figure(path, 3, panel_size=(5, 4), dpi=120) as (fig, axes): ...``: draw one panel per axis; on exit
+    the figure is laid out (``layout``: ``tight_layout`` arguments), saved to ``path`` and closed.
+
+    The Agg backend is selected, so a reproduction draws on a machine without a display.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cols = -(-panels // rows)
+    fig, axes = plt.subplots(rows, cols, figsize=(panel_size[0] * cols, panel_size[1] * rows), squeeze=False)
+    try:
+        yield fig, [ax for row in axes for ax in row]
+        fig.tight_layout(**(layout or {}))
+        fig.savefig(Path(path), dpi=dpi)
+    finally:
+        plt.close(fig)
+
+
 def run_grid(
     keys: Iterable[Hashable],
-    run_one: Callable[[Any], dict],
+    run_one: Callable[[Any], dict | list[dict]],
     path: Path,
     *,
     key_of: Callable[[dict], Hashable],
@@ -78,12 +203,14 @@ def run_grid(
     records: list[dict] | None = None,
     skip: Callable[[Any], Hashable] | None = None,
     on_record: Callable[[Any, dict], None] | None = None,
+    write: Callable[[list[dict]], Any] | None = None,
 ) -> list[dict]:
     """Run every key of the grid not already finished; write ``path`` after each record.
 
     Args:
         keys: the grid, in run order.
-        run_one: ``run_one(key) -> record``.
+        run_one: ``run_one(key) -> record``, or a list of records (a group that shares its data, e.g. every
+            method fitted on the same N samples).
         path: the ``results.json``.
         key_of: a record's key (what ``skip(key)`` is compared with).
         summarize: the domain's table of the records, written with them.
@@ -93,6 +220,8 @@ def run_grid(
         records: the finished records to start from (default: :func:`finished_records` of ``path``).
         skip: the key a grid entry's record will carry (default: the entry itself).
         on_record: called with (key, record) after each run (progress lines).
+        write: writes the records after each run instead of :func:`write_records` (then ``summarize`` and
+            ``header`` are the domain's business).
 
     Returns:
         every record: the finished ones, then the new ones.
@@ -106,8 +235,11 @@ def run_grid(
         if (key if skip is None else skip(key)) in done:
             continue
         rec = run_one(key)
-        records.append(rec)
+        records.extend(rec if isinstance(rec, list) else [rec])
         if on_record is not None:
             on_record(key, rec)
-        write_records(path, records, summarize(records), **header)
+        if write is None:
+            write_records(path, records, summarize(records), **header)
+        else:
+            write(records)
     return records

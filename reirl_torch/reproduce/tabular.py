@@ -33,7 +33,7 @@ Example:
 
 from __future__ import annotations
 
-import hashlib
+import functools
 import json
 import time
 from collections import defaultdict
@@ -85,8 +85,7 @@ REIRL_L2 = FIGURE2_REIRL["l2"]
 
 
 def _derive(base: int, run: int, stream: str, n: int | None = None) -> int:
-    digest = hashlib.sha256(f"reirl-fig2|{int(base)}|{int(run)}|{stream}|{n}".encode()).digest()
-    return int.from_bytes(digest[:6], "little")
+    return harness.derive_seed("reirl-fig2", base, run, stream, n)
 
 
 def run_seeds(base: int, run: int, n: int | None = None) -> dict[str, int]:
@@ -281,16 +280,43 @@ def _evaluate_actions(model: TabularModel, actions: torch.Tensor, ev_kw: dict) -
     return ev
 
 
+def _settings(env_name, seeds, samples, demos, seed, quick, eval_trials, eval_h, H, features, reirl_opts,
+              mmp_steps, maxent_iter, methods) -> dict[str, Any]:
+    """Every setting a record depends on (``meta.json``; a rerun resumes only from records of the same ones)."""
+    return {
+        "env": env_name, "seeds": seeds, "samples": list(samples), "demos": demos, "base_seed": seed,
+        "quick": quick, "eval_trials": eval_trials, "eval_horizon": eval_h, "demo_horizon": H,
+        "features": features, "reirl": reirl_opts, "mmp_steps": mmp_steps, "maxent_iter": maxent_iter,
+    }
+
+
+def _finished(out: Path, settings: dict[str, Any], methods: Sequence[str]) -> list[dict]:
+    """The records of an interrupted (or finished) run in ``out`` with the same settings and methods, else none."""
+    meta_p, res_p = out / "meta.json", out / "results.json"
+    if not (meta_p.is_file() and res_p.is_file()):
+        return []
+    meta = json.loads(meta_p.read_text())
+    same = json.loads(json.dumps(settings)) == {k: meta.get(k) for k in settings} and meta.get("methods") == list(methods)
+    recs = json.loads(res_p.read_text())
+    return recs if same and isinstance(recs, list) else []
+
+
 def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progress, methods, eval_trials,
          mmp_steps, maxent_iter, H, eval_h, features, reirl_opts) -> list[dict]:
+    """The figure's grid on :func:`harness.run_grid`: per run seed the group ``(run, None)`` (the expert and
+    random references) then one group ``(run, N)`` per N (every method on the same N samples); ``results.json``
+    (the list of records) is written after every group, and a rerun with the same settings resumes."""
     n_fits = sum(1 for m in methods if m != "mmp_sarsa") + (1 if "mmp_sarsa" in methods and "mmp" not in methods else 0)
     per_seed = len(REFERENCES) + len(samples) * n_fits
+    settings = _settings(env_name, seeds, samples, demos, seed, quick, eval_trials, eval_h, H, features, reirl_opts,
+                         mmp_steps, maxent_iter, methods)
+    finished = _finished(out, settings, methods)
+    harness.write_json(out / "meta.json", {**settings, "methods": list(methods)}, indent=1)  # what a resume checks
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=seeds * per_seed, desc=f"reproduce {env_name}", unit="fit")
-    records: list[dict] = []
     timings: dict[str, float] = defaultdict(float)
     t_start, cpu_start = time.perf_counter(), time.process_time()
     reirl_fit = {k: v for k, v in reirl_opts.items() if k in ("optimizer", "steps", "step_size")}
@@ -307,12 +333,12 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
         timings[label] += time.perf_counter() - t0
         return res
 
-    for run in range(seeds):
+    @functools.lru_cache(maxsize=1)
+    def run_data(run: int) -> dict[str, Any]:
+        """The data every group of run ``run`` shares: its demonstrations, their counts, epsilon, the eval seed."""
         sd = run_seeds(seed, run)
-        ev_kw = {"num_trials": eval_trials, "horizon": eval_h, "seed": sd["eval"]}
         demo = protocol.expert_demonstrations(model, demos, H, seed=sd["demos"])
         demo_counts = _counts(view, demo)
-        expert_counts = demo_counts.mean(0)
         epsilon = 0.0
         if reirl_opts.get("hoeffding_delta") is not None:
             from reirl_torch.objectives import hoeffding_epsilon
@@ -320,6 +346,12 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
             ft = view.feature_table.to(torch.float64)
             epsilon = hoeffding_epsilon(demos, float(reirl_opts["hoeffding_delta"]), view.gamma, H,
                                         ft.min(0).values, ft.max(0).values).to(torch.float64)
+        return {"demo": demo, "demo_counts": demo_counts, "expert_counts": demo_counts.mean(0), "epsilon": epsilon,
+                "ev_kw": {"num_trials": eval_trials, "horizon": eval_h, "seed": sd["eval"]}}
+
+    def references(run: int) -> list[dict]:
+        ev_kw = run_data(run)["ev_kw"]
+        records = []
         expert_actions = protocol.expert_policy(model).actions
         ev = timed("evaluate", _evaluate_actions, model, expert_actions, ev_kw)
         records.append(_record("expert", None, demos, run, ev))
@@ -329,76 +361,88 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
         ev["expected_return"] = protocol.expected_return(model, uniform)
         records.append(_record("random", None, None, run, ev))
         tick("random")
-        for n in samples:
-            sdn = run_seeds(seed, run, n)
-            sub = None
-            if "reirl" in methods or "reirl_auto" in methods or "maxent" in methods:
-                sub = protocol.uniform_samples(model, n, H, seed=sdn["samples"])
-            for method in ("reirl", "reirl_auto"):
-                if method not in methods:
-                    continue
-                from reirl_torch.fit import fit_reirl
+        return records
 
-                auto = {"regularization": "auto", "expert_trajectory_counts": demo_counts, "seed": sdn["samples"]} \
-                    if method == "reirl_auto" else {}
-                fit = timed(f"{method}_fit", fit_reirl, expert_counts, _counts(view, sub), sub.log_importance_weights(),
-                            epsilon, l2=reirl_opts["l2"], warn=False, **reirl_fit, **auto)
-                theta = fit.theta
+    def methods_at(run: int, n: int) -> list[dict]:
+        d = run_data(run)
+        demo, demo_counts, expert_counts, epsilon, ev_kw = (
+            d["demo"], d["demo_counts"], d["expert_counts"], d["epsilon"], d["ev_kw"])
+        records = []
+        sdn = run_seeds(seed, run, n)
+        sub = None
+        if "reirl" in methods or "reirl_auto" in methods or "maxent" in methods:
+            sub = protocol.uniform_samples(model, n, H, seed=sdn["samples"])
+        for method in ("reirl", "reirl_auto"):
+            if method not in methods:
+                continue
+            from reirl_torch.fit import fit_reirl
+
+            auto = {"regularization": "auto", "expert_trajectory_counts": demo_counts, "seed": sdn["samples"]} \
+                if method == "reirl_auto" else {}
+            fit = timed(f"{method}_fit", fit_reirl, expert_counts, _counts(view, sub), sub.log_importance_weights(),
+                        epsilon, l2=reirl_opts["l2"], warn=False, **reirl_fit, **auto)
+            theta = fit.theta
+            actions = timed("plan", protocol.plan_reward, view, theta)
+            ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
+            records.append(_record(method, n, demos, run, ev, theta=_list(theta), features=features,
+                                   reward_correlation=_reward_correlation(model, view, theta), **reirl_extra,
+                                   **fit_reirl_record(fit)))
+            tick(f"{method} N={n}")
+        if "maxent" in methods:
+            t0 = time.perf_counter()
+            learned = learn_model(sub, view)
+            irl = MaxEntIRL(learned, demo, horizon=H)
+            theta = irl.fit(max_iter=maxent_iter)
+            timings["maxent_fit"] += time.perf_counter() - t0
+            actions = timed("plan", protocol.plan_reward, view, theta)
+            ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
+            records.append(_record("maxent", n, demos, run, ev, theta=_list(theta), features=features,
+                                   reward_correlation=_reward_correlation(model, view, theta),
+                                   evaluations=irl.num_evaluations, l2_fallback=irl.regularized))
+            tick(f"maxent N={n}")
+        if "mmp" in methods or "mmp_sarsa" in methods:
+            t0 = time.perf_counter()
+            mmp = MMP(view, demo, num_trials=n, horizon=H, num_steps=mmp_steps, seed=sdn["mmp"])
+            theta = mmp.fit()
+            timings["mmp_fit"] += time.perf_counter() - t0
+            corr = _reward_correlation(model, view, theta)
+            if "mmp" in methods:
                 actions = timed("plan", protocol.plan_reward, view, theta)
                 ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
-                records.append(_record(method, n, demos, run, ev, theta=_list(theta), features=features,
-                                       reward_correlation=_reward_correlation(model, view, theta), **reirl_extra,
-                                       **fit_reirl_record(fit)))
-                tick(f"{method} N={n}")
-            if "maxent" in methods:
-                t0 = time.perf_counter()
-                learned = learn_model(sub, view)
-                irl = MaxEntIRL(learned, demo, horizon=H)
-                theta = irl.fit(max_iter=maxent_iter)
-                timings["maxent_fit"] += time.perf_counter() - t0
-                actions = timed("plan", protocol.plan_reward, view, theta)
+                records.append(_record("mmp", n, demos, run, ev, theta=_list(theta), features=features,
+                                       reward_correlation=corr, loss_scale=mmp.loss_scale))
+            if "mmp_sarsa" in methods:
+                actions = timed("mmp_sarsa_policy", mmp.sarsa_policy)
                 ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
-                records.append(_record("maxent", n, demos, run, ev, theta=_list(theta), features=features,
-                                       reward_correlation=_reward_correlation(model, view, theta),
-                                       evaluations=irl.num_evaluations, l2_fallback=irl.regularized))
-                tick(f"maxent N={n}")
-            if "mmp" in methods or "mmp_sarsa" in methods:
-                t0 = time.perf_counter()
-                mmp = MMP(view, demo, num_trials=n, horizon=H, num_steps=mmp_steps, seed=sdn["mmp"])
-                theta = mmp.fit()
-                timings["mmp_fit"] += time.perf_counter() - t0
-                corr = _reward_correlation(model, view, theta)
-                if "mmp" in methods:
-                    actions = timed("plan", protocol.plan_reward, view, theta)
-                    ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
-                    records.append(_record("mmp", n, demos, run, ev, theta=_list(theta), features=features,
-                                           reward_correlation=corr, loss_scale=mmp.loss_scale))
-                if "mmp_sarsa" in methods:
-                    actions = timed("mmp_sarsa_policy", mmp.sarsa_policy)
-                    ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
-                    records.append(_record("mmp_sarsa", n, demos, run, ev, theta=_list(theta), features=features,
-                                           reward_correlation=corr, loss_scale=mmp.loss_scale))
-                tick(f"mmp N={n}")
-            if "knn" in methods:
-                knn_demos = protocol.expert_demonstrations(model, n, H, seed=sdn["knn"])
-                knn = timed("knn_fit", KNNPolicy, model, knn_demos)
-                ev = timed("evaluate", protocol.evaluate, model, knn.policy, **ev_kw)
-                ev["expected_return"] = protocol.expected_return(model, knn.probs)
-                records.append(_record("knn", None, n, run, ev))
-                tick(f"knn demos={n}")
+                records.append(_record("mmp_sarsa", n, demos, run, ev, theta=_list(theta), features=features,
+                                       reward_correlation=corr, loss_scale=mmp.loss_scale))
+            tick(f"mmp N={n}")
+        if "knn" in methods:
+            knn_demos = protocol.expert_demonstrations(model, n, H, seed=sdn["knn"])
+            knn = timed("knn_fit", KNNPolicy, model, knn_demos)
+            ev = timed("evaluate", protocol.evaluate, model, knn.policy, **ev_kw)
+            ev["expected_return"] = protocol.expected_return(model, knn.probs)
+            records.append(_record("knn", None, n, run, ev))
+            tick(f"knn demos={n}")
+        return records
+
+    if bar is not None and finished:
+        bar.update(min(len(finished), bar.total))
+    grid = [(run, n) for run in range(seeds) for n in (None, *samples)]
+    records = harness.run_grid(
+        grid, lambda key: references(key[0]) if key[1] is None else methods_at(*key), out / "results.json",
+        key_of=lambda r: (r["seed"], None if r["method"] in REFERENCES else _x(r)), summarize=lambda rs: None,
+        records=finished, write=lambda rs: harness.write_json(out / "results.json", rs, indent=1),
+    )
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t_start
     cpu = time.process_time() - cpu_start
     harness.write_json(out / "results.json", records, indent=1)
-    meta = {
-        "env": env_name, "seeds": seeds, "samples": list(samples), "demos": demos, "base_seed": seed,
-        "quick": quick, "eval_trials": eval_trials, "eval_horizon": eval_h, "demo_horizon": H,
-        "features": features, "reirl": reirl_opts, "mmp_steps": mmp_steps, "maxent_iter": maxent_iter,
-        "wall_s": wall, "process_cpu_s": cpu, "timings_s": dict(timings), "methods": list(methods),
-    }
+    meta = {**settings, "wall_s": wall, "process_cpu_s": cpu, "timings_s": dict(timings), "methods": list(methods)}
     harness.write_json(out / "meta.json", meta, indent=1)
     plot_figure(records, env_name, out / "figure.png")
+    harness.write_table(out / "table.md", f"# Figure 2 ({env_name})\n\n" + markdown_tables(records, env_name))
     print(format_table(records, env_name))
     print(f"wall time {wall:.1f} s (process CPU {cpu:.1f} s); " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
     return records
@@ -427,15 +471,8 @@ def failed_counts(records: list[dict]) -> dict[tuple[str, int | None], tuple[int
 def summarize(records: list[dict], metric: str = "reward_per_step") -> dict[tuple[str, int | None], tuple[float, float, int]]:
     """``{(method, x): (mean, std, n_seeds)}`` of ``metric`` (x = num_samples, or num_demos for k-NN) over
     the fits that are results: failed fits (``status != "ok"``) are left out (see :func:`failed_counts`)."""
-    groups: dict[tuple[str, int | None], list[float]] = defaultdict(list)
-    for r in records:
-        if r.get(metric) is not None and r.get("status", "ok") == "ok":
-            groups[(r["method"], None if r["method"] in REFERENCES else _x(r))].append(r[metric])
-    out = {}
-    for k, v in groups.items():
-        t = torch.tensor(v, dtype=torch.float64)
-        out[k] = (float(t.mean()), float(t.std()) if len(v) > 1 else 0.0, len(v))
-    return out
+    return harness.group_stats(records, lambda r: (r["method"], None if r["method"] in REFERENCES else _x(r)),
+                               lambda r: r.get(metric))
 
 
 def _metrics_for(env_name: str) -> tuple[str, ...]:
@@ -486,15 +523,15 @@ LABELS = {"reirl": "RE-IRL (model-free)", "reirl_auto": "RE-IRL, l2 from held-ou
 def plot_figure(records: list[dict], env_name: str, path: str | Path) -> Path:
     """Figure 2 panels: expected return (first), reward/step, and on the racetrack steps to finish and
     off-track frequency; every method with its own marker and a small x offset (log axis)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     metrics = _metrics_for(env_name)
     present = [m for m in METHODS if any(r["method"] == m for r in records)]
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4.6 * len(metrics), 4.2), squeeze=False)
-    for ax, metric in zip(axes[0], metrics):
+    with harness.figure(path, len(metrics), panel_size=(4.6, 4.2), dpi=110, layout={"rect": (0, 0.1, 1, 1)}) as (fig, axes):
+        _draw_figure2(fig, axes, records, env_name, metrics, present)
+    return Path(path)
+
+
+def _draw_figure2(fig, axes, records, env_name, metrics, present) -> None:
+    for ax, metric in zip(axes, metrics):
         summ = summarize(records, metric)
         for i, method in enumerate(present):
             pts = sorted((k[1], v) for k, v in summ.items() if k[0] == method and k[1] is not None)
@@ -516,14 +553,9 @@ def plot_figure(records: list[dict], env_name: str, path: str | Path) -> Path:
         ax.set_ylabel(YLABELS[metric])
         ax.set_title(TITLES[metric], fontsize=10)
         ax.grid(alpha=0.3)
-    handles, labels = axes[0][0].get_legend_handles_labels()
+    handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8, frameon=False)
     fig.suptitle(f"Figure 2 reproduction: {env_name} (mean +- std over seeds)")
-    fig.tight_layout(rect=(0, 0.1, 1, 1))
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
 
 
 def markdown_tables(records: list[dict], env_name: str) -> str:
@@ -539,7 +571,7 @@ def markdown_tables(records: list[dict], env_name: str) -> str:
     for metric in list(metrics) + extra:
         summ = summarize(share if metric == "share_of_expert" else records, metric)
         lines = [f"**{metric}** (mean ± std over seeds; k-NN: x = expert demonstrations)", "",
-                 "| method | " + " | ".join(str(x) for x in xs) + " |", "|---" * (len(xs) + 1) + "|"]
+                 *harness.markdown_table(["method", *xs], [])]
         failed = failed_counts(records)
         for m in METHODS:
             if any(k[0] == m for k in summ) or any(k[0] == m and v[0] for k, v in failed.items()):
@@ -548,7 +580,7 @@ def markdown_tables(records: list[dict], env_name: str) -> str:
                     nf, nall = failed.get((m, x), (0, 0))
                     cell = "{:.4f} ± {:.4f}".format(*summ[(m, x)][:2]) if (m, x) in summ else (FAILED if nf else "-")
                     cells.append(cell + (f" ({nf}/{nall} failed)" if nf and (m, x) in summ else ""))
-                lines.append(f"| {m} | " + " | ".join(cells) + " |")
+                lines.append(harness.markdown_row([m, *cells]))
         for ref in REFERENCES:
             if (ref, None) in summ:
                 lines.append(f"| {ref} (reference) | " + "{:.4f} ± {:.4f}".format(*summ[(ref, None)][:2]) + " |" * len(xs))
