@@ -14,7 +14,6 @@ Example:
 from __future__ import annotations
 
 import functools
-import math
 import warnings
 from typing import Any
 
@@ -29,7 +28,7 @@ from reirl_torch import envs as _envs
 from reirl_torch.envs import make as make_env
 from reirl_torch.objectives.distributed import default_num_shards, shard_bounds, shard_seed, shards_of_rank, world
 from reirl_torch import validation
-from reirl_torch.resources import resolve_path
+from reirl_torch.samplers import EnvSampler, TrajectoryWeights, sampler_for
 from reirl_torch.seeding import global_seed
 
 __all__ = ["REIRLDataModule", "env_model"]
@@ -58,12 +57,12 @@ def _env_model_cached(env: str, frozen_kwargs: tuple) -> Any:
 
     factory = _resolve(env)[0]
     if isinstance(factory, type) and not issubclass(factory, TabularEnv):
-        return None  # e.g. ball_in_cup (a MujocoEnv): no tabular model, and nothing is built
+        return None  # e.g. ball_in_cup (a MujocoEnv): no exact model, and nothing is built
     return getattr(make_env(env, batch_size=[1], **dict(frozen_kwargs)), "model", None)
 
 
 def env_model(env: str, env_kwargs: dict | None = None) -> Any:
-    """The exact ``TabularModel`` of a registered env (None for envs without one)."""
+    """The exact model (``env.model``, a ``TabularModel``) of a registered env (None for envs without one)."""
     try:
         frozen = tuple(sorted((env_kwargs or {}).items()))
         hash(frozen)
@@ -91,9 +90,13 @@ class REIRLDataModule(L.LightningDataModule):
     The collector runs in ``setup`` (outside the DataLoader); every epoch yields the same batch
     ``TensorDict(expert=[M, T], sampled=[N, T], log_weights=[N])``.
 
+    Everything that differs between envs is asked of the env's sampler (:mod:`reirl_torch.samplers`, chosen
+    from the env's exact model ``env.model`` when it has one): the uniform policy, the exact expert, how
+    trajectories are collected, and how the importance weights are kept.
+
     * **Demonstrations**: ``demos_path`` (a ``Trajectories.save`` file or a tensordict memmap folder), else
-      the env's exact expert (tabular envs: value iteration on the true reward), else the expert policy
-      registered with ``reirl_torch.envs.register(..., expert=...)``.
+      the env's exact expert (an env with an exact model: value iteration on the true reward), else the
+      expert policy registered with ``reirl_torch.envs.register(..., expert=...)``.
     * **Samples**: ``num_samples`` trajectories collected under the sampling policy pi (default: uniform
       over the action spec), or read from ``samples_path`` (they must hold ``keys.SAMPLING_LOG_PROB``). On
       envs that terminate early the trajectories are whole episodes of at most ``sample_horizon`` steps,
@@ -107,8 +110,8 @@ class REIRLDataModule(L.LightningDataModule):
       collector recorded (one round: ``sum_t ln U - ln pi``).
 
     With ``resample_every > 0`` (adaptive sampling, beyond the paper) :class:`REIRLModule` adds rounds of
-    trajectories from a policy for its current reward: on tabular envs the policy with the action
-    conditionals of P(tau | theta) (``reirl_torch.adaptive``); elsewhere PPO on the current reward
+    trajectories from a policy for its current reward: with the exact model's weights the policy with the
+    action conditionals of P(tau | theta) (``reirl_torch.adaptive``); elsewhere PPO on the current reward
     (``reirl_torch.adaptive.model_free_round``). Every round is kept and weighted as a mixture; the
     per-round log-probabilities of every stored trajectory are part of the state (checkpoints), so a
     resumed fit restores the rounds exactly.
@@ -118,14 +121,14 @@ class REIRLDataModule(L.LightningDataModule):
         env_kwargs: env kwargs (e.g. ``{"size": 50, "reward_seed": 0}``).
         num_demos: expert demonstrations (default: the paper's 10; with ``demos_path``: every one in the file,
             or this many of them drawn without replacement by the data seed).
-        demo_horizon: their length (default: the paper's protocol for tabular envs, the file's horizon
+        demo_horizon: their length (default: the paper's protocol for the paper's envs, the file's horizon
             with ``demos_path``).
         demos_path: load demonstrations from a file written by ``Trajectories.save`` (or a shipped one,
             ``package://reirl_torch/data/<file>``), or a local Minari dataset ``minari:<dataset_id>``, instead.
         num_samples: N sampled trajectories for the importance-sampled ln Z.
         sample_horizon: their (longest) length (default = demo_horizon).
         num_envs: batched envs per collector worker.
-        num_workers: collector processes per rank (TorchRL's ``MultiSyncCollector`` when > 1; tabular envs).
+        num_workers: collector processes per rank (TorchRL's ``MultiSyncCollector`` when > 1; envs with an exact model).
         num_shards: every collection of N trajectories is drawn in this many fixed chunks (shards), chunk i
             with its own seed ``shard_seed(seed + 1, i)``; under a multi-process Trainer
             (``strategy="ddp"``) each rank collects and holds only a contiguous block of the chunks, and the
@@ -219,7 +222,7 @@ class REIRLDataModule(L.LightningDataModule):
         self.sample_horizon = sample_horizon or self.demo_horizon
         self.expert: Trajectories | None = None
         self.sampled: list[Trajectories] = []
-        self.sampling_log_tables: list[torch.Tensor] = []  # tabular adaptive rounds: ln pi_m(a|s), [S, A] / [H, S, A]
+        self.sampling_log_tables: list[torch.Tensor] = []  # exact-model rounds: ln pi_m(a|s), [S, A] / [H, S, A]
         # model-free path: every round's policy, and ln pi_m(tau_j) [M, N] / ln U(tau_j) [N] of every trajectory
         self.round_policies: list[Any] = []
         self.round_log_probs: torch.Tensor | None = None
@@ -242,14 +245,24 @@ class REIRLDataModule(L.LightningDataModule):
         return world()
 
     @property
-    def tabular(self) -> bool:
-        """True on envs with an exact tabular model and the paper's default pi = U = uniform."""
-        return self.model is not None
+    def sampler(self) -> EnvSampler:
+        """The env's sampler (:func:`reirl_torch.samplers.sampler_for`): its uniform policy, expert and collection."""
+        if getattr(self, "_sampler", None) is None:
+            self._sampler = sampler_for(self.model, self.env, self.probe_env)
+        return self._sampler
+
+    @property
+    def weights(self) -> Any:
+        """How the importance weights are kept: per trajectory and round (:class:`~reirl_torch.samplers.TrajectoryWeights`),
+        or the exact model's tables (:class:`~reirl_torch.samplers.ModelWeights`); the env's sampler decides."""
+        if getattr(self, "_weights", None) is None:
+            self._weights = self.sampler.weights(self.sampling_policy_spec, self.baseline_spec, self.samples_path)
+        return self._weights
 
     @property
     def model_free(self) -> bool:
         """True when weights are tracked per trajectory and round (any env, any pi / U)."""
-        return not (self.tabular and self.sampling_policy_spec is None and self.baseline_spec is None and self.samples_path is None)
+        return isinstance(self.weights, TrajectoryWeights)
 
     def env_fn(self, batch: int):
         return functools.partial(make_env, self.env, batch_size=[batch], **self.env_kwargs)
@@ -271,13 +284,7 @@ class REIRLDataModule(L.LightningDataModule):
         """pi of the first round (built once)."""
         if self._pi0 is None:
             if self.sampling_policy_spec is None:
-                from reirl_torch.policies import UniformActionPolicy, UniformPolicy
-
-                if self.tabular:
-                    self._pi0 = UniformPolicy(self.model.num_actions)
-                else:
-                    env = self.probe_env()
-                    self._pi0 = UniformActionPolicy(env.action_spec, batch_dims=len(env.batch_size))
+                self._pi0 = self.sampler.uniform_policy("sampling_policy")
             else:
                 self._pi0 = self._build(self.sampling_policy_spec, "sampling_policy")
         return self._pi0
@@ -286,16 +293,7 @@ class REIRLDataModule(L.LightningDataModule):
         """U of Eq. (2); ``None`` means U = the first round's pi (``baseline="sampling"``)."""
         if self._baseline is None and self.baseline_spec != "sampling":
             if self.baseline_spec in (None, "uniform"):
-                from reirl_torch.policies import UniformActionPolicy, UniformPolicy
-
-                if self.tabular:
-                    self._baseline = UniformPolicy(self.model.num_actions)
-                else:
-                    env = self.probe_env()
-                    try:
-                        self._baseline = UniformActionPolicy(env.action_spec, batch_dims=len(env.batch_size))
-                    except ValueError as e:
-                        raise ValueError(f"env {self.env!r}: {e}") from e
+                self._baseline = self.sampler.uniform_policy("baseline")
             else:
                 self._baseline = self._build(self.baseline_spec, "baseline")
                 if not (hasattr(self._baseline, "log_prob") or hasattr(self._baseline, "log_prob_td")):
@@ -314,23 +312,7 @@ class REIRLDataModule(L.LightningDataModule):
         if self.demo_horizon is None:
             self.demo_horizon = self.expert.horizon
             self.sample_horizon = self.sample_horizon or self.demo_horizon
-        if not self.model_free:  # the paper's tabular setting: pi = U = uniform, weights 1 (unchanged)
-            from reirl_torch.policies import UniformPolicy
-
-            A = self.model.num_actions
-            uniform = torch.full((self.model.num_states, A), -math.log(A))
-            self.add_samples(UniformPolicy(A), uniform, self.num_samples, seed=seed + 1)
-            return
-        if self.samples_path:
-            traj = Trajectories.load(resolve_path(self.samples_path, "samples_path"))
-            if keys.SAMPLING_LOG_PROB not in traj.td.keys():
-                raise ValueError(
-                    f"samples file {self.samples_path} has no {keys.SAMPLING_LOG_PROB!r}: importance weights need "
-                    "ln pi(a_t|s_t) of every recorded action."
-                )
-            self.add_round(self.sampling_policy() if self.sampling_policy_spec is not None else None, traj=traj)
-        else:
-            self.add_round(self.sampling_policy(), self.num_samples, seed=seed + 1)
+        self.weights.first_round(self, seed)
 
     def _demonstrations(self, seed: int) -> Trajectories:
         if self.demos_path:
@@ -338,10 +320,9 @@ class REIRLDataModule(L.LightningDataModule):
 
             return _subsample_demos(load_demonstrations_from(self.demos_path), self.num_demos, seed, self.demos_path)
         num_demos = 10 if self.num_demos is None else self.num_demos  # the paper's 10
-        if self.tabular:
-            from reirl_torch.protocol import expert_demonstrations
-
-            return expert_demonstrations(self.model, num_demos=num_demos, horizon=self.demo_horizon, seed=seed)
+        exact = self.sampler.expert_demonstrations(num_demos, self.demo_horizon, seed)
+        if exact is not None:
+            return exact
         if _envs.has_expert(self.env):
             return self.collect(_envs.make_expert(self.env, **self.env_kwargs), num_demos, seed, self.demo_horizon, baseline=None)
         raise ValueError(
@@ -351,24 +332,18 @@ class REIRLDataModule(L.LightningDataModule):
 
     def collect(self, policy: Any, num: int, seed: int, horizon: int | None = None, baseline: Any = "default") -> Trajectories:
         """``num`` trajectories under ``policy`` (with ln U recorded unless ``baseline=None``)."""
-        from reirl_torch.collection import collect_episodes, collect_trajectories
-
         horizon = horizon or self.sample_horizon
         if baseline == "default":
             baseline = self.baseline()
-        env_fn = self.env_fn(min(self.num_envs, num))
-        if self.tabular:  # fixed horizon, no early termination
-            return collect_trajectories(env_fn, policy, num, horizon, baseline=baseline, seed=seed, num_workers=self.num_workers)
-        if self.num_workers > 1:
-            raise ValueError(f"num_workers={self.num_workers}: episode collection on {self.env!r} runs in one process; set num_workers=1.")
-        return collect_episodes(env_fn, policy, num, horizon, baseline=baseline, seed=seed)
+        return self.sampler.collect(self.env_fn(min(self.num_envs, num)), policy, num, horizon, baseline=baseline,
+                                    seed=seed, num_workers=self.num_workers)
 
     def num_chunks(self, num: int) -> int:
         """The chunks of a collection of ``num`` trajectories: ``num_shards``, else ``min(num, 4)``."""
         return self.num_shards or default_num_shards(num)
 
     def _collect_shards(self, policy: Any, num: int, seed: int) -> Trajectories:
-        """This rank's shards of ``num`` trajectories (shard i seeded ``shard_seed(seed, i)``, as the tabular path)."""
+        """This rank's shards of ``num`` trajectories (shard i seeded ``shard_seed(seed, i)``, as :meth:`add_samples`)."""
         rank, world_size = self.rank_world()
         num_shards = self.num_chunks(num)
         if num_shards == 1 and world_size == 1:
@@ -478,36 +453,23 @@ class REIRLDataModule(L.LightningDataModule):
         return traj
 
     def adaptive_round(self, module: Any) -> None:
-        """Add one adaptive round of samples for ``module``'s current reward: on the paper's tabular setting
-        the exact P(tau | theta) policy from the env's model (:func:`reirl_torch.adaptive.exact_model_round`),
+        """Add one adaptive round of samples for ``module``'s current reward, as the weights say: with the exact
+        model's weights the exact P(tau | theta) policy (:func:`reirl_torch.adaptive.exact_model_round`),
         else a trained policy (:func:`reirl_torch.adaptive.model_free_round`)."""
-        from reirl_torch.adaptive import exact_model_round, model_free_round
-
-        (model_free_round if self.model_free else exact_model_round)(module, self)
+        self.weights.adaptive_round(module, self)
 
     def round_sizes(self) -> list[int]:
         return [len(t) for t in self.sampled]
 
     def mixture_log_weights(self) -> torch.Tensor:
-        """``[N]`` ln U(tau) - ln sum_m (N_m/N) pi_m(tau) over all kept rounds."""
-        if self.model_free:
-            from reirl_torch.adaptive import mixture_of_rounds
-
-            return mixture_of_rounds(self.baseline_log_probs, self.round_log_probs, self.round_sizes())
-        from reirl_torch.adaptive import mixture_log_weights
-
-        td = Trajectories.cat(self.sampled).td
-        S, A = self.model.num_states, self.model.num_actions
-        return mixture_log_weights(
-            td.get(keys.STATE), td.get(keys.ACTION), td.get(keys.STEP_COUNT), td.get(keys.MASK),
-            self.sampling_log_tables, [len(t) for t in self.sampled], torch.full((S, A), -math.log(A)),
-        )
+        """``[N]`` ln U(tau) - ln sum_m (N_m/N) pi_m(tau) over all kept rounds (the weights' own bookkeeping)."""
+        return self.weights.log_weights(self)
 
     def batch(self) -> TensorDict:
         if self._batch is None:
             sampled = Trajectories.cat(self.sampled)
             content = {keys.EXPERT: self.expert.td, keys.SAMPLED: sampled.td}
-            if len(self.sampled) > 1 or self.model_free:
+            if len(self.sampled) > 1 or self.weights.always_weighted:
                 content[keys.LOG_WEIGHTS] = self.mixture_log_weights().to(torch.get_default_dtype())
             self._batch = TensorDict(content, [])
         return self._batch
@@ -519,8 +481,8 @@ class REIRLDataModule(L.LightningDataModule):
         """The adaptively added rounds are part of the fit's state: a resumed fit must see them.
 
         Stored as plain tensors (checkpoints load with ``weights_only=True``): the trajectories of every
-        round after the first (regenerated from the seed), the tabular rounds' log-policy tables, and on
-        the model-free path the ``[M, N]`` ln pi_m(tau_j) table, ln U(tau_j) and each round policy's
+        round after the first (regenerated from the seed), the exact-model rounds' log-policy tables, and
+        with per-trajectory weights the ``[M, N]`` ln pi_m(tau_j) table, ln U(tau_j) and each round policy's
         plain state (e.g. its config and weights).
         """
         out = {
@@ -528,10 +490,7 @@ class REIRLDataModule(L.LightningDataModule):
             "batch_sizes": [list(t.td.batch_size) for t in self.sampled[1:]],
             "log_tables": self.sampling_log_tables[1:],
         }
-        if self.model_free and self.round_log_probs is not None:
-            out["round_log_probs"] = self.round_log_probs.clone()
-            out["baseline_log_probs"] = self.baseline_log_probs.clone()
-            out["round_states"] = self.round_states[1:]
+        out.update(self.weights.state_dict(self))
         return out
 
     def load_state_dict(self, state: dict) -> None:
@@ -540,15 +499,8 @@ class REIRLDataModule(L.LightningDataModule):
         del self.sampled[1:], self.sampling_log_tables[1:], self.round_policies[1:], self.round_states[1:]
         for data, size in zip(state.get("rounds", []), state.get("batch_sizes", [])):
             self.sampled.append(Trajectories(TensorDict.from_dict(data, batch_size=size), validate=False))
-        self.sampling_log_tables.extend(state.get("log_tables", []))  # tabular rounds (empty on the model-free path)
-        if "round_log_probs" in state:
-            from reirl_torch.adaptive import rebuild_round_policy
-
-            self.round_log_probs = state["round_log_probs"]
-            self.baseline_log_probs = state["baseline_log_probs"]
-            for st in state.get("round_states", []):
-                self.round_policies.append(rebuild_round_policy(self, st))
-                self.round_states.append(st)
+        self.sampling_log_tables.extend(state.get("log_tables", []))  # exact-model rounds (else empty)
+        self.weights.load_state_dict(self, state)
         self._batch = None
 
 
