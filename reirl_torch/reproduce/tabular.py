@@ -219,7 +219,9 @@ def reproduce_tabular(
             demonstrations (k-NN).
         demos: expert demonstrations of the IRL methods.
         seed: base seed (:func:`run_seeds`).
-        out: output folder (default ``runs/<env_name>``).
+        out: output folder (default ``runs/<env_name>``): ``results.json`` (written after every (run, N)
+            group), ``meta.json``, ``table.md``, ``figure.png``; a rerun with the same settings and methods
+            keeps the groups already there and runs the rest (an interrupted reproduction resumes).
         quick: tiny run for tests: 2 seeds, samples (10, 20), 100 evaluation trials, fewer iterations.
         progress: show a tqdm bar.
         methods: subset of :data:`METHODS`.
