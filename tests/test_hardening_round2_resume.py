@@ -22,8 +22,10 @@ FIT = ["fit", "gridworld", "--data.env_kwargs", "{size: 5}", "--data.num_demos",
 
 def _reirl(cwd: Path, *args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(ROOT / "tests")])}
+    # the child gets the default SIGINT disposition: a test run launched as a background job of a non-interactive
+    # shell inherits SIGINT ignored (POSIX), and Python then never turns SIGINT into KeyboardInterrupt
     return subprocess.run([sys.executable, "-m", "reirl_torch.cli", *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=300)
+                          text=True, timeout=300, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _theta_and_epochs(path: Path) -> tuple[torch.Tensor, int]:
