@@ -394,7 +394,7 @@ class REIRLModule(L.LightningModule):
             if self.loss.distributed:
                 raise ValueError("REIRLModule(optimizer='bilevel') runs on one process; use optimizer='adam' under DDP.")
             self._solve_theta(batch)
-        elif getattr(self, "_exact", False):  # convergence, not budgets: theta exactly optimal for these samples
+        elif self._exact_theta_solve():  # convergence, not budgets: theta exactly optimal for these samples
             self._solve_theta(batch)
         out = self.loss(self._inputs(batch))
         loss = out["loss_dual"] + out["loss_l2"] if self.loss.l2 else out["loss_dual"]
@@ -487,7 +487,7 @@ class REIRLModule(L.LightningModule):
             diag = self.current_diagnostics_residual()
             if diag is not None and diag <= self.hparams.residual_tol:
                 self.trainer.should_stop = True
-        if (getattr(self, "_exact", False) and self.loss.distributed and getattr(self, "_inner_converged", False)
+        if (self._exact_theta_solve() and self.loss.distributed and getattr(self, "_inner_converged", False)
                 and not self._rounds_pending(dm)):
             self.trainer.should_stop = True  # DDP: every rank solved the same gathered problem to the tolerance
         if (self.hparams.optimizer == "bilevel" and self.hparams.l2_on == "reward" and not self._rounds_pending(dm)
@@ -528,9 +528,7 @@ class REIRLModule(L.LightningModule):
     def configure_optimizers(self):
         if self._exact_theta_solve():  # theta is set by fit_reirl in training_step: no torch optimizer step
             warnings.filterwarnings("ignore", message=r".*configure_optimizers.*returned.*None.*")
-            self._exact = True
             return None
-        self._exact = False
         if self.hparams.optimizer == "lbfgs":
             return torch.optim.LBFGS(
                 self.parameters(), lr=self.hparams.lr, max_iter=self.hparams.lbfgs_max_iter, history_size=20,
