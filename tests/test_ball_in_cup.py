@@ -300,6 +300,25 @@ def test_mmp_hinge_solve_is_certified_optimal():
         mmp_hinge_solve(fhat, F, loss, regularization=0.0)
 
 
+def test_mmp_hinge_working_set_solve_is_the_full_solve():
+    """A pool larger than the working set is solved on a growing working set, certified on the whole pool."""
+    from reirl_torch.baselines.mmp_continuous import mmp_hinge_solve
+
+    g = torch.Generator().manual_seed(1)
+    F = torch.randn(800, 8, generator=g, dtype=torch.float64)
+    fhat = torch.randn(8, generator=g, dtype=torch.float64) * 0.3 + 0.5
+    loss = (F - fhat).abs().mean(1)
+    full = mmp_hinge_solve(fhat, F, loss, regularization=0.1, tol=1e-8, working_set=10**6)
+    small = mmp_hinge_solve(fhat, F, loss, regularization=0.1, tol=1e-8, working_set=16)
+    assert full.converged and small.converged
+    s = F @ small.theta + loss  # the certificate is over every row, not only the working set
+    assert float(s.max() - small.alpha @ s) <= 1e-8 * max(1.0, abs(small.objective))
+    assert small.objective == pytest.approx(full.objective, rel=1e-6, abs=1e-7)
+    assert torch.allclose(small.theta, full.theta, atol=1e-3)
+    with pytest.raises(ValueError, match="working_set"):
+        mmp_hinge_solve(fhat, F, loss, working_set=0)
+
+
 def test_mmp_policy_search_counts_rollouts_converges_and_learns():
     from reirl_torch.baselines.mmp_continuous import mmp_policy_search
 
@@ -317,14 +336,18 @@ def test_mmp_policy_search_counts_rollouts_converges_and_learns():
     res = mmp_policy_search(counts(torch.ones(1, 1))[0], counts_of, explore, rollouts_per_step=30, steps=20,
                             generator=torch.Generator().manual_seed(0))
     assert res.rollouts == sum(calls) == 30 * res.rounds and res.converged and res.rounds < 20
-    assert len(res.violation) == res.rounds - 1 and res.violation[-1] <= 0.01
+    assert len(res.violation) == res.rounds and res.violation[-1] <= 0.01  # f_hat in the pool: round 1 checks too
+    assert min(res.hinge) >= 0.0  # the expert's own counts (loss 0) bound the hinge below
     grid = torch.linspace(-2, 2, 81, dtype=torch.float64)[:, None]
     assert float(grid[(counts(grid) @ res.theta).argmax()]) > 0.0  # the learned reward prefers the expert side
     one = torch.ones(1, 1, dtype=torch.float64)
     assert float(((counts(one) - counts(-one)) @ res.theta)[0]) > 0
     capped = mmp_policy_search(counts(torch.ones(1, 1))[0], counts, explore, rollouts_per_step=30, steps=1,
                                generator=torch.Generator().manual_seed(0))
-    assert not capped.converged and capped.rounds == 1  # one round cannot check convergence: reported as such
+    assert not capped.converged and capped.rounds == 1  # theta = 0 is violated: one round is not enough
+    bare = mmp_policy_search(counts(torch.ones(1, 1))[0], counts, explore, rollouts_per_step=30, steps=1,
+                             expert_in_pool=False, generator=torch.Generator().manual_seed(0))
+    assert not bare.converged and bare.violation == []  # without f_hat one round cannot check convergence
     with pytest.raises(ValueError, match="rollouts_per_step"):
         mmp_policy_search(torch.zeros(2), counts_of, explore, rollouts_per_step=2)
 

@@ -105,6 +105,39 @@ class HingeSolution:
     alpha: torch.Tensor | None = None
 
 
+def _pairwise_frank_wolfe(F: torch.Tensor, fhat: torch.Tensor, l: torch.Tensor, lam: float, alpha: torch.Tensor,
+                          tol: float, max_iter: int) -> tuple[torch.Tensor, int]:
+    """Pairwise Frank-Wolfe with exact line search on the hinge's dual over the rows ``F``; returns
+    ``(alpha, iterations)`` once the duality gap is ``<= tol * max(1, |objective|)`` or after ``max_iter``."""
+    m = alpha @ F
+    it = 0
+    for it in range(1, int(max_iter) + 1):
+        theta = (fhat - m) / lam
+        s = F @ theta + l
+        j = int(s.argmax())
+        s_act = torch.where(alpha > 0, s, torch.full_like(s, math.inf))
+        a = int(s_act.argmin())
+        gap = float(s[j] - alpha @ s)
+        obj = 0.5 * lam * float(theta @ theta) + float(s[j]) - float(theta @ fhat)
+        if gap <= tol * max(1.0, abs(obj)) or j == a:
+            break
+        d = F[j] - F[a]
+        dd = float(d @ d)
+        gamma = float(alpha[a]) if dd == 0.0 else min(float(alpha[a]), lam * float(s[j] - s[a]) / dd)
+        alpha[j] += gamma
+        alpha[a] -= gamma
+        if alpha[a] < 1e-15:
+            alpha[a] = 0.0
+        m = m + gamma * d
+    return alpha, it
+
+
+WORKING_SET = 256
+"""Pools larger than this are solved on a working set (:func:`mmp_hinge_solve`): the dual's support plus the
+rows with the highest loss-augmented scores, grown by the most violated rows until the gap over the
+WHOLE pool is certified. Exact, and O(working set) per iteration instead of O(pool)."""
+
+
 def mmp_hinge_solve(
     expert_counts: torch.Tensor,
     counts: torch.Tensor,
@@ -114,6 +147,7 @@ def mmp_hinge_solve(
     tol: float = 1e-6,
     max_iter: int = 100_000,
     alpha_init: torch.Tensor | None = None,
+    working_set: int = WORKING_SET,
 ) -> HingeSolution:
     """Minimize ``c(theta) = lambda/2 |theta|^2 + max_j [theta . f_j + l_j] - theta . f_hat`` exactly.
 
@@ -123,15 +157,21 @@ def mmp_hinge_solve(
     ``max_j s_j - alpha . s`` (``s_j = theta . f_j + l_j``) equals the duality gap ``c(theta) - D(alpha)``,
     so ``converged`` is a certificate, not a step budget.
 
+    A pool of more than ``working_set`` rows is solved on a working set (the dual's support and the
+    ``working_set`` rows of highest score): Frank-Wolfe on those rows to ``tol``, then the gap over the
+    whole pool; while it exceeds ``tol``, the ``working_set`` most violated rows join and the solve goes
+    on. The certificate is always the whole pool's gap.
+
     Args:
         expert_counts: ``[k]`` f_hat.
         counts: ``[M, k]`` feature counts of the candidate trajectories.
         loss: ``[M]`` loss l_j of each candidate.
         regularization: lambda > 0.
         tol: relative duality-gap tolerance.
-        max_iter: safety cap.
+        max_iter: safety cap on the Frank-Wolfe iterations (all working sets together).
         alpha_init: ``[M]`` warm start on the simplex (e.g. the previous solve's weights padded with zeros
             for new candidates); default: the best vertex at theta = f_hat / lambda.
+        working_set: rows per working-set increment (see above).
 
     Returns:
         :class:`HingeSolution` (with ``alpha``, the dual weights, for the next warm start).
@@ -151,6 +191,8 @@ def mmp_hinge_solve(
     lam = float(regularization)
     if not (lam > 0 and math.isfinite(lam)):
         raise ValueError(f"regularization (lambda) must be a positive finite number, got {regularization!r}.")
+    if int(working_set) < 1:
+        raise ValueError(f"working_set must be >= 1, got {working_set!r}.")
     M = F.shape[0]
     if alpha_init is not None and alpha_init.shape == (M,) and float(alpha_init.sum()) > 0:
         alpha = alpha_init.to(torch.float64).clamp(min=0.0)
@@ -158,35 +200,37 @@ def mmp_hinge_solve(
     else:
         alpha = torch.zeros(M, dtype=torch.float64)
         alpha[int(((F @ (fhat / lam)) + l).argmax())] = 1.0  # start at the best vertex
-    m = alpha @ F
-    gap = math.inf
-    it = 0
-    for it in range(1, int(max_iter) + 1):
-        theta = (fhat - m) / lam
+    used = 0
+
+    def certificate() -> tuple[torch.Tensor, torch.Tensor, float, float]:
+        theta = (fhat - alpha @ F) / lam
         s = F @ theta + l
-        j = int(s.argmax())
-        active = alpha > 0
-        s_act = torch.where(active, s, torch.full_like(s, math.inf))
-        a = int(s_act.argmin())
-        gap = float(s[j] - alpha @ s)
-        obj = 0.5 * lam * float(theta @ theta) + float(s[j]) - float(theta @ fhat)
-        if gap <= tol * max(1.0, abs(obj)):
-            return HingeSolution(theta, obj, max(gap, 0.0), True, it, alpha)
-        if j == a:
+        obj = 0.5 * lam * float(theta @ theta) + float(s.max()) - float(theta @ fhat)
+        return theta, s, obj, max(float(s.max() - alpha @ s), 0.0)
+
+    if M <= int(working_set):
+        alpha, used = _pairwise_frank_wolfe(F, fhat, l, lam, alpha, tol, max_iter)
+        theta, s, obj, gap = certificate()
+        return HingeSolution(theta, obj, gap, gap <= tol * max(1.0, abs(obj)), used, alpha)
+    theta, s, obj, gap = certificate()
+    member = alpha > 0
+    member[s.topk(min(int(working_set), M)).indices] = True
+    while True:
+        idx = member.nonzero().squeeze(1)
+        sub, it = _pairwise_frank_wolfe(F[idx], fhat, l[idx], lam, alpha[idx].clone(), tol, max_iter - used)
+        used += it
+        alpha = torch.zeros_like(alpha)
+        alpha[idx] = sub
+        theta, s, obj, gap = certificate()
+        if gap <= tol * max(1.0, abs(obj)) or used >= max_iter:
             break
-        d = F[j] - F[a]
-        dd = float(d @ d)
-        gamma = float(alpha[a]) if dd == 0.0 else min(float(alpha[a]), lam * float(s[j] - s[a]) / dd)
-        alpha[j] += gamma
-        alpha[a] -= gamma
-        if alpha[a] < 1e-15:
-            alpha[a] = 0.0
-        m = m + gamma * d
-    theta = (fhat - alpha @ F) / lam
-    s = F @ theta + l
-    obj = 0.5 * lam * float(theta @ theta) + float(s.max()) - float(theta @ fhat)
-    gap = float(s.max() - alpha @ s)
-    return HingeSolution(theta, obj, max(gap, 0.0), gap <= tol * max(1.0, abs(obj)), it, alpha)
+        outside = torch.where(member, torch.full_like(s, -math.inf), s)
+        grow = outside.topk(min(int(working_set), int((~member).sum()))).indices
+        grow = grow[outside[grow] > float(alpha @ s)]  # rows that violate the current solution
+        if grow.numel() == 0:
+            break
+        member[grow] = True
+    return HingeSolution(theta, obj, gap, gap <= tol * max(1.0, abs(obj)), used, alpha)
 
 
 @dataclass
@@ -228,18 +272,21 @@ def mmp_policy_search(
     solve_tol: float = 1e-4,
     solve_max_iter: int = 5000,
     initial_counts: torch.Tensor | None = None,
+    expert_in_pool: bool = True,
     generator: torch.Generator | None = None,
 ) -> MMPResult:
     """Model-free MMP by cutting planes: exact hinge solves over the trajectories found, a policy search per round.
 
     Round ``r`` (at most ``steps``): (1) ``theta_r`` = the exact hinge minimizer over the pool of every
-    trajectory seen so far (:func:`mmp_hinge_solve`; the pool starts with ``initial_counts``, or with the
-    first round's search when None, then theta = 0); (2) a cross-entropy policy search maximizes the
+    trajectory seen so far (:func:`mmp_hinge_solve`; the pool starts with ``initial_counts`` and, with
+    ``expert_in_pool``, ``f_hat``; an empty pool gives theta = 0); (2) a cross-entropy policy search maximizes the
     loss-augmented reward ``theta_r . f(tau) + loss_scale * l(tau)`` with ``rollouts_per_step`` new
     rollouts (first iteration from the exploration distribution, later ones from the diagonal Gaussian of
     the previous iteration's elites, std floored at ``std_floor``); (3) if its best score exceeds the
     pool's best by at most ``tol * max(1, hinge)`` the hinge has converged (stop); else the new rollouts
-    join the pool.
+    join the pool. Converged is a certificate relative to the planner: the pool's hinge is a lower bound
+    of the hinge over all trajectories, so ``theta_r`` is optimal up to the violation plus the solve's
+    duality gap over every trajectory the policy search can find.
 
     Args:
         expert_counts: ``[k]`` expert feature counts ``f_hat`` (in the same units ``counts_of`` returns).
@@ -257,6 +304,12 @@ def mmp_policy_search(
         solve_max_iter: iteration cap of each solve; a round whose solve missed ``solve_tol`` cannot
             count as converged.
         initial_counts: ``[M0, k]`` counts of trajectories already simulated (e.g. a standardizing batch).
+        expert_in_pool: put ``f_hat`` itself (loss 0) in the pool. MMP's maximum runs over every feasible
+            solution, and the expert's counts are one: ``f_hat``, the mean of the demonstrations' counts, is
+            the expected counts of the policy that replays a uniformly drawn demonstration. With it the
+            hinge is ``>= 0`` (``theta = 0`` is never beaten by a pool that lacks the expert: without it, a
+            pool far from ``f_hat`` lets the hinge fall to ``-dist^2 / (2 lambda)`` and ``|theta|`` grow
+            to ``dist / lambda``).
         generator: torch RNG (exploration draws and search noise).
 
     Returns:
@@ -288,6 +341,8 @@ def mmp_policy_search(
         return loss_scale * (F - fhat).abs().mean(1)
 
     pool = None if initial_counts is None else initial_counts.to(torch.float64)
+    if expert_in_pool:
+        pool = fhat[None] if pool is None else torch.cat([pool, fhat[None]])
     alpha = None
     theta = torch.zeros_like(fhat)
     sol_ok = True

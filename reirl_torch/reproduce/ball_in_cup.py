@@ -153,10 +153,24 @@ run of the declared search (``reproduce_ball_in_cup(seeds=2, seed=100, methods=(
 "mean_difference"))``, 57,435 rollouts, 374 s on the shared machine): true objective success 0.83 / 0.86,
 search check 0.57 / 0.48 (slight / hard); the control at N = 1000: search check 0.69 / 0.24."""
 
-MMP = {"max_rounds": 6, "search_iterations": 3, "regularization": 0.1, "tol": 0.01}
-"""Model-free MMP (:func:`~reirl_torch.baselines.mmp_continuous.mmp_policy_search`): at most 6 rounds of
-N new policy-search rollouts each (3 CEM iterations of N/3), lambda = 0.1 (as before), converged when a
-round's search finds no loss-augmented score more than 1 % of the hinge above the pool's best."""
+MMP = {"max_rounds": 30, "search_iterations": 3, "regularization": 0.1, "tol": 0.01, "solve_tol": 1e-3,
+       "solve_max_iter": 20_000}
+"""Model-free MMP (:func:`~reirl_torch.baselines.mmp_continuous.mmp_policy_search`): rounds of N new
+policy-search rollouts each (3 CEM iterations of N/3), lambda = 0.1 (as before), converged when a round's
+search finds no loss-augmented score more than 0.01 above the pool's best (1 % of the hinge when it
+exceeds 1; the losses are O(1) in standardized units), each round's hinge solve certified to a duality
+gap of 1e-3 (so a converged theta is within 0.011 of the hinge's optimum over what the search can find).
+The pool holds f_hat itself (loss 0): the expert's counts are feasible, so the hinge is >= 0. MMP's
+features are standardized with every count it has before its fit: its first batch of N // 3 exploration
+rollouts and the 10 demonstrations.
+
+Why (declared before the reported run; development seeds 100-103 only): the previous setting (pool
+without f_hat, scales from the first batch alone, at most 6 rounds) converged on 5 of 15 reported fits,
+and its "converged" fits were not solutions: features that only the demonstrations exercise (the in-cup
+indicator early in the movement) had standardized expert counts of up to 380, the pool's hinge fell to
+-2.5e8 and |theta| reached 7e4. With f_hat in the pool and the demonstrations in the scales, |f_hat| stays
+below 5 and the hinge >= 0; at N = 1000 the hinge then needed 12 rounds on development seed 100. The cap of
+30 rounds is a safety net (a fit that reaches it is a failed fit); it does not decide the result."""
 
 HOEFFDING_DELTA = 0.1
 """delta of the paper's Hoeffding epsilon (section 4.1), n = 10 demonstrations."""
@@ -597,8 +611,8 @@ def learn_mmp(task: "BallInCupTask", pi: "ExplorationMixture", expert_counts: to
               g: torch.Generator, settings: dict | None = None) -> LearnedReward:
     """Model-free MMP with N policy-search rollouts per round (the paper's SARSA trials per step).
 
-    MMP standardizes with a first batch of N // 3 of its own exploration rollouts, which also start its
-    pool of trajectories. ``status`` is ``"unconverged"`` when the cap of rounds was hit before the hinge
+    MMP standardizes with a first batch of N // 3 of its own exploration rollouts and the demonstrations;
+    the batch and f_hat start its pool of trajectories (:data:`MMP`). ``status`` is ``"unconverged"`` when the cap of rounds was hit before the hinge
     converged (a failed fit).
     """
     from reirl_torch.baselines.mmp_continuous import mmp_policy_search
@@ -606,19 +620,21 @@ def learn_mmp(task: "BallInCupTask", pi: "ExplorationMixture", expert_counts: to
     s = {**MMP, **(settings or {})}
     state = {"caught": 0, "seen": 0}
 
-    def counts_of(z: torch.Tensor) -> torch.Tensor:
+    def simulate(z: torch.Tensor) -> torch.Tensor:
         e = task.evaluate(z)
         state["caught"] += int(e["caught"].sum())
         state["seen"] += z.shape[0]
-        if "mean" not in state:
-            state["mean"], state["std"] = _standardizer(e["counts"])
-        return (e["counts"] - state["mean"]) / state["std"]
+        return e["counts"]
 
-    F0 = counts_of(pi.sample(max(n // 3, 2), g))
+    C0 = simulate(pi.sample(max(n // 3, 2), g))
+    state["mean"], state["std"] = _standardizer(torch.cat([C0, expert_counts]))
+    counts_of = lambda z: (simulate(z) - state["mean"]) / state["std"]  # noqa: E731
+    F0 = (C0 - state["mean"]) / state["std"]
     fhat = ((expert_counts - state["mean"]) / state["std"]).mean(0)
     res = mmp_policy_search(fhat, counts_of, pi.sample, rollouts_per_step=n, steps=s["max_rounds"],
                             search_iterations=s["search_iterations"], regularization=s["regularization"],
-                            tol=s["tol"], initial_counts=F0, generator=g)
+                            tol=s["tol"], solve_tol=s["solve_tol"], solve_max_iter=s["solve_max_iter"],
+                            initial_counts=F0, expert_in_pool=True, generator=g)
     theta = res.theta
     return LearnedReward("mmp", _linear_score(theta, state["mean"], state["std"]),
                          status="ok" if res.converged else "unconverged", rollouts=res.rollouts + F0.shape[0],
@@ -714,19 +730,23 @@ def evaluate_reward(task: "BallInCupTask", reward: LearnedReward, starts: torch.
 
     The search check: ``search_reaches`` is the share of starts whose best movement scores at least as high
     as the (unperturbed) held-out catch it was perturbed from, under the same reward: where it is low,
-    the search, not the reward, limits the success rate.
+    the search, not the reward, limits the success rate. ``reward_misses`` is the share of starts whose
+    best movement misses the cup and still scores at least the held-out catch: there the reward itself
+    prefers a miss to a catch, whatever the search's strength (a lower bound of the reward's own share of
+    the failures; the other failures are the search's or undecided).
 
     Returns:
-        ``{"success_rate", "successes", "starts", "search_reaches", "test_rollouts"}``.
+        ``{"success_rate", "successes", "starts", "search_reaches", "reward_misses", "test_rollouts"}``.
     """
     score = lambda z: reward.score(task.evaluate(z))  # noqa: E731
     before = task.num_rollouts
     z_best, s_best = run_search(score, starts, norm, g, search)
     caught = task.evaluate(z_best)["caught"]
     s_catch = reward.score(catch_eval if catch_eval is not None else task.evaluate(catches))
+    reached = s_best >= s_catch
     return {"success_rate": float(caught.double().mean()), "successes": int(caught.sum()),
-            "starts": int(starts.shape[0]), "search_reaches": float((s_best >= s_catch).double().mean()),
-            "test_rollouts": task.num_rollouts - before}
+            "starts": int(starts.shape[0]), "search_reaches": float(reached.double().mean()),
+            "reward_misses": float((reached & ~caught).double().mean()), "test_rollouts": task.num_rollouts - before}
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -1049,11 +1069,12 @@ def markdown_tables(records: list[dict]) -> str:
         ...          "successes": 1, "starts": 2, "search_reaches": 1.0, "spearman": 0.4, "rollouts": 100}
         ...         for s in range(2)]
         >>> print(markdown_tables(recs).splitlines()[-1])
-        | RE-IRL, paper (Hoeffding eps, no l2) | 100 | 0.50 +- 0.00 [0.50, 0.50] | 2/4 | 1.00 | 0 | 100 | +0.40 |
+        | RE-IRL, paper (Hoeffding eps, no l2) | 100 | 0.50 +- 0.00 [0.50, 0.50] | 2/4 | 1.00 | - | 0 | 100 | +0.40 |
     """
     succ, reach, spear, ro = (summarize(records, m) for m in ("success_rate", "search_reaches", "spearman", "rollouts"))
+    miss = summarize(records, "reward_misses")
     header = ["method", "N", "success, mean +- std over seeds [95 % CI]", "pooled", "search reaches the catch",
-              "failed fits", "rollouts to learn", "Spearman"]
+              "reward prefers a miss", "failed fits", "rollouts to learn", "Spearman"]
     parts = []
     for regime in dict.fromkeys(k[0] for k in succ):
         norm = next((r.get("perturbation_norm") for r in records if r.get("regime") == regime), None)
@@ -1069,11 +1090,12 @@ def markdown_tables(records: list[dict]) -> str:
                 rch = f"{reach[key]['mean']:.2f}" if reach.get(key) and reach[key]["runs"] else "-"
                 rol = f"{ro[key]['mean']:.0f}" if ro.get(key) and ro[key]["runs"] else "-"
                 spc = f"{spear[key]['mean']:+.2f}" if spear.get(key) and spear[key]["runs"] else "-"
+                rms = f"{miss[key]['mean']:.2f}" if miss.get(key) and miss[key]["runs"] else "-"
             else:
-                cell, pooled, rch, rol, spc = "**failed fit**", "-", "-", "-", "-"
+                cell, pooled, rch, rms, rol, spc = "**failed fit**", "-", "-", "-", "-", "-"
             failed = f"{s['failed']}/{s['fits']}" if s["failed"] else "0"
             rows.append([_ROW_LABELS.get(key[1], key[1]), "-" if key[2] is None else key[2], cell, pooled, rch,
-                         failed, rol, spc])
+                         rms, failed, rol, spc])
         parts.append("\n".join([f"**Regime `{regime}`** (perturbation norm {norm})", "",
                                 *harness.markdown_table(header, rows)]))
     return "\n\n".join(parts)
