@@ -769,6 +769,9 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=None, help="evaluation episodes (default: 10; 100 where the env has an exact model)")
         p.add_argument("--seed", type=_seed_arg, default=0)
         p.add_argument("--device", default=None, help="where PPO's networks and updates run: cpu or cuda (default: cpu)")
+        p.add_argument("--init-policy", default=None, metavar="last_round|POLICY",
+                       help="start PPO from the fit's last PPO round (last_round) or a saved policy file (e.g. "
+                            "package://reirl_torch/data/hopper_bc.pt) instead of a fresh actor (default: fresh)")
         p.add_argument("--quiet", action="store_true", help="no progress bar")
         p.add_argument("--json", action="store_true", help="print the summary as JSON")
         return p
@@ -884,6 +887,8 @@ def _recover(argv: list[str]) -> int:
             raise SystemExit(f"reirl recover: --device: {e}") from None
     from reirl_torch.trust import trusting
 
+    if a.init_policy is not None:
+        kwargs["init_policy"] = a.init_policy
     out = _out_folder("recover", a.ckpt, a.out)  # made when the policy is saved: a failed run leaves none
     try:
         with trusting(_trust_list(a.trust)):

@@ -387,3 +387,35 @@ def test_ppo_round_trainer_rounds_and_exact_resume(tmp_path, demos_file):
     _fit(tmp_path / "part", demos_file, 1, kw, dm_kw)
     resumed, dm2 = _fit(tmp_path / "part", demos_file, 2, kw, dm_kw, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt")
     assert torch.equal(dm2.round_log_probs, dm.round_log_probs) and torch.equal(resumed.theta, full.theta)
+
+    # `reirl recover --init-policy last_round` starts PPO from the fit's last round actor, read from the checkpoint
+    import reirl_torch.ppo.recover as rec
+
+    ckpt = tmp_path / "full" / "ckpt" / "last.ckpt"
+    actor = rec.initial_actor(ckpt, "last_round")
+    last = dm.round_states[-1]["weights"]
+    assert all(torch.equal(actor.state_dict()[k], v) for k, v in last.items())
+    seen = {}
+    real = rec.train_ppo
+
+    def spy(*args, **kwargs):
+        seen["weights"] = {k: v.clone() for k, v in kwargs["actor"].state_dict().items()}  # before PPO trains it
+        return real(*args, **kwargs)
+
+    rec.train_ppo = spy
+    try:
+        rec.recover_from_checkpoint(str(ckpt), init_policy="last_round", total_frames=80, frames_per_batch=80,
+                                    minibatch_size=40, num_epochs=1, num_envs=4, eval_episodes=1)
+    finally:
+        rec.train_ppo = real
+    assert all(torch.equal(seen["weights"][k], v) for k, v in last.items())
+    # a saved policy file works too; a fit without PPO rounds, a remote path and a missing file are refused
+    saved = ppo.save_policy(tmp_path / "p.pt", actor)
+    assert all(torch.equal(rec.initial_actor(ckpt, saved).state_dict()[k], v) for k, v in last.items())
+    plain, _ = _fit(tmp_path / "plain", demos_file, 1, kw, {"env": "pendulum", "num_samples": 8})
+    with pytest.raises(ValueError, match="holds no PPO round"):
+        rec.initial_actor(tmp_path / "plain" / "ckpt" / "last.ckpt", "last_round")
+    with pytest.raises(ValueError, match="not a local path"):
+        rec.initial_actor(ckpt, "https://example.org/bc.pt")
+    with pytest.raises(ValueError, match="does not exist"):
+        rec.initial_actor(ckpt, tmp_path / "missing.pt")

@@ -336,7 +336,8 @@ def test_mmp_policy_search_counts_rollouts_converges_and_learns():
     res = mmp_policy_search(counts(torch.ones(1, 1))[0], counts_of, explore, rollouts_per_step=30, steps=20,
                             generator=torch.Generator().manual_seed(0))
     assert res.rollouts == sum(calls) == 30 * res.rounds and res.converged and res.rounds < 20
-    assert len(res.violation) == res.rounds and res.violation[-1] <= 0.01  # f_hat in the pool: round 1 checks too
+    assert len(res.violation) == len(res.gap) == res.rounds  # f_hat in the pool: round 1 checks too
+    assert max(res.violation[-1], 0.0) + res.gap[-1] <= 0.01  # the certificate: violation + solve gap
     assert min(res.hinge) >= 0.0  # the expert's own counts (loss 0) bound the hinge below
     grid = torch.linspace(-2, 2, 81, dtype=torch.float64)[:, None]
     assert float(grid[(counts(grid) @ res.theta).argmax()]) > 0.0  # the learned reward prefers the expert side
@@ -362,6 +363,8 @@ def test_quick_reproduce(tmp_path):
         if r["status"] == "ok":
             assert 0.0 <= r["success_rate"] <= 1.0 and r["successes"] == round(r["success_rate"] * r["starts"])
             assert 0.0 <= r["search_reaches"] <= 1.0 and r["test_rollouts"] > 0
+            # a miss the reward scores at least as high as the catch is one the search reached
+            assert 0.0 <= r["reward_misses"] <= min(r["search_reaches"], 1.0 - r["success_rate"]) + 1e-12
         else:
             assert r["success_rate"] is None and r["search_reaches"] is None and r["test_rollouts"] == 0
         assert -1.0 <= r["spearman"] <= 1.0

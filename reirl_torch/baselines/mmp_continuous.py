@@ -243,8 +243,10 @@ class MMPResult:
             whole search iterations).
         hinge: the hinge ``c(theta)`` over the pool after each round's exact solve.
         violation: per round, how much the round's best new loss-augmented score exceeded the pool's best
-            (relative to the hinge); the planner found no violated constraint when it is <= ``tol``.
-        converged: the last round found no violated constraint (and its QP solve was certified).
+            (relative to ``max(1, hinge)``).
+        gap: per round, the duality gap of the round's hinge solve over the pool (same units).
+        converged: the last round's ``max(0, violation) + gap <= tol``: its theta is within ``tol`` (times
+            ``max(1, hinge)``) of the hinge's minimum over the pool and every trajectory its search found.
         rounds: rounds run.
     """
 
@@ -252,6 +254,7 @@ class MMPResult:
     rollouts: int
     hinge: list[float] = field(default_factory=list)
     violation: list[float] = field(default_factory=list)
+    gap: list[float] = field(default_factory=list)
     converged: bool = False
     rounds: int = 0
 
@@ -282,11 +285,12 @@ def mmp_policy_search(
     ``expert_in_pool``, ``f_hat``; an empty pool gives theta = 0); (2) a cross-entropy policy search maximizes the
     loss-augmented reward ``theta_r . f(tau) + loss_scale * l(tau)`` with ``rollouts_per_step`` new
     rollouts (first iteration from the exploration distribution, later ones from the diagonal Gaussian of
-    the previous iteration's elites, std floored at ``std_floor``); (3) if its best score exceeds the
-    pool's best by at most ``tol * max(1, hinge)`` the hinge has converged (stop); else the new rollouts
-    join the pool. Converged is a certificate relative to the planner: the pool's hinge is a lower bound
-    of the hinge over all trajectories, so ``theta_r`` is optimal up to the violation plus the solve's
-    duality gap over every trajectory the policy search can find.
+    the previous iteration's elites, std floored at ``std_floor``); (3) the hinge has converged (stop)
+    when ``max(0, v) + gap <= tol * max(1, hinge)``, with ``v`` the amount by which the search's best
+    score exceeds the pool's best and ``gap`` the solve's duality gap; else the new rollouts join the pool.
+    Converged is a certificate relative to the planner: the pool's hinge is a lower bound of the hinge over
+    all trajectories (``min c_pool <= min c_all``) and ``c_all(theta_r) = c_pool(theta_r) + max(0, v)``
+    over the pool and the round's rollouts, so ``c_all(theta_r) - min c_all <= gap + max(0, v)``.
 
     Args:
         expert_counts: ``[k]`` expert feature counts ``f_hat`` (in the same units ``counts_of`` returns).
@@ -299,10 +303,11 @@ def mmp_policy_search(
         std_floor: lower bound of the search std per parameter.
         regularization: lambda.
         loss_scale: weight of l(tau).
-        tol: relative violation below which the hinge counts as converged.
-        solve_tol: relative duality-gap tolerance of each exact hinge solve (warm-started from the last).
-        solve_max_iter: iteration cap of each solve; a round whose solve missed ``solve_tol`` cannot
-            count as converged.
+        tol: bound on ``max(0, violation) + gap`` (relative to ``max(1, hinge)``) at which the hinge counts
+            as converged.
+        solve_tol: relative duality-gap target of each exact hinge solve (warm-started from the last).
+        solve_max_iter: iteration cap of each solve; a solve stopped by it enters the test above with its
+            own (larger) gap.
         initial_counts: ``[M0, k]`` counts of trajectories already simulated (e.g. a standardizing batch).
         expert_in_pool: put ``f_hat`` itself (loss 0) in the pool. MMP's maximum runs over every feasible
             solution, and the expert's counts are one: ``f_hat``, the mean of the demonstrations' counts, is
@@ -345,7 +350,7 @@ def mmp_policy_search(
         pool = fhat[None] if pool is None else torch.cat([pool, fhat[None]])
     alpha = None
     theta = torch.zeros_like(fhat)
-    sol_ok = True
+    gap_rel = 0.0
     used = 0
     res = MMPResult(theta=theta, rollouts=0)
     for r in range(1, int(steps) + 1):
@@ -353,8 +358,10 @@ def mmp_policy_search(
             warm = None if alpha is None else torch.cat([alpha, alpha.new_zeros(pool.shape[0] - alpha.shape[0])])
             sol = mmp_hinge_solve(fhat, pool, loss_of(pool), regularization=regularization, tol=solve_tol,
                                   max_iter=solve_max_iter, alpha_init=warm)
-            theta, sol_ok, alpha = sol.theta, sol.converged, sol.alpha
+            theta, alpha = sol.theta, sol.alpha
+            gap_rel = sol.gap / max(1.0, abs(sol.objective))
             res.hinge.append(sol.objective)
+            res.gap.append(gap_rel)
             pool_best = float((pool @ theta + loss_of(pool)).max())
         cand = sample_exploration(per_iter, g).to(torch.float64)
         new = []
@@ -373,7 +380,7 @@ def mmp_policy_search(
         if pool is not None:
             v = (best_new - pool_best) / max(1.0, abs(res.hinge[-1]))
             res.violation.append(v)
-            if v <= tol and sol_ok:
+            if max(v, 0.0) + gap_rel <= tol:  # c_all(theta_r) - min c_all <= gap + max(0, violation)
                 res.converged = True
                 break
         pool = torch.cat([pool] + new) if pool is not None else torch.cat(new)

@@ -25,6 +25,7 @@ from typing import Any
 import torch
 from torchrl.envs import EnvBase, TransformedEnv
 
+from reirl_torch import keys
 from reirl_torch.features import FeatureMap, LinearReward
 from reirl_torch.ppo.evaluate import evaluate_policy, load_policy, random_policy_return, save_policy
 from reirl_torch.ppo.loop import train_ppo
@@ -342,6 +343,7 @@ def recover_and_evaluate(
     normalize_reward: bool = False,
     warm_start: Any | None = None,
     bc_epochs: int = 200,
+    init_actor: Any | None = None,
     evaluator: ReturnEvaluator | None = None,
     eval_episodes: int | None = None,
     expert_policy: str | os.PathLike | None = None,
@@ -371,13 +373,15 @@ def recover_and_evaluate(
             fit). The exact planner always gets the reward as given.
         warm_start: demonstrations (:class:`~reirl_torch.data.Trajectories`) to behaviour-clone the actor
             from before PPO (:func:`reirl_torch.baselines.bc.behavioral_cloning`, ``bc_epochs`` epochs).
+        init_actor: a trained actor to start PPO from instead (e.g. :func:`initial_actor`'s: a saved
+            behaviour-cloned policy, or the fit's last PPO round); not with ``warm_start``.
 
     Returns:
         :class:`RecoveryResult`; its ``config`` names the env (``env``, ``env_kwargs``) when given by name.
 
     Raises:
-        ValueError: for a non-positive ``num_envs``, ``horizon`` or ``total_frames``, or an env whose
-            ``max_steps`` is not ``horizon``.
+        ValueError: for a non-positive ``num_envs``, ``horizon`` or ``total_frames``, an env whose
+            ``max_steps`` is not ``horizon``, or both ``warm_start`` and ``init_actor``.
 
     Example:
         >>> from reirl_torch import keys
@@ -392,6 +396,9 @@ def recover_and_evaluate(
                     ("horizon", 1 if horizon is None else horizon)):
         if int(v) < 1:
             raise ValueError(f"recover_and_evaluate: {name} must be >= 1, got {v}.")
+    if warm_start is not None and init_actor is not None:
+        raise ValueError("recover_and_evaluate: give warm_start (demonstrations to clone) or init_actor (a trained "
+                         "actor), not both.")
     env_name = env if isinstance(env, str) else None
     base_env = _make_env(env, int(num_envs), horizon, seed, env_kwargs)
     if evaluator is None:
@@ -402,7 +409,7 @@ def recover_and_evaluate(
         ppo_kwargs.setdefault("gamma", evaluator.discount)
     if "frames_per_batch" not in ppo_kwargs and (steps_per_batch or horizon):
         ppo_kwargs["frames_per_batch"] = int(num_envs) * int(steps_per_batch or horizon)
-    actor = None
+    actor = init_actor
     if warm_start is not None:
         from reirl_torch.baselines.bc import behavioral_cloning
 
@@ -600,8 +607,59 @@ def _reward_of_module(module: Any) -> LinearReward:
     return LinearReward(feature_map, theta.detach().reshape(-1).to(torch.get_default_dtype()))
 
 
+INIT_POLICY_LAST_ROUND = "last_round"
+"""``init_policy`` value of :func:`recover_from_checkpoint` (``reirl recover --init-policy last_round``): start PPO
+from the actor of the fit's last model-free PPO round."""
+
+
+def initial_actor(ckpt_path: str | os.PathLike, init_policy: str | os.PathLike | None) -> Any | None:
+    """The actor ``reirl recover --init-policy`` starts PPO from (None: a fresh one).
+
+    Args:
+        ckpt_path: the RE-IRL Lightning checkpoint (read with ``torch.load(weights_only=True)``).
+        init_policy: None; :data:`INIT_POLICY_LAST_ROUND` (the actor of the fit's last PPO round, stored
+            in the checkpoint's data-module state: what ``reirl reproduce locomotion`` continues from); or
+            a :func:`save_policy` file (local, or ``package://reirl_torch/data/<file>`` such as the shipped
+            behaviour-cloned Hopper actor ``package://reirl_torch/data/hopper_bc.pt``).
+
+    Raises:
+        ValueError: for a remote path, a missing or foreign policy file, or ``last_round`` on a fit that ran
+            no PPO round (naming the checkpoint and the fix).
+
+    Example:
+        >>> initial_actor("any.ckpt", None) is None
+        True
+    """
+    if init_policy is None:
+        return None
+    from reirl_torch.validation import check_local_path
+
+    if str(init_policy) != INIT_POLICY_LAST_ROUND:
+        from reirl_torch.resources import is_package_path, resolve_path
+
+        path = (resolve_path(init_policy, "init_policy") if is_package_path(init_policy)
+                else check_local_path(init_policy, "init_policy"))
+        return load_policy(path, log_prob_key=keys.PPO_LOG_PROB)[0]
+    from reirl_torch.adaptive import ppo_round_actor
+
+    try:
+        ckpt = torch.load(check_local_path(ckpt_path), map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - a corrupt file is reported with its path
+        raise ValueError(f"init_policy={INIT_POLICY_LAST_ROUND!r}: cannot read checkpoint {ckpt_path}: {e}") from None
+    states = [st for value in ckpt.values() if isinstance(value, dict) and isinstance(value.get("round_states"), list)
+              for st in value["round_states"] if isinstance(st, dict) and st.get("trainer") == "ppo" and "weights" in st]
+    if not states:
+        raise ValueError(
+            f"init_policy={INIT_POLICY_LAST_ROUND!r}: checkpoint {ckpt_path} holds no PPO round (the fit ran no "
+            "model-free 'ppo' round: data.resample_every / round_trainer: ppo); pass a save_policy file instead "
+            "(e.g. package://reirl_torch/data/hopper_bc.pt) or no --init-policy."
+        )
+    return ppo_round_actor(states[-1])
+
+
 def recover_from_checkpoint(
-    ckpt_path: str, *, out: str | os.PathLike | None = None, eval_episodes: int | None = None, **ppo_kwargs: Any
+    ckpt_path: str, *, out: str | os.PathLike | None = None, eval_episodes: int | None = None,
+    init_policy: str | os.PathLike | None = None, **ppo_kwargs: Any
 ) -> RecoveryResult:
     """Recover a policy from a RE-IRL Lightning checkpoint (``reirl recover --ckpt CKPT [--out DIR]``).
 
@@ -611,6 +669,9 @@ def recover_from_checkpoint(
     (with an exact model: the paper's protocol beside the planner, and ``eval_episodes`` rollouts, default
     100; otherwise the true return over ``eval_episodes`` episodes, default 10). ``env_name`` in
     ``ppo_kwargs`` overrides the checkpoint's; the other ``ppo_kwargs`` go to :func:`recover_and_evaluate`.
+
+    ``init_policy`` (:func:`initial_actor`): PPO starts from a saved policy or from the fit's last PPO
+    round (``"last_round"``) instead of a fresh actor; it is read before any training.
 
     With ``out``, writes ``out/policy.pt`` (:func:`save_policy`: weights-only, with its config) and
     ``out/recover.json`` (the summary, the settings and the training history).
@@ -637,7 +698,9 @@ def recover_from_checkpoint(
         ppo_kwargs["env_kwargs"] = {
             k: v for k, v in dict(hp["env_kwargs"]).items() if k not in ("batch_size", "seed", "max_steps")
         }
-    res = recover_any_env(env_name, _reward_of_module(module), eval_episodes=eval_episodes, **ppo_kwargs)
+    actor0 = initial_actor(ckpt_path, init_policy)
+    res = recover_any_env(env_name, _reward_of_module(module), eval_episodes=eval_episodes, init_actor=actor0,
+                          **ppo_kwargs)
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)

@@ -156,10 +156,11 @@ search check 0.57 / 0.48 (slight / hard); the control at N = 1000: search check 
 MMP = {"max_rounds": 30, "search_iterations": 3, "regularization": 0.1, "tol": 0.01, "solve_tol": 1e-3,
        "solve_max_iter": 20_000}
 """Model-free MMP (:func:`~reirl_torch.baselines.mmp_continuous.mmp_policy_search`): rounds of N new
-policy-search rollouts each (3 CEM iterations of N/3), lambda = 0.1 (as before), converged when a round's
-search finds no loss-augmented score more than 0.01 above the pool's best (1 % of the hinge when it
-exceeds 1; the losses are O(1) in standardized units), each round's hinge solve certified to a duality
-gap of 1e-3 (so a converged theta is within 0.011 of the hinge's optimum over what the search can find).
+policy-search rollouts each (3 CEM iterations of N/3), lambda = 0.1 (as before), converged when the
+round's violation (how far its search's best loss-augmented score exceeds the pool's best, if at all) plus
+its hinge solve's duality gap is at most 0.01 (times max(1, hinge); the losses are O(1) in standardized
+units): then theta is within 0.01 of the hinge's optimum over everything the search can find. Each solve
+aims at a gap of 1e-3 within 20,000 Frank-Wolfe iterations.
 The pool holds f_hat itself (loss 0): the expert's counts are feasible, so the hinge is >= 0. MMP's
 features are standardized with every count it has before its fit: its first batch of N // 3 exploration
 rollouts and the 10 demonstrations.
@@ -170,7 +171,11 @@ and its "converged" fits were not solutions: features that only the demonstratio
 indicator early in the movement) had standardized expert counts of up to 380, the pool's hinge fell to
 -2.5e8 and |theta| reached 7e4. With f_hat in the pool and the demonstrations in the scales, |f_hat| stays
 below 5 and the hinge >= 0; at N = 1000 the hinge then needed 12 rounds on development seed 100. The cap of
-30 rounds is a safety net (a fit that reaches it is a failed fit); it does not decide the result."""
+30 rounds is a safety net (a fit that reaches it is a failed fit). The first attempt of the reported run
+required a certified solve (gap <= 1e-3) AND a violation <= 0.01; its seed 0, N = 1000 fit reached the cap
+although round 28's search found no violation at all (-0.11), because that round's solve stopped at the
+iteration cap. The test above is the certificate itself (gap + violation bound the suboptimality), so the
+run was stopped and restarted with it; no other setting changed."""
 
 HOEFFDING_DELTA = 0.1
 """delta of the paper's Hoeffding epsilon (section 4.1), n = 10 demonstrations."""
@@ -642,6 +647,7 @@ def learn_mmp(task: "BallInCupTask", pi: "ExplorationMixture", expert_counts: to
                          info={"status": "ok" if res.converged else "unconverged", "converged": res.converged,
                                "rounds": res.rounds, "hinge": [round(h, 4) for h in res.hinge],
                                "violation": [round(v, 5) for v in res.violation],
+                               "solve_gap": [float(f"{x:.3g}") for x in res.gap],
                                "nonzero": int((theta != 0).sum()), "theta_norm": round(float(theta.norm()), 3)})
 
 
