@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 import torch
@@ -43,7 +43,8 @@ differ from those of the resets after ``set_seed(seed)``."""
 def _seed_first_reset(env: EnvBase, seed: int) -> None:
     env.set_seed(derive(seed, FIRST_RESET_SEED_OFFSET))
 
-__all__ = ["collect_trajectories", "collect_episodes", "baseline_log_prob", "policy_log_prob", "BaselinePolicy"]
+__all__ = ["collect_trajectories", "collect_episodes", "baseline_log_prob", "policy_log_prob", "BaselinePolicy",
+           "mixture_components"]
 
 _HORIZON_KEY = "_reirl_collect_step"
 
@@ -242,6 +243,7 @@ def collect_episodes(
     *,
     baseline: Any | None = None,
     seed: int = 0,
+    horizon_handling: str = "pad",
 ) -> Trajectories:
     """Collect ``num_trajectories`` complete episodes of at most ``horizon`` steps, on any TorchRL env.
 
@@ -259,9 +261,13 @@ def collect_episodes(
         horizon: T, the longest episode kept (longer ones are truncated there).
         baseline: U (``log_prob_td(td)`` or ``log_prob(observation, action)``); None = samples from U.
         seed: seeds the env(s), the policy's generator and torch's RNG (the caller's RNG state is kept).
+        horizon_handling: ``"pad"`` (default): an episode that ends early is padded and masked;
+            ``"absorbing"``: it moves to an absorbing state for the rest of the horizon
+            (:meth:`Trajectories.to_absorbing`; see :data:`reirl_torch.data.HORIZON_HANDLING`).
 
     Returns:
-        :class:`Trajectories` ``[N, horizon]`` with ``keys.MASK`` marking the real steps.
+        :class:`Trajectories` ``[N, horizon]`` with ``keys.MASK`` marking the real steps (and
+        ``keys.ABSORBING`` the absorbing ones).
 
     Example:
         >>> from reirl_torch.envs import make
@@ -274,6 +280,10 @@ def collect_episodes(
     """
     if num_trajectories < 1 or horizon < 1:
         raise ValueError(f"num_trajectories and horizon must be >= 1, got {num_trajectories} and {horizon}.")
+    from reirl_torch.data import HORIZON_HANDLING
+
+    if horizon_handling not in HORIZON_HANDLING:
+        raise ValueError(f"collect_episodes: horizon_handling must be one of {HORIZON_HANDLING}, got {horizon_handling!r}.")
     env = env_fn()
     has_step = keys.STEP_COUNT in env.observation_spec.keys(True, True)
     counter_key = _HORIZON_KEY if has_step else keys.STEP_COUNT
@@ -329,4 +339,67 @@ def collect_episodes(
     if baseline is not None:
         b = baseline_log_prob(baseline, td).to(td.get(keys.SAMPLING_LOG_PROB).dtype)
         td.set(keys.BASELINE_LOG_PROB, torch.where(mask, b, 0.0))
-    return Trajectories(td)
+    traj = Trajectories(td)
+    return traj.to_absorbing() if horizon_handling == "absorbing" else traj
+
+
+def mixture_components(parts: Sequence[Trajectories], policies: Sequence[Any], baseline: Any) -> tuple[Trajectories, list[int]]:
+    """Pool the batches of M sampling policies into one batch weighted against their mixture.
+
+    Part m was drawn from ``policies[m]``. Every step of the pooled batch gets ln U(a|s)
+    (``keys.BASELINE_LOG_PROB``), ln pi_m(a|s) under every component (``keys.COMPONENT_LOG_PROBS``
+    ``[N, T, M]``) and its own component's ln pi (``keys.SAMPLING_LOG_PROB``), all 0 on padding and
+    absorbing steps (no action is taken there). ``traj.mixture_log_importance_weights(sizes)`` then gives
+    ``ln U(tau) - ln sum_m (N_m/N) pi_m(tau)``, also after ``traj.segments(L)`` (over each segment's steps).
+
+    **Demonstrations as a component** (guided cost learning puts them among the background samples so that
+    f_hat lies inside the sampled hull and the dual is bounded without l2): the expert's density is unknown,
+    so pass the demonstrations as one part with a *known proposal density* as its policy, e.g. the
+    behaviour-cloned actor. The weights are then exact for the mixture in which the demonstrations are
+    draws from that proposal; they are not, and the bias is that a demonstration's weight is
+    ``U / (... + (N_d/N) pi_BC)`` instead of ``U / (... + (N_d/N) pi_E)``: where BC is sharper than the
+    expert's own noise the demonstrations are under-weighted, where it is broader over-weighted. As the
+    other components' share grows (N_d/N -> 0) the bias vanishes.
+
+    Args:
+        parts: M batches with the same horizon (their common keys are kept).
+        policies: M policies (``log_prob_td`` / ``log_prob`` / a TorchRL actor's ``get_dist``), part m's first.
+        baseline: U.
+
+    Returns:
+        ``(pooled, sizes)``: the ``[sum N_m, T]`` batch and ``[N_1, ..., N_M]``.
+
+    Raises:
+        ValueError: different numbers of parts and policies, or different horizons.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from reirl_torch.policies import UniformPolicy
+        >>> part = Trajectories(TensorDict({keys.STATE: torch.zeros(2, 3, dtype=torch.long),
+        ...                                 keys.ACTION: torch.zeros(2, 3, dtype=torch.long)}, [2, 3]))
+        >>> pooled, sizes = mixture_components([part, part], [UniformPolicy(2), UniformPolicy(2)], UniformPolicy(2))
+        >>> sizes, pooled.mixture_log_importance_weights(sizes).abs().max().item() < 1e-12
+        ([2, 2], True)
+    """
+    if len(parts) != len(policies) or not parts:
+        raise ValueError(f"mixture_components: give one policy per part, got {len(parts)} parts and {len(policies)} policies.")
+    horizons = {p.horizon for p in parts}
+    if len(horizons) != 1:
+        raise ValueError(f"mixture_components: the parts have different horizons {sorted(horizons)}; bring them to one "
+                         "fixed horizon first (Trajectories.to_absorbing(horizon=...)).")
+    common = set.intersection(*[set(p.td.keys(True, True)) for p in parts])
+    pooled = []
+    for m, part in enumerate(parts):
+        td = part.td.select(*[k for k in part.td.keys(True, True) if k in common and k not in
+                              (keys.SAMPLING_LOG_PROB, keys.BASELINE_LOG_PROB, keys.COMPONENT_LOG_PROBS)])
+        lived = part.lived
+        zero = torch.zeros((), dtype=torch.float64)
+        with torch.no_grad():
+            rows = [torch.where(lived, policy_log_prob(p, part.td).to(torch.float64), zero) for p in policies]
+            log_u = torch.where(lived, baseline_log_prob(baseline, part.td).to(torch.float64), zero)
+        comp = torch.stack(rows, -1)
+        td.set(keys.COMPONENT_LOG_PROBS, comp)
+        td.set(keys.SAMPLING_LOG_PROB, comp[..., m].clone())
+        td.set(keys.BASELINE_LOG_PROB, log_u)
+        pooled.append(Trajectories(td))
+    return Trajectories.cat(pooled), [len(p) for p in parts]

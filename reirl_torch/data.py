@@ -30,9 +30,31 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 
 from reirl_torch import keys
-from reirl_torch.objectives.functional import discounted_feature_counts, log_importance_weights
+from reirl_torch.objectives.functional import (
+    discounted_feature_counts,
+    log_importance_weights,
+    mixture_log_importance_weights,
+)
 
-__all__ = ["Trajectories", "load_demonstrations", "save_demonstrations", "check_memmap_folder"]
+__all__ = ["Trajectories", "HORIZON_HANDLING", "load_demonstrations", "save_demonstrations", "check_memmap_folder"]
+
+HORIZON_HANDLING = ("pad", "absorbing")
+"""How an episode that ends before the fixed horizon T is completed (``Trajectories.from_sequence``,
+``collect_episodes``, ``REIRLDataModule``):
+
+* ``"pad"`` (the default; what every shipped number used): its missing steps are padding, masked out.
+  They add nothing to the counts, so an episode that ends early has *smaller* counts: with features
+  ``>= 0`` survival is rewarded by construction, and with standardized features the dead steps count as
+  the average state.
+* ``"absorbing"``: it moves to an absorbing state for its remaining steps (:meth:`Trajectories.to_absorbing`).
+  Those steps are real steps of the fixed horizon (``keys.MASK`` True, ``keys.ABSORBING`` True), take no
+  action (log-probability 0 under U and under pi, so they add nothing to ln U/pi) and carry only the
+  absorbing-state indicator feature of :class:`reirl_torch.features.AbsorbingFeatures` (its base
+  features are 0 there). The indicator's weight is learned like any other, so whether ending early is
+  good or bad is the fit's answer, not the padding's.
+"""
+
+_LOG_PROB_KEYS = (keys.SAMPLING_LOG_PROB, keys.BASELINE_LOG_PROB, keys.COMPONENT_LOG_PROBS)
 
 _FORMAT = "reirl_torch.trajectories/v1"
 
@@ -103,7 +125,7 @@ class Trajectories:
         if tuple(step.shape) != (N, T) or step.dtype.is_floating_point:
             raise ValueError(f"{keys.STEP_COUNT!r} must be integer [N, T], got {step.dtype} {tuple(step.shape)}.")
         for key, value in td.items(include_nested=True, leaves_only=True):
-            if not torch.is_floating_point(value) or key in (keys.SAMPLING_LOG_PROB, keys.BASELINE_LOG_PROB):
+            if not torch.is_floating_point(value) or key in _LOG_PROB_KEYS:
                 continue
             real = value[mask]
             if not torch.isfinite(real).all():
@@ -121,10 +143,43 @@ class Trajectories:
                     lp = lp.squeeze(-1)
                 if tuple(lp.shape) != (N, T):
                     raise ValueError(f"{key!r} must be [N, T] = [{N}, {T}] per-step log-probabilities, got {tuple(lp.shape)}.")
+        if keys.COMPONENT_LOG_PROBS in td.keys():
+            clp = td.get(keys.COMPONENT_LOG_PROBS)
+            if clp.ndim != 3 or tuple(clp.shape[:2]) != (N, T):
+                raise ValueError(f"{keys.COMPONENT_LOG_PROBS!r} must be [N, T, M] = [{N}, {T}, M] per-step "
+                                 f"log-probabilities under each mixture component, got {tuple(clp.shape)}.")
+        if keys.ABSORBING in td.keys():
+            self._validate_absorbing()
         if keys.SAMPLING_LOG_PROB in td.keys():
             # raises on -inf / NaN at real steps with a message naming the step
             self.log_importance_weights(required=False)
         return self
+
+    def _validate_absorbing(self) -> None:
+        td = self.td
+        N, T = td.batch_size
+        absorbing = td.get(keys.ABSORBING)
+        if absorbing.dtype != torch.bool or tuple(absorbing.shape) != (N, T):
+            raise ValueError(f"{keys.ABSORBING!r} must be bool [N, T] = [{N}, {T}], got {absorbing.dtype} "
+                             f"{tuple(absorbing.shape)}.")
+        mask = td.get(keys.MASK)
+        if (absorbing & ~mask).any():
+            bad = (absorbing & ~mask).any(-1).nonzero()[0].item()
+            raise ValueError(f"trajectory {bad}: {keys.ABSORBING!r} is True on a padding step; absorbing steps are "
+                             "real steps of the fixed horizon (build them with Trajectories.to_absorbing).")
+        lived = mask & ~absorbing
+        prefix = torch.arange(T, device=mask.device) < lived.sum(-1, keepdim=True)
+        if not torch.equal(prefix, lived):
+            bad = (prefix != lived).any(-1).nonzero()[0].item()
+            raise ValueError(f"trajectory {bad}: its absorbing steps {absorbing[bad].int().tolist()} must all come after "
+                             "its lived steps (once absorbed, an episode stays absorbed).")
+        for key in _LOG_PROB_KEYS:
+            if key in td.keys():
+                lp = td.get(key)
+                lp = lp.reshape(N, T, -1)
+                if (lp[absorbing] != 0).any():
+                    raise ValueError(f"{key!r} is non-zero on absorbing steps: no action is taken there, so its "
+                                     "log-probability must be 0 under U and under pi (use Trajectories.to_absorbing).")
 
     # ------------------------------------------------------------------ views
     @property
@@ -142,6 +197,22 @@ class Trajectories:
     @property
     def lengths(self) -> torch.Tensor:
         return self.mask.sum(-1)
+
+    @property
+    def absorbing(self) -> torch.Tensor:
+        """``[N, T]`` bool: the absorbing steps (all False without ``keys.ABSORBING``)."""
+        a = self.td.get(keys.ABSORBING, None)
+        return torch.zeros_like(self.mask) if a is None else a
+
+    @property
+    def lived(self) -> torch.Tensor:
+        """``[N, T]`` bool: the steps the episode actually lived (real and not absorbing)."""
+        return self.mask & ~self.absorbing
+
+    @property
+    def lived_lengths(self) -> torch.Tensor:
+        """``[N]`` steps each episode lived (its length before any absorbing steps)."""
+        return self.lived.sum(-1)
 
     def __len__(self) -> int:
         return self.num_trajectories
@@ -170,7 +241,18 @@ class Trajectories:
 
     # ------------------------------------------------------------------ RE-IRL quantities
     def features(self, feature_map: torch.nn.Module) -> torch.Tensor:
-        """``[N, T, k]`` per-step features, zero on padding steps."""
+        """``[N, T, k]`` per-step features, zero on padding steps.
+
+        Trajectories with absorbing steps (``keys.ABSORBING``) need a feature map that knows them
+        (``absorbing_aware``, e.g. :class:`reirl_torch.features.AbsorbingFeatures`); any other map would
+        read the zeroed entries of those steps as a state.
+        """
+        if keys.ABSORBING in self.td.keys() and not getattr(feature_map, "absorbing_aware", False):
+            raise ValueError(
+                f"these trajectories have absorbing steps ({keys.ABSORBING!r}) but the feature map "
+                f"{type(feature_map).__name__} does not handle them: it would read the zeroed entries of the "
+                "absorbing steps as a state. Wrap it: reirl_torch.features.AbsorbingFeatures(feature_map)."
+            )
         f = feature_map(self.td)
         return torch.where(self.mask.unsqueeze(-1), f, torch.zeros((), dtype=f.dtype, device=f.device))
 
@@ -223,6 +305,147 @@ class Trajectories:
         s = td.get(keys.SAMPLING_LOG_PROB).reshape(self.mask.shape)
         return log_importance_weights(b, s, self.mask, densities=self._continuous_actions())
 
+    def mixture_log_importance_weights(self, component_sizes: Sequence[float] | torch.Tensor) -> torch.Tensor:
+        """``[N]`` ``ln U(tau) - ln sum_m (N_m/N) pi_m(tau)`` from ``keys.BASELINE_LOG_PROB`` and the per-step
+        ``keys.COMPONENT_LOG_PROBS`` ``[N, T, M]`` (see
+        :func:`reirl_torch.objectives.functional.mixture_log_importance_weights`), summed over this batch's
+        steps (a segment's own L steps after :meth:`segments`).
+
+        Raises:
+            ValueError: naming the missing key.
+        """
+        td = self.td
+        for key in (keys.BASELINE_LOG_PROB, keys.COMPONENT_LOG_PROBS):
+            if key not in td.keys():
+                raise ValueError(f"mixture weights need {key!r} (per-step log-probabilities); this batch has "
+                                 f"{sorted(map(str, td.keys()))}. Record them with reirl_torch.collection.mixture_components.")
+        b = td.get(keys.BASELINE_LOG_PROB).reshape(self.mask.shape)
+        return mixture_log_importance_weights(b, td.get(keys.COMPONENT_LOG_PROBS), component_sizes, self.mask,
+                                              densities=self._continuous_actions())
+
+    # ------------------------------------------------------------------ fixed horizons
+    def to_absorbing(self, horizon: int | None = None) -> Trajectories:
+        """The same episodes on a fixed horizon, completed by an absorbing state instead of padding.
+
+        An episode that lived ``n < H`` steps moves, after its last step, to an absorbing state for its
+        ``H - n`` remaining steps: they become real steps (``keys.MASK`` True) marked ``keys.ABSORBING``;
+        every float entry (observations, rewards, log-probabilities) is 0 there, so no action is taken
+        (log-probability 0 under U and under pi: they add nothing to ln U/pi, section 4.3) and only the
+        indicator feature of :class:`reirl_torch.features.AbsorbingFeatures` is non-zero. ``keys.STEP_COUNT``
+        keeps counting. Applying it twice changes nothing.
+
+        Args:
+            horizon: the fixed horizon H (default: this batch's T; a larger H appends steps).
+
+        Raises:
+            ValueError: ``horizon < T``, or an episode that stopped before H without terminating
+                (``("next", "terminated")`` False on its last lived step: it was cut, not ended, and its
+                future is unknown; collect it to H or drop it).
+
+        Example:
+            >>> td = TensorDict({keys.ACTION: torch.ones(2, 3, 1), keys.MASK: torch.tensor([[1, 1, 1], [1, 0, 0]]).bool()}, [2, 3])
+            >>> a = Trajectories(td).to_absorbing()
+            >>> a.td[keys.ABSORBING].int().tolist(), a.mask.all().item(), a.lived_lengths.tolist()
+            ([[0, 0, 0], [0, 1, 1]], True, [3, 1])
+        """
+        from reirl_torch.validation import check_int
+
+        td = self.td
+        N, T = td.batch_size
+        H = T if horizon is None else check_int(horizon, "horizon", minimum=1)
+        if H < T:
+            raise ValueError(f"to_absorbing: horizon={H} is shorter than the trajectories' {T} steps; cut them first "
+                             f"(traj.td[:, :{H}]) or give horizon >= {T}.")
+        lived = self.lived
+        n = lived.sum(-1)
+        term_key = (keys.NEXT, keys.TERMINATED)
+        if term_key in td.keys(include_nested=True):
+            term = td.get(term_key).reshape(N, T, -1).any(-1)
+            ended = term[torch.arange(N), (n - 1).clamp(min=0)] | (n == 0)
+            cut = (n < H) & ~ended
+            if cut.any():
+                i = int(cut.nonzero()[0])
+                raise ValueError(
+                    f"to_absorbing: trajectory {i} lived {int(n[i])} of {H} steps but its last step is not terminated "
+                    f"({term_key!r} False): it was cut (a time limit or a batch boundary), not ended, so it has no "
+                    "absorbing future. Collect it to the full horizon or drop it."
+                )
+        td = td.clone()
+        if H > T:
+            pad = td[:, -1:].expand(N, H - T).clone()
+            td = torch.cat([td, pad], 1)
+        steps = torch.arange(H, device=td.device)
+        absorbing = steps.expand(N, H) >= n.unsqueeze(-1)
+
+        def zero_absorbing(x: torch.Tensor) -> torch.Tensor:
+            if not x.is_floating_point():
+                return x
+            at = absorbing.reshape(N, H, *([1] * (x.ndim - 2)))
+            return torch.where(at, torch.zeros((), dtype=x.dtype, device=x.device), x)
+
+        td = td.apply(zero_absorbing)
+        step = td.get(keys.STEP_COUNT)
+        step_shape = step.shape
+        step = step.reshape(N, H)
+        last = step[torch.arange(N), (n - 1).clamp(min=0)]  # the last lived step's t (counting goes on from it)
+        counted = last.unsqueeze(-1) + (steps - (n - 1).unsqueeze(-1))
+        step = torch.where(absorbing & (n > 0).unsqueeze(-1), counted.to(step.dtype), step)
+        td.set(keys.STEP_COUNT, step.reshape(step_shape))
+        td.set(keys.MASK, torch.ones(N, H, dtype=torch.bool, device=td.device))
+        td.set(keys.ABSORBING, absorbing)
+        return Trajectories(td)
+
+    def segments(self, length: int, *, return_source: bool = False) -> Trajectories | tuple[Trajectories, torch.Tensor]:
+        """Cut every trajectory into consecutive segments of ``length`` steps: the trajectories of a
+        segment-level dual.
+
+        ``[N, T]`` becomes ``[N * T / L, L]``. Every per-step entry is cut alike, so ``ln U/pi``
+        (:meth:`log_importance_weights`, :meth:`mixture_log_importance_weights`) sums the segment's own L
+        steps and the counts are the segment's. ``keys.STEP_COUNT`` restarts at 0 in every segment (for
+        time-localized features within a segment, :class:`reirl_torch.features.TimeGaussianFeatures` with
+        ``horizon=L``); the episode's time is kept under ``keys.EPISODE_STEP``. Segments with no real step
+        (the padding of ``"pad"`` trajectories) are dropped; with ``"absorbing"`` trajectories every segment
+        is real, the all-absorbing ones included.
+
+        This changes the estimator: a segment's start state comes from the policy that sampled it, not
+        from U, so Q is the distribution of L-step segments from the sampled start states with U's
+        actions. Its start-state density is not in the weights (it is unknown): segments of samplers whose
+        state distributions differ are weighted as if they shared one.
+
+        Args:
+            length: L, a divisor of T.
+            return_source: also return the ``[N * T / L]`` index of each segment's trajectory.
+
+        Raises:
+            ValueError: when L does not divide T (name the fix).
+
+        Example:
+            >>> td = TensorDict({keys.ACTION: torch.zeros(2, 6, 1)}, [2, 6])
+            >>> seg = Trajectories(td).segments(3)
+            >>> tuple(seg.td.batch_size), seg.td[keys.STEP_COUNT][1].tolist(), seg.td[keys.EPISODE_STEP][1].tolist()
+            ((4, 3), [0, 1, 2], [3, 4, 5])
+        """
+        from reirl_torch.validation import check_int
+
+        L = check_int(length, "length", minimum=1)
+        N, T = self.td.batch_size
+        if T % L:
+            raise ValueError(f"segments: length {L} does not divide the horizon T = {T}; choose a divisor of {T} or "
+                             f"extend the trajectories (to_absorbing(horizon={T + (-T) % L})).")
+        S = T // L
+        td = self.td.clone()
+        step = td.get(keys.STEP_COUNT).reshape(N, T)
+        if keys.EPISODE_STEP not in td.keys():
+            td.set(keys.EPISODE_STEP, step.clone())
+        td.set(keys.STEP_COUNT, torch.arange(L, device=td.device).repeat(S).expand(N, T).clone())
+        seg = td.reshape(N * S, L)
+        source = torch.arange(N, device=td.device).repeat_interleave(S)
+        keep = seg.get(keys.MASK).any(-1)
+        if not keep.all():
+            seg, source = seg[keep], source[keep]
+        out = Trajectories(seg)
+        return (out, source) if return_source else out
+
     def _continuous_actions(self) -> bool:
         """Floating actions are continuous: their log-probabilities are log-densities (may be > 0)."""
         a = self.td.get(keys.ACTION, None)
@@ -230,12 +453,21 @@ class Trajectories:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def from_sequence(cls, trajectories: Sequence[TensorDictBase], pad: bool = False) -> Trajectories:
+    def from_sequence(cls, trajectories: Sequence[TensorDictBase], pad: bool = False, *,
+                      horizon_handling: str = "pad", horizon: int | None = None) -> Trajectories:
         """Stack single trajectories (TensorDicts with batch ``[T_i]``).
 
         Variable lengths need ``pad=True``: they are padded at the end (with zeros, the last step's
-        integer entries repeated) and masked.
+        integer entries repeated) and masked. ``horizon_handling="absorbing"`` (see :data:`HORIZON_HANDLING`)
+        then completes the episodes that ended early with absorbing steps instead (:meth:`to_absorbing`), to
+        ``horizon`` steps (default: the longest).
         """
+        if horizon_handling not in HORIZON_HANDLING:
+            raise ValueError(f"horizon_handling must be one of {HORIZON_HANDLING}, got {horizon_handling!r}.")
+        if horizon_handling == "absorbing":
+            return cls.from_sequence(trajectories, pad=True).to_absorbing(horizon)
+        if horizon is not None:
+            raise ValueError("from_sequence: horizon is only used with horizon_handling='absorbing'.")
         if not trajectories:
             raise ValueError("from_sequence got no trajectories.")
         lengths = [t.batch_size[0] if t.batch_dims == 1 else -1 for t in trajectories]

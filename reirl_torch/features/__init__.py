@@ -18,6 +18,7 @@ Example:
     tensor([[1., 3.]])
 """
 
+from reirl_torch.features.absorbing import AbsorbingFeatures
 from reirl_torch.features.base import FeatureMap
 from reirl_torch.features.linear import LinearFeatures
 from reirl_torch.features.mlp import MLPFeatures
@@ -29,6 +30,7 @@ from reirl_torch.features.time_gaussian import TimeGaussianFeatures
 
 __all__ = [
     "FeatureMap",
+    "AbsorbingFeatures",
     "LinearFeatures",
     "TabularFeatures",
     "TimeGaussianFeatures",

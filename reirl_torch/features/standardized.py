@@ -76,6 +76,7 @@ class StandardizedFeatures(FeatureMap):
         if not (float(min_relative_std) >= 0.0):
             raise ValueError(f"min_relative_std must be >= 0, got {min_relative_std!r}.")
         self.base = base
+        self.absorbing_aware = bool(getattr(base, "absorbing_aware", False))  # a rescale keeps zeros zero
         self.min_relative_std = float(min_relative_std)
         self.in_keys = list(base.in_keys)
         self.num_features = base.num_features

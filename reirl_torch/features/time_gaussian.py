@@ -48,6 +48,7 @@ class TimeGaussianFeatures(FeatureMap):
         if num_bases < 1 or horizon < 1:
             raise ValueError(f"num_bases and horizon must be >= 1, got {num_bases} and {horizon}.")
         self.base = base
+        self.absorbing_aware = bool(getattr(base, "absorbing_aware", False))  # zero base features stay zero
         self.num_bases = num_bases
         self.horizon = horizon
         self.step_key = step_key

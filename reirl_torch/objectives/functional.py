@@ -35,6 +35,7 @@ from reirl_torch.validation import (
 __all__ = [
     "discounted_feature_counts",
     "log_importance_weights",
+    "mixture_log_importance_weights",
     "negative_dual",
     "dual_gradient",
     "hoeffding_epsilon",
@@ -178,6 +179,75 @@ def log_importance_weights(
     if torch.isnan(out).any() or (out == float("inf")).any():
         raise ValueError("log_importance_weights overflowed to +inf/NaN: the log-densities are too large; check the policies.")
     return out
+
+
+def mixture_log_importance_weights(
+    baseline_log_prob: torch.Tensor,
+    component_log_probs: torch.Tensor,
+    component_sizes: torch.Tensor | list[int] | list[float],
+    mask: torch.Tensor | None = None,
+    densities: bool = False,
+) -> torch.Tensor:
+    """Log importance weights against a mixture of sampling policies (guided cost learning's weights).
+
+    ``ln w(tau) = ln U(tau) - ln sum_m (N_m / N) pi_m(tau)`` with ``ln pi_m(tau) = sum_t ln pi_m(a_t|s_t)``:
+    the trajectories of all M components are pooled and each is weighted against the mixture density
+    they were jointly drawn from (section 4.3's ``U / pi`` with pi the mixture). With M = 1 it is
+    :func:`log_importance_weights`.
+
+    Every sum runs over the same steps as the feature counts (the ``mask``'s): the log-weight of a fixed
+    horizon of T steps (or of a segment of L steps) is the log of the ratio of the two path densities of
+    those steps, ``prod_t U(a_t|s_t) / pi(a_t|s_t)`` (the chain rule; the dynamics cancel). A *discounted*
+    sum ``sum_t gamma^t ln U/pi`` is not the log of any density ratio (a path density is a product of
+    per-step conditionals, each with exponent 1), so it is never used; discounting the counts instead
+    changes only which distribution P(tau | theta) of Eq. (6) is fitted. With ``gamma < 1`` on a long
+    horizon the counts stop seeing steps after ``~1 / (1 - gamma)`` while the log-weight keeps summing
+    their noise; ``gamma = 1`` on a fixed horizon (with an absorbing state for episodes that end early) or
+    short segments make both sides sum the same steps alike.
+
+    Args:
+        baseline_log_prob: ``[..., T]`` ln U(a_t | s_t).
+        component_log_probs: ``[..., T, M]`` ln pi_m(a_t | s_t) of the same actions under every component.
+        component_sizes: ``[M]`` N_m, the number of trajectories drawn from each component (> 0).
+        mask: optional bool ``[..., T]``: the steps that count (absorbing steps carry log-probability 0).
+        densities: continuous actions (log-densities may be > 0).
+
+    Returns:
+        ``[...]`` log-weights.
+
+    Example:
+        >>> lu = torch.full((2, 3), -1.0)
+        >>> lp = torch.stack([torch.full((2, 3), -1.0), torch.full((2, 3), -2.0)], -1)  # pi_1 = U
+        >>> w = mixture_log_importance_weights(lu, lp, [1, 1]).exp()   # U / (U/2 + U e^{-3}/2)
+        >>> torch.allclose(w, torch.full((2,), 2 / (1 + math.exp(-3.0)), dtype=torch.float64))
+        True
+    """
+    check_tensor(baseline_log_prob, "baseline_log_prob")
+    check_tensor(component_log_probs, "component_log_probs")
+    if component_log_probs.shape[:-1] != baseline_log_prob.shape or component_log_probs.ndim < 2:
+        raise ValueError(
+            f"component_log_probs must be [..., T, M] with [..., T] = {tuple(baseline_log_prob.shape)} "
+            f"(baseline_log_prob's shape), got {tuple(component_log_probs.shape)}."
+        )
+    sizes = torch.as_tensor(component_sizes, dtype=torch.float64)
+    M = component_log_probs.shape[-1]
+    if sizes.shape != (M,) or not torch.isfinite(sizes).all() or (sizes <= 0).any():
+        raise ValueError(f"component_sizes must be [M] = [{M}] positive counts N_m, got {sizes.tolist()}.")
+    real = mask if mask is not None else torch.ones_like(baseline_log_prob, dtype=torch.bool)
+    if mask is not None:
+        _check_mask("mask", mask, baseline_log_prob.shape)
+    check_log_probs("baseline_log_prob", baseline_log_prob, real, densities)
+    lp = component_log_probs.to(torch.float64)
+    if torch.isnan(lp[real]).any() or (lp[real] == float("inf")).any():
+        raise ValueError("component_log_probs has NaN/+inf on real steps; record ln pi_m(a|s) of every component.")
+    per_component = torch.where(real.unsqueeze(-1), lp, torch.zeros((), dtype=torch.float64)).sum(-2)  # [..., M]
+    log_mix = torch.logsumexp(per_component + (sizes / sizes.sum()).log(), -1)
+    if (log_mix == float("-inf")).any():
+        idx = tuple((log_mix == float("-inf")).nonzero()[0].tolist())
+        raise ValueError(f"trajectory {idx} has probability 0 under every mixture component: it cannot have been sampled "
+                         "from the mixture; record the log-probabilities of the policies that acted.")
+    log_u = torch.where(real, baseline_log_prob.to(torch.float64), torch.zeros((), dtype=torch.float64)).sum(-1)
+    return log_u - log_mix
 
 
 def _check_counts(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None) -> int:
