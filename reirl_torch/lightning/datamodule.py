@@ -152,6 +152,16 @@ class REIRLDataModule(L.LightningDataModule):
         round_trainer: model-free adaptive rounds: the registered trainer of each round's policy
             (``reirl_torch.adaptive.register_round_trainer``; "ppo": PPO on the current learned reward).
         round_kwargs: its keyword arguments (e.g. PPO's ``frames``).
+        horizon_handling: ``"pad"`` (default, every shipped number): episodes that end early are padded
+            and masked; ``"absorbing"``: they move to an absorbing state for the rest of the fixed horizon
+            (``max`` of the demonstrations' and the samples' T; :data:`reirl_torch.data.HORIZON_HANDLING`).
+            The model's feature map must then know absorbing steps
+            (``reirl_torch.features.AbsorbingFeatures``). The weights are unchanged: absorbing steps take no action.
+        segment_length: when set, L: the dual's trajectories are the L-step segments of every demonstration
+            and every sample (``Trajectories.segments``; L divides the horizon), each weighted by the
+            ``ln U/pi`` of its own L steps. Needs ``resample_every = 0`` (one sampling round: its per-step
+            log-probabilities give each segment's exact weight; a mixture of rounds is weighted per
+            trajectory here).
 
     Example:
         >>> dm = REIRLDataModule(env="gym:Pendulum-v1", demos_path=None, num_samples=4, demo_horizon=20)  # doctest: +SKIP
@@ -178,6 +188,8 @@ class REIRLDataModule(L.LightningDataModule):
         samples_path: str | None = None,
         round_trainer: str = "ppo",
         round_kwargs: dict | None = None,
+        horizon_handling: str = "pad",
+        segment_length: int | None = None,
     ) -> None:
         validation.check_hparams(
             {k: v for k, v in locals().items() if k not in ("self", "__class__")
@@ -210,6 +222,18 @@ class REIRLDataModule(L.LightningDataModule):
                 raise ValueError(f"{name} must be >= 1, got {value}.")
         if resample_every < 0:
             raise ValueError(f"resample_every must be >= 0 (0 = no adaptive rounds), got {resample_every}.")
+        from reirl_torch.data import HORIZON_HANDLING
+
+        if horizon_handling not in HORIZON_HANDLING:
+            raise ValueError(f"horizon_handling must be one of {HORIZON_HANDLING}, got {horizon_handling!r}.")
+        if segment_length is not None:
+            if int(segment_length) < 1:
+                raise ValueError(f"segment_length must be >= 1 (steps per segment) or None, got {segment_length}.")
+            if resample_every:
+                raise ValueError(f"segment_length={segment_length} needs resample_every=0: the weights of a mixture of "
+                                 "adaptive rounds are kept per trajectory, not per step, so they cannot be cut into segments.")
+        self.horizon_handling = horizon_handling
+        self.segment_length = None if segment_length is None else int(segment_length)
         from reirl_torch.protocol import PAPER_PROTOCOL
 
         proto = PAPER_PROTOCOL.get(env, {})
@@ -467,9 +491,14 @@ class REIRLDataModule(L.LightningDataModule):
 
     def batch(self) -> TensorDict:
         if self._batch is None:
-            sampled = Trajectories.cat(self.sampled)
-            content = {keys.EXPERT: self.expert.td, keys.SAMPLED: sampled.td}
-            if len(self.sampled) > 1 or self.weights.always_weighted:
+            sampled, expert = Trajectories.cat(self.sampled), self.expert
+            if self.horizon_handling == "absorbing":
+                H = max(expert.horizon, sampled.horizon)
+                expert, sampled = expert.to_absorbing(H), sampled.to_absorbing(H)
+            if self.segment_length:  # one round (checked in __init__): each segment's weight from its own steps
+                expert, sampled = expert.segments(self.segment_length), sampled.segments(self.segment_length)
+            content = {keys.EXPERT: expert.td, keys.SAMPLED: sampled.td}
+            if (len(self.sampled) > 1 or self.weights.always_weighted) and not self.segment_length:
                 content[keys.LOG_WEIGHTS] = self.mixture_log_weights().to(torch.get_default_dtype())
             self._batch = TensorDict(content, [])
         return self._batch
