@@ -42,7 +42,10 @@ Settings (declared here before any run, with their reason; nothing below was cho
 Output: ``benchmarks/long_horizon/results.json`` (one record per row, seed and l2; resumable: a rerun skips the
 records already there with the same settings) and a summary table printed (``--summary`` prints it only).
 
-Run: ``PYTHONPATH=. OMP_NUM_THREADS=1 nice python benchmarks/bench_long_horizon.py [--summary]``
+``--iterated`` runs iterated RE-IRL with a trust region instead (:data:`ITERATED`), into
+``benchmarks/long_horizon/iterated.json``.
+
+Run: ``PYTHONPATH=. OMP_NUM_THREADS=1 nice python benchmarks/bench_long_horizon.py [--summary | --iterated]``
 """
 
 from __future__ import annotations
@@ -74,6 +77,16 @@ ROWS: dict[str, dict[str, Any]] = {
     "abs_g1_full_demos": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": None, "demos": True},
     "abs_g1_seg100_demos": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": 100, "demos": True},
     "abs_g1_seg20_demos": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": 20, "demos": True},
+    # added after the table of the rows above had been seen (declared here before their own runs): with U uniform,
+    # even the 20-step segments keep a tilted ESS of ~8 of 8750, and the demonstrations get ~0 of the mass (their
+    # ln U/pi is ~ -100 nats per segment). These rows take U = the mixture of the known samplers (the project's
+    # baseline="sampling" generalized to a mixture: ln w = 0 on every sample, P(tau) ∝ mix(tau) exp(theta . f)),
+    # to separate what the weights cost from what the tilt costs. The reward is then relative to the samplers.
+    "mixU_pad_g0.99_full": {"horizon_handling": "pad", "gamma": 0.99, "segment": None, "demos": False, "baseline": "mixture"},
+    "mixU_abs_g1_full": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": None, "demos": False, "baseline": "mixture"},
+    "mixU_abs_g1_seg20": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": 20, "demos": False, "baseline": "mixture"},
+    "mixU_abs_g1_full_demos": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": None, "demos": True, "baseline": "mixture"},
+    "mixU_abs_g1_seg20_demos": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": 20, "demos": True, "baseline": "mixture"},
 }
 
 
@@ -177,8 +190,6 @@ def _prepare(traj: Any, row: dict) -> Any:
 
 
 def fit_row(name: str, row: dict, data: dict, base: Any, l2: float) -> dict:
-    from scipy import stats
-
     from reirl_torch import keys
     from reirl_torch.features import AbsorbingFeatures
     from reirl_torch.fit import fit_reirl
@@ -191,7 +202,15 @@ def fit_row(name: str, row: dict, data: dict, base: Any, l2: float) -> dict:
     with torch.no_grad():
         f_hat = expert.feature_counts(fm, row["gamma"]).to(torch.float64).mean(0)
         F = samples.feature_counts(fm, row["gamma"]).to(torch.float64)
-    log_w = samples.mixture_log_importance_weights(sizes)
+    if row.get("baseline", "uniform") == "uniform":
+        log_w = samples.mixture_log_importance_weights(sizes)
+    else:  # U = the mixture of the known samplers: ln w = ln mix_known - ln mix_all (0 without the demonstrations)
+        from reirl_torch.objectives import mixture_log_importance_weights
+
+        comp, zero = samples.td.get(keys.COMPONENT_LOG_PROBS), torch.zeros(samples.mask.shape)
+        known = len(data["sizes"])
+        log_w = (mixture_log_importance_weights(zero, comp, sizes, samples.mask, densities=True)
+                 - mixture_log_importance_weights(zero, comp[..., :known], sizes[:known], samples.mask, densities=True))
     res = fit_reirl(f_hat, F, log_w, SETTINGS["epsilon"], l2=l2, tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
     d = res.diagnostics
     theta = res.theta
@@ -213,10 +232,20 @@ def fit_row(name: str, row: dict, data: dict, base: Any, l2: float) -> dict:
     rec["theta_f_std"] = float(theta_f.std())
     if res.status == "unbounded":
         return rec
-    # per-step learned reward of lived steps: theta_base . f_base(s'), and the absorbing state's theta_abs
+    rec.update(reward_metrics(theta, base, data, row["horizon_handling"] == "absorbing"))
+    return rec
+
+
+def reward_metrics(theta: torch.Tensor, base: Any, data: dict, absorbing: bool) -> dict:
+    """Per-step learned reward theta_base . f_base(s') of lived steps on held-out expert / still / falling
+    states, the absorbing state's theta_abs (0 for padding), and the correlations with the true reward."""
+    from scipy import stats
+
+    from reirl_torch import keys
+
     k = base.num_features
     theta_base = theta[:k]
-    r_abs = float(theta[k]) if row["horizon_handling"] == "absorbing" else 0.0
+    r_abs = float(theta[k]) if absorbing else 0.0
 
     def rewards(traj: Any) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():
@@ -227,21 +256,23 @@ def fit_row(name: str, row: dict, data: dict, base: Any, l2: float) -> dict:
     r_exp, true_exp = rewards(data["held_demos"])
     r_still, _ = rewards(data["still"])
     r_fall, _ = rewards(data["uniform"])
-    scale = float(r_exp.std()) or 1.0
-    rec.update({
+    return {
         "theta": theta.tolist(), "reward_absorbing": r_abs,
         "reward_expert": float(r_exp.mean()), "reward_still": float(r_still.mean()), "reward_falling": float(r_fall.mean()),
-        "reward_expert_std": scale,
+        "reward_expert_std": float(r_exp.std()),
         "spearman_expert": float(stats.spearmanr(r_exp.numpy(), true_exp.numpy())[0]),
         "pearson_expert": float(stats.pearsonr(r_exp.numpy(), true_exp.numpy())[0]),
-    })
-    return rec
+    }
 
 
 def _load() -> dict:
+    """The results so far: records of rows whose definition (and the shared settings) are unchanged are kept."""
     if OUT.is_file():
         obj = json.loads(OUT.read_text())
-        if obj.get("settings") == SETTINGS and obj.get("rows") == ROWS:
+        if obj.get("settings") == SETTINGS:
+            old = obj.get("rows", {})
+            obj["records"] = [r for r in obj["records"] if old.get(r["row"]) == ROWS.get(r["row"])]
+            obj["rows"] = ROWS
             return obj
         print("[long_horizon] settings changed: starting a new results file", flush=True)
     return {"settings": SETTINGS, "rows": ROWS, "seeds": list(SEEDS), "records": [], "data": {}}
@@ -272,6 +303,99 @@ def run() -> dict:
     return obj
 
 
+ITERATED_OUT = OUT.parent / "iterated.json"
+ITERATED: dict[str, Any] = {
+    "steps": 4, "max_kl": 1.0, "segment": 20, "gamma": 1.0, "l2": 1.0, "episodes": 50, "bc_epochs": 30, "bc_lr": 1e-3,
+}
+"""Iterated RE-IRL with a trust region (declared before its runs, after the ablation table): step k fits theta on
+pi_k's own 20-step segments with Q = pi_k (ln w = 0; one sampler, so the segments' start states are Q's own and the
+segment estimator is exact), takes the l2 = 1 fit as the direction (always bounded: a later sampler need not
+surround f_hat) scaled back to KL(P_k || pi_k) <= 1 nat (``trust_region_scale``), accumulates theta = sum_k theta_k,
+and projects P_k onto the policies (the M-projection, by behaviour cloning a fresh TanhNormal actor for 30 epochs on
+the lived steps of N segments resampled from P_k) to get pi_{k+1}; 50 episodes of pi_{k+1} are its samples. Step 0's
+sampler is the ablation's mixture (Q_0 = the mixture, as the mixU rows). 4 steps, seeds 0-2."""
+
+
+def run_iterated() -> dict:
+    """Iterated RE-IRL (:data:`ITERATED`), seeds :data:`SEEDS`; writes ``long_horizon/iterated.json``."""
+    import functools as ft
+
+    from reirl_torch import envs, keys
+    from reirl_torch.baselines.bc import behavioral_cloning
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.data import Trajectories
+    from reirl_torch.features import AbsorbingFeatures
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives import effective_sample_size, tilt_kl, trust_region_scale
+    from reirl_torch.ppo import build_actor_critic
+    from reirl_torch.seeding import derive
+
+    torch.set_num_threads(1)
+    obj = json.loads(ITERATED_OUT.read_text()) if ITERATED_OUT.is_file() else {}
+    if obj.get("settings") != ITERATED or obj.get("ablation_settings") != SETTINGS:
+        obj = {"settings": ITERATED, "ablation_settings": SETTINGS, "records": []}
+    done = {r["seed"] for r in obj["records"]}
+    base = base_features()
+    fm = AbsorbingFeatures(base)
+    L, H, gamma = ITERATED["segment"], SETTINGS["horizon"], ITERATED["gamma"]
+    for seed in SEEDS:
+        if seed in done:
+            continue
+        t0 = time.perf_counter()
+        data = seed_data(seed)
+        with torch.no_grad():
+            f_hat = data["fit_demos"].to_absorbing(H).segments(L).feature_counts(fm, gamma).to(torch.float64).mean(0)
+        samples = data["samples"].to_absorbing(H).segments(L)  # Q_0 = the samplers' mixture: ln w = 0
+        theta = torch.zeros(fm.num_features, dtype=torch.float64)
+        steps = []
+        env_fn = ft.partial(envs.make, SETTINGS["env"], batch_size=[25])
+        for k in range(ITERATED["steps"]):
+            with torch.no_grad():
+                F = samples.feature_counts(fm, gamma).to(torch.float64)
+            res = fit_reirl(f_hat, F, None, 0.0, l2=ITERATED["l2"], tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
+            alpha = trust_region_scale(res.theta, F, max_kl=ITERATED["max_kl"])
+            theta_k = alpha * res.theta
+            theta = theta + theta_k
+            logp = torch.log_softmax(F @ theta_k, 0)
+            unit = float((F - f_hat).abs().max())
+            step = {"k": k, "status": res.status, "alpha": alpha, "kl": float(tilt_kl(theta_k, F)),
+                    "ess": float(effective_sample_size(F @ theta_k)), "num_segments": len(samples),
+                    "feature_gap_sampler": float((F.mean(0) - f_hat).abs().max()) / unit,
+                    "feature_gap_tilted": float((logp.exp() @ F - f_hat).abs().max()) / unit,
+                    "theta_k_norm": float(theta_k.norm())}
+            # M-projection of P_k onto the policies: behaviour cloning on segments resampled from P_k
+            g = torch.Generator().manual_seed(derive(seed, 100 + k))
+            pick = torch.multinomial(logp.exp(), len(samples), replacement=True, generator=g)
+            chosen = samples[pick]
+            live = chosen.lived
+            if live.sum() == 0:
+                step["stopped"] = "the resampled segments are all absorbing: no action to clone"
+                steps.append(step)
+                break
+            td = chosen.td.exclude(keys.ABSORBING)
+            td.set(keys.MASK, live)
+            keep = live.any(-1)
+            bc_data = Trajectories(td[keep], validate=False)
+            torch.manual_seed(derive(seed, 200 + k))
+            actor, _ = build_actor_critic(envs.make(SETTINGS["env"], batch_size=[1]), log_prob_key=keys.SAMPLING_LOG_PROB)
+            behavioral_cloning(actor, bc_data, epochs=ITERATED["bc_epochs"], lr=ITERATED["bc_lr"], seed=derive(seed, 300 + k))
+            episodes = collect_episodes(env_fn, actor, ITERATED["episodes"], H, seed=derive(seed, 400 + k))
+            step["next_sampler_length"] = float(episodes.lengths.double().mean())
+            step["next_sampler_return"] = float((episodes.td.get((keys.NEXT, keys.REWARD)).reshape(episodes.mask.shape)
+                                                 * episodes.mask).sum(-1).double().mean())
+            step.update({f"total_{m}": v for m, v in reward_metrics(theta, base, data, True).items() if m != "theta"})
+            steps.append(step)
+            print(f"[iterated] seed {seed} step {k}: alpha {alpha:.3g} KL {step['kl']:.3f} ESS {step['ess']:.0f}/{len(samples)} "
+                  f"gap {step['feature_gap_sampler']:.3f} -> tilted {step['feature_gap_tilted']:.3f}; next sampler length "
+                  f"{step['next_sampler_length']:.0f}, return {step['next_sampler_return']:.0f}", flush=True)
+            samples = episodes.to_absorbing(H).segments(L)  # Q_{k+1} = pi_{k+1}: ln w = 0
+        rec = {"seed": seed, "steps": steps, "theta": theta.tolist(), **reward_metrics(theta, base, data, True),
+               "wall_s": round(time.perf_counter() - t0, 1)}
+        obj["records"].append(rec)
+        ITERATED_OUT.write_text(json.dumps(obj, indent=1))
+    return obj
+
+
 def _fmt(values: list[float], digits: int = 2) -> str:
     vals = [v for v in values if v is not None and math.isfinite(v)]
     if not vals:
@@ -280,25 +404,60 @@ def _fmt(values: list[float], digits: int = 2) -> str:
     return f"{t.mean():.{digits}f} ± {t.std():.{digits}f}" if len(vals) > 1 else f"{vals[0]:.{digits}f}"
 
 
+def _diff(recs: list[dict], a: str, b: str) -> list[float | None]:
+    return [r[a] - r[b] if r.get(a) is not None and r.get(b) is not None else None for r in recs]
+
+
 def summary(obj: dict) -> str:
-    """A markdown table: per row and l2, the statuses over seeds and the means ± std of the measures."""
-    lines = ["| row | l2 | status (per seed) | tilted ESS | theta.f spread (nats) | ln w spread (nats) | r expert | r still | "
-             "r falling | r absorbing | Spearman | Pearson |", "|" + "---|" * 12]
+    """A markdown table: per row and l2, the statuses over seeds and the means ± std (over seeds) of the measures.
+
+    The learned rewards are per step, in nats, as differences: only they are identified (with the absorbing
+    indicator and a constant feature on a fixed horizon with gamma = 1, ``theta_1 + theta_abs`` shifts every
+    trajectory's theta . f by the same amount and P is unchanged).
+    """
+    lines = ["| row | l2 | status (per seed) | tilted ESS (% of N) | theta.f spread (nats) | ln w spread (nats) | "
+             "r expert - r absorbing | r expert - r still | r still - r falling | Spearman | Pearson |", "|" + "---|" * 11]
     for name in ROWS:
         for l2 in SETTINGS["l2s"]:
             recs = sorted((r for r in obj["records"] if r["row"] == name and r["l2"] == l2), key=lambda r: r["seed"])
             if not recs:
                 continue
             col = lambda key: [r.get(key) for r in recs]  # noqa: E731
-            lines.append(f"| {name} | {l2:g} | {', '.join(r['status'] for r in recs)} | {_fmt(col('tilted_ess'))} | "
-                         f"{_fmt(col('theta_f_spread'), 1)} | {_fmt(col('log_weight_spread'), 0)} | {_fmt(col('reward_expert'))} | "
-                         f"{_fmt(col('reward_still'))} | {_fmt(col('reward_falling'))} | {_fmt(col('reward_absorbing'))} | "
+            fitted = [r for r in recs if r["status"] != "unbounded"]  # an unbounded fit has no tilt to measure
+            ess = "-" if not fitted else (f"{_fmt([r['tilted_ess'] for r in fitted], 1)} "
+                                          f"({_fmt([100 * r['tilted_ess'] / r['num_samples'] for r in fitted], 2)})")
+            lines.append(f"| {name} | {l2:g} | {', '.join(r['status'] for r in recs)} | {ess} | "
+                         f"{_fmt([r['theta_f_spread'] for r in fitted], 0)} | {_fmt(col('log_weight_spread'), 0)} | "
+                         f"{_fmt(_diff(recs, 'reward_expert', 'reward_absorbing'), 2)} | "
+                         f"{_fmt(_diff(recs, 'reward_expert', 'reward_still'), 3)} | "
+                         f"{_fmt(_diff(recs, 'reward_still', 'reward_falling'), 3)} | "
                          f"{_fmt(col('spearman_expert'))} | {_fmt(col('pearson_expert'))} |")
     return "\n".join(lines)
 
 
+def iterated_summary(obj: dict) -> str:
+    """Per step k of iterated RE-IRL: alpha, KL, ESS, the sampler's feature gap, and the next sampler's length and return."""
+    lines = ["| step k | alpha | KL(P_k, pi_k) | ESS (% of N) | feature gap of pi_k | next sampler: mean length | next sampler: "
+             "true return | r expert - r absorbing | r expert - r still | Spearman | Pearson |", "|" + "---|" * 11]
+    K = max(len(r["steps"]) for r in obj["records"])
+    for k in range(K):
+        st = [r["steps"][k] for r in obj["records"] if len(r["steps"]) > k]
+        col = lambda key: [x.get(key) for x in st]  # noqa: E731
+        lines.append(f"| {k} | {_fmt(col('alpha'))} | {_fmt(col('kl'))} | {_fmt([100 * x['ess'] / x['num_segments'] for x in st], 1)} | "
+                     f"{_fmt(col('feature_gap_sampler'), 3)} | {_fmt(col('next_sampler_length'), 0)} | {_fmt(col('next_sampler_return'), 0)} | "
+                     f"{_fmt(_diff(st, 'total_reward_expert', 'total_reward_absorbing'), 2)} | "
+                     f"{_fmt(_diff(st, 'total_reward_expert', 'total_reward_still'), 3)} | "
+                     f"{_fmt(col('total_spearman_expert'))} | {_fmt(col('total_pearson_expert'))} |")
+    return "\n".join(lines)
+
+
 if __name__ == "__main__":
-    if "--summary" in sys.argv:
+    if "--iterated" in sys.argv:
+        run_iterated()
+    elif "--summary" in sys.argv:
         print(summary(json.loads(OUT.read_text())))
+        if ITERATED_OUT.is_file():
+            print()
+            print(iterated_summary(json.loads(ITERATED_OUT.read_text())))
     else:
         print(summary(run()))

@@ -295,3 +295,24 @@ def test_datamodule_absorbing_and_segments():
     assert tuple(batch[keys.SAMPLED].batch_size) == (16, 5)
     assert keys.LOG_WEIGHTS not in batch.keys()  # each segment's weight comes from its own steps
     assert batch[keys.SAMPLED][keys.ABSORBING].any()  # uniform CartPole falls within 20 steps
+
+
+# ------------------------------------------------------------------ trust region of iterated RE-IRL
+def test_trust_region_scale_bounds_the_step():
+    from reirl_torch.objectives import effective_sample_size, tilt_kl, trust_region_scale
+
+    g = torch.Generator().manual_seed(1)
+    F = torch.randn(200, 3, generator=g, dtype=torch.float64)
+    theta = torch.tensor([4.0, -2.0, 1.0], dtype=torch.float64)
+    assert tilt_kl(theta, F).item() > 1.0  # the full step leaves the region
+    a = trust_region_scale(theta, F, max_kl=0.5)
+    assert 0 < a < 1
+    assert tilt_kl(a * theta, F).item() == pytest.approx(0.5, abs=1e-6)  # on the boundary: the largest step inside
+    b = trust_region_scale(theta, F, min_ess=100)
+    assert effective_sample_size(F @ (b * theta)).item() == pytest.approx(100, rel=1e-4)
+    assert trust_region_scale(0.01 * theta, F, max_kl=0.5) == 1.0  # already inside: the step is kept whole
+    with pytest.raises(ValueError, match="max_kl"):
+        trust_region_scale(theta, F)
+    # the KL is measured from the weighted sampler p0 ∝ w: no tilt, no distance, whatever the weights
+    lw = F @ theta
+    assert tilt_kl(torch.zeros(3, dtype=torch.float64), F, lw).item() == pytest.approx(0.0, abs=1e-12)

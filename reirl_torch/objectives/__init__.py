@@ -19,6 +19,8 @@ from reirl_torch.objectives.functional import (
     normalized_log_weights,
     optimality_residual,
     theta_zero_is_optimal,
+    tilt_kl,
+    trust_region_scale,
 )
 
 __all__ = [
@@ -38,6 +40,8 @@ __all__ = [
     "normalized_log_weights",
     "theta_zero_is_optimal",
     "optimality_residual",
+    "tilt_kl",
+    "trust_region_scale",
     "REIRLLoss",
 ]
 

@@ -41,6 +41,8 @@ __all__ = [
     "hoeffding_epsilon",
     "hoeffding_epsilon_of_counts",
     "effective_sample_size",
+    "tilt_kl",
+    "trust_region_scale",
     "normalized_log_weights",
     "theta_zero_is_optimal",
     "optimality_residual",
@@ -510,6 +512,98 @@ def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
     # shift by the max so that 2 * lw cannot overflow
     lw = lw - lw.max()
     return torch.exp(2 * torch.logsumexp(lw, 0) - torch.logsumexp(2 * lw, 0))
+
+
+def tilt_kl(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None = None) -> torch.Tensor:
+    """``KL(P_theta || P_0)`` in nats over the samples: how far the tilt ``p_j ∝ w_j exp(theta . f_j)`` moved
+    from the untilted ``p0_j ∝ w_j`` (both self-normalized). 0 at theta = 0, growing with ``|theta|``.
+
+    ``KL = sum_j p_j theta . f_j - ln sum_j p0_j exp(theta . f_j)``: with Q = the sampler (``w = 1``) it is
+    the sample estimate of ``KL(P(tau | theta) || Q)`` of Eq. (2).
+
+    Example:
+        >>> tilt_kl(torch.zeros(2), torch.eye(2)).item()
+        0.0
+        >>> round(tilt_kl(torch.tensor([math.log(3.0), 0.0]), torch.eye(2)).item(), 4)   # KL([3/4, 1/4] || [1/2, 1/2])
+        0.1308
+    """
+    check_theta(theta, "theta")
+    _check_counts(theta, sample_counts, log_weights)
+    th = theta.detach().to(torch.float64)
+    F = sample_counts.detach().to(torch.float64)
+    lw = torch.zeros(F.shape[0], dtype=torch.float64) if log_weights is None else log_weights.detach().to(torch.float64)
+    log_p0 = torch.log_softmax(lw, 0)
+    tf = F @ th
+    log_p = torch.log_softmax(tf + lw, 0)
+    kl = (log_p.exp() * (log_p - log_p0)).sum()
+    return kl.clamp(min=0.0)
+
+
+def trust_region_scale(
+    theta: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    *,
+    max_kl: float | None = None,
+    min_ess: float | None = None,
+    iterations: int = 60,
+) -> float:
+    """The largest ``alpha`` in ``[0, 1]`` whose tilt ``alpha * theta`` stays inside a trust region around the sampler.
+
+    One step of iterated RE-IRL (mirror descent toward the expert): with Q = the current sampler pi_k, the
+    fitted distribution ``P_k ∝ pi_k exp(theta_k . f)`` is only estimated well while it stays close to pi_k.
+    The region is ``KL(P_alpha || P_0) <= max_kl`` (:func:`tilt_kl`) and/or ``ESS(P_alpha) >= min_ess``
+    (:func:`effective_sample_size`); both are monotone along the ray on which the fit's direction points, so
+    alpha is found by bisection. Scaling the unconstrained maximizer back is a feasible step along the
+    segment from 0 to it (the dual is concave, so g does not decrease along it), not the maximizer of g
+    under the KL constraint.
+
+    Args:
+        theta: ``[k]`` the step's direction (e.g. the RE-IRL fit on pi_k's samples).
+        sample_counts: ``[N, k]`` counts of pi_k's samples.
+        log_weights: ``[N]`` ln Q/pi_k (None: Q = pi_k).
+        max_kl: bound on ``KL(P_alpha || P_0)`` in nats.
+        min_ess: floor on the tilted Kish ESS.
+        iterations: bisection steps.
+
+    Returns:
+        alpha (1.0 when theta itself is inside the region).
+
+    Raises:
+        ValueError: when neither bound is given.
+
+    Example:
+        >>> F = torch.eye(2)
+        >>> a = trust_region_scale(torch.tensor([10.0, 0.0]), F, max_kl=0.1)
+        >>> 0 < a < 1, bool(tilt_kl(a * torch.tensor([10.0, 0.0]), F) <= 0.1 + 1e-9)
+        (True, True)
+    """
+    if max_kl is None and min_ess is None:
+        raise ValueError("trust_region_scale: give max_kl (nats) and/or min_ess (a floor on the tilted ESS).")
+    if max_kl is not None and not max_kl >= 0:
+        raise ValueError(f"trust_region_scale: max_kl must be >= 0 nats, got {max_kl}.")
+    N = sample_counts.shape[0] if isinstance(sample_counts, torch.Tensor) and sample_counts.ndim == 2 else None
+    if min_ess is not None and not (N is not None and 1.0 <= min_ess <= N):
+        raise ValueError(f"trust_region_scale: min_ess must be in [1, N = {N}], got {min_ess}.")
+    th = theta.detach().to(torch.float64)
+    F = sample_counts.detach().to(torch.float64)
+    lw = torch.zeros(F.shape[0], dtype=torch.float64) if log_weights is None else log_weights.detach().to(torch.float64)
+
+    def inside(alpha: float) -> bool:
+        t = alpha * th
+        if max_kl is not None and float(tilt_kl(t, F, lw)) > max_kl:
+            return False
+        if min_ess is not None and float(effective_sample_size(F @ t + lw)) < min_ess:
+            return False
+        return True
+
+    if inside(1.0):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(int(iterations)):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if inside(mid) else (lo, mid)
+    return lo
 
 
 def count_scale(expert_counts: torch.Tensor, sample_counts: torch.Tensor) -> float:
