@@ -43,7 +43,8 @@ Output: ``benchmarks/long_horizon/results.json`` (one record per row, seed and l
 records already there with the same settings) and a summary table printed (``--summary`` prints it only).
 
 ``--iterated`` runs iterated RE-IRL with a trust region instead (:data:`ITERATED`), into
-``benchmarks/long_horizon/iterated.json``.
+``benchmarks/long_horizon/iterated.json``; ``--iterated-control`` its projection-only control
+(:data:`ITERATED_CONTROL`, ``iterated_control.json``).
 
 Run: ``PYTHONPATH=. OMP_NUM_THREADS=1 nice python benchmarks/bench_long_horizon.py [--summary | --iterated]``
 """
@@ -316,8 +317,16 @@ the lived steps of N segments resampled from P_k) to get pi_{k+1}; 50 episodes o
 sampler is the ablation's mixture (Q_0 = the mixture, as the mixU rows). 4 steps, seeds 0-2."""
 
 
-def run_iterated() -> dict:
-    """Iterated RE-IRL (:data:`ITERATED`), seeds :data:`SEEDS`; writes ``long_horizon/iterated.json``."""
+ITERATED_CONTROL_OUT = OUT.parent / "iterated_control.json"
+ITERATED_CONTROL: dict[str, Any] = {**ITERATED, "max_kl": 0.0}
+"""The projection-only control of :data:`ITERATED` (declared after its runs, before this one's): the same loop with
+a trust region of 0 nats, so theta_k = 0 and every pi_{k+1} is behaviour-cloned from segments resampled uniformly
+from pi_k's. Whatever the sampler loses here is lost by the projection step, not by the learned reward."""
+
+
+def run_iterated(settings: dict | None = None, out: Path | None = None) -> dict:
+    """Iterated RE-IRL (:data:`ITERATED`, or ``settings``), seeds :data:`SEEDS`; writes ``long_horizon/iterated.json``
+    (or ``out``)."""
     import functools as ft
 
     from reirl_torch import envs, keys
@@ -331,13 +340,14 @@ def run_iterated() -> dict:
     from reirl_torch.seeding import derive
 
     torch.set_num_threads(1)
-    obj = json.loads(ITERATED_OUT.read_text()) if ITERATED_OUT.is_file() else {}
-    if obj.get("settings") != ITERATED or obj.get("ablation_settings") != SETTINGS:
-        obj = {"settings": ITERATED, "ablation_settings": SETTINGS, "records": []}
+    cfg, out = settings or ITERATED, out or ITERATED_OUT
+    obj = json.loads(out.read_text()) if out.is_file() else {}
+    if obj.get("settings") != cfg or obj.get("ablation_settings") != SETTINGS:
+        obj = {"settings": cfg, "ablation_settings": SETTINGS, "records": []}
     done = {r["seed"] for r in obj["records"]}
     base = base_features()
     fm = AbsorbingFeatures(base)
-    L, H, gamma = ITERATED["segment"], SETTINGS["horizon"], ITERATED["gamma"]
+    L, H, gamma = cfg["segment"], SETTINGS["horizon"], cfg["gamma"]
     for seed in SEEDS:
         if seed in done:
             continue
@@ -349,11 +359,11 @@ def run_iterated() -> dict:
         theta = torch.zeros(fm.num_features, dtype=torch.float64)
         steps = []
         env_fn = ft.partial(envs.make, SETTINGS["env"], batch_size=[25])
-        for k in range(ITERATED["steps"]):
+        for k in range(cfg["steps"]):
             with torch.no_grad():
                 F = samples.feature_counts(fm, gamma).to(torch.float64)
-            res = fit_reirl(f_hat, F, None, 0.0, l2=ITERATED["l2"], tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
-            alpha = trust_region_scale(res.theta, F, max_kl=ITERATED["max_kl"])
+            res = fit_reirl(f_hat, F, None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
+            alpha = trust_region_scale(res.theta, F, max_kl=cfg["max_kl"])
             theta_k = alpha * res.theta
             theta = theta + theta_k
             logp = torch.log_softmax(F @ theta_k, 0)
@@ -378,8 +388,8 @@ def run_iterated() -> dict:
             bc_data = Trajectories(td[keep], validate=False)
             torch.manual_seed(derive(seed, 200 + k))
             actor, _ = build_actor_critic(envs.make(SETTINGS["env"], batch_size=[1]), log_prob_key=keys.SAMPLING_LOG_PROB)
-            behavioral_cloning(actor, bc_data, epochs=ITERATED["bc_epochs"], lr=ITERATED["bc_lr"], seed=derive(seed, 300 + k))
-            episodes = collect_episodes(env_fn, actor, ITERATED["episodes"], H, seed=derive(seed, 400 + k))
+            behavioral_cloning(actor, bc_data, epochs=cfg["bc_epochs"], lr=cfg["bc_lr"], seed=derive(seed, 300 + k))
+            episodes = collect_episodes(env_fn, actor, cfg["episodes"], H, seed=derive(seed, 400 + k))
             step["next_sampler_length"] = float(episodes.lengths.double().mean())
             step["next_sampler_return"] = float((episodes.td.get((keys.NEXT, keys.REWARD)).reshape(episodes.mask.shape)
                                                  * episodes.mask).sum(-1).double().mean())
@@ -392,7 +402,7 @@ def run_iterated() -> dict:
         rec = {"seed": seed, "steps": steps, "theta": theta.tolist(), **reward_metrics(theta, base, data, True),
                "wall_s": round(time.perf_counter() - t0, 1)}
         obj["records"].append(rec)
-        ITERATED_OUT.write_text(json.dumps(obj, indent=1))
+        out.write_text(json.dumps(obj, indent=1))
     return obj
 
 
@@ -454,10 +464,13 @@ def iterated_summary(obj: dict) -> str:
 if __name__ == "__main__":
     if "--iterated" in sys.argv:
         run_iterated()
+    elif "--iterated-control" in sys.argv:
+        run_iterated(ITERATED_CONTROL, ITERATED_CONTROL_OUT)
     elif "--summary" in sys.argv:
         print(summary(json.loads(OUT.read_text())))
-        if ITERATED_OUT.is_file():
-            print()
-            print(iterated_summary(json.loads(ITERATED_OUT.read_text())))
+        for path in (ITERATED_OUT, ITERATED_CONTROL_OUT):
+            if path.is_file():
+                print(f"\n{path.name}:")
+                print(iterated_summary(json.loads(path.read_text())))
     else:
         print(summary(run()))

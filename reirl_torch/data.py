@@ -43,9 +43,9 @@ HORIZON_HANDLING = ("pad", "absorbing")
 ``collect_episodes``, ``REIRLDataModule``):
 
 * ``"pad"`` (the default; what every shipped number used): its missing steps are padding, masked out.
-  They add nothing to the counts, so an episode that ends early has *smaller* counts: with features
-  ``>= 0`` survival is rewarded by construction, and with standardized features the dead steps count as
-  the average state.
+  They add nothing to the counts (as if their features were 0), so with features ``>= 0`` an episode that
+  ends early has *smaller* counts and survival is rewarded by construction; with centred features the
+  dead steps count as the average state.
 * ``"absorbing"``: it moves to an absorbing state for its remaining steps (:meth:`Trajectories.to_absorbing`).
   Those steps are real steps of the fixed horizon (``keys.MASK`` True, ``keys.ABSORBING`` True), take no
   action (log-probability 0 under U and under pi, so they add nothing to ln U/pi) and carry only the

@@ -316,3 +316,39 @@ def test_trust_region_scale_bounds_the_step():
     # the KL is measured from the weighted sampler p0 ∝ w: no tilt, no distance, whatever the weights
     lw = F @ theta
     assert tilt_kl(torch.zeros(3, dtype=torch.float64), F, lw).item() == pytest.approx(0.0, abs=1e-12)
+
+
+def test_lightning_fit_with_absorbing_segments_matches_the_plain_fit(tmp_path):
+    """The Lightning module fits the same dual on the data module's absorbing segments as fit_reirl does on them."""
+    import warnings
+
+    import lightning.pytorch as L
+
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.envs import make
+    from reirl_torch.lightning import REIRLDataModule, REIRLModule
+    from reirl_torch.policies import UniformActionPolicy
+
+    pi = UniformActionPolicy(make("gym:CartPole-v1", batch_size=[1]).action_spec, batch_dims=1)
+    demos = collect_episodes(lambda: make("gym:CartPole-v1", batch_size=[4]), pi, 6, 30, seed=9)
+    path = demos.save(tmp_path / "cp.pt")
+    dm = REIRLDataModule(env="gym:CartPole-v1", demos_path=str(path), num_samples=12, num_envs=4, seed=0,
+                         horizon_handling="absorbing", segment_length=10)
+    feats = {"class_path": "reirl_torch.features.AbsorbingFeatures", "init_args": {"base": {
+        "class_path": "reirl_torch.features.LinearFeatures",
+        "init_args": {"in_keys": [["next", "observation"]], "in_dims": [4], "bias": True}}}}
+    module = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=1.0, l2=1.0, lbfgs_max_iter=200)
+    L.seed_everything(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        L.Trainer(max_epochs=5, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                  enable_model_summary=False, default_root_dir=tmp_path).fit(module, datamodule=dm)
+    batch = dm.batch()
+    expert, sampled = Trajectories(batch[keys.EXPERT]), Trajectories(batch[keys.SAMPLED])
+    assert sampled.horizon == 10 and sampled.td[keys.ABSORBING].any()
+    with torch.no_grad():
+        f_hat = expert.feature_counts(module.feature_map, 1.0).double().mean(0)
+        F = sampled.feature_counts(module.feature_map, 1.0).double()
+    ref = fit_reirl(f_hat, F, sampled.log_importance_weights(), l2=1.0, warn=False)
+    assert ref.status == "ok"
+    torch.testing.assert_close(module.theta.detach().double(), ref.theta, atol=1e-3, rtol=1e-3)

@@ -96,7 +96,9 @@ class StandardizedFeatures(FeatureMap):
         from reirl_torch.objectives.functional import discounted_feature_counts
 
         f = self.base(trajectories.td).to(torch.float64)
-        f = torch.where(trajectories.mask.unsqueeze(-1), f, torch.zeros((), dtype=f.dtype))
+        # a base that does not know absorbing steps has features 0 there (what AbsorbingFeatures around this map gives)
+        steps = trajectories.mask if self.absorbing_aware else getattr(trajectories, "lived", trajectories.mask)
+        f = torch.where(steps.unsqueeze(-1), f, torch.zeros((), dtype=f.dtype))
         return discounted_feature_counts(f, gamma, trajectories.mask)
 
     def fit_counts(self, counts: torch.Tensor) -> None:

@@ -489,14 +489,20 @@ class REIRLDataModule(L.LightningDataModule):
         """``[N]`` ln U(tau) - ln sum_m (N_m/N) pi_m(tau) over all kept rounds (the weights' own bookkeeping)."""
         return self.weights.log_weights(self)
 
+    def dual_view(self, traj: Trajectories) -> Trajectories:
+        """``traj`` as the dual sees it: with ``horizon_handling="absorbing"`` completed by absorbing steps to the
+        fixed horizon (the longest of the demonstrations' and the samples'), with ``segment_length`` cut into
+        segments (one round, checked in ``__init__``: each segment is weighted by its own steps)."""
+        if self.horizon_handling == "absorbing":
+            H = max([self.expert.horizon if self.expert is not None else 0, *(t.horizon for t in self.sampled), traj.horizon])
+            traj = traj.to_absorbing(H)
+        if self.segment_length:
+            traj = traj.segments(self.segment_length)
+        return traj
+
     def batch(self) -> TensorDict:
         if self._batch is None:
-            sampled, expert = Trajectories.cat(self.sampled), self.expert
-            if self.horizon_handling == "absorbing":
-                H = max(expert.horizon, sampled.horizon)
-                expert, sampled = expert.to_absorbing(H), sampled.to_absorbing(H)
-            if self.segment_length:  # one round (checked in __init__): each segment's weight from its own steps
-                expert, sampled = expert.segments(self.segment_length), sampled.segments(self.segment_length)
+            expert, sampled = self.dual_view(self.expert), self.dual_view(Trajectories.cat(self.sampled))
             content = {keys.EXPERT: expert.td, keys.SAMPLED: sampled.td}
             if (len(self.sampled) > 1 or self.weights.always_weighted) and not self.segment_length:
                 content[keys.LOG_WEIGHTS] = self.mixture_log_weights().to(torch.get_default_dtype())

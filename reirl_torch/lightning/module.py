@@ -235,7 +235,8 @@ class REIRLModule(L.LightningModule):
         of every (not yet fitted) StandardizedFeatures from the first round's samples (every rank's, under DDP)."""
         for m in [m for m in self.feature_map.modules() if isinstance(m, StandardizedFeatures) and not m.fitted]:
             with torch.no_grad():
-                counts = m.base_counts(dm.sampled[0].to(self.device), float(self.loss.gamma))
+                first = getattr(dm, "dual_view", lambda t: t)(dm.sampled[0])  # the trajectories the dual sees
+                counts = m.base_counts(first.to(self.device), float(self.loss.gamma))
             counts, _ = self._all_sample_counts(counts, None)
             m.fit_counts(counts.cpu())
             self._counts_cache = None
@@ -264,21 +265,22 @@ class REIRLModule(L.LightningModule):
         self.low_ess, self.min_ess_fraction, self._ess_warned = False, None, False
         if dm is not None and getattr(dm, "expert", None) is not None:
             self._fit_normalization(dm)
+        view = getattr(dm, "dual_view", lambda t: t)  # absorbing steps / segments, as the dual sees them
         if self.hparams.hoeffding_delta is not None and dm is not None and self.hparams.get("hoeffding_range", "steps") == "counts":
             with torch.no_grad():  # the range of every sampled trajectory's counts (every rank's, under DDP)
-                counts, _ = self._all_sample_counts(self.loss.counts(Trajectories.cat(dm.sampled).to(self.device)), None)
-            eps = hoeffding_epsilon_of_counts(len(dm.expert), self.hparams.hoeffding_delta, counts)
+                counts, _ = self._all_sample_counts(self.loss.counts(view(Trajectories.cat(dm.sampled)).to(self.device)), None)
+            eps = hoeffding_epsilon_of_counts(len(dm.expert), self.hparams.hoeffding_delta, counts)  # n: whole demonstrations (segments of one are not independent)
             self.loss.epsilon.copy_(eps.to(self.loss.epsilon.dtype))
         elif self.hparams.hoeffding_delta is not None and dm is not None:
-            expert = dm.expert
+            expert = view(dm.expert)
             with torch.no_grad():  # the ranges over valid steps only (padding is not a visited state)
                 lo, hi = zip(*(t.to(self.device).feature_range(self.feature_map)
-                               for t in (expert, Trajectories.cat(dm.sampled))))
+                               for t in (expert, view(Trajectories.cat(dm.sampled)))))
             fmin, fmax = torch.stack(lo).min(0).values, torch.stack(hi).max(0).values
             if self.loss.distributed:  # the feature ranges over every rank's samples
                 torch.distributed.all_reduce(fmin, op=torch.distributed.ReduceOp.MIN)
                 torch.distributed.all_reduce(fmax, op=torch.distributed.ReduceOp.MAX)
-            eps = hoeffding_epsilon(len(expert), self.hparams.hoeffding_delta, self.loss.gamma, expert.horizon, fmin, fmax)
+            eps = hoeffding_epsilon(len(dm.expert), self.hparams.hoeffding_delta, self.loss.gamma, expert.horizon, fmin, fmax)
             self.loss.epsilon.copy_(eps.to(self.loss.epsilon.dtype))
         if self.hparams.regularization == "auto" and dm is not None:
             if self.selection is None:
