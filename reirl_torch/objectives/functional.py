@@ -129,7 +129,9 @@ def log_importance_weights(
 ) -> torch.Tensor:
     """Log importance weights ``ln U(tau) / pi(tau)`` of section 4.3 (the dynamics D(tau) cancel).
 
-    ``ln U(tau) - ln pi(tau) = sum_t [ln U(a_t|s_t) - ln pi(a_t|s_t)]``.
+    ``ln U(tau) - ln pi(tau) = sum_t [ln U(a_t|s_t) - ln pi(a_t|s_t)]``, every step at exponent 1: a
+    discounted sum ``sum_t gamma^t [...]`` is not the log of any density ratio (see
+    :func:`mixture_log_importance_weights` for what to do on long horizons instead).
 
     Args:
         baseline_log_prob: ``[..., T]`` ln U(a_t | s_t) of the taken actions.
