@@ -44,7 +44,8 @@ records already there with the same settings) and a summary table printed (``--s
 
 ``--iterated`` runs iterated RE-IRL with a trust region instead (:data:`ITERATED`), into
 ``benchmarks/long_horizon/iterated.json``; ``--iterated-control`` its projection-only control
-(:data:`ITERATED_CONTROL`, ``iterated_control.json``).
+(:data:`ITERATED_CONTROL`, ``iterated_control.json``); ``--iterated-warm`` the warm-started projection and its
+control (:data:`ITERATED_WARM`, ``iterated_warm.json``, ``iterated_warm_control.json``).
 
 Run: ``PYTHONPATH=. OMP_NUM_THREADS=1 nice python benchmarks/bench_long_horizon.py [--summary | --iterated]``
 """
@@ -324,6 +325,16 @@ a trust region of 0 nats, so theta_k = 0 and every pi_{k+1} is behaviour-cloned 
 from pi_k's. Whatever the sampler loses here is lost by the projection step, not by the learned reward."""
 
 
+ITERATED_WARM_OUT = OUT.parent / "iterated_warm.json"
+ITERATED_WARM: dict[str, Any] = {**ITERATED, "warm_start": True}
+ITERATED_WARM_CONTROL_OUT = OUT.parent / "iterated_warm_control.json"
+ITERATED_WARM_CONTROL: dict[str, Any] = {**ITERATED_WARM, "max_kl": 0.0}
+"""A variant declared after :data:`ITERATED` and its control had been seen, before its own runs: the control showed
+that cloning a fresh actor loses most of a sampler's competence at every step, so here the projection starts from
+the previous sampler's actor (step 0: the shipped BC actor ``hopper_bc.pt``) and keeps its input standardization;
+everything else is :data:`ITERATED`. Its own 0-nat control is :data:`ITERATED_WARM_CONTROL`."""
+
+
 def run_iterated(settings: dict | None = None, out: Path | None = None) -> dict:
     """Iterated RE-IRL (:data:`ITERATED`, or ``settings``), seeds :data:`SEEDS`; writes ``long_horizon/iterated.json``
     (or ``out``)."""
@@ -387,8 +398,17 @@ def run_iterated(settings: dict | None = None, out: Path | None = None) -> dict:
             keep = live.any(-1)
             bc_data = Trajectories(td[keep], validate=False)
             torch.manual_seed(derive(seed, 200 + k))
-            actor, _ = build_actor_critic(envs.make(SETTINGS["env"], batch_size=[1]), log_prob_key=keys.SAMPLING_LOG_PROB)
-            behavioral_cloning(actor, bc_data, epochs=cfg["bc_epochs"], lr=cfg["bc_lr"], seed=derive(seed, 300 + k))
+            if cfg.get("warm_start"):  # from the previous sampler's actor (step 0: the shipped BC actor)
+                import copy
+
+                from reirl_torch.ppo import load_policy
+                from reirl_torch.reproduce.control import DATA
+
+                actor = copy.deepcopy(actor) if k else load_policy(DATA / "hopper_bc.pt", log_prob_key=keys.SAMPLING_LOG_PROB)[0]
+            else:
+                actor, _ = build_actor_critic(envs.make(SETTINGS["env"], batch_size=[1]), log_prob_key=keys.SAMPLING_LOG_PROB)
+            behavioral_cloning(actor, bc_data, epochs=cfg["bc_epochs"], lr=cfg["bc_lr"], seed=derive(seed, 300 + k),
+                               set_input_stats=not cfg.get("warm_start"))
             episodes = collect_episodes(env_fn, actor, cfg["episodes"], H, seed=derive(seed, 400 + k))
             step["next_sampler_length"] = float(episodes.lengths.double().mean())
             step["next_sampler_return"] = float((episodes.td.get((keys.NEXT, keys.REWARD)).reshape(episodes.mask.shape)
@@ -466,9 +486,12 @@ if __name__ == "__main__":
         run_iterated()
     elif "--iterated-control" in sys.argv:
         run_iterated(ITERATED_CONTROL, ITERATED_CONTROL_OUT)
+    elif "--iterated-warm" in sys.argv:  # the warm-started projection and its 0-nat control
+        run_iterated(ITERATED_WARM, ITERATED_WARM_OUT)
+        run_iterated(ITERATED_WARM_CONTROL, ITERATED_WARM_CONTROL_OUT)
     elif "--summary" in sys.argv:
         print(summary(json.loads(OUT.read_text())))
-        for path in (ITERATED_OUT, ITERATED_CONTROL_OUT):
+        for path in (ITERATED_OUT, ITERATED_CONTROL_OUT, ITERATED_WARM_OUT, ITERATED_WARM_CONTROL_OUT):
             if path.is_file():
                 print(f"\n{path.name}:")
                 print(iterated_summary(json.loads(path.read_text())))
