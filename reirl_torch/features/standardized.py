@@ -76,6 +76,7 @@ class StandardizedFeatures(FeatureMap):
         if not (float(min_relative_std) >= 0.0):
             raise ValueError(f"min_relative_std must be >= 0, got {min_relative_std!r}.")
         self.base = base
+        self.absorbing_aware = bool(getattr(base, "absorbing_aware", False))  # a rescale keeps zeros zero
         self.min_relative_std = float(min_relative_std)
         self.in_keys = list(base.in_keys)
         self.num_features = base.num_features
@@ -95,7 +96,9 @@ class StandardizedFeatures(FeatureMap):
         from reirl_torch.objectives.functional import discounted_feature_counts
 
         f = self.base(trajectories.td).to(torch.float64)
-        f = torch.where(trajectories.mask.unsqueeze(-1), f, torch.zeros((), dtype=f.dtype))
+        # a base that does not know absorbing steps has features 0 there (what AbsorbingFeatures around this map gives)
+        steps = trajectories.mask if self.absorbing_aware else getattr(trajectories, "lived", trajectories.mask)
+        f = torch.where(steps.unsqueeze(-1), f, torch.zeros((), dtype=f.dtype))
         return discounted_feature_counts(f, gamma, trajectories.mask)
 
     def fit_counts(self, counts: torch.Tensor) -> None:

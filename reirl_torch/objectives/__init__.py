@@ -14,10 +14,13 @@ from reirl_torch.objectives.functional import (
     hoeffding_epsilon,
     hoeffding_epsilon_of_counts,
     log_importance_weights,
+    mixture_log_importance_weights,
     negative_dual,
     normalized_log_weights,
     optimality_residual,
     theta_zero_is_optimal,
+    tilt_kl,
+    trust_region_scale,
 )
 
 __all__ = [
@@ -32,10 +35,13 @@ __all__ = [
     "hoeffding_epsilon",
     "hoeffding_epsilon_of_counts",
     "log_importance_weights",
+    "mixture_log_importance_weights",
     "negative_dual",
     "normalized_log_weights",
     "theta_zero_is_optimal",
     "optimality_residual",
+    "tilt_kl",
+    "trust_region_scale",
     "REIRLLoss",
 ]
 

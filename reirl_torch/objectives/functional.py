@@ -35,11 +35,14 @@ from reirl_torch.validation import (
 __all__ = [
     "discounted_feature_counts",
     "log_importance_weights",
+    "mixture_log_importance_weights",
     "negative_dual",
     "dual_gradient",
     "hoeffding_epsilon",
     "hoeffding_epsilon_of_counts",
     "effective_sample_size",
+    "tilt_kl",
+    "trust_region_scale",
     "normalized_log_weights",
     "theta_zero_is_optimal",
     "optimality_residual",
@@ -126,7 +129,9 @@ def log_importance_weights(
 ) -> torch.Tensor:
     """Log importance weights ``ln U(tau) / pi(tau)`` of section 4.3 (the dynamics D(tau) cancel).
 
-    ``ln U(tau) - ln pi(tau) = sum_t [ln U(a_t|s_t) - ln pi(a_t|s_t)]``.
+    ``ln U(tau) - ln pi(tau) = sum_t [ln U(a_t|s_t) - ln pi(a_t|s_t)]``, every step at exponent 1: a
+    discounted sum ``sum_t gamma^t [...]`` is not the log of any density ratio (see
+    :func:`mixture_log_importance_weights` for what to do on long horizons instead).
 
     Args:
         baseline_log_prob: ``[..., T]`` ln U(a_t | s_t) of the taken actions.
@@ -178,6 +183,75 @@ def log_importance_weights(
     if torch.isnan(out).any() or (out == float("inf")).any():
         raise ValueError("log_importance_weights overflowed to +inf/NaN: the log-densities are too large; check the policies.")
     return out
+
+
+def mixture_log_importance_weights(
+    baseline_log_prob: torch.Tensor,
+    component_log_probs: torch.Tensor,
+    component_sizes: torch.Tensor | list[int] | list[float],
+    mask: torch.Tensor | None = None,
+    densities: bool = False,
+) -> torch.Tensor:
+    """Log importance weights against a mixture of sampling policies (guided cost learning's weights).
+
+    ``ln w(tau) = ln U(tau) - ln sum_m (N_m / N) pi_m(tau)`` with ``ln pi_m(tau) = sum_t ln pi_m(a_t|s_t)``:
+    the trajectories of all M components are pooled and each is weighted against the mixture density
+    they were jointly drawn from (section 4.3's ``U / pi`` with pi the mixture). With M = 1 it is
+    :func:`log_importance_weights`.
+
+    Every sum runs over the same steps as the feature counts (the ``mask``'s): the log-weight of a fixed
+    horizon of T steps (or of a segment of L steps) is the log of the ratio of the two path densities of
+    those steps, ``prod_t U(a_t|s_t) / pi(a_t|s_t)`` (the chain rule; the dynamics cancel). A *discounted*
+    sum ``sum_t gamma^t ln U/pi`` is not the log of any density ratio (a path density is a product of
+    per-step conditionals, each with exponent 1), so it is never used; discounting the counts instead
+    changes only which distribution P(tau | theta) of Eq. (6) is fitted. With ``gamma < 1`` on a long
+    horizon the counts stop seeing steps after ``~1 / (1 - gamma)`` while the log-weight keeps summing
+    their noise; ``gamma = 1`` on a fixed horizon (with an absorbing state for episodes that end early) or
+    short segments make both sides sum the same steps alike.
+
+    Args:
+        baseline_log_prob: ``[..., T]`` ln U(a_t | s_t).
+        component_log_probs: ``[..., T, M]`` ln pi_m(a_t | s_t) of the same actions under every component.
+        component_sizes: ``[M]`` N_m, the number of trajectories drawn from each component (> 0).
+        mask: optional bool ``[..., T]``: the steps that count (absorbing steps carry log-probability 0).
+        densities: continuous actions (log-densities may be > 0).
+
+    Returns:
+        ``[...]`` log-weights.
+
+    Example:
+        >>> lu = torch.full((2, 3), -1.0)
+        >>> lp = torch.stack([torch.full((2, 3), -1.0), torch.full((2, 3), -2.0)], -1)  # pi_1 = U
+        >>> w = mixture_log_importance_weights(lu, lp, [1, 1]).exp()   # U / (U/2 + U e^{-3}/2)
+        >>> torch.allclose(w, torch.full((2,), 2 / (1 + math.exp(-3.0)), dtype=torch.float64))
+        True
+    """
+    check_tensor(baseline_log_prob, "baseline_log_prob")
+    check_tensor(component_log_probs, "component_log_probs")
+    if component_log_probs.shape[:-1] != baseline_log_prob.shape or component_log_probs.ndim < 2:
+        raise ValueError(
+            f"component_log_probs must be [..., T, M] with [..., T] = {tuple(baseline_log_prob.shape)} "
+            f"(baseline_log_prob's shape), got {tuple(component_log_probs.shape)}."
+        )
+    sizes = torch.as_tensor(component_sizes, dtype=torch.float64)
+    M = component_log_probs.shape[-1]
+    if sizes.shape != (M,) or not torch.isfinite(sizes).all() or (sizes <= 0).any():
+        raise ValueError(f"component_sizes must be [M] = [{M}] positive counts N_m, got {sizes.tolist()}.")
+    real = mask if mask is not None else torch.ones_like(baseline_log_prob, dtype=torch.bool)
+    if mask is not None:
+        _check_mask("mask", mask, baseline_log_prob.shape)
+    check_log_probs("baseline_log_prob", baseline_log_prob, real, densities)
+    lp = component_log_probs.to(torch.float64)
+    if torch.isnan(lp[real]).any() or (lp[real] == float("inf")).any():
+        raise ValueError("component_log_probs has NaN/+inf on real steps; record ln pi_m(a|s) of every component.")
+    per_component = torch.where(real.unsqueeze(-1), lp, torch.zeros((), dtype=torch.float64)).sum(-2)  # [..., M]
+    log_mix = torch.logsumexp(per_component + (sizes / sizes.sum()).log(), -1)
+    if (log_mix == float("-inf")).any():
+        idx = tuple((log_mix == float("-inf")).nonzero()[0].tolist())
+        raise ValueError(f"trajectory {idx} has probability 0 under every mixture component: it cannot have been sampled "
+                         "from the mixture; record the log-probabilities of the policies that acted.")
+    log_u = torch.where(real, baseline_log_prob.to(torch.float64), torch.zeros((), dtype=torch.float64)).sum(-1)
+    return log_u - log_mix
 
 
 def _check_counts(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None) -> int:
@@ -440,6 +514,98 @@ def effective_sample_size(log_weights: torch.Tensor) -> torch.Tensor:
     # shift by the max so that 2 * lw cannot overflow
     lw = lw - lw.max()
     return torch.exp(2 * torch.logsumexp(lw, 0) - torch.logsumexp(2 * lw, 0))
+
+
+def tilt_kl(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None = None) -> torch.Tensor:
+    """``KL(P_theta || P_0)`` in nats over the samples: how far the tilt ``p_j ∝ w_j exp(theta . f_j)`` moved
+    from the untilted ``p0_j ∝ w_j`` (both self-normalized). 0 at theta = 0, growing with ``|theta|``.
+
+    ``KL = sum_j p_j theta . f_j - ln sum_j p0_j exp(theta . f_j)``: with Q = the sampler (``w = 1``) it is
+    the sample estimate of ``KL(P(tau | theta) || Q)`` of Eq. (2).
+
+    Example:
+        >>> tilt_kl(torch.zeros(2), torch.eye(2)).item()
+        0.0
+        >>> round(tilt_kl(torch.tensor([math.log(3.0), 0.0]), torch.eye(2)).item(), 4)   # KL([3/4, 1/4] || [1/2, 1/2])
+        0.1308
+    """
+    check_theta(theta, "theta")
+    _check_counts(theta, sample_counts, log_weights)
+    th = theta.detach().to(torch.float64)
+    F = sample_counts.detach().to(torch.float64)
+    lw = torch.zeros(F.shape[0], dtype=torch.float64) if log_weights is None else log_weights.detach().to(torch.float64)
+    log_p0 = torch.log_softmax(lw, 0)
+    tf = F @ th
+    log_p = torch.log_softmax(tf + lw, 0)
+    kl = (log_p.exp() * (log_p - log_p0)).sum()
+    return kl.clamp(min=0.0)
+
+
+def trust_region_scale(
+    theta: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    *,
+    max_kl: float | None = None,
+    min_ess: float | None = None,
+    iterations: int = 60,
+) -> float:
+    """The largest ``alpha`` in ``[0, 1]`` whose tilt ``alpha * theta`` stays inside a trust region around the sampler.
+
+    One step of iterated RE-IRL (mirror descent toward the expert): with Q = the current sampler pi_k, the
+    fitted distribution ``P_k ∝ pi_k exp(theta_k . f)`` is only estimated well while it stays close to pi_k.
+    The region is ``KL(P_alpha || P_0) <= max_kl`` (:func:`tilt_kl`) and/or ``ESS(P_alpha) >= min_ess``
+    (:func:`effective_sample_size`); both are monotone along the ray on which the fit's direction points, so
+    alpha is found by bisection. Scaling the unconstrained maximizer back is a feasible step along the
+    segment from 0 to it (the dual is concave, so g does not decrease along it), not the maximizer of g
+    under the KL constraint.
+
+    Args:
+        theta: ``[k]`` the step's direction (e.g. the RE-IRL fit on pi_k's samples).
+        sample_counts: ``[N, k]`` counts of pi_k's samples.
+        log_weights: ``[N]`` ln Q/pi_k (None: Q = pi_k).
+        max_kl: bound on ``KL(P_alpha || P_0)`` in nats.
+        min_ess: floor on the tilted Kish ESS.
+        iterations: bisection steps.
+
+    Returns:
+        alpha (1.0 when theta itself is inside the region).
+
+    Raises:
+        ValueError: when neither bound is given.
+
+    Example:
+        >>> F = torch.eye(2)
+        >>> a = trust_region_scale(torch.tensor([10.0, 0.0]), F, max_kl=0.1)
+        >>> 0 < a < 1, bool(tilt_kl(a * torch.tensor([10.0, 0.0]), F) <= 0.1 + 1e-9)
+        (True, True)
+    """
+    if max_kl is None and min_ess is None:
+        raise ValueError("trust_region_scale: give max_kl (nats) and/or min_ess (a floor on the tilted ESS).")
+    if max_kl is not None and not max_kl >= 0:
+        raise ValueError(f"trust_region_scale: max_kl must be >= 0 nats, got {max_kl}.")
+    N = sample_counts.shape[0] if isinstance(sample_counts, torch.Tensor) and sample_counts.ndim == 2 else None
+    if min_ess is not None and not (N is not None and 1.0 <= min_ess <= N):
+        raise ValueError(f"trust_region_scale: min_ess must be in [1, N = {N}], got {min_ess}.")
+    th = theta.detach().to(torch.float64)
+    F = sample_counts.detach().to(torch.float64)
+    lw = torch.zeros(F.shape[0], dtype=torch.float64) if log_weights is None else log_weights.detach().to(torch.float64)
+
+    def inside(alpha: float) -> bool:
+        t = alpha * th
+        if max_kl is not None and float(tilt_kl(t, F, lw)) > max_kl:
+            return False
+        if min_ess is not None and float(effective_sample_size(F @ t + lw)) < min_ess:
+            return False
+        return True
+
+    if inside(1.0):
+        return 1.0
+    lo, hi = 0.0, 1.0
+    for _ in range(int(iterations)):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if inside(mid) else (lo, mid)
+    return lo
 
 
 def count_scale(expert_counts: torch.Tensor, sample_counts: torch.Tensor) -> float:

@@ -1,0 +1,499 @@
+"""Ablation: which RE-IRL estimator is valid on Hopper-v5's 1000-step horizon (fits only, no PPO).
+
+The question is the estimator of section 4.3 on a long horizon, not policy recovery: every row fits theta on
+the same demonstrations and the same background samples and is judged by the project's fit-trust
+diagnostics (``reirl_torch.objectives.diagnostics.fit_diagnostics`` through ``fit_reirl``) and by the reward
+it learns.
+
+Settings (declared here before any run, with their reason; nothing below was chosen from results):
+
+* **Seeds** 0, 1, 2 (:data:`SEEDS`): three independent draws of the demonstration split and of every sample;
+  means and spreads are over them.
+* **Demonstrations**: the 20 shipped expert episodes (``reirl_torch/data/hopper_demos.pt``, 1000 steps each);
+  per seed 10 (drawn by the seed) give f_hat, the other 10 are held out for the reward evaluation.
+* **Background samples** (the mixture of section 4.3 / guided cost learning): 100 episodes of the uniform
+  policy on the torque box (U itself; a uniform episode lasts ~22 steps), and 25 episodes for each of three
+  noise levels sigma = 0.1, 0.3, 1.0 of the BC actor (``hopper_bc.pt``'s mean action, a TanhNormal with a
+  fixed pre-tanh scale sigma): a spread from near-expert (0.1) to near-random (1.0) samplers, cheap to draw.
+  The shipped BC actor's own scale (~0.03) is not used as a sampler: its trajectories weigh ~e^-12000
+  against U and would carry no mass in any row.
+* **U**: the uniform density on the torque box [-1, 1]^3 (ln U = -3 ln 2 per step), as the project's Hopper fit.
+* **Weights**: ``ln U(tau) - ln sum_m (N_m/N) pi_m(tau)`` over the components' per-step log-probabilities
+  (``reirl_torch.collection.mixture_components``), summed over exactly the steps the counts sum.
+* **Features**: degree-1 polynomial features of the entered observation (``("next", "observation")``, 11
+  dims, each divided by its std over all 20 demonstrations' states) plus a constant: 12 base features,
+  linear in theta, so every fit is convex and its convergence and boundedness certifiable. The absorbing
+  rows add the absorbing indicator (:class:`reirl_torch.features.AbsorbingFeatures`): 13.
+* **Rows** (:data:`ROWS`): ``pad_g0.99_full`` is the current estimator (zero padding, counts discounted with
+  gamma = 0.99, ln w summed over all 1000 steps); ``abs_g0.99_full`` isolates the absorbing state;
+  ``abs_g1_full`` adds gamma = 1 (counts and weights sum the same steps alike); ``abs_g1_seg100`` /
+  ``abs_g1_seg20`` fit on 100- / 20-step segments (every sample and demonstration cut into T/L segments);
+  ``*_demos`` put the 10 f_hat demonstrations among the samples as one more component whose density is
+  taken to be the sigma = 0.1 noisy BC actor's (a known proposal; the expert's density is unknown: see
+  ``mixture_components`` for the bias).
+* **Fits**: ``fit_reirl`` (L-BFGS, float64, residual tolerance 1e-6, at most 5000 iterations), epsilon = 0,
+  for l2 in (0, 1): l2 = 0 is the dual itself (bounded only if f_hat is inside the sampled hull; then
+  certifiable), l2 = 1 is the project's default prior (always bounded).
+* **Reward evaluation** (per-step learned reward r(s) = theta_base . f_base(s) on lived steps; the absorbing
+  state's is theta_abs, and 0 for ``pad``, whose dead steps have zero features): mean over held-out expert
+  states, over the states of a zero-torque ("standing still") policy (5 episodes), over the uniform policy's
+  states (falling); Spearman and Pearson correlation of r with the true reward over the held-out expert states.
+
+Output: ``benchmarks/long_horizon/results.json`` (one record per row, seed and l2; resumable: a rerun skips the
+records already there with the same settings) and a summary table printed (``--summary`` prints it only).
+
+``--iterated`` runs iterated RE-IRL with a trust region instead (:data:`ITERATED`), into
+``benchmarks/long_horizon/iterated.json``; ``--iterated-control`` its projection-only control
+(:data:`ITERATED_CONTROL`, ``iterated_control.json``); ``--iterated-warm`` the warm-started projection and its
+control (:data:`ITERATED_WARM`, ``iterated_warm.json``, ``iterated_warm_control.json``).
+
+Run: ``PYTHONPATH=. OMP_NUM_THREADS=1 nice python benchmarks/bench_long_horizon.py [--summary | --iterated]``
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+OUT = Path(__file__).resolve().parent / "long_horizon" / "results.json"
+SEEDS = (0, 1, 2)
+SETTINGS: dict[str, Any] = {
+    "env": "hopper", "horizon": 1000, "num_demos_fit": 10, "uniform_episodes": 100,
+    "bc_sigmas": [0.1, 0.3, 1.0], "bc_episodes": 25, "demo_sigma": 0.1, "still_episodes": 5,
+    "l2s": [0.0, 1.0], "epsilon": 0.0, "features": "degree-1 polynomial of next observation / demo std + constant",
+    "tol": 1e-6, "max_iter": 5000,
+}
+ROWS: dict[str, dict[str, Any]] = {
+    "pad_g0.99_full": {"horizon_handling": "pad", "gamma": 0.99, "segment": None, "demos": False},
+    "abs_g0.99_full": {"horizon_handling": "absorbing", "gamma": 0.99, "segment": None, "demos": False},
+    "abs_g1_full": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": None, "demos": False},
+    "abs_g1_seg100": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": 100, "demos": False},
+    "abs_g1_seg20": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": 20, "demos": False},
+    "abs_g1_full_demos": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": None, "demos": True},
+    "abs_g1_seg100_demos": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": 100, "demos": True},
+    "abs_g1_seg20_demos": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": 20, "demos": True},
+    # added after the table of the rows above had been seen (declared here before their own runs): with U uniform,
+    # even the 20-step segments keep a tilted ESS of ~8 of 8750, and the demonstrations get ~0 of the mass (their
+    # ln U/pi is ~ -100 nats per segment). These rows take U = the mixture of the known samplers (the project's
+    # baseline="sampling" generalized to a mixture: ln w = 0 on every sample, P(tau) ∝ mix(tau) exp(theta . f)),
+    # to separate what the weights cost from what the tilt costs. The reward is then relative to the samplers.
+    "mixU_pad_g0.99_full": {"horizon_handling": "pad", "gamma": 0.99, "segment": None, "demos": False, "baseline": "mixture"},
+    "mixU_abs_g1_full": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": None, "demos": False, "baseline": "mixture"},
+    "mixU_abs_g1_seg20": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": 20, "demos": False, "baseline": "mixture"},
+    "mixU_abs_g1_full_demos": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": None, "demos": True, "baseline": "mixture"},
+    "mixU_abs_g1_seg20_demos": {"horizon_handling": "absorbing", "gamma": 1.0, "segment": 20, "demos": True, "baseline": "mixture"},
+}
+
+
+class NoisyActor(torch.nn.Module):
+    """A TanhNormal policy on [-1, 1]^a with the BC actor's mean (pre-tanh loc) and a fixed pre-tanh scale sigma.
+
+    Writes ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB``; ``log_prob_td(td)`` scores recorded actions.
+    """
+
+    def __init__(self, actor: Any, sigma: float) -> None:
+        super().__init__()
+        self.actor, self.sigma = actor, float(sigma)
+
+    def dist(self, td: Any) -> Any:
+        from torchrl.modules import TanhNormal
+
+        loc = self.actor.module[0](td.select(*self.actor.in_keys).copy()).get("loc")
+        return TanhNormal(loc, torch.full_like(loc, self.sigma), low=-1.0, high=1.0)
+
+    def forward(self, td: Any) -> Any:
+        from reirl_torch import keys
+
+        with torch.no_grad():
+            d = self.dist(td)
+            a = d.sample()
+            td.set(keys.ACTION, a)
+            td.set(keys.SAMPLING_LOG_PROB, d.log_prob(a))
+        return td
+
+    def log_prob_td(self, td: Any) -> torch.Tensor:
+        from reirl_torch import keys
+
+        with torch.no_grad():
+            return self.dist(td).log_prob(td.get(keys.ACTION))
+
+
+class ZeroActor(torch.nn.Module):
+    """Zero torques ("standing still"): a deterministic policy, ln pi = 0 of its action."""
+
+    def forward(self, td: Any) -> Any:
+        from reirl_torch import keys
+
+        obs = td.get(keys.OBSERVATION)
+        td.set(keys.ACTION, torch.zeros(*obs.shape[:-1], 3))
+        td.set(keys.SAMPLING_LOG_PROB, torch.zeros(obs.shape[:-1]))
+        return td
+
+
+def seed_data(seed: int) -> dict[str, Any]:
+    """Demonstration split, samples of every component (pooled with per-step log-probs), evaluation states."""
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes, mixture_components
+    from reirl_torch.data import Trajectories
+    from reirl_torch.policies import UniformActionPolicy
+    from reirl_torch.ppo import load_policy
+    from reirl_torch.reproduce.control import DATA
+    from reirl_torch.seeding import derive
+
+    H = SETTINGS["horizon"]
+    demos = Trajectories.load(DATA / "hopper_demos.pt")
+    perm = torch.randperm(len(demos), generator=torch.Generator().manual_seed(derive(seed, 1)))
+    fit_idx, held_idx = perm[: SETTINGS["num_demos_fit"]].sort().values, perm[SETTINGS["num_demos_fit"]:].sort().values
+    bc, _ = load_policy(DATA / "hopper_bc.pt", log_prob_key=keys.SAMPLING_LOG_PROB)
+    env_fn = functools.partial(envs.make, SETTINGS["env"], batch_size=[25])
+    uniform = UniformActionPolicy(env_fn().action_spec, batch_dims=1)
+    noisy = [NoisyActor(bc, s) for s in SETTINGS["bc_sigmas"]]
+    parts = [collect_episodes(env_fn, uniform, SETTINGS["uniform_episodes"], H, seed=derive(seed, 2))]
+    for i, pi in enumerate(noisy):
+        parts.append(collect_episodes(env_fn, pi, SETTINGS["bc_episodes"], H, seed=derive(seed, 10 + i)))
+    still = collect_episodes(functools.partial(envs.make, SETTINGS["env"], batch_size=[SETTINGS["still_episodes"]]),
+                             ZeroActor(), SETTINGS["still_episodes"], H, seed=derive(seed, 3))
+    demo_pi = NoisyActor(bc, SETTINGS["demo_sigma"])
+    samples, sizes = mixture_components(parts, [uniform, *noisy], uniform)
+    fit_demos = demos[fit_idx]
+    with_demos, sizes_d = mixture_components([*parts, fit_demos], [uniform, *noisy, demo_pi], uniform)
+    return {"fit_demos": fit_demos, "held_demos": demos[held_idx], "samples": samples, "sizes": sizes,
+            "samples_with_demos": with_demos, "sizes_with_demos": sizes_d, "still": still, "uniform": parts[0],
+            "lengths": {"uniform": float(parts[0].lengths.double().mean()),
+                        **{f"bc_sigma{s}": float(p.lengths.double().mean()) for s, p in zip(SETTINGS["bc_sigmas"], parts[1:])},
+                        "still": float(still.lengths.double().mean())},
+            "demo_fit_index": fit_idx.tolist()}
+
+
+def base_features() -> Any:
+    from reirl_torch import keys
+    from reirl_torch.data import Trajectories
+    from reirl_torch.features import PolynomialFeatures
+    from reirl_torch.reproduce.control import DATA
+
+    demos = Trajectories.load(DATA / "hopper_demos.pt")
+    std = demos.td.get((keys.NEXT, keys.OBSERVATION))[demos.mask].std(0).clamp(min=1e-6)
+    return PolynomialFeatures([(keys.NEXT, keys.OBSERVATION)], [11], degree=1, scale=std.tolist(), bias=True)
+
+
+def _prepare(traj: Any, row: dict) -> Any:
+    if row["horizon_handling"] == "absorbing":
+        traj = traj.to_absorbing(SETTINGS["horizon"])
+    if row["segment"]:
+        traj = traj.segments(row["segment"])
+    return traj
+
+
+def fit_row(name: str, row: dict, data: dict, base: Any, l2: float) -> dict:
+    from reirl_torch import keys
+    from reirl_torch.features import AbsorbingFeatures
+    from reirl_torch.fit import fit_reirl
+
+    fm = AbsorbingFeatures(base) if row["horizon_handling"] == "absorbing" else base
+    t0 = time.perf_counter()
+    expert = _prepare(data["fit_demos"], row)
+    pool, sizes = (data["samples_with_demos"], data["sizes_with_demos"]) if row["demos"] else (data["samples"], data["sizes"])
+    samples, source = _prepare(pool, row), None
+    with torch.no_grad():
+        f_hat = expert.feature_counts(fm, row["gamma"]).to(torch.float64).mean(0)
+        F = samples.feature_counts(fm, row["gamma"]).to(torch.float64)
+    if row.get("baseline", "uniform") == "uniform":
+        log_w = samples.mixture_log_importance_weights(sizes)
+    else:  # U = the mixture of the known samplers: ln w = ln mix_known - ln mix_all (0 without the demonstrations)
+        from reirl_torch.objectives import mixture_log_importance_weights
+
+        comp, zero = samples.td.get(keys.COMPONENT_LOG_PROBS), torch.zeros(samples.mask.shape)
+        known = len(data["sizes"])
+        log_w = (mixture_log_importance_weights(zero, comp, sizes, samples.mask, densities=True)
+                 - mixture_log_importance_weights(zero, comp[..., :known], sizes[:known], samples.mask, densities=True))
+    res = fit_reirl(f_hat, F, log_w, SETTINGS["epsilon"], l2=l2, tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
+    d = res.diagnostics
+    theta = res.theta
+    rec: dict[str, Any] = {"row": name, **row, "l2": l2, "num_samples": int(F.shape[0]), "num_expert": len(expert),
+                           "num_features": int(F.shape[1]), "status": res.status, "iterations": res.iterations,
+                           **{k: v for k, v in d.as_dict().items() if k != "status"},
+                           "log_weight_spread": float(log_w.max() - log_w.min()), "fit_s": round(time.perf_counter() - t0, 2)}
+    # where the fitted distribution's mass sits, per component (samples are segmented in component order)
+    p = torch.softmax(F @ theta + log_w, 0)
+    comp_names = ["uniform", *[f"bc_sigma{s}" for s in SETTINGS["bc_sigmas"]]] + (["demos"] if row["demos"] else [])
+    per = len(samples) // sum(sizes)
+    bounds = [0]
+    for n in sizes:
+        bounds.append(bounds[-1] + n * per)
+    if bounds[-1] == len(samples):
+        rec["mass_per_component"] = {c: float(p[a:b].sum()) for c, a, b in zip(comp_names, bounds, bounds[1:])}
+    theta_f = F @ theta
+    rec["theta_f_spread"] = float(theta_f.max() - theta_f.min())
+    rec["theta_f_std"] = float(theta_f.std())
+    if res.status == "unbounded":
+        return rec
+    rec.update(reward_metrics(theta, base, data, row["horizon_handling"] == "absorbing"))
+    return rec
+
+
+def reward_metrics(theta: torch.Tensor, base: Any, data: dict, absorbing: bool) -> dict:
+    """Per-step learned reward theta_base . f_base(s') of lived steps on held-out expert / still / falling
+    states, the absorbing state's theta_abs (0 for padding), and the correlations with the true reward."""
+    from scipy import stats
+
+    from reirl_torch import keys
+
+    k = base.num_features
+    theta_base = theta[:k]
+    r_abs = float(theta[k]) if absorbing else 0.0
+
+    def rewards(traj: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():
+            f = base(traj.td).to(torch.float64)
+        live = traj.lived
+        return f[live] @ theta_base, traj.td.get((keys.NEXT, keys.REWARD)).reshape(*live.shape)[live].to(torch.float64)
+
+    r_exp, true_exp = rewards(data["held_demos"])
+    r_still, _ = rewards(data["still"])
+    r_fall, _ = rewards(data["uniform"])
+    return {
+        "theta": theta.tolist(), "reward_absorbing": r_abs,
+        "reward_expert": float(r_exp.mean()), "reward_still": float(r_still.mean()), "reward_falling": float(r_fall.mean()),
+        "reward_expert_std": float(r_exp.std()),
+        "spearman_expert": float(stats.spearmanr(r_exp.numpy(), true_exp.numpy())[0]),
+        "pearson_expert": float(stats.pearsonr(r_exp.numpy(), true_exp.numpy())[0]),
+    }
+
+
+def _load() -> dict:
+    """The results so far: records of rows whose definition (and the shared settings) are unchanged are kept."""
+    if OUT.is_file():
+        obj = json.loads(OUT.read_text())
+        if obj.get("settings") == SETTINGS:
+            old = obj.get("rows", {})
+            obj["records"] = [r for r in obj["records"] if old.get(r["row"]) == ROWS.get(r["row"])]
+            obj["rows"] = ROWS
+            return obj
+        print("[long_horizon] settings changed: starting a new results file", flush=True)
+    return {"settings": SETTINGS, "rows": ROWS, "seeds": list(SEEDS), "records": [], "data": {}}
+
+
+def run() -> dict:
+    torch.set_num_threads(1)
+    obj = _load()
+    done = {(r["row"], r["seed"], r["l2"]) for r in obj["records"]}
+    base = base_features()
+    for seed in SEEDS:
+        todo = [(n, l2) for n in ROWS for l2 in SETTINGS["l2s"] if (n, seed, l2) not in done]
+        if not todo:
+            continue
+        t0 = time.perf_counter()
+        data = seed_data(seed)
+        obj["data"][str(seed)] = {"lengths": data["lengths"], "demo_fit_index": data["demo_fit_index"],
+                                  "collect_s": round(time.perf_counter() - t0, 1)}
+        print(f"[long_horizon] seed {seed}: data in {time.perf_counter() - t0:.1f} s, mean lengths {data['lengths']}", flush=True)
+        for name, l2 in todo:
+            rec = {"seed": seed, **fit_row(name, ROWS[name], data, base, l2)}
+            obj["records"].append(rec)
+            OUT.parent.mkdir(parents=True, exist_ok=True)
+            OUT.write_text(json.dumps(obj, indent=1))
+            print(f"[long_horizon] seed {seed} {name} l2={l2}: {rec['status']} ESS {rec['tilted_ess']:.2f} "
+                  f"residual {rec['optimality_residual']:.2g} theta.f spread {rec['theta_f_spread']:.3g} "
+                  f"({rec['fit_s']} s)", flush=True)
+    return obj
+
+
+ITERATED_OUT = OUT.parent / "iterated.json"
+ITERATED: dict[str, Any] = {
+    "steps": 4, "max_kl": 1.0, "segment": 20, "gamma": 1.0, "l2": 1.0, "episodes": 50, "bc_epochs": 30, "bc_lr": 1e-3,
+}
+"""Iterated RE-IRL with a trust region (declared before its runs, after the ablation table): step k fits theta on
+pi_k's own 20-step segments with Q = pi_k (ln w = 0; one sampler, so the segments' start states are Q's own and the
+segment estimator is exact), takes the l2 = 1 fit as the direction (always bounded: a later sampler need not
+surround f_hat) scaled back to KL(P_k || pi_k) <= 1 nat (``trust_region_scale``), accumulates theta = sum_k theta_k,
+and projects P_k onto the policies (the M-projection, by behaviour cloning a fresh TanhNormal actor for 30 epochs on
+the lived steps of N segments resampled from P_k) to get pi_{k+1}; 50 episodes of pi_{k+1} are its samples. Step 0's
+sampler is the ablation's mixture (Q_0 = the mixture, as the mixU rows). 4 steps, seeds 0-2."""
+
+
+ITERATED_CONTROL_OUT = OUT.parent / "iterated_control.json"
+ITERATED_CONTROL: dict[str, Any] = {**ITERATED, "max_kl": 0.0}
+"""The projection-only control of :data:`ITERATED` (declared after its runs, before this one's): the same loop with
+a trust region of 0 nats, so theta_k = 0 and every pi_{k+1} is behaviour-cloned from segments resampled uniformly
+from pi_k's. Whatever the sampler loses here is lost by the projection step, not by the learned reward."""
+
+
+ITERATED_WARM_OUT = OUT.parent / "iterated_warm.json"
+ITERATED_WARM: dict[str, Any] = {**ITERATED, "warm_start": True}
+ITERATED_WARM_CONTROL_OUT = OUT.parent / "iterated_warm_control.json"
+ITERATED_WARM_CONTROL: dict[str, Any] = {**ITERATED_WARM, "max_kl": 0.0}
+"""A variant declared after :data:`ITERATED` and its control had been seen, before its own runs: the control showed
+that cloning a fresh actor loses most of a sampler's competence at every step, so here the projection starts from
+the previous sampler's actor (step 0: the shipped BC actor ``hopper_bc.pt``) and keeps its input standardization;
+everything else is :data:`ITERATED`. Its own 0-nat control is :data:`ITERATED_WARM_CONTROL`."""
+
+
+def run_iterated(settings: dict | None = None, out: Path | None = None) -> dict:
+    """Iterated RE-IRL (:data:`ITERATED`, or ``settings``), seeds :data:`SEEDS`; writes ``long_horizon/iterated.json``
+    (or ``out``)."""
+    import functools as ft
+
+    from reirl_torch import envs, keys
+    from reirl_torch.baselines.bc import behavioral_cloning
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.data import Trajectories
+    from reirl_torch.features import AbsorbingFeatures
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives import effective_sample_size, tilt_kl, trust_region_scale
+    from reirl_torch.ppo import build_actor_critic
+    from reirl_torch.seeding import derive
+
+    torch.set_num_threads(1)
+    cfg, out = settings or ITERATED, out or ITERATED_OUT
+    obj = json.loads(out.read_text()) if out.is_file() else {}
+    if obj.get("settings") != cfg or obj.get("ablation_settings") != SETTINGS:
+        obj = {"settings": cfg, "ablation_settings": SETTINGS, "records": []}
+    done = {r["seed"] for r in obj["records"]}
+    base = base_features()
+    fm = AbsorbingFeatures(base)
+    L, H, gamma = cfg["segment"], SETTINGS["horizon"], cfg["gamma"]
+    for seed in SEEDS:
+        if seed in done:
+            continue
+        t0 = time.perf_counter()
+        data = seed_data(seed)
+        with torch.no_grad():
+            f_hat = data["fit_demos"].to_absorbing(H).segments(L).feature_counts(fm, gamma).to(torch.float64).mean(0)
+        samples = data["samples"].to_absorbing(H).segments(L)  # Q_0 = the samplers' mixture: ln w = 0
+        theta = torch.zeros(fm.num_features, dtype=torch.float64)
+        steps = []
+        env_fn = ft.partial(envs.make, SETTINGS["env"], batch_size=[25])
+        for k in range(cfg["steps"]):
+            with torch.no_grad():
+                F = samples.feature_counts(fm, gamma).to(torch.float64)
+            res = fit_reirl(f_hat, F, None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
+            alpha = trust_region_scale(res.theta, F, max_kl=cfg["max_kl"])
+            theta_k = alpha * res.theta
+            theta = theta + theta_k
+            logp = torch.log_softmax(F @ theta_k, 0)
+            unit = float((F - f_hat).abs().max())
+            step = {"k": k, "status": res.status, "alpha": alpha, "kl": float(tilt_kl(theta_k, F)),
+                    "ess": float(effective_sample_size(F @ theta_k)), "num_segments": len(samples),
+                    "feature_gap_sampler": float((F.mean(0) - f_hat).abs().max()) / unit,
+                    "feature_gap_tilted": float((logp.exp() @ F - f_hat).abs().max()) / unit,
+                    "theta_k_norm": float(theta_k.norm())}
+            # M-projection of P_k onto the policies: behaviour cloning on segments resampled from P_k
+            g = torch.Generator().manual_seed(derive(seed, 100 + k))
+            pick = torch.multinomial(logp.exp(), len(samples), replacement=True, generator=g)
+            chosen = samples[pick]
+            live = chosen.lived
+            if live.sum() == 0:
+                step["stopped"] = "the resampled segments are all absorbing: no action to clone"
+                steps.append(step)
+                break
+            td = chosen.td.exclude(keys.ABSORBING)
+            td.set(keys.MASK, live)
+            keep = live.any(-1)
+            bc_data = Trajectories(td[keep], validate=False)
+            torch.manual_seed(derive(seed, 200 + k))
+            if cfg.get("warm_start"):  # from the previous sampler's actor (step 0: the shipped BC actor)
+                import copy
+
+                from reirl_torch.ppo import load_policy
+                from reirl_torch.reproduce.control import DATA
+
+                actor = copy.deepcopy(actor) if k else load_policy(DATA / "hopper_bc.pt", log_prob_key=keys.SAMPLING_LOG_PROB)[0]
+            else:
+                actor, _ = build_actor_critic(envs.make(SETTINGS["env"], batch_size=[1]), log_prob_key=keys.SAMPLING_LOG_PROB)
+            behavioral_cloning(actor, bc_data, epochs=cfg["bc_epochs"], lr=cfg["bc_lr"], seed=derive(seed, 300 + k),
+                               set_input_stats=not cfg.get("warm_start"))
+            episodes = collect_episodes(env_fn, actor, cfg["episodes"], H, seed=derive(seed, 400 + k))
+            step["next_sampler_length"] = float(episodes.lengths.double().mean())
+            step["next_sampler_return"] = float((episodes.td.get((keys.NEXT, keys.REWARD)).reshape(episodes.mask.shape)
+                                                 * episodes.mask).sum(-1).double().mean())
+            step.update({f"total_{m}": v for m, v in reward_metrics(theta, base, data, True).items() if m != "theta"})
+            steps.append(step)
+            print(f"[iterated] seed {seed} step {k}: alpha {alpha:.3g} KL {step['kl']:.3f} ESS {step['ess']:.0f}/{len(samples)} "
+                  f"gap {step['feature_gap_sampler']:.3f} -> tilted {step['feature_gap_tilted']:.3f}; next sampler length "
+                  f"{step['next_sampler_length']:.0f}, return {step['next_sampler_return']:.0f}", flush=True)
+            samples = episodes.to_absorbing(H).segments(L)  # Q_{k+1} = pi_{k+1}: ln w = 0
+        rec = {"seed": seed, "steps": steps, "theta": theta.tolist(), **reward_metrics(theta, base, data, True),
+               "wall_s": round(time.perf_counter() - t0, 1)}
+        obj["records"].append(rec)
+        out.write_text(json.dumps(obj, indent=1))
+    return obj
+
+
+def _fmt(values: list[float], digits: int = 2) -> str:
+    vals = [v for v in values if v is not None and math.isfinite(v)]
+    if not vals:
+        return "-"
+    t = torch.tensor(vals, dtype=torch.float64)
+    return f"{t.mean():.{digits}f} ± {t.std():.{digits}f}" if len(vals) > 1 else f"{vals[0]:.{digits}f}"
+
+
+def _diff(recs: list[dict], a: str, b: str) -> list[float | None]:
+    return [r[a] - r[b] if r.get(a) is not None and r.get(b) is not None else None for r in recs]
+
+
+def summary(obj: dict) -> str:
+    """A markdown table: per row and l2, the statuses over seeds and the means ± std (over seeds) of the measures.
+
+    The learned rewards are per step, in nats, as differences: only they are identified (with the absorbing
+    indicator and a constant feature on a fixed horizon with gamma = 1, ``theta_1 + theta_abs`` shifts every
+    trajectory's theta . f by the same amount and P is unchanged).
+    """
+    lines = ["| row | l2 | status (per seed) | tilted ESS (% of N) | theta.f spread (nats) | ln w spread (nats) | "
+             "r expert - r absorbing | r expert - r still | r still - r falling | Spearman | Pearson |", "|" + "---|" * 11]
+    for name in ROWS:
+        for l2 in SETTINGS["l2s"]:
+            recs = sorted((r for r in obj["records"] if r["row"] == name and r["l2"] == l2), key=lambda r: r["seed"])
+            if not recs:
+                continue
+            col = lambda key: [r.get(key) for r in recs]  # noqa: E731
+            fitted = [r for r in recs if r["status"] != "unbounded"]  # an unbounded fit has no tilt to measure
+            ess = "-" if not fitted else (f"{_fmt([r['tilted_ess'] for r in fitted], 1)} "
+                                          f"({_fmt([100 * r['tilted_ess'] / r['num_samples'] for r in fitted], 2)})")
+            lines.append(f"| {name} | {l2:g} | {', '.join(r['status'] for r in recs)} | {ess} | "
+                         f"{_fmt([r['theta_f_spread'] for r in fitted], 0)} | {_fmt(col('log_weight_spread'), 0)} | "
+                         f"{_fmt(_diff(recs, 'reward_expert', 'reward_absorbing'), 2)} | "
+                         f"{_fmt(_diff(recs, 'reward_expert', 'reward_still'), 3)} | "
+                         f"{_fmt(_diff(recs, 'reward_still', 'reward_falling'), 3)} | "
+                         f"{_fmt(col('spearman_expert'))} | {_fmt(col('pearson_expert'))} |")
+    return "\n".join(lines)
+
+
+def iterated_summary(obj: dict) -> str:
+    """Per step k of iterated RE-IRL: alpha, KL, ESS, the sampler's feature gap, and the next sampler's length and return."""
+    lines = ["| step k | alpha | KL(P_k, pi_k) | ESS (% of N) | feature gap of pi_k | next sampler: mean length | next sampler: "
+             "true return | r expert - r absorbing | r expert - r still | Spearman | Pearson |", "|" + "---|" * 11]
+    K = max(len(r["steps"]) for r in obj["records"])
+    for k in range(K):
+        st = [r["steps"][k] for r in obj["records"] if len(r["steps"]) > k]
+        col = lambda key: [x.get(key) for x in st]  # noqa: E731
+        lines.append(f"| {k} | {_fmt(col('alpha'))} | {_fmt(col('kl'))} | {_fmt([100 * x['ess'] / x['num_segments'] for x in st], 1)} | "
+                     f"{_fmt(col('feature_gap_sampler'), 3)} | {_fmt(col('next_sampler_length'), 0)} | {_fmt(col('next_sampler_return'), 0)} | "
+                     f"{_fmt(_diff(st, 'total_reward_expert', 'total_reward_absorbing'), 2)} | "
+                     f"{_fmt(_diff(st, 'total_reward_expert', 'total_reward_still'), 3)} | "
+                     f"{_fmt(col('total_spearman_expert'))} | {_fmt(col('total_pearson_expert'))} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    if "--iterated" in sys.argv:
+        run_iterated()
+    elif "--iterated-control" in sys.argv:
+        run_iterated(ITERATED_CONTROL, ITERATED_CONTROL_OUT)
+    elif "--iterated-warm" in sys.argv:  # the warm-started projection and its 0-nat control
+        run_iterated(ITERATED_WARM, ITERATED_WARM_OUT)
+        run_iterated(ITERATED_WARM_CONTROL, ITERATED_WARM_CONTROL_OUT)
+    elif "--summary" in sys.argv:
+        print(summary(json.loads(OUT.read_text())))
+        for path in (ITERATED_OUT, ITERATED_CONTROL_OUT, ITERATED_WARM_OUT, ITERATED_WARM_CONTROL_OUT):
+            if path.is_file():
+                print(f"\n{path.name}:")
+                print(iterated_summary(json.loads(path.read_text())))
+    else:
+        print(summary(run()))
