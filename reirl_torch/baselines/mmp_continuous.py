@@ -108,19 +108,40 @@ class HingeSolution:
 def _pairwise_frank_wolfe(F: torch.Tensor, fhat: torch.Tensor, l: torch.Tensor, lam: float, alpha: torch.Tensor,
                           tol: float, max_iter: int) -> tuple[torch.Tensor, int]:
     """Pairwise Frank-Wolfe with exact line search on the hinge's dual over the rows ``F``; returns
-    ``(alpha, iterations)`` once the duality gap is ``<= tol * max(1, |objective|)`` or after ``max_iter``."""
-    m = alpha @ F
+    ``(alpha, iterations)`` once the duality gap is ``<= tol * max(1, |objective|)`` or after ``max_iter``.
+
+    The scores ``s = F theta + l`` are updated incrementally: a step moves mass from row ``a`` to row ``j``,
+    so ``s -= (gamma / lambda) (F f_j - F f_a)``, with the columns ``F f_j`` of the rows that enter the
+    support computed once and cached (the support is small next to the rows). The scores are recomputed
+    exactly every :data:`_RESYNC` iterations and before the stopping test is trusted.
+    """
+    theta = (fhat - alpha @ F) / lam
+    s = F @ theta + l
+    cols: dict[int, torch.Tensor] = {}
+
+    def col(i: int) -> torch.Tensor:
+        c = cols.get(i)
+        if c is None:
+            c = cols[i] = F @ F[i]
+        return c
+
     it = 0
+    exact = True
     for it in range(1, int(max_iter) + 1):
-        theta = (fhat - m) / lam
-        s = F @ theta + l
+        if it % _RESYNC == 0 and not exact:
+            theta = (fhat - alpha @ F) / lam
+            s, exact = F @ theta + l, True
         j = int(s.argmax())
         s_act = torch.where(alpha > 0, s, torch.full_like(s, math.inf))
         a = int(s_act.argmin())
         gap = float(s[j] - alpha @ s)
         obj = 0.5 * lam * float(theta @ theta) + float(s[j]) - float(theta @ fhat)
         if gap <= tol * max(1.0, abs(obj)) or j == a:
-            break
+            if exact:
+                break
+            theta = (fhat - alpha @ F) / lam  # confirm on exact scores before stopping
+            s, exact = F @ theta + l, True
+            continue
         d = F[j] - F[a]
         dd = float(d @ d)
         gamma = float(alpha[a]) if dd == 0.0 else min(float(alpha[a]), lam * float(s[j] - s[a]) / dd)
@@ -128,8 +149,14 @@ def _pairwise_frank_wolfe(F: torch.Tensor, fhat: torch.Tensor, l: torch.Tensor, 
         alpha[a] -= gamma
         if alpha[a] < 1e-15:
             alpha[a] = 0.0
-        m = m + gamma * d
+        theta = theta - (gamma / lam) * d
+        s = s - (gamma / lam) * (col(j) - col(a))
+        exact = False
     return alpha, it
+
+
+_RESYNC = 500
+"""Frank-Wolfe iterations between exact recomputations of the incrementally updated scores."""
 
 
 WORKING_SET = 256

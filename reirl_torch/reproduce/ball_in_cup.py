@@ -194,9 +194,16 @@ CONTROLS = ("mean_difference", "random_theta", "true_objective")
 OPTIONAL = ("in_cup_only",)
 """Not in the default run: the sparse proxy reward (summed in-cup indicator)."""
 
-SAMPLES = (100, 300, 1000)
-"""Default N grid, the rollouts-to-learn curve of Figure 4: 100 (fewer samples than the 290 features), 300
-(about as many) and 1000 (the paper's 100 % claim)."""
+SAMPLES = (100, 1000)
+"""Default N grid of Figure 4: 100 (fewer samples than the 290 features) and 1000 (the paper's 100 % claim);
+``--samples 100,300,1000`` adds N = 300 (about as many as the features).
+
+Why not 300 by default (declared for the budget before the reported run): an MMP that runs until its
+hinge has converged costs 11-30 rounds of N rollouts at N = 1000 (11,000-30,000 rollouts, 40-200 s per fit
+on 2 cores; 17 rounds on reported seed 0 in a run that was stopped for the MMP certificate fix), and the
+search 6,762 rollouts per searched row and seed; the simulator runs 265-350 rollouts/s, so the three-N grid
+measured ~500 s per seed (42 min for 5 seeds), above the 30-minute budget, and the two-N grid fits it. The
+previous report's N = 300 rows (every row but MMP's, whose code since changed) are in docs/ball_in_cup.md."""
 
 AUTO_GRID = {"epsilon_scale": [0.0]}
 """The held-out rule's grid here: :data:`reirl_torch.selection.DEFAULT_GRID`'s six l2 values with epsilon
