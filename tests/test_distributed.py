@@ -155,6 +155,7 @@ def test_datamodule_takes_its_shards_from_the_trainer_and_refuses_adaptive_sampl
         adaptive.setup("fit")
 
 
+@pytest.mark.slow  # kept out of the default suite for its time; `pytest -m slow` runs it
 def test_cli_fit_under_ddp_writes_one_run_folder_and_reports_once(tmp_path):
     """`reirl fit racetrack --trainer.strategy ddp --trainer.devices 2` end to end (the run layout under
     DDP): one version folder, a `last` link, a loadable checkpoint, and one report (rank 0), not one per rank."""

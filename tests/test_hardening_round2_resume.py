@@ -43,7 +43,7 @@ def uninterrupted(tmp_path_factory):
     return theta
 
 
-@pytest.mark.parametrize("signum,status,saved", [(signal.SIGTERM, 143, 3), (signal.SIGINT, 130, 2), (signal.SIGKILL, -9, 2)],
+@pytest.mark.parametrize("signum,status,saved", [(signal.SIGTERM, 143, 3), pytest.param(signal.SIGINT, 130, 2, marks=pytest.mark.slow), (signal.SIGKILL, -9, 2)],
                          ids=["SIGTERM", "SIGINT", "kill-9"])
 def test_interrupted_fit_resumes_exactly(signum, status, saved, tmp_path, uninterrupted):
     stop = f"{{class_path: _interrupt_helpers.SignalAt, init_args: {{epoch: 2, signum: {int(signum)}}}}}"

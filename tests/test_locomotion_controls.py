@@ -17,6 +17,7 @@ def test_survival_reward_is_one_per_step():
     assert torch.equal(locomotion.SurvivalReward().reward(td), torch.ones(4, 5))
 
 
+@pytest.mark.slow  # kept out of the default suite for its time; `pytest -m slow` runs it
 def test_control_row_runs_from_the_bc_warm_start_within_the_budget():
     method = "ppo_alive"  # ppo_true is the same path with reward=None (train_ppo on the env's reward, tested in test_ppo*)
     rec = locomotion.run_one("hopper", method, 0, settings=locomotion.QUICK)
@@ -60,6 +61,28 @@ def test_cli_from_scratch_passes_warm_start_none(monkeypatch, tmp_path):
     assert seen["settings"] == locomotion.QUICK  # the BC warm start stays the default
 
 
+class _Stop(Exception):
+    pass
+
+
+def test_tuned_gail_row_hands_gail_its_declared_discriminator_settings(monkeypatch):
+    """The settings reach reirl_torch.baselines.gail.gail (stopped there: the runs are the slow test below)."""
+    from reirl_torch.baselines import gail as gail_module
+
+    seen: list[dict] = []
+
+    def spy(*args, **kw):
+        seen.append({k: kw.get(k) for k in ("disc_steps", "grad_penalty")})
+        raise _Stop
+
+    monkeypatch.setattr(gail_module, "gail", spy)
+    for method in ("gail", "gail_tuned"):
+        with pytest.raises(_Stop):
+            locomotion.run_one("hopper", method, 0, settings=locomotion.QUICK)
+    assert seen == [{"disc_steps": None, "grad_penalty": None}, locomotion.HOPPER["gail_tuned"]]
+
+
+@pytest.mark.slow  # kept out of the default suite for its time; `pytest -m slow` runs it
 def test_tuned_gail_row_passes_its_declared_discriminator_settings(monkeypatch):
     from reirl_torch.baselines import gail as gail_module
 

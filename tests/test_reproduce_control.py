@@ -83,6 +83,7 @@ def test_shipped_checkpoint_rebuilds_the_recipe_reward(task):
     assert per_step(demos) > per_step(samples)
 
 
+@pytest.mark.slow  # kept out of the default suite for its time; `pytest -m slow` runs it
 def test_adaptive_record_counts_every_env_step():
     """The reirl_adaptive row (Lightning DataModule rounds + final PPO), tiny budget: record shape, finite
     mixture weights, and env steps = uniform samples + every round's PPO frames and samples + final PPO.
@@ -107,6 +108,7 @@ def test_adaptive_record_counts_every_env_step():
     assert rec["curve"][0]["env_steps"] == u_steps + fit["rounds"][0]["ppo_frames"]
 
 
+@pytest.mark.slow  # kept out of the default suite for its time; `pytest -m slow` runs it
 def test_bc_sampler_record_counts_its_samples_and_starts_ppo_fresh():
     """The reirl_bc row: uniform round 0 + one round of BC episodes (mixture weights), no PPO rounds, tiny."""
     tiny = {"num_samples": 12, "eval_episodes": 2, "bc_epochs": 3,

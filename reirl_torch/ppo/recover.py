@@ -641,11 +641,9 @@ def initial_actor(ckpt_path: str | os.PathLike, init_policy: str | os.PathLike |
                 else check_local_path(init_policy, "init_policy"))
         return load_policy(path, log_prob_key=keys.PPO_LOG_PROB)[0]
     from reirl_torch.adaptive import ppo_round_actor
+    from reirl_torch.checkpoints import read_checkpoint
 
-    try:
-        ckpt = torch.load(check_local_path(ckpt_path), map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - a corrupt file is reported with its path
-        raise ValueError(f"init_policy={INIT_POLICY_LAST_ROUND!r}: cannot read checkpoint {ckpt_path}: {e}") from None
+    ckpt = read_checkpoint(ckpt_path)
     states = [st for value in ckpt.values() if isinstance(value, dict) and isinstance(value.get("round_states"), list)
               for st in value["round_states"] if isinstance(st, dict) and st.get("trainer") == "ppo" and "weights" in st]
     if not states:
