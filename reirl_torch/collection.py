@@ -280,10 +280,9 @@ def collect_episodes(
     """
     if num_trajectories < 1 or horizon < 1:
         raise ValueError(f"num_trajectories and horizon must be >= 1, got {num_trajectories} and {horizon}.")
-    from reirl_torch.data import HORIZON_HANDLING
+    from reirl_torch.data import check_horizon_handling
 
-    if horizon_handling not in HORIZON_HANDLING:
-        raise ValueError(f"collect_episodes: horizon_handling must be one of {HORIZON_HANDLING}, got {horizon_handling!r}.")
+    check_horizon_handling(horizon_handling, "collect_episodes")
     env = env_fn()
     has_step = keys.STEP_COUNT in env.observation_spec.keys(True, True)
     counter_key = _HORIZON_KEY if has_step else keys.STEP_COUNT

@@ -36,7 +36,7 @@ from reirl_torch.objectives.functional import (
     mixture_log_importance_weights,
 )
 
-__all__ = ["Trajectories", "HORIZON_HANDLING", "load_demonstrations", "save_demonstrations", "check_memmap_folder"]
+__all__ = ["Trajectories", "HORIZON_HANDLING", "check_horizon_handling", "load_demonstrations", "save_demonstrations", "check_memmap_folder"]
 
 HORIZON_HANDLING = ("pad", "absorbing")
 """How an episode that ends before the fixed horizon T is completed (``Trajectories.from_sequence``,
@@ -53,6 +53,14 @@ HORIZON_HANDLING = ("pad", "absorbing")
   features are 0 there). The indicator's weight is learned like any other, so whether ending early is
   good or bad is the fit's answer, not the padding's.
 """
+
+
+def check_horizon_handling(value: str, where: str = "horizon_handling") -> str:
+    """``value`` if it is one of :data:`HORIZON_HANDLING`; else a ValueError naming it and the choices."""
+    if value not in HORIZON_HANDLING:
+        raise ValueError(f"{where}: horizon_handling must be one of {HORIZON_HANDLING}, got {value!r}.")
+    return value
+
 
 _LOG_PROB_KEYS = (keys.SAMPLING_LOG_PROB, keys.BASELINE_LOG_PROB, keys.COMPONENT_LOG_PROBS)
 
@@ -462,8 +470,7 @@ class Trajectories:
         then completes the episodes that ended early with absorbing steps instead (:meth:`to_absorbing`), to
         ``horizon`` steps (default: the longest).
         """
-        if horizon_handling not in HORIZON_HANDLING:
-            raise ValueError(f"horizon_handling must be one of {HORIZON_HANDLING}, got {horizon_handling!r}.")
+        check_horizon_handling(horizon_handling, "Trajectories.from_sequence")
         if horizon_handling == "absorbing":
             return cls.from_sequence(trajectories, pad=True).to_absorbing(horizon)
         if horizon is not None:

@@ -222,10 +222,9 @@ class REIRLDataModule(L.LightningDataModule):
                 raise ValueError(f"{name} must be >= 1, got {value}.")
         if resample_every < 0:
             raise ValueError(f"resample_every must be >= 0 (0 = no adaptive rounds), got {resample_every}.")
-        from reirl_torch.data import HORIZON_HANDLING
+        from reirl_torch.data import check_horizon_handling
 
-        if horizon_handling not in HORIZON_HANDLING:
-            raise ValueError(f"horizon_handling must be one of {HORIZON_HANDLING}, got {horizon_handling!r}.")
+        check_horizon_handling(horizon_handling, "REIRLDataModule")
         if segment_length is not None:
             if int(segment_length) < 1:
                 raise ValueError(f"segment_length must be >= 1 (steps per segment) or None, got {segment_length}.")
