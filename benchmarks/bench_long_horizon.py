@@ -170,6 +170,17 @@ def env_settings(env: str) -> dict[str, Any]:
     return {**SETTINGS, "env": env}
 
 
+def demo_split(seed: int, env: str = "hopper") -> tuple[Any, torch.Tensor, torch.Tensor]:
+    """The env's demonstrations and the seed's split: ``(demos, fit_index, held_out_index)``."""
+    from reirl_torch.data import Trajectories
+    from reirl_torch.seeding import derive
+
+    demos = Trajectories.load(_file(ENV_FILES[env]["demos"]))
+    perm = torch.randperm(len(demos), generator=torch.Generator().manual_seed(derive(seed, 1)))
+    n = SETTINGS["num_demos_fit"]
+    return demos, perm[:n].sort().values, perm[n:].sort().values
+
+
 def seed_data(seed: int, env: str = "hopper") -> dict[str, Any]:
     """Demonstration split, samples of every component (pooled with per-step log-probs), evaluation states."""
     from reirl_torch import envs, keys
@@ -181,9 +192,7 @@ def seed_data(seed: int, env: str = "hopper") -> dict[str, Any]:
 
     H = SETTINGS["horizon"]
     files = ENV_FILES[env]
-    demos = Trajectories.load(_file(files["demos"]))
-    perm = torch.randperm(len(demos), generator=torch.Generator().manual_seed(derive(seed, 1)))
-    fit_idx, held_idx = perm[: SETTINGS["num_demos_fit"]].sort().values, perm[SETTINGS["num_demos_fit"]:].sort().values
+    demos, fit_idx, held_idx = demo_split(seed, env)
     bc, _ = load_policy(_file(files["bc"]), log_prob_key=keys.SAMPLING_LOG_PROB)
     env_fn = functools.partial(envs.make, env, batch_size=[25])
     uniform = UniformActionPolicy(env_fn().action_spec, batch_dims=1)
@@ -586,6 +595,45 @@ def run_recover(env: str = "hopper") -> list[dict]:
     )
 
 
+GAIL_SCRATCH: dict[str, Any] = {"frames": 500_000, "ppo_variant": "normalized", "eval_episodes": 10,
+                                "disc_steps": 10, "grad_penalty": 10.0}
+"""Tuned GAIL from scratch (the baseline of the ``reirl_frozen`` row; declared before its runs): per env and seed, GAIL
+(``reirl_torch.baselines.gail``) from the seed's 10 fit demonstrations (the f_hat demonstrations of
+:func:`demo_split`), for :data:`RECOVER`'s 500k env steps, with exactly ``bench_ppo_mujoco.py``'s ``normalized`` PPO,
+seeds and evaluation, so GAIL, the frozen learned reward and the true reward differ only in the reward PPO trains
+on. The tuning is the locomotion reproduction's ``gail_tuned``, chosen there before these runs: 10 discriminator
+updates per PPO batch (one per 2048 frames is too few for the discriminator to keep up) and WGAN-GP's gradient
+penalty at its published lambda = 10. The return normalization of the PPO preset scales GAIL's reward
+``-ln(1 - D)`` like any other."""
+
+
+def run_gail(env: str = "hopper") -> list[dict]:
+    """:data:`GAIL_SCRATCH` for ``env`` and seeds :data:`SEEDS`, into ``long_horizon/gail_<env>.json`` (resumable)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_ppo_mujoco
+
+    from reirl_torch.reproduce import harness
+
+    torch.set_num_threads(1)
+    cfg = GAIL_SCRATCH
+
+    def one(seed: int) -> dict:
+        demos, fit_idx, _ = demo_split(seed, env)
+        rec = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"], gail_demos=demos[fit_idx],
+                                       gail_kwargs={"disc_steps": cfg["disc_steps"], "grad_penalty": cfg["grad_penalty"]})
+        ref = _reference_returns(env, seed, cfg["eval_episodes"])
+        return {**rec, "status": "ok", "row": "gail_tuned", "demo_fit_index": fit_idx.tolist(), "reference": ref,
+                "final_normalized": _normalized(rec["final"], ref),
+                "curve_normalized": [_normalized(c["return"], ref) for c in rec["curve"]]}
+
+    return harness.run_grid(
+        list(SEEDS), one, OUT.parent / f"gail_{env}.json", key_of=lambda r: r["seed"],
+        summarize=lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]},
+        header={"gail": cfg, "settings": env_settings(env)},
+        on_record=lambda k, r: print(f"[long_horizon] gail {env} seed {k}: {r['final']:.1f} ({r['wall_time_s']} s)", flush=True),
+    )
+
+
 def recover_summary() -> str:
     """Per env and seed: the frozen reward's PPO against PPO on the true reward at the same frames (true return,
     and normalized: 0 = uniform policy, 1 = expert, on the seed's own evaluation episodes), with wall times."""
@@ -676,6 +724,8 @@ if __name__ == "__main__":
         print(json.dumps(make_halfcheetah_data(), indent=1))
     elif "--recover" in sys.argv:
         run_recover(ENV)
+    elif "--gail" in sys.argv:
+        run_gail(ENV)
     elif "--recover-summary" in sys.argv:
         print(recover_summary())
     elif "--iterated" in sys.argv:
