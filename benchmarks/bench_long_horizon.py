@@ -564,8 +564,21 @@ def ppo_reward(theta: torch.Tensor, base: Any) -> Any:
     return LinearReward(base, theta_ppo.to(torch.get_default_dtype()))
 
 
-def run_recover(env: str = "hopper") -> list[dict]:
-    """:data:`RECOVER` for ``env`` and seeds :data:`SEEDS`, into ``long_horizon/recover_<env>.json`` (resumable)."""
+RECOVER_PRIOR: dict[str, Any] = {**RECOVER, "l2": 1.0}
+"""The ``reirl_frozen`` row again, from the l2 = 1 fit of the same row (declared after the l2 = 0 runs had been seen,
+before its own). The reason is a property of the l2 = 0 fit, not its PPO result: on Hopper its optimum is not
+attained. f_hat lies on the boundary of the sampled hull (every expert segment lives: its constant count is the
+sampled maximum, 20, and its absorbing count the minimum, 0; the relative-interior LP of ``fit_diagnostics`` gives
+t* = 0), so the dual's supremum is approached only as theta_1 - theta_abs -> infinity, and its 16.9 nats per step of
+survival are where L-BFGS met the 1e-6 tolerance, not a quantity of the data. l2 = 1 is the project's default prior,
+the smallest change in the ablation that makes the maximizer finite; its fits were in the ablation before any PPO
+run. The final actors are saved (``long_horizon/policies/``)."""
+
+
+def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
+    """:data:`RECOVER` (or ``cfg``, e.g. :data:`RECOVER_PRIOR`) for ``env`` and seeds :data:`SEEDS`, into
+    ``long_horizon/recover_<env>.json`` (``recover_<env>_l2_<l2>.json`` for another l2; resumable)."""
+    cfg = cfg or RECOVER
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_ppo_mujoco
 
@@ -576,21 +589,22 @@ def run_recover(env: str = "hopper") -> list[dict]:
     torch.set_num_threads(1)
 
     def one(seed: int) -> dict:
-        fit = next((r for r in fits if r["row"] == RECOVER["row"] and r["l2"] == RECOVER["l2"] and r["seed"] == seed), None)
+        fit = next((r for r in fits if r["row"] == cfg["row"] and r["l2"] == cfg["l2"] and r["seed"] == seed), None)
         if fit is None or fit["status"] != "ok" or not fit.get("converged", False):
             return {"env": env, "seed": seed, "status": "no fit" if fit is None else f"failed fit ({fit['status']})"}
-        rec = bench_ppo_mujoco.run_one(env, RECOVER["ppo_variant"], seed, RECOVER["frames"],
+        policy_dir = OUT.parent / "policies" / f"recover_l2_{cfg['l2']:g}"
+        rec = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"], policy_dir,
                                        reward=ppo_reward(torch.tensor(fit["theta"]), base))
-        ref = _reference_returns(env, seed, RECOVER["eval_episodes"])
-        return {**rec, "status": "ok", "row": RECOVER["row"], "l2": RECOVER["l2"], "reference": ref,
+        ref = _reference_returns(env, seed, cfg["eval_episodes"])
+        return {**rec, "status": "ok", "row": cfg["row"], "l2": cfg["l2"], "reference": ref,
                 "final_normalized": _normalized(rec["final"], ref),
                 "curve_normalized": [_normalized(c["return"], ref) for c in rec["curve"]]}
 
-    out = OUT.parent / f"recover_{env}.json"
+    out = OUT.parent / (f"recover_{env}.json" if cfg["l2"] == RECOVER["l2"] else f"recover_{env}_l2_{cfg['l2']:g}.json")
     return harness.run_grid(
         list(SEEDS), one, out, key_of=lambda r: r["seed"],
         summarize=lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]},
-        header={"recover": RECOVER, "settings": env_settings(env)},
+        header={"recover": cfg, "settings": env_settings(env)},
         on_record=lambda k, r: print(f"[long_horizon] recover {env} seed {k}: {r.get('final', r['status'])}", flush=True),
     )
 
@@ -724,6 +738,8 @@ if __name__ == "__main__":
         print(json.dumps(make_halfcheetah_data(), indent=1))
     elif "--recover" in sys.argv:
         run_recover(ENV)
+    elif "--recover-prior" in sys.argv:
+        run_recover(ENV, RECOVER_PRIOR)
     elif "--gail" in sys.argv:
         run_gail(ENV)
     elif "--recover-summary" in sys.argv:
