@@ -228,7 +228,7 @@ class FitResult:
 
     @property
     def status(self) -> str:
-        """``"ok"``, ``"unbounded"`` or ``"unconverged"`` (:attr:`FitDiagnostics.status`)."""
+        """``"ok"``, ``"unbounded"``, ``"unattained"`` or ``"unconverged"`` (:attr:`FitDiagnostics.status`)."""
         return self.diagnostics.status if self.diagnostics is not None else ("ok" if self.converged else "unconverged")
 
 

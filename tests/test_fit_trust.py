@@ -3,6 +3,7 @@ the counts, the held-out selection of l2, and failed fits marked as failed in re
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import warnings
 
@@ -10,7 +11,13 @@ import pytest
 import torch
 
 from reirl_torch.fit import fit_reirl
-from reirl_torch.objectives.diagnostics import RESIDUAL_TOL, fit_diagnostics, hull_meets_epsilon_box
+from reirl_torch.objectives.diagnostics import (
+    INTERIOR_TOL,
+    RESIDUAL_TOL,
+    fit_diagnostics,
+    hull_meets_epsilon_box,
+    hull_relative_interior_margin,
+)
 from reirl_torch.objectives.functional import negative_dual, optimality_residual
 from reirl_torch.selection import select_regularization
 
@@ -46,6 +53,50 @@ def test_unbounded_dual_is_detected_exactly_and_said_so():
     # with l2 > 0 the same data give a bounded, converged fit (the prior bounds it; the data alone do not)
     reg = fit_reirl(fe, F, l2=1.0)
     assert reg.status == "ok" and reg.diagnostics.bounded and reg.diagnostics.hull_feasible is False
+
+
+# ------------------------------------------------------------------------------------------- attained
+def test_f_hat_on_the_hull_boundary_is_bounded_but_unattained_and_said_so():
+    """A feature whose expert count is its smallest sampled count (an expert that never dies, samplers that do):
+    g(theta) is bounded but rises toward its supremum only as theta runs off along the face's normal, so L-BFGS stops
+    wherever its tolerance is met. The relative-interior LP says so; a prior or an interior f_hat makes it a result."""
+    F = torch.tensor([[0.0, 0.0], [0.0, 1.0], [1.0, 0.0], [1.0, 1.0]], dtype=D)  # feature 0: "died", 0 or 1
+    fe = torch.tensor([0.0, 0.5], dtype=D)  # the expert never dies
+    d = torch.tensor([-1.0, 0.0], dtype=D)
+    g = [-float(negative_dual(t * d, fe, F)) for t in (1.0, 10.0, 30.0)]
+    assert g[0] < g[1] < g[2] < math.log(2) and math.log(2) - g[2] < 1e-12  # rising to its finite sup, ln(4 / 2)
+    assert hull_meets_epsilon_box(fe, F) and hull_relative_interior_margin(fe, F) <= INTERIOR_TOL
+    with pytest.warns(RuntimeWarning, match="maximum is not attained.*boundary of the convex hull"):
+        res = fit_reirl(fe, F, l2=0.0)
+    assert res.diagnostics.bounded and res.diagnostics.attained is False and res.status == "unattained"
+    assert not res.diagnostics.trusted and float(-res.theta[0]) > 5  # theta_0 is where the tolerance was met
+    # the fitted theta_0 follows the tolerance, not the data: the verdict does not
+    loose = fit_reirl(fe, F, l2=0.0, tol=1e-3, warn=False)
+    assert loose.status == "unattained" and float(-loose.theta[0]) < float(-res.theta[0]) - 3
+    assert fit_reirl(fe, F, l2=1.0, warn=False).status == "ok"
+    inside = fit_reirl(torch.tensor([0.2, 0.5], dtype=D), F, l2=0.0, warn=False)
+    assert inside.status == "ok" and inside.diagnostics.attained is True
+
+
+@pytest.mark.parametrize("unit", [1e-8, 1.0, 1e8])
+def test_relative_interior_margin_is_unit_free_and_ignores_zero_weights_and_duplicates(unit):
+    F = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]], dtype=D) * unit
+    centroid = torch.tensor([1 / 3, 1 / 3], dtype=D) * unit
+    assert hull_relative_interior_margin(centroid, F) == pytest.approx(1.0, abs=1e-6)  # 3 distinct points
+    assert hull_relative_interior_margin(torch.tensor([0.5, 0.0], dtype=D) * unit, F) <= INTERIOR_TOL  # an edge
+    assert hull_relative_interior_margin(torch.tensor([0.3, 0.3], dtype=D) * unit, F) > 0.5
+    lw = torch.tensor([0.0, 0.0, -math.inf, -math.inf], dtype=D)  # only the first edge has weight > 0
+    assert hull_relative_interior_margin(torch.tensor([0.5, 0.0], dtype=D) * unit, F, lw) == pytest.approx(1.0, abs=1e-6)
+    assert hull_relative_interior_margin(torch.tensor([2.0, 0.0], dtype=D) * unit, F) == -math.inf  # outside
+
+
+def test_epsilon_box_reaching_inside_the_hull_is_attained_and_a_box_on_its_boundary_is_undecided():
+    F = torch.tensor([[0.0, 0.0], [0.0, 1.0], [1.0, 0.0], [1.0, 1.0]], dtype=D)
+    fe = torch.tensor([0.0, 0.5], dtype=D)
+    d = fit_diagnostics(torch.zeros(2, dtype=D), fe, F, epsilon=0.1)
+    assert d.bounded and d.attained is True  # the box reaches x = 0.1, inside
+    d = fit_diagnostics(torch.zeros(2, dtype=D), fe, F, epsilon=torch.tensor([0.0, 0.1], dtype=D))
+    assert d.bounded and d.attained is None  # the LP is only sufficient with epsilon > 0: not decided, not refused
 
 
 def test_hull_test_falls_back_to_interior_point_when_the_simplex_does_not_decide(monkeypatch):
@@ -280,7 +331,15 @@ def test_module_stops_on_the_residual_and_stores_diagnostics_and_selection(tmp_p
     trainer.save_checkpoint(path)
     back = load_reirl_checkpoint(path)
     assert back.selection == module.selection and back.loss.l2 == module.loss.l2
-    assert back.fit_diagnostics == d
+    assert back.fit_diagnostics == d and d.attained is True  # l2 > 0: a finite maximizer
+    # a checkpoint written before the diagnostics had ``attained`` still restores them (the field stays undecided)
+    from reirl_torch.lightning import DIAGNOSTICS_KEY
+
+    ckpt = torch.load(path, weights_only=False)
+    del ckpt[DIAGNOSTICS_KEY]["attained"]
+    torch.save(ckpt, tmp_path / "old.ckpt")
+    old = load_reirl_checkpoint(tmp_path / "old.ckpt")
+    assert old.fit_diagnostics == dataclasses.replace(d, attained=None)
 
 
 def test_bilevel_fit_keeps_theta_exactly_optimal_for_the_learned_features(tmp_path):

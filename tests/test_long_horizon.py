@@ -14,7 +14,7 @@ from reirl_torch.data import Trajectories
 from reirl_torch.features import AbsorbingFeatures, LinearFeatures, TimeGaussianFeatures
 from reirl_torch.fit import fit_reirl
 from reirl_torch.objectives import mixture_log_importance_weights, negative_dual
-from reirl_torch.objectives.diagnostics import hull_meets_epsilon_box
+from reirl_torch.objectives.diagnostics import INTERIOR_TOL, hull_meets_epsilon_box, hull_relative_interior_margin
 
 OBS = (keys.NEXT, keys.OBSERVATION)
 
@@ -255,7 +255,9 @@ def test_mixture_components_zero_on_absorbing_steps_and_segment_weights():
 
 def test_demonstrations_among_the_samples_put_f_hat_inside_the_hull():
     """Samples that never reach the expert's states leave f_hat outside their hull (unbounded dual); the
-    demonstrations as one more component, with a known proposal density, bound it without l2."""
+    demonstrations as one more component, with a known proposal density, bound it without l2. The maximum is
+    still not attained: only the demonstrations live all 4 steps, so f_hat's absorbing count (0) is the sampled
+    minimum, on the hull's boundary, and theta_abs runs off to -infinity; a prior (l2 > 0) makes it a result."""
     samples = Trajectories.from_sequence([episode([0.0, 0.1]), episode([0.2, -0.1, 0.0])], pad=True,
                                          horizon_handling="absorbing", horizon=4)
     demos = Trajectories.from_sequence([episode([2.0, 2.5, 2.0, 2.2]), episode([2.1, 2.4, 1.9, 2.3])], pad=True,
@@ -272,7 +274,10 @@ def test_demonstrations_among_the_samples_put_f_hat_inside_the_hull():
     lw = pooled.mixture_log_importance_weights(sizes)
     assert hull_meets_epsilon_box(f_hat, F, lw)
     res = fit_reirl(f_hat, F, lw, l2=0.0, warn=False)
-    assert res.status == "ok"
+    assert res.diagnostics.bounded and res.diagnostics.attained is False and res.status == "unattained"
+    assert hull_relative_interior_margin(f_hat, F, lw) <= INTERIOR_TOL
+    prior = fit_reirl(f_hat, F, lw, l2=1.0, warn=False)
+    assert prior.status == "ok" and prior.diagnostics.attained is True
 
 
 # ------------------------------------------------------------------ the DataModule option

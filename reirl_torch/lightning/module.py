@@ -11,6 +11,8 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
+
 import inspect
 import math
 import warnings
@@ -695,7 +697,8 @@ def load_reirl_checkpoint(
     diag = ckpt.get(DIAGNOSTICS_KEY)
     if isinstance(diag, dict):
         fields = {k: diag[k] for k in FitDiagnostics.__dataclass_fields__ if k in diag}
-        if len(fields) == len(FitDiagnostics.__dataclass_fields__):
+        required = [k for k, f in FitDiagnostics.__dataclass_fields__.items() if f.default is dataclasses.MISSING]
+        if all(k in fields for k in required):  # a checkpoint written before a field was added keeps its default
             module.fit_diagnostics = FitDiagnostics(**fields)
     module.eval()
     return module

@@ -9,6 +9,13 @@ One function, :func:`fit_diagnostics`, is called by :func:`reirl_torch.fit.fit_r
   exactly by a linear feasibility problem (:func:`hull_meets_epsilon_box`, HiGHS), never by watching
   ``|theta|``. With ``l2 > 0`` the dual is always bounded (``hull_feasible`` still says whether the data
   alone bound it).
+* ``attained``: the bounded dual's supremum is reached at a finite theta. With ``l2 > 0`` always. With
+  ``l2 = 0`` and ``epsilon = 0`` if and only if f_hat lies in the *relative interior* of that hull (some
+  ``lambda_j > 0`` for every distinct sampled count); on the hull's boundary (e.g. an expert that never reaches
+  a state every sampler reaches sometimes: f_hat_i equals the sampled minimum) the supremum is approached only
+  as ``|theta| -> infinity`` along the face's normal, so the fitted theta is wherever the optimizer met its
+  tolerance, not a quantity of the data. Decided by a second LP (:func:`hull_relative_interior_margin`). With
+  ``epsilon > 0`` the same LP is a sufficient test only, and ``attained`` is None where it does not pass.
 * ``optimality_residual``: Eq. (7)'s violation at theta in the counts' own unit
   (:func:`~reirl_torch.objectives.functional.optimality_residual` with ``relative=True``), and
   ``converged``: that residual is ``<= tolerance`` (:data:`RESIDUAL_TOL` by default).
@@ -37,14 +44,15 @@ from reirl_torch.objectives.functional import (
     optimality_residual,
 )
 
-__all__ = ["RESIDUAL_TOL", "FitDiagnostics", "fit_diagnostics", "hull_meets_epsilon_box", "HULL_LP_TIME_LIMIT", "FIT_STATUSES"]
+__all__ = ["RESIDUAL_TOL", "FitDiagnostics", "fit_diagnostics", "hull_meets_epsilon_box", "hull_relative_interior_margin",
+           "INTERIOR_TOL", "HULL_LP_TIME_LIMIT", "FIT_STATUSES"]
 
 RESIDUAL_TOL = 1e-6
 """Default tolerance on the relative Eq. (7) residual (``optimality_residual / count_scale``): a fit is
 ``converged`` when its residual is at most this. 1e-6 of the counts' unit is far below any sampling
 error of ``f_hat`` (which is ``O(1/sqrt(n))`` of it) and reachable in float64 by L-BFGS/FISTA."""
 
-FIT_STATUSES = ("ok", "unbounded", "unconverged")
+FIT_STATUSES = ("ok", "unbounded", "unattained", "unconverged")
 """``FitDiagnostics.status``: a record whose status is not ``"ok"`` is a failed fit, not a result."""
 
 
@@ -56,6 +64,8 @@ class FitDiagnostics:
         bounded: the dual (with its l2 term) is bounded above; None when not tested (sharded samples).
         hull_feasible: the epsilon-box around f_hat meets the hull of the counts with w_j > 0 (the data alone
             bound the dual); None when not tested.
+        attained: the dual's supremum is reached at a finite theta (True whenever ``l2 > 0``); False when
+            f_hat lies on the boundary of the sampled hull (``l2 = epsilon = 0``); None when not decided.
         optimality_residual: Eq. (7) residual divided by ``count_scale`` (scale-invariant).
         tolerance: the tolerance ``converged`` was decided with.
         converged: ``optimality_residual <= tolerance``.
@@ -74,12 +84,16 @@ class FitDiagnostics:
     max_weight: float
     num_samples: int
     theta_norm: float
+    attained: bool | None = None
 
     @property
     def status(self) -> str:
-        """``"unbounded"`` (bounded is False), else ``"unconverged"`` (not converged), else ``"ok"``."""
+        """``"unbounded"`` (bounded is False), else ``"unattained"`` (attained is False), else ``"unconverged"``
+        (not converged), else ``"ok"``."""
         if self.bounded is False:
             return "unbounded"
+        if self.attained is False:
+            return "unattained"
         return "ok" if self.converged else "unconverged"
 
     @property
@@ -99,6 +113,16 @@ class FitDiagnostics:
                 f"convex hull of the {self.num_samples} sampled counts (exact LP test), so g(theta) grows without "
                 "limit and theta is not a result. Change one of: l2 > 0 (or regularization='auto'), more samples "
                 "(or samples closer to the expert), a larger epsilon, or fewer features than samples."
+            )
+        if self.status == "unattained":
+            return (
+                "the RE-IRL dual is bounded but its maximum is not attained: the expert's counts f_hat lie on the "
+                f"boundary of the convex hull of the {self.num_samples} sampled counts (exact LP test of the relative "
+                "interior), e.g. a feature whose expert count equals its smallest or largest sampled count. g(theta) "
+                "then rises toward its supremum only as |theta| -> infinity, so theta is where the optimizer met its "
+                "tolerance, not a result. Change one of: l2 > 0 (or regularization='auto'), epsilon > 0, samples on "
+                "both sides of f_hat in that feature (a sampler that does what the expert never does and one that does "
+                "it less), or drop the feature."
             )
         if self.status == "unconverged":
             return (
@@ -164,6 +188,67 @@ def hull_meets_epsilon_box(
                        "report this with the counts' shape " f"{tuple(F.shape)}.")
 
 
+INTERIOR_TOL = 1e-6
+"""f_hat is in the hull's relative interior when :func:`hull_relative_interior_margin` exceeds this: the margin is
+``m * min_j lambda_j`` of the best representation, about f_hat's distance to the boundary in the counts' unit, so a
+point nearer the boundary than the fit's residual tolerance (:data:`RESIDUAL_TOL`) counts as on it."""
+
+
+def hull_relative_interior_margin(
+    expert_counts: torch.Tensor,
+    sample_counts: torch.Tensor,
+    log_weights: torch.Tensor | None = None,
+    epsilon: float | torch.Tensor = 0.0,
+) -> float:
+    """How far inside the sampled hull f_hat's epsilon box reaches: ``m * max min_j lambda_j`` (0 on the boundary).
+
+    The LP ``max t`` over ``lambda_j = t + mu_j`` (``mu >= 0``, ``sum lambda = 1``) with ``|f_hat - sum_j lambda_j
+    f_j| <= eps``, over the ``m`` distinct count vectors with ``w_j > 0``, on counts centred at f_hat and divided by
+    :func:`count_scale`. A point of a finite set's hull is in its relative interior if and only if some convex
+    combination with every coefficient > 0 gives it; with ``epsilon = 0`` and ``l2 = 0`` this is exactly when the
+    dual's maximum is attained (the exponential family's mean-value condition). Returns ``-inf`` when the box misses
+    the hull (the dual is unbounded) and at most 1 (f_hat the centroid of all m points).
+
+    Example:
+        >>> F = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
+        >>> round(hull_relative_interior_margin(torch.tensor([1 / 3, 1 / 3]), F), 6)  # the centroid
+        1.0
+        >>> hull_relative_interior_margin(torch.tensor([0.5, 0.0]), F)  # on an edge
+        0.0
+    """
+    import numpy as np
+    from scipy.optimize import linprog
+
+    fe = expert_counts.detach().to(torch.float64).cpu()
+    F = sample_counts.detach().to(torch.float64).cpu()
+    if log_weights is not None:
+        F = F[log_weights.detach().cpu() > float("-inf")]
+    if F.shape[0] == 0:
+        return float("-inf")
+    scale = count_scale(fe, F)
+    D = torch.unique((F - fe) / scale, dim=0).numpy()  # [m, k]
+    eps = (torch.as_tensor(epsilon, dtype=torch.float64).expand(fe.shape) / scale).numpy()
+    m, k = D.shape
+    # variables [mu (m), t]; D^T lambda = D^T mu + t D^T 1
+    col = D.sum(0)[:, None]
+    A_ub = np.vstack([np.hstack([D.T, col]), np.hstack([-D.T, -col])])
+    b_ub = np.concatenate([eps, eps])
+    A_eq = np.hstack([np.ones((1, m)), np.full((1, 1), float(m))])
+    c = np.zeros(m + 1)
+    c[-1] = -1.0
+    lp = {"A_ub": A_ub, "b_ub": b_ub, "A_eq": A_eq, "b_eq": np.ones(1), "bounds": [(0, None)] * m + [(0, None)]}
+    opts = {"time_limit": HULL_LP_TIME_LIMIT, "primal_feasibility_tolerance": 1e-10}
+    res = linprog(c, method="highs", options=opts, **lp)
+    if res.status == 1:
+        res = linprog(c, method="highs-ipm", options=opts, **lp)
+    if res.status == 2:
+        return float("-inf")
+    if res.status == 0:
+        return float(m * -res.fun)
+    raise RuntimeError(f"hull_relative_interior_margin: the LP solver did not decide ({res.message}); report this with "
+                       f"the counts' shape {tuple(F.shape)}.")
+
+
 def fit_diagnostics(
     theta: torch.Tensor,
     expert_counts: torch.Tensor,
@@ -212,7 +297,17 @@ def fit_diagnostics(
     if feasible is None and test_bounded and (hull_test or not l2 > 0):
         feasible = hull_meets_epsilon_box(fe, fs, lw, epsilon)
     bounded = None if not test_bounded else (True if l2 > 0 else bool(feasible))
+    attained = None
+    if l2 > 0:
+        attained = True
+    elif bounded is False:
+        attained = False
+    elif bounded:  # l2 = 0: is f_hat (its epsilon box) in the relative interior of the hull?
+        inside = hull_relative_interior_margin(fe, fs, lw, epsilon) > INTERIOR_TOL
+        exact = not bool((torch.as_tensor(epsilon, dtype=torch.float64) > 0).any())
+        attained = True if inside else (False if exact else None)
     return FitDiagnostics(
+        attained=attained,
         bounded=bounded,
         hull_feasible=feasible,
         optimality_residual=residual if math.isfinite(residual) else float("inf"),
