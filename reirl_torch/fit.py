@@ -288,7 +288,7 @@ def fit_reirl(
     which leaves the dual's value unchanged and makes the fit scale-invariant: counts x 1e20 or x 1e-8 give
     the same theta up to that factor and the same verdict. Every result carries
     :func:`~reirl_torch.objectives.diagnostics.fit_diagnostics` (``bounded`` by an exact LP test,
-    ``optimality_residual``, ``tilted_ess``, ``max_weight``); an unbounded or unconverged fit warns, saying what
+    ``optimality_residual``, ``tilted_ess``, ``max_weight``); an unbounded, unattained or unconverged fit warns, saying what
     to change. An unbounded dual (``l2 = 0`` and ``f_hat``'s epsilon box outside the sampled hull) is
     detected before any step: theta is then ``theta_init`` (zeros), ``status == "unbounded"``, and it is not a result.
 

@@ -20,7 +20,7 @@ samples. :func:`select_regularization` applies the declared rule:
    fold-wise difference to the best setting (paired: every setting is scored on the same folds, so the
    fold-to-fold spread they share cancels); with unpaired errors the band is so wide that the rule picks
    the most regularized setting whenever the signal is weak (measured on the synthetic task of the tests). A setting any of
-   whose fold fits is unbounded or unconverged is not eligible.
+   whose fold fits is unbounded, unattained or unconverged is not eligible.
 
 The rule needs no true reward and no test start, so it is legitimate in every reproduction.
 

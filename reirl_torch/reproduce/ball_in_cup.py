@@ -20,7 +20,7 @@ whether the search reached the reward of the held-out catch itself).
    the method's own samples:
    ``reirl`` (the paper: Hoeffding epsilon of section 4.1, delta = 0.1, no l2; FISTA);
    ``reirl_auto`` (the same samples; l2 and epsilon scale chosen by the declared held-out-demonstration
-   rule, ``fit_reirl(regularization="auto")``); a fit that is unbounded or unconverged
+   rule, ``fit_reirl(regularization="auto")``); a fit that is unbounded, unattained or unconverged
    (``fit_diagnostics``) is a failed fit: recorded with its status and no success rate;
    ``mmp`` (model-free MMP, :func:`reirl_torch.baselines.mmp_continuous.mmp_policy_search`: cutting-plane
    rounds of an exact hinge solve and a policy search of N new rollouts, until the hinge converges;

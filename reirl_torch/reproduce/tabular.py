@@ -62,7 +62,7 @@ METHODS = ("reirl", "reirl_auto", "maxent", "mmp", "mmp_sarsa", "knn")
 (``fit_reirl(regularization="auto")``, :mod:`reirl_torch.selection`), declared before any run."""
 IRL_METHODS = ("reirl", "reirl_auto", "maxent", "mmp")
 FAILED = "failed"
-"""Table cell of a (method, N) whose every fit failed (unbounded or unconverged: not a result)."""
+"""Table cell of a (method, N) whose every fit failed (unbounded, unattained or unconverged: not a result)."""
 REFERENCES = ("expert", "random")
 METRICS = ("expected_return", "reward_per_step", "steps_to_goal", "offtrack_rate")
 QUICK = {"seeds": 2, "samples": (10, 20), "eval_trials": 100, "mmp_steps": 3, "maxent_iter": 30}
@@ -114,7 +114,7 @@ def _counts(model: TabularModel, trajectories) -> torch.Tensor:
 
 def fit_reirl_record(fit) -> dict[str, Any]:
     """The trust fields of a RE-IRL record from a :class:`reirl_torch.fit.FitResult`: ``status`` (``"ok"``, or
-    ``"unbounded"`` / ``"unconverged"``: a failed fit, left out of every table and mean), ``fit_diagnostics``,
+    ``"unbounded"`` / ``"unattained"`` / ``"unconverged"``: a failed fit, left out of every table and mean), ``fit_diagnostics``,
     the ``l2``/``epsilon`` used and, under ``regularization="auto"``, the ``selection`` table."""
     out = {"status": fit.status, "fit_diagnostics": None if fit.diagnostics is None else fit.diagnostics.as_dict(),
            "l2": fit.l2}
