@@ -609,6 +609,86 @@ def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     )
 
 
+ITERATED_PPO: dict[str, Any] = {"row": "mixU_abs_g1_seg20", "l2": 1.0, "start": "recover_l2_1", "episodes": 25,
+                                "frames": 500_000, "ppo_variant": "normalized", "eval_episodes": 10}
+"""One more step of iterated RE-IRL with an RL projection (guided cost learning's loop; declared before any result of
+:data:`RECOVER_PRIOR`'s PPO runs was seen). The projection of step 0 is :data:`RECOVER_PRIOR`'s PPO run: pi_1 = its
+final actor (``policies/recover_l2_1``), trained from scratch on the l2 = 1 reward theta_1. Step 1 draws 25 episodes of
+pi_1 (its own stochastic policy), adds their 20-step segments to the background samples as one more component of U
+(U = the mixture of every sampler so far, so ln w = 0 on every segment, as in the ``mixU`` rows), and refits theta on
+all of them with the same f_hat, l2 = 1 and tolerance. A sampler that stands on the learned reward puts long-lived,
+slow segments among the samples, which the first fit never saw; the refit must tell them from the expert's by
+something other than survival. theta_2 then trains a fresh PPO from scratch for 500k env steps with the frozen-reward
+row's PPO, seeds and evaluation (a ``reirl_frozen`` row of the second reward); its final actors are saved
+(``policies/iterated_ppo``)."""
+
+
+def run_iterated_ppo(env: str = "hopper") -> list[dict]:
+    """:data:`ITERATED_PPO` for ``env`` and seeds :data:`SEEDS`, into ``long_horizon/iterated_ppo_<env>.json`` (resumable)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_ppo_mujoco
+
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.features import AbsorbingFeatures
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives import effective_sample_size
+    from reirl_torch.ppo import load_policy
+    from reirl_torch.reproduce import harness
+    from reirl_torch.seeding import derive
+
+    torch.set_num_threads(1)
+    cfg, row = ITERATED_PPO, ROWS[ITERATED_PPO["row"]]
+    H, L = SETTINGS["horizon"], row["segment"]
+    base = base_features(env)
+    fm = AbsorbingFeatures(base)
+
+    def one(seed: int) -> dict:
+        t0 = time.perf_counter()
+        data = seed_data(seed, env)
+        with torch.no_grad():
+            f_hat = data["fit_demos"].to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64).mean(0)
+            F0 = data["samples"].to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+        actor, _ = load_policy(OUT.parent / "policies" / cfg["start"] / f"{env}_{cfg['ppo_variant']}_{seed}.pt",
+                               log_prob_key=keys.SAMPLING_LOG_PROB)
+        env_fn = functools.partial(envs.make, env, batch_size=[25])
+        pi1 = collect_episodes(env_fn, actor, cfg["episodes"], H, seed=derive(seed, 500))
+        with torch.no_grad():
+            F1 = pi1.to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+            r_pi1 = base(pi1.td).to(torch.float64)[pi1.lived]
+        F = torch.cat([F0, F1])
+        res = fit_reirl(f_hat, F, None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
+        p = torch.softmax(F @ res.theta, 0)
+        rec: dict[str, Any] = {
+            "env": env, "seed": seed, "row": cfg["row"], "l2": cfg["l2"], "status": res.status,
+            **{f"fit_{k}": v for k, v in res.diagnostics.as_dict().items()}, "iterations": res.iterations,
+            "num_samples": int(F.shape[0]), "num_sampler1": int(F1.shape[0]), "mass_sampler1": float(p[F0.shape[0]:].sum()),
+            "share_sampler1": F1.shape[0] / F.shape[0], "tilted_ess": float(effective_sample_size(F @ res.theta)),
+            "theta_f_spread": float((F @ res.theta).max() - (F @ res.theta).min()),
+            "sampler1_length": float(pi1.lengths.double().mean()),
+            "sampler1_return": float((pi1.td.get((keys.NEXT, keys.REWARD)).reshape(pi1.mask.shape) * pi1.mask).sum(-1).double().mean()),
+            **reward_metrics(res.theta, base, data, True),
+        }
+        rec["reward_sampler1"] = float((r_pi1 @ res.theta[: base.num_features]).mean())
+        rec["fit_wall_s"] = round(time.perf_counter() - t0, 1)
+        if res.status != "ok":
+            return rec
+        run = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"], OUT.parent / "policies" / "iterated_ppo",
+                                       reward=ppo_reward(res.theta, base))
+        ref = _reference_returns(env, seed, cfg["eval_episodes"])
+        rec.update({**{k: v for k, v in run.items() if k not in ("env", "seed")}, "reference": ref,
+                    "final_normalized": _normalized(run["final"], ref),
+                    "curve_normalized": [_normalized(c["return"], ref) for c in run["curve"]]})
+        return rec
+
+    return harness.run_grid(
+        list(SEEDS), one, OUT.parent / f"iterated_ppo_{env}.json", key_of=lambda r: r["seed"],
+        summarize=lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]},
+        header={"iterated_ppo": cfg, "settings": env_settings(env)},
+        on_record=lambda k, r: print(f"[long_horizon] iterated_ppo {env} seed {k}: {r.get('final', r['status'])}", flush=True),
+    )
+
+
 GAIL_SCRATCH: dict[str, Any] = {"frames": 500_000, "ppo_variant": "normalized", "eval_episodes": 10,
                                 "disc_steps": 10, "grad_penalty": 10.0}
 """Tuned GAIL from scratch (the baseline of the ``reirl_frozen`` row; declared before its runs): per env and seed, GAIL
@@ -740,6 +820,8 @@ if __name__ == "__main__":
         run_recover(ENV)
     elif "--recover-prior" in sys.argv:
         run_recover(ENV, RECOVER_PRIOR)
+    elif "--iterated-ppo" in sys.argv:
+        run_iterated_ppo(ENV)
     elif "--gail" in sys.argv:
         run_gail(ENV)
     elif "--recover-summary" in sys.argv:
