@@ -69,3 +69,26 @@ def test_figure_is_saved_and_closed(tmp_path):
     with pytest.raises(RuntimeError), harness.figure(tmp_path / "g.png", 1, panel_size=(2, 2), dpi=50):
         raise RuntimeError("a failed panel")
     assert not (tmp_path / "g.png").exists() and len(plt.get_fignums()) == before
+
+
+def test_iqm_cuts_a_quarter_from_each_end_and_is_the_mean_of_three():
+    assert harness.iqm([1, 2, 3, 4, 5, 6, 7, 100]) == pytest.approx(4.5)
+    assert harness.iqm([0.1, 0.5, 0.9]) == pytest.approx(0.5)  # int(0.75) = 0 cut: 3 seeds give the mean
+    with pytest.raises(ValueError, match="no values"):
+        harness.iqm([])
+
+
+def test_iqm_interval_resamples_within_tasks_and_is_seeded():
+    # stratified: task a always 0, task b always 1 -> every resample pools the same scores, a zero-width interval
+    assert harness.iqm_interval({"a": [0.0, 0.0], "b": [1.0, 1.0]}) == (0.5, 0.5, 0.5)
+    scores = {"hopper": [0.2, 0.9, 0.4], "halfcheetah": [1.1, 0.7, 1.3]}
+    point, low, high = harness.iqm_interval(scores, reps=500, seed=3)
+    assert low <= point <= high and low < high
+    assert point == pytest.approx(harness.iqm([0.2, 0.9, 0.4, 1.1, 0.7, 1.3]))
+    assert (point, low, high) == harness.iqm_interval(scores, reps=500, seed=3)  # the same seed, the same interval
+    # the interval lies within the range a resample can reach
+    assert 0.2 <= low and high <= 1.3
+    with pytest.raises(ValueError, match="at least one score"):
+        harness.iqm_interval({"a": [0.1], "b": []})
+    with pytest.raises(ValueError, match="confidence"):
+        harness.iqm_interval(scores, confidence=1.0)

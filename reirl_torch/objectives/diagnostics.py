@@ -244,7 +244,7 @@ def hull_relative_interior_margin(
     if res.status == 2:
         return float("-inf")
     if res.status == 0:
-        return float(m * -res.fun)
+        return float(m * -res.fun) + 0.0  # t >= 0; + 0.0 turns -0.0 into 0.0
     raise RuntimeError(f"hull_relative_interior_margin: the LP solver did not decide ({res.message}); report this with "
                        f"the counts' shape {tuple(F.shape)}.")
 

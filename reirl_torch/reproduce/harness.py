@@ -54,7 +54,7 @@ from typing import Any
 
 __all__ = [
     "finished_records", "write_records", "write_json", "run_grid", "derive_seed", "mean_std", "group_stats",
-    "markdown_table", "markdown_row", "write_table", "is_result", "figure",
+    "markdown_table", "markdown_row", "write_table", "is_result", "figure", "iqm", "iqm_interval",
 ]
 
 
@@ -102,7 +102,7 @@ def derive_seed(tag: str, base: int, run: int, stream: str, n: int | None = None
 
 
 def is_result(record: dict) -> bool:
-    """Whether a record counts in the tables: a failed fit (``status`` unbounded / unconverged) does not."""
+    """Whether a record counts in the tables: a failed fit (``status`` unbounded / unattained / unconverged) does not."""
     return record.get("status", "ok") == "ok"
 
 
@@ -140,6 +140,56 @@ def group_stats(
         if v is not None and is_result(r):
             groups[group_of(r)].append(v)
     return {k: (*mean_std(v, ddof), len(v)) for k, v in groups.items()}
+
+
+def iqm(values: Sequence[float]) -> float:
+    """Interquartile mean: the mean of the values left after cutting ``int(0.25 n)`` from each end (``rliable``'s
+    aggregate, ``scipy.stats.trim_mean(values, 0.25)``; with 3 values it cuts none and is the mean).
+
+    Example:
+        >>> iqm([1, 2, 3, 4, 5, 6, 7, 100])   # the mean of 3, 4, 5, 6
+        4.5
+    """
+    from scipy.stats import trim_mean
+
+    vals = [float(v) for v in values]
+    if not vals:
+        raise ValueError("iqm: no values (every run failed or none ran); give at least one score.")
+    return float(trim_mean(vals, 0.25))
+
+
+def iqm_interval(
+    scores_by_task: dict[Hashable, Sequence[float]], *, reps: int = 2000, confidence: float = 0.95, seed: int = 0,
+) -> tuple[float, float, float]:
+    """IQM over every (task, run) score and its stratified-bootstrap percentile interval: ``(iqm, low, high)``.
+
+    As ``rliable`` computes it (Agarwal et al. 2021): each of ``reps`` resamples draws, *within every task*, as
+    many runs as the task has, with replacement, and takes the IQM of the pooled scores; the interval is the
+    resamples' ``(1 - confidence) / 2`` and ``(1 + confidence) / 2`` quantiles. Scores should be normalized (e.g. 0 =
+    random, 1 = expert) so that tasks pool. With 3 runs per task the interval is wide: it says how little 3
+    seeds pin down.
+
+    Example:
+        >>> point, low, high = iqm_interval({"a": [0.0, 0.0], "b": [1.0, 1.0]})
+        >>> point, low, high   # a resample never mixes tasks, so every resample pools two 0s and two 1s
+        (0.5, 0.5, 0.5)
+    """
+    import numpy as np
+    from scipy.stats import trim_mean
+
+    if not scores_by_task or any(len(v) == 0 for v in scores_by_task.values()):
+        raise ValueError(f"iqm_interval: every task needs at least one score, got "
+                         f"{ {k: len(v) for k, v in scores_by_task.items()} }.")
+    if not (0.0 < confidence < 1.0) or int(reps) < 1:
+        raise ValueError(f"iqm_interval: confidence must be in (0, 1) and reps >= 1, got {confidence!r}, {reps!r}.")
+    rng = np.random.default_rng(seed)
+    tasks = [np.asarray(v, dtype=np.float64) for v in scores_by_task.values()]
+    point = float(trim_mean(np.concatenate(tasks), 0.25))
+    stats = np.empty(int(reps))
+    for i in range(int(reps)):
+        stats[i] = trim_mean(np.concatenate([t[rng.integers(0, len(t), len(t))] for t in tasks]), 0.25)
+    low, high = np.quantile(stats, [(1 - confidence) / 2, (1 + confidence) / 2])
+    return point, float(low), float(high)
 
 
 def markdown_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> list[str]:
