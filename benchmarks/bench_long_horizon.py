@@ -689,6 +689,88 @@ def run_iterated_ppo(env: str = "hopper") -> list[dict]:
     )
 
 
+DEMO_SWEEP: dict[str, Any] = {"num_demos": [1, 4, 10], "subsample": [1, 20], "bc_updates": 2000, "bc_batch": 1024,
+                              "bc_lr": 1e-3, "l2s": [0.0, 1.0], "row": "mixU_abs_g1_seg20", "eval_episodes": 10}
+"""How the demonstrations' number and density move BC and the RE-IRL fit (no RL; declared before its runs). Per env,
+seed and (n, k): the first n of the seed's 10 fit demonstrations, keeping every k-th step (k = 20: 50 state-action
+pairs per 1000-step demonstration, the subsampled setting where BC is known to fail). BC: a fresh actor trained for
+:data:`DEMO_SWEEP`'s 2000 Adam updates whatever the data size (the shipped BC's 200 epochs of 10 full demonstrations),
+evaluated on the seed's 10 evaluation episodes. RE-IRL: the ``mixU_abs_g1_seg20`` row's samples, with
+f_hat = L * (the mean of f over the kept states) (the demonstrations never end early, so their absorbing count is 0;
+for k = 1 this is exactly the segments' mean count), at l2 = 0 and 1; its fit diagnostics and the reward's measures on
+the held-out demonstrations. Into ``long_horizon/demo_sweep_<env>.json``."""
+
+
+def run_demo_sweep(env: str = "hopper") -> list[dict]:
+    """:data:`DEMO_SWEEP` for ``env`` and seeds :data:`SEEDS` (resumable per seed)."""
+    import math as _math
+
+    from reirl_torch import envs, keys
+    from reirl_torch.baselines.bc import behavioral_cloning
+    from reirl_torch.features import AbsorbingFeatures
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives import effective_sample_size
+    from reirl_torch.ppo import build_actor_critic, evaluate_policy
+    from reirl_torch.reproduce import harness
+    from reirl_torch.seeding import derive
+
+    torch.set_num_threads(1)
+    cfg, row = DEMO_SWEEP, ROWS[DEMO_SWEEP["row"]]
+    H, L = SETTINGS["horizon"], row["segment"]
+    base = base_features(env)
+    fm = AbsorbingFeatures(base)
+
+    def one(seed: int) -> list[dict]:
+        data = seed_data(seed, env)
+        with torch.no_grad():
+            F = data["samples"].to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+        ref = _reference_returns(env, seed, cfg["eval_episodes"])
+        ev_env = envs.make(env, batch_size=[cfg["eval_episodes"]], seed=seed + 10_000)
+        out = []
+        for n in cfg["num_demos"]:
+            for k in cfg["subsample"]:
+                t0 = time.perf_counter()
+                demos = data["fit_demos"][:n]
+                keep = demos.mask.clone()
+                keep[:, torch.arange(keep.shape[1]) % k != 0] = False
+                steps = demos.td[keep]
+                torch.manual_seed(derive(seed, 600 + n * 100 + k))
+                actor, _ = build_actor_critic(envs.make(env, batch_size=[1]))
+                epochs = _math.ceil(cfg["bc_updates"] / _math.ceil(steps.shape[0] / cfg["bc_batch"]))
+                behavioral_cloning(actor, steps, epochs=epochs, lr=cfg["bc_lr"], batch_size=cfg["bc_batch"],
+                                   seed=derive(seed, 700 + n * 100 + k))
+                bc = evaluate_policy(ev_env, actor, cfg["eval_episodes"], seed=seed + 10_000)["mean"]
+                with torch.no_grad():
+                    f_states = base(steps).to(torch.float64)
+                f_hat = torch.cat([L * f_states.mean(0), torch.zeros(1, dtype=torch.float64)])
+                rec = {"env": env, "seed": seed, "num_demos": n, "subsample": k, "num_pairs": int(steps.shape[0]),
+                       "bc_epochs": epochs, "bc_return": bc, "bc_normalized": _normalized(bc, ref), "reference": ref}
+                for l2 in cfg["l2s"]:
+                    res = fit_reirl(f_hat, F, None, 0.0, l2=l2, tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
+                    fit = {"status": res.status, "attained": res.diagnostics.attained,
+                           "tilted_ess_pct": 100 * float(effective_sample_size(F @ res.theta)) / F.shape[0]}
+                    if res.status != "unbounded":
+                        m = reward_metrics(res.theta, base, data, True)
+                        fit.update({"expert_minus_still": m["reward_expert"] - m["reward_still"],
+                                    "expert_minus_absorbing": m["reward_expert"] - m["reward_absorbing"],
+                                    "pearson_expert": m["pearson_expert"], "spearman_expert": m["spearman_expert"]})
+                    rec[f"fit_l2_{l2:g}"] = fit
+                rec["wall_s"] = round(time.perf_counter() - t0, 1)
+                print(f"[demo_sweep] {env} seed {seed} n={n} k={k}: BC {rec['bc_normalized']:.2f}, "
+                      f"fit l2=1 {rec['fit_l2_1']['status']} Pearson {rec['fit_l2_1'].get('pearson_expert', float('nan')):.2f}",
+                      flush=True)
+                out.append(rec)
+        return out
+
+    return harness.run_grid(
+        list(SEEDS), one, OUT.parent / f"demo_sweep_{env}.json", key_of=lambda r: r["seed"],
+        summarize=lambda recs: {f"n{n}_k{k}": {"bc_normalized": [r["bc_normalized"] for r in recs
+                                                                 if (r["num_demos"], r["subsample"]) == (n, k)]}
+                                for n in cfg["num_demos"] for k in cfg["subsample"]},
+        header={"demo_sweep": cfg, "settings": env_settings(env)},
+    )
+
+
 GAIL_SCRATCH: dict[str, Any] = {"frames": 500_000, "ppo_variant": "normalized", "eval_episodes": 10,
                                 "disc_steps": 10, "grad_penalty": 10.0}
 """Tuned GAIL from scratch (the baseline of the ``reirl_frozen`` row; declared before its runs): per env and seed, GAIL
@@ -822,6 +904,8 @@ if __name__ == "__main__":
         run_recover(ENV, RECOVER_PRIOR)
     elif "--iterated-ppo" in sys.argv:
         run_iterated_ppo(ENV)
+    elif "--demo-sweep" in sys.argv:
+        run_demo_sweep(ENV)
     elif "--gail" in sys.argv:
         run_gail(ENV)
     elif "--recover-summary" in sys.argv:
