@@ -545,7 +545,7 @@ def _print_trust(model) -> None:
     """The fit's trust diagnostics (reirl_torch.objectives.diagnostics) and the auto-regularization choice."""
     d = getattr(model, "fit_diagnostics", None)
     if d is not None:
-        print(f"fit: {d.status} (bounded={d.bounded}, optimality_residual={d.optimality_residual:.3g} "
+        print(f"fit: {d.status} (bounded={d.bounded}, attained={d.attained}, optimality_residual={d.optimality_residual:.3g} "
               f"<= {d.tolerance:g}: converged={d.converged}, tilted_ess={d.tilted_ess:.1f} of {d.num_samples}, "
               f"max_weight={d.max_weight:.3g})")
         if d.problem():
