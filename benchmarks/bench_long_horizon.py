@@ -839,6 +839,89 @@ def recover_summary() -> str:
     return "\n".join(lines)
 
 
+FROZEN_ROWS: dict[str, str] = {
+    "ppo_true": "PPO on the true reward (its 1M run read at 500k; wall: the 1M run)",
+    "reirl_frozen_l2_0": "RE-IRL frozen reward, l2 = 0 (RECOVER)",
+    "reirl_frozen_l2_1": "RE-IRL frozen reward, l2 = 1 (RECOVER_PRIOR)",
+    "reirl_frozen_iterated": "RE-IRL frozen reward after one PPO projection step (ITERATED_PPO)",
+    "gail_tuned": "tuned GAIL (GAIL_SCRATCH)",
+}
+
+
+def frozen_records(env: str) -> dict[str, list[dict]]:
+    """Per :data:`FROZEN_ROWS` row, ``{"seed", "normalized", "return", "wall_s", "status"}`` per seed of ``env`` (what exists).
+
+    A row whose reward came from a fit that is not a result (``status`` of the fit record in the ablation file, as
+    the current diagnostics decide it) keeps its numbers but carries that status: it is left out of the means."""
+    root = Path(__file__).resolve().parent
+    out: dict[str, list[dict]] = {k: [] for k in FROZEN_ROWS}
+    fits_path = ENV_FILES[env]["out"]
+    fits = json.loads(fits_path.read_text())["records"] if fits_path.is_file() else []
+
+    def fit_status(l2: float, seed: int) -> str:
+        fit = next((r for r in fits if r["row"] == RECOVER["row"] and r["l2"] == l2 and r["seed"] == seed), None)
+        return "no fit record" if fit is None else fit["status"]
+
+    def load(name: str) -> list[dict]:
+        path = OUT.parent / name
+        return json.loads(path.read_text())["records"] if path.is_file() else []
+
+    refs = {}
+    for key, name, l2 in (("reirl_frozen_l2_0", f"recover_{env}.json", 0.0), ("reirl_frozen_l2_1", f"recover_{env}_l2_1.json", 1.0)):
+        for r in load(name):
+            if "final" in r:
+                refs[r["seed"]] = r["reference"]
+                out[key].append({"seed": r["seed"], "normalized": r["final_normalized"], "return": r["final"],
+                                 "wall_s": r["wall_time_s"], "status": fit_status(l2, r["seed"])})
+    for r in load(f"iterated_ppo_{env}.json"):
+        out["reirl_frozen_iterated"].append({"seed": r["seed"], "normalized": r.get("final_normalized"), "return": r.get("final"),
+                                             "wall_s": (r.get("wall_time_s") or 0) + r["fit_wall_s"], "status": r["status"]})
+        refs.setdefault(r["seed"], r.get("reference"))
+    for r in load(f"gail_{env}.json"):
+        out["gail_tuned"].append({"seed": r["seed"], "normalized": r["final_normalized"], "return": r["final"],
+                                  "wall_s": r["wall_time_s"], "status": "ok"})
+        refs.setdefault(r["seed"], r["reference"])
+    true_path = root / "ppo_mujoco" / f"1m_{env}" / "results.json"
+    if true_path.is_file():
+        for t in json.loads(true_path.read_text())["records"]:
+            if t["variant"] != RECOVER["ppo_variant"] or refs.get(t["seed"]) is None:
+                continue
+            at = next(c for c in t["curve"] if c["frames"] >= RECOVER["frames"])
+            out["ppo_true"].append({"seed": t["seed"], "normalized": _normalized(at["return"], refs[t["seed"]]),
+                                    "return": at["return"], "wall_s": t["wall_time_s"], "status": "ok"})
+    return out
+
+
+def frozen_summary() -> str:
+    """The from-scratch table: per row and env, per-seed normalized returns, mean ± std over the results, the IQM over
+    both envs' (env, seed) scores with its 95% stratified-bootstrap interval (``harness.iqm_interval``, 2000
+    resamples, seed 0), and the wall time per run."""
+    from reirl_torch.reproduce import harness
+
+    per_env = {env: frozen_records(env) for env in ENV_FILES}
+    lines = ["| row | " + " | ".join(f"{e}: per seed" for e in ENV_FILES) + " | " + " | ".join(f"{e}: mean ± std" for e in ENV_FILES)
+             + " | IQM over both envs [95% CI] | wall per run |", "|" + "---|" * (2 * len(ENV_FILES) + 3)]
+    for key, label in FROZEN_ROWS.items():
+        cells, means, scores, walls = [], [], {}, []
+        for env in ENV_FILES:
+            recs = sorted(per_env[env][key], key=lambda r: r["seed"])
+            cells.append(", ".join(f"{r['normalized']:.2f}" + ("" if r["status"] == "ok" else f" ({r['status']})")
+                                   if r["normalized"] is not None else r["status"] for r in recs) or "-")
+            ok = [r["normalized"] for r in recs if r["status"] == "ok" and r["normalized"] is not None]
+            means.append(_fmt(ok))
+            if ok:
+                scores[env] = ok
+            walls += [r["wall_s"] for r in recs if r["wall_s"]]
+        if len(scores) == len(ENV_FILES):
+            point, low, high = harness.iqm_interval(scores, reps=2000, seed=0)
+            iqm = f"{point:.2f} [{low:.2f}, {high:.2f}]"
+        else:
+            iqm = "-"
+        wall = f"{min(walls):.0f}-{max(walls):.0f} s" if walls else "-"
+        lines.append(f"| {label} | " + " | ".join(cells) + " | " + " | ".join(means) + f" | {iqm} | {wall} |")
+    return "\n".join(lines)
+
+
 def _fmt(values: list[float], digits: int = 2) -> str:
     vals = [v for v in values if v is not None and math.isfinite(v)]
     if not vals:
@@ -908,6 +991,8 @@ if __name__ == "__main__":
         run_demo_sweep(ENV)
     elif "--gail" in sys.argv:
         run_gail(ENV)
+    elif "--frozen-summary" in sys.argv:
+        print(frozen_summary())
     elif "--recover-summary" in sys.argv:
         print(recover_summary())
     elif "--iterated" in sys.argv:
