@@ -287,8 +287,9 @@ def fit_reirl(
     counts centred at ``f_hat`` and divided by their unit (:func:`~reirl_torch.objectives.functional.count_scale`),
     which leaves the dual's value unchanged and makes the fit scale-invariant: counts x 1e20 or x 1e-8 give
     the same theta up to that factor and the same verdict. Every result carries
-    :func:`~reirl_torch.objectives.diagnostics.fit_diagnostics` (``bounded`` by an exact LP test,
-    ``optimality_residual``, ``tilted_ess``, ``max_weight``); an unbounded, unattained or unconverged fit warns, saying what
+    :func:`~reirl_torch.objectives.diagnostics.fit_diagnostics` (``bounded`` by an exact LP test, ``attained``
+    by a second LP (at ``l2 = 0``: is f_hat in the relative interior of the sampled hull?), ``optimality_residual``,
+    ``tilted_ess``, ``max_weight``); an unbounded, unattained or unconverged fit warns, saying what
     to change. An unbounded dual (``l2 = 0`` and ``f_hat``'s epsilon box outside the sampled hull) is
     detected before any step: theta is then ``theta_init`` (zeros), ``status == "unbounded"``, and it is not a result.
 
