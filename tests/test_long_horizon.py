@@ -129,6 +129,23 @@ def test_absorbing_features_on_a_live_step_without_the_key():
     assert fm(td).tolist() == [[2.0, 1.0, 0.0]]
 
 
+def test_learned_reward_is_relative_to_the_absorbing_state():
+    """On a live step PPO is paid theta . f - theta_abs, on an absorbing step 0; shifting theta_1 and theta_abs
+    together (the unidentified direction on a fixed horizon) leaves every reward unchanged."""
+    from reirl_torch.features import LinearReward
+
+    fm = AbsorbingFeatures(base_map())
+    live = TensorDict({OBS: torch.tensor([[2.0], [-1.0]])}, [2])
+    theta = torch.tensor([0.5, 3.0, -4.0])
+    assert LinearReward(fm, theta)(live)[keys.LEARNED_REWARD].tolist() == [0.5 * 2 + 3 + 4, -0.5 + 3 + 4]
+    shifted = LinearReward(fm, theta + torch.tensor([0.0, 10.0, 10.0]))(live)[keys.LEARNED_REWARD]
+    assert torch.allclose(shifted, LinearReward(fm, theta)(live)[keys.LEARNED_REWARD])
+    dead = TensorDict({OBS: torch.tensor([[0.0]]), keys.ABSORBING: torch.tensor([True])}, [1])
+    assert LinearReward(fm, theta)(dead)[keys.LEARNED_REWARD].tolist() == [0.0]
+    # a map without the absorbing state is unchanged: theta . f
+    assert LinearReward(base_map(), theta[:2])(live)[keys.LEARNED_REWARD].tolist() == [4.0, 2.5]
+
+
 def test_collect_episodes_absorbing_on_an_env_that_terminates():
     from reirl_torch.collection import collect_episodes
     from reirl_torch.envs import make

@@ -18,6 +18,12 @@ class LinearReward(TensorDictModuleBase):
 
     Any TorchRL component can consume it: e.g. ``out_key=("next", "reward")`` to replace the env's reward.
 
+    With an :class:`~reirl_torch.features.AbsorbingFeatures` map the reward is relative to the absorbing state:
+    ``theta . f - theta_abs`` (``theta_abs`` = the indicator's weight, ``theta[-1]``). An env that terminates pays
+    nothing after its last step, which is what the absorbing state is then worth; and on a fixed horizon only
+    differences of theta . f are identified (with a constant base feature, theta_1 and theta_abs shift together),
+    so ``theta . f`` of a lived step alone has no meaning. An absorbing step's reward is 0.
+
     Args:
         feature_map: the feature map f.
         theta: ``[k]`` reward weights.
@@ -51,9 +57,15 @@ class LinearReward(TensorDictModuleBase):
         self.unsqueeze = unsqueeze
 
     def reward(self, td: TensorDictBase) -> torch.Tensor:
-        """``[*td.batch_size]`` reward theta . f."""
+        """``[*td.batch_size]`` reward theta . f (minus theta_abs with an ``AbsorbingFeatures`` map)."""
+        from reirl_torch.features.absorbing import AbsorbingFeatures
+
         f = self.feature_map(td)
-        return f @ self.theta.to(f.dtype)
+        theta = self.theta.to(f.dtype)
+        r = f @ theta
+        if isinstance(self.feature_map, AbsorbingFeatures):
+            r = r - theta[-1]
+        return r
 
     def forward(self, td: TensorDictBase) -> TensorDictBase:
         r = self.reward(td)
