@@ -922,6 +922,29 @@ def frozen_summary() -> str:
     return "\n".join(lines)
 
 
+def demo_sweep_summary() -> str:
+    """Per env and (n, k): BC's normalized return and the RE-IRL fits' statuses and reward measures, over seeds."""
+    lines = ["| env | demos n | every k-th step | state-action pairs | BC (normalized) | fit l2 = 0: status per seed | "
+             "fit l2 = 1: tilted ESS (% of N) | l2 = 1: r expert - r still | l2 = 1: Pearson | l2 = 1: Spearman |",
+             "|" + "---|" * 10]
+    for env in ENV_FILES:
+        path = OUT.parent / f"demo_sweep_{env}.json"
+        if not path.is_file():
+            continue
+        recs = json.loads(path.read_text())["records"]
+        for n in DEMO_SWEEP["num_demos"]:
+            for k in DEMO_SWEEP["subsample"]:
+                rs = sorted((r for r in recs if r["num_demos"] == n and r["subsample"] == k), key=lambda r: r["seed"])
+                if not rs:
+                    continue
+                f1 = [r["fit_l2_1"] for r in rs]
+                lines.append(f"| {env} | {n} | {k} | {rs[0]['num_pairs']} | {_fmt([r['bc_normalized'] for r in rs])} | "
+                             f"{', '.join(r['fit_l2_0']['status'] for r in rs)} | {_fmt([f['tilted_ess_pct'] for f in f1], 1)} | "
+                             f"{_fmt([f.get('expert_minus_still') for f in f1], 3)} | {_fmt([f.get('pearson_expert') for f in f1])} | "
+                             f"{_fmt([f.get('spearman_expert') for f in f1])} |")
+    return "\n".join(lines)
+
+
 def _fmt(values: list[float], digits: int = 2) -> str:
     vals = [v for v in values if v is not None and math.isfinite(v)]
     if not vals:
@@ -991,6 +1014,8 @@ if __name__ == "__main__":
         run_demo_sweep(ENV)
     elif "--gail" in sys.argv:
         run_gail(ENV)
+    elif "--demo-sweep-summary" in sys.argv:
+        print(demo_sweep_summary())
     elif "--frozen-summary" in sys.argv:
         print(frozen_summary())
     elif "--recover-summary" in sys.argv:
