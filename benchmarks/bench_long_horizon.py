@@ -1002,6 +1002,9 @@ def iterated_summary(obj: dict) -> str:
 
 if __name__ == "__main__":
     ENV = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--env=")), "hopper")
+    _seeds = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--seeds=")), None)
+    if _seeds is not None:  # run only these seeds now (the records resume, so a benchmark may run in parts)
+        SEEDS = tuple(int(x) for x in _seeds.split(","))
     if "--halfcheetah-data" in sys.argv:
         print(json.dumps(make_halfcheetah_data(), indent=1))
     elif "--recover" in sys.argv:
