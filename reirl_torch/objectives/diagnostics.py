@@ -140,6 +140,36 @@ interior point method: the dual simplex stalled for over 15 minutes on one 300 x
 that the interior point method decides (infeasible) in 0.4 s; the decided problems take well under a second."""
 
 
+def _centred_distinct_counts(expert_counts: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None,
+                             epsilon: float | torch.Tensor) -> tuple:
+    """``(D, eps)`` for the hull LPs: the distinct counts with ``w_j > 0``, centred at f_hat and divided by
+    :func:`count_scale` (``[m, k]`` numpy), and epsilon in that unit (``[k]``); ``(None, None)`` when no sample has
+    weight > 0."""
+    fe = expert_counts.detach().to(torch.float64).cpu()
+    F = sample_counts.detach().to(torch.float64).cpu()
+    if log_weights is not None:
+        F = F[log_weights.detach().cpu() > float("-inf")]
+    if F.shape[0] == 0:
+        return None, None
+    scale = count_scale(fe, F)
+    D = torch.unique((F - fe) / scale, dim=0).numpy()  # duplicates removed
+    return D, (torch.as_tensor(epsilon, dtype=torch.float64).expand(fe.shape) / scale).numpy()
+
+
+def _linprog(c, options: dict, what: str, shape: tuple, **lp):
+    """HiGHS's simplex, re-solved by its interior point method when the simplex stops undecided (status 1); the
+    result has status 0 (solved) or 2 (infeasible), else a RuntimeError naming ``what`` and the counts' shape."""
+    from scipy.optimize import linprog
+
+    res = linprog(c, method="highs", options=options, **lp)
+    if res.status == 1:  # HiGHS's simplex can stall on these degenerate problems: its interior point decides them
+        res = linprog(c, method="highs-ipm", options=options, **lp)
+    if res.status not in (0, 2):
+        raise RuntimeError(f"{what}: the LP solver did not decide ({res.message}); report this with the counts' "
+                           f"shape {shape}.")
+    return res
+
+
 def hull_meets_epsilon_box(
     expert_counts: torch.Tensor,
     sample_counts: torch.Tensor,
@@ -161,31 +191,16 @@ def hull_meets_epsilon_box(
         True
     """
     import numpy as np
-    from scipy.optimize import linprog
 
-    fe = expert_counts.detach().to(torch.float64).cpu()
-    F = sample_counts.detach().to(torch.float64).cpu()
-    if log_weights is not None:
-        F = F[log_weights.detach().cpu() > float("-inf")]
-    if F.shape[0] == 0:
+    D, eps = _centred_distinct_counts(expert_counts, sample_counts, log_weights, epsilon)
+    if D is None:
         return False
-    scale = count_scale(fe, F)
-    D = torch.unique((F - fe) / scale, dim=0).numpy()  # [M, k] centred, unit-free; duplicates removed
-    eps = (torch.as_tensor(epsilon, dtype=torch.float64).expand(fe.shape) / scale).numpy()
-    m, k = D.shape
+    m = D.shape[0]
     # |D^T lambda| <= eps  <=>  D^T lambda <= eps and -D^T lambda <= eps
-    A_ub = np.vstack([D.T, -D.T])
-    b_ub = np.concatenate([eps, eps])
-    lp = {"A_ub": A_ub, "b_ub": b_ub, "A_eq": np.ones((1, m)), "b_eq": np.ones(1), "bounds": (0, None)}
-    res = linprog(np.zeros(m), method="highs", options={"time_limit": HULL_LP_TIME_LIMIT}, **lp)
-    if res.status == 1:  # HiGHS's simplex can stall on this degenerate feasibility problem: its interior point decides it
-        res = linprog(np.zeros(m), method="highs-ipm", options={"time_limit": HULL_LP_TIME_LIMIT}, **lp)
-    if res.status == 2:  # infeasible
-        return False
-    if res.status == 0:
-        return True
-    raise RuntimeError(f"hull_meets_epsilon_box: the LP solver did not decide feasibility ({res.message}); "
-                       "report this with the counts' shape " f"{tuple(F.shape)}.")
+    res = _linprog(np.zeros(m), {"time_limit": HULL_LP_TIME_LIMIT}, "hull_meets_epsilon_box", tuple(sample_counts.shape),
+                   A_ub=np.vstack([D.T, -D.T]), b_ub=np.concatenate([eps, eps]), A_eq=np.ones((1, m)), b_eq=np.ones(1),
+                   bounds=(0, None))
+    return res.status == 0  # 2: infeasible
 
 
 INTERIOR_TOL = 1e-6
@@ -217,36 +232,23 @@ def hull_relative_interior_margin(
         0.0
     """
     import numpy as np
-    from scipy.optimize import linprog
 
-    fe = expert_counts.detach().to(torch.float64).cpu()
-    F = sample_counts.detach().to(torch.float64).cpu()
-    if log_weights is not None:
-        F = F[log_weights.detach().cpu() > float("-inf")]
-    if F.shape[0] == 0:
+    D, eps = _centred_distinct_counts(expert_counts, sample_counts, log_weights, epsilon)
+    if D is None:
         return float("-inf")
-    scale = count_scale(fe, F)
-    D = torch.unique((F - fe) / scale, dim=0).numpy()  # [m, k]
-    eps = (torch.as_tensor(epsilon, dtype=torch.float64).expand(fe.shape) / scale).numpy()
-    m, k = D.shape
+    m = D.shape[0]
     # variables [mu (m), t]; D^T lambda = D^T mu + t D^T 1
     col = D.sum(0)[:, None]
-    A_ub = np.vstack([np.hstack([D.T, col]), np.hstack([-D.T, -col])])
-    b_ub = np.concatenate([eps, eps])
-    A_eq = np.hstack([np.ones((1, m)), np.full((1, 1), float(m))])
     c = np.zeros(m + 1)
     c[-1] = -1.0
-    lp = {"A_ub": A_ub, "b_ub": b_ub, "A_eq": A_eq, "b_eq": np.ones(1), "bounds": [(0, None)] * m + [(0, None)]}
-    opts = {"time_limit": HULL_LP_TIME_LIMIT, "primal_feasibility_tolerance": 1e-10}
-    res = linprog(c, method="highs", options=opts, **lp)
-    if res.status == 1:
-        res = linprog(c, method="highs-ipm", options=opts, **lp)
+    res = _linprog(c, {"time_limit": HULL_LP_TIME_LIMIT, "primal_feasibility_tolerance": 1e-10},
+                   "hull_relative_interior_margin", tuple(sample_counts.shape),
+                   A_ub=np.vstack([np.hstack([D.T, col]), np.hstack([-D.T, -col])]), b_ub=np.concatenate([eps, eps]),
+                   A_eq=np.hstack([np.ones((1, m)), np.full((1, 1), float(m))]), b_eq=np.ones(1),
+                   bounds=[(0, None)] * (m + 1))
     if res.status == 2:
         return float("-inf")
-    if res.status == 0:
-        return float(m * -res.fun) + 0.0  # t >= 0; + 0.0 turns -0.0 into 0.0
-    raise RuntimeError(f"hull_relative_interior_margin: the LP solver did not decide ({res.message}); report this with "
-                       f"the counts' shape {tuple(F.shape)}.")
+    return float(m * -res.fun) + 0.0  # t >= 0; + 0.0 turns -0.0 into 0.0
 
 
 def fit_diagnostics(
