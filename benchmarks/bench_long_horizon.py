@@ -551,7 +551,9 @@ def _normalized(ret: float, ref: dict[str, float]) -> float:
 
 
 def ppo_reward(theta: torch.Tensor, base: Any) -> Any:
-    """The PPO reward of a lived step, ``theta_base . f(s') - theta_abs`` (:data:`RECOVER`), as a ``LinearReward``."""
+    """The PPO reward of a lived step, ``theta_base . f(s') - theta_abs`` (:data:`RECOVER`), as a ``LinearReward`` on the
+    base map: what ``LinearReward(AbsorbingFeatures(base), theta)`` pays on a live step, without reading an absorbing
+    flag that a live env step does not carry."""
     from reirl_torch.features import LinearReward
 
     k = base.num_features

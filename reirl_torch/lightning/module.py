@@ -12,7 +12,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-
 import inspect
 import math
 import warnings
