@@ -707,7 +707,7 @@ def run_demo_sweep(env: str = "hopper") -> list[dict]:
     """:data:`DEMO_SWEEP` for ``env`` and seeds :data:`SEEDS` (resumable per seed)."""
     import math as _math
 
-    from reirl_torch import envs, keys
+    from reirl_torch import envs
     from reirl_torch.baselines.bc import behavioral_cloning
     from reirl_torch.features import AbsorbingFeatures
     from reirl_torch.fit import fit_reirl
