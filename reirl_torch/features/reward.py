@@ -8,6 +8,7 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
 from reirl_torch import keys
+from reirl_torch.features.absorbing import AbsorbingFeatures
 from reirl_torch.features.base import FeatureMap
 
 __all__ = ["LinearReward"]
@@ -58,8 +59,6 @@ class LinearReward(TensorDictModuleBase):
 
     def reward(self, td: TensorDictBase) -> torch.Tensor:
         """``[*td.batch_size]`` reward theta . f (minus theta_abs with an ``AbsorbingFeatures`` map)."""
-        from reirl_torch.features.absorbing import AbsorbingFeatures
-
         f = self.feature_map(td)
         theta = self.theta.to(f.dtype)
         r = f @ theta
