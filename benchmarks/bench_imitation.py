@@ -33,6 +33,7 @@ Run (from the repository root, ``PYTHONPATH=.``, ``OMP_NUM_THREADS=1``):
     python benchmarks/bench_imitation.py --check-versions   # v4 vs v5 references
     python benchmarks/bench_imitation.py --seeds 5          # GAIL then AIRL, seeds 0-4
     python benchmarks/bench_imitation.py --table            # the README rows
+    python benchmarks/bench_imitation.py --long-horizon hopper,halfcheetah   # LONG_HORIZON's rows (500k env steps)
     python benchmarks/bench_imitation.py --fixed-horizon --methods airl --first-seed 100 --seeds 1
         # diagnostic (calibration seed): absorbing state after a fall in training, into
         # benchmarks/locomotion/imitation_fixed_horizon_diagnostic.json
@@ -224,6 +225,63 @@ def run(seeds: list[int], methods: list[str], budget: int, out: Path, demos: Pat
     return records
 
 
+LONG_HORIZON: dict = {"envs": {"hopper": "Hopper-v4", "halfcheetah": "HalfCheetah-v4"}, "budget": 500_000,
+                      "seeds": [0, 1, 2], "eval_episodes": 10}
+"""The imitation rows of the long-horizon protocol (``bench_long_horizon.py``; declared before their runs): per env and
+run seed, GAIL and AIRL from the seed's 10 fit demonstrations (``bench_long_horizon.demo_split``, the demonstrations
+RE-IRL's f_hat and the tuned GAIL row use), for the frozen-reward rows' 500k env steps, with imitation's tuned seals
+config of the task (``run_imitation.py``), PPO seeded with the run seed, evaluated on 10 deterministic episodes reset
+with seed + 10000 + k (the long-horizon rows' evaluation seeds) and normalized with the env's expert and the uniform
+policy on the same episodes. imitation runs the v4 envs (gymnasium 0.29); the demonstrations were recorded on v5.
+HalfCheetah-v4 and -v5 share the model, the reward and the observation; for Hopper ``--check-versions`` measures
+the difference. Records go to ``benchmarks/long_horizon/imitation_<env>.json`` (resumable)."""
+
+
+def run_long_horizon(envs: list[str], methods: list[str], seeds: list[int] | None = None) -> dict[str, list[dict]]:
+    """:data:`LONG_HORIZON` for ``envs`` and ``methods``: every finished record is written at once, resumable."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import bench_long_horizon as lh
+
+    from reirl_torch import interop
+    from reirl_torch.ppo import load_policy
+
+    cfg = LONG_HORIZON
+    files: dict[str, tuple[Path, dict, Path]] = {}
+    for env in envs:
+        path = ROOT / "benchmarks" / "long_horizon" / f"imitation_{env}.json"
+        data = _load(path)
+        settings = {**{k: v for k, v in cfg.items() if k != "envs"}, "env": cfg["envs"][env]}
+        if data.get("settings") != settings:
+            data = {"settings": settings, "records": []}
+        expert = (lh._file("package://reirl_torch/data/hopper_expert.pt") if env == "hopper"
+                  else lh.HALFCHEETAH_DIR / "expert.pt")
+        files[env] = (path, data, interop.save_policy_arrays(load_policy(expert)[0], WORK / f"expert_{env}.npz"))
+    for seed in seeds or cfg["seeds"]:  # seed-major: a partial run covers every (env, method) alike
+        for env in envs:
+            path, data, expert_npz = files[env]
+            records = data["records"]
+            for method in methods:
+                name = f"imitation_{method}"
+                if any(r["method"] == name and r["seed"] == seed for r in records):
+                    continue
+                demos, fit_idx, _ = lh.demo_split(seed, env)
+                d = interop.save_transitions(demos[fit_idx], WORK / f"lh_demos_{env}_seed{seed}.npz", source="long_horizon split")
+                res = WORK / f"lh_{env}_{method}_seed{seed}.json"
+                _helper(["--method", method, "--demos", str(d), "--expert", str(expert_npz), "--seed", str(seed),
+                         "--train-seed", str(seed), "--eval-seed", str(seed + 10_000), "--budget", str(cfg["budget"]),
+                         "--env", cfg["envs"][env], "--episodes", str(cfg["eval_episodes"]), "--eval-points",
+                         str(EVAL_POINTS), "--out", str(res)], WORK / "logs" / f"lh_{env}_{method}_seed{seed}.log")
+                rec = {**json.loads(res.read_text()), "demo_fit_index": fit_idx.tolist()}
+                records[:] = [r for r in records if not (r["method"] == name and r["seed"] == seed)] + [rec]
+                records.sort(key=lambda r: (r["method"], r["seed"]))
+                data["summary"] = summarize(records)
+                _write(path, data)
+                print(f"[imitation] long-horizon {env} {name} seed {seed}: final normalized {rec['final']:.3f} "
+                      f"({rec['wall_time_s']:.0f} s)", flush=True)
+    out = {env: files[env][1]["records"] for env in envs}
+    return out
+
+
 def check_versions(out: Path, expert: Path | None, episodes: int = CHECK_EPISODES, seed: int = CHECK_SEED) -> dict:
     """Shipped expert (deterministic) and uniform random policy on Hopper-v4 and Hopper-v5 in our venv
     (same seeds), and on Hopper-v4 in imitation's venv; mean +- std over ``episodes`` episodes each."""
@@ -282,6 +340,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--expert", type=Path, default=None, help="a policy file instead of the shipped expert")
     p.add_argument("--force", action="store_true", help="rerun records already in --out")
     p.add_argument("--table", action="store_true", help="print the README table rows of --out and stop")
+    p.add_argument("--long-horizon", default=None, metavar="ENVS",
+                   help="the long-horizon protocol's rows (LONG_HORIZON) for these envs, e.g. hopper,halfcheetah")
     p.add_argument("--fixed-horizon", action="store_true",
                    help="diagnostic: absorbing state after a fall in training (writes the diagnostic file)")
     a = p.parse_args(argv)
@@ -297,6 +357,9 @@ def main(argv: list[str] | None = None) -> None:
         return
     if a.check_versions:
         check_versions(a.out, a.expert)
+        return
+    if a.long_horizon:
+        run_long_horizon(a.long_horizon.split(","), a.methods.split(","))
         return
     t0 = time.perf_counter()
     records = run(list(range(a.first_seed, a.first_seed + a.seeds)), a.methods.split(","), a.budget, a.out,

@@ -812,6 +812,168 @@ def run_gail(env: str = "hopper") -> list[dict]:
     )
 
 
+TRANSFER: dict[str, Any] = {"source": "halfcheetah", "target": "halfcheetah_weak_back_leg", "row": "mixU_abs_g1_seg20",
+                            "l2": 1.0, "frames": 500_000, "ppo_variant": "normalized", "eval_episodes": 10,
+                            "probe_episodes": 5}
+"""The transfer test (declared before any of its runs): the reward learned in one dynamics reused under changed ones.
+
+* **Where**: HalfCheetah only, the env where the frozen learned reward retrains a fresh PPO to the expert's level in
+  its own dynamics (:data:`RECOVER_PRIOR`: 1.33 ± 0.06); on Hopper it retrains only to standing (0.33), so a transfer
+  test there would say nothing about transfer.
+* **Changed dynamics**: ``"halfcheetah_weak_back_leg"`` (``reirl_torch.envs.locomotion.WEAK_BACK_LEG``): the back
+  leg's three motors at half gear, body, task and reward unchanged (AIRL's disabled-ant test in spirit).
+* **Reward**: per seed, the theta of :data:`RECOVER_PRIOR`'s fit (``mixU_abs_g1_seg20``, l2 = 1), learned from the
+  original dynamics' samples and demonstrations, never refit.
+* **Rows** (per seed, each its own record): ``frozen_transfer``, a fresh PPO on that reward in the changed dynamics;
+  ``true_target``, the same PPO on the true reward in the changed dynamics (the ceiling at this budget); and, without
+  training, the *policies* transferred: the expert, the BC actor and :data:`RECOVER_PRIOR`'s final actor (trained on
+  the learned reward in the original dynamics), evaluated in the changed dynamics.
+* **PPO**: exactly :data:`RECOVER_PRIOR`'s (``bench_ppo_mujoco.py``'s ``normalized`` variant, 500k env steps, the
+  run seed), evaluation on the same 10 episodes per seed (reset seed + 10000) in the changed dynamics.
+* **Normalization**: 0 = the uniform policy in the changed dynamics, 1 = the expert in the original dynamics (the
+  demonstrated level, :func:`_reference_returns`), on the seed's evaluation episodes; the returns are reported too.
+  The scale first declared here (1 = the expert measured in the changed dynamics) was dropped after a plumbing run
+  (2 episodes, 4096 PPO steps, no result of a row) showed the transferred expert below the uniform policy there
+  (-390 against -270): its denominator would be negative.
+* **Reward probe**: Pearson correlation of the learned per-step reward with the true one, over the states of
+  :data:`TRANSFER` ``probe_episodes`` stochastic episodes of the transferred expert and of ``true_target``'s final
+  actor in the changed dynamics (within each behaviour group).
+
+Output: ``benchmarks/long_horizon/transfer_halfcheetah.json`` (resumable; ``--transfer-summary`` prints the table);
+the final actors go to ``long_horizon/policies/transfer/``."""
+
+
+def _reference_in(env: str, expert_of: str, seed: int, episodes: int) -> dict[str, float]:
+    """:func:`_reference_returns` for ``expert_of``'s expert and the uniform policy, measured in env ``env``."""
+    from reirl_torch import envs
+    from reirl_torch.ppo import evaluate_policy, load_policy, random_policy_return
+
+    ev_seed = seed + 10_000
+    expert_path = _file("package://reirl_torch/data/hopper_expert.pt") if expert_of == "hopper" else HALFCHEETAH_DIR / "expert.pt"
+    expert, _ = load_policy(expert_path)
+    ev_env = envs.make(env, batch_size=[episodes], seed=ev_seed)
+    return {"expert": evaluate_policy(ev_env, expert, episodes, seed=ev_seed)["mean"],
+            "random": random_policy_return(ev_env, episodes, seed=ev_seed)["mean"]}
+
+
+def _reward_probe(env: str, actor_path: Path, theta: torch.Tensor, base: Any, episodes: int, seed: int) -> dict:
+    """The learned reward against the true one on ``episodes`` stochastic episodes of the actor in ``env``."""
+    from scipy import stats
+
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.ppo import load_policy
+
+    actor, _ = load_policy(actor_path, log_prob_key=keys.SAMPLING_LOG_PROB)
+    traj = collect_episodes(functools.partial(envs.make, env, batch_size=[episodes]), actor, episodes,
+                            SETTINGS["horizon"], seed=seed)
+    with torch.no_grad():
+        r = ppo_reward(theta, base).reward(traj.td).to(torch.float64).reshape(*traj.lived.shape)
+    true = traj.td.get((keys.NEXT, keys.REWARD)).reshape(*traj.lived.shape).to(torch.float64)
+    live = traj.lived
+    return {"pearson": float(stats.pearsonr(r[live].numpy(), true[live].numpy())[0]),
+            "spearman": float(stats.spearmanr(r[live].numpy(), true[live].numpy())[0]),
+            "learned_mean": float(r[live].mean()), "true_mean": float(true[live].mean())}
+
+
+def run_transfer(cfg: dict | None = None, out: Path | None = None) -> list[dict]:
+    """:data:`TRANSFER` for seeds :data:`SEEDS`, into ``long_horizon/transfer_<source>.json`` (resumable)."""
+    cfg = cfg or TRANSFER
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_ppo_mujoco
+
+    from reirl_torch import envs
+    from reirl_torch.ppo import evaluate_policy, load_policy
+    from reirl_torch.reproduce import harness
+    from reirl_torch.seeding import derive
+
+    src, tgt = cfg["source"], cfg["target"]
+    fits = json.loads(ENV_FILES[src]["out"].read_text())["records"]
+    base = base_features(src)
+    out = out or OUT.parent / f"transfer_{src}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    policy_dir = out.parent / "policies" / "transfer"
+    torch.set_num_threads(1)
+
+    def theta_of(seed: int) -> torch.Tensor | None:
+        fit = next((r for r in fits if r["row"] == cfg["row"] and r["l2"] == cfg["l2"] and r["seed"] == seed), None)
+        ok = fit is not None and fit["status"] == "ok" and fit.get("converged", False)
+        return torch.tensor(fit["theta"]) if ok else None
+
+    def one(key: tuple[str, int]) -> dict:
+        kind, seed = key
+        t0 = time.perf_counter()
+        in_target = _reference_in(tgt, src, seed, cfg["eval_episodes"])
+        ref = {"random": in_target["random"], "expert": _reference_returns(src, seed, cfg["eval_episodes"])["expert"]}
+        head = {"kind": kind, "seed": seed, "source": src, "target": tgt, "reference": ref,
+                "expert_in_target": in_target["expert"]}
+        theta = theta_of(seed)
+        if kind == "policies":  # the trained policies carried over unchanged
+            ev_env = envs.make(tgt, batch_size=[cfg["eval_episodes"]], seed=seed + 10_000)
+            paths = {"expert": HALFCHEETAH_DIR / "expert.pt", "bc": _file(ENV_FILES[src]["bc"]),
+                     "recover_l2_1": OUT.parent / "policies" / "recover_l2_1" / f"{src}_{cfg['ppo_variant']}_{seed}.pt"}
+            out = {}
+            for name, path in paths.items():
+                ret = evaluate_policy(ev_env, load_policy(path)[0], cfg["eval_episodes"], seed=seed + 10_000)["mean"]
+                out[name] = {"return": ret, "normalized": _normalized(ret, ref)}
+            probe = None if theta is None else _reward_probe(tgt, paths["expert"], theta, base, cfg["probe_episodes"],
+                                                             derive(seed, 40))
+            return {**head, "status": "ok", "policies": out, "probe_expert": probe,
+                    "wall_time_s": round(time.perf_counter() - t0, 1)}
+        reward = None
+        if kind == "frozen_transfer":
+            if theta is None:
+                return {**head, "status": "failed fit"}
+            reward = ppo_reward(theta, base)
+        rec = bench_ppo_mujoco.run_one(tgt, cfg["ppo_variant"], seed, cfg["frames"], policy_dir / kind, reward=reward)
+        probe = None
+        if theta is not None:
+            probe = _reward_probe(tgt, policy_dir / kind / f"{tgt}_{cfg['ppo_variant']}_{seed}.pt", theta, base,
+                                  cfg["probe_episodes"], derive(seed, 41))
+        return {**head, **rec, "status": "ok", "final_normalized": _normalized(rec["final"], ref),
+                "curve_normalized": [_normalized(c["return"], ref) for c in rec["curve"]], "probe_actor": probe}
+
+    keys = [(k, s) for s in SEEDS for k in ("policies", "frozen_transfer", "true_target")]
+    return harness.run_grid(
+        keys, one, out, key_of=lambda r: (r["kind"], r["seed"]),
+        summarize=lambda recs: {f"{r['kind']}/{r['seed']}": r.get("final_normalized") for r in recs},
+        header={"transfer": cfg, "settings": env_settings(src)},
+        on_record=lambda k, r: print(f"[long_horizon] transfer {k}: {r.get('final_normalized', r.get('policies', r['status']))}",
+                                     flush=True),
+    )
+
+
+def transfer_summary() -> str:
+    """The transfer table: per row, per-seed normalized returns in the changed dynamics, mean ± std, returns, wall time."""
+    import statistics
+
+    path = OUT.parent / f"transfer_{TRANSFER['source']}.json"
+    if not path.is_file():
+        return "(no transfer records)"
+    recs = sorted(json.loads(path.read_text())["records"], key=lambda r: r["seed"])
+    lines = [f"| row (in {TRANSFER['target']}) | normalized per seed | normalized mean ± std | return mean | "
+             "Pearson learned vs true reward (its states) | wall per run |", "|---|---|---|---|---|---|"]
+
+    def row(label: str, norms: list, rets: list, pearsons: list, walls: list) -> None:
+        wall = f"{min(walls):.0f}-{max(walls):.0f} s" if walls else "-"
+        lines.append(f"| {label} | {', '.join(f'{x:.2f}' for x in norms)} | {_fmt(norms)} | "
+                     f"{statistics.fmean(rets):.0f} | {_fmt([p for p in pearsons if p is not None])} | {wall} |")
+
+    pol = [r for r in recs if r["kind"] == "policies"]
+    for name, label in (("expert", "expert policy, transferred"), ("bc", "BC actor, transferred"),
+                        ("recover_l2_1", "RE-IRL l2 = 1 frozen-reward PPO actor (original dynamics), transferred")):
+        if pol:
+            row(label, [r["policies"][name]["normalized"] for r in pol], [r["policies"][name]["return"] for r in pol],
+                [(r["probe_expert"] or {}).get("pearson") for r in pol] if name == "expert" else [], [])
+    for kind, label in (("frozen_transfer", "fresh PPO on the frozen learned reward (reward transferred)"),
+                        ("true_target", "fresh PPO on the true reward")):
+        rs = [r for r in recs if r["kind"] == kind and r["status"] == "ok"]
+        if rs:
+            row(label, [r["final_normalized"] for r in rs], [r["final"] for r in rs],
+                [(r["probe_actor"] or {}).get("pearson") for r in rs], [r["wall_time_s"] for r in rs])
+    return "\n".join(lines)
+
+
 def recover_summary() -> str:
     """Per env and seed: the frozen reward's PPO against PPO on the true reward at the same frames (true return,
     and normalized: 0 = uniform policy, 1 = expert, on the seed's own evaluation episodes), with wall times."""
@@ -1019,6 +1181,10 @@ if __name__ == "__main__":
         run_demo_sweep(ENV)
     elif "--gail" in sys.argv:
         run_gail(ENV)
+    elif "--transfer" in sys.argv:
+        run_transfer()
+    elif "--transfer-summary" in sys.argv:
+        print(transfer_summary())
     elif "--demo-sweep-summary" in sys.argv:
         print(demo_sweep_summary())
     elif "--frozen-summary" in sys.argv:

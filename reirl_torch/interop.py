@@ -132,7 +132,7 @@ def trajectories_to_arrays(traj: Any) -> dict[str, np.ndarray]:
 
 
 def _check_transitions(arrays: dict[str, np.ndarray], where: str) -> dict[str, np.ndarray]:
-    from reirl_torch.validation import UserError
+    _, UserError = _errors()
 
     for name in (*_STEP_KEYS, "lengths"):
         if name not in arrays:
@@ -173,10 +173,20 @@ def save_transitions(traj: Any, path: str | os.PathLike, **metadata: Any) -> Pat
     return path
 
 
+def _errors() -> tuple[type[Exception], type[Exception]]:
+    """``(MissingFileError, UserError)``: the project's, or, where this file is loaded by path in a venv without
+    ``reirl_torch`` (imitation's), their standard bases ``FileNotFoundError`` and ``ValueError``."""
+    try:
+        from reirl_torch.validation import MissingFileError, UserError
+    except ImportError:
+        return FileNotFoundError, ValueError
+    return MissingFileError, UserError
+
+
 def _load_npz(path: str | os.PathLike, fmt: str) -> dict[str, np.ndarray]:
     import zipfile
 
-    from reirl_torch.validation import MissingFileError, UserError
+    MissingFileError, UserError = _errors()
 
     path = Path(path)
     if not path.is_file():

@@ -112,6 +112,38 @@ def check_real(
     return v
 
 
+MODEL_SCALE_FIELDS = ("body_mass", "actuator_gear", "geom_friction", "dof_damping")
+
+
+def check_model_scale(model_scale: Any, name: str = "model_scale") -> dict[str, dict[str, float]]:
+    """A changed-dynamics spec ``{field: {element name: factor}}`` (fields :data:`MODEL_SCALE_FIELDS`, factors
+    finite and > 0), as plain dicts; ``None`` is ``{}``. The element names are checked against the model by
+    :func:`reirl_torch.envs.locomotion.apply_model_scale`.
+
+    Example:
+        >>> check_model_scale({"body_mass": {"torso": 2}})
+        {'body_mass': {'torso': 2.0}}
+    """
+    if model_scale is None:
+        return {}
+    if not isinstance(model_scale, dict):
+        raise TypeError(f"{name} must be a dict {{field: {{element name: factor}}}}, got {type(model_scale).__name__} "
+                        f"{model_scale!r}; e.g. {{'actuator_gear': {{'bthigh': 0.5}}}}.")
+    out: dict[str, dict[str, float]] = {}
+    for field, entries in model_scale.items():
+        if field not in MODEL_SCALE_FIELDS:
+            raise ValueError(f"{name}: unknown field {field!r}; known: {list(MODEL_SCALE_FIELDS)}.")
+        if not isinstance(entries, dict) or not entries:
+            raise TypeError(f"{name}[{field!r}] must be a non-empty dict {{element name: factor}}, got {entries!r}.")
+        out[field] = {}
+        for elem, factor in entries.items():
+            if not isinstance(elem, str) or not elem:
+                raise TypeError(f"{name}[{field!r}]: element names must be non-empty strings, got {elem!r}.")
+            out[field][elem] = check_real(factor, f"{name}[{field!r}][{elem!r}]", low=0.0, low_open=True,
+                                          fix="a factor multiplies the model's value and must be > 0")
+    return out
+
+
 def check_int(value: Any, name: str, *, minimum: int | None = 1, maximum: int | None = None, fix: str = "") -> int:
     """An integer (not a bool, not a float) with ``minimum <= value <= maximum``.
 

@@ -92,3 +92,34 @@ def test_numpy_forward_matches_the_actors_deterministic_action(tmp_path):
     categorical, _ = build_actor_critic(envs.make("cartpole", batch_size=[1]))
     with pytest.raises(ValueError, match="needs a 'tanh_normal' actor"):
         interop.policy_to_arrays(categorical)
+
+
+def test_loads_by_file_path_in_a_venv_without_reirl_torch(tmp_path):
+    """The other venv (imitation's) has numpy only: the module, loaded by path, reads both file kinds and raises
+    standard errors for bad files, with ``reirl_torch`` unimportable."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from reirl_torch.ppo import build_actor_critic
+
+    demos = interop.save_transitions(_trajectories(), tmp_path / "demos.npz")
+    actor, _ = build_actor_critic(envs.make("pendulum", batch_size=[1]))
+    policy = interop.save_policy_arrays(actor, tmp_path / "expert.npz")
+    script = f"""
+import importlib.util, sys
+sys.modules["reirl_torch"] = None  # as in a venv that lacks it: any import of it raises ImportError
+spec = importlib.util.spec_from_file_location("reirl_interop", {str(Path(interop.__file__))!r})
+io = importlib.util.module_from_spec(spec); spec.loader.exec_module(io)
+eps = io.episodes(io.load_transitions({str(demos)!r}))
+p = io.load_policy_arrays({str(policy)!r})
+a = io.deterministic_action(p, __import__("numpy").zeros((2, 3)))
+try:
+    io.load_transitions({str(tmp_path / "missing.npz")!r})
+except FileNotFoundError as e:
+    print("missing:", type(e).__name__)
+print(len(eps), a.shape)
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "missing: FileNotFoundError" in out.stdout and "3 (2, 1)" in out.stdout

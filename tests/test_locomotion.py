@@ -193,3 +193,41 @@ def test_reirl_fit_with_the_bc_policy_as_baseline(tmp_path):
                                        root=tmp_path, settings=settings)
     assert info["round_sizes"] == [3, 4, 4] and dm.baseline_spec == "sampling"
     assert all(np.isfinite(info["round_mean_log_weight"]))
+
+
+def test_model_scale_changes_only_the_named_entries_and_the_dynamics():
+    from reirl_torch.envs.locomotion import WEAK_BACK_LEG
+
+    base, weak = envs.make("halfcheetah", batch_size=[1], seed=5), envs.make("halfcheetah_weak_back_leg", batch_size=[1], seed=5)
+    g0, g1 = base._envs[0].model.actuator_gear[:, 0], weak._envs[0].model.actuator_gear[:, 0]
+    np.testing.assert_allclose(g1, g0 * np.array([0.5, 0.5, 0.5, 1, 1, 1]))
+    assert weak.model_scale == WEAK_BACK_LEG
+    np.testing.assert_array_equal(base._envs[0].model.body_mass, weak._envs[0].model.body_mass)
+    ta, tb = base.reset(), weak.reset()
+    np.testing.assert_allclose(ta[keys.OBSERVATION].numpy(), tb[keys.OBSERVATION].numpy())  # same reset noise
+    back = torch.tensor([[1.0, 1.0, 1.0, 0.0, 0.0, 0.0]])
+    for _ in range(5):  # the back motors pull half as hard: the joint velocities differ at once
+        ta.set(keys.ACTION, back), tb.set(keys.ACTION, back)
+        ta, tb = env_step(base, ta), env_step(weak, tb)
+    assert not np.allclose(ta[keys.OBSERVATION].numpy(), tb[keys.OBSERVATION].numpy(), atol=1e-3)
+    heavy = envs.make("halfcheetah", batch_size=[1], model_scale={"body_mass": {"torso": 2.0}})
+    i = 1  # the torso is body 1 (0 is the world)
+    assert heavy._envs[0].model.body_mass[i] == pytest.approx(2 * base._envs[0].model.body_mass[i])
+    assert heavy._envs[0].model.body_subtreemass[0] > base._envs[0].model.body_subtreemass[0]  # derived masses follow
+
+
+def env_step(env, td):
+    return env.step(td)["next"].exclude(keys.REWARD, keys.DONE, keys.TERMINATED, keys.TRUNCATED)
+
+
+@pytest.mark.parametrize("spec, match", [
+    ({"actuator_gear": {"leg": 0.5}}, "names 'leg'.*'bthigh'"),
+    ({"actuator_gear": {"bthigh": 0.0}}, r"must be a finite number in \(0.0, inf\]"),
+    ({"actuator_gear": {"bthigh": float("nan")}}, "finite"),
+    ({"gear": {"bthigh": 0.5}}, "unknown field 'gear'"),
+    ({"actuator_gear": {}}, "non-empty dict"),
+    ([("actuator_gear", 0.5)], "must be a dict"),
+])
+def test_model_scale_refuses_bad_specs_naming_them(spec, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        envs.make("halfcheetah", batch_size=[1], model_scale=spec)

@@ -1,14 +1,15 @@
-"""One imitation 1.0.1 run (GAIL or AIRL) on Hopper-v4, inside imitation's own venv (not ours).
+"""One imitation 1.0.1 run (GAIL or AIRL) on Hopper-v4 or HalfCheetah-v4, inside imitation's own venv (not ours).
 
 Started by ``benchmarks/bench_imitation.py`` with ``runs/imitation_venv/bin/python``; it reads the
 demonstrations and the shipped expert as plain ``.npz`` arrays (``reirl_torch/interop.py``, loaded by
 file path: this venv has no TorchRL, tensordict or reirl_torch) and writes one JSON record.
 
-Settings: imitation's own tuned hyperparameters for Hopper (``imitation/scripts/config/tuned_hps/
-{gail,airl}_seals_hopper_best_hp_eval.json``, read from the installed package: reward net, its input and
+Settings: imitation's own tuned hyperparameters for the task (``imitation/scripts/config/tuned_hps/
+{gail,airl}_seals_{hopper,half_cheetah}_best_hp_eval.json``, read from the installed package: reward net, its input and
 output normalization, SB3 PPO kwargs and rollout batch, policy net, demo batch size, replay buffer,
-discriminator updates per round) with four changes, each declared: the env is gymnasium ``Hopper-v4``
-(the config names ``seals/Hopper-v1``, a fixed-horizon variant), ``total_timesteps`` is the comparison's
+discriminator updates per round) with four changes, each declared: the env is gymnasium ``Hopper-v4`` or
+``HalfCheetah-v4`` (the configs name ``seals/Hopper-v1`` / ``seals/HalfCheetah-v1``, fixed-horizon variants),
+``total_timesteps`` is the comparison's
 budget (the config's is 10M), the 8 envs step in one process (``DummyVecEnv``; imitation's script uses
 subprocesses, which 2 shared cores cannot feed), and ``allow_variable_horizon=True`` because Hopper-v4
 episodes end early when the hopper falls (imitation warns that this can bias adversarial rewards).
@@ -61,12 +62,19 @@ def _resolve(obj):
     return obj
 
 
-def tuned_config(method: str) -> tuple[dict, str]:
-    """imitation's tuned seals/Hopper-v1 config for ``method`` (raw JSON) and its path."""
+TUNED_HPS = {"Hopper-v4": "seals_hopper", "HalfCheetah-v4": "seals_half_cheetah"}
+"""The env's tuned-HP file stem in imitation's ``tuned_hps`` (the seals fixed-horizon variant of the same task)."""
+TASKS = {"Hopper-v4": "hopper", "HalfCheetah-v4": "halfcheetah"}
+
+
+def tuned_config(method: str, env_id: str = "Hopper-v4") -> tuple[dict, str]:
+    """imitation's tuned seals config of ``env_id``'s task for ``method`` (raw JSON) and its path."""
     import imitation
 
+    if env_id not in TUNED_HPS:
+        raise ValueError(f"no tuned imitation config for {env_id!r}; known: {sorted(TUNED_HPS)}")
     path = (Path(imitation.__file__).parent / "scripts" / "config" / "tuned_hps"
-            / f"{method}_seals_hopper_best_hp_eval.json")
+            / f"{method}_{TUNED_HPS[env_id]}_best_hp_eval.json")
     return json.loads(path.read_text()), str(path)
 
 
@@ -119,7 +127,7 @@ def run(args) -> dict:
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     io = _interop()
-    raw, cfg_path = tuned_config(args.method)
+    raw, cfg_path = tuned_config(args.method, args.env)
     cfg = _resolve(raw)
     demos = [types.TrajectoryWithRew(obs=e["obs"], acts=e["acts"], infos=None, terminal=e["terminal"],
                                      rews=e["rews"].astype(np.float32))
@@ -188,7 +196,7 @@ def run(args) -> dict:
         "demo_lengths": [int(len(d.acts)) for d in demos],
     }
     method = f"imitation_{args.method}" + ("_fixed_horizon" if args.fixed_horizon else "")
-    return {"task": "hopper", "method": method, "seed": args.seed,
+    return {"task": TASKS[args.env], "method": method, "seed": args.seed,
             "num_demos": len(demos), **ref, "curve": curve, "final": curve[-1]["normalized"],
             "env_steps": curve[-1]["env_steps"], "train_seed": args.train_seed, "eval_seed": args.eval_seed,
             "settings": settings, "wall_time_s": round(time.perf_counter() - t0, 1)}

@@ -15,7 +15,8 @@ the env that imitation's and TorchRL's published GAIL/AIRL numbers use.
 
 Registered names: ``"hopper"`` (``Hopper-v5``), ``"hopper_v4"`` (``Hopper-v4``, deprecated in
 gymnasium 1.x; the version imitation 1.0.1 runs) and ``"halfcheetah"`` (``HalfCheetah-v5``, stepped by the
-generic loop of :class:`GymnasiumBatchEnv`). Observation: 11 floats (``qpos[1:]``, clipped
+generic loop of :class:`GymnasiumBatchEnv`; ``"halfcheetah_weak_back_leg"`` is the same with the back leg's
+motors at half gear, :data:`WEAK_BACK_LEG`, a changed-dynamics variant for reward transfer). Observation: 11 floats (``qpos[1:]``, clipped
 ``qvel``), action: 3 torques in ``[-1, 1]`` (``Bounded``), reward: forward velocity + 1 (healthy)
 - 1e-3 |a|^2, terminated when unhealthy. Each env writes ``keys.STEP_COUNT`` (t, 0 after reset).
 
@@ -39,9 +40,58 @@ from torchrl.envs import EnvBase
 
 from reirl_torch import keys
 
-__all__ = ["GymnasiumBatchEnv", "HopperEnv", "HopperV4Env", "HalfCheetahEnv", "LOCOMOTION_IDS"]
+__all__ = ["GymnasiumBatchEnv", "HopperEnv", "HopperV4Env", "HalfCheetahEnv", "LOCOMOTION_IDS", "WEAK_BACK_LEG",
+           "apply_model_scale"]
 
 LOCOMOTION_IDS = {"hopper": "Hopper-v5", "hopper_v4": "Hopper-v4", "halfcheetah": "HalfCheetah-v5"}
+
+WEAK_BACK_LEG: dict[str, dict[str, float]] = {"actuator_gear": {"bthigh": 0.5, "bshin": 0.5, "bfoot": 0.5}}
+"""The changed dynamics of ``"halfcheetah_weak_back_leg"``: the back leg's three motors at half their gear (120, 90,
+60 -> 60, 45, 30), the body, the task and the reward unchanged. A transfer test in the spirit of AIRL's disabled
+ant: a reward that says *what* the expert does (run forward) still applies; the expert's policy, tuned to the
+old motors, need not."""
+
+
+def apply_model_scale(model: Any, model_scale: dict[str, dict[str, float]] | None, where: str) -> None:
+    """Multiply entries of a MuJoCo model in place: ``{field: {element name: factor}}``.
+
+    Fields: ``"body_mass"`` (body names), ``"actuator_gear"`` (actuator names; the gear's first entry, the
+    torque scale), ``"geom_friction"`` (geom names; the sliding friction), ``"dof_damping"`` (joint names).
+    Factors are validated by :func:`reirl_torch.validation.check_model_scale`; an unknown name is an error that
+    lists the model's names.
+
+    Example:
+        >>> import gymnasium as gym
+        >>> m = gym.make("HalfCheetah-v5").unwrapped.model
+        >>> apply_model_scale(m, {"actuator_gear": {"bthigh": 0.5}}, "HalfCheetah-v5")
+        >>> float(m.actuator_gear[0, 0])
+        60.0
+    """
+    import mujoco
+
+    from reirl_torch.validation import check_model_scale
+
+    model_scale = check_model_scale(model_scale, f"{where}: model_scale")
+    objs = {"body_mass": (mujoco.mjtObj.mjOBJ_BODY, model.nbody), "actuator_gear": (mujoco.mjtObj.mjOBJ_ACTUATOR, model.nu),
+            "geom_friction": (mujoco.mjtObj.mjOBJ_GEOM, model.ngeom), "dof_damping": (mujoco.mjtObj.mjOBJ_JOINT, model.njnt)}
+    for field, entries in model_scale.items():
+        obj, count = objs[field]
+        for name, factor in entries.items():
+            i = mujoco.mj_name2id(model, obj, name)
+            if i < 0:
+                known = [mujoco.mj_id2name(model, obj, j) for j in range(count)]
+                raise ValueError(f"{where}: model_scale[{field!r}] names {name!r}, which the model does not have; "
+                                 f"its names: {[k for k in known if k]}.")
+            if field == "body_mass":
+                model.body_mass[i] *= factor
+            elif field == "actuator_gear":
+                model.actuator_gear[i, 0] *= factor
+            elif field == "geom_friction":
+                model.geom_friction[i, 0] *= factor
+            else:
+                model.dof_damping[model.jnt_dofadr[i]] *= factor
+    if "body_mass" in model_scale:  # the quantities MuJoCo derives from the masses at compile time
+        mujoco.mj_setConst(model, mujoco.MjData(model))
 
 
 class GymnasiumBatchEnv(EnvBase):
@@ -53,6 +103,8 @@ class GymnasiumBatchEnv(EnvBase):
         max_steps: truncation (default: the id's registered ``max_episode_steps``).
         seed: env ``i`` is reset with ``seed + i`` the first time; later resets continue its own generator.
         env_kwargs: passed to ``gymnasium.make``.
+        model_scale: changed dynamics, ``{field: {element name: factor}}`` applied to every copy's MuJoCo model
+            (:func:`apply_model_scale`); ``None`` (default) leaves gymnasium's model as it is.
 
     Example:
         >>> env = GymnasiumBatchEnv("Hopper-v5", batch_size=[2], seed=0)
@@ -63,10 +115,15 @@ class GymnasiumBatchEnv(EnvBase):
     batch_locked = True
 
     def __init__(self, env_id: str, batch_size: Any = (16,), *, max_steps: int | None = None, seed: int | None = 0,
-                 env_kwargs: dict | None = None, device: Any = "cpu") -> None:
+                 env_kwargs: dict | None = None, model_scale: dict[str, dict[str, float]] | None = None,
+                 device: Any = "cpu") -> None:
         import warnings
 
         import gymnasium as gym
+
+        from reirl_torch.validation import check_model_scale
+
+        model_scale = check_model_scale(model_scale, f"GymnasiumBatchEnv({env_id!r}): model_scale")
 
         if isinstance(batch_size, int):
             batch_size = (batch_size,)
@@ -77,6 +134,9 @@ class GymnasiumBatchEnv(EnvBase):
             warnings.filterwarnings("ignore", message=".*is out of date.*")
             warnings.filterwarnings("ignore", category=DeprecationWarning)
             self._envs = [gym.make(env_id, **(env_kwargs or {})).unwrapped for _ in range(int(batch_size[0]))]
+        for e in self._envs:
+            apply_model_scale(e.model, model_scale, f"GymnasiumBatchEnv({env_id!r})")
+        self.model_scale = model_scale
         spec = gym.spec(env_id)
         default_steps = spec.max_episode_steps or 1000
         self.max_steps = int(default_steps if max_steps is None else max_steps)
@@ -247,15 +307,28 @@ class HalfCheetahEnv(GymnasiumBatchEnv):
     """gymnasium ``HalfCheetah-v5``, batched ``[B]``: 17 observation floats, 6 torques in ``[-1, 1]``, reward
     forward velocity - 0.1 |a|^2, never terminated (truncated at 1000 steps), so no alive bonus exists.
 
+    ``model_scale`` changes the dynamics (:func:`apply_model_scale`); the registered
+    ``"halfcheetah_weak_back_leg"`` is this env with :data:`WEAK_BACK_LEG`.
+
     Example:
         >>> env = HalfCheetahEnv(batch_size=[2], seed=0)
         >>> env.rollout(3)["next", "observation"].shape
         torch.Size([2, 3, 17])
+        >>> weak = HalfCheetahEnv(batch_size=[1], model_scale=WEAK_BACK_LEG)
+        >>> weak.model_scale["actuator_gear"]["bshin"]
+        0.5
     """
 
     def __init__(self, batch_size: Any = (16,), *, max_steps: int | None = None, seed: int | None = 0,
-                 device: Any = "cpu") -> None:
-        super().__init__(LOCOMOTION_IDS["halfcheetah"], batch_size, max_steps=max_steps, seed=seed, device=device)
+                 model_scale: dict[str, dict[str, float]] | None = None, device: Any = "cpu") -> None:
+        super().__init__(LOCOMOTION_IDS["halfcheetah"], batch_size, max_steps=max_steps, seed=seed,
+                         model_scale=model_scale, device=device)
+
+
+def _weak_back_leg(batch_size: Any = (16,), *, max_steps: int | None = None, seed: int | None = 0,
+                   device: Any = "cpu") -> HalfCheetahEnv:
+    """``HalfCheetah-v5`` with :data:`WEAK_BACK_LEG` (the registered ``"halfcheetah_weak_back_leg"``)."""
+    return HalfCheetahEnv(batch_size, max_steps=max_steps, seed=seed, model_scale=WEAK_BACK_LEG, device=device)
 
 
 def _register() -> None:
@@ -266,6 +339,7 @@ def _register() -> None:
              expert=lambda **_kw: shipped_expert("hopper"))
     register("hopper_v4", HopperV4Env, test_kwargs={"batch_size": [4]})
     register("halfcheetah", HalfCheetahEnv, test_kwargs={"batch_size": [4]})
+    register("halfcheetah_weak_back_leg", _weak_back_leg, test_kwargs={"batch_size": [4]})
 
 
 _register()
