@@ -831,7 +831,30 @@ def check_gym_id(env_id: str, where: str = "env") -> None:
 
 
 #: Rules by argument name, shared by the constructors (``check_hparams``) and checkpoint loading.
+BASELINES = ("uniform", "sampling", "mixture")
+"""The named baselines U of ``REIRLDataModule(baseline=...)`` (else None or a ``class_path`` spec)."""
+
+
+def check_baseline(value: Any, name: str = "baseline") -> Any:
+    """``None``, one of :data:`BASELINES`, or a ``{"class_path": ..., "init_args": ...}`` spec (built later, trusted
+    modules only).
+
+    Example:
+        >>> check_baseline("mixture")
+        'mixture'
+    """
+    if value is None or isinstance(value, dict):
+        if isinstance(value, dict):
+            check_plain_data(value, name)
+        return value
+    if isinstance(value, str) and value in BASELINES:
+        return value
+    raise ValueError(f"{name} must be None, one of {list(BASELINES)} or a {{'class_path': ..., 'init_args': ...}} spec "
+                     f"of a module with log_prob(observation, action) / log_prob_td(td), got {value!r}.")
+
+
 RULES: dict[str, Callable[[Any, str], Any]] = {
+    "baseline": check_baseline,
     "gamma": _opt(check_gamma),
     "epsilon": lambda v, n: check_epsilon(v, n),
     "hoeffding_delta": _opt(check_delta),

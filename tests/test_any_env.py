@@ -419,3 +419,35 @@ def test_ppo_round_trainer_rounds_and_exact_resume(tmp_path, demos_file):
         rec.initial_actor(ckpt, "https://example.org/bc.pt")
     with pytest.raises(ValueError, match="does not exist"):
         rec.initial_actor(ckpt, tmp_path / "missing.pt")
+
+
+def test_mixture_baseline_weights_every_round_and_segment_one_and_resumes(tmp_path, demos_file):
+    """baseline='mixture': U = the rounds' mixture, so ln w = 0 in every round, which lets rounds be cut into
+    segments; the fit is the dual with unit weights on the segments of all rounds, and it resumes exactly."""
+    from reirl_torch.fit import fit_reirl
+
+    kw = {"features": LINEAR, "gamma": 1.0, "l2": 1.0, "lbfgs_max_iter": 50}
+    dm_kw = {"resample_every": 2, "max_rounds": 2, "resample_size": 8, "round_trainer": "test_grid",
+             "sampling_policy": None, "baseline": "mixture", "segment_length": 5}
+    module, dm = _fit(tmp_path / "full", demos_file, 6, kw, dm_kw)  # the last 2 epochs fit on all rounds
+    assert dm.round_sizes() == [16, 8, 8]
+    assert torch.equal(dm.mixture_log_weights(), torch.zeros(32, dtype=torch.float64))
+    batch = dm.batch()
+    sampled, expert = Trajectories(batch[keys.SAMPLED], validate=False), Trajectories(batch[keys.EXPERT], validate=False)
+    assert sampled.horizon == 5 and len(sampled) == 32 * (H // 5)  # every round's trajectories, cut into segments
+    assert torch.equal(batch[keys.LOG_WEIGHTS], torch.zeros(len(sampled)))
+    with torch.no_grad():
+        f_hat = expert.feature_counts(module.feature_map, 1.0).double().mean(0)
+        F = sampled.feature_counts(module.feature_map, 1.0).double()
+    ref = fit_reirl(f_hat, F, torch.zeros(len(sampled), dtype=torch.float64), l2=1.0, warn=False)
+    torch.testing.assert_close(module.theta.detach().double(), ref.theta, atol=1e-3, rtol=1e-3)
+    _fit(tmp_path / "part", demos_file, 3, kw, dm_kw)
+    resumed, dm2 = _fit(tmp_path / "part", demos_file, 6, kw, dm_kw, ckpt_path=tmp_path / "part" / "ckpt" / "last.ckpt")
+    assert dm2.round_sizes() == dm.round_sizes() and torch.equal(resumed.theta, module.theta)
+
+
+def test_segments_with_rounds_need_the_mixture_baseline_and_baselines_are_checked(demos_file):
+    with pytest.raises(ValueError, match="baseline='mixture'"):
+        REIRLDataModule(env=PENDULUM, demos_path=str(demos_file), resample_every=2, segment_length=5)
+    with pytest.raises(ValueError, match=r"one of \['uniform', 'sampling', 'mixture'\]"):
+        REIRLDataModule(env=PENDULUM, demos_path=str(demos_file), baseline="mixtur")

@@ -99,24 +99,31 @@ def test_hopper_v4_is_registered_and_steps():
     assert td["next", keys.OBSERVATION].shape == (2, 5, 11)
 
 
-def _tiny_recipe(tmp_path, epochs):
-    """recipes/hopper.yaml with a few thousand frames: the same keys, smaller numbers, output under tmp_path."""
+def _tiny_recipe(tmp_path, epochs, recipe="hopper"):
+    """recipes/<recipe>.yaml with a few thousand frames: the same keys, smaller numbers, output under tmp_path."""
     import yaml
 
     from reirl_torch.data import Trajectories
 
     root = Path(__file__).resolve().parent.parent
-    cfg = yaml.safe_load((root / "recipes" / "hopper.yaml").read_text())
+    cfg = yaml.safe_load((root / "recipes" / f"{recipe}.yaml").read_text())
     from reirl_torch.resources import resolve_path
 
     demos = Trajectories.load(resolve_path(cfg["data"]["demos_path"]))
     demos[:2].save(tmp_path / "demos.pt")
     cfg["trainer"].update(max_epochs=epochs, default_root_dir=str(tmp_path), logger=False, enable_progress_bar=False)
-    cfg["data"].update(demos_path=str(tmp_path / "demos.pt"), num_samples=4, num_envs=4, resample_every=1, resample_size=2,
-                       sample_horizon=100)
+    cfg["data"].pop("num_demos", None)
+    cfg["data"].update(demos_path=str(tmp_path / "demos.pt"), num_samples=4, num_envs=4, resample_every=1, resample_size=2)
+    if cfg["data"].get("max_rounds") is not None:  # one round, so that the last of 2 epochs fits on every round
+        cfg["data"]["max_rounds"] = 1
+    if cfg["data"].get("sampling_policy") is not None:  # round 0 of the segments recipe: fewer, shorter episodes
+        cfg["data"]["sampling_policy"]["init_args"]["scale"] = 1.0
+        cfg["data"]["num_shards"] = 1
+    if cfg["data"].get("horizon_handling") != "absorbing":  # absorbing episodes must be whole: the demos' 1000 steps
+        cfg["data"]["sample_horizon"] = 100
     cfg["data"]["round_kwargs"].update(total_frames=256, num_envs=2, frames_per_batch=128, minibatch_size=64, num_epochs=1,
                                        init_policy=cfg["data"]["round_kwargs"]["init_policy"])  # package://, as shipped
-    path = tmp_path / f"hopper_{epochs}.yaml"
+    path = tmp_path / f"{recipe}_{epochs}.yaml"
     path.write_text(yaml.safe_dump(cfg))
     return path
 
@@ -136,6 +143,28 @@ def test_hopper_recipe_fits_and_resumes(tmp_path):
     assert cli_main(["fit", "--config", str(_tiny_recipe(part, 1))]) == 0
     assert cli_main(["fit", "--config", str(_tiny_recipe(part, 2)), "--ckpt_path", str(part / "fit" / "hopper_1" / "last.ckpt")]) == 0
     resumed = load_reirl_checkpoint(part / "fit" / "hopper_2" / "last.ckpt")
+    assert torch.equal(resumed.theta, fitted.theta)
+
+
+def test_hopper_segments_recipe_fits_rounds_of_segments_and_resumes(tmp_path):
+    """`reirl fit --config recipes/hopper_segments.yaml` at a few thousand frames: absorbing 20-step segments of every
+    round, U = the rounds' mixture (every weight 1), the fit-trust diagnostics, exact resume."""
+    from reirl_torch.cli import main as cli_main
+    from reirl_torch.lightning import load_reirl_checkpoint
+
+    full = tmp_path / "full"
+    full.mkdir()
+    assert cli_main(["fit", "--config", str(_tiny_recipe(full, 2, "hopper_segments"))]) == 0
+    fitted = load_reirl_checkpoint(full / "fit" / "hopper_segments_2" / "last.ckpt")
+    assert fitted.theta.shape == (13,) and torch.isfinite(fitted.theta).all()  # 11 entries, the constant, absorbing
+    d = fitted.fit_diagnostics
+    assert d is not None and d.num_samples == (4 + 2) * (1000 // 20)  # rounds 0-1, completed to the demos' 1000 steps
+    part = tmp_path / "part"
+    part.mkdir()
+    assert cli_main(["fit", "--config", str(_tiny_recipe(part, 1, "hopper_segments"))]) == 0
+    assert cli_main(["fit", "--config", str(_tiny_recipe(part, 2, "hopper_segments")),
+                     "--ckpt_path", str(part / "fit" / "hopper_segments_1" / "last.ckpt")]) == 0
+    resumed = load_reirl_checkpoint(part / "fit" / "hopper_segments_2" / "last.ckpt")
     assert torch.equal(resumed.theta, fitted.theta)
 
 

@@ -104,8 +104,11 @@ class REIRLDataModule(L.LightningDataModule):
     * **Baseline U** of Eq. (2): ``None``/``"uniform"``: the uniform density over a bounded action spec
       (discrete: ``ln U = -ln A``; a box: ``-sum_i ln(high_i - low_i)``; unbounded actions raise and ask for
       U); ``"sampling"``: U = the first round's pi, so that round 0's weights are exactly 1 (the learned
-      reward then reweights trajectories relative to pi); or a module with ``log_prob(observation,
-      action)`` / ``log_prob_td(td)``.
+      reward then reweights trajectories relative to pi); ``"mixture"``: U = the mixture of every kept
+      round's samplers, ``sum_m (N_m/N) pi_m``, so that every weight is exactly 1 in every round and every
+      segment (P(tau | theta) ∝ mix(tau) exp(theta . f): the reward is relative to the samplers, and the
+      reference moves with each round: iterated RE-IRL whose trust region is the sampled mixture; one round
+      is ``"sampling"``); or a module with ``log_prob(observation, action)`` / ``log_prob_td(td)``.
     * **Weights** ``ln w(tau) = ln U(tau) - ln sum_m (N_m / N) pi_m(tau)`` from the per-step log-probs the
       collector recorded (one round: ``sum_t ln U - ln pi``).
 
@@ -161,7 +164,7 @@ class REIRLDataModule(L.LightningDataModule):
             and every sample (``Trajectories.segments``; L divides the horizon), each weighted by the
             ``ln U/pi`` of its own L steps. Needs ``resample_every = 0`` (one sampling round: its per-step
             log-probabilities give each segment's exact weight; a mixture of rounds is weighted per
-            trajectory here).
+            trajectory here), or ``baseline="mixture"`` (every weight is 1, so segments of any round are exact).
 
     Example:
         >>> dm = REIRLDataModule(env="gym:Pendulum-v1", demos_path=None, num_samples=4, demo_horizon=20)  # doctest: +SKIP
@@ -228,9 +231,10 @@ class REIRLDataModule(L.LightningDataModule):
         if segment_length is not None:
             if int(segment_length) < 1:
                 raise ValueError(f"segment_length must be >= 1 (steps per segment) or None, got {segment_length}.")
-            if resample_every:
-                raise ValueError(f"segment_length={segment_length} needs resample_every=0: the weights of a mixture of "
-                                 "adaptive rounds are kept per trajectory, not per step, so they cannot be cut into segments.")
+            if resample_every and baseline != "mixture":
+                raise ValueError(f"segment_length={segment_length} needs resample_every=0 or baseline='mixture': the "
+                                 "weights of a mixture of adaptive rounds are kept per trajectory, not per step, so they "
+                                 "cannot be cut into segments (with U = the rounds' mixture every weight is 1).")
         self.horizon_handling = horizon_handling
         self.segment_length = None if segment_length is None else int(segment_length)
         from reirl_torch.protocol import PAPER_PROTOCOL
@@ -313,8 +317,9 @@ class REIRLDataModule(L.LightningDataModule):
         return self._pi0
 
     def baseline(self) -> Any:
-        """U of Eq. (2); ``None`` means U = the first round's pi (``baseline="sampling"``)."""
-        if self._baseline is None and self.baseline_spec != "sampling":
+        """U of Eq. (2); ``None`` means U = the first round's pi (``baseline="sampling"``) or the rounds' mixture
+        (``baseline="mixture"``), which the weights handle without a module."""
+        if self._baseline is None and self.baseline_spec not in ("sampling", "mixture"):
             if self.baseline_spec in (None, "uniform"):
                 self._baseline = self.sampler.uniform_policy("baseline")
             else:
@@ -451,7 +456,9 @@ class REIRLDataModule(L.LightningDataModule):
             return torch.where(m, lp, torch.zeros((), dtype=f64)).sum(-1)
 
         own = total(td.get(keys.SAMPLING_LOG_PROB))  # recorded by the collector: the executed action's ln pi_m
-        if self.baseline_spec == "sampling":
+        if self.baseline_spec == "mixture":  # U = the rounds' mixture: ln w = 0 by definition (mixture_log_weights)
+            log_u = own
+        elif self.baseline_spec == "sampling":
             log_u = own if not self.sampled else total(policy_log_prob(self.round_policies[0], td))
         elif collected:  # the collector recorded ln U of the executed actions
             log_u = total(td.get(keys.BASELINE_LOG_PROB))
@@ -485,7 +492,10 @@ class REIRLDataModule(L.LightningDataModule):
         return [len(t) for t in self.sampled]
 
     def mixture_log_weights(self) -> torch.Tensor:
-        """``[N]`` ln U(tau) - ln sum_m (N_m/N) pi_m(tau) over all kept rounds (the weights' own bookkeeping)."""
+        """``[N]`` ln U(tau) - ln sum_m (N_m/N) pi_m(tau) over all kept rounds (the weights' own bookkeeping);
+        exactly 0 with ``baseline="mixture"`` (U is that mixture)."""
+        if self.baseline_spec == "mixture":
+            return torch.zeros(sum(self.round_sizes()), dtype=torch.float64)
         return self.weights.log_weights(self)
 
     def dual_view(self, traj: Trajectories) -> Trajectories:
@@ -503,7 +513,9 @@ class REIRLDataModule(L.LightningDataModule):
         if self._batch is None:
             expert, sampled = self.dual_view(self.expert), self.dual_view(Trajectories.cat(self.sampled))
             content = {keys.EXPERT: expert.td, keys.SAMPLED: sampled.td}
-            if (len(self.sampled) > 1 or self.weights.always_weighted) and not self.segment_length:
+            if self.baseline_spec == "mixture":  # every trajectory and every segment: ln w = 0
+                content[keys.LOG_WEIGHTS] = torch.zeros(len(sampled), dtype=torch.get_default_dtype())
+            elif (len(self.sampled) > 1 or self.weights.always_weighted) and not self.segment_length:
                 content[keys.LOG_WEIGHTS] = self.mixture_log_weights().to(torch.get_default_dtype())
             self._batch = TensorDict(content, [])
         return self._batch

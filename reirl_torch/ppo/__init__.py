@@ -36,7 +36,7 @@ Example:
 
 from __future__ import annotations
 
-from reirl_torch.ppo.evaluate import evaluate_policy, load_policy, random_policy_return, save_policy
+from reirl_torch.ppo.evaluate import SavedPolicy, evaluate_policy, load_policy, random_policy_return, save_policy
 from reirl_torch.ppo.loop import STANDARDIZE, PPOResult, train_ppo
 from reirl_torch.ppo.networks import (
     PolicyConfig,
@@ -66,6 +66,7 @@ from reirl_torch.tabular_eval import evaluate_action_table, evaluate_planner, gr
 
 __all__ = [
     "LearnedRewardTransform",
+    "SavedPolicy",
     "make_learned_reward_env",
     "PolicyConfig",
     "PolicyNet",

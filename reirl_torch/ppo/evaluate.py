@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 
 from reirl_torch import keys
@@ -147,3 +148,62 @@ def load_policy(path: str | os.PathLike, *, log_prob_key: str | None = None) -> 
     actor, _ = build_actor_critic(config)
     actor.load_state_dict(obj["state_dict"])
     return actor, config
+
+
+class SavedPolicy(TensorDictModuleBase):
+    """A policy file (:func:`save_policy`) as a RE-IRL sampling policy, optionally with a fixed exploration scale.
+
+    Writes ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB`` (ln pi of the action it executes) and scores recorded
+    actions with ``log_prob_td(td)``, so it can be round 0's pi of ``REIRLDataModule`` from a config:
+    ``sampling_policy: {class_path: reirl_torch.ppo.SavedPolicy, init_args: {path: ..., scale: 0.3}}``.
+
+    Args:
+        path: the policy file (a local path or ``package://reirl_torch/data/<file>``; loaded weights-only).
+        scale: a ``tanh_normal`` actor's pre-tanh standard deviation, fixed to this value (a noisy copy of the
+            policy, e.g. of a behaviour-cloned actor; > 0); None keeps the file's own.
+
+    Example:
+        >>> pi = SavedPolicy("package://reirl_torch/data/hopper_bc.pt", scale=0.3)
+        >>> from reirl_torch import envs
+        >>> td = pi(envs.make("hopper", batch_size=[2]).reset())
+        >>> td["action"].shape, bool(torch.isfinite(td["sampling_log_prob"]).all())
+        (torch.Size([2, 3]), True)
+    """
+
+    def __init__(self, path: str, scale: float | None = None) -> None:
+        super().__init__()
+        from reirl_torch.resources import resolve_path
+        from reirl_torch.validation import check_real
+
+        self.path = str(path)
+        self.actor, self.config = load_policy(resolve_path(self.path, "SavedPolicy(path)"), log_prob_key=keys.SAMPLING_LOG_PROB)
+        if scale is not None:
+            if self.config.kind != "tanh_normal":
+                raise ValueError(f"SavedPolicy({self.path!r}, scale={scale}): a fixed scale needs a 'tanh_normal' actor, "
+                                 f"the file holds a {self.config.kind!r} one; leave scale out.")
+            scale = check_real(scale, "SavedPolicy(scale)", low=0.0, low_open=True, fix="the pre-tanh standard deviation")
+        self.scale = scale
+        self.in_keys, self.out_keys = list(self.actor.in_keys), [keys.ACTION, keys.SAMPLING_LOG_PROB]
+
+    def _dist(self, td: Any) -> Any:
+        if self.scale is None:
+            return self.actor.get_dist(td.select(*self.actor.in_keys).copy())
+        from torchrl.modules import TanhNormal
+
+        loc = self.actor.module[0](td.select(*self.actor.in_keys).copy()).get("loc")
+        low = torch.as_tensor(self.config.action_low, dtype=loc.dtype)
+        high = torch.as_tensor(self.config.action_high, dtype=loc.dtype)
+        return TanhNormal(loc, torch.full_like(loc, self.scale), low=low, high=high)
+
+    def forward(self, td: Any) -> Any:
+        with torch.no_grad():
+            d = self._dist(td)
+            a = d.sample()
+            td.set(keys.ACTION, a)
+            td.set(keys.SAMPLING_LOG_PROB, d.log_prob(a))
+        return td
+
+    def log_prob_td(self, td: Any) -> torch.Tensor:
+        """ln pi(a_t | s_t) of the recorded ``keys.ACTION``."""
+        with torch.no_grad():
+            return self._dist(td).log_prob(td.get(keys.ACTION))
