@@ -34,6 +34,7 @@ Run (from the repository root, ``PYTHONPATH=.``, ``OMP_NUM_THREADS=1``):
     python benchmarks/bench_imitation.py --seeds 5          # GAIL then AIRL, seeds 0-4
     python benchmarks/bench_imitation.py --table            # the README rows
     python benchmarks/bench_imitation.py --long-horizon hopper,halfcheetah   # LONG_HORIZON's rows (500k env steps)
+    python benchmarks/bench_imitation.py --long-horizon-table                # their table
     python benchmarks/bench_imitation.py --fixed-horizon --methods airl --first-seed 100 --seeds 1
         # diagnostic (calibration seed): absorbing state after a fall in training, into
         # benchmarks/locomotion/imitation_fixed_horizon_diagnostic.json
@@ -282,6 +283,24 @@ def run_long_horizon(envs: list[str], methods: list[str], seeds: list[int] | Non
     return out
 
 
+def long_horizon_table(envs: tuple[str, ...] = ("hopper", "halfcheetah")) -> str:
+    """The long-horizon imitation rows: per env and method, the final normalized return per seed, mean ± std,
+    the best evaluation on the curve, and the wall time per run."""
+    lines = ["| env | method | seeds | final normalized per seed | mean ± std | best point of each curve | wall per run |",
+             "|---|---|---|---|---|---|---|"]
+    for env in envs:
+        path = ROOT / "benchmarks" / "long_horizon" / f"imitation_{env}.json"
+        for s in summarize(_load(path).get("records", [])):
+            recs = sorted((r for r in _load(path)["records"] if r["method"] == s["method"]), key=lambda r: r["seed"])
+            best = ", ".join(f"{max(c['normalized'] for c in r['curve']):.2f}" for r in recs)
+            walls = [r["wall_time_s"] for r in recs]
+            spread = f"{s['final_mean']:.2f} ± {s['final_std']:.2f}" if len(recs) > 1 else f"{s['final_mean']:.2f} (one seed)"
+            lines.append(f"| {env} | {LABELS.get(s['method'], s['method'])} | {', '.join(map(str, s['seeds']))} | "
+                         f"{', '.join(f'{f:.2f}' for f in s['final_per_seed'])} | {spread} | {best} | "
+                         f"{min(walls):.0f}-{max(walls):.0f} s |")
+    return "\n".join(lines)
+
+
 def check_versions(out: Path, expert: Path | None, episodes: int = CHECK_EPISODES, seed: int = CHECK_SEED) -> dict:
     """Shipped expert (deterministic) and uniform random policy on Hopper-v4 and Hopper-v5 in our venv
     (same seeds), and on Hopper-v4 in imitation's venv; mean +- std over ``episodes`` episodes each."""
@@ -342,6 +361,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--table", action="store_true", help="print the README table rows of --out and stop")
     p.add_argument("--long-horizon", default=None, metavar="ENVS",
                    help="the long-horizon protocol's rows (LONG_HORIZON) for these envs, e.g. hopper,halfcheetah")
+    p.add_argument("--long-horizon-table", action="store_true", help="print the long-horizon imitation rows and stop")
     p.add_argument("--fixed-horizon", action="store_true",
                    help="diagnostic: absorbing state after a fall in training (writes the diagnostic file)")
     a = p.parse_args(argv)
@@ -349,6 +369,9 @@ def main(argv: list[str] | None = None) -> None:
         a.out = DIAGNOSTIC_OUT
     if a.table:
         print("\n".join(markdown_rows(_load(a.out).get("records", []))))
+        return
+    if a.long_horizon_table:
+        print(long_horizon_table())
         return
     if (a.demos or a.expert) and a.out == OUT:
         p.error("--demos/--expert are for plumbing checks: give --out elsewhere (never the benchmark file)")

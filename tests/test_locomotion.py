@@ -146,26 +146,19 @@ def test_hopper_recipe_fits_and_resumes(tmp_path):
     assert torch.equal(resumed.theta, fitted.theta)
 
 
-def test_hopper_segments_recipe_fits_rounds_of_segments_and_resumes(tmp_path):
+def test_hopper_segments_recipe_fits_rounds_of_segments(tmp_path):
     """`reirl fit --config recipes/hopper_segments.yaml` at a few thousand frames: absorbing 20-step segments of every
-    round, U = the rounds' mixture (every weight 1), the fit-trust diagnostics, exact resume."""
+    round, U = the rounds' mixture (every weight 1), the fit-trust diagnostics in the checkpoint. (The exact resume
+    of mixture-baseline rounds of segments: tests/test_any_env.py.)"""
     from reirl_torch.cli import main as cli_main
     from reirl_torch.lightning import load_reirl_checkpoint
 
-    full = tmp_path / "full"
-    full.mkdir()
-    assert cli_main(["fit", "--config", str(_tiny_recipe(full, 2, "hopper_segments"))]) == 0
-    fitted = load_reirl_checkpoint(full / "fit" / "hopper_segments_2" / "last.ckpt")
+    assert cli_main(["fit", "--config", str(_tiny_recipe(tmp_path, 2, "hopper_segments"))]) == 0
+    fitted = load_reirl_checkpoint(tmp_path / "fit" / "hopper_segments_2" / "last.ckpt")
     assert fitted.theta.shape == (13,) and torch.isfinite(fitted.theta).all()  # 11 entries, the constant, absorbing
     d = fitted.fit_diagnostics
     assert d is not None and d.num_samples == (4 + 2) * (1000 // 20)  # rounds 0-1, completed to the demos' 1000 steps
-    part = tmp_path / "part"
-    part.mkdir()
-    assert cli_main(["fit", "--config", str(_tiny_recipe(part, 1, "hopper_segments"))]) == 0
-    assert cli_main(["fit", "--config", str(_tiny_recipe(part, 2, "hopper_segments")),
-                     "--ckpt_path", str(part / "fit" / "hopper_segments_1" / "last.ckpt")]) == 0
-    resumed = load_reirl_checkpoint(part / "fit" / "hopper_segments_2" / "last.ckpt")
-    assert torch.equal(resumed.theta, fitted.theta)
+    assert d.bounded  # l2 = 1
 
 
 @pytest.mark.slow
