@@ -532,13 +532,15 @@ The PPO reward of a lived step is ``theta_base . f(s') - theta_abs``: the learne
 state, which the env's termination gives 0 from then on (on HalfCheetah, which never terminates, a constant shift)."""
 
 
-def _reference_returns(env: str, seed: int, episodes: int) -> dict[str, float]:
-    """The expert's and the uniform policy's mean true return on ``bench_ppo_mujoco``'s evaluation episodes of ``seed``."""
+def _reference_returns(env: str, seed: int, episodes: int, expert_of: str | None = None) -> dict[str, float]:
+    """The expert's and the uniform policy's mean true return on ``bench_ppo_mujoco``'s evaluation episodes of ``seed``
+    in env ``env``; the expert is ``expert_of``'s (default: ``env``'s own; another for a transfer test)."""
     from reirl_torch import envs
     from reirl_torch.ppo import evaluate_policy, load_policy, random_policy_return
 
     ev_seed = seed + 10_000
-    expert_path = _file("package://reirl_torch/data/hopper_expert.pt") if env == "hopper" else HALFCHEETAH_DIR / "expert.pt"
+    expert_path = (_file("package://reirl_torch/data/hopper_expert.pt") if (expert_of or env) == "hopper"
+                   else HALFCHEETAH_DIR / "expert.pt")
     expert, _ = load_policy(expert_path)
     ev_env = envs.make(env, batch_size=[episodes], seed=ev_seed)
     return {"expert": evaluate_policy(ev_env, expert, episodes, seed=ev_seed)["mean"],
@@ -843,19 +845,6 @@ Output: ``benchmarks/long_horizon/transfer_halfcheetah.json`` (resumable; ``--tr
 the final actors go to ``long_horizon/policies/transfer/``."""
 
 
-def _reference_in(env: str, expert_of: str, seed: int, episodes: int) -> dict[str, float]:
-    """:func:`_reference_returns` for ``expert_of``'s expert and the uniform policy, measured in env ``env``."""
-    from reirl_torch import envs
-    from reirl_torch.ppo import evaluate_policy, load_policy, random_policy_return
-
-    ev_seed = seed + 10_000
-    expert_path = _file("package://reirl_torch/data/hopper_expert.pt") if expert_of == "hopper" else HALFCHEETAH_DIR / "expert.pt"
-    expert, _ = load_policy(expert_path)
-    ev_env = envs.make(env, batch_size=[episodes], seed=ev_seed)
-    return {"expert": evaluate_policy(ev_env, expert, episodes, seed=ev_seed)["mean"],
-            "random": random_policy_return(ev_env, episodes, seed=ev_seed)["mean"]}
-
-
 def _reward_probe(env: str, actor_path: Path, theta: torch.Tensor, base: Any, episodes: int, seed: int) -> dict:
     """The learned reward against the true one on ``episodes`` stochastic episodes of the actor in ``env``."""
     from scipy import stats
@@ -903,7 +892,7 @@ def run_transfer(cfg: dict | None = None, out: Path | None = None) -> list[dict]
     def one(key: tuple[str, int]) -> dict:
         kind, seed = key
         t0 = time.perf_counter()
-        in_target = _reference_in(tgt, src, seed, cfg["eval_episodes"])
+        in_target = _reference_returns(tgt, seed, cfg["eval_episodes"], expert_of=src)
         ref = {"random": in_target["random"], "expert": _reference_returns(src, seed, cfg["eval_episodes"])["expert"]}
         head = {"kind": kind, "seed": seed, "source": src, "target": tgt, "reference": ref,
                 "expert_in_target": in_target["expert"]}
