@@ -92,39 +92,6 @@ ROWS: dict[str, dict[str, Any]] = {
 }
 
 
-class NoisyActor(torch.nn.Module):
-    """A TanhNormal policy on [-1, 1]^a with the BC actor's mean (pre-tanh loc) and a fixed pre-tanh scale sigma.
-
-    Writes ``keys.ACTION`` and ``keys.SAMPLING_LOG_PROB``; ``log_prob_td(td)`` scores recorded actions.
-    """
-
-    def __init__(self, actor: Any, sigma: float) -> None:
-        super().__init__()
-        self.actor, self.sigma = actor, float(sigma)
-
-    def dist(self, td: Any) -> Any:
-        from torchrl.modules import TanhNormal
-
-        loc = self.actor.module[0](td.select(*self.actor.in_keys).copy()).get("loc")
-        return TanhNormal(loc, torch.full_like(loc, self.sigma), low=-1.0, high=1.0)
-
-    def forward(self, td: Any) -> Any:
-        from reirl_torch import keys
-
-        with torch.no_grad():
-            d = self.dist(td)
-            a = d.sample()
-            td.set(keys.ACTION, a)
-            td.set(keys.SAMPLING_LOG_PROB, d.log_prob(a))
-        return td
-
-    def log_prob_td(self, td: Any) -> torch.Tensor:
-        from reirl_torch import keys
-
-        with torch.no_grad():
-            return self.dist(td).log_prob(td.get(keys.ACTION))
-
-
 class ZeroActor(torch.nn.Module):
     """Zero torques ("standing still"): a deterministic policy, ln pi = 0 of its action."""
 
@@ -183,26 +150,24 @@ def demo_split(seed: int, env: str = "hopper") -> tuple[Any, torch.Tensor, torch
 
 def seed_data(seed: int, env: str = "hopper") -> dict[str, Any]:
     """Demonstration split, samples of every component (pooled with per-step log-probs), evaluation states."""
-    from reirl_torch import envs, keys
+    from reirl_torch import envs
     from reirl_torch.collection import collect_episodes, mixture_components
-    from reirl_torch.data import Trajectories
     from reirl_torch.policies import UniformActionPolicy
-    from reirl_torch.ppo import load_policy
+    from reirl_torch.ppo import SavedPolicy
     from reirl_torch.seeding import derive
 
     H = SETTINGS["horizon"]
     files = ENV_FILES[env]
     demos, fit_idx, held_idx = demo_split(seed, env)
-    bc, _ = load_policy(_file(files["bc"]), log_prob_key=keys.SAMPLING_LOG_PROB)
     env_fn = functools.partial(envs.make, env, batch_size=[25])
     uniform = UniformActionPolicy(env_fn().action_spec, batch_dims=1)
-    noisy = [NoisyActor(bc, s) for s in SETTINGS["bc_sigmas"]]
+    noisy = [SavedPolicy(str(files["bc"]), s) for s in SETTINGS["bc_sigmas"]]  # the BC actor's mean, pre-tanh scale s
     parts = [collect_episodes(env_fn, uniform, SETTINGS["uniform_episodes"], H, seed=derive(seed, 2))]
     for i, pi in enumerate(noisy):
         parts.append(collect_episodes(env_fn, pi, SETTINGS["bc_episodes"], H, seed=derive(seed, 10 + i)))
     still = collect_episodes(functools.partial(envs.make, env, batch_size=[SETTINGS["still_episodes"]]),
                              ZeroActor(env_fn().action_spec.shape[-1]), SETTINGS["still_episodes"], H, seed=derive(seed, 3))
-    demo_pi = NoisyActor(bc, SETTINGS["demo_sigma"])
+    demo_pi = SavedPolicy(str(files["bc"]), SETTINGS["demo_sigma"])
     samples, sizes = mixture_components(parts, [uniform, *noisy], uniform)
     fit_demos = demos[fit_idx]
     with_demos, sizes_d = mixture_components([*parts, fit_demos], [uniform, *noisy, demo_pi], uniform)
