@@ -13,6 +13,8 @@
 #   is exact at l2 = 0; l2 = 1, the project's default prior (the ablation's l2 = 0 Hopper fits have no finite maximizer).
 #   reirl fit --config recipes/hopper_segments.yaml   # runs/fit/hopper_segments/version_<k>/; last.ckpt -> the newest
 #   reirl recover --ckpt runs/fit/hopper_segments/last.ckpt --out runs/hopper_segments_recover --frames 500000
+# Measured (seed 0, docs/long_horizon.md): the fit is ok (bounded, attained, converged, tilted ESS 42%); recover gives
+# 0.27 of the expert: the reward ranks expert > standing > falling, but a fresh PPO on it learns to stand.
 seed_everything: 0
 trainer:
   max_epochs: 3
