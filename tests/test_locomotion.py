@@ -218,6 +218,8 @@ def test_reirl_fit_with_the_bc_policy_as_baseline(tmp_path):
 
 
 def test_model_scale_changes_only_the_named_entries_and_the_dynamics():
+    import mujoco
+
     from reirl_torch.envs.locomotion import WEAK_BACK_LEG
 
     base, weak = envs.make("halfcheetah", batch_size=[1], seed=5), envs.make("halfcheetah_weak_back_leg", batch_size=[1], seed=5)
@@ -236,6 +238,12 @@ def test_model_scale_changes_only_the_named_entries_and_the_dynamics():
     i = 1  # the torso is body 1 (0 is the world)
     assert heavy._envs[0].model.body_mass[i] == pytest.approx(2 * base._envs[0].model.body_mass[i])
     assert heavy._envs[0].model.body_subtreemass[0] > base._envs[0].model.body_subtreemass[0]  # derived masses follow
+    other = envs.make("halfcheetah", batch_size=[1], model_scale={"dof_damping": {"bthigh": 2.0}, "geom_friction": {"floor": 0.5}})
+    m, m0 = other._envs[0].model, base._envs[0].model
+    changed = np.nonzero(m.dof_damping != m0.dof_damping)[0].tolist()
+    bthigh = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "bthigh")
+    assert changed == [int(m.jnt_dofadr[bthigh])] and m.dof_damping[changed[0]] == 2 * m0.dof_damping[changed[0]]
+    assert m.geom_friction[0, 0] == pytest.approx(0.5 * m0.geom_friction[0, 0]) and m.geom_friction[0, 1] == m0.geom_friction[0, 1]
 
 
 def env_step(env, td):

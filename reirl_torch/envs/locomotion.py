@@ -72,24 +72,22 @@ def apply_model_scale(model: Any, model_scale: dict[str, dict[str, float]] | Non
     from reirl_torch.validation import check_model_scale
 
     model_scale = check_model_scale(model_scale, f"{where}: model_scale")
-    objs = {"body_mass": (mujoco.mjtObj.mjOBJ_BODY, model.nbody), "actuator_gear": (mujoco.mjtObj.mjOBJ_ACTUATOR, model.nu),
-            "geom_friction": (mujoco.mjtObj.mjOBJ_GEOM, model.ngeom), "dof_damping": (mujoco.mjtObj.mjOBJ_JOINT, model.njnt)}
+    obj = mujoco.mjtObj
+    # field: (the elements' object type, their count, the entry of element i that the factor multiplies)
+    table = {"body_mass": (obj.mjOBJ_BODY, model.nbody, lambda i: (model.body_mass, i)),
+             "actuator_gear": (obj.mjOBJ_ACTUATOR, model.nu, lambda i: (model.actuator_gear, (i, 0))),
+             "geom_friction": (obj.mjOBJ_GEOM, model.ngeom, lambda i: (model.geom_friction, (i, 0))),
+             "dof_damping": (obj.mjOBJ_JOINT, model.njnt, lambda i: (model.dof_damping, model.jnt_dofadr[i]))}
     for field, entries in model_scale.items():
-        obj, count = objs[field]
+        kind, count, entry = table[field]
         for name, factor in entries.items():
-            i = mujoco.mj_name2id(model, obj, name)
+            i = mujoco.mj_name2id(model, kind, name)
             if i < 0:
-                known = [mujoco.mj_id2name(model, obj, j) for j in range(count)]
+                known = [mujoco.mj_id2name(model, kind, j) for j in range(count)]
                 raise ValueError(f"{where}: model_scale[{field!r}] names {name!r}, which the model does not have; "
                                  f"its names: {[k for k in known if k]}.")
-            if field == "body_mass":
-                model.body_mass[i] *= factor
-            elif field == "actuator_gear":
-                model.actuator_gear[i, 0] *= factor
-            elif field == "geom_friction":
-                model.geom_friction[i, 0] *= factor
-            else:
-                model.dof_damping[model.jnt_dofadr[i]] *= factor
+            array, index = entry(i)
+            array[index] *= factor
     if "body_mass" in model_scale:  # the quantities MuJoCo derives from the masses at compile time
         mujoco.mj_setConst(model, mujoco.MjData(model))
 
