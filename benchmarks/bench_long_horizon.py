@@ -658,6 +658,135 @@ def run_iterated_ppo(env: str = "hopper") -> list[dict]:
     )
 
 
+ITERATED_PPO_STEPS: dict[str, Any] = {**ITERATED_PPO, "steps": [2, 3], "env": "hopper"}
+"""Two more PPO projection steps of :data:`ITERATED_PPO`, on Hopper (declared before any of their runs, after
+:data:`ITERATED_PPO`'s results were seen: they are the reason). Step 1's fresh PPO on theta_2 stands (0.27 on every
+seed): the refit had demoted pi_1's own standing states, but other upright postures (zero torque's among them) still
+paid nearly the expert's level, and PPO from scratch found one. The iteration's own answer is to go on, so step k
+(k = 2, 3) does exactly what step 1 did, with one more sampler each time:
+
+* sampler pi_k = step k-1's fresh PPO actor on theta_k (pi_1 = ``policies/recover_l2_1``, pi_2 =
+  ``policies/iterated_ppo``, pi_3 = ``policies/iterated_ppo_2``); 25 episodes of every pi_j (j <= k), pi_j's drawn with
+  seed ``derive(seed, 500 + j - 1)`` (so pi_1's are step 1's episodes, checked against its record);
+* U = the mixture of every sampler so far (ln w = 0 on every segment), the same f_hat, l2 = 1 and tolerance; the
+  refit gives theta_{k+1};
+* theta_{k+1} trains a fresh PPO from scratch for 500k env steps with the frozen-reward row's PPO, seeds and
+  evaluation (a ``reirl_frozen`` row of the (k+1)-th reward); its final actor is saved
+  (``policies/iterated_ppo_<k>``) and is step k+1's sampler.
+
+Hopper only: it is where the target is missed and where the reason for more steps was stated. HalfCheetah's one
+step (0.62 from a sampler faster than the expert) is left as it is. A record is one (seed, step); a step whose fit
+fails, or whose sampler was never trained, is recorded as such and ends that seed's chain."""
+
+
+def _locked_write(path: Path, key_of: Any, summarize: Any, header: dict) -> Any:
+    """A ``run_grid`` writer that several processes (one per seed) may share: under an exclusive lock it re-reads
+    ``path``, keeps the other processes' records, replaces this one's by key, and writes atomically."""
+    import fcntl
+
+    from reirl_torch.reproduce import harness
+
+    def write(records: list[dict]) -> None:
+        with open(path.with_suffix(".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            mine = {key_of(r) for r in records}
+            others = [r for r in harness.finished_records(path, **header) if key_of(r) not in mine]
+            merged = sorted(others + list(records), key=key_of)
+            harness.write_records(path, merged, summarize(merged), **header)
+
+    return write
+
+
+def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
+    """:data:`ITERATED_PPO_STEPS` for seeds :data:`SEEDS`, into ``long_horizon/iterated_ppo_steps_<env>.json``
+    (resumable; one process per seed may share the file)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_ppo_mujoco
+
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.features import AbsorbingFeatures
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives import effective_sample_size
+    from reirl_torch.ppo import load_policy
+    from reirl_torch.reproduce import harness
+    from reirl_torch.seeding import derive
+
+    cfg, row = ITERATED_PPO_STEPS, ROWS[ITERATED_PPO_STEPS["row"]]
+    if env != cfg["env"]:
+        raise ValueError(f"ITERATED_PPO_STEPS was declared for env {cfg['env']!r}, got {env!r}")
+    torch.set_num_threads(1)
+    H, L = SETTINGS["horizon"], row["segment"]
+    base = base_features(env)
+    fm = AbsorbingFeatures(base)
+    pol = OUT.parent / "policies"
+    actor_dir = {1: pol / cfg["start"], 2: pol / "iterated_ppo", **{k + 1: pol / f"iterated_ppo_{k}" for k in cfg["steps"]}}
+    out = OUT.parent / f"iterated_ppo_steps_{env}.json"
+    step1 = {r["seed"]: r for r in json.loads((OUT.parent / f"iterated_ppo_{env}.json").read_text())["records"]}
+    env_fn = functools.partial(envs.make, env, batch_size=[cfg["episodes"]])
+
+    def sampler(seed: int, j: int) -> dict:
+        path = actor_dir[j] / f"{env}_{cfg['ppo_variant']}_{seed}.pt"
+        actor, _ = load_policy(path, log_prob_key=keys.SAMPLING_LOG_PROB)
+        tr = collect_episodes(env_fn, actor, cfg["episodes"], H, seed=derive(seed, 500 + j - 1))
+        with torch.no_grad():
+            F = tr.to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+            r = base(tr.td).to(torch.float64)[tr.lived]
+        ret = float((tr.td.get((keys.NEXT, keys.REWARD)).reshape(tr.mask.shape) * tr.mask).sum(-1).double().mean())
+        return {"F": F, "states": r, "length": float(tr.lengths.double().mean()), "return": ret}
+
+    def one(key: tuple[int, int]) -> dict:
+        seed, k = key
+        t0 = time.perf_counter()
+        rec: dict[str, Any] = {"env": env, "seed": seed, "step": k, "row": cfg["row"], "l2": cfg["l2"]}
+        missing = [j for j in range(1, k + 1) if not (actor_dir[j] / f"{env}_{cfg['ppo_variant']}_{seed}.pt").is_file()]
+        if missing:
+            return {**rec, "status": f"no sampler (pi_{missing[0]} was never trained)"}
+        data = seed_data(seed, env)
+        with torch.no_grad():
+            f_hat = data["fit_demos"].to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64).mean(0)
+            F0 = data["samples"].to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+        samplers = [sampler(seed, j) for j in range(1, k + 1)]
+        if seed in step1 and abs(samplers[0]["return"] - step1[seed]["sampler1_return"]) > 1e-3 * max(1.0, abs(step1[seed]["sampler1_return"])):
+            raise RuntimeError(f"seed {seed}: pi_1's episodes return {samplers[0]['return']:.3f}, step 1's record "
+                               f"{step1[seed]['sampler1_return']:.3f}: not the same samples")
+        F = torch.cat([F0] + [s["F"] for s in samplers])
+        res = fit_reirl(f_hat, F, None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
+        p = torch.softmax(F @ res.theta, 0)
+        theta_base = res.theta[: base.num_features]
+        bounds = torch.tensor([0] + [s["F"].shape[0] for s in [{"F": F0}] + samplers]).cumsum(0)
+        rec.update({
+            "status": res.status, **{f"fit_{a}": v for a, v in res.diagnostics.as_dict().items()},
+            "iterations": res.iterations, "num_samples": int(F.shape[0]),
+            "tilted_ess": float(effective_sample_size(F @ res.theta)),
+            "theta_f_spread": float((F @ res.theta).max() - (F @ res.theta).min()),
+            "samplers": [{"j": j + 1, "length": s["length"], "return": s["return"], "num_segments": int(s["F"].shape[0]),
+                          "share": s["F"].shape[0] / F.shape[0], "mass": float(p[bounds[j + 1]:bounds[j + 2]].sum()),
+                          "reward": float((s["states"] @ theta_base).mean())} for j, s in enumerate(samplers)],
+            **reward_metrics(res.theta, base, data, True),
+        })
+        rec["fit_wall_s"] = round(time.perf_counter() - t0, 1)
+        if res.status != "ok":
+            return rec
+        run = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"], actor_dir[k + 1],
+                                       reward=ppo_reward(res.theta, base))
+        ref = _reference_returns(env, seed, cfg["eval_episodes"])
+        rec.update({**{a: v for a, v in run.items() if a not in ("env", "seed")}, "reference": ref,
+                    "final_normalized": _normalized(run["final"], ref),
+                    "curve_normalized": [_normalized(c["return"], ref) for c in run["curve"]]})
+        return rec
+
+    key_of = lambda r: (r["seed"], r["step"])  # noqa: E731
+    header = {"iterated_ppo_steps": cfg, "settings": env_settings(env)}
+    summarize = lambda recs: {f"{r['seed']}/{r['step']}": r.get("final_normalized", r["status"]) for r in recs}  # noqa: E731
+    return harness.run_grid(
+        [(s, k) for s in SEEDS for k in cfg["steps"]], one, out, key_of=key_of, summarize=summarize, header=header,
+        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
+        skip=lambda key: key, write=_locked_write(out, key_of, summarize, header),
+        on_record=lambda k, r: print(f"[long_horizon] iterated_ppo_steps {env} seed/step {k}: {r.get('final', r['status'])}", flush=True),
+    )
+
+
 DEMO_SWEEP: dict[str, Any] = {"num_demos": [1, 4, 10], "subsample": [1, 20], "bc_updates": 2000, "bc_batch": 1024,
                               "bc_lr": 1e-3, "l2s": [0.0, 1.0], "row": "mixU_abs_g1_seg20", "eval_episodes": 10}
 """How the demonstrations' number and density move BC and the RE-IRL fit (no RL; declared before its runs). Per env,
@@ -1131,6 +1260,8 @@ if __name__ == "__main__":
         run_recover(ENV, RECOVER_PRIOR)
     elif "--iterated-ppo" in sys.argv:
         run_iterated_ppo(ENV)
+    elif "--iterated-ppo-steps" in sys.argv:
+        run_iterated_ppo_steps(ENV)
     elif "--demo-sweep" in sys.argv:
         run_demo_sweep(ENV)
     elif "--gail" in sys.argv:
