@@ -544,6 +544,20 @@ the smallest change in the ablation that makes the maximizer finite; its fits we
 run. The final actors are saved (``long_horizon/policies/``)."""
 
 
+RECOVER_PRIOR_1M: dict[str, Any] = {**RECOVER_PRIOR, "frames": 1_000_000}
+""":data:`RECOVER_PRIOR` again with the issue's full budget, 1M env steps (declared before its runs, after the 500k
+rows were seen; the reason is the protocol's "curves up to 1M env steps", not their values). Same fits, PPO, seeds and
+evaluation; PPO's evaluation every 100k frames then falls on the true-reward validation's own points, so the two
+curves compare point by point. Into ``recover_<env>_l2_1_1m.json``, actors in ``policies/recover_l2_1_1m``."""
+
+
+def _recover_tag(cfg: dict) -> str:
+    """The file/actor-directory suffix of a :func:`run_recover` setting: ``""`` for :data:`RECOVER`, ``"_l2_1"`` for
+    :data:`RECOVER_PRIOR`, ``"_l2_1_1m"`` for :data:`RECOVER_PRIOR_1M` (another budget than 500k adds its size)."""
+    tag = "" if cfg["l2"] == RECOVER["l2"] else f"_l2_{cfg['l2']:g}"
+    return tag if cfg["frames"] == RECOVER["frames"] else f"{tag}_{cfg['frames'] // 1000}k".replace("_1000k", "_1m")
+
+
 def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     """:data:`RECOVER` (or ``cfg``, e.g. :data:`RECOVER_PRIOR`) for ``env`` and seeds :data:`SEEDS`, into
     ``long_horizon/recover_<env>.json`` (``recover_<env>_l2_<l2>.json`` for another l2; resumable)."""
@@ -561,7 +575,7 @@ def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
         fit = next((r for r in fits if r["row"] == cfg["row"] and r["l2"] == cfg["l2"] and r["seed"] == seed), None)
         if fit is None or fit["status"] != "ok" or not fit.get("converged", False):
             return {"env": env, "seed": seed, "status": "no fit" if fit is None else f"failed fit ({fit['status']})"}
-        policy_dir = OUT.parent / "policies" / f"recover_l2_{cfg['l2']:g}"
+        policy_dir = OUT.parent / "policies" / (f"recover_l2_{cfg['l2']:g}" + _recover_tag(cfg).removeprefix(f"_l2_{cfg['l2']:g}"))
         rec = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"], policy_dir,
                                        reward=ppo_reward(torch.tensor(fit["theta"]), base))
         ref = _reference_returns(env, seed, cfg["eval_episodes"])
@@ -569,11 +583,12 @@ def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
                 "final_normalized": _normalized(rec["final"], ref),
                 "curve_normalized": [_normalized(c["return"], ref) for c in rec["curve"]]}
 
-    out = OUT.parent / (f"recover_{env}.json" if cfg["l2"] == RECOVER["l2"] else f"recover_{env}_l2_{cfg['l2']:g}.json")
+    out = OUT.parent / f"recover_{env}{_recover_tag(cfg)}.json"
+    header = {"recover": cfg, "settings": env_settings(env)}
+    summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
     return harness.run_grid(
-        list(SEEDS), one, out, key_of=lambda r: r["seed"],
-        summarize=lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]},
-        header={"recover": cfg, "settings": env_settings(env)},
+        list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=summarize, header=header,
+        write=_locked_write(out, lambda r: r["seed"], summarize, header),
         on_record=lambda k, r: print(f"[long_horizon] recover {env} seed {k}: {r.get('final', r['status'])}", flush=True),
     )
 
@@ -1169,6 +1184,70 @@ def frozen_summary() -> str:
     return "\n".join(lines)
 
 
+CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
+"""The evaluation points :func:`curves_summary` reads (the 1M runs' own, every second one)."""
+
+
+def curve_records(env: str) -> dict[str, list[dict]]:
+    """The 1M curves of ``env``: per row (``ppo_true``: the true-reward validation; ``reirl_frozen_l2_1_1m``:
+    :data:`RECOVER_PRIOR_1M`), per seed ``{"seed", "curve": [(frames, normalized)], "wall_s"}``; a seed is normalized
+    by the references the frozen-reward records carry (the expert's and the uniform policy's returns on the same
+evaluation episodes, a function of (env, seed) only), so only seeds with one count."""
+    root = Path(__file__).resolve().parent
+    path = OUT.parent / f"recover_{env}{_recover_tag(RECOVER_PRIOR_1M)}.json"
+    frozen = [r for r in json.loads(path.read_text())["records"] if "curve" in r] if path.is_file() else []
+    refs = {}
+    for name in (f"recover_{env}{_recover_tag(RECOVER_PRIOR)}.json", path.name):  # the same references per (env, seed)
+        if (OUT.parent / name).is_file():
+            refs.update({r["seed"]: r["reference"] for r in json.loads((OUT.parent / name).read_text())["records"] if "reference" in r})
+    out = {"ppo_true": [], "reirl_frozen_l2_1_1m": [
+        {"seed": r["seed"], "curve": [(c["frames"], _normalized(c["return"], r["reference"])) for c in r["curve"]],
+         "wall_s": r["wall_time_s"]} for r in frozen]}
+    true_path = root / "ppo_mujoco" / f"1m_{env}" / "results.json"
+    if true_path.is_file():
+        for t in json.loads(true_path.read_text())["records"]:
+            if t["variant"] == RECOVER["ppo_variant"] and t["seed"] in refs:
+                out["ppo_true"].append({"seed": t["seed"], "wall_s": t["wall_time_s"],
+                                        "curve": [(c["frames"], _normalized(c["return"], refs[t["seed"]])) for c in t["curve"]]})
+    return out
+
+
+def curves_summary() -> str:
+    """Learning curves to 1M env steps, normalized (0 = uniform, 1 = expert): per env and row, mean ± std over the
+    seeds at :data:`CURVE_POINTS`, the final point's per-seed values, and per point the IQM over both envs' (env, seed)
+    scores with its 95% stratified-bootstrap interval (``harness.iqm_interval``, 2000 resamples, seed 0)."""
+    from reirl_torch.reproduce import harness
+
+    recs = {env: curve_records(env) for env in ENV_FILES}
+    labels = {"ppo_true": "PPO on the true reward", "reirl_frozen_l2_1_1m": "RE-IRL frozen reward, l2 = 1 (RECOVER_PRIOR_1M)"}
+    head = [f"{f // 1000}k" for f in CURVE_POINTS]
+    lines = ["| env | row | seeds | " + " | ".join(head) + " | final per seed | wall per run |", "|" + "---|" * (len(head) + 5)]
+
+    def at(run: dict, frames: int) -> float | None:
+        return next((v for f, v in run["curve"] if f == frames), None)
+
+    for env in ENV_FILES:
+        for key, label in labels.items():
+            runs = sorted(recs[env][key], key=lambda r: r["seed"])
+            if not runs:
+                continue
+            cells = [_fmt([v for v in (at(r, f) for r in runs) if v is not None]) for f in CURVE_POINTS]
+            final = ", ".join(f"{r['curve'][-1][1]:.2f}" for r in runs)
+            walls = [r["wall_s"] for r in runs]
+            lines.append(f"| {env} | {label} | {', '.join(str(r['seed']) for r in runs)} | " + " | ".join(cells)
+                         + f" | {final} | {min(walls):.0f}-{max(walls):.0f} s |")
+    for key, label in labels.items():
+        cells = []
+        for f in CURVE_POINTS:
+            scores = {env: [v for v in (at(r, f) for r in recs[env][key]) if v is not None] for env in ENV_FILES}
+            if all(scores.values()):
+                point, low, high = harness.iqm_interval(scores, reps=2000, seed=0)
+                cells.append(f"{point:.2f} [{low:.2f}, {high:.2f}]")
+            else:
+                cells.append("-")
+        lines.append(f"| IQM over both envs [95% CI] | {label} | | " + " | ".join(cells) + " | | |")
+    return "\n".join(lines)
+
 def demo_sweep_summary() -> str:
     """Per env and (n, k): BC's normalized return and the RE-IRL fits' statuses and reward measures, over seeds."""
     lines = ["| env | demos n | every k-th step | state-action pairs | BC (normalized) | fit l2 = 0: status per seed | "
@@ -1258,6 +1337,10 @@ if __name__ == "__main__":
         run_recover(ENV)
     elif "--recover-prior" in sys.argv:
         run_recover(ENV, RECOVER_PRIOR)
+    elif "--recover-prior-1m" in sys.argv:
+        run_recover(ENV, RECOVER_PRIOR_1M)
+    elif "--curves-summary" in sys.argv:
+        print(curves_summary())
     elif "--iterated-ppo" in sys.argv:
         run_iterated_ppo(ENV)
     elif "--iterated-ppo-steps" in sys.argv:
