@@ -588,7 +588,7 @@ def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
     return harness.run_grid(
         list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=summarize, header=header,
-        write=_locked_write(out, lambda r: r["seed"], summarize, header),
+        write=harness.shared_writer(out, key_of=lambda r: r["seed"], summarize=summarize, **header),
         on_record=lambda k, r: print(f"[long_horizon] recover {env} seed {k}: {r.get('final', r['status'])}", flush=True),
     )
 
@@ -694,24 +694,6 @@ step (0.62 from a sampler faster than the expert) is left as it is. A record is 
 fails, or whose sampler was never trained, is recorded as such and ends that seed's chain."""
 
 
-def _locked_write(path: Path, key_of: Any, summarize: Any, header: dict) -> Any:
-    """A ``run_grid`` writer that several processes (one per seed) may share: under an exclusive lock it re-reads
-    ``path``, keeps the other processes' records, replaces this one's by key, and writes atomically."""
-    import fcntl
-
-    from reirl_torch.reproduce import harness
-
-    def write(records: list[dict]) -> None:
-        with open(path.with_suffix(".lock"), "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            mine = {key_of(r) for r in records}
-            others = [r for r in harness.finished_records(path, **header) if key_of(r) not in mine]
-            merged = sorted(others + list(records), key=key_of)
-            harness.write_records(path, merged, summarize(merged), **header)
-
-    return write
-
-
 def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
     """:data:`ITERATED_PPO_STEPS` for seeds :data:`SEEDS`, into ``long_horizon/iterated_ppo_steps_<env>.json``
     (resumable; one process per seed may share the file)."""
@@ -797,7 +779,7 @@ def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
     return harness.run_grid(
         [(s, k) for s in SEEDS for k in cfg["steps"]], one, out, key_of=key_of, summarize=summarize, header=header,
         records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
-        skip=lambda key: key, write=_locked_write(out, key_of, summarize, header),
+        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
         on_record=lambda k, r: print(f"[long_horizon] iterated_ppo_steps {env} seed/step {k}: {r.get('final', r['status'])}", flush=True),
     )
 

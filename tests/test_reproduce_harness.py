@@ -39,6 +39,33 @@ def test_run_grid_resumes_only_with_the_same_settings(tmp_path):
     assert ran == [1, 2, 3, 1]
 
 
+def test_shared_writer_keeps_the_records_of_a_process_that_wrote_meanwhile(tmp_path):
+    """Two runs of one grid file, one per seed: the second writes while the first is still running."""
+    path = tmp_path / "results.json"
+    key_of, summ = (lambda r: r["seed"]), (lambda rs: {"n": len(rs)})
+    writer = lambda: harness.shared_writer(path, key_of=key_of, summarize=summ, budget=1)  # noqa: E731
+
+    def other_process(seed):
+        return harness.run_grid([seed], lambda k: {"seed": k, "by": "B"}, path, key_of=key_of, summarize=summ,
+                                header={"budget": 1}, write=writer())
+
+    def run_one(k):
+        if k == 2:
+            other_process(1)  # B finishes seed 1 between A's two records
+        return {"seed": k, "by": "A"}
+
+    harness.run_grid([0, 2], run_one, path, key_of=key_of, summarize=summ, header={"budget": 1}, write=writer())
+    out = json.loads(path.read_text())
+    assert [(r["seed"], r["by"]) for r in out["records"]] == [(0, "A"), (1, "B"), (2, "A")]
+    assert out["summary"] == {"n": 3} and out["budget"] == 1
+    # the plain writer would have lost B's record: A's last write holds only what A knew
+    harness.write_records(path, [{"seed": 0}, {"seed": 2}], None, budget=1)
+    assert [r["seed"] for r in harness.finished_records(path, budget=1)] == [0, 2]
+    # records written with other settings are not carried over
+    harness.shared_writer(path, key_of=key_of, summarize=summ, budget=2)([{"seed": 5}])
+    assert [r["seed"] for r in harness.finished_records(path, budget=2)] == [5]
+
+
 def test_seeds_depend_on_the_key_only():
     a = harness.derive_seed("x", 0, 1, "samples", 10)
     assert a == harness.derive_seed("x", 0, 1, "samples", 10)

@@ -53,7 +53,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
-    "finished_records", "write_records", "write_json", "run_grid", "derive_seed", "mean_std", "group_stats",
+    "finished_records", "write_records", "write_json", "shared_writer", "run_grid", "derive_seed", "mean_std", "group_stats",
     "markdown_table", "markdown_row", "write_table", "is_result", "figure", "iqm", "iqm_interval",
 ]
 
@@ -84,6 +84,40 @@ def write_records(path: Path, records: list[dict], summary: Any = None, **header
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps({**header, "records": records, "summary": summary}, indent=1, default=str))
     tmp.replace(path)
+
+
+def shared_writer(
+    path: Path, *, key_of: Callable[[dict], Hashable], summarize: Callable[[list[dict]], Any], **header: Any,
+) -> Callable[[list[dict]], None]:
+    """A :func:`run_grid` ``write`` for one ``results.json`` that several processes fill at once (one per seed).
+
+    Each write takes an exclusive lock on ``<path>.lock``, re-reads ``path`` (records written with the same
+    ``header`` only, as :func:`finished_records`), keeps the other processes' records, replaces this process's by
+    ``key_of``, and writes the union, sorted by key, atomically. Without it, the last process to write would drop
+    every record the others wrote since it started. POSIX only (``fcntl``).
+
+    Example:
+        >>> import tempfile
+        >>> p = Path(tempfile.mkdtemp()) / "results.json"
+        >>> a = shared_writer(p, key_of=lambda r: r["seed"], summarize=len, budget=1)
+        >>> b = shared_writer(p, key_of=lambda r: r["seed"], summarize=len, budget=1)
+        >>> a([{"seed": 0}]); b([{"seed": 1}])
+        >>> [r["seed"] for r in finished_records(p, budget=1)]
+        [0, 1]
+    """
+    import fcntl
+
+    path = Path(path)
+
+    def write(records: list[dict]) -> None:
+        with open(path.with_suffix(path.suffix + ".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            mine = {key_of(r) for r in records}
+            merged = sorted([r for r in finished_records(path, **header) if key_of(r) not in mine] + list(records),
+                            key=key_of)
+            write_records(path, merged, summarize(merged), **header)
+
+    return write
 
 
 def derive_seed(tag: str, base: int, run: int, stream: str, n: int | None = None) -> int:
