@@ -1088,6 +1088,8 @@ FROZEN_ROWS: dict[str, str] = {
     "reirl_frozen_l2_0": "RE-IRL frozen reward, l2 = 0 (RECOVER)",
     "reirl_frozen_l2_1": "RE-IRL frozen reward, l2 = 1 (RECOVER_PRIOR)",
     "reirl_frozen_iterated": "RE-IRL frozen reward after one PPO projection step (ITERATED_PPO)",
+    "reirl_frozen_iterated_2": "RE-IRL frozen reward after two PPO projection steps (ITERATED_PPO_STEPS, Hopper only)",
+    "reirl_frozen_iterated_3": "RE-IRL frozen reward after three PPO projection steps (ITERATED_PPO_STEPS, Hopper only)",
     "gail_tuned": "tuned GAIL (GAIL_SCRATCH)",
 }
 
@@ -1121,6 +1123,10 @@ def frozen_records(env: str) -> dict[str, list[dict]]:
         out["reirl_frozen_iterated"].append({"seed": r["seed"], "normalized": r.get("final_normalized"), "return": r.get("final"),
                                              "wall_s": (r.get("wall_time_s") or 0) + r["fit_wall_s"], "status": r["status"]})
         refs.setdefault(r["seed"], r.get("reference"))
+    for r in load(f"iterated_ppo_steps_{env}.json"):
+        out[f"reirl_frozen_iterated_{r['step']}"].append({
+            "seed": r["seed"], "normalized": r.get("final_normalized"), "return": r.get("final"),
+            "wall_s": (r.get("wall_time_s") or 0) + r.get("fit_wall_s", 0), "status": r["status"]})
     for r in load(f"gail_{env}.json"):
         out["gail_tuned"].append({"seed": r["seed"], "normalized": r["final_normalized"], "return": r["final"],
                                   "wall_s": r["wall_time_s"], "status": "ok"})
@@ -1165,6 +1171,37 @@ def frozen_summary() -> str:
         lines.append(f"| {label} | " + " | ".join(cells) + " | " + " | ".join(means) + f" | {iqm} | {wall} |")
     return "\n".join(lines)
 
+
+def iterated_ppo_steps_summary(env: str = "hopper") -> str:
+    """Per PPO projection step k (1: :data:`ITERATED_PPO`; 2, 3: :data:`ITERATED_PPO_STEPS`): the refit's status and
+    tilted ESS, what the refit pays the newest sampler pi_k against its share of the samples, the reward measures,
+    pi_k's own episodes, and the fresh PPO's normalized return on theta_{k+1}; mean ± std over the seeds."""
+    recs: dict[int, list[dict]] = {}
+    path1 = OUT.parent / f"iterated_ppo_{env}.json"
+    for r in json.loads(path1.read_text())["records"] if path1.is_file() else []:
+        recs.setdefault(1, []).append({**r, "newest": {"mass": r["mass_sampler1"], "share": r["share_sampler1"],
+                                                       "reward": r["reward_sampler1"], "length": r["sampler1_length"],
+                                                       "return": r["sampler1_return"]}})
+    path = OUT.parent / f"iterated_ppo_steps_{env}.json"
+    for r in json.loads(path.read_text())["records"] if path.is_file() else []:
+        if r.get("samplers"):
+            recs.setdefault(r["step"], []).append({**r, "newest": r["samplers"][-1]})
+    lines = ["| step k | status per seed | tilted ESS (% of N) | pi_k: mass / share of the samples | pi_k: reward per step | "
+             "r expert - r still | r expert | Pearson | pi_k: episode length | pi_k: true return | fresh PPO on theta_(k+1): "
+             "normalized per seed | mean ± std |", "|" + "---|" * 12]
+    for k in sorted(recs):
+        rs = sorted(recs[k], key=lambda r: r["seed"])
+        new = [r["newest"] for r in rs]
+        finals = ["-" if r.get("final_normalized") is None else f"{r['final_normalized']:.2f}" for r in rs]
+        lines.append(
+            f"| {k} | {', '.join(r['status'] for r in rs)} | {_fmt([100 * r['tilted_ess'] / r['num_samples'] for r in rs], 1)} | "
+            f"{_fmt([100 * n['mass'] for n in new], 1)} % / {_fmt([100 * n['share'] for n in new], 1)} % | "
+            f"{_fmt([n['reward'] for n in new], 3)} | {_fmt(_diff(rs, 'reward_expert', 'reward_still'), 3)} | "
+            f"{_fmt([r.get('reward_expert') for r in rs], 3)} | {_fmt([r.get('pearson_expert') for r in rs])} | "
+            f"{_fmt([n['length'] for n in new], 0)} | {_fmt([n['return'] for n in new], 0)} | "
+            f"{', '.join(finals)} | "
+            f"{_fmt([r.get('final_normalized') for r in rs])} |")
+    return "\n".join(lines)
 
 CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
 """The evaluation points :func:`curves_summary` reads (the 1M runs' own, every second one)."""
@@ -1321,6 +1358,8 @@ if __name__ == "__main__":
         run_recover(ENV, RECOVER_PRIOR)
     elif "--recover-prior-1m" in sys.argv:
         run_recover(ENV, RECOVER_PRIOR_1M)
+    elif "--iterated-ppo-steps-summary" in sys.argv:
+        print(iterated_ppo_steps_summary(ENV))
     elif "--curves-summary" in sys.argv:
         print(curves_summary())
     elif "--iterated-ppo" in sys.argv:
