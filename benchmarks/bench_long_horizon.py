@@ -689,13 +689,23 @@ paid nearly the expert's level, and PPO from scratch found one. The iteration's 
   evaluation (a ``reirl_frozen`` row of the (k+1)-th reward); its final actor is saved
   (``policies/iterated_ppo_<k>``) and is step k+1's sampler.
 
-Hopper only: it is where the target is missed and where the reason for more steps was stated. HalfCheetah's one
-step (0.62 from a sampler faster than the expert) is left as it is. A record is one (seed, step); a step whose fit
-fails, or whose sampler was never trained, is recorded as such and ends that seed's chain."""
+Declared for Hopper: it is where the target is missed and where the reason for more steps was stated. HalfCheetah
+gets one more step by :data:`ITERATED_PPO_STEPS_HALFCHEETAH`, declared later (before any step-2 result on either env).
+A record is one (seed, step); a step whose fit fails, or whose sampler was never trained, is recorded as such and ends
+that seed's chain."""
+
+
+ITERATED_PPO_STEPS_HALFCHEETAH: dict[str, Any] = {**ITERATED_PPO, "steps": [2], "env": "halfcheetah"}
+""":data:`ITERATED_PPO_STEPS`'s step 2 on HalfCheetah (declared while the Hopper steps ran, before any of their
+results). There step 1's sampler pi_1 outran the expert, the refit demoted its faster states, and the fresh PPO on
+theta_2 fell to 0.62 +- 0.17: below the expert. Step 2 asks whether the iteration turns back: pi_2 (that slower
+actor, ``policies/iterated_ppo``) joins the samples, and theta_3 trains a fresh PPO as before. One step, not two:
+the compute left beside the other runs."""
 
 
 def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
-    """:data:`ITERATED_PPO_STEPS` for seeds :data:`SEEDS`, into ``long_horizon/iterated_ppo_steps_<env>.json``
+    """:data:`ITERATED_PPO_STEPS` (:data:`ITERATED_PPO_STEPS_HALFCHEETAH` for ``env="halfcheetah"``) for seeds
+    :data:`SEEDS`, into ``long_horizon/iterated_ppo_steps_<env>.json``
     (resumable; one process per seed may share the file)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_ppo_mujoco
@@ -709,9 +719,11 @@ def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
     from reirl_torch.reproduce import harness
     from reirl_torch.seeding import derive
 
-    cfg, row = ITERATED_PPO_STEPS, ROWS[ITERATED_PPO_STEPS["row"]]
-    if env != cfg["env"]:
-        raise ValueError(f"ITERATED_PPO_STEPS was declared for env {cfg['env']!r}, got {env!r}")
+    declared = {c["env"]: c for c in (ITERATED_PPO_STEPS, ITERATED_PPO_STEPS_HALFCHEETAH)}
+    if env not in declared:
+        raise ValueError(f"the PPO projection steps were declared for envs {sorted(declared)}, got {env!r}")
+    cfg = declared[env]
+    row = ROWS[cfg["row"]]
     torch.set_num_threads(1)
     H, L = SETTINGS["horizon"], row["segment"]
     base = base_features(env)
@@ -1088,7 +1100,7 @@ FROZEN_ROWS: dict[str, str] = {
     "reirl_frozen_l2_0": "RE-IRL frozen reward, l2 = 0 (RECOVER)",
     "reirl_frozen_l2_1": "RE-IRL frozen reward, l2 = 1 (RECOVER_PRIOR)",
     "reirl_frozen_iterated": "RE-IRL frozen reward after one PPO projection step (ITERATED_PPO)",
-    "reirl_frozen_iterated_2": "RE-IRL frozen reward after two PPO projection steps (ITERATED_PPO_STEPS, Hopper only)",
+    "reirl_frozen_iterated_2": "RE-IRL frozen reward after two PPO projection steps (ITERATED_PPO_STEPS, _HALFCHEETAH)",
     "reirl_frozen_iterated_3": "RE-IRL frozen reward after three PPO projection steps (ITERATED_PPO_STEPS, Hopper only)",
     "gail_tuned": "tuned GAIL (GAIL_SCRATCH)",
 }
