@@ -47,7 +47,11 @@ records already there with the same settings) and a summary table printed (``--s
 (:data:`ITERATED_CONTROL`, ``iterated_control.json``); ``--iterated-warm`` the warm-started projection and its
 control (:data:`ITERATED_WARM`, ``iterated_warm.json``, ``iterated_warm_control.json``).
 
-Run: ``PYTHONPATH=. OMP_NUM_THREADS=1 nice python benchmarks/bench_long_horizon.py [--summary | --iterated]``
+The frozen-reward PPO rows, the projection steps, GAIL, the demonstration sweep, the transfer test, the 1M curves and
+their tables are further modes (:data:`MODES`); ``--env=<env>`` picks the env and ``--seeds=<s,s>`` runs only these
+seeds now (one process per seed may share a results file). An unknown argument is refused before any work.
+
+Run: ``PYTHONPATH=. OMP_NUM_THREADS=1 nice python benchmarks/bench_long_horizon.py [--summary | --iterated | ...]``
 """
 
 from __future__ import annotations
@@ -1357,53 +1361,72 @@ def iterated_summary(obj: dict) -> str:
     return "\n".join(lines)
 
 
+def _print_summaries() -> None:
+    print(summary(json.loads(OUT.read_text())))
+    for path in (ITERATED_OUT, ITERATED_CONTROL_OUT, ITERATED_WARM_OUT, ITERATED_WARM_CONTROL_OUT):
+        if path.is_file():
+            print(f"\n{path.name}:")
+            print(iterated_summary(json.loads(path.read_text())))
+
+
+MODES: dict[str, Any] = {
+    "": lambda env: print(summary(run(env))),  # no mode: the ablation
+    "--halfcheetah-data": lambda env: print(json.dumps(make_halfcheetah_data(), indent=1)),
+    "--recover": lambda env: run_recover(env),
+    "--recover-prior": lambda env: run_recover(env, RECOVER_PRIOR),
+    "--recover-prior-1m": lambda env: run_recover(env, RECOVER_PRIOR_1M),
+    "--iterated-ppo": lambda env: run_iterated_ppo(env),
+    "--iterated-ppo-steps": lambda env: run_iterated_ppo_steps(env),
+    "--demo-sweep": lambda env: run_demo_sweep(env),
+    "--gail": lambda env: run_gail(env),
+    "--transfer": lambda env: run_transfer(),
+    "--iterated": lambda env: run_iterated(),
+    "--iterated-control": lambda env: run_iterated(ITERATED_CONTROL, ITERATED_CONTROL_OUT),
+    "--iterated-warm": lambda env: (run_iterated(ITERATED_WARM, ITERATED_WARM_OUT),  # and its 0-nat control
+                                    run_iterated(ITERATED_WARM_CONTROL, ITERATED_WARM_CONTROL_OUT)),
+    "--summary": lambda env: _print_summaries(),
+    "--transfer-summary": lambda env: print(transfer_summary()),
+    "--demo-sweep-summary": lambda env: print(demo_sweep_summary()),
+    "--frozen-summary": lambda env: print(frozen_summary()),
+    "--recover-summary": lambda env: print(recover_summary()),
+    "--iterated-ppo-steps-summary": lambda env: print(iterated_ppo_steps_summary(env)),
+    "--curves-summary": lambda env: print(curves_summary()),
+}
+"""The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
+seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""
+
+
+def parse_args(argv: list[str]) -> tuple[str, str, tuple[int, ...] | None]:
+    """``(mode, env, seeds)`` of a command line, every argument checked before any work (``SystemExit`` naming the
+    argument otherwise): one known mode of :data:`MODES` at most, a known env, integer seeds.
+
+    Example:
+        >>> parse_args(["--recover-prior", "--env=halfcheetah", "--seeds=0,2"])
+        ('--recover-prior', 'halfcheetah', (0, 2))
+    """
+    modes = [a for a in argv if not a.startswith(("--env=", "--seeds="))]
+    env = next((a.split("=", 1)[1] for a in argv if a.startswith("--env=")), "hopper")
+    seeds = next((a.split("=", 1)[1] for a in argv if a.startswith("--seeds=")), None)
+    if any(a not in MODES or not a for a in modes) or len(modes) > 1:
+        raise SystemExit(f"bench_long_horizon: give at most one mode of {sorted(m for m in MODES if m)}, plus "
+                         f"--env=<{'|'.join(ENV_FILES)}> and --seeds=<s,s>; got {argv}")
+    if env not in ENV_FILES:
+        raise SystemExit(f"bench_long_horizon: unknown --env={env!r}; the envs are {sorted(ENV_FILES)}")
+    try:
+        parsed = None if seeds is None else tuple(int(x) for x in seeds.split(","))
+    except ValueError:
+        raise SystemExit(f"bench_long_horizon: --seeds takes comma-separated integers, got {seeds!r}") from None
+    return (modes[0] if modes else ""), env, parsed
+
+
+def main(argv: list[str]) -> int:
+    global SEEDS
+    mode, env, seeds = parse_args(argv)
+    if seeds is not None:
+        SEEDS = seeds
+    MODES[mode](env)
+    return 0
+
+
 if __name__ == "__main__":
-    ENV = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--env=")), "hopper")
-    _seeds = next((a.split("=", 1)[1] for a in sys.argv if a.startswith("--seeds=")), None)
-    if _seeds is not None:  # run only these seeds now (the records resume, so a benchmark may run in parts)
-        SEEDS = tuple(int(x) for x in _seeds.split(","))
-    if "--halfcheetah-data" in sys.argv:
-        print(json.dumps(make_halfcheetah_data(), indent=1))
-    elif "--recover" in sys.argv:
-        run_recover(ENV)
-    elif "--recover-prior" in sys.argv:
-        run_recover(ENV, RECOVER_PRIOR)
-    elif "--recover-prior-1m" in sys.argv:
-        run_recover(ENV, RECOVER_PRIOR_1M)
-    elif "--iterated-ppo-steps-summary" in sys.argv:
-        print(iterated_ppo_steps_summary(ENV))
-    elif "--curves-summary" in sys.argv:
-        print(curves_summary())
-    elif "--iterated-ppo" in sys.argv:
-        run_iterated_ppo(ENV)
-    elif "--iterated-ppo-steps" in sys.argv:
-        run_iterated_ppo_steps(ENV)
-    elif "--demo-sweep" in sys.argv:
-        run_demo_sweep(ENV)
-    elif "--gail" in sys.argv:
-        run_gail(ENV)
-    elif "--transfer" in sys.argv:
-        run_transfer()
-    elif "--transfer-summary" in sys.argv:
-        print(transfer_summary())
-    elif "--demo-sweep-summary" in sys.argv:
-        print(demo_sweep_summary())
-    elif "--frozen-summary" in sys.argv:
-        print(frozen_summary())
-    elif "--recover-summary" in sys.argv:
-        print(recover_summary())
-    elif "--iterated" in sys.argv:
-        run_iterated()
-    elif "--iterated-control" in sys.argv:
-        run_iterated(ITERATED_CONTROL, ITERATED_CONTROL_OUT)
-    elif "--iterated-warm" in sys.argv:  # the warm-started projection and its 0-nat control
-        run_iterated(ITERATED_WARM, ITERATED_WARM_OUT)
-        run_iterated(ITERATED_WARM_CONTROL, ITERATED_WARM_CONTROL_OUT)
-    elif "--summary" in sys.argv:
-        print(summary(json.loads(OUT.read_text())))
-        for path in (ITERATED_OUT, ITERATED_CONTROL_OUT, ITERATED_WARM_OUT, ITERATED_WARM_CONTROL_OUT):
-            if path.is_file():
-                print(f"\n{path.name}:")
-                print(iterated_summary(json.loads(path.read_text())))
-    else:
-        print(summary(run(ENV)))
+    sys.exit(main(sys.argv[1:]))

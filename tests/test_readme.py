@@ -110,6 +110,12 @@ def _check_command(words: list[str]) -> None:
             sys.path.remove(str(ROOT / "benchmarks"))
     elif words[0] == "python" and len(words) > 1 and words[1].endswith(".py"):  # a script of the repository
         assert (ROOT / words[1]).is_file(), f"{words[1]} does not exist"
+        if words[1] == "benchmarks/bench_long_horizon.py":  # its modes are a table: a wrong one fails here
+            sys.path.insert(0, str(ROOT / "benchmarks"))
+            try:
+                importlib.import_module("bench_long_horizon").parse_args(words[2:])
+            finally:
+                sys.path.remove(str(ROOT / "benchmarks"))
     elif words[:2] == ["python", "-m"] and words[2].startswith("reirl_torch"):
         assert importlib.util.find_spec(words[2]) is not None, f"no module {words[2]}"
 
@@ -159,6 +165,8 @@ def test_bash_checker_rejects_a_wrong_flag():
         _check_command(["reirl", "fit", "racetrack", "--model.featurez.init_args.degree", "1"])
     with pytest.raises(AssertionError, match="does not exist"):
         _check_command(["python", "benchmarks/bench_nothing.py"])
+    with pytest.raises(SystemExit, match="--iterated-ppo-step"):
+        _check_command(["python", "benchmarks/bench_long_horizon.py", "--iterated-ppo-step"])
     assert BASH_COMMANDS and any(w.startswith("docs/") for w, _ in BASH_COMMANDS)  # docs/ lines are checked too
 
 
