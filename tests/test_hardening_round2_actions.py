@@ -115,9 +115,28 @@ def test_a_newly_registered_env_is_checked_too():
         _REGISTRY.pop("_careless_r2")
 
 
+def test_the_package_has_no_assert_statement():
+    """``python -O`` strips ``assert`` and ``if __debug__:`` blocks; with neither in the package, every check of
+    reirl_torch means the same under -O (the subprocess test below runs one env of each kind end to end)."""
+    import ast
+
+    found = []
+    for path in sorted((ROOT / "reirl_torch").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Assert) or (isinstance(node, ast.Name) and node.id == "__debug__"):
+                found.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not found, f"assert / __debug__ in the package (stripped by python -O; raise an error instead): {found}"
+
+
+UNDER_O = ["gridworld", "cartpole", "hopper", "ball_in_cup", "gym:Pendulum-v1"]
+"""One env of each kind for the -O run: tabular discrete, batched discrete, MuJoCo continuous (gymnasium-backed and
+our own), a gymnasium env by name. Every registered env runs the same checks in-process above."""
+
+
 def test_under_python_O():
+    assert set(UNDER_O) <= set(NAMES), f"UNDER_O names an env that is not registered: {set(UNDER_O) - set(NAMES)}"
     code = ("import sys; sys.path.insert(0, 'tests'); import test_hardening_round2_actions as t\n"
-            f"bad = [f for n in {NAMES!r} for f in t.refuses_every_hostile_action(n)]\n"
+            f"bad = [f for n in {UNDER_O!r} for f in t.refuses_every_hostile_action(n)]\n"
             "print('\\n'.join(bad) or 'ALL REFUSED')\n")
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     r = subprocess.run([sys.executable, "-O", "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)

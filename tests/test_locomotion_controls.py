@@ -66,8 +66,12 @@ class _Stop(Exception):
 
 
 def test_tuned_gail_row_hands_gail_its_declared_discriminator_settings(monkeypatch):
-    """The settings reach reirl_torch.baselines.gail.gail (stopped there: the runs are the slow test below)."""
+    """The settings reach reirl_torch.baselines.gail.gail (stopped there: the runs are the slow test below).
+
+    What comes before the call (the expert's and the uniform policy's reference returns, BC, its evaluation) is
+    stubbed: it takes ~9 s per row and decides nothing here."""
     from reirl_torch.baselines import gail as gail_module
+    from reirl_torch.reproduce import control
 
     seen: list[dict] = []
 
@@ -76,6 +80,9 @@ def test_tuned_gail_row_hands_gail_its_declared_discriminator_settings(monkeypat
         raise _Stop
 
     monkeypatch.setattr(gail_module, "gail", spy)
+    monkeypatch.setattr(control, "references", lambda task, seed, episodes=None: {"expert": 1.0, "random": 0.0})
+    monkeypatch.setattr(control, "_eval_fn", lambda *a, **k: (lambda actor: {"normalized": 0.0, "return": 0.0}))
+    monkeypatch.setattr(locomotion, "_bc_actor", lambda cfg, demos, seed: (None, [0.0]))
     for method in ("gail", "gail_tuned"):
         with pytest.raises(_Stop):
             locomotion.run_one("hopper", method, 0, settings=locomotion.QUICK)
