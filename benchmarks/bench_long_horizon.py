@@ -1219,6 +1219,94 @@ def iterated_ppo_steps_summary(env: str = "hopper") -> str:
             f"{_fmt([r.get('final_normalized') for r in rs])} |")
     return "\n".join(lines)
 
+ARGMAX_PROBE: dict[str, Any] = {"episodes": 10, "seed_offset": 700}
+"""Whether each frozen-reward PPO policy is worse or better than the expert *under the reward it was trained on*
+(a diagnostic of saved actors and fitted thetas; no training, no setting chosen from a result). Per env, seed and
+reward theta_k of the projection chain (theta_1 = the l2 = 1 fit of ``mixU_abs_g1_seg20``, theta_(k+1) = step k's
+refit), pi_k is the fresh PPO actor trained on theta_k (``policies/recover_l2_1``, ``iterated_ppo``,
+``iterated_ppo_<k>``). On 10 stochastic episodes of pi_k (seed ``seed + 700``) and on the seed's 10 held-out
+demonstrations: the learned return PPO was paid, ``sum_t (theta_base . f(s_t) - theta_abs)`` over lived steps (the
+absorbing state earns 0 from then on), the true return and the episode length. pi_k below the expert under theta_k
+means PPO did not find the learned reward's optimum (an optimization failure); pi_k above it means the learned
+reward prefers something that is not the expert (a reward failure). HalfCheetah also records the share of steps
+with the torso pitched past 90 degrees (on its back)."""
+
+
+def run_argmax_probe(env: str = "hopper") -> list[dict]:
+    """:data:`ARGMAX_PROBE` for ``env`` and seeds :data:`SEEDS`, into ``long_horizon/argmax_probe_<env>.json``."""
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.ppo import load_policy
+    from reirl_torch.reproduce import harness
+
+    torch.set_num_threads(1)
+    cfg, base = ARGMAX_PROBE, base_features(env)
+    k_base = base.num_features
+    pol = OUT.parent / "policies"
+    fits = json.loads(ENV_FILES[env]["out"].read_text())["records"]
+    step1 = {r["seed"]: r for r in json.loads((OUT.parent / f"iterated_ppo_{env}.json").read_text())["records"]}
+    steps_path = OUT.parent / f"iterated_ppo_steps_{env}.json"
+    later = json.loads(steps_path.read_text())["records"] if steps_path.is_file() else []
+
+    def chain(seed: int) -> list[tuple[int, list[float], Path]]:
+        """``(k, theta_k, pi_k's file)`` for every k whose actor exists."""
+        th = [next(r for r in fits if r["row"] == RECOVER_PRIOR["row"] and r["l2"] == RECOVER_PRIOR["l2"]
+                   and r["seed"] == seed)["theta"], step1[seed]["theta"]]
+        th += [r["theta"] for r in sorted((r for r in later if r["seed"] == seed and "theta" in r), key=lambda r: r["step"])]
+        dirs = [pol / "recover_l2_1", pol / "iterated_ppo"] + [pol / f"iterated_ppo_{j}" for j in range(2, len(th))]
+        files = [d / f"{env}_{RECOVER['ppo_variant']}_{seed}.pt" for d in dirs]
+        return [(k + 1, t, f) for k, (t, f) in enumerate(zip(th, files)) if f.is_file()]
+
+    def measures(traj: Any, theta: torch.Tensor) -> dict:
+        live = traj.lived
+        with torch.no_grad():
+            f = base(traj.td).to(torch.float64)
+        learned = ((f @ theta[:k_base] - theta[k_base]) * live).sum(-1)
+        true = (traj.td.get((keys.NEXT, keys.REWARD)).reshape(*live.shape).to(torch.float64) * live).sum(-1)
+        out = {"learned_return": float(learned.mean()), "true_return": float(true.mean()),
+               "length": float(live.sum(-1).double().mean())}
+        if env == "halfcheetah":  # observation 1 is the torso's pitch (rooty)
+            pitch = traj.td.get((keys.NEXT, keys.OBSERVATION))[..., 1]
+            out["on_its_back"] = float((pitch.abs() > math.pi / 2)[live].double().mean())
+        return out
+
+    def one(seed: int) -> list[dict]:
+        data = seed_data(seed, env)
+        recs = []
+        for k, theta, path in chain(seed):
+            theta = torch.tensor(theta, dtype=torch.float64)
+            actor, _ = load_policy(path, log_prob_key=keys.SAMPLING_LOG_PROB)
+            traj = collect_episodes(functools.partial(envs.make, env, batch_size=[cfg["episodes"]]), actor,
+                                    cfg["episodes"], SETTINGS["horizon"], seed=seed + cfg["seed_offset"])
+            recs.append({"env": env, "seed": seed, "k": k, "actor": f"{path.parent.name}/{path.name}",
+                         "expert": measures(data["held_demos"], theta), "policy": measures(traj, theta)})
+        return recs
+
+    return harness.run_grid(
+        list(SEEDS), one, OUT.parent / f"argmax_probe_{env}.json", key_of=lambda r: r["seed"],
+        summarize=lambda recs: None, header={"argmax_probe": cfg, "settings": env_settings(env)},
+        on_record=lambda key, r: print(f"[long_horizon] argmax probe {env} seed {key}: {len(r)} rewards", flush=True))
+
+
+def argmax_probe_summary() -> str:
+    """Per env and reward theta_k: the learned return of pi_k (trained on theta_k) and of the expert's held-out
+    demonstrations under theta_k, their true returns, pi_k's episode length (and on HalfCheetah its time on its back)."""
+    lines = ["| env | theta_k | seeds | learned return: pi_k | learned return: expert | pi_k above the expert (seeds) | "
+             "true return: pi_k | true return: expert | pi_k: episode length | pi_k: steps on its back |", "|" + "---|" * 10]
+    for env in ENV_FILES:
+        path = OUT.parent / f"argmax_probe_{env}.json"
+        recs = json.loads(path.read_text())["records"] if path.is_file() else []
+        for k in sorted({r["k"] for r in recs}):
+            rs = sorted((r for r in recs if r["k"] == k), key=lambda r: r["seed"])
+            col = lambda who, m: [r[who].get(m) for r in rs]  # noqa: E731
+            above = sum(r["policy"]["learned_return"] > r["expert"]["learned_return"] for r in rs)
+            back = _fmt(col("policy", "on_its_back")) if env == "halfcheetah" else "-"
+            lines.append(f"| {env} | {k} | {len(rs)} | {_fmt(col('policy', 'learned_return'), 0)} | "
+                         f"{_fmt(col('expert', 'learned_return'), 0)} | {above} of {len(rs)} | "
+                         f"{_fmt(col('policy', 'true_return'), 0)} | {_fmt(col('expert', 'true_return'), 0)} | "
+                         f"{_fmt(col('policy', 'length'), 0)} | {back} |")
+    return "\n".join(lines)
+
 CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
 """The evaluation points :func:`curves_summary` reads (the 1M runs' own, every second one)."""
 
@@ -1391,6 +1479,8 @@ MODES: dict[str, Any] = {
     "--recover-summary": lambda env: print(recover_summary()),
     "--iterated-ppo-steps-summary": lambda env: print(iterated_ppo_steps_summary(env)),
     "--curves-summary": lambda env: print(curves_summary()),
+    "--argmax-probe": lambda env: run_argmax_probe(env),
+    "--argmax-probe-summary": lambda env: print(argmax_probe_summary()),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""
