@@ -548,6 +548,20 @@ the smallest change in the ablation that makes the maximizer finite; its fits we
 run. The final actors are saved (``long_horizon/policies/``)."""
 
 
+def _fresh_ppo(env: str, seed: int, theta: Any, base: Any, cfg: dict, policy_dir: Path) -> dict:
+    """A fresh PPO from scratch on the frozen reward ``theta`` (:func:`ppo_reward`) with ``bench_ppo_mujoco``'s
+    ``cfg["ppo_variant"]`` for ``cfg["frames"]``, its actor saved in ``policy_dir``: the run's record plus the
+    seed's references and the normalized final return and curve."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_ppo_mujoco
+
+    run = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"], policy_dir,
+                                   reward=ppo_reward(torch.as_tensor(theta), base))
+    ref = _reference_returns(env, seed, cfg["eval_episodes"])
+    return {**run, "reference": ref, "final_normalized": _normalized(run["final"], ref),
+            "curve_normalized": [_normalized(c["return"], ref) for c in run["curve"]]}
+
+
 RECOVER_PRIOR_1M: dict[str, Any] = {**RECOVER_PRIOR, "frames": 1_000_000}
 """:data:`RECOVER_PRIOR` again with the issue's full budget, 1M env steps (declared before its runs, after the 500k
 rows were seen; the reason is the protocol's "curves up to 1M env steps", not their values). Same fits, PPO, seeds and
@@ -566,9 +580,6 @@ def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     """:data:`RECOVER` (or ``cfg``, e.g. :data:`RECOVER_PRIOR`) for ``env`` and seeds :data:`SEEDS`, into
     ``long_horizon/recover_<env>.json`` (``recover_<env>_l2_<l2>.json`` for another l2; resumable)."""
     cfg = cfg or RECOVER
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import bench_ppo_mujoco
-
     from reirl_torch.reproduce import harness
 
     fits = json.loads(ENV_FILES[env]["out"].read_text())["records"]
@@ -580,12 +591,7 @@ def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
         if fit is None or fit["status"] != "ok" or not fit.get("converged", False):
             return {"env": env, "seed": seed, "status": "no fit" if fit is None else f"failed fit ({fit['status']})"}
         policy_dir = OUT.parent / "policies" / (f"recover_l2_{cfg['l2']:g}" + _recover_tag(cfg).removeprefix(f"_l2_{cfg['l2']:g}"))
-        rec = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"], policy_dir,
-                                       reward=ppo_reward(torch.tensor(fit["theta"]), base))
-        ref = _reference_returns(env, seed, cfg["eval_episodes"])
-        return {**rec, "status": "ok", "row": cfg["row"], "l2": cfg["l2"], "reference": ref,
-                "final_normalized": _normalized(rec["final"], ref),
-                "curve_normalized": [_normalized(c["return"], ref) for c in rec["curve"]]}
+        return {**_fresh_ppo(env, seed, fit["theta"], base, cfg, policy_dir), "status": "ok", "row": cfg["row"], "l2": cfg["l2"]}
 
     out = OUT.parent / f"recover_{env}{_recover_tag(cfg)}.json"
     header = {"recover": cfg, "settings": env_settings(env)}
@@ -613,9 +619,6 @@ row's PPO, seeds and evaluation (a ``reirl_frozen`` row of the second reward); i
 
 def run_iterated_ppo(env: str = "hopper") -> list[dict]:
     """:data:`ITERATED_PPO` for ``env`` and seeds :data:`SEEDS`, into ``long_horizon/iterated_ppo_<env>.json`` (resumable)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import bench_ppo_mujoco
-
     from reirl_torch import envs, keys
     from reirl_torch.collection import collect_episodes
     from reirl_torch.features import AbsorbingFeatures
@@ -661,12 +664,8 @@ def run_iterated_ppo(env: str = "hopper") -> list[dict]:
         rec["fit_wall_s"] = round(time.perf_counter() - t0, 1)
         if res.status != "ok":
             return rec
-        run = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"], OUT.parent / "policies" / "iterated_ppo",
-                                       reward=ppo_reward(res.theta, base))
-        ref = _reference_returns(env, seed, cfg["eval_episodes"])
-        rec.update({**{k: v for k, v in run.items() if k not in ("env", "seed")}, "reference": ref,
-                    "final_normalized": _normalized(run["final"], ref),
-                    "curve_normalized": [_normalized(c["return"], ref) for c in run["curve"]]})
+        run = _fresh_ppo(env, seed, res.theta, base, cfg, OUT.parent / "policies" / "iterated_ppo")
+        rec.update({k: v for k, v in run.items() if k not in ("env", "seed")})
         return rec
 
     return harness.run_grid(
@@ -711,9 +710,6 @@ def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
     """:data:`ITERATED_PPO_STEPS` (:data:`ITERATED_PPO_STEPS_HALFCHEETAH` for ``env="halfcheetah"``) for seeds
     :data:`SEEDS`, into ``long_horizon/iterated_ppo_steps_<env>.json``
     (resumable; one process per seed may share the file)."""
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import bench_ppo_mujoco
-
     from reirl_torch import envs, keys
     from reirl_torch.collection import collect_episodes
     from reirl_torch.features import AbsorbingFeatures
@@ -781,12 +777,8 @@ def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
         rec["fit_wall_s"] = round(time.perf_counter() - t0, 1)
         if res.status != "ok":
             return rec
-        run = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"], actor_dir[k + 1],
-                                       reward=ppo_reward(res.theta, base))
-        ref = _reference_returns(env, seed, cfg["eval_episodes"])
-        rec.update({**{a: v for a, v in run.items() if a not in ("env", "seed")}, "reference": ref,
-                    "final_normalized": _normalized(run["final"], ref),
-                    "curve_normalized": [_normalized(c["return"], ref) for c in run["curve"]]})
+        run = _fresh_ppo(env, seed, res.theta, base, cfg, actor_dir[k + 1])
+        rec.update({a: v for a, v in run.items() if a not in ("env", "seed")})
         return rec
 
     key_of = lambda r: (r["seed"], r["step"])  # noqa: E731
