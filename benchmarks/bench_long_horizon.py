@@ -1299,6 +1299,149 @@ def argmax_probe_summary() -> str:
                          f"{_fmt(col('policy', 'length'), 0)} | {back} |")
     return "\n".join(lines)
 
+RBF_STEPS: dict[str, Any] = {**ITERATED_PPO, "features": "rbf", "num_centers": 64, "center_seed_offset": 700,
+                             "steps": [1, 2], "probe_episodes": ARGMAX_PROBE["episodes"],
+                             "probe_seed_offset": ARGMAX_PROBE["seed_offset"]}
+"""The frozen-reward row and one PPO projection step with bounded features (declared before any of their runs,
+after the argmax probe: its HalfCheetah result is the reason). Under every linear reward theta_k, HalfCheetah's PPO
+out-earns the expert by running where the fit had no data (faster, then on its back): a reward linear in the
+observations grows without bound along theta. Radial bases do not: ``RBFFeatures`` are bumps in ``[0, 1]``, so off
+the data the reward tends to its constant. On Hopper the same property acts on the survival term: a long-lived
+sampler whose states are far from every center is "the constant and nothing else", so demoting it demotes every
+off-data upright posture at once, where a linear refit demotes one direction. Settings:
+
+* features: a constant and K = 64 Gaussian bases of the entered observation, scaled by the demonstrations' std (as
+  the linear features); per seed, centers = k-means (k-means++ seeding, 25 Lloyd iterations, seed
+  ``derive(seed, 700)``) of every lived state of the seed's background samples and fit demonstrations; sigma = the
+  median distance between two centers (the kernel median heuristic). K = 64: about five times the linear map's
+  12-18 features, so that the bases can tile the samples; not tuned. Plus the absorbing indicator.
+* step 1: the ``mixU_abs_g1_seg20`` row (20-step segments, U = the samplers' mixture, ln w = 0) at l2 = 1 on the
+  seed's background samples gives theta_1; a fresh PPO from scratch on it for 500k env steps (the ``reirl_frozen``
+  row's PPO, seeds, evaluation), actor in ``policies/rbf_1``.
+* step 2: 25 episodes of that actor (seed ``derive(seed, 500)``) join the samples as one more mixture component
+  (ln w = 0), the refit at l2 = 1 with the same f_hat and centers gives theta_2, and a fresh PPO from scratch on
+  theta_2 (``policies/rbf_2``).
+* each step ends with the argmax probe of its actor (:data:`ARGMAX_PROBE`'s 10 episodes, seed ``seed + 700``):
+  the learned return under the theta it was trained on, against the held-out demonstrations'.
+
+A record is one (env, seed, step), in ``long_horizon/rbf_steps_<env>.json``; a failed fit ends its seed's chain."""
+
+
+def rbf_base(seed: int, env: str, data: dict) -> Any:
+    """:data:`RBF_STEPS`'s radial-basis map for ``seed``: centers by k-means of the seed's lived sample and fit
+    demonstration states (scaled as :func:`base_features`), sigma by the median heuristic."""
+    from reirl_torch import keys
+    from reirl_torch.features import RBFFeatures
+    from reirl_torch.seeding import derive
+
+    states = lambda tr: tr.td.get((keys.NEXT, keys.OBSERVATION))[tr.lived]  # noqa: E731
+    x = torch.cat([states(data["samples"]), states(data["fit_demos"])])
+    return RBFFeatures.from_states([(keys.NEXT, keys.OBSERVATION)], [ENV_FILES[env]["obs_dim"]], x,
+                                   RBF_STEPS["num_centers"], scale=base_features(env).scale.tolist(),
+                                   seed=derive(seed, RBF_STEPS["center_seed_offset"]))
+
+
+def _learned_return_measures(traj: Any, theta: torch.Tensor, base: Any, env: str) -> dict:
+    """What PPO was paid on ``traj`` under ``theta``, ``sum_t (theta_base . f(s_t) - theta_abs)`` over lived steps,
+    its true return and length (and on HalfCheetah the share of steps on its back), per-episode means."""
+    from reirl_torch import keys
+
+    k = base.num_features
+    live = traj.lived
+    with torch.no_grad():
+        f = base(traj.td).to(torch.float64)
+    learned = ((f @ theta[:k] - theta[k]) * live).sum(-1)
+    true = (traj.td.get((keys.NEXT, keys.REWARD)).reshape(*live.shape).to(torch.float64) * live).sum(-1)
+    out = {"learned_return": float(learned.mean()), "true_return": float(true.mean()),
+           "length": float(live.sum(-1).double().mean())}
+    if env == "halfcheetah":  # observation 1 is the torso's pitch (rooty)
+        out["on_its_back"] = float((traj.td.get((keys.NEXT, keys.OBSERVATION))[..., 1].abs() > math.pi / 2)[live].double().mean())
+    return out
+
+
+def run_rbf_steps(env: str = "hopper") -> list[dict]:
+    """:data:`RBF_STEPS` for ``env`` and seeds :data:`SEEDS`, into ``long_horizon/rbf_steps_<env>.json``
+    (resumable; one process per seed may share the file; a seed's step 2 needs its step 1)."""
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.features import AbsorbingFeatures
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives import effective_sample_size
+    from reirl_torch.ppo import load_policy
+    from reirl_torch.reproduce import harness
+    from reirl_torch.seeding import derive
+
+    cfg, row = RBF_STEPS, ROWS[RBF_STEPS["row"]]
+    torch.set_num_threads(1)
+    H, L = SETTINGS["horizon"], row["segment"]
+    out = OUT.parent / f"rbf_steps_{env}.json"
+    actor_dir = {k: OUT.parent / "policies" / f"rbf_{k}" for k in cfg["steps"]}
+    actor_file = lambda k, seed: actor_dir[k] / f"{env}_{cfg['ppo_variant']}_{seed}.pt"  # noqa: E731
+    header = {"rbf_steps": cfg, "settings": env_settings(env)}
+
+    def counts(traj: Any, fm: Any) -> torch.Tensor:
+        with torch.no_grad():
+            return traj.to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+
+    def probe(k: int, seed: int, theta: torch.Tensor, base: Any, data: dict) -> dict:
+        actor, _ = load_policy(actor_file(k, seed), log_prob_key=keys.SAMPLING_LOG_PROB)
+        traj = collect_episodes(functools.partial(envs.make, env, batch_size=[cfg["probe_episodes"]]), actor,
+                                cfg["probe_episodes"], H, seed=seed + cfg["probe_seed_offset"])
+        return {"policy": _learned_return_measures(traj, theta, base, env),
+                "expert": _learned_return_measures(data["held_demos"], theta, base, env)}
+
+    def one(key: tuple[int, int]) -> dict:
+        seed, k = key
+        t0 = time.perf_counter()
+        rec: dict[str, Any] = {"env": env, "seed": seed, "step": k, "row": cfg["row"], "l2": cfg["l2"]}
+        data = seed_data(seed, env)
+        base = rbf_base(seed, env, data)
+        fm = AbsorbingFeatures(base)
+        f_hat = counts(data["fit_demos"], fm).mean(0)
+        parts = [counts(data["samples"], fm)]
+        if k > 1:
+            prev = next((r for r in harness.finished_records(out, **header) if r["seed"] == seed and r["step"] == k - 1), None)
+            if prev is None or "theta" not in prev or not actor_file(k - 1, seed).is_file():
+                return {**rec, "status": f"no sampler (step {k - 1} of seed {seed} has no record or actor)"}
+            if prev["rbf"]["bandwidth"] != base.bandwidth or prev["rbf"]["centers"] != base.centers.tolist():
+                raise RuntimeError(f"seed {seed}: the radial bases differ from step {k - 1}'s record: not the same data")
+            actor, _ = load_policy(actor_file(k - 1, seed), log_prob_key=keys.SAMPLING_LOG_PROB)
+            tr = collect_episodes(functools.partial(envs.make, env, batch_size=[cfg["episodes"]]), actor,
+                                  cfg["episodes"], H, seed=derive(seed, 500 + k - 2))
+            parts.append(counts(tr, fm))
+            rec["sampler"] = {"length": float(tr.lengths.double().mean()), "num_segments": int(parts[-1].shape[0]),
+                              "return": float((tr.td.get((keys.NEXT, keys.REWARD)).reshape(tr.mask.shape) * tr.mask).sum(-1).double().mean())}
+        F = torch.cat(parts)
+        res = fit_reirl(f_hat, F, None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
+        p = torch.softmax(F @ res.theta, 0)
+        if k > 1:
+            rec["sampler"].update(share=parts[-1].shape[0] / F.shape[0], mass=float(p[parts[0].shape[0]:].sum()))
+        rec.update({
+            "status": res.status, **{f"fit_{a}": v for a, v in res.diagnostics.as_dict().items()},
+            "iterations": res.iterations, "num_samples": int(F.shape[0]), "num_features": int(F.shape[1]),
+            "tilted_ess": float(effective_sample_size(F @ res.theta)),
+            "theta_f_spread": float((F @ res.theta).max() - (F @ res.theta).min()),
+            "rbf": {"centers": base.centers.tolist(), "bandwidth": base.bandwidth},
+            **reward_metrics(res.theta, base, data, True),
+        })
+        rec["fit_wall_s"] = round(time.perf_counter() - t0, 1)
+        if res.status != "ok":
+            return rec
+        run = _fresh_ppo(env, seed, res.theta, base, cfg, actor_dir[k])
+        rec.update({a: v for a, v in run.items() if a not in ("env", "seed")})
+        rec["probe"] = probe(k, seed, res.theta, base, data)
+        return rec
+
+    key_of = lambda r: (r["seed"], r["step"])  # noqa: E731
+    summarize = lambda recs: {f"{r['seed']}/{r['step']}": r.get("final_normalized", r["status"]) for r in recs}  # noqa: E731
+    return harness.run_grid(
+        [(s, k) for s in SEEDS for k in cfg["steps"]], one, out, key_of=key_of, summarize=summarize, header=header,
+        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
+        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
+        on_record=lambda k, r: print(f"[long_horizon] rbf_steps {env} seed/step {k}: {r.get('final', r['status'])}", flush=True),
+    )
+
+
 CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
 """The evaluation points :func:`curves_summary` reads (the 1M runs' own, every second one)."""
 
@@ -1473,6 +1616,7 @@ MODES: dict[str, Any] = {
     "--curves-summary": lambda env: print(curves_summary()),
     "--argmax-probe": lambda env: run_argmax_probe(env),
     "--argmax-probe-summary": lambda env: print(argmax_probe_summary()),
+    "--rbf-steps": lambda env: run_rbf_steps(env),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""

@@ -23,6 +23,7 @@ from reirl_torch.features.base import FeatureMap
 from reirl_torch.features.linear import LinearFeatures
 from reirl_torch.features.mlp import MLPFeatures
 from reirl_torch.features.polynomial import PolynomialFeatures
+from reirl_torch.features.rbf import RBFFeatures
 from reirl_torch.features.reward import LinearReward
 from reirl_torch.features.standardized import StandardizedFeatures
 from reirl_torch.features.tabular import TabularFeatures
@@ -36,6 +37,7 @@ __all__ = [
     "TimeGaussianFeatures",
     "MLPFeatures",
     "PolynomialFeatures",
+    "RBFFeatures",
     "StandardizedFeatures",
     "LinearReward",
 ]
