@@ -1359,9 +1359,30 @@ def _learned_return_measures(traj: Any, theta: torch.Tensor, base: Any, env: str
     return out
 
 
-def run_rbf_steps(env: str = "hopper") -> list[dict]:
-    """:data:`RBF_STEPS` for ``env`` and seeds :data:`SEEDS`, into ``long_horizon/rbf_steps_<env>.json``
-    (resumable; one process per seed may share the file; a seed's step 2 needs its step 1)."""
+RBF_STEP_3: dict[str, Any] = {**RBF_STEPS, "steps": [3]}
+"""One more projection step of :data:`RBF_STEPS` on both envs, run whatever steps 1 and 2 show (declared while they ran,
+before any of their results): the linear chain had three steps on Hopper, so the bounded chain gets as many. Step 3
+adds 25 episodes of step 2's actor (seed ``derive(seed, 501)``) to the samples of step 2 (step 1's actor's episodes
+drawn again with step 2's seed, checked against step 2's record), refits and trains a fresh PPO (``policies/rbf_3``).
+Into ``long_horizon/rbf_step3_<env>.json``."""
+
+
+def _rbf_file(env: str, cfg: dict) -> Path:
+    return OUT.parent / (f"rbf_steps_{env}.json" if cfg is RBF_STEPS else f"rbf_step3_{env}.json")
+
+
+def _rbf_records(env: str) -> list[dict]:
+    """Every finished record of the bounded-feature chain (:data:`RBF_STEPS`, :data:`RBF_STEP_3`) for ``env``."""
+    from reirl_torch.reproduce import harness
+
+    return [r for c in (RBF_STEPS, RBF_STEP_3)
+            for r in harness.finished_records(_rbf_file(env, c), rbf_steps=c, settings=env_settings(env))]
+
+
+def run_rbf_steps(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
+    """:data:`RBF_STEPS` (or ``cfg``: :data:`RBF_STEP_3`) for ``env`` and seeds :data:`SEEDS`, into
+    ``long_horizon/rbf_steps_<env>.json`` (``rbf_step3_<env>.json``; resumable; one process per seed may share the
+    file; a seed's step k needs its step k - 1)."""
     from reirl_torch import envs, keys
     from reirl_torch.collection import collect_episodes
     from reirl_torch.features import AbsorbingFeatures
@@ -1371,11 +1392,12 @@ def run_rbf_steps(env: str = "hopper") -> list[dict]:
     from reirl_torch.reproduce import harness
     from reirl_torch.seeding import derive
 
-    cfg, row = RBF_STEPS, ROWS[RBF_STEPS["row"]]
+    cfg = cfg or RBF_STEPS
+    row = ROWS[cfg["row"]]
     torch.set_num_threads(1)
     H, L = SETTINGS["horizon"], row["segment"]
-    out = OUT.parent / f"rbf_steps_{env}.json"
-    actor_dir = {k: OUT.parent / "policies" / f"rbf_{k}" for k in cfg["steps"]}
+    out = _rbf_file(env, cfg)
+    actor_dir = {k: OUT.parent / "policies" / f"rbf_{k}" for k in range(1, max(cfg["steps"]) + 1)}
     actor_file = lambda k, seed: actor_dir[k] / f"{env}_{cfg['ppo_variant']}_{seed}.pt"  # noqa: E731
     header = {"rbf_steps": cfg, "settings": env_settings(env)}
 
@@ -1399,23 +1421,28 @@ def run_rbf_steps(env: str = "hopper") -> list[dict]:
         fm = AbsorbingFeatures(base)
         f_hat = counts(data["fit_demos"], fm).mean(0)
         parts = [counts(data["samples"], fm)]
-        if k > 1:
-            prev = next((r for r in harness.finished_records(out, **header) if r["seed"] == seed and r["step"] == k - 1), None)
-            if prev is None or "theta" not in prev or not actor_file(k - 1, seed).is_file():
-                return {**rec, "status": f"no sampler (step {k - 1} of seed {seed} has no record or actor)"}
+        earlier = {r["step"]: r for r in _rbf_records(env) if r["seed"] == seed}
+        for j in range(1, k):  # the actors of steps 1 .. k-1 are the samplers of step k
+            prev = earlier.get(j)
+            if prev is None or "theta" not in prev or not actor_file(j, seed).is_file():
+                return {**rec, "status": f"no sampler (step {j} of seed {seed} has no record or actor)"}
             if prev["rbf"]["bandwidth"] != base.bandwidth or prev["rbf"]["centers"] != base.centers.tolist():
-                raise RuntimeError(f"seed {seed}: the radial bases differ from step {k - 1}'s record: not the same data")
-            actor, _ = load_policy(actor_file(k - 1, seed), log_prob_key=keys.SAMPLING_LOG_PROB)
+                raise RuntimeError(f"seed {seed}: the radial bases differ from step {j}'s record: not the same data")
+            actor, _ = load_policy(actor_file(j, seed), log_prob_key=keys.SAMPLING_LOG_PROB)
             tr = collect_episodes(functools.partial(envs.make, env, batch_size=[cfg["episodes"]]), actor,
-                                  cfg["episodes"], H, seed=derive(seed, 500 + k - 2))
+                                  cfg["episodes"], H, seed=derive(seed, 500 + j - 1))
             parts.append(counts(tr, fm))
+            ret = float((tr.td.get((keys.NEXT, keys.REWARD)).reshape(tr.mask.shape) * tr.mask).sum(-1).double().mean())
+            if j < k - 1 and abs(ret - earlier[j + 1]["sampler"]["return"]) > 1e-3 * max(1.0, abs(ret)):
+                raise RuntimeError(f"seed {seed}: step {j}'s actor's episodes return {ret:.3f}, step {j + 1}'s record "
+                                   f"{earlier[j + 1]['sampler']['return']:.3f}: not the same samples")
             rec["sampler"] = {"length": float(tr.lengths.double().mean()), "num_segments": int(parts[-1].shape[0]),
-                              "return": float((tr.td.get((keys.NEXT, keys.REWARD)).reshape(tr.mask.shape) * tr.mask).sum(-1).double().mean())}
+                              "return": ret}
         F = torch.cat(parts)
         res = fit_reirl(f_hat, F, None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
         p = torch.softmax(F @ res.theta, 0)
-        if k > 1:
-            rec["sampler"].update(share=parts[-1].shape[0] / F.shape[0], mass=float(p[parts[0].shape[0]:].sum()))
+        if k > 1:  # the newest sampler: its share of the samples, and the fitted distribution's mass on it
+            rec["sampler"].update(share=parts[-1].shape[0] / F.shape[0], mass=float(p[F.shape[0] - parts[-1].shape[0]:].sum()))
         rec.update({
             "status": res.status, **{f"fit_{a}": v for a, v in res.diagnostics.as_dict().items()},
             "iterations": res.iterations, "num_samples": int(F.shape[0]), "num_features": int(F.shape[1]),
@@ -1440,6 +1467,38 @@ def run_rbf_steps(env: str = "hopper") -> list[dict]:
         write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
         on_record=lambda k, r: print(f"[long_horizon] rbf_steps {env} seed/step {k}: {r.get('final', r['status'])}", flush=True),
     )
+
+
+def rbf_steps_summary() -> str:
+    """Per env and step k of the bounded-feature chain (:data:`RBF_STEPS`, :data:`RBF_STEP_3`): the fit of theta_k,
+    the newest sampler's fitted mass against its share, the reward measures (the ratio is
+    ``(r expert - r absorbing) / (r still - r absorbing)``, what PPO is paid per lived step for the expert's states
+    over a standing one's), the fresh PPO on theta_k, and the argmax probe of its actor pi_k under theta_k."""
+    lines = ["| env | step k | fits | tilted ESS (% of N) | newest sampler: mass / share | r expert - r still | "
+             "expert / still, vs absorbing | Pearson | fresh PPO on theta_k: normalized per seed | mean ± std | "
+             "learned return: pi_k / expert | pi_k above the expert | pi_k on its back | wall per run |", "|" + "---|" * 14]
+    for env in ENV_FILES:
+        recs = _rbf_records(env)
+        for k in sorted({r["step"] for r in recs}):
+            rs = sorted((r for r in recs if r["step"] == k), key=lambda r: r["seed"])
+            ratio = [(r["reward_expert"] - r["reward_absorbing"]) / (r["reward_still"] - r["reward_absorbing"])
+                     if r.get("reward_expert") is not None else None for r in rs]
+            newest = [r["sampler"] for r in rs if "sampler" in r and "mass" in r["sampler"]]
+            probes = [r["probe"] for r in rs if "probe" in r]
+            finals = ["-" if r.get("final_normalized") is None else f"{r['final_normalized']:.2f}" for r in rs]
+            walls = [r["wall_time_s"] for r in rs if "wall_time_s" in r]
+            back = (_fmt([p["policy"].get("on_its_back") for p in probes]) if env == "halfcheetah" else "-")
+            lines.append(
+                f"| {env} | {k} | {', '.join(r['status'] for r in rs)} | "
+                f"{_fmt([100 * r['tilted_ess'] / r['num_samples'] for r in rs if 'tilted_ess' in r], 1)} | "
+                + (f"{_fmt([100 * n['mass'] for n in newest], 1)} % / {_fmt([100 * n['share'] for n in newest], 1)} % | "
+                   if newest else "- | ")
+                + f"{_fmt(_diff(rs, 'reward_expert', 'reward_still'), 3)} | {_fmt(ratio)} | "
+                f"{_fmt([r.get('pearson_expert') for r in rs])} | {', '.join(finals)} | {_fmt([r.get('final_normalized') for r in rs])} | "
+                f"{_fmt([p['policy']['learned_return'] for p in probes], 0)} / {_fmt([p['expert']['learned_return'] for p in probes], 0)} | "
+                f"{sum(p['policy']['learned_return'] > p['expert']['learned_return'] for p in probes)} of {len(probes)} | {back} | "
+                f"{f'{min(walls):.0f}-{max(walls):.0f} s' if walls else '-'} |")
+    return "\n".join(lines)
 
 
 CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
@@ -1617,6 +1676,8 @@ MODES: dict[str, Any] = {
     "--argmax-probe": lambda env: run_argmax_probe(env),
     "--argmax-probe-summary": lambda env: print(argmax_probe_summary()),
     "--rbf-steps": lambda env: run_rbf_steps(env),
+    "--rbf-step-3": lambda env: run_rbf_steps(env, RBF_STEP_3),
+    "--rbf-steps-summary": lambda env: print(rbf_steps_summary()),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""
