@@ -1501,6 +1501,68 @@ def rbf_steps_summary() -> str:
     return "\n".join(lines)
 
 
+WARM_PROJECTION: dict[str, Any] = {**ITERATED_PPO, "env": "hopper", "theta_step": 3, "start_actor": "iterated_ppo_2",
+                                   "ppo_overrides": {"obs_norm": "first_batch"},
+                                   "probe_episodes": ARGMAX_PROBE["episodes"], "probe_seed_offset": ARGMAX_PROBE["seed_offset"]}
+"""A PPO projection step that continues PPO from the sampler instead of starting a fresh one (declared before its
+runs, after the argmax probe; its reason is the probe's Hopper result). Under theta_4 (the refit of projection step 3,
+with pi_1 .. pi_3 among the samples) the expert out-earns PPO's policy on every seed, so Hopper's failure is PPO's
+search from scratch, and a warm start is where the search changes. theta_4's refit demoted the states of pi_3 (the
+fresh PPO actor on theta_3, ``policies/iterated_ppo_2``); this row continues pi_3 on theta_4 for 500k env steps, with
+the frozen-reward row's PPO except the one setting a warm start forces: the actor keeps the input statistics it was
+trained with (``obs_norm="first_batch"``; the fresh critic takes the same statistics). Hopper only, seeds 0-2; the
+comparison is the fresh PPO on theta_4 (0.28 +- 0.01). Ends with the argmax probe of the final actor under theta_4.
+Into ``long_horizon/warm_projection_hopper.json``, actors in ``policies/warm_projection``."""
+
+
+def run_warm_projection(env: str = "hopper") -> list[dict]:
+    """:data:`WARM_PROJECTION` for seeds :data:`SEEDS` (resumable; one process per seed may share the file)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_ppo_mujoco
+
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.ppo import load_policy
+    from reirl_torch.reproduce import harness
+
+    cfg = WARM_PROJECTION
+    if env != cfg["env"]:
+        raise ValueError(f"the warm-started projection step was declared for {cfg['env']!r}, got {env!r}")
+    torch.set_num_threads(1)
+    base = base_features(env)
+    steps = {(r["seed"], r["step"]): r for r in json.loads((OUT.parent / f"iterated_ppo_steps_{env}.json").read_text())["records"]}
+    policy_dir = OUT.parent / "policies" / "warm_projection"
+    out = OUT.parent / f"warm_projection_{env}.json"
+
+    def one(seed: int) -> dict:
+        fit = steps.get((seed, cfg["theta_step"]))
+        if fit is None or fit["status"] != "ok":
+            return {"env": env, "seed": seed, "status": "no fit" if fit is None else f"failed fit ({fit['status']})"}
+        theta = torch.tensor(fit["theta"], dtype=torch.float64)
+        start = OUT.parent / "policies" / cfg["start_actor"] / f"{env}_{cfg['ppo_variant']}_{seed}.pt"
+        actor, _ = load_policy(start)
+        run = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"], policy_dir,
+                                       reward=ppo_reward(theta, base), actor=actor, overrides=cfg["ppo_overrides"])
+        ref = _reference_returns(env, seed, cfg["eval_episodes"])
+        final, _ = load_policy(policy_dir / f"{env}_{cfg['ppo_variant']}_{seed}.pt", log_prob_key=keys.SAMPLING_LOG_PROB)
+        traj = collect_episodes(functools.partial(envs.make, env, batch_size=[cfg["probe_episodes"]]), final,
+                                cfg["probe_episodes"], SETTINGS["horizon"], seed=seed + cfg["probe_seed_offset"])
+        data = seed_data(seed, env)
+        return {**run, "status": "ok", "reference": ref, "final_normalized": _normalized(run["final"], ref),
+                "curve_normalized": [_normalized(c["return"], ref) for c in run["curve"]],
+                "probe": {"policy": _learned_return_measures(traj, theta, base, env),
+                          "expert": _learned_return_measures(data["held_demos"], theta, base, env)}}
+
+    header = {"warm_projection": cfg, "settings": env_settings(env)}
+    summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
+    return harness.run_grid(
+        list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=summarize, header=header,
+        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
+        write=harness.shared_writer(out, key_of=lambda r: r["seed"], summarize=summarize, **header),
+        on_record=lambda k, r: print(f"[long_horizon] warm projection {env} seed {k}: {r.get('final', r['status'])}", flush=True),
+    )
+
+
 CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
 """The evaluation points :func:`curves_summary` reads (the 1M runs' own, every second one)."""
 
@@ -1678,6 +1740,7 @@ MODES: dict[str, Any] = {
     "--rbf-steps": lambda env: run_rbf_steps(env),
     "--rbf-step-3": lambda env: run_rbf_steps(env, RBF_STEP_3),
     "--rbf-steps-summary": lambda env: print(rbf_steps_summary()),
+    "--warm-projection": lambda env: run_warm_projection(env),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""
