@@ -1563,6 +1563,42 @@ def run_warm_projection(env: str = "hopper") -> list[dict]:
     )
 
 
+def warm_projection_summary() -> str:
+    """:data:`WARM_PROJECTION` beside the fresh PPO on the same reward theta_4: normalized return at the first
+    evaluation, half-way and at the end, and the argmax probe of the final actor under theta_4 (the fresh actor's
+    from :func:`run_argmax_probe`'s records)."""
+    path = OUT.parent / f"warm_projection_{WARM_PROJECTION['env']}.json"
+    rs = sorted(json.loads(path.read_text())["records"] if path.is_file() else [], key=lambda r: r["seed"])
+    rs = [r for r in rs if r.get("status") == "ok"]
+    fresh_path = OUT.parent / f"iterated_ppo_steps_{WARM_PROJECTION['env']}.json"
+    fresh = sorted((r for r in (json.loads(fresh_path.read_text())["records"] if fresh_path.is_file() else [])
+                    if r["step"] == WARM_PROJECTION["theta_step"] and "final_normalized" in r), key=lambda r: r["seed"])
+    probe_path = OUT.parent / f"argmax_probe_{WARM_PROJECTION['env']}.json"
+    fresh_probe = {r["seed"]: {"policy": r["policy"], "expert": r["expert"]} for r in
+                   (json.loads(probe_path.read_text())["records"] if probe_path.is_file() else [])
+                   if r["k"] == WARM_PROJECTION["theta_step"] + 1}  # pi_4, trained on theta_4
+    fresh = [{**r, "probe": fresh_probe[r["seed"]]} if r["seed"] in fresh_probe else r for r in fresh]
+    lines = ["| PPO on theta_4 | seeds | first evaluation | half-way | final, per seed | mean ± std | learned return: "
+             "final actor / expert | above the expert | true return | episode length | wall per run |", "|" + "---|" * 11]
+    for name, recs in (("fresh, from scratch (projection step 3)", fresh), ("continued from pi_3", rs)):
+        if not recs:
+            continue
+        curve = [r["curve_normalized"] for r in recs]
+        probes = [r["probe"] for r in recs if "probe" in r]
+        finals = ", ".join(f"{r['final_normalized']:.2f}" for r in recs)
+        lines.append(
+            f"| {name} | {', '.join(str(r['seed']) for r in recs)} | {_fmt([c[0] for c in curve])} "
+            f"({recs[0]['curve'][0]['frames'] // 1000}k) | "
+            f"{_fmt([c[len(c) // 2] for c in curve])} | {finals} | "
+            f"{_fmt([r['final_normalized'] for r in recs])} | "
+            + (f"{_fmt([p['policy']['learned_return'] for p in probes], 0)} / {_fmt([p['expert']['learned_return'] for p in probes], 0)} | "
+               f"{sum(p['policy']['learned_return'] > p['expert']['learned_return'] for p in probes)} of {len(probes)} | "
+               f"{_fmt([p['policy']['true_return'] for p in probes], 0)} | {_fmt([p['policy']['length'] for p in probes], 0)} | "
+               if probes else "- | - | - | - | ")
+            + f"{min(r['wall_time_s'] for r in recs):.0f}-{max(r['wall_time_s'] for r in recs):.0f} s |")
+    return "\n".join(lines)
+
+
 CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
 """The evaluation points :func:`curves_summary` reads (the 1M runs' own, every second one)."""
 
@@ -1741,6 +1777,7 @@ MODES: dict[str, Any] = {
     "--rbf-step-3": lambda env: run_rbf_steps(env, RBF_STEP_3),
     "--rbf-steps-summary": lambda env: print(rbf_steps_summary()),
     "--warm-projection": lambda env: run_warm_projection(env),
+    "--warm-projection-summary": lambda env: print(warm_projection_summary()),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""
