@@ -1599,6 +1599,104 @@ def warm_projection_summary() -> str:
     return "\n".join(lines)
 
 
+COVERAGE: dict[str, Any] = {"env": "halfcheetah", "rewards": ["linear theta_1 (l2 = 1)", "rbf theta_1"]}
+"""Where HalfCheetah's background samples are, and what the learned rewards pay there (a diagnostic of the stored
+data and fitted thetas, no training; declared after :data:`RBF_STEPS`' step 1 put every fresh PPO on its back, which
+is its reason). Per seed and sampler component: the share of lived states with the torso pitched past 90 degrees
+(on its back; also after a full turn), and the mean per-step reward ``theta_base . f(s)`` of the component's on-back
+and upright states under theta_1 of the linear row (``mixU_abs_g1_seg20``, l2 = 1) and of :data:`RBF_STEPS`, beside
+the held-out demonstrations'. Also how many of the radial bases' centers are on its back. Into
+``long_horizon/coverage_halfcheetah.json``."""
+
+
+def run_coverage(env: str = "halfcheetah") -> list[dict]:
+    """:data:`COVERAGE` for seeds :data:`SEEDS`."""
+    from reirl_torch import keys
+    from reirl_torch.reproduce import harness
+
+    if env != COVERAGE["env"]:
+        raise ValueError(f"the coverage diagnostic was declared for {COVERAGE['env']!r}, got {env!r}")
+    torch.set_num_threads(1)
+    lin = base_features(env)
+    fits = json.loads(ENV_FILES[env]["out"].read_text())["records"]
+    rbf = {r["seed"]: r for r in _rbf_records(env) if r["step"] == 1}
+    names = ["uniform", *[f"bc_sigma{s}" for s in SETTINGS["bc_sigmas"]]]
+
+    def one(seed: int) -> dict:
+        data = seed_data(seed, env)
+        rb = rbf_base(seed, env, data)
+        if seed not in rbf or rbf[seed]["rbf"]["centers"] != rb.centers.tolist():
+            return {"env": env, "seed": seed, "status": "no rbf step-1 record with these centers"}
+        th_lin = torch.tensor(next(r for r in fits if r["row"] == RECOVER_PRIOR["row"] and r["l2"] == RECOVER_PRIOR["l2"]
+                                   and r["seed"] == seed)["theta"], dtype=torch.float64)[: lin.num_features]
+        th_rbf = torch.tensor(rbf[seed]["theta"], dtype=torch.float64)[: rb.num_features]
+
+        def per_state(traj: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+            with torch.no_grad():
+                r_lin = lin(traj.td).to(torch.float64) @ th_lin
+                r_rbf = rb(traj.td).to(torch.float64) @ th_rbf
+            back = traj.td.get((keys.NEXT, keys.OBSERVATION))[..., 1].abs() > math.pi / 2
+            return traj.lived, back, r_lin, r_rbf
+
+        mean = lambda x, m: float(x[m].mean()) if bool(m.any()) else None  # noqa: E731
+        live, back, r_lin, r_rbf = per_state(data["samples"])
+        comps, start = {}, 0
+        for name, n in zip(names, [int(v) for v in data["sizes"]]):
+            sl = slice(start, start + n)
+            start += n
+            L, B = live[sl], back[sl] & live[sl]
+            comps[name] = {"on_its_back": float(B.sum() / L.sum()),
+                           "linear": {"on_its_back": mean(r_lin[sl], B), "upright": mean(r_lin[sl], L & ~back[sl])},
+                           "rbf": {"on_its_back": mean(r_rbf[sl], B), "upright": mean(r_rbf[sl], L & ~back[sl])}}
+        e_live, e_back, e_lin, e_rbf = per_state(data["held_demos"])
+        pitch = data["held_demos"].td.get((keys.NEXT, keys.OBSERVATION))[..., 1][e_live]
+        centers = rb.centers * rb.scale
+        # the linear chain's weights (per demonstration std) on the pitch (x1) and the forward velocity (x8)
+        chain = [th_lin.tolist()]
+        for path, step in ((OUT.parent / f"iterated_ppo_{env}.json", None), (OUT.parent / f"iterated_ppo_steps_{env}.json", 2)):
+            if path.is_file():
+                chain += [r["theta"] for r in json.loads(path.read_text())["records"]
+                          if r["seed"] == seed and r.get("step") == step and "theta" in r]
+        idx = {n: lin.feature_names.index(n) for n in ("x1", "x8")}
+        return {"env": env, "seed": seed, "status": "ok", "components": comps,
+                "expert": {"on_its_back": float((e_back & e_live).sum() / e_live.sum()), "pitch_median": float(pitch.median()),
+                           "linear": {"on_its_back": mean(e_lin, e_back & e_live), "upright": mean(e_lin, e_live & ~e_back)},
+                           "rbf": {"on_its_back": mean(e_rbf, e_back & e_live), "upright": mean(e_rbf, e_live & ~e_back)}},
+                "linear_chain_weights": [{"theta": k + 1, "pitch": t[idx["x1"]], "x_velocity": t[idx["x8"]]}
+                                         for k, t in enumerate(chain)],
+                "centers_on_its_back": int((centers[:, 1].abs() > math.pi / 2).sum()), "num_centers": int(centers.shape[0])}
+
+    return harness.run_grid(
+        list(SEEDS), one, OUT.parent / f"coverage_{env}.json", key_of=lambda r: r["seed"], summarize=lambda recs: None,
+        header={"coverage": COVERAGE, "rbf_steps": RBF_STEPS, "settings": env_settings(env)},
+        on_record=lambda k, r: print(f"[long_horizon] coverage {env} seed {k}: {r['status']}", flush=True))
+
+
+def coverage_summary() -> str:
+    """:data:`COVERAGE`'s table: per sampler component, the share of its states on its back and the per-step reward
+    there and upright, under the linear and the radial-basis theta_1 (mean ± std over the seeds)."""
+    path = OUT.parent / f"coverage_{COVERAGE['env']}.json"
+    rs = [r for r in (json.loads(path.read_text())["records"] if path.is_file() else []) if r["status"] == "ok"]
+    if not rs:
+        return "(no coverage records)"
+    lines = ["| states | seeds | share on its back | linear reward: on its back | linear: upright | rbf reward: on its back | "
+             "rbf: upright |", "|" + "---|" * 7]
+    rows = [(f"{name} samples", [r["components"][name] for r in rs]) for name in rs[0]["components"]]
+    for name, c in rows + [("held-out demonstrations", [r["expert"] for r in rs])]:
+        lines.append(f"| {name} | {len(rs)} | {_fmt([x['on_its_back'] for x in c])} | "
+                     f"{_fmt([x['linear']['on_its_back'] for x in c], 3)} | {_fmt([x['linear']['upright'] for x in c], 3)} | "
+                     f"{_fmt([x['rbf']['on_its_back'] for x in c], 3)} | {_fmt([x['rbf']['upright'] for x in c], 3)} |")
+    e = [r["expert"] for r in rs]
+    lines.append(f"\nradial-basis centers on its back: {', '.join(str(r['centers_on_its_back']) for r in rs)} "
+                 f"of {rs[0]['num_centers']} (per seed); the held-out demonstrations' median pitch: "
+                 f"{_fmt([x['pitch_median'] for x in e])} rad")
+    lines += ["", "| linear theta_k | weight on the pitch | weight on the forward velocity |", "|---|---|---|"]
+    for k in sorted({w["theta"] for r in rs for w in r["linear_chain_weights"]}):
+        ws = [w for r in rs for w in r["linear_chain_weights"] if w["theta"] == k]
+        lines.append(f"| {k} | {_fmt([w['pitch'] for w in ws], 3)} | {_fmt([w['x_velocity'] for w in ws], 3)} |")
+    return "\n".join(lines)
+
+
 CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
 """The evaluation points :func:`curves_summary` reads (the 1M runs' own, every second one)."""
 
@@ -1778,6 +1876,8 @@ MODES: dict[str, Any] = {
     "--rbf-steps-summary": lambda env: print(rbf_steps_summary()),
     "--warm-projection": lambda env: run_warm_projection(env),
     "--warm-projection-summary": lambda env: print(warm_projection_summary()),
+    "--coverage": lambda env: run_coverage(env),
+    "--coverage-summary": lambda env: print(coverage_summary()),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""
