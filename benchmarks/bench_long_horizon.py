@@ -716,7 +716,6 @@ def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
     from reirl_torch.fit import fit_reirl
     from reirl_torch.objectives import effective_sample_size
     from reirl_torch.ppo import load_policy
-    from reirl_torch.reproduce import harness
     from reirl_torch.seeding import derive
 
     declared = {c["env"]: c for c in (ITERATED_PPO_STEPS, ITERATED_PPO_STEPS_HALFCHEETAH)}
@@ -781,14 +780,20 @@ def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
         rec.update({a: v for a, v in run.items() if a not in ("env", "seed")})
         return rec
 
+    return _run_steps("iterated_ppo_steps", env, cfg["steps"], one, out, {"iterated_ppo_steps": cfg, "settings": env_settings(env)})
+
+
+def _run_steps(label: str, env: str, steps: list[int], one: Any, out: Path, header: dict) -> list[dict]:
+    """``run_grid`` over (seed, step) for seeds :data:`SEEDS`, resumable, one process per seed sharing ``out``."""
+    from reirl_torch.reproduce import harness
+
     key_of = lambda r: (r["seed"], r["step"])  # noqa: E731
-    header = {"iterated_ppo_steps": cfg, "settings": env_settings(env)}
     summarize = lambda recs: {f"{r['seed']}/{r['step']}": r.get("final_normalized", r["status"]) for r in recs}  # noqa: E731
     return harness.run_grid(
-        [(s, k) for s in SEEDS for k in cfg["steps"]], one, out, key_of=key_of, summarize=summarize, header=header,
+        [(s, k) for s in SEEDS for k in steps], one, out, key_of=key_of, summarize=summarize, header=header,
         records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
         write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
-        on_record=lambda k, r: print(f"[long_horizon] iterated_ppo_steps {env} seed/step {k}: {r.get('final', r['status'])}", flush=True),
+        on_record=lambda k, r: print(f"[long_horizon] {label} {env} seed/step {k}: {r.get('final', r['status'])}", flush=True),
     )
 
 
@@ -1224,6 +1229,24 @@ reward prefers something that is not the expert (a reward failure). HalfCheetah 
 with the torso pitched past 90 degrees (on its back)."""
 
 
+def _learned_return_measures(traj: Any, theta: torch.Tensor, base: Any, env: str) -> dict:
+    """What PPO was paid on ``traj`` under ``theta``, ``sum_t (theta_base . f(s_t) - theta_abs)`` over lived steps,
+    its true return and length (and on HalfCheetah the share of steps on its back), per-episode means."""
+    from reirl_torch import keys
+
+    k = base.num_features
+    live = traj.lived
+    with torch.no_grad():
+        f = base(traj.td).to(torch.float64)
+    learned = ((f @ theta[:k] - theta[k]) * live).sum(-1)
+    true = (traj.td.get((keys.NEXT, keys.REWARD)).reshape(*live.shape).to(torch.float64) * live).sum(-1)
+    out = {"learned_return": float(learned.mean()), "true_return": float(true.mean()),
+           "length": float(live.sum(-1).double().mean())}
+    if env == "halfcheetah":  # observation 1 is the torso's pitch (rooty)
+        out["on_its_back"] = float((traj.td.get((keys.NEXT, keys.OBSERVATION))[..., 1].abs() > math.pi / 2)[live].double().mean())
+    return out
+
+
 def run_argmax_probe(env: str = "hopper") -> list[dict]:
     """:data:`ARGMAX_PROBE` for ``env`` and seeds :data:`SEEDS`, into ``long_horizon/argmax_probe_<env>.json``."""
     from reirl_torch import envs, keys
@@ -1233,7 +1256,6 @@ def run_argmax_probe(env: str = "hopper") -> list[dict]:
 
     torch.set_num_threads(1)
     cfg, base = ARGMAX_PROBE, base_features(env)
-    k_base = base.num_features
     pol = OUT.parent / "policies"
     fits = json.loads(ENV_FILES[env]["out"].read_text())["records"]
     step1 = {r["seed"]: r for r in json.loads((OUT.parent / f"iterated_ppo_{env}.json").read_text())["records"]}
@@ -1250,17 +1272,7 @@ def run_argmax_probe(env: str = "hopper") -> list[dict]:
         return [(k + 1, t, f) for k, (t, f) in enumerate(zip(th, files)) if f.is_file()]
 
     def measures(traj: Any, theta: torch.Tensor) -> dict:
-        live = traj.lived
-        with torch.no_grad():
-            f = base(traj.td).to(torch.float64)
-        learned = ((f @ theta[:k_base] - theta[k_base]) * live).sum(-1)
-        true = (traj.td.get((keys.NEXT, keys.REWARD)).reshape(*live.shape).to(torch.float64) * live).sum(-1)
-        out = {"learned_return": float(learned.mean()), "true_return": float(true.mean()),
-               "length": float(live.sum(-1).double().mean())}
-        if env == "halfcheetah":  # observation 1 is the torso's pitch (rooty)
-            pitch = traj.td.get((keys.NEXT, keys.OBSERVATION))[..., 1]
-            out["on_its_back"] = float((pitch.abs() > math.pi / 2)[live].double().mean())
-        return out
+        return _learned_return_measures(traj, theta, base, env)
 
     def one(seed: int) -> list[dict]:
         data = seed_data(seed, env)
@@ -1308,7 +1320,9 @@ out-earns the expert by running where the fit had no data (faster, then on its b
 observations grows without bound along theta. Radial bases do not: ``RBFFeatures`` are bumps in ``[0, 1]``, so off
 the data the reward tends to its constant. On Hopper the same property acts on the survival term: a long-lived
 sampler whose states are far from every center is "the constant and nothing else", so demoting it demotes every
-off-data upright posture at once, where a linear refit demotes one direction. Settings:
+off-data upright posture at once, where a linear refit demotes one direction. (Found after step 1: the first half of
+that reason was a wrong reading. HalfCheetah's demonstrator and samplers run on their back too, so the flipped
+policies were on the data; see :data:`COVERAGE`.) Settings:
 
 * features: a constant and K = 64 Gaussian bases of the entered observation, scaled by the demonstrations' std (as
   the linear features); per seed, centers = k-means (k-means++ seeding, 25 Lloyd iterations, seed
@@ -1341,24 +1355,6 @@ def rbf_base(seed: int, env: str, data: dict) -> Any:
                                    seed=derive(seed, RBF_STEPS["center_seed_offset"]))
 
 
-def _learned_return_measures(traj: Any, theta: torch.Tensor, base: Any, env: str) -> dict:
-    """What PPO was paid on ``traj`` under ``theta``, ``sum_t (theta_base . f(s_t) - theta_abs)`` over lived steps,
-    its true return and length (and on HalfCheetah the share of steps on its back), per-episode means."""
-    from reirl_torch import keys
-
-    k = base.num_features
-    live = traj.lived
-    with torch.no_grad():
-        f = base(traj.td).to(torch.float64)
-    learned = ((f @ theta[:k] - theta[k]) * live).sum(-1)
-    true = (traj.td.get((keys.NEXT, keys.REWARD)).reshape(*live.shape).to(torch.float64) * live).sum(-1)
-    out = {"learned_return": float(learned.mean()), "true_return": float(true.mean()),
-           "length": float(live.sum(-1).double().mean())}
-    if env == "halfcheetah":  # observation 1 is the torso's pitch (rooty)
-        out["on_its_back"] = float((traj.td.get((keys.NEXT, keys.OBSERVATION))[..., 1].abs() > math.pi / 2)[live].double().mean())
-    return out
-
-
 RBF_STEP_3: dict[str, Any] = {**RBF_STEPS, "steps": [3]}
 """One more projection step of :data:`RBF_STEPS` on both envs, run whatever steps 1 and 2 show (declared while they ran,
 before any of their results): the linear chain had three steps on Hopper, so the bounded chain gets as many. Step 3
@@ -1389,7 +1385,6 @@ def run_rbf_steps(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     from reirl_torch.fit import fit_reirl
     from reirl_torch.objectives import effective_sample_size
     from reirl_torch.ppo import load_policy
-    from reirl_torch.reproduce import harness
     from reirl_torch.seeding import derive
 
     cfg = cfg or RBF_STEPS
@@ -1459,14 +1454,7 @@ def run_rbf_steps(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
         rec["probe"] = probe(k, seed, res.theta, base, data)
         return rec
 
-    key_of = lambda r: (r["seed"], r["step"])  # noqa: E731
-    summarize = lambda recs: {f"{r['seed']}/{r['step']}": r.get("final_normalized", r["status"]) for r in recs}  # noqa: E731
-    return harness.run_grid(
-        [(s, k) for s in SEEDS for k in cfg["steps"]], one, out, key_of=key_of, summarize=summarize, header=header,
-        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
-        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
-        on_record=lambda k, r: print(f"[long_horizon] rbf_steps {env} seed/step {k}: {r.get('final', r['status'])}", flush=True),
-    )
+    return _run_steps("rbf_steps", env, cfg["steps"], one, out, header)
 
 
 def rbf_steps_summary() -> str:
@@ -1482,7 +1470,8 @@ def rbf_steps_summary() -> str:
         for k in sorted({r["step"] for r in recs}):
             rs = sorted((r for r in recs if r["step"] == k), key=lambda r: r["seed"])
             ratio = [(r["reward_expert"] - r["reward_absorbing"]) / (r["reward_still"] - r["reward_absorbing"])
-                     if r.get("reward_expert") is not None else None for r in rs]
+                     if r.get("reward_expert") is not None and env == "hopper" else None  # no episode ends on HalfCheetah
+                     for r in rs]
             newest = [r["sampler"] for r in rs if "sampler" in r and "mass" in r["sampler"]]
             probes = [r["probe"] for r in rs if "probe" in r]
             finals = ["-" if r.get("final_normalized") is None else f"{r['final_normalized']:.2f}" for r in rs]

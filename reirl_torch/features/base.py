@@ -48,6 +48,20 @@ class FeatureMap(nn.Module):
             )
         return out
 
+    def _concat_inputs(self, td: TensorDictBase) -> torch.Tensor:
+        """The float inputs ``in_keys`` concatenated on the last dim, ``[*td.batch_size, sum(in_dims)]`` (a scalar
+        per step counts as width 1); a missing key or a wrong width raises, naming the map and the key."""
+        batch = td.batch_size
+        parts = []
+        for key, dim in zip(self.in_keys, self.in_dims):
+            x = _get(td, key, type(self).__name__)
+            if x.shape == tuple(batch):
+                x = x.unsqueeze(-1)
+            if tuple(x.shape) != (*batch, dim):
+                raise ValueError(f"{type(self).__name__}: key {key!r} has shape {tuple(x.shape)}, expected {(*batch, dim)}.")
+            parts.append(x.to(torch.get_default_dtype()))
+        return torch.cat(parts, -1)
+
     def _set_inputs(self, in_keys: Sequence[NestedKey], in_dims: Sequence[int]) -> None:
         if len(in_keys) != len(in_dims):
             raise ValueError(f"in_keys ({len(in_keys)}) and in_dims ({len(in_dims)}) must have the same length.")

@@ -25,7 +25,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from reirl_torch.features.base import FeatureMap, _get
+from reirl_torch.features.base import FeatureMap
 
 __all__ = ["PolynomialFeatures"]
 
@@ -79,15 +79,7 @@ class PolynomialFeatures(FeatureMap):
 
     def features(self, td: TensorDictBase) -> torch.Tensor:
         batch = td.batch_size
-        parts = []
-        for key, dim in zip(self.in_keys, self.in_dims):
-            x = _get(td, key, "PolynomialFeatures")
-            if x.shape == tuple(batch):
-                x = x.unsqueeze(-1)
-            if tuple(x.shape) != (*batch, dim):
-                raise ValueError(f"PolynomialFeatures: key {key!r} has shape {tuple(x.shape)}, expected {(*batch, dim)}.")
-            parts.append(x.to(torch.get_default_dtype()))
-        x = torch.cat(parts, -1) / self.scale.to(torch.get_default_dtype())
+        x = self._concat_inputs(td) / self.scale.to(torch.get_default_dtype())
         cols = [torch.ones(*batch, device=x.device, dtype=x.dtype)] if self.bias else []
         for m in self.monomials:
             col = x[..., m[0]]

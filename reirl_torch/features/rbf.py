@@ -1,10 +1,12 @@
-"""Radial basis features: bounded bumps on the (scaled) inputs, a reward that does not extrapolate.
+"""Radial basis features: bounded bumps on the (scaled) inputs, a reward that does not grow off the data.
 
 ``f_k(x) = exp(-||x / scale - c_k||^2 / (2 sigma^2))`` for ``K`` fixed centers ``c_k`` (plus a constant when
 ``bias``). Every feature lies in ``[0, 1]`` and vanishes far from every center, so a learned reward
-``theta . f`` tends to ``theta_bias`` off the data instead of growing without bound along ``theta`` as a linear
-reward in the observations does. That is the property an RL stage needs when it maximizes the learned reward:
-its optimum stays where the fit had data. The map stays linear in theta, so the dual stays concave (section 4.2).
+``theta . f`` is bounded and tends to ``theta_bias`` off the data, instead of growing without bound along
+``theta`` as a linear reward in the observations does. An RL stage that maximizes it gains nothing by leaving the
+states the centers cover, unless the fit put the bumps there below the constant. Bounded is not the same as
+right, though: the reward can still prefer states of the samples that the expert does not visit. The map stays
+linear in theta, so the dual stays concave (section 4.2).
 
 :meth:`RBFFeatures.from_states` places the centers by k-means on a set of states and sets ``sigma`` by the
 median heuristic (the median distance between two centers).
@@ -29,7 +31,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-from reirl_torch.features.base import FeatureMap, _get
+from reirl_torch.features.base import FeatureMap
 
 __all__ = ["RBFFeatures", "kmeans_centers"]
 
@@ -153,16 +155,8 @@ class RBFFeatures(FeatureMap):
 
     def features(self, td: TensorDictBase) -> torch.Tensor:
         batch = td.batch_size
-        parts = []
-        for key, dim in zip(self.in_keys, self.in_dims):
-            x = _get(td, key, "RBFFeatures")
-            if x.shape == tuple(batch):
-                x = x.unsqueeze(-1)
-            if tuple(x.shape) != (*batch, dim):
-                raise ValueError(f"RBFFeatures: key {key!r} has shape {tuple(x.shape)}, expected {(*batch, dim)}.")
-            parts.append(x.to(torch.get_default_dtype()))
         dtype = torch.get_default_dtype()
-        x = torch.cat(parts, -1) / self.scale.to(dtype)
+        x = self._concat_inputs(td) / self.scale.to(dtype)
         c = self.centers.to(dtype)
         d2 = ((x.unsqueeze(-2) - c) ** 2).sum(-1)  # [*batch, K]
         out = torch.exp(-d2 / (2.0 * self.bandwidth**2))
