@@ -104,3 +104,9 @@ def test_builds_from_a_plain_spec_and_round_trips_its_state():
     fm.load_state_dict(src.state_dict())
     x = torch.randn(7, 2)
     torch.testing.assert_close(fm(_td(x)), src(_td(x)))
+
+
+def test_missing_key_names_the_map_and_the_key():
+    fm = RBFFeatures([(keys.NEXT, keys.OBSERVATION)], [2], centers=[[0.0, 0.0]], bandwidth=1.0)
+    with pytest.raises(KeyError, match=r"RBFFeatures reads key \('next', 'observation'\)"):
+        fm(TensorDict({keys.OBSERVATION: torch.zeros(3, 2)}, [3]))
