@@ -1363,15 +1363,23 @@ drawn again with step 2's seed, checked against step 2's record), refits and tra
 Into ``long_horizon/rbf_step3_<env>.json``."""
 
 
+RBF_STEP_4: dict[str, Any] = {**RBF_STEPS, "steps": [4], "env": "hopper"}
+"""A fourth step on Hopper only (declared after step 3's results, before any run of its own). At step 3 one fresh PPO
+of three hopped (seed 2, 0.88) and two stood; the iteration's own answer is one more step, whatever it shows:
+25 episodes of every step-3 actor join the samples (drawn with seed ``derive(seed, 502)``; the earlier samplers'
+episodes are drawn again and checked against step 3's record), refit, fresh PPO (``policies/rbf_4``). Hopper only: the
+compute left, and it is where the target is missed. Into ``long_horizon/rbf_step4_hopper.json``."""
+
+
 def _rbf_file(env: str, cfg: dict) -> Path:
-    return OUT.parent / (f"rbf_steps_{env}.json" if cfg is RBF_STEPS else f"rbf_step3_{env}.json")
+    return OUT.parent / (f"rbf_steps_{env}.json" if cfg is RBF_STEPS else f"rbf_step{cfg['steps'][0]}_{env}.json")
 
 
 def _rbf_records(env: str) -> list[dict]:
     """Every finished record of the bounded-feature chain (:data:`RBF_STEPS`, :data:`RBF_STEP_3`) for ``env``."""
     from reirl_torch.reproduce import harness
 
-    return [r for c in (RBF_STEPS, RBF_STEP_3)
+    return [r for c in (RBF_STEPS, RBF_STEP_3, RBF_STEP_4)
             for r in harness.finished_records(_rbf_file(env, c), rbf_steps=c, settings=env_settings(env))]
 
 
@@ -1388,6 +1396,8 @@ def run_rbf_steps(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     from reirl_torch.seeding import derive
 
     cfg = cfg or RBF_STEPS
+    if cfg.get("env", env) != env:
+        raise ValueError(f"these radial-basis steps were declared for {cfg['env']!r}, got {env!r}")
     row = ROWS[cfg["row"]]
     torch.set_num_threads(1)
     H, L = SETTINGS["horizon"], row["segment"]
@@ -1862,6 +1872,7 @@ MODES: dict[str, Any] = {
     "--argmax-probe-summary": lambda env: print(argmax_probe_summary()),
     "--rbf-steps": lambda env: run_rbf_steps(env),
     "--rbf-step-3": lambda env: run_rbf_steps(env, RBF_STEP_3),
+    "--rbf-step-4": lambda env: run_rbf_steps(env, RBF_STEP_4),
     "--rbf-steps-summary": lambda env: print(rbf_steps_summary()),
     "--warm-projection": lambda env: run_warm_projection(env),
     "--warm-projection-summary": lambda env: print(warm_projection_summary()),
