@@ -1546,11 +1546,11 @@ def run_warm_projection(env: str = "hopper") -> list[dict]:
         final, _ = load_policy(policy_dir / f"{env}_{cfg['ppo_variant']}_{seed}.pt", log_prob_key=keys.SAMPLING_LOG_PROB)
         traj = collect_episodes(functools.partial(envs.make, env, batch_size=[cfg["probe_episodes"]]), final,
                                 cfg["probe_episodes"], SETTINGS["horizon"], seed=seed + cfg["probe_seed_offset"])
-        data = seed_data(seed, env)
+        demos, _, held = demo_split(seed, env)  # the seed's held-out demonstrations, as seed_data's
         return {**run, "status": "ok", "reference": ref, "final_normalized": _normalized(run["final"], ref),
                 "curve_normalized": [_normalized(c["return"], ref) for c in run["curve"]],
                 "probe": {"policy": _learned_return_measures(traj, theta, base, env),
-                          "expert": _learned_return_measures(data["held_demos"], theta, base, env)}}
+                          "expert": _learned_return_measures(demos[held], theta, base, env)}}
 
     header = {"warm_projection": cfg, "settings": env_settings(env)}
     summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
