@@ -132,7 +132,7 @@ class RBFFeatures(FeatureMap):
         bias: bool = True,
     ) -> "RBFFeatures":
         """Centers by :func:`kmeans_centers` of ``states / scale`` ([n, sum(in_dims)], raw inputs), sigma by the
-        median heuristic: the median distance between two distinct centers.
+        median heuristic: the median distance between two distinct centers (1 when there are none, e.g. K = 1).
 
         Example:
             >>> import torch
