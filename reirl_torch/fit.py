@@ -275,6 +275,8 @@ def fit_reirl(
     regularization: str | None = None,
     expert_trajectory_counts: torch.Tensor | None = None,
     selection_grid: dict | None = None,
+    demo_groups: torch.Tensor | None = None,
+    sample_groups: torch.Tensor | None = None,
     seed: int = 0,
     warn: bool = True,
     hull_test: bool = True,
@@ -331,6 +333,9 @@ def fit_reirl(
         regularization: None (use ``l2``/``epsilon`` as given) or ``"auto"``.
         expert_trajectory_counts: ``[n, k]`` per-demonstration counts (required by ``"auto"``).
         selection_grid: ``{"l2": [...], "epsilon_scale": [...], "folds": K}`` overriding the default grid.
+        demo_groups, sample_groups: ``"auto"`` only: the demonstration / sampled episode of each row of
+            ``expert_trajectory_counts`` / ``sample_counts`` when those are segments, so that a fold holds
+            out whole episodes (:func:`select_regularization`).
         seed: seed of the fold assignment (``"auto"`` only).
         warn: warn when the fit is not trusted.
         hull_test: with ``l2 > 0``, still run the LP for ``diagnostics.hull_feasible`` (whether the data alone
@@ -367,7 +372,8 @@ def fit_reirl(
         if distributed:
             raise ValueError("fit_reirl(regularization='auto') needs every sample in one process; use distributed=False.")
         table = select_regularization(expert_trajectory_counts, sample_counts, log_weights, epsilon,
-                                      grid=selection_grid, seed=seed, optimizer=optimizer, tol=tol, max_iter=max_iter)
+                                      grid=selection_grid, seed=seed, optimizer=optimizer, tol=tol, max_iter=max_iter,
+                                      demo_groups=demo_groups, sample_groups=sample_groups)
         eps_c = torch.as_tensor(epsilon, dtype=torch.float64) * table["choice"]["epsilon_scale"]
         res = fit_reirl(expert_trajectory_counts.to(torch.float64).mean(0), sample_counts, log_weights, eps_c,
                         theta_init=theta_init, max_iter=max_iter, tol=tol, l2=table["choice"]["l2"],
@@ -694,9 +700,27 @@ def held_out_log_likelihood(theta: torch.Tensor, demo_counts: torch.Tensor, samp
     return theta_f_d - (log_num - log_den)
 
 
-def _folds(n: int, k: int, generator: torch.Generator) -> list[torch.Tensor]:
-    perm = torch.randperm(n, generator=generator)
-    return [perm[i::k] for i in range(k)]
+def _folds(n: int, k: int, generator: torch.Generator, groups: torch.Tensor | None = None) -> list[torch.Tensor]:
+    """K folds of ``range(n)``; with ``groups`` (``[n]`` ids), whole groups are dealt out, so every row of a group
+    lands in the same fold (with ``groups = arange(n)`` the folds are exactly the ungrouped ones)."""
+    if groups is None:
+        perm = torch.randperm(n, generator=generator)
+        return [perm[i::k] for i in range(k)]
+    ids, inverse = torch.unique(groups, return_inverse=True)
+    perm = torch.randperm(len(ids), generator=generator)
+    members = [torch.nonzero(inverse == g).flatten() for g in range(len(ids))]
+    return [torch.cat([members[int(g)] for g in perm[i::k]]) for i in range(k)]
+
+
+def _check_groups(groups: torch.Tensor | None, rows: int, name: str, what: str) -> torch.Tensor | None:
+    if groups is None:
+        return None
+    groups = torch.as_tensor(groups)
+    if groups.shape != (rows,) or groups.is_floating_point() or groups.is_complex():
+        raise ValueError(f"select_regularization: {name} must be an integer tensor of shape [{rows}] (the {what} each "
+                         f"row belongs to, e.g. the source index of Trajectories.segments(L, return_source=True)), got "
+                         f"{groups.dtype} of shape {tuple(groups.shape)}; pass one id per row or None.")
+    return groups
 
 
 def select_regularization(
@@ -706,6 +730,8 @@ def select_regularization(
     epsilon: float | torch.Tensor = 0.0,
     *,
     demo_log_weights: torch.Tensor | None = None,
+    demo_groups: torch.Tensor | None = None,
+    sample_groups: torch.Tensor | None = None,
     grid: dict | None = None,
     folds: int | None = None,
     seed: int = 0,
@@ -723,6 +749,12 @@ def select_regularization(
         demo_log_weights: ``[n]`` ln U/pi of each demonstration under the sampler, when the sampler can
             score them; None means ``w_d = 1`` when ``log_weights`` is None (samples from U) and the mean
             sample weight otherwise (:func:`held_out_log_likelihood`).
+        demo_groups: ``[n]`` integer ids: rows with the same id are held out together. When the dual's
+            trajectories are segments (``Trajectories.segments``), pass each segment's demonstration (the
+            ``return_source`` index): segments of one demonstration are not independent, and a fold that
+            holds out some of them while fitting on the others scores the fit on data it has seen. Folds
+            are then dealt over demonstrations, and K is at most their number.
+        sample_groups: ``[N]`` the same for the samples (the sampled episode of each segment).
         grid: ``{"l2": [...], "epsilon_scale": [...]}`` (and optionally ``"folds"``).
         folds: K (default ``grid["folds"]`` or :data:`DEFAULT_FOLDS`, at most n).
         seed: seed of the fold assignment (the same seed gives the same table).
@@ -746,21 +778,28 @@ def select_regularization(
                          f"got {tuple(demo_counts.shape)} and {tuple(sample_counts.shape)}.")
     grid = {**DEFAULT_GRID, **(grid or {})}
     n, N = demo_counts.shape[0], sample_counts.shape[0]
+    demo_groups = _check_groups(demo_groups, n, "demo_groups", "demonstration")
+    sample_groups = _check_groups(sample_groups, N, "sample_groups", "sampled episode")
+    n_units = n if demo_groups is None else int(torch.unique(demo_groups).numel())
+    N_units = N if sample_groups is None else int(torch.unique(sample_groups).numel())
     K = int(folds or grid.get("folds") or DEFAULT_FOLDS)
-    K = min(K, n)
+    K = min(K, n_units)
     if K < 2:
-        raise ValueError(f"regularization='auto' holds demonstrations out: it needs at least 2 demonstrations, got {n}; "
+        raise ValueError(f"regularization='auto' holds demonstrations out: it needs at least 2 demonstrations, got {n_units}"
+                         f"{'' if demo_groups is None else f' (demo_groups has {n_units} distinct ids over {n} rows)'}; "
                          "give more demonstrations or set l2 by hand (regularization=None).")
-    if N < K:
+    if N_units < K:
         raise ValueError(f"regularization='auto' splits the samples into {K} folds: it needs at least {K} sampled "
-                         f"trajectories, got {N}; sample more or set l2 by hand.")
+                         f"trajectories, got {N_units}"
+                         f"{'' if sample_groups is None else f' (sample_groups has {N_units} distinct ids over {N} rows)'}; "
+                         "sample more or set l2 by hand.")
     l2s = [validation.check_l2(float(v)) for v in grid["l2"]]
     eps = torch.as_tensor(epsilon, dtype=torch.float64)
     scales = [float(v) for v in grid["epsilon_scale"]] if bool((eps > 0).any()) else [0.0]
     if not l2s or not scales:
         raise ValueError(f"select_regularization: the grid must list at least one l2 and one epsilon_scale, got {grid}.")
     gen = torch.Generator().manual_seed(int(seed))
-    demo_folds, sample_folds = _folds(n, K, gen), _folds(N, K, gen)
+    demo_folds, sample_folds = _folds(n, K, gen, demo_groups), _folds(N, K, gen, sample_groups)
     D = demo_counts.detach().to(torch.float64)
     F = sample_counts.detach().to(torch.float64)
     lw = None if log_weights is None else log_weights.detach().to(torch.float64)
@@ -807,7 +846,7 @@ def select_regularization(
     choice = max(within, key=lambda r: (r["l2"], r["epsilon_scale"]))
     pick = lambda r: {"l2": r["l2"], "epsilon_scale": r["epsilon_scale"], "mean": r["mean"], "se": r["se"]}  # noqa: E731
     return {
-        "rule": f"{K}-fold over demonstrations and samples; score = mean held-out theta.f(tau_d) - ln Z_hat_d(theta), "
+        "rule": f"{K}-fold over demonstrations and samples{'' if demo_groups is None and sample_groups is None else ' (whole groups per fold)'}; score = mean held-out theta.f(tau_d) - ln Z_hat_d(theta), "
                 "Z_hat_d over the held-out samples and the held-out demonstration itself; choice = largest l2 (then epsilon scale) within one paired standard error of the best mean",
         "folds": K,
         "seed": int(seed),

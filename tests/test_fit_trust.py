@@ -282,6 +282,62 @@ def test_selection_refuses_what_it_cannot_hold_out():
         fit_reirl(F[:3].mean(0), F, regularization="auto")
 
 
+def _segmented_demos(seed: int, n_demos: int = 8, segments: int = 10) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Samples from Q = N(0, I) and demonstrations drawn from Q too (theta* = 0), each cut into ``segments``
+    near-copies of itself (the segments of one episode are not independent draws)."""
+    g = torch.Generator().manual_seed(seed)
+    F = torch.randn(600, 3, generator=g, dtype=D)
+    demos = torch.randn(n_demos, 3, generator=g, dtype=D).repeat_interleave(segments, 0)
+    demos = demos + 0.05 * torch.randn(demos.shape, generator=g, dtype=D)
+    return demos, F, torch.arange(n_demos).repeat_interleave(segments)
+
+
+def test_grouped_folds_hold_out_whole_groups_and_reduce_to_the_plain_folds():
+    from reirl_torch.fit import _folds
+
+    groups = torch.tensor([3, 3, 7, 1, 7, 7, 1, 9, 9, 3])
+    folds = _folds(10, 3, torch.Generator().manual_seed(0), groups)
+    assert sorted(torch.cat(folds).tolist()) == list(range(10))  # a partition
+    for g in groups.unique():
+        assert sum(bool(torch.isin(torch.nonzero(groups == g).flatten(), f).any()) for f in folds) == 1
+    plain = _folds(10, 3, torch.Generator().manual_seed(0))
+    ids = _folds(10, 3, torch.Generator().manual_seed(0), torch.arange(10))
+    assert all(torch.equal(a, b) for a, b in zip(plain, ids))
+    demos, F, groups = _segmented_demos(0)
+    one_each = select_regularization(demos, F, grid={"l2": GRID}, seed=0, demo_groups=torch.arange(len(demos)),
+                                     sample_groups=torch.arange(len(F)))
+    assert one_each["grid"] == select_regularization(demos, F, grid={"l2": GRID}, seed=0)["grid"]
+    # two demonstrations of 10 segments each: at most 2 folds, whatever was asked
+    assert select_regularization(demos[:20], F, grid={"l2": [1.0]}, folds=5, demo_groups=groups[:20])["folds"] == 2
+
+
+def test_grouped_folds_do_not_score_a_fit_on_segments_it_has_seen():
+    """theta* = 0, but every demonstration is 10 near-identical segments. Segment folds hold out segments
+    whose copies were fitted, so the rule believes the demonstrations' sample mean and picks a small l2 (0.1);
+    folds over whole demonstrations score on unseen episodes and pick a larger one on every seed."""
+    for seed in range(5):
+        demos, F, groups = _segmented_demos(seed)
+        plain = select_regularization(demos, F, grid={"l2": GRID}, seed=seed)["choice"]["l2"]
+        grouped = select_regularization(demos, F, grid={"l2": GRID}, seed=seed, demo_groups=groups)
+        assert grouped["choice"]["l2"] >= plain, seed
+        assert grouped["choice"]["l2"] >= 1.0 and "whole groups" in grouped["rule"], seed
+    assert plain <= 0.1
+
+
+def test_selection_refuses_malformed_groups():
+    demos, F, groups = _segmented_demos(0)
+    with pytest.raises(ValueError, match=r"demo_groups must be an integer tensor of shape \[80\]"):
+        select_regularization(demos, F, demo_groups=groups[:-1])
+    with pytest.raises(ValueError, match="demo_groups must be an integer tensor"):
+        select_regularization(demos, F, demo_groups=groups.double())
+    with pytest.raises(ValueError, match=r"sample_groups must be an integer tensor of shape \[600\]"):
+        select_regularization(demos, F, sample_groups=torch.zeros(5, dtype=torch.long))
+    with pytest.raises(ValueError, match="demo_groups has 1 distinct ids over 10 rows"):
+        select_regularization(demos[:10], F, demo_groups=groups[:10])
+    with pytest.raises(ValueError, match="sample_groups has 2 distinct ids"):
+        select_regularization(demos, F, sample_groups=torch.arange(600) % 2)
+
+
 # ------------------------------------------------------------------------------------------- records
 def test_a_record_of_an_unbounded_fit_is_marked_failed():
     from reirl_torch.reproduce import control

@@ -374,3 +374,47 @@ def test_lightning_fit_with_absorbing_segments_matches_the_plain_fit(tmp_path):
     ref = fit_reirl(f_hat, F, sampled.log_importance_weights(), l2=1.0, warn=False)
     assert ref.status == "ok"
     torch.testing.assert_close(module.theta.detach().double(), ref.theta, atol=1e-3, rtol=1e-3)
+
+
+def test_lightning_auto_regularization_holds_out_whole_episodes_of_segments(tmp_path):
+    """regularization="auto" on segments: each fold holds out whole demonstrations and whole sampled episodes
+    (the segments of one episode are not independent), the table is the plain rule's with those groups."""
+    import warnings
+
+    import lightning.pytorch as L
+
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.envs import make
+    from reirl_torch.lightning import REIRLDataModule, REIRLModule
+    from reirl_torch.policies import UniformActionPolicy
+    from reirl_torch.selection import select_regularization
+
+    pi = UniformActionPolicy(make("gym:CartPole-v1", batch_size=[1]).action_spec, batch_dims=1)
+    demos = collect_episodes(lambda: make("gym:CartPole-v1", batch_size=[4]), pi, 6, 30, seed=9)
+    path = demos.save(tmp_path / "cp.pt")
+    dm = REIRLDataModule(env="gym:CartPole-v1", demos_path=str(path), num_samples=12, num_envs=4, seed=0,
+                         horizon_handling="absorbing", segment_length=10)
+    feats = {"class_path": "reirl_torch.features.AbsorbingFeatures", "init_args": {"base": {
+        "class_path": "reirl_torch.features.LinearFeatures",
+        "init_args": {"in_keys": [["next", "observation"]], "in_dims": [4], "bias": True}}}}
+    module = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=1.0, regularization="auto", lbfgs_max_iter=200)
+    L.seed_everything(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        L.Trainer(max_epochs=2, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                  enable_model_summary=False, default_root_dir=tmp_path).fit(module, datamodule=dm)
+    expert_view, demo_groups = dm.dual_view(dm.expert, return_source=True)
+    sampled_view, sample_groups = dm.dual_view(Trajectories.cat(dm.sampled), return_source=True)
+    assert len(expert_view) == 6 * 3 and demo_groups.tolist() == [i for i in range(6) for _ in range(3)]
+    assert len(sampled_view) == 12 * 3 and sample_groups.unique().numel() == 12
+    table = module.selection
+    assert "whole groups" in table["rule"] and table["folds"] == 5
+    with torch.no_grad():
+        D = expert_view.feature_counts(module.feature_map, 1.0).double()
+        F = sampled_view.feature_counts(module.feature_map, 1.0).double()
+    ref = select_regularization(D, F, sampled_view.log_importance_weights(), 0.0, seed=table["seed"],
+                                demo_groups=demo_groups, sample_groups=sample_groups)
+    assert [r["l2"] for r in ref["grid"]] == [r["l2"] for r in table["grid"]]
+    assert ref["choice"]["l2"] == table["choice"]["l2"] == module.loss.l2
+    for a, b in zip(ref["grid"], table["grid"]):
+        assert a["fold_scores"] == pytest.approx(b["fold_scores"], rel=1e-6, abs=1e-9)

@@ -498,16 +498,20 @@ class REIRLDataModule(L.LightningDataModule):
             return torch.zeros(sum(self.round_sizes()), dtype=torch.float64)
         return self.weights.log_weights(self)
 
-    def dual_view(self, traj: Trajectories) -> Trajectories:
+    def dual_view(self, traj: Trajectories, *, return_source: bool = False) -> Trajectories | tuple[Trajectories, torch.Tensor]:
         """``traj`` as the dual sees it: with ``horizon_handling="absorbing"`` completed by absorbing steps to the
         fixed horizon (the longest of the demonstrations' and the samples'), with ``segment_length`` cut into
-        segments (one round, checked in ``__init__``: each segment is weighted by its own steps)."""
+        segments (one round, checked in ``__init__``: each segment is weighted by its own steps).
+        ``return_source=True`` also returns the index in ``traj`` of each row's episode (``arange`` without
+        segments), so that rules which hold data out can hold out whole episodes."""
         if self.horizon_handling == "absorbing":
             H = max([self.expert.horizon if self.expert is not None else 0, *(t.horizon for t in self.sampled), traj.horizon])
             traj = traj.to_absorbing(H)
         if self.segment_length:
-            traj = traj.segments(self.segment_length)
-        return traj
+            traj, source = traj.segments(self.segment_length, return_source=True)
+        else:
+            source = torch.arange(len(traj))
+        return (traj, source) if return_source else traj
 
     def batch(self) -> TensorDict:
         if self._batch is None:

@@ -304,7 +304,11 @@ class REIRLModule(L.LightningModule):
             lw = batch.get(keys.LOG_WEIGHTS, None)
             if lw is None:
                 lw = sampled.log_importance_weights()
-        table = select_regularization(demos, counts, lw, self.loss.epsilon.detach(), seed=_global_seed(dm.seed))
+        # with segments, a fold holds out whole demonstrations and whole sampled episodes
+        demo_groups = dm.dual_view(dm.expert, return_source=True)[1]
+        sample_groups = dm.dual_view(Trajectories.cat(dm.sampled), return_source=True)[1]
+        table = select_regularization(demos, counts, lw, self.loss.epsilon.detach(), seed=_global_seed(dm.seed),
+                                      demo_groups=demo_groups, sample_groups=sample_groups)
         self.selection = table
         self.loss.l2 = float(table["choice"]["l2"])
         self.loss.epsilon.mul_(float(table["choice"]["epsilon_scale"]))
