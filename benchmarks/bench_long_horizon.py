@@ -1696,6 +1696,110 @@ def coverage_summary() -> str:
     return "\n".join(lines)
 
 
+CV_L2: dict[str, Any] = {**ITERATED_PPO, "features": ["linear", "rbf"], "l2_grid": [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0],
+                         "folds": 5, "fold_seed_offset": 800, "probe_episodes": ARGMAX_PROBE["episodes"],
+                         "probe_seed_offset": ARGMAX_PROBE["seed_offset"]}
+"""The frozen-reward row with the prior chosen from held-out demonstrations instead of by hand (declared before any of
+its runs, selections included). Every learned reward above used l2 = 1, the project's default, chosen because it
+made the maximizer finite, not from the data; the HalfCheetah verdict (l2 = 0: 1.10, l2 = 1: 1.33) and the reward's
+margin over standing on Hopper both depend on it. Settings:
+
+* the ``mixU_abs_g1_seg20`` row on the seed's background samples (20-step segments, U = the samplers' mixture,
+  ln w = 0), with each of two feature maps: the linear map of :func:`base_features` and :func:`rbf_base`'s radial
+  bases (the same centers as :data:`RBF_STEPS`' step 1), each plus the absorbing indicator;
+* l2 by ``select_regularization``: 5 folds (seed ``derive(seed, 800)``) over the 10 fit demonstrations and the
+  sampled episodes, each fold holding out *whole episodes* (``demo_groups`` / ``sample_groups``: the segments of one
+  episode are not independent), over the declared grid ``l2 in {0.01, 0.1, 1, 10, 100, 1000}`` (the library's
+  default), the one-standard-error rule. The rule with folds over segments is computed beside it for comparison
+  and not used;
+* theta: ``fit_reirl`` at the chosen l2 on every fit segment and sample; a fresh PPO from scratch on it for 500k env
+  steps (the ``reirl_frozen`` row's PPO, seeds, evaluation), actors in ``policies/cv_l2_<features>``, then the argmax
+  probe's 10 episodes of the actor under that theta. Where the rule picks l2 = 1 the fit is the one already
+  recorded and the PPO run repeats a recorded run with the same seed: it is run again all the same (a check that
+  the record depends only on its own settings).
+
+A record is one (env, seed, features), in ``long_horizon/cv_l2_<env>.json``; Hopper runs first (its targets are the
+ones missed)."""
+
+_SEED_DATA_CACHE: dict[tuple[int, str], dict] = {}
+
+
+def run_cv_l2(env: str = "hopper") -> list[dict]:
+    """:data:`CV_L2` for ``env`` and seeds :data:`SEEDS` (resumable; one process per seed may share the file)."""
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.features import AbsorbingFeatures
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives import effective_sample_size
+    from reirl_torch.ppo import load_policy
+    from reirl_torch.reproduce import harness
+    from reirl_torch.selection import select_regularization
+    from reirl_torch.seeding import derive
+
+    cfg = CV_L2
+    torch.set_num_threads(1)
+    H, L = SETTINGS["horizon"], ROWS[cfg["row"]]["segment"]
+    out = OUT.parent / f"cv_l2_{env}.json"
+    header = {"cv_l2": cfg, "settings": env_settings(env)}
+
+    def counts(traj: Any, fm: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        seg, source = traj.to_absorbing(H).segments(L, return_source=True)
+        with torch.no_grad():
+            return seg.feature_counts(fm, 1.0).to(torch.float64), source
+
+    def one(key: tuple[int, str]) -> dict:
+        seed, feats = key
+        t0 = time.perf_counter()
+        if (seed, env) not in _SEED_DATA_CACHE:
+            _SEED_DATA_CACHE[(seed, env)] = seed_data(seed, env)
+        data = _SEED_DATA_CACHE[(seed, env)]
+        base = base_features(env) if feats == "linear" else rbf_base(seed, env, data)
+        fm = AbsorbingFeatures(base)
+        D, demo_groups = counts(data["fit_demos"], fm)
+        F, sample_groups = counts(data["samples"], fm)
+        grid = {"l2": cfg["l2_grid"], "epsilon_scale": [0.0]}
+        kw = {"grid": grid, "folds": cfg["folds"], "seed": derive(seed, cfg["fold_seed_offset"]), "tol": SETTINGS["tol"],
+              "max_iter": SETTINGS["max_iter"]}
+        table = select_regularization(D, F, None, 0.0, demo_groups=demo_groups, sample_groups=sample_groups, **kw)
+        plain = select_regularization(D, F, None, 0.0, **kw)
+        l2 = float(table["choice"]["l2"])
+        res = fit_reirl(D.mean(0), F, None, 0.0, l2=l2, tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
+        rec: dict[str, Any] = {
+            "env": env, "seed": seed, "features": feats, "row": cfg["row"], "l2": l2, "selection": table,
+            "segment_fold_choice": plain["choice"], "segment_fold_grid": plain["grid"],
+            "status": res.status, **{f"fit_{a}": v for a, v in res.diagnostics.as_dict().items()},
+            "iterations": res.iterations, "num_samples": int(F.shape[0]), "num_features": int(F.shape[1]),
+            "tilted_ess": float(effective_sample_size(F @ res.theta)),
+            "theta_f_spread": float((F @ res.theta).max() - (F @ res.theta).min()),
+            **reward_metrics(res.theta, base, data, True),
+        }
+        if feats == "rbf":
+            rec["rbf"] = {"centers": base.centers.tolist(), "bandwidth": base.bandwidth}
+        rec["fit_wall_s"] = round(time.perf_counter() - t0, 1)
+        print(f"[long_horizon] cv_l2 {env} seed {seed} {feats}: l2 = {l2:g} (segment folds: "
+              f"{plain['choice']['l2']:g}), fit {res.status}, {rec['fit_wall_s']} s", flush=True)
+        if res.status != "ok" or not res.converged:
+            return rec
+        actor_dir = OUT.parent / "policies" / f"cv_l2_{feats}"
+        run = _fresh_ppo(env, seed, res.theta, base, cfg, actor_dir)
+        rec.update({a: v for a, v in run.items() if a not in ("env", "seed")})
+        actor, _ = load_policy(actor_dir / f"{env}_{cfg['ppo_variant']}_{seed}.pt", log_prob_key=keys.SAMPLING_LOG_PROB)
+        traj = collect_episodes(functools.partial(envs.make, env, batch_size=[cfg["probe_episodes"]]), actor,
+                                cfg["probe_episodes"], H, seed=seed + cfg["probe_seed_offset"])
+        rec["probe"] = {"policy": _learned_return_measures(traj, res.theta, base, env),
+                        "expert": _learned_return_measures(data["held_demos"], res.theta, base, env)}
+        return rec
+
+    key_of = lambda r: (r["seed"], r["features"])  # noqa: E731
+    summarize = lambda recs: {f"{r['seed']}/{r['features']}": r.get("final_normalized", r["status"]) for r in recs}  # noqa: E731
+    return harness.run_grid(
+        [(s, f) for s in SEEDS for f in cfg["features"]], one, out, key_of=key_of, summarize=summarize, header=header,
+        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
+        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
+        on_record=lambda k, r: print(f"[long_horizon] cv_l2 {env} seed/features {k}: {r.get('final', r['status'])}", flush=True),
+    )
+
+
 CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
 """The evaluation points :func:`curves_summary` reads (the 1M runs' own, every second one)."""
 
@@ -1878,6 +1982,7 @@ MODES: dict[str, Any] = {
     "--warm-projection-summary": lambda env: print(warm_projection_summary()),
     "--coverage": lambda env: run_coverage(env),
     "--coverage-summary": lambda env: print(coverage_summary()),
+    "--cv-l2": lambda env: run_cv_l2(env),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""
