@@ -766,7 +766,10 @@ def select_regularization(
         A JSON-able table: ``rule``, ``folds``, ``seed``, ``grid`` (one row per setting: ``l2``,
         ``epsilon_scale``, ``mean``, ``se``, ``fold_scores``, ``eligible``, ``se_of_difference_to_best``),
         ``best`` and ``choice``
-        (``l2``, ``epsilon_scale``, ``mean``, ``se``).
+        (``l2``, ``epsilon_scale``, ``mean``, ``se``), and ``best_at_grid_edge``: ``"smallest l2"`` when the best
+        mean is at the grid's smallest l2 (the held-out score may still rise below it: the data do not bound
+        the fit there, e.g. when every demonstration sits on a face of the samples' hull), ``"largest l2"``
+        at its largest, else None.
 
     Raises:
         ValueError: fewer than 2 demonstrations or fewer samples than folds, or no eligible setting.
@@ -853,4 +856,6 @@ def select_regularization(
         "grid": rows,
         "best": pick(best),
         "choice": pick(choice),
+        "best_at_grid_edge": ("smallest l2" if best["l2"] == min(l2s) and len(set(l2s)) > 1 else
+                              "largest l2" if best["l2"] == max(l2s) and len(set(l2s)) > 1 else None),
     }

@@ -202,6 +202,7 @@ def test_selection_picks_the_largest_l2_when_the_expert_is_q(seed):
     demos, F, _ = _synthetic(seed, n=50, signal=0.0)
     table = select_regularization(demos, F, grid={"l2": GRID}, seed=seed)
     assert table["choice"]["l2"] == max(GRID)
+    assert table["best_at_grid_edge"] == {0: None, 1: None, 2: "largest l2"}[seed]  # best: 1, 1, 1000
     assert len(table["grid"]) == len(GRID) and all(r["eligible"] for r in table["grid"])
 
 
@@ -265,6 +266,7 @@ def test_selection_no_longer_drifts_to_the_smallest_l2_on_an_outside_hull_task()
     F = F[F.sum(1) <= 1.0]
     demos = 0.7 + 0.05 * torch.randn(10, 2, generator=g, dtype=D)
     table = select_regularization(demos, F, grid={"l2": GRID}, seed=0)
+    assert table["best"]["l2"] == min(GRID) and table["best_at_grid_edge"] == "smallest l2"  # the data do not bound it
     M = max(len(F) // table["folds"] + 1, 1)
     assert all(s <= math.log(M + 1) + 1e-9 for r in table["grid"] for s in r["fold_scores"])
     thetas = {l2: fit_reirl(demos.mean(0), F, l2=l2, warn=False).theta for l2 in GRID}
