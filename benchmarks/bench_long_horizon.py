@@ -1800,6 +1800,49 @@ def run_cv_l2(env: str = "hopper") -> list[dict]:
     )
 
 
+def cv_l2_summary() -> str:
+    """:data:`CV_L2`'s table: per env and feature map, the held-out rule's l2 per seed (whole-episode folds; the
+    segment-fold rule's beside it), its held-out score against l2 = 1's, the fit, the reward measures, the fresh PPO
+    on it and the same features' l2 = 1 row (the linear ``reirl_frozen`` row, radial-basis step 1)."""
+    from reirl_torch.reproduce import harness
+
+    lines = ["| env | features | l2 per seed (folds over episodes) | folds over segments | best at the grid's edge | "
+             "held-out score per segment: chosen / l2 = 1 | fits | tilted ESS (% of N) | expert / still, vs absorbing | "
+             "Pearson | fresh PPO: normalized per seed | mean ± std | learned return: policy / expert | "
+             "same features at l2 = 1: per seed | wall per run |", "|" + "---|" * 15]
+    for env in ENV_FILES:
+        out = OUT.parent / f"cv_l2_{env}.json"
+        recs = harness.finished_records(out, cv_l2=CV_L2, settings=env_settings(env)) if out.is_file() else []
+        ref_lin = OUT.parent / f"recover_{env}_l2_1.json"
+        at_1 = {"linear": {r["seed"]: r.get("final_normalized") for r in
+                           (json.loads(ref_lin.read_text())["records"] if ref_lin.is_file() else [])},
+                "rbf": {r["seed"]: r.get("final_normalized") for r in _rbf_records(env) if r["step"] == 1}}
+        for feats in CV_L2["features"]:
+            rs = sorted((r for r in recs if r["features"] == feats), key=lambda r: r["seed"])
+            if not rs:
+                continue
+            score = lambda r, l2: next(g["mean"] for g in r["selection"]["grid"] if g["l2"] == l2)  # noqa: E731
+            ratio = [(r["reward_expert"] - r["reward_absorbing"]) / (r["reward_still"] - r["reward_absorbing"])
+                     if env == "hopper" else None for r in rs]
+            probes = [r["probe"] for r in rs if "probe" in r]
+            fin = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+            walls = [r["wall_time_s"] for r in rs if "wall_time_s" in r]
+            edge = [r["selection"].get("best_at_grid_edge") or ("smallest l2" if r["selection"]["best"]["l2"] == min(CV_L2["l2_grid"])
+                                                               else "largest l2" if r["selection"]["best"]["l2"] == max(CV_L2["l2_grid"]) else "no")
+                    for r in rs]
+            lines.append(
+                f"| {env} | {feats} | {', '.join(format(r['l2'], 'g') for r in rs)} | "
+                f"{', '.join(format(r['segment_fold_choice']['l2'], 'g') for r in rs)} | {', '.join(edge)} | "
+                f"{_fmt([score(r, r['l2']) for r in rs], 3)} / {_fmt([score(r, 1.0) for r in rs], 3)} | "
+                f"{', '.join(r['status'] for r in rs)} | {_fmt([100 * r['tilted_ess'] / r['num_samples'] for r in rs], 1)} | "
+                f"{_fmt(ratio)} | {_fmt([r.get('pearson_expert') for r in rs])} | "
+                f"{', '.join(fin(r.get('final_normalized')) for r in rs)} | {_fmt([r.get('final_normalized') for r in rs])} | "
+                f"{_fmt([p['policy']['learned_return'] for p in probes], 0)} / {_fmt([p['expert']['learned_return'] for p in probes], 0)} | "
+                f"{', '.join(fin(at_1[feats].get(r['seed'])) for r in rs)} | "
+                f"{f'{min(walls):.0f}-{max(walls):.0f} s' if walls else '-'} |")
+    return "\n".join(lines)
+
+
 CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
 """The evaluation points :func:`curves_summary` reads (the 1M runs' own, every second one)."""
 
@@ -1983,6 +2026,7 @@ MODES: dict[str, Any] = {
     "--coverage": lambda env: run_coverage(env),
     "--coverage-summary": lambda env: print(coverage_summary()),
     "--cv-l2": lambda env: run_cv_l2(env),
+    "--cv-l2-summary": lambda env: print(cv_l2_summary()),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""
