@@ -14,6 +14,14 @@ Variants (declared before any run; the only difference between them is what the 
 * ``normalized``: the same, plus what CleanRL's and SB3's MuJoCo PPO do and ours did not: running
   observation statistics (``obs_norm="running"``), the reward divided by the running std of the discounted
   return (``reward_norm="return"``), and an MSE value loss (``loss_critic_type="l2"``).
+* ``zoo``: rl-baselines3-zoo's published PPO hyperparameters for HalfCheetah (``hyperparams/ppo.yml``,
+  ``HalfCheetah-v3``: the run behind its 5819), on ``normalized``'s normalization: 512 env steps per
+  iteration, minibatches of 64, 20 epochs, a constant lr of 2.0633e-5, gamma 0.98, GAE lambda 0.92, entropy
+  coefficient 4.0e-4, clip 0.1, gradient norm 0.8, value coefficient 0.581, actor and critic [256, 256] with
+  ReLU, an initial action std of e^-2 (``log_std_init=-2``). Declared for HalfCheetah, where ``normalized``
+  reaches 46% of the zoo's return at 1M. Kept as published; two differences remain: our 16 envs per batch
+  (the zoo steps one env for 512 steps) and our policy head's initialization (last layer x 0.01, the zoo
+  has ``ortho_init=False``: PyTorch's default).
 
 Records are resumable (``results.json`` is rewritten after each run; a rerun skips finished records with
 the same settings), so the benchmark can be run in parts, e.g. one env or one seed per call. Each record
@@ -48,6 +56,14 @@ VARIANTS = {
     "current": {},
     "normalized": {"obs_norm": "running", "reward_norm": "return", "loss_critic_type": "l2"},  # = MUJOCO_NORMALIZATION
 }
+ZOO: dict[str, Any] = {
+    "obs_norm": "running", "reward_norm": "return", "loss_critic_type": "l2", "frames_per_batch": 512,
+    "minibatch_size": 64, "num_epochs": 20, "lr": 2.0633e-05, "anneal_lr": False, "gamma": 0.98, "lmbda": 0.92,
+    "entropy_coeff": 0.000401762, "clip_epsilon": 0.1, "max_grad_norm": 0.8, "critic_coeff": 0.58096,
+    "hidden": [256, 256], "policy_config": {"activation": "relu", "init_log_scale": -2.0}}
+"""The ``zoo`` variant (module docstring). Kept out of :data:`VARIANTS`, which the headers of the earlier results
+files record: a results file names it only when it ran it, so those files resume as they were."""
+ALL_VARIANTS: dict[str, dict[str, Any]] = {**VARIANTS, "zoo": ZOO}
 NUM_ENVS = RECOVERY_PRESETS["hopper"]["num_envs"]
 EVAL_EPISODES = 10
 EVALUATIONS = 10
@@ -75,16 +91,16 @@ def run_one(env_name: str, variant: str, seed: int, frames: int, policy_dir: Pat
             raise ValueError("run_one: GAIL demonstrations take neither a learned reward nor a warm-start actor")
         from reirl_torch.baselines.gail import gail
 
-        res = gail(train_env, gail_demos, ppo_kwargs={**BASE, **VARIANTS[variant], **(overrides or {})},
+        res = gail(train_env, gail_demos, ppo_kwargs={**BASE, **ALL_VARIANTS[variant], **(overrides or {})},
                    **(gail_kwargs or {}), **common)
     else:
-        res = train_ppo(train_env, reward, **common, **{**BASE, **VARIANTS[variant], **(overrides or {})}, actor=actor)
+        res = train_ppo(train_env, reward, **common, **{**BASE, **ALL_VARIANTS[variant], **(overrides or {})}, actor=actor)
     curve = [{"frames": e["frames"], "return": e["return"]} for e in res.evaluations]
     if policy_dir is not None:
         from reirl_torch.ppo import save_policy
 
         save_policy(Path(policy_dir) / f"{env_name}_{variant}_{seed}.pt", res.actor,
-                    extra={"final_return": curve[-1]["return"], "frames": res.frames, "variant": VARIANTS[variant]})
+                    extra={"final_return": curve[-1]["return"], "frames": res.frames, "variant": ALL_VARIANTS[variant]})
     return {"env": env_name, "variant": variant, "seed": seed, "frames": res.frames, "curve": curve,
             "final": curve[-1]["return"], "wall_time_s": round(time.perf_counter() - t0, 1)}
 
@@ -107,18 +123,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="benchmarks/ppo_mujoco")
     a = p.parse_args(argv)
     names, variants = a.envs.split(","), a.variants.split(",")
-    bad = [n for n in names if n not in ENVS] + [v for v in variants if v not in VARIANTS]
+    bad = [n for n in names if n not in ENVS] + [v for v in variants if v not in ALL_VARIANTS]
     if bad or a.seeds < 1 or a.frames < 1:
-        p.error(f"unknown env/variant {bad} (envs {ENVS}, variants {tuple(VARIANTS)}), or --seeds/--frames < 1")
+        p.error(f"unknown env/variant {bad} (envs {ENVS}, variants {tuple(ALL_VARIANTS)}), or --seeds/--frames < 1")
+    extra = {"zoo": ZOO} if "zoo" in variants else {}  # named only by the files that ran it
     torch.set_num_threads(1)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     keys = [(e, v, s) for e in names for s in range(a.seed, a.seed + a.seeds) for v in variants]
-    records = harness.run_grid(
+    header = {"frames": a.frames, "base": BASE, "variants": VARIANTS, "num_envs": NUM_ENVS, **extra}
+    key_of = lambda r: (r["env"], r["variant"], r["seed"])  # noqa: E731
+    records = harness.run_grid(  # one process per seed may share the file (--seed s --seeds 1)
         keys, lambda k: run_one(k[0], k[1], k[2], a.frames, out / "policies"), out / "results.json",
-        key_of=lambda r: (r["env"], r["variant"], r["seed"]), summarize=summarize,
-        header={"frames": a.frames, "base": BASE, "variants": VARIANTS, "num_envs": NUM_ENVS},
-        resume_settings={"frames": a.frames, "base": BASE, "variants": VARIANTS},
+        key_of=key_of, summarize=summarize, header=header,
+        write=harness.shared_writer(out / "results.json", key_of=key_of, summarize=summarize, **header),
+        resume_settings={"frames": a.frames, "base": BASE, "variants": VARIANTS, **extra},
         on_record=lambda k, r: print(f"[ppo_mujoco] {k}: final return {r['final']:.1f} ({r['wall_time_s']} s)", flush=True),
     )
     for k, s in summarize(records).items():

@@ -171,3 +171,39 @@ def test_a_warm_started_recovery_keeps_its_actors_input_statistics():
     means = [k for k in obs_stats if k.endswith("obs_mean")]
     assert means and all(stats[k].abs().sum() > 0 for k in means)  # the fresh run's running statistics
     assert any(not torch.equal(after[k], stats[k]) for k in stats if k not in obs_stats)  # the weights did train
+
+
+def test_activation_and_initial_action_scale_are_part_of_the_config_and_round_trip(tmp_path):
+    """``activation`` and ``init_log_scale`` (SB3's ``log_std_init``) build the networks they name, travel with a
+    saved policy, and a file saved without them loads with the defaults (tanh, scale 1)."""
+    from torch import nn
+
+    from reirl_torch.ppo import save_policy
+
+    env = envs.make("pendulum", batch_size=[2], seed=0)
+    actor, critic = build_actor_critic(env, hidden=(8,), activation="relu", init_log_scale=-2.0)
+    acts = {type(m) for m in actor.modules() if isinstance(m, (nn.ReLU, nn.Tanh))}
+    assert acts == {nn.ReLU} and {type(m) for m in critic.modules() if isinstance(m, (nn.ReLU, nn.Tanh))} == {nn.ReLU}
+    td = actor(env.reset())
+    assert torch.allclose(td["scale"], torch.full_like(td["scale"], math.exp(-2.0)), rtol=1e-5)
+    default, _ = build_actor_critic(env, hidden=(8,))
+    assert torch.allclose(default(env.reset())["scale"], torch.ones(2, 1))
+    assert {type(m) for m in default.modules() if isinstance(m, (nn.ReLU, nn.Tanh))} == {nn.Tanh}
+    path = save_policy(tmp_path / "relu.pt", actor)
+    back, config = load_policy(path)
+    assert (config.activation, config.init_log_scale) == ("relu", -2.0)
+    obs = env.reset()
+    assert torch.equal(back(obs.clone())["loc"], actor(obs.clone())["loc"])
+    raw = torch.load(path, weights_only=True)
+    for name in ("activation", "init_log_scale"):
+        del raw["config"][name]
+    assert PolicyConfig(**raw["config"]).activation == "tanh" and PolicyConfig(**raw["config"]).init_log_scale == 0.0
+    with pytest.raises(ValueError, match="activation must be one of"):
+        build_actor_critic(env, activation="gelu")
+    with pytest.raises(ValueError, match="init_log_scale must be a finite number"):
+        build_actor_critic(env, init_log_scale=float("nan"))
+    # train_ppo's fresh critic follows the actor's activation (policy_config)
+    res = train_ppo(env, None, total_frames=64, frames_per_batch=32, minibatch_size=16, num_epochs=1, seed=0,
+                    hidden=(8,), policy_config={"activation": "relu", "init_log_scale": -1.0})
+    assert res.config.activation == "relu"
+    assert {type(m) for m in res.critic.modules() if isinstance(m, (nn.ReLU, nn.Tanh))} == {nn.ReLU}

@@ -303,7 +303,7 @@ def train_ppo(
             cfg = getattr(actor, "policy_config", None)
             over = {"hidden": tuple(hidden), **(policy_config or {})}
             if isinstance(cfg, PolicyConfig):
-                over = {"hidden": cfg.hidden, "input": cfg.input, "embed_dim": cfg.embed_dim}
+                over = {"hidden": cfg.hidden, "input": cfg.input, "embed_dim": cfg.embed_dim, "activation": cfg.activation}
             _, critic = build_actor_critic(env, **over)
             if not fresh_actor:  # a warm-started actor's input statistics go to the fresh critic too
                 nets = _input_nets(actor)

@@ -19,6 +19,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -36,6 +37,8 @@ __all__ = ["PolicyConfig", "PolicyNet", "TabularPolicyNet", "policy_config_for",
 KINDS = ("categorical", "tanh_normal")
 INPUTS = ("observation", "state", "both")
 INPUT_STATS = ("batch", "states")
+ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
+"""The hidden layers' nonlinearity of :class:`PolicyNet`, by name."""
 
 _OLD_KINDS = {"tabular": {"kind": "categorical", "input_stats": "states"}}
 """Spellings of policy files saved before the input encoder was chosen from the env's spec: a ``"tabular"``
@@ -53,7 +56,10 @@ class PolicyConfig:
             with the old kind ``"tabular"`` load as ``"categorical"`` with ``input_stats="states"``.
         obs_dim: width of ``keys.OBSERVATION``.
         action_dim: number of actions (categorical) or action size (tanh_normal).
-        hidden: hidden widths of actor and critic MLPs (tanh).
+        hidden: hidden widths of actor and critic MLPs.
+        activation: their nonlinearity, ``"tanh"`` (the default, CleanRL's) or ``"relu"``.
+        init_log_scale: ln of the initial pre-tanh standard deviation of a ``tanh_normal`` actor (0: a
+            scale of 1; SB3's ``log_std_init``, e.g. -2 in rl-baselines3-zoo's HalfCheetah PPO).
         action_low, action_high: the action box (tanh_normal).
         num_states: size of the discrete state index ``keys.STATE`` (needed by ``input="state"`` / ``"both"``).
         input: what the networks read: ``"observation"``, ``"state"`` (a learned embedding of the state
@@ -75,6 +81,8 @@ class PolicyConfig:
     obs_dim: int
     action_dim: int
     hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    init_log_scale: float = 0.0
     action_low: list[float] | None = None
     action_high: list[float] | None = None
     num_states: int = 0
@@ -93,6 +101,12 @@ class PolicyConfig:
             raise ValueError(f"PolicyConfig.kind must be one of {KINDS}, got {self.kind!r}.")
         if self.input not in INPUTS:
             raise ValueError(f"PolicyConfig.input must be one of {INPUTS}, got {self.input!r}.")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"PolicyConfig.activation must be one of {tuple(ACTIVATIONS)}, got {self.activation!r}.")
+        if not isinstance(self.init_log_scale, (int, float)) or not math.isfinite(self.init_log_scale):
+            raise ValueError(f"PolicyConfig.init_log_scale must be a finite number (ln of the initial action std), "
+                             f"got {self.init_log_scale!r}.")
+        self.init_log_scale = float(self.init_log_scale)
         if self.input_stats not in INPUT_STATS:
             raise ValueError(f"PolicyConfig.input_stats must be one of {INPUT_STATS}, got {self.input_stats!r}.")
         if self.input != "observation" and self.num_states < 1:
@@ -139,10 +153,13 @@ class PolicyNet(nn.Module):
         num_states: int = 0,
         embed_dim: int = 32,
         fixed_stats: bool = False,
+        activation: str = "tanh",
     ) -> None:
         super().__init__()
         if input not in INPUTS:
             raise ValueError(f"PolicyNet: input must be one of {INPUTS}, got {input!r}.")
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"PolicyNet: activation must be one of {tuple(ACTIVATIONS)}, got {activation!r}.")
         self.input = input
         self.fixed_stats = bool(fixed_stats)
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
@@ -156,7 +173,7 @@ class PolicyNet(nn.Module):
             width += embed_dim
         layers: list[nn.Module] = []
         for h in hidden:
-            layers += [nn.Linear(width, h), nn.Tanh()]
+            layers += [nn.Linear(width, h), ACTIVATIONS[activation]()]
             width = h
         last = nn.Linear(width, out_dim)
         # the submodules are registered in the order of the two classes this one replaced (observation
@@ -348,7 +365,7 @@ def build_actor_critic(source: Any, **overrides: Any) -> tuple[Any, Any]:
 
     def mk(out: int) -> PolicyNet:
         return PolicyNet(c.obs_dim, out, hidden=c.hidden, input=c.input, num_states=c.num_states,
-                         embed_dim=c.embed_dim, fixed_stats=c.input_stats == "states")
+                         embed_dim=c.embed_dim, fixed_stats=c.input_stats == "states", activation=c.activation)
 
     actor_net = mk(c.action_dim)
     with torch.no_grad():  # near-uniform initial policy (standard PPO init of the policy head)
@@ -366,7 +383,7 @@ def build_actor_critic(source: Any, **overrides: Any) -> tuple[Any, Any]:
     else:
         actor = ProbabilisticActor(
             TensorDictModule(
-                nn.Sequential(actor_net, AddStateIndependentNormalScale(c.action_dim, scale_lb=1e-3)),
+                nn.Sequential(actor_net, AddStateIndependentNormalScale(c.action_dim, scale_lb=1e-3, init_value=c.init_log_scale)),
                 in_keys=in_keys,
                 out_keys=["loc", "scale"],
             ),
