@@ -340,8 +340,9 @@ def test_trust_region_scale_bounds_the_step():
     assert tilt_kl(torch.zeros(3, dtype=torch.float64), F, lw).item() == pytest.approx(0.0, abs=1e-12)
 
 
-def test_lightning_fit_with_absorbing_segments_matches_the_plain_fit(tmp_path):
-    """The Lightning module fits the same dual on the data module's absorbing segments as fit_reirl does on them."""
+def _fit_cartpole_segments(tmp_path, **module_kwargs):
+    """A Lightning fit on CartPole's absorbing 10-step segments (6 uniform-policy demonstrations of up to 30 steps,
+    12 samples): ``(data module, module)``."""
     import warnings
 
     import lightning.pytorch as L
@@ -359,12 +360,18 @@ def test_lightning_fit_with_absorbing_segments_matches_the_plain_fit(tmp_path):
     feats = {"class_path": "reirl_torch.features.AbsorbingFeatures", "init_args": {"base": {
         "class_path": "reirl_torch.features.LinearFeatures",
         "init_args": {"in_keys": [["next", "observation"]], "in_dims": [4], "bias": True}}}}
-    module = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=1.0, l2=1.0, lbfgs_max_iter=200)
+    module = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=1.0, lbfgs_max_iter=200, **module_kwargs)
     L.seed_everything(0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         L.Trainer(max_epochs=5, logger=False, enable_checkpointing=False, enable_progress_bar=False,
                   enable_model_summary=False, default_root_dir=tmp_path).fit(module, datamodule=dm)
+    return dm, module
+
+
+def test_lightning_fit_with_absorbing_segments_matches_the_plain_fit(tmp_path):
+    """The Lightning module fits the same dual on the data module's absorbing segments as fit_reirl does on them."""
+    dm, module = _fit_cartpole_segments(tmp_path, l2=1.0)
     batch = dm.batch()
     expert, sampled = Trajectories(batch[keys.EXPERT]), Trajectories(batch[keys.SAMPLED])
     assert sampled.horizon == 10 and sampled.td[keys.ABSORBING].any()
@@ -379,30 +386,9 @@ def test_lightning_fit_with_absorbing_segments_matches_the_plain_fit(tmp_path):
 def test_lightning_auto_regularization_holds_out_whole_episodes_of_segments(tmp_path):
     """regularization="auto" on segments: each fold holds out whole demonstrations and whole sampled episodes
     (the segments of one episode are not independent), the table is the plain rule's with those groups."""
-    import warnings
-
-    import lightning.pytorch as L
-
-    from reirl_torch.collection import collect_episodes
-    from reirl_torch.envs import make
-    from reirl_torch.lightning import REIRLDataModule, REIRLModule
-    from reirl_torch.policies import UniformActionPolicy
     from reirl_torch.selection import select_regularization
 
-    pi = UniformActionPolicy(make("gym:CartPole-v1", batch_size=[1]).action_spec, batch_dims=1)
-    demos = collect_episodes(lambda: make("gym:CartPole-v1", batch_size=[4]), pi, 6, 30, seed=9)
-    path = demos.save(tmp_path / "cp.pt")
-    dm = REIRLDataModule(env="gym:CartPole-v1", demos_path=str(path), num_samples=12, num_envs=4, seed=0,
-                         horizon_handling="absorbing", segment_length=10)
-    feats = {"class_path": "reirl_torch.features.AbsorbingFeatures", "init_args": {"base": {
-        "class_path": "reirl_torch.features.LinearFeatures",
-        "init_args": {"in_keys": [["next", "observation"]], "in_dims": [4], "bias": True}}}}
-    module = REIRLModule(env="gym:CartPole-v1", features=feats, gamma=1.0, regularization="auto", lbfgs_max_iter=200)
-    L.seed_everything(0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        L.Trainer(max_epochs=2, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                  enable_model_summary=False, default_root_dir=tmp_path).fit(module, datamodule=dm)
+    dm, module = _fit_cartpole_segments(tmp_path, regularization="auto")
     expert_view, demo_groups = dm.dual_view(dm.expert, return_source=True)
     sampled_view, sample_groups = dm.dual_view(Trajectories.cat(dm.sampled), return_source=True)
     assert len(expert_view) == 6 * 3 and demo_groups.tolist() == [i for i in range(6) for _ in range(3)]
