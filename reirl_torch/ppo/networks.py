@@ -57,9 +57,6 @@ class PolicyConfig:
         obs_dim: width of ``keys.OBSERVATION``.
         action_dim: number of actions (categorical) or action size (tanh_normal).
         hidden: hidden widths of actor and critic MLPs.
-        activation: their nonlinearity, ``"tanh"`` (the default, CleanRL's) or ``"relu"``.
-        init_log_scale: ln of the initial pre-tanh standard deviation of a ``tanh_normal`` actor (0: a
-            scale of 1; SB3's ``log_std_init``, e.g. -2 in rl-baselines3-zoo's HalfCheetah PPO).
         action_low, action_high: the action box (tanh_normal).
         num_states: size of the discrete state index ``keys.STATE`` (needed by ``input="state"`` / ``"both"``).
         input: what the networks read: ``"observation"``, ``"state"`` (a learned embedding of the state
@@ -71,6 +68,9 @@ class PolicyConfig:
         log_prob_key: where the actor writes ln pi(a|s) of the sampled action (``keys.PPO_LOG_PROB``; use
             ``keys.SAMPLING_LOG_PROB`` to make it a RE-IRL sampling policy).
         env, env_kwargs: the registry name and kwargs of the env, when known (for ``reirl recover``).
+        activation: the hidden layers' nonlinearity, ``"tanh"`` (the default, CleanRL's) or ``"relu"``.
+        init_log_scale: ln of the initial pre-tanh standard deviation of a ``tanh_normal`` actor (0: a
+            scale of 1; SB3's ``log_std_init``, e.g. -2 in rl-baselines3-zoo's HalfCheetah PPO).
 
     Example:
         >>> PolicyConfig(kind="categorical", obs_dim=4, action_dim=2).input
@@ -81,8 +81,6 @@ class PolicyConfig:
     obs_dim: int
     action_dim: int
     hidden: tuple[int, ...] = (64, 64)
-    activation: str = "tanh"
-    init_log_scale: float = 0.0
     action_low: list[float] | None = None
     action_high: list[float] | None = None
     num_states: int = 0
@@ -92,6 +90,8 @@ class PolicyConfig:
     log_prob_key: str = keys.PPO_LOG_PROB
     env: str | None = None
     env_kwargs: dict = field(default_factory=dict)
+    activation: str = "tanh"
+    init_log_scale: float = 0.0
 
     def __post_init__(self) -> None:
         self.hidden = tuple(int(h) for h in self.hidden)
