@@ -1383,6 +1383,32 @@ def _rbf_records(env: str) -> list[dict]:
             for r in harness.finished_records(_rbf_file(env, c), rbf_steps=c, settings=env_settings(env))]
 
 
+def _segment_fit_fields(res: Any, F: torch.Tensor, base: Any, data: dict) -> dict:
+    """A segment fit's record fields: its status and diagnostics, the tilt's ESS and theta . f spread over the samples
+    ``F``, and :func:`reward_metrics` (absorbing)."""
+    from reirl_torch.objectives import effective_sample_size
+
+    theta_f = F @ res.theta
+    return {"status": res.status, **{f"fit_{a}": v for a, v in res.diagnostics.as_dict().items()},
+            "iterations": res.iterations, "num_samples": int(F.shape[0]), "num_features": int(F.shape[1]),
+            "tilted_ess": float(effective_sample_size(theta_f)), "theta_f_spread": float(theta_f.max() - theta_f.min()),
+            **reward_metrics(res.theta, base, data, True)}
+
+
+def _actor_probe(env: str, actor_path: Path, theta: torch.Tensor, base: Any, data: dict, cfg: dict, seed: int) -> dict:
+    """The argmax probe of a saved actor: :func:`_learned_return_measures` of ``cfg["probe_episodes"]`` of its episodes
+    (seed ``seed + cfg["probe_seed_offset"]``) and of the held-out demonstrations, under ``theta``."""
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.ppo import load_policy
+
+    actor, _ = load_policy(actor_path, log_prob_key=keys.SAMPLING_LOG_PROB)
+    traj = collect_episodes(functools.partial(envs.make, env, batch_size=[cfg["probe_episodes"]]), actor,
+                            cfg["probe_episodes"], SETTINGS["horizon"], seed=seed + cfg["probe_seed_offset"])
+    return {"policy": _learned_return_measures(traj, theta, base, env),
+            "expert": _learned_return_measures(data["held_demos"], theta, base, env)}
+
+
 def run_rbf_steps(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     """:data:`RBF_STEPS` (or ``cfg``: :data:`RBF_STEP_3`) for ``env`` and seeds :data:`SEEDS`, into
     ``long_horizon/rbf_steps_<env>.json`` (``rbf_step3_<env>.json``; resumable; one process per seed may share the
@@ -1391,7 +1417,6 @@ def run_rbf_steps(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     from reirl_torch.collection import collect_episodes
     from reirl_torch.features import AbsorbingFeatures
     from reirl_torch.fit import fit_reirl
-    from reirl_torch.objectives import effective_sample_size
     from reirl_torch.ppo import load_policy
     from reirl_torch.seeding import derive
 
@@ -1409,13 +1434,6 @@ def run_rbf_steps(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     def counts(traj: Any, fm: Any) -> torch.Tensor:
         with torch.no_grad():
             return traj.to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
-
-    def probe(k: int, seed: int, theta: torch.Tensor, base: Any, data: dict) -> dict:
-        actor, _ = load_policy(actor_file(k, seed), log_prob_key=keys.SAMPLING_LOG_PROB)
-        traj = collect_episodes(functools.partial(envs.make, env, batch_size=[cfg["probe_episodes"]]), actor,
-                                cfg["probe_episodes"], H, seed=seed + cfg["probe_seed_offset"])
-        return {"policy": _learned_return_measures(traj, theta, base, env),
-                "expert": _learned_return_measures(data["held_demos"], theta, base, env)}
 
     def one(key: tuple[int, int]) -> dict:
         seed, k = key
@@ -1449,19 +1467,15 @@ def run_rbf_steps(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
         if k > 1:  # the newest sampler: its share of the samples, and the fitted distribution's mass on it
             rec["sampler"].update(share=parts[-1].shape[0] / F.shape[0], mass=float(p[F.shape[0] - parts[-1].shape[0]:].sum()))
         rec.update({
-            "status": res.status, **{f"fit_{a}": v for a, v in res.diagnostics.as_dict().items()},
-            "iterations": res.iterations, "num_samples": int(F.shape[0]), "num_features": int(F.shape[1]),
-            "tilted_ess": float(effective_sample_size(F @ res.theta)),
-            "theta_f_spread": float((F @ res.theta).max() - (F @ res.theta).min()),
+            **_segment_fit_fields(res, F, base, data),
             "rbf": {"centers": base.centers.tolist(), "bandwidth": base.bandwidth},
-            **reward_metrics(res.theta, base, data, True),
         })
         rec["fit_wall_s"] = round(time.perf_counter() - t0, 1)
         if res.status != "ok":
             return rec
         run = _fresh_ppo(env, seed, res.theta, base, cfg, actor_dir[k])
         rec.update({a: v for a, v in run.items() if a not in ("env", "seed")})
-        rec["probe"] = probe(k, seed, res.theta, base, data)
+        rec["probe"] = _actor_probe(env, actor_file(k, seed), res.theta, base, data, cfg, seed)
         return rec
 
     return _run_steps("rbf_steps", env, cfg["steps"], one, out, header)
@@ -1726,12 +1740,8 @@ _SEED_DATA_CACHE: dict[tuple[int, str], dict] = {}
 
 def run_cv_l2(env: str = "hopper") -> list[dict]:
     """:data:`CV_L2` for ``env`` and seeds :data:`SEEDS` (resumable; one process per seed may share the file)."""
-    from reirl_torch import envs, keys
-    from reirl_torch.collection import collect_episodes
     from reirl_torch.features import AbsorbingFeatures
     from reirl_torch.fit import fit_reirl
-    from reirl_torch.objectives import effective_sample_size
-    from reirl_torch.ppo import load_policy
     from reirl_torch.reproduce import harness
     from reirl_torch.selection import select_regularization
     from reirl_torch.seeding import derive
@@ -1767,11 +1777,7 @@ def run_cv_l2(env: str = "hopper") -> list[dict]:
         rec: dict[str, Any] = {
             "env": env, "seed": seed, "features": feats, "row": cfg["row"], "l2": l2, "selection": table,
             "segment_fold_choice": plain["choice"], "segment_fold_grid": plain["grid"],
-            "status": res.status, **{f"fit_{a}": v for a, v in res.diagnostics.as_dict().items()},
-            "iterations": res.iterations, "num_samples": int(F.shape[0]), "num_features": int(F.shape[1]),
-            "tilted_ess": float(effective_sample_size(F @ res.theta)),
-            "theta_f_spread": float((F @ res.theta).max() - (F @ res.theta).min()),
-            **reward_metrics(res.theta, base, data, True),
+            **_segment_fit_fields(res, F, base, data),
         }
         if feats == "rbf":
             rec["rbf"] = {"centers": base.centers.tolist(), "bandwidth": base.bandwidth}
@@ -1783,11 +1789,7 @@ def run_cv_l2(env: str = "hopper") -> list[dict]:
         actor_dir = OUT.parent / "policies" / f"cv_l2_{feats}"
         run = _fresh_ppo(env, seed, res.theta, base, cfg, actor_dir)
         rec.update({a: v for a, v in run.items() if a not in ("env", "seed")})
-        actor, _ = load_policy(actor_dir / f"{env}_{cfg['ppo_variant']}_{seed}.pt", log_prob_key=keys.SAMPLING_LOG_PROB)
-        traj = collect_episodes(functools.partial(envs.make, env, batch_size=[cfg["probe_episodes"]]), actor,
-                                cfg["probe_episodes"], H, seed=seed + cfg["probe_seed_offset"])
-        rec["probe"] = {"policy": _learned_return_measures(traj, res.theta, base, env),
-                        "expert": _learned_return_measures(data["held_demos"], res.theta, base, env)}
+        rec["probe"] = _actor_probe(env, actor_dir / f"{env}_{cfg['ppo_variant']}_{seed}.pt", res.theta, base, data, cfg, seed)
         return rec
 
     key_of = lambda r: (r["seed"], r["features"])  # noqa: E731
