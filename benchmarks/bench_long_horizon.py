@@ -1849,6 +1849,163 @@ CURVE_POINTS = (200_704, 401_408, 600_064, 800_768, 1_001_472)
 """The evaluation points :func:`curves_summary` reads (the 1M runs' own, every second one)."""
 
 
+ONLINE: dict[str, Any] = {"row": "mixU_abs_g1_seg20", "l2": 1.0, "features": ["linear", "rbf"], "round_iterations": 24,
+                          "rounds": 10, "episodes": 25, "episode_seed_offset": 900, "frames": 500_000,
+                          "ppo_variant": "normalized", "eval_episodes": 10, "frozen_frames": 500_000,
+                          "probe_episodes": ARGMAX_PROBE["episodes"], "probe_seed_offset": ARGMAX_PROBE["seed_offset"]}
+"""Online iterated RE-IRL: the reward is refitted on the current policy's samples while the same PPO goes on (declared
+before any of its runs, after the projection chains and the held-out prior had been seen; they are the reason).
+
+The projection chains retrain PPO from scratch after every refit: 500k env steps per refit, so three or four refits
+in 2M steps, and each fresh PPO found another standing posture before the next refit could demote it. Guided cost
+learning (Finn et al., 2016) and GAIL interleave instead: the reward moves while one policy learns, so a posture the
+policy settles in is demoted while the policy is still in it. Settings:
+
+* one PPO from scratch with the frozen-reward row's PPO (``normalized``, 500k env steps, the same seeds and
+  evaluation); its first reward theta_0 is the l2 = 1 fit of ``mixU_abs_g1_seg20`` on the seed's background samples
+  (the frozen-reward row's reward, fitted again here);
+* every 24 PPO iterations (49,152 env steps; rounds m = 1..10 at iterations 24, ..., 240), 25 episodes of the current
+  stochastic actor (seed ``derive(seed, 900 + m)``) join the background samples as one more component of U (the
+  mixture of every sampler so far, so ln w = 0 on every segment); theta_m is the refit with the same f_hat, l2 = 1
+  and tolerance, started from theta_(m-1) (with l2 > 0 the dual has one maximizer, so the start changes only the
+  iterations), and it replaces PPO's reward in place (``train_ppo(iteration_hook=...)``). PPO's critic, optimizer,
+  running observation statistics, running return scale and the reward's first-batch standardization go on;
+* a refit that is not a valid fit (bounded, attained, converged) stops the run: the record is a failed fit;
+* env steps: 500k of PPO plus 250k of sampler episodes, 750k in all (the issue allows 1M);
+* two rows per run: **online** (the online PPO's final actor, the RE-IRL + PPO row) and **frozen** (a fresh PPO from
+  scratch on the last theta for 500k env steps, the ``reirl_frozen`` row of this reward); the argmax probe of both
+  actors under the last theta;
+* features: the linear map of :func:`base_features` and :func:`rbf_base`'s radial bases (:data:`RBF_STEPS`' centers),
+  each plus the absorbing indicator; linear first. Declared for Hopper, where the targets are missed; HalfCheetah
+  only if the compute allows.
+
+A record is one (env, seed, features), in ``long_horizon/online_<env>.json``; actors in ``policies/online_<features>``
+and ``policies/online_frozen_<features>``."""
+
+
+class _FailedRefit(Exception):
+    """Raised by :func:`run_online`'s hook when a refit is not a valid fit: it stops the PPO run."""
+
+
+def _sampling_copy(actor: Any) -> Any:
+    """A copy of a PPO actor that writes ``keys.SAMPLING_LOG_PROB`` (a sampling policy for ``collect_episodes``)."""
+    from dataclasses import asdict
+
+    from reirl_torch import keys
+    from reirl_torch.ppo.networks import PolicyConfig, build_actor_critic
+
+    copy, _ = build_actor_critic(PolicyConfig(**{**asdict(actor.policy_config), "log_prob_key": keys.SAMPLING_LOG_PROB}))
+    copy.load_state_dict(actor.state_dict())
+    return copy
+
+
+def run_online(env: str = "hopper") -> list[dict]:
+    """:data:`ONLINE` for ``env`` and seeds :data:`SEEDS` (resumable; one process per seed may share the file)."""
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.features import AbsorbingFeatures
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.reproduce import harness
+    from reirl_torch.seeding import derive
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_ppo_mujoco
+
+    cfg = ONLINE
+    torch.set_num_threads(1)
+    H, L = SETTINGS["horizon"], ROWS[cfg["row"]]["segment"]
+    out = OUT.parent / f"online_{env}.json"
+    header = {"online": cfg, "settings": env_settings(env)}
+    env_fn = functools.partial(envs.make, env, batch_size=[cfg["episodes"]])
+
+    def one(key: tuple[int, str]) -> dict:
+        seed, feats = key
+        t0 = time.perf_counter()
+        if (seed, env) not in _SEED_DATA_CACHE:
+            _SEED_DATA_CACHE[(seed, env)] = seed_data(seed, env)
+        data = _SEED_DATA_CACHE[(seed, env)]
+        base = base_features(env) if feats == "linear" else rbf_base(seed, env, data)
+        fm = AbsorbingFeatures(base)
+
+        def counts(traj: Any) -> torch.Tensor:
+            with torch.no_grad():
+                return traj.to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+
+        f_hat = counts(data["fit_demos"]).mean(0)
+        Fs = [counts(data["samples"])]
+
+        def fit(init: torch.Tensor | None) -> Any:
+            return fit_reirl(f_hat, torch.cat(Fs), None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"],
+                             max_iter=SETTINGS["max_iter"], theta_init=init, warn=False)
+
+        res = fit(None)
+        rec: dict[str, Any] = {"env": env, "seed": seed, "features": feats, "row": cfg["row"], "l2": cfg["l2"]}
+        rounds = [{"round": 0, "frames": 0, **_segment_fit_fields(res, Fs[0], base, data)}]
+        rec["rounds"] = rounds
+        if res.status != "ok" or not res.converged:
+            return {**rec, "status": f"failed fit at round 0 ({res.status})"}
+        reward = ppo_reward(res.theta, base)
+        state = {"theta": res.theta}
+
+        def hook(actor: Any, it: int, frames: int) -> None:
+            m = (it + 1) // cfg["round_iterations"]
+            if (it + 1) % cfg["round_iterations"] or m > cfg["rounds"]:
+                return
+            tr = collect_episodes(env_fn, _sampling_copy(actor), cfg["episodes"], H,
+                                  seed=derive(seed, cfg["episode_seed_offset"] + m))
+            Fs.append(counts(tr))
+            r = fit(state["theta"])
+            F = torch.cat(Fs)
+            with torch.no_grad():
+                lived = base(tr.td).to(torch.float64)[tr.lived]
+            true = (tr.td.get((keys.NEXT, keys.REWARD)).reshape(tr.mask.shape) * tr.mask).sum(-1).double()
+            rounds.append({
+                "round": m, "frames": frames, **_segment_fit_fields(r, F, base, data),
+                "sampler_length": float(tr.lengths.double().mean()), "sampler_return": float(true.mean()),
+                "sampler_share": Fs[-1].shape[0] / F.shape[0],
+                "sampler_mass": float(torch.softmax(F @ r.theta, 0)[-Fs[-1].shape[0]:].sum()),
+                "sampler_reward": float((lived @ r.theta[: base.num_features]).mean()),
+                "fit_theta_init": "previous round"})
+            print(f"[long_horizon] online {env} seed {seed} {feats} round {m} ({frames} frames): fit {r.status}, "
+                  f"sampler length {rounds[-1]['sampler_length']:.0f}, return {rounds[-1]['sampler_return']:.0f}", flush=True)
+            if r.status != "ok" or not r.converged:
+                raise _FailedRefit(f"failed fit at round {m} ({r.status})")
+            state["theta"] = r.theta
+            reward.theta.copy_(ppo_reward(r.theta, base).theta)
+
+        try:
+            run = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"],
+                                           OUT.parent / "policies" / f"online_{feats}", reward=reward, iteration_hook=hook)
+        except _FailedRefit as e:
+            return {**rec, "status": str(e)}
+        ref = _reference_returns(env, seed, cfg["eval_episodes"])
+        theta = state["theta"]
+        rec.update({"status": "ok", "theta": theta.tolist(), "reference": ref,
+                    "online": {**{a: v for a, v in run.items() if a not in ("env", "seed")},
+                               "final_normalized": _normalized(run["final"], ref),
+                               "curve_normalized": [_normalized(c["return"], ref) for c in run["curve"]]}})
+        rec["online"]["probe"] = _actor_probe(env, OUT.parent / "policies" / f"online_{feats}" / f"{env}_{cfg['ppo_variant']}_{seed}.pt",
+                                              theta, base, data, cfg, seed)
+        if feats == "rbf":
+            rec["rbf"] = {"centers": base.centers.tolist(), "bandwidth": base.bandwidth}
+        frozen_dir = OUT.parent / "policies" / f"online_frozen_{feats}"
+        frozen = _fresh_ppo(env, seed, theta, base, {**cfg, "frames": cfg["frozen_frames"]}, frozen_dir)
+        rec["frozen"] = {a: v for a, v in frozen.items() if a not in ("env", "seed", "reference")}
+        rec["frozen"]["probe"] = _actor_probe(env, frozen_dir / f"{env}_{cfg['ppo_variant']}_{seed}.pt", theta, base, data, cfg, seed)
+        rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
+        return rec
+
+    key_of = lambda r: (r["seed"], r["features"])  # noqa: E731
+    summarize = lambda recs: {f"{r['seed']}/{r['features']}": [r.get(k, {}).get("final_normalized", r["status"])  # noqa: E731
+                                                               for k in ("online", "frozen")] for r in recs}
+    return harness.run_grid(
+        [(s, f) for f in cfg["features"] for s in SEEDS], one, out, key_of=key_of, summarize=summarize, header=header,
+        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
+        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
+        on_record=lambda k, r: print(f"[long_horizon] online {env} seed/features {k}: {r['status']}", flush=True),
+    )
+
+
 def curve_records(env: str) -> dict[str, list[dict]]:
     """The 1M curves of ``env``: per row (``ppo_true``: the true-reward validation; ``reirl_frozen_l2_1_1m``:
     :data:`RECOVER_PRIOR_1M`), per seed ``{"seed", "curve": [(frames, normalized)], "wall_s"}``; a seed is normalized
@@ -2029,6 +2186,7 @@ MODES: dict[str, Any] = {
     "--coverage-summary": lambda env: print(coverage_summary()),
     "--cv-l2": lambda env: run_cv_l2(env),
     "--cv-l2-summary": lambda env: print(cv_l2_summary()),
+    "--online": lambda env: run_online(env),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""

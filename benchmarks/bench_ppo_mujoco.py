@@ -71,7 +71,7 @@ EVALUATIONS = 10
 
 def run_one(env_name: str, variant: str, seed: int, frames: int, policy_dir: Path | None = None,
             reward: Any = None, gail_demos: Any = None, gail_kwargs: dict | None = None, actor: Any = None,
-            overrides: dict | None = None) -> dict:
+            overrides: dict | None = None, iteration_hook: Any = None) -> dict:
     """One record: PPO on ``env_name``'s true reward with ``variant``'s settings, its curve and wall time.
 
     With ``policy_dir`` the final actor is saved there as ``<env>_<variant>_<seed>.pt`` (``save_policy``).
@@ -80,6 +80,7 @@ def run_one(env_name: str, variant: str, seed: int, frames: int, policy_dir: Pat
     with exactly this PPO, seeds and evaluation (the discriminator rewrites the reward of every batch).
     ``actor``: warm-start PPO from this actor (``train_ppo(actor=...)``); ``overrides``: PPO settings that replace
     the variant's (a warm-started actor keeps its own input statistics, so it needs ``{"obs_norm": "first_batch"}``).
+    ``iteration_hook``: ``train_ppo(iteration_hook=...)``, e.g. a refit of ``reward`` in place while PPO goes on.
     """
     t0 = time.perf_counter()
     eval_env = envs.make(env_name, batch_size=[EVAL_EPISODES], seed=seed + 10_000)
@@ -87,14 +88,15 @@ def run_one(env_name: str, variant: str, seed: int, frames: int, policy_dir: Pat
     common = {"total_frames": frames, "seed": seed, "eval_every": max(1, frames // EVALUATIONS),
               "eval_fn": lambda actor: {"return": evaluate_policy(eval_env, actor, EVAL_EPISODES, seed=seed + 10_000)["mean"]}}
     if gail_demos is not None:
-        if reward is not None or actor is not None:
-            raise ValueError("run_one: GAIL demonstrations take neither a learned reward nor a warm-start actor")
+        if reward is not None or actor is not None or iteration_hook is not None:
+            raise ValueError("run_one: GAIL demonstrations take no learned reward, warm-start actor or iteration hook")
         from reirl_torch.baselines.gail import gail
 
         res = gail(train_env, gail_demos, ppo_kwargs={**BASE, **ALL_VARIANTS[variant], **(overrides or {})},
                    **(gail_kwargs or {}), **common)
     else:
-        res = train_ppo(train_env, reward, **common, **{**BASE, **ALL_VARIANTS[variant], **(overrides or {})}, actor=actor)
+        res = train_ppo(train_env, reward, **common, **{**BASE, **ALL_VARIANTS[variant], **(overrides or {})}, actor=actor,
+                        iteration_hook=iteration_hook)
     curve = [{"frames": e["frames"], "return": e["return"]} for e in res.evaluations]
     if policy_dir is not None:
         from reirl_torch.ppo import save_policy

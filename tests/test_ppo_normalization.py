@@ -132,3 +132,24 @@ def _shipped(name):
     from pathlib import Path
 
     return Path(__file__).resolve().parent.parent / "checkpoints" / name
+
+
+def test_iteration_hook_sees_the_trained_actor_and_a_reward_changed_in_place_pays_the_next_batches():
+    from reirl_torch.features import LinearReward, PolynomialFeatures
+
+    fm = PolynomialFeatures([(keys.NEXT, keys.OBSERVATION)], [3], degree=1, bias=True)
+    reward = LinearReward(fm, torch.tensor([1.0, 0.5, -0.3, 0.2]))
+    calls = []
+
+    def hook(actor, it, frames):
+        calls.append((actor, it, frames))
+        if it == 0:
+            reward.theta.copy_(torch.tensor([2.0, 0.0, 0.0, 0.0]))  # a constant 2 per step from now on
+
+    res = train_ppo(envs.make("pendulum", batch_size=[4], seed=0), reward, standardize="none", seed=0,
+                    iteration_hook=hook, **SMALL)
+    assert [c[1:] for c in calls] == [(0, 64), (1, 128), (2, 192)]
+    assert all(c[0] is res.actor for c in calls)
+    first, *later = [h["learned_reward_per_step"] for h in res.history]
+    assert first != pytest.approx(2.0)
+    assert later == pytest.approx([2.0, 2.0])

@@ -207,6 +207,7 @@ def train_ppo(
     critic: Any | None = None,
     policy_config: dict[str, Any] | None = None,
     batch_hook: Callable[[TensorDictBase, int], None] | None = None,
+    iteration_hook: Callable[[Any, int, int], None] | None = None,
     eval_fn: Callable[[Any], dict] | None = None,
     eval_every: int = 0,
     progress: bool = False,
@@ -250,6 +251,11 @@ def train_ppo(
         policy_config: :class:`PolicyConfig` overrides for fresh networks (e.g. ``{"input": "both"}``).
         batch_hook: ``hook(batch, iteration)`` called on every collected batch before GAE; it may rewrite
             ``("next", "reward")`` (GAIL's discriminator reward) or record statistics.
+        iteration_hook: ``hook(actor, iteration, frames)`` called after every iteration's PPO update (and
+            its input-statistics update), before the next batch is collected; it may change the learned
+            ``reward`` in place (e.g. ``reward.theta.copy_(new_theta)``), and the batches collected after it
+            are paid the new reward: online iterated RE-IRL, where the reward is refitted on the current
+            policy's samples while PPO goes on. The reward's standardization (from the first batch) is kept.
         eval_fn: ``eval_fn(actor) -> dict`` run every ``eval_every`` frames and at the end (its dicts,
             with ``frames`` added, land in ``PPOResult.evaluations``).
         eval_every: frames between evaluations (0: only at the end, when ``eval_fn`` is given).
@@ -388,6 +394,8 @@ def train_ppo(
                 running_obs.update(batch.get(keys.OBSERVATION).reshape(-1, config.obs_dim))
                 set_obs_stats([actor, critic], *running_obs.mean_std())
             collector.update_policy_weights_()
+            if iteration_hook is not None:
+                iteration_hook(actor, it, frames)
             rec = {
                 "iteration": it,
                 "frames": frames,
