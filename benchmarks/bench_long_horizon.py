@@ -1883,6 +1883,16 @@ A record is one (env, seed, features), in ``long_horizon/online_<env>.json``; ac
 and ``policies/online_frozen_<features>``."""
 
 
+ONLINE_HALFCHEETAH: dict[str, Any] = {**ONLINE, "features": ["linear"], "frozen_frames": 0}
+""":data:`ONLINE` on HalfCheetah, linear features, the online row only (declared after the Hopper runs had started,
+before any HalfCheetah run; the reason is the compute left, not a result). The open question there is the online
+row: whether the interleaved refits keep the upright, faster gait that the frozen l2 = 1 reward trains (1.33), or
+follow the demonstrator's posture onto its back as the projection chain did (0.62, then 0.01). No fresh PPO on the
+last theta (``frozen_frames`` 0). Into ``long_horizon/online_halfcheetah.json``."""
+
+ONLINE_BY_ENV: dict[str, dict[str, Any]] = {"hopper": ONLINE, "halfcheetah": ONLINE_HALFCHEETAH}
+
+
 class _FailedRefit(Exception):
     """Raised by :func:`run_online`'s hook when a refit is not a valid fit: it stops the PPO run."""
 
@@ -1900,7 +1910,8 @@ def _sampling_copy(actor: Any) -> Any:
 
 
 def run_online(env: str = "hopper") -> list[dict]:
-    """:data:`ONLINE` for ``env`` and seeds :data:`SEEDS` (resumable; one process per seed may share the file)."""
+    """:data:`ONLINE` (:data:`ONLINE_HALFCHEETAH` on HalfCheetah) for ``env`` and seeds :data:`SEEDS` (resumable; one
+    process per seed may share the file)."""
     from reirl_torch import envs, keys
     from reirl_torch.collection import collect_episodes
     from reirl_torch.features import AbsorbingFeatures
@@ -1911,7 +1922,7 @@ def run_online(env: str = "hopper") -> list[dict]:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_ppo_mujoco
 
-    cfg = ONLINE
+    cfg = ONLINE_BY_ENV[env]
     torch.set_num_threads(1)
     H, L = SETTINGS["horizon"], ROWS[cfg["row"]]["segment"]
     out = OUT.parent / f"online_{env}.json"
@@ -1988,6 +1999,9 @@ def run_online(env: str = "hopper") -> list[dict]:
                                               theta, base, data, cfg, seed)
         if feats == "rbf":
             rec["rbf"] = {"centers": base.centers.tolist(), "bandwidth": base.bandwidth}
+        rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
+        if not cfg["frozen_frames"]:
+            return rec
         frozen_dir = OUT.parent / "policies" / f"online_frozen_{feats}"
         frozen = _fresh_ppo(env, seed, theta, base, {**cfg, "frames": cfg["frozen_frames"]}, frozen_dir)
         rec["frozen"] = {a: v for a, v in frozen.items() if a not in ("env", "seed", "reference")}
@@ -2004,6 +2018,65 @@ def run_online(env: str = "hopper") -> list[dict]:
         write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
         on_record=lambda k, r: print(f"[long_horizon] online {env} seed/features {k}: {r['status']}", flush=True),
     )
+
+
+def _expert_over_still(r: dict) -> float:
+    """``(r expert - r absorbing) / (r still - r absorbing)`` of a fit record: what PPO is paid per lived step for the
+    expert's states over a standing one's (3.6 under Hopper's true reward)."""
+    return (r["reward_expert"] - r["reward_absorbing"]) / (r["reward_still"] - r["reward_absorbing"])
+
+
+def online_summary(env: str = "hopper") -> str:
+    """:data:`ONLINE`'s tables for ``env``: per feature map the two rows (online PPO, fresh PPO on the last theta) with
+    the last refit's measures and the argmax probe; then per round the newest sampler and the refit."""
+    from reirl_torch.reproduce import harness
+
+    cfg = ONLINE_BY_ENV[env]
+    out = OUT.parent / f"online_{env}.json"
+    recs = harness.finished_records(out, online=cfg, settings=env_settings(env)) if out.is_file() else []
+    ratio = (lambda x: _expert_over_still(x)) if env == "hopper" else (lambda x: None)  # no episode ends on HalfCheetah
+    fin = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
+    lines = ["| features | row | status per seed | last refit: tilted ESS (% of N) | expert / still, vs absorbing | "
+             "Pearson | normalized per seed | mean ± std | learned return: policy / expert | policy above the expert | "
+             "true return | episode length | wall per run |", "|" + "---|" * 13]
+    per_round = ["| features | round m | PPO frames | fits | newest sampler: episode length | true return | "
+                 "mass / share | reward per step | r expert - r still | expert / still, vs absorbing | Pearson |",
+                 "|" + "---|" * 11]
+    for feats in cfg["features"]:
+        rs = sorted((r for r in recs if r["features"] == feats), key=lambda r: r["seed"])
+        if not rs:
+            continue
+        ok = [r for r in rs if r["status"] == "ok"]
+        last = [r["rounds"][-1] for r in ok]
+        for row, label in (("online", "online PPO (RE-IRL + PPO)"), ("frozen", "fresh PPO on the last theta")):
+            runs = [r[row] for r in ok if row in r]
+            if not runs:
+                continue
+            probes = [p["probe"] for p in runs]
+            above = sum(p["policy"]["learned_return"] > p["expert"]["learned_return"] for p in probes)
+            walls = [p["wall_time_s"] for p in runs]
+            lines.append(
+                f"| {feats} | {label} | {', '.join(r['status'] for r in rs)} | "
+                f"{_fmt([100 * x['tilted_ess'] / x['num_samples'] for x in last], 1)} | "
+                f"{_fmt([ratio(x) for x in last])} | {_fmt([x['pearson_expert'] for x in last])} | "
+                f"{', '.join(fin(p['final_normalized']) for p in runs)} | {_fmt([p['final_normalized'] for p in runs])} | "
+                f"{_fmt([p['policy']['learned_return'] for p in probes], 0)} / {_fmt([p['expert']['learned_return'] for p in probes], 0)} | "
+                f"{above} of {len(probes)} | {_fmt([p['policy']['true_return'] for p in probes], 0)} | "
+                f"{_fmt([p['policy']['length'] for p in probes], 0)} | "
+                f"{f'{min(walls):.0f}-{max(walls):.0f} s' if walls else '-'} |")
+        for m in range(cfg["rounds"] + 1):
+            xs = [r["rounds"][m] for r in rs if len(r["rounds"]) > m]
+            if not xs:
+                continue
+            s = lambda k, d=2: _fmt([x.get(k) for x in xs], d)  # noqa: E731
+            per_round.append(
+                f"| {feats} | {m} | {xs[0]['frames']} | {', '.join(x['status'] for x in xs)} | {s('sampler_length', 0)} | "
+                f"{s('sampler_return', 0)} | "
+                + (f"{_fmt([100 * x['sampler_mass'] for x in xs], 1)} % / {_fmt([100 * x['sampler_share'] for x in xs], 1)} % | "
+                   if m else "- | ")
+                + f"{s('sampler_reward', 3)} | {_fmt([x['reward_expert'] - x['reward_still'] for x in xs], 3)} | "
+                f"{_fmt([ratio(x) for x in xs])} | {s('pearson_expert')} |")
+    return "\n".join(lines) + "\n\n" + "\n".join(per_round)
 
 
 def curve_records(env: str) -> dict[str, list[dict]]:
@@ -2187,6 +2260,7 @@ MODES: dict[str, Any] = {
     "--cv-l2": lambda env: run_cv_l2(env),
     "--cv-l2-summary": lambda env: print(cv_l2_summary()),
     "--online": lambda env: run_online(env),
+    "--online-summary": lambda env: print(online_summary(env)),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""
