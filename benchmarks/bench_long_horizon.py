@@ -1738,9 +1738,20 @@ ones missed)."""
 _SEED_DATA_CACHE: dict[tuple[int, str], dict] = {}
 
 
+def _seed_features(seed: int, env: str, feats: str) -> tuple[dict, Any, Any]:
+    """The seed's :func:`seed_data` (cached per process), its base map (``"linear"``: :func:`base_features`,
+    ``"rbf"``: :func:`rbf_base`) and that map plus the absorbing indicator."""
+    from reirl_torch.features import AbsorbingFeatures
+
+    if (seed, env) not in _SEED_DATA_CACHE:
+        _SEED_DATA_CACHE[(seed, env)] = seed_data(seed, env)
+    data = _SEED_DATA_CACHE[(seed, env)]
+    base = base_features(env) if feats == "linear" else rbf_base(seed, env, data)
+    return data, base, AbsorbingFeatures(base)
+
+
 def run_cv_l2(env: str = "hopper") -> list[dict]:
     """:data:`CV_L2` for ``env`` and seeds :data:`SEEDS` (resumable; one process per seed may share the file)."""
-    from reirl_torch.features import AbsorbingFeatures
     from reirl_torch.fit import fit_reirl
     from reirl_torch.reproduce import harness
     from reirl_torch.selection import select_regularization
@@ -1760,11 +1771,7 @@ def run_cv_l2(env: str = "hopper") -> list[dict]:
     def one(key: tuple[int, str]) -> dict:
         seed, feats = key
         t0 = time.perf_counter()
-        if (seed, env) not in _SEED_DATA_CACHE:
-            _SEED_DATA_CACHE[(seed, env)] = seed_data(seed, env)
-        data = _SEED_DATA_CACHE[(seed, env)]
-        base = base_features(env) if feats == "linear" else rbf_base(seed, env, data)
-        fm = AbsorbingFeatures(base)
+        data, base, fm = _seed_features(seed, env, feats)
         D, demo_groups = counts(data["fit_demos"], fm)
         F, sample_groups = counts(data["samples"], fm)
         grid = {"l2": cfg["l2_grid"], "epsilon_scale": [0.0]}
@@ -1914,7 +1921,6 @@ def run_online(env: str = "hopper") -> list[dict]:
     process per seed may share the file)."""
     from reirl_torch import envs, keys
     from reirl_torch.collection import collect_episodes
-    from reirl_torch.features import AbsorbingFeatures
     from reirl_torch.fit import fit_reirl
     from reirl_torch.reproduce import harness
     from reirl_torch.seeding import derive
@@ -1932,11 +1938,7 @@ def run_online(env: str = "hopper") -> list[dict]:
     def one(key: tuple[int, str]) -> dict:
         seed, feats = key
         t0 = time.perf_counter()
-        if (seed, env) not in _SEED_DATA_CACHE:
-            _SEED_DATA_CACHE[(seed, env)] = seed_data(seed, env)
-        data = _SEED_DATA_CACHE[(seed, env)]
-        base = base_features(env) if feats == "linear" else rbf_base(seed, env, data)
-        fm = AbsorbingFeatures(base)
+        data, base, fm = _seed_features(seed, env, feats)
 
         def counts(traj: Any) -> torch.Tensor:
             with torch.no_grad():

@@ -21,6 +21,7 @@ import argparse
 import json
 import time
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import nn
@@ -35,6 +36,16 @@ def _mlp(i: int, o: int) -> nn.Module:
 def _batch(g: torch.Generator) -> dict[str, torch.Tensor]:
     return {"obs": torch.randn(BATCH, OBS, generator=g), "action": torch.rand(BATCH, ACT, generator=g) * 2 - 1,
             "next_obs": torch.randn(BATCH, OBS, generator=g), "reward": torch.randn(BATCH, 1, generator=g)}
+
+
+def _ms_per_call(step: Any, updates: int) -> float:
+    """ms per call of ``step()`` over ``updates`` calls, after 10 warm-up calls."""
+    for _ in range(10):
+        step()
+    t0 = time.perf_counter()
+    for _ in range(updates):
+        step()
+    return (time.perf_counter() - t0) / updates * 1e3
 
 
 def torchrl_ms_per_update(updates: int) -> float:
@@ -71,12 +82,7 @@ def torchrl_ms_per_update(updates: int) -> float:
         optim.step()
         target.step()
 
-    for _ in range(10):
-        step()
-    t0 = time.perf_counter()
-    for _ in range(updates):
-        step()
-    return (time.perf_counter() - t0) / updates * 1e3
+    return _ms_per_call(step, updates)
 
 
 def plain_ms_per_update(updates: int) -> float:
@@ -117,12 +123,7 @@ def plain_ms_per_update(updates: int) -> float:
                 for pt, pq in zip(t.parameters(), q.parameters()):
                     pt.lerp_(pq, 0.005)
 
-    for _ in range(10):
-        step()
-    t0 = time.perf_counter()
-    for _ in range(updates):
-        step()
-    return (time.perf_counter() - t0) / updates * 1e3
+    return _ms_per_call(step, updates)
 
 
 def main(argv: list[str] | None = None) -> int:
