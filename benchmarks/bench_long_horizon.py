@@ -1904,22 +1904,13 @@ class _FailedRefit(Exception):
     """Raised by :func:`run_online`'s hook when a refit is not a valid fit: it stops the PPO run."""
 
 
-def _sampling_copy(actor: Any) -> Any:
-    """A copy of a PPO actor that writes ``keys.SAMPLING_LOG_PROB`` (a sampling policy for ``collect_episodes``)."""
-    from dataclasses import asdict
-
-    from reirl_torch import keys
-    from reirl_torch.ppo.networks import PolicyConfig, build_actor_critic
-
-    copy, _ = build_actor_critic(PolicyConfig(**{**asdict(actor.policy_config), "log_prob_key": keys.SAMPLING_LOG_PROB}))
-    copy.load_state_dict(actor.state_dict())
-    return copy
-
-
 def run_online(env: str = "hopper") -> list[dict]:
     """:data:`ONLINE` (:data:`ONLINE_HALFCHEETAH` on HalfCheetah) for ``env`` and seeds :data:`SEEDS` (resumable; one
     process per seed may share the file)."""
+    from dataclasses import asdict
+
     from reirl_torch import envs, keys
+    from reirl_torch.adaptive import ppo_round_rebuild
     from reirl_torch.collection import collect_episodes
     from reirl_torch.fit import fit_reirl
     from reirl_torch.reproduce import harness
@@ -1947,11 +1938,11 @@ def run_online(env: str = "hopper") -> list[dict]:
         f_hat = counts(data["fit_demos"]).mean(0)
         Fs = [counts(data["samples"])]
 
-        def fit(init: torch.Tensor | None) -> Any:
-            return fit_reirl(f_hat, torch.cat(Fs), None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"],
-                             max_iter=SETTINGS["max_iter"], theta_init=init, warn=False)
+        def fit(F: torch.Tensor, init: torch.Tensor | None) -> Any:
+            return fit_reirl(f_hat, F, None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"],
+                             theta_init=init, warn=False)
 
-        res = fit(None)
+        res = fit(Fs[0], None)
         rec: dict[str, Any] = {"env": env, "seed": seed, "features": feats, "row": cfg["row"], "l2": cfg["l2"]}
         rounds = [{"round": 0, "frames": 0, **_segment_fit_fields(res, Fs[0], base, data)}]
         rec["rounds"] = rounds
@@ -1964,11 +1955,11 @@ def run_online(env: str = "hopper") -> list[dict]:
             m = (it + 1) // cfg["round_iterations"]
             if (it + 1) % cfg["round_iterations"] or m > cfg["rounds"]:
                 return
-            tr = collect_episodes(env_fn, _sampling_copy(actor), cfg["episodes"], H,
-                                  seed=derive(seed, cfg["episode_seed_offset"] + m))
+            sampler = ppo_round_rebuild({"config": asdict(actor.policy_config), "weights": actor.state_dict()}, None)
+            tr = collect_episodes(env_fn, sampler, cfg["episodes"], H, seed=derive(seed, cfg["episode_seed_offset"] + m))
             Fs.append(counts(tr))
-            r = fit(state["theta"])
             F = torch.cat(Fs)
+            r = fit(F, state["theta"])
             with torch.no_grad():
                 lived = base(tr.td).to(torch.float64)[tr.lived]
             true = (tr.td.get((keys.NEXT, keys.REWARD)).reshape(tr.mask.shape) * tr.mask).sum(-1).double()
