@@ -1493,9 +1493,8 @@ def rbf_steps_summary() -> str:
         recs = _rbf_records(env)
         for k in sorted({r["step"] for r in recs}):
             rs = sorted((r for r in recs if r["step"] == k), key=lambda r: r["seed"])
-            ratio = [(r["reward_expert"] - r["reward_absorbing"]) / (r["reward_still"] - r["reward_absorbing"])
-                     if r.get("reward_expert") is not None and env == "hopper" else None  # no episode ends on HalfCheetah
-                     for r in rs]
+            ratio = [_expert_over_still(r) if r.get("reward_expert") is not None and env == "hopper" else None
+                     for r in rs]  # no episode ends on HalfCheetah
             newest = [r["sampler"] for r in rs if "sampler" in r and "mass" in r["sampler"]]
             probes = [r["probe"] for r in rs if "probe" in r]
             finals = ["-" if r.get("final_normalized") is None else f"{r['final_normalized']:.2f}" for r in rs]
@@ -1831,8 +1830,7 @@ def cv_l2_summary() -> str:
             if not rs:
                 continue
             score = lambda r, l2: next(g["mean"] for g in r["selection"]["grid"] if g["l2"] == l2)  # noqa: E731
-            ratio = [(r["reward_expert"] - r["reward_absorbing"]) / (r["reward_still"] - r["reward_absorbing"])
-                     if env == "hopper" else None for r in rs]
+            ratio = [_expert_over_still(r) if env == "hopper" else None for r in rs]
             probes = [r["probe"] for r in rs if "probe" in r]
             fin = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
             walls = [r["wall_time_s"] for r in rs if "wall_time_s" in r]
