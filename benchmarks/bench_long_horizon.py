@@ -211,7 +211,7 @@ def fit_row(name: str, row: dict, data: dict, base: Any, l2: float) -> dict:
     t0 = time.perf_counter()
     expert = _prepare(data["fit_demos"], row)
     pool, sizes = (data["samples_with_demos"], data["sizes_with_demos"]) if row["demos"] else (data["samples"], data["sizes"])
-    samples, source = _prepare(pool, row), None
+    samples = _prepare(pool, row)
     with torch.no_grad():
         f_hat = expert.feature_counts(fm, row["gamma"]).to(torch.float64).mean(0)
         F = samples.feature_counts(fm, row["gamma"]).to(torch.float64)
@@ -384,6 +384,7 @@ def run_iterated(settings: dict | None = None, out: Path | None = None) -> dict:
         theta = torch.zeros(fm.num_features, dtype=torch.float64)
         steps = []
         env_fn = ft.partial(envs.make, SETTINGS["env"], batch_size=[25])
+        actor: Any = None  # the previous step's sampler (warm start)
         for k in range(cfg["steps"]):
             with torch.no_grad():
                 F = samples.feature_counts(fm, gamma).to(torch.float64)
@@ -1897,14 +1898,36 @@ last theta (``frozen_frames`` 0). Into ``long_horizon/online_halfcheetah.json``.
 
 ONLINE_BY_ENV: dict[str, dict[str, Any]] = {"hopper": ONLINE, "halfcheetah": ONLINE_HALFCHEETAH}
 
+ONLINE_LONG: dict[str, Any] = {**ONLINE, "features": ["linear"], "round_iterations": 12, "rounds": 32, "episodes": 6,
+                               "frames": 800_000}
+""":data:`ONLINE` with the rest of the issue's 1M env steps, and refits twice as often (declared after the
+:data:`ONLINE` runs, before any of its own; Hopper, linear features). The reasons are two properties of those runs,
+not their PPO results: the linear reward's expert / still ratio was still rising at round 10 (2.59 -> 2.66), and the
+online PPO had settled in a standing posture by round 2, so a refit every 49k env steps came after PPO had converged
+where the next refit demotes. Settings: one PPO of 800k env steps (391 iterations); a refit every 12 iterations
+(24,576 env steps; rounds m = 1..32, the last at 786k) on 6 new episodes of the current stochastic actor (seed
+``derive(seed, 900 + m)``); everything else as :data:`ONLINE` (f_hat, l2 = 1, tolerance, the sampler mixture, the
+failed-fit rule, a fresh PPO of 500k env steps on the last theta, the probes). Env steps of the online row: 800,768 of
+PPO plus at most 192,000 of sampler episodes, so at most 992,768. Radial bases are not run: their ratio had flattened
+(2.13 -> 2.16), and the compute covers one feature map. Into ``long_horizon/online_long_hopper.json``; actors in
+``policies/online_long_linear`` and ``policies/online_long_frozen_linear``."""
+
+ONLINE_FROZEN_HALFCHEETAH: dict[str, Any] = {**ONLINE_HALFCHEETAH, "frozen_frames": 500_000}
+"""The fresh PPO from scratch on the last theta of each :data:`ONLINE_HALFCHEETAH` run: the ``reirl_frozen`` row of
+HalfCheetah's online reward, left out there for the compute (declared after those runs, before its own; the reason
+is the targets table's empty cell, not a result). 500k env steps of the same ``normalized`` PPO, seeds and evaluation
+as every frozen row here, and the argmax probe. It reads the finished online records
+(``long_horizon/online_halfcheetah.json``) and writes ``long_horizon/online_frozen_halfcheetah.json``; actors in
+``policies/online_frozen_linear``, as :func:`run_online` would have put them."""
+
 
 class _FailedRefit(Exception):
     """Raised by :func:`run_online`'s hook when a refit is not a valid fit: it stops the PPO run."""
 
 
-def run_online(env: str = "hopper") -> list[dict]:
-    """:data:`ONLINE` (:data:`ONLINE_HALFCHEETAH` on HalfCheetah) for ``env`` and seeds :data:`SEEDS` (resumable; one
-    process per seed may share the file)."""
+def run_online(env: str = "hopper", cfg: dict | None = None, tag: str = "") -> list[dict]:
+    """Online iterated RE-IRL, ``cfg`` (default :data:`ONLINE`, :data:`ONLINE_HALFCHEETAH` on HalfCheetah) for ``env``
+    and seeds :data:`SEEDS` (resumable; one process per seed may share the file), into ``online<tag>_<env>.json``."""
     from dataclasses import asdict
 
     from reirl_torch import envs, keys
@@ -1917,10 +1940,10 @@ def run_online(env: str = "hopper") -> list[dict]:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_ppo_mujoco
 
-    cfg = ONLINE_BY_ENV[env]
+    cfg = cfg or ONLINE_BY_ENV[env]
     torch.set_num_threads(1)
     H, L = SETTINGS["horizon"], ROWS[cfg["row"]]["segment"]
-    out = OUT.parent / f"online_{env}.json"
+    out = OUT.parent / f"online{tag}_{env}.json"
     header = {"online": cfg, "settings": env_settings(env)}
     env_fn = functools.partial(envs.make, env, batch_size=[cfg["episodes"]])
 
@@ -1977,7 +2000,7 @@ def run_online(env: str = "hopper") -> list[dict]:
 
         try:
             run = bench_ppo_mujoco.run_one(env, cfg["ppo_variant"], seed, cfg["frames"],
-                                           OUT.parent / "policies" / f"online_{feats}", reward=reward, iteration_hook=hook)
+                                           OUT.parent / "policies" / f"online{tag}_{feats}", reward=reward, iteration_hook=hook)
         except _FailedRefit as e:
             return {**rec, "status": str(e)}
         ref = _reference_returns(env, seed, cfg["eval_episodes"])
@@ -1986,17 +2009,14 @@ def run_online(env: str = "hopper") -> list[dict]:
                     "online": {**{a: v for a, v in run.items() if a not in ("env", "seed")},
                                "final_normalized": _normalized(run["final"], ref),
                                "curve_normalized": [_normalized(c["return"], ref) for c in run["curve"]]}})
-        rec["online"]["probe"] = _actor_probe(env, OUT.parent / "policies" / f"online_{feats}" / f"{env}_{cfg['ppo_variant']}_{seed}.pt",
+        rec["online"]["probe"] = _actor_probe(env, OUT.parent / "policies" / f"online{tag}_{feats}" / f"{env}_{cfg['ppo_variant']}_{seed}.pt",
                                               theta, base, data, cfg, seed)
         if feats == "rbf":
             rec["rbf"] = {"centers": base.centers.tolist(), "bandwidth": base.bandwidth}
         rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
         if not cfg["frozen_frames"]:
             return rec
-        frozen_dir = OUT.parent / "policies" / f"online_frozen_{feats}"
-        frozen = _fresh_ppo(env, seed, theta, base, {**cfg, "frames": cfg["frozen_frames"]}, frozen_dir)
-        rec["frozen"] = {a: v for a, v in frozen.items() if a not in ("env", "seed", "reference")}
-        rec["frozen"]["probe"] = _actor_probe(env, frozen_dir / f"{env}_{cfg['ppo_variant']}_{seed}.pt", theta, base, data, cfg, seed)
+        rec["frozen"] = _online_frozen_row(env, seed, feats, theta, base, data, cfg, tag)
         rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
         return rec
 
@@ -2011,20 +2031,94 @@ def run_online(env: str = "hopper") -> list[dict]:
     )
 
 
+def _online_frozen_row(env: str, seed: int, feats: str, theta: torch.Tensor, base: Any, data: dict, cfg: dict,
+                       tag: str) -> dict:
+    """The ``reirl_frozen`` row of an online run: a fresh PPO from scratch on its last ``theta`` for
+    ``cfg["frozen_frames"]`` env steps (:func:`_fresh_ppo`), its actor in ``policies/online<tag>_frozen_<feats>``, and
+    its argmax probe under ``theta``."""
+    frozen_dir = OUT.parent / "policies" / f"online{tag}_frozen_{feats}"
+    frozen = _fresh_ppo(env, seed, theta, base, {**cfg, "frames": cfg["frozen_frames"]}, frozen_dir)
+    row = {a: v for a, v in frozen.items() if a not in ("env", "seed", "reference")}
+    row["probe"] = _actor_probe(env, frozen_dir / f"{env}_{cfg['ppo_variant']}_{seed}.pt", theta, base, data, cfg, seed)
+    return row
+
+
+def _online_records(env: str, cfg: dict, tag: str = "") -> list[dict]:
+    """The finished records of ``cfg``'s online runs on ``env`` (``online<tag>_<env>.json``), none if not run."""
+    from reirl_torch.reproduce import harness
+
+    out = OUT.parent / f"online{tag}_{env}.json"
+    return harness.finished_records(out, online=cfg, settings=env_settings(env)) if out.is_file() else []
+
+
+def _online_frozen_file(env: str) -> Path:
+    return OUT.parent / f"online_frozen_{env}.json"
+
+
+def run_online_frozen(env: str = "halfcheetah") -> list[dict]:
+    """:data:`ONLINE_FROZEN_HALFCHEETAH`: the fresh PPO on the last theta of each finished :data:`ONLINE_HALFCHEETAH`
+    run, for seeds :data:`SEEDS` (resumable; one process per seed may share the file). A seed whose online run is
+    missing is refused before any work; one whose online run failed gets a record saying so, and no PPO."""
+    from reirl_torch.reproduce import harness
+
+    if env != "halfcheetah":
+        raise SystemExit(f"bench_long_horizon --online-frozen: HalfCheetah only (Hopper's online runs have their "
+                         f"frozen row), got --env={env}")
+    cfg = ONLINE_FROZEN_HALFCHEETAH
+    torch.set_num_threads(1)
+    online = {(r["seed"], r["features"]): r for r in _online_records(env, ONLINE_HALFCHEETAH)}
+    keys_ = [(s, f) for f in cfg["features"] for s in SEEDS]
+    missing = [k for k in keys_ if k not in online]
+    if missing:
+        raise SystemExit(f"bench_long_horizon --online-frozen: no finished online record for (seed, features) {missing}"
+                         f" in online_{env}.json; run --online --env={env} first")
+    out = _online_frozen_file(env)
+    header = {"online_frozen": cfg, "settings": env_settings(env)}
+
+    def one(key: tuple[int, str]) -> dict:
+        seed, feats = key
+        src = online[key]
+        rec = {"env": env, "seed": seed, "features": feats}
+        if src["status"] != "ok":
+            return {**rec, "status": f"no fresh PPO: the online run is a {src['status']}"}
+        t0 = time.perf_counter()
+        data, base, _ = _seed_features(seed, env, feats)
+        theta = torch.tensor(src["theta"], dtype=torch.float64)
+        row = _online_frozen_row(env, seed, feats, theta, base, data, cfg, "")
+        return {**rec, "status": "ok", "theta": src["theta"], "frozen": row,
+                "wall_time_s": round(time.perf_counter() - t0, 1)}
+
+    key_of = lambda r: (r["seed"], r["features"])  # noqa: E731
+    summarize = lambda recs: {f"{r['seed']}/{r['features']}": r.get("frozen", {}).get("final_normalized", r["status"])  # noqa: E731
+                              for r in recs}
+    return harness.run_grid(
+        keys_, one, out, key_of=key_of, summarize=summarize, header=header,
+        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
+        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
+        on_record=lambda k, r: print(f"[long_horizon] online frozen {env} seed/features {k}: {r['status']}", flush=True),
+    )
+
+
 def _expert_over_still(r: dict) -> float:
     """``(r expert - r absorbing) / (r still - r absorbing)`` of a fit record: what PPO is paid per lived step for the
     expert's states over a standing one's (3.6 under Hopper's true reward)."""
     return (r["reward_expert"] - r["reward_absorbing"]) / (r["reward_still"] - r["reward_absorbing"])
 
 
-def online_summary(env: str = "hopper") -> str:
-    """:data:`ONLINE`'s tables for ``env``: per feature map the two rows (online PPO, fresh PPO on the last theta) with
+def online_summary(env: str = "hopper", cfg: dict | None = None, tag: str = "") -> str:
+    """The tables of an online setting ``cfg`` (default :data:`ONLINE_BY_ENV`'s) on ``env``: per feature map the two
+    rows (online PPO, fresh PPO on the last theta; on HalfCheetah that row comes from :func:`run_online_frozen`) with
     the last refit's measures and the argmax probe; then per round the newest sampler and the refit."""
     from reirl_torch.reproduce import harness
 
-    cfg = ONLINE_BY_ENV[env]
-    out = OUT.parent / f"online_{env}.json"
-    recs = harness.finished_records(out, online=cfg, settings=env_settings(env)) if out.is_file() else []
+    cfg = cfg or ONLINE_BY_ENV[env]
+    recs = _online_records(env, cfg, tag)
+    frozen_file = _online_frozen_file(env)
+    if not cfg["frozen_frames"] and not tag and frozen_file.is_file():  # the frozen row run after the online one
+        frozen = {(r["seed"], r["features"]): r for r in harness.finished_records(
+            frozen_file, online_frozen=ONLINE_FROZEN_HALFCHEETAH, settings=env_settings(env)) if r["status"] == "ok"}
+        recs = [{**r, "frozen": frozen[(r["seed"], r["features"])]["frozen"]}
+                if (r["seed"], r["features"]) in frozen and r["status"] == "ok" else r for r in recs]
     ratio = (lambda x: _expert_over_still(x)) if env == "hopper" else (lambda x: None)  # no episode ends on HalfCheetah
     fin = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
     lines = ["| features | row | status per seed | last refit: tilted ESS (% of N) | expert / still, vs absorbing | "
@@ -2216,6 +2310,12 @@ def _print_summaries() -> None:
             print(iterated_summary(json.loads(path.read_text())))
 
 
+def _hopper_only(env: str, mode: str) -> str:
+    if env != "hopper":
+        raise SystemExit(f"bench_long_horizon {mode}: declared for Hopper only, got --env={env}")
+    return env
+
+
 MODES: dict[str, Any] = {
     "": lambda env: print(summary(run(env))),  # no mode: the ablation
     "--halfcheetah-data": lambda env: print(json.dumps(make_halfcheetah_data(), indent=1)),
@@ -2252,6 +2352,9 @@ MODES: dict[str, Any] = {
     "--cv-l2-summary": lambda env: print(cv_l2_summary()),
     "--online": lambda env: run_online(env),
     "--online-summary": lambda env: print(online_summary(env)),
+    "--online-long": lambda env: run_online(_hopper_only(env, "--online-long"), ONLINE_LONG, "_long"),
+    "--online-long-summary": lambda env: print(online_summary(_hopper_only(env, "--online-long-summary"), ONLINE_LONG, "_long")),
+    "--online-frozen": lambda env: run_online_frozen(env),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
 seeds now; the records resume, so a benchmark may run in parts, one process per seed)."""
