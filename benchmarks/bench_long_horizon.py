@@ -1912,6 +1912,18 @@ PPO plus at most 192,000 of sampler episodes, so at most 992,768. Radial bases a
 (2.13 -> 2.16), and the compute covers one feature map. Into ``long_horizon/online_long_hopper.json``; actors in
 ``policies/online_long_linear`` and ``policies/online_long_frozen_linear``."""
 
+ONLINE_WIDE: dict[str, Any] = {**ONLINE, "features": ["linear"], "episodes": 48}
+""":data:`ONLINE` with the rest of the issue's 1M env steps spent on sampler episodes instead: 48 episodes of the
+current actor per refit instead of 25 (declared after the :data:`ONLINE_LONG` runs, before any of its own; Hopper,
+linear features). The reason is a property of those runs' fits, not of their PPO results: the expert / still ratio
+followed the number of sampler env steps of the standing policy (:data:`ONLINE` at round 7 and :data:`ONLINE_LONG`
+at round 32 are level at about 175-190k of them: 2.43 and 2.47), not the number of refits. Settings: as
+:data:`ONLINE` (one PPO of 500k env steps, a refit every 24 iterations, 10 refits, f_hat, l2 = 1, tolerance, the
+sampler mixture, the failed-fit rule, a fresh PPO of 500k env steps on the last theta, the probes), with 48 episodes
+per refit (seed ``derive(seed, 900 + m)``). Env steps of the online row: 501,760 of PPO plus at most 480,000 of
+sampler episodes, so at most 981,760. Into ``long_horizon/online_wide_hopper.json``; actors in
+``policies/online_wide_linear`` and ``policies/online_wide_frozen_linear``."""
+
 ONLINE_FROZEN_HALFCHEETAH: dict[str, Any] = {**ONLINE_HALFCHEETAH, "frozen_frames": 500_000}
 """The fresh PPO from scratch on the last theta of each :data:`ONLINE_HALFCHEETAH` run: the ``reirl_frozen`` row of
 HalfCheetah's online reward, left out there for the compute (declared after those runs, before its own; the reason
@@ -2354,6 +2366,8 @@ MODES: dict[str, Any] = {
     "--online-summary": lambda env: print(online_summary(env)),
     "--online-long": lambda env: run_online(_hopper_only(env, "--online-long"), ONLINE_LONG, "_long"),
     "--online-long-summary": lambda env: print(online_summary(_hopper_only(env, "--online-long-summary"), ONLINE_LONG, "_long")),
+    "--online-wide": lambda env: run_online(_hopper_only(env, "--online-wide"), ONLINE_WIDE, "_wide"),
+    "--online-wide-summary": lambda env: print(online_summary(_hopper_only(env, "--online-wide-summary"), ONLINE_WIDE, "_wide")),
     "--online-frozen": lambda env: run_online_frozen(env),
 }
 """The command line: at most one mode, plus ``--env=<env>`` (default hopper) and ``--seeds=<s,s>`` (run only these
