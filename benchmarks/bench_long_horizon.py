@@ -2064,6 +2064,7 @@ def _online_records(env: str, cfg: dict, tag: str = "") -> list[dict]:
 
 
 def _online_frozen_file(env: str) -> Path:
+    """Where :func:`run_online_frozen` writes ``env``'s records."""
     return OUT.parent / f"online_frozen_{env}.json"
 
 
@@ -2129,8 +2130,9 @@ def online_summary(env: str = "hopper", cfg: dict | None = None, tag: str = "") 
     if not cfg["frozen_frames"] and not tag and frozen_file.is_file():  # the frozen row run after the online one
         frozen = {(r["seed"], r["features"]): r for r in harness.finished_records(
             frozen_file, online_frozen=ONLINE_FROZEN_HALFCHEETAH, settings=env_settings(env)) if r["status"] == "ok"}
-        recs = [{**r, "frozen": frozen[(r["seed"], r["features"])]["frozen"]}
-                if (r["seed"], r["features"]) in frozen and r["status"] == "ok" else r for r in recs]
+        recs = [{**r, "frozen": frozen[(r["seed"], r["features"])]["frozen"]}  # only a fresh PPO on this run's theta
+                if r["status"] == "ok" and frozen.get((r["seed"], r["features"]), {}).get("theta") == r["theta"] else r
+                for r in recs]
     ratio = (lambda x: _expert_over_still(x)) if env == "hopper" else (lambda x: None)  # no episode ends on HalfCheetah
     fin = lambda v: "-" if v is None else f"{v:.2f}"  # noqa: E731
     lines = ["| features | row | status per seed | last refit: tilted ESS (% of N) | expert / still, vs absorbing | "
