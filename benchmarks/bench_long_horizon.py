@@ -892,15 +892,32 @@ penalty at its published lambda = 10. The return normalization of the PPO preset
 ``-ln(1 - D)`` like any other."""
 
 
-def run_gail(env: str = "hopper") -> list[dict]:
-    """:data:`GAIL_SCRATCH` for ``env`` and seeds :data:`SEEDS`, into ``long_horizon/gail_<env>.json`` (resumable)."""
+GAIL_SCRATCH_1M: dict[str, Any] = {**GAIL_SCRATCH, "frames": 1_000_000}
+""":data:`GAIL_SCRATCH` again with the issue's full budget, 1M env steps (declared before its runs; the reason is the
+protocol's "curves up to 1M env steps" for every headline row, which tuned GAIL lacked, not the 500k values). Same
+GAIL, tuning, PPO, seeds, demonstrations and evaluation; PPO's evaluation every 100k frames falls on the points of the
+true-reward validation and of :data:`RECOVER_PRIOR_1M`, so the curves compare point by point. Into
+``gail_<env>_1m.json``."""
+
+
+def _gail_tag(cfg: dict) -> str:
+    """The file suffix of a :func:`run_gail` setting: ``""`` for :data:`GAIL_SCRATCH`'s 500k, ``"_1m"`` for 1M,
+    ``"_<k>k"`` for another budget."""
+    if cfg["frames"] == GAIL_SCRATCH["frames"]:
+        return ""
+    return f"_{cfg['frames'] // 1000}k".replace("_1000k", "_1m")
+
+
+def run_gail(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
+    """:data:`GAIL_SCRATCH` (or ``cfg``, e.g. :data:`GAIL_SCRATCH_1M`) for ``env`` and seeds :data:`SEEDS`, into
+    ``long_horizon/gail_<env><tag>.json`` (resumable; the tag of :func:`_gail_tag`)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_ppo_mujoco
 
     from reirl_torch.reproduce import harness
 
     torch.set_num_threads(1)
-    cfg = GAIL_SCRATCH
+    cfg = cfg or GAIL_SCRATCH
 
     def one(seed: int) -> dict:
         demos, fit_idx, _ = demo_split(seed, env)
@@ -912,7 +929,7 @@ def run_gail(env: str = "hopper") -> list[dict]:
                 "curve_normalized": [_normalized(c["return"], ref) for c in rec["curve"]]}
 
     return harness.run_grid(
-        list(SEEDS), one, OUT.parent / f"gail_{env}.json", key_of=lambda r: r["seed"],
+        list(SEEDS), one, OUT.parent / f"gail_{env}{_gail_tag(cfg)}.json", key_of=lambda r: r["seed"],
         summarize=lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]},
         header={"gail": cfg, "settings": env_settings(env)},
         on_record=lambda k, r: print(f"[long_horizon] gail {env} seed {k}: {r['final']:.1f} ({r['wall_time_s']} s)", flush=True),
@@ -2180,7 +2197,8 @@ def online_summary(env: str = "hopper", cfg: dict | None = None, tag: str = "") 
 
 def curve_records(env: str) -> dict[str, list[dict]]:
     """The 1M curves of ``env``: per row (``ppo_true``: the true-reward validation; ``reirl_frozen_l2_1_1m``:
-    :data:`RECOVER_PRIOR_1M`), per seed ``{"seed", "curve": [(frames, normalized)], "wall_s"}``; a seed is normalized
+    :data:`RECOVER_PRIOR_1M`; ``gail_tuned_1m``: :data:`GAIL_SCRATCH_1M`, normalized by its own records' references),
+    per seed ``{"seed", "curve": [(frames, normalized)], "wall_s"}``; a seed is normalized
     by the references the frozen-reward records carry (the expert's and the uniform policy's returns on the same
 evaluation episodes, a function of (env, seed) only), so only seeds with one count."""
     root = Path(__file__).resolve().parent
@@ -2199,6 +2217,11 @@ evaluation episodes, a function of (env, seed) only), so only seeds with one cou
             if t["variant"] == RECOVER["ppo_variant"] and t["seed"] in refs:
                 out["ppo_true"].append({"seed": t["seed"], "wall_s": t["wall_time_s"],
                                         "curve": [(c["frames"], _normalized(c["return"], refs[t["seed"]])) for c in t["curve"]]})
+    gail_path = OUT.parent / f"gail_{env}{_gail_tag(GAIL_SCRATCH_1M)}.json"
+    out["gail_tuned_1m"] = [
+        {"seed": r["seed"], "wall_s": r["wall_time_s"],
+         "curve": [(c["frames"], _normalized(c["return"], r["reference"])) for c in r["curve"]]}
+        for r in (json.loads(gail_path.read_text())["records"] if gail_path.is_file() else []) if "curve" in r]
     return out
 
 
@@ -2209,7 +2232,8 @@ def curves_summary() -> str:
     from reirl_torch.reproduce import harness
 
     recs = {env: curve_records(env) for env in ENV_FILES}
-    labels = {"ppo_true": "PPO on the true reward", "reirl_frozen_l2_1_1m": "RE-IRL frozen reward, l2 = 1 (RECOVER_PRIOR_1M)"}
+    labels = {"ppo_true": "PPO on the true reward", "reirl_frozen_l2_1_1m": "RE-IRL frozen reward, l2 = 1 (RECOVER_PRIOR_1M)",
+              "gail_tuned_1m": "tuned GAIL (GAIL_SCRATCH_1M)"}
     head = [f"{f // 1000}k" for f in CURVE_POINTS]
     lines = ["| env | row | seeds | " + " | ".join(head) + " | final per seed | wall per run |", "|" + "---|" * (len(head) + 5)]
 
@@ -2340,6 +2364,7 @@ MODES: dict[str, Any] = {
     "--iterated-ppo-steps": lambda env: run_iterated_ppo_steps(env),
     "--demo-sweep": lambda env: run_demo_sweep(env),
     "--gail": lambda env: run_gail(env),
+    "--gail-1m": lambda env: run_gail(env, GAIL_SCRATCH_1M),
     "--transfer": lambda env: run_transfer(),
     "--iterated": lambda env: run_iterated(),
     "--iterated-control": lambda env: run_iterated(ITERATED_CONTROL, ITERATED_CONTROL_OUT),
