@@ -810,6 +810,23 @@ for k = 1 this is exactly the segments' mean count), at l2 = 0 and 1; its fit di
 the held-out demonstrations. Into ``long_horizon/demo_sweep_<env>.json``."""
 
 
+def _sweep_steps(data: dict, n: int, k: int) -> Any:
+    """The state-action pairs of a :data:`DEMO_SWEEP` cell: the first ``n`` fit demonstrations of ``data``, every
+    ``k``-th step (offset 0), as one flat TensorDict."""
+    demos = data["fit_demos"][:n]
+    keep = demos.mask.clone()
+    keep[:, torch.arange(keep.shape[1]) % k != 0] = False
+    return demos.td[keep]
+
+
+def _sweep_f_hat(steps: Any, base: Any, L: int) -> torch.Tensor:
+    """f_hat of a :data:`DEMO_SWEEP` cell: ``L`` times the mean base features of ``steps``, and 0 for the absorbing
+    feature (the demonstrations never end early)."""
+    with torch.no_grad():
+        f_states = base(steps).to(torch.float64)
+    return torch.cat([L * f_states.mean(0), torch.zeros(1, dtype=torch.float64)])
+
+
 def run_demo_sweep(env: str = "hopper") -> list[dict]:
     """:data:`DEMO_SWEEP` for ``env`` and seeds :data:`SEEDS` (resumable per seed)."""
     import math as _math
@@ -839,19 +856,14 @@ def run_demo_sweep(env: str = "hopper") -> list[dict]:
         for n in cfg["num_demos"]:
             for k in cfg["subsample"]:
                 t0 = time.perf_counter()
-                demos = data["fit_demos"][:n]
-                keep = demos.mask.clone()
-                keep[:, torch.arange(keep.shape[1]) % k != 0] = False
-                steps = demos.td[keep]
+                steps = _sweep_steps(data, n, k)
                 torch.manual_seed(derive(seed, 600 + n * 100 + k))
                 actor, _ = build_actor_critic(envs.make(env, batch_size=[1]))
                 epochs = _math.ceil(cfg["bc_updates"] / _math.ceil(steps.shape[0] / cfg["bc_batch"]))
                 behavioral_cloning(actor, steps, epochs=epochs, lr=cfg["bc_lr"], batch_size=cfg["bc_batch"],
                                    seed=derive(seed, 700 + n * 100 + k))
                 bc = evaluate_policy(ev_env, actor, cfg["eval_episodes"], seed=seed + 10_000)["mean"]
-                with torch.no_grad():
-                    f_states = base(steps).to(torch.float64)
-                f_hat = torch.cat([L * f_states.mean(0), torch.zeros(1, dtype=torch.float64)])
+                f_hat = _sweep_f_hat(steps, base, L)
                 rec = {"env": env, "seed": seed, "num_demos": n, "subsample": k, "num_pairs": int(steps.shape[0]),
                        "bc_epochs": epochs, "bc_return": bc, "bc_normalized": _normalized(bc, ref), "reference": ref}
                 for l2 in cfg["l2s"]:
@@ -877,6 +889,63 @@ def run_demo_sweep(env: str = "hopper") -> list[dict]:
                                                                  if (r["num_demos"], r["subsample"]) == (n, k)]}
                                 for n in cfg["num_demos"] for k in cfg["subsample"]},
         header={"demo_sweep": cfg, "settings": env_settings(env)},
+    )
+
+
+DEMO_SWEEP_PPO: dict[str, Any] = {"num_demos": 1, "subsample": 20, "l2": 1.0, "frames": 500_000,
+                                  "ppo_variant": "normalized", "eval_episodes": 10}
+"""RE-IRL + PPO where BC fails (declared before any PPO run on a sweep reward). The cell is the one of
+:data:`DEMO_SWEEP` where BC fails on both envs, read off BC's rows alone: 1 demonstration, every 20th step (50
+state-action pairs; BC 0.01 +- 0.02 on Hopper, 0.11 +- 0.23 on HalfCheetah; every other HalfCheetah cell is at
+0.98-1.01). Where BC reaches the expert the comparison cannot show a benefit of IRL. One cell, not the four where BC
+fails on Hopper, for the compute left beside the 1M GAIL runs. Per env and seed: the sweep's l2 = 1 fit of that cell
+(the same f_hat, samples, tolerance; refitted here, and its tilted ESS compared with the sweep's record), then a fresh
+PPO from scratch on its frozen reward with exactly :data:`RECOVER_PRIOR`'s PPO, budget and evaluation. A fit that is
+not ``ok`` and converged is recorded as a failed fit, and trains nothing. Into ``demo_sweep_ppo_<env>.json``, actors
+in ``policies/demo_sweep_ppo``."""
+
+
+def run_demo_sweep_ppo(env: str = "hopper") -> list[dict]:
+    """:data:`DEMO_SWEEP_PPO` for ``env`` and seeds :data:`SEEDS` (resumable per seed)."""
+    from reirl_torch.features import AbsorbingFeatures
+    from reirl_torch.fit import fit_reirl
+    from reirl_torch.objectives import effective_sample_size
+    from reirl_torch.reproduce import harness
+
+    torch.set_num_threads(1)
+    cfg, row = DEMO_SWEEP_PPO, ROWS[DEMO_SWEEP["row"]]
+    H, L = SETTINGS["horizon"], row["segment"]
+    base = base_features(env)
+    sweep_path = OUT.parent / f"demo_sweep_{env}.json"
+    sweep = json.loads(sweep_path.read_text())["records"] if sweep_path.is_file() else []
+
+    def one(seed: int) -> dict:
+        t0 = time.perf_counter()
+        data = seed_data(seed, env)
+        with torch.no_grad():
+            F = data["samples"].to_absorbing(H).segments(L).feature_counts(AbsorbingFeatures(base), 1.0).to(torch.float64)
+        steps = _sweep_steps(data, cfg["num_demos"], cfg["subsample"])
+        res = fit_reirl(_sweep_f_hat(steps, base, L), F, None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"],
+                        max_iter=SETTINGS["max_iter"], warn=False)
+        bc = next((r for r in sweep if (r["seed"], r["num_demos"], r["subsample"]) == (seed, cfg["num_demos"], cfg["subsample"])), None)
+        rec = {"env": env, "seed": seed, "num_demos": cfg["num_demos"], "subsample": cfg["subsample"],
+               "num_pairs": int(steps.shape[0]), "status": res.status, "converged": res.converged,
+               **{f"fit_{a}": v for a, v in res.diagnostics.as_dict().items()},
+               "tilted_ess_pct": 100 * float(effective_sample_size(F @ res.theta)) / F.shape[0],
+               "sweep_tilted_ess_pct": None if bc is None else bc[f"fit_l2_{cfg['l2']:g}"]["tilted_ess_pct"],
+               "bc_normalized": None if bc is None else bc["bc_normalized"], "theta": res.theta.tolist(),
+               "fit_wall_s": round(time.perf_counter() - t0, 1)}
+        if res.status != "ok" or not res.converged:
+            return {**rec, "status": f"failed fit ({res.status}{'' if res.converged else ', not converged'})"}
+        rec.update(reward_metrics(res.theta, base, data, True))
+        return {**rec, **_fresh_ppo(env, seed, res.theta, base, cfg, OUT.parent / "policies" / "demo_sweep_ppo")}
+
+    return harness.run_grid(
+        list(SEEDS), one, OUT.parent / f"demo_sweep_ppo_{env}.json", key_of=lambda r: r["seed"],
+        summarize=lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]},
+        header={"demo_sweep_ppo": cfg, "settings": env_settings(env)},
+        on_record=lambda k, r: print(f"[long_horizon] demo_sweep_ppo {env} seed {k}: {r['status']} "
+                                     f"{r.get('final_normalized', float('nan')):.2f}", flush=True),
     )
 
 
@@ -2365,6 +2434,7 @@ MODES: dict[str, Any] = {
     "--demo-sweep": lambda env: run_demo_sweep(env),
     "--gail": lambda env: run_gail(env),
     "--gail-1m": lambda env: run_gail(env, GAIL_SCRATCH_1M),
+    "--demo-sweep-ppo": lambda env: run_demo_sweep_ppo(env),
     "--transfer": lambda env: run_transfer(),
     "--iterated": lambda env: run_iterated(),
     "--iterated-control": lambda env: run_iterated(ITERATED_CONTROL, ITERATED_CONTROL_OUT),
