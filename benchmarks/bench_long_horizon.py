@@ -1398,6 +1398,112 @@ def argmax_probe_summary() -> str:
                          f"{_fmt(col('policy', 'length'), 0)} | {back} |")
     return "\n".join(lines)
 
+POLICY_RANK_PROBE: dict[str, Any] = {"episodes": 10, "seed_offset": 700,
+                                     "rewards": ["frozen_l2_1", "online", "online_long", "online_wide"]}
+"""Whether a learned reward ranks *behaviours* as the true reward does (a diagnostic of saved actors and fitted thetas;
+no training; declared before its runs, after the online rows, to test the reading they left: that a larger margin of
+the expert over standing does not say whether the behaviours between the two are paid more than standing). Hopper
+only. Per seed, the behaviours are every saved Hopper actor of that seed under ``long_horizon/policies/`` (whatever
+reward it was trained on: they span standing, falling early, moving forward and falling, and hopping), 10 stochastic
+episodes each (seed ``seed + 700``), the seed's held-out demonstrations and its zero-torque episodes. The rewards are
+the seed's linear thetas: ``frozen_l2_1`` (the l2 = 1 fit of ``mixU_abs_g1_seg20``), and the last theta of each online
+run (:data:`ONLINE`, :data:`ONLINE_LONG`, :data:`ONLINE_WIDE`). Per behaviour: its true return, its length and its
+learned return under each theta (:func:`_learned_return_measures`: what PPO is paid). Into
+``long_horizon/policy_rank_probe_hopper.json``; table ``--policy-rank-probe-summary``."""
+
+
+def _policy_rank_thetas(seed: int) -> dict[str, list[float] | None]:
+    """The thetas :data:`POLICY_RANK_PROBE` names, for ``seed`` (None where that run has no valid record)."""
+    fits = json.loads(ENV_FILES["hopper"]["out"].read_text())["records"]
+    frozen = next((r for r in fits if r["row"] == RECOVER_PRIOR["row"] and r["l2"] == RECOVER_PRIOR["l2"]
+                   and r["seed"] == seed and r["status"] == "ok"), None)
+    out: dict[str, list[float] | None] = {"frozen_l2_1": None if frozen is None else frozen["theta"]}
+    for name, cfg, tag in (("online", ONLINE, ""), ("online_long", ONLINE_LONG, "_long"), ("online_wide", ONLINE_WIDE, "_wide")):
+        rec = next((r for r in _online_records("hopper", cfg, tag) if r["seed"] == seed and r["features"] == "linear"
+                    and r["status"] == "ok"), None)
+        out[name] = None if rec is None else rec["theta"]
+    return out
+
+
+def run_policy_rank_probe(env: str = "hopper") -> list[dict]:
+    """:data:`POLICY_RANK_PROBE` for seeds :data:`SEEDS` (resumable per seed)."""
+    from reirl_torch import envs, keys
+    from reirl_torch.collection import collect_episodes
+    from reirl_torch.ppo import load_policy
+    from reirl_torch.reproduce import harness
+
+    env = _hopper_only(env, "--policy-rank-probe")
+    torch.set_num_threads(1)
+    cfg, base = POLICY_RANK_PROBE, base_features(env)
+
+    def one(seed: int) -> dict:
+        data = seed_data(seed, env)
+        thetas = {k: torch.tensor(v, dtype=torch.float64) for k, v in _policy_rank_thetas(seed).items() if v is not None}
+        behaviours = {"demonstrations (held out)": data["held_demos"], "zero torque": data["still"]}
+        for path in sorted((OUT.parent / "policies").glob(f"*/{env}_*_{seed}.pt")):
+            actor, _ = load_policy(path, log_prob_key=keys.SAMPLING_LOG_PROB)
+            behaviours[path.parent.name] = collect_episodes(
+                functools.partial(envs.make, env, batch_size=[cfg["episodes"]]), actor, cfg["episodes"],
+                SETTINGS["horizon"], seed=seed + cfg["seed_offset"])
+        rows = []
+        for name, traj in behaviours.items():
+            m = {k: _learned_return_measures(traj, th, base, env) for k, th in thetas.items()}
+            first = next(iter(m.values()))
+            rows.append({"behaviour": name, "true_return": first["true_return"], "length": first["length"],
+                         "learned_return": {k: v["learned_return"] for k, v in m.items()}})
+        return {"env": env, "seed": seed, "rewards": sorted(thetas), "behaviours": rows}
+
+    return harness.run_grid(
+        list(SEEDS), one, OUT.parent / f"policy_rank_probe_{env}.json", key_of=lambda r: r["seed"],
+        summarize=lambda recs: None, header={"policy_rank_probe": cfg, "settings": env_settings(env)},
+        on_record=lambda key, r: print(f"[long_horizon] policy rank probe seed {key}: {len(r['behaviours'])} behaviours",
+                                       flush=True))
+
+
+def policy_rank_probe_summary() -> str:
+    """Per learned reward of :data:`POLICY_RANK_PROBE` (and the true reward, for reference), over seeds: Spearman and
+    Kendall between its returns and the true returns across the seed's behaviours; the return of the best-paid
+    *standing* behaviour (alive for >= 950 steps on average with a true return below 1.1 per step, about the alive bonus
+    alone); as multiples of it, the returns of the held-out demonstrations and of the *forward movers* (true return >= 2
+    per lived step, the demonstrations excluded: behaviours between standing and hopping, most of which fall); and how
+    many movers each reward pays more than standing. A mover the true reward pays more than standing and the learned
+    reward less is a step PPO must take at a loss under the learned reward to leave standing."""
+    from scipy import stats
+
+    path = OUT.parent / "policy_rank_probe_hopper.json"
+    recs = json.loads(path.read_text())["records"] if path.is_file() else []
+    lines = ["| reward | seeds | behaviours per seed | Spearman with the true return | Kendall | best standing: return | "
+             "demonstrations / best standing | forward movers / best standing | movers paid more than standing | "
+             "of the movers the true reward pays more than standing |", "|" + "---|" * 10]
+
+    def paid(x: dict, name: str) -> float:
+        return x["true_return"] if name == "true" else x["learned_return"][name]
+
+    for name in ["true", *POLICY_RANK_PROBE["rewards"]]:
+        rs = [r for r in recs if name == "true" or name in r["rewards"]]
+        if not rs:
+            continue
+        sp, kd, still, demo, movers, above, agree, true_above = [], [], [], [], [], 0, 0, 0
+        for r in rs:
+            b = r["behaviours"]
+            sp.append(stats.spearmanr([x["true_return"] for x in b], [paid(x, name) for x in b]).statistic)
+            kd.append(stats.kendalltau([x["true_return"] for x in b], [paid(x, name) for x in b]).statistic)
+            standing = [x for x in b if x["length"] >= 950 and x["true_return"] < 1.1 * x["length"]]
+            best = max(standing, key=lambda x: paid(x, name))
+            still.append(paid(best, name))
+            demo += [paid(x, name) / paid(best, name) for x in b if x["behaviour"] == "demonstrations (held out)"]
+            ms = [x for x in b if x["behaviour"] != "demonstrations (held out)" and x["true_return"] >= 2 * x["length"]]
+            movers += [paid(x, name) / paid(best, name) for x in ms]
+            above += sum(paid(x, name) > paid(best, name) for x in ms)
+            best_true = max(x["true_return"] for x in standing)
+            true_above += sum(x["true_return"] > best_true for x in ms)
+            agree += sum(x["true_return"] > best_true and paid(x, name) > paid(best, name) for x in ms)
+        lines.append(f"| {name} | {len(rs)} | {_fmt([len(r['behaviours']) for r in rs], 0)} | {_fmt(sp)} | {_fmt(kd)} | "
+                     f"{_fmt(still, 0)} | {_fmt(demo)} | {_fmt(movers)} | {above} of {len(movers)} | "
+                     f"{agree} of {true_above} |")
+    return "\n".join(lines)
+
+
 RBF_STEPS: dict[str, Any] = {**ITERATED_PPO, "features": "rbf", "num_centers": 64, "center_seed_offset": 700,
                              "steps": [1, 2], "probe_episodes": ARGMAX_PROBE["episodes"],
                              "probe_seed_offset": ARGMAX_PROBE["seed_offset"]}
@@ -2435,6 +2541,8 @@ MODES: dict[str, Any] = {
     "--gail": lambda env: run_gail(env),
     "--gail-1m": lambda env: run_gail(env, GAIL_SCRATCH_1M),
     "--demo-sweep-ppo": lambda env: run_demo_sweep_ppo(env),
+    "--policy-rank-probe": lambda env: run_policy_rank_probe(env),
+    "--policy-rank-probe-summary": lambda env: print(policy_rank_probe_summary()),
     "--transfer": lambda env: run_transfer(),
     "--iterated": lambda env: run_iterated(),
     "--iterated-control": lambda env: run_iterated(ITERATED_CONTROL, ITERATED_CONTROL_OUT),
