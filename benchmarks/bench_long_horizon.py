@@ -1466,15 +1466,17 @@ def policy_rank_probe_summary() -> str:
     *standing* behaviour (alive for >= 950 steps on average with a true return below 1.1 per step, about the alive bonus
     alone); as multiples of it, the returns of the held-out demonstrations and of the *forward movers* (true return >= 2
     per lived step, the demonstrations excluded: behaviours between standing and hopping, most of which fall); and how
-    many movers each reward pays more than standing. A mover the true reward pays more than standing and the learned
-    reward less is a step PPO must take at a loss under the learned reward to leave standing."""
+    many movers each reward pays more than standing; and the same multiples per lived step. A mover the true reward pays
+    more than standing and the learned reward less is a step PPO must take at a loss under the learned reward to leave
+    standing."""
     from scipy import stats
 
     path = OUT.parent / "policy_rank_probe_hopper.json"
     recs = json.loads(path.read_text())["records"] if path.is_file() else []
     lines = ["| reward | seeds | behaviours per seed | Spearman with the true return | Kendall | best standing: return | "
              "demonstrations / best standing | forward movers / best standing | movers paid more than standing | "
-             "of the movers the true reward pays more than standing |", "|" + "---|" * 10]
+             "of the movers the true reward pays more than standing | per lived step: demonstrations / best standing | "
+             "per lived step: movers / best standing |", "|" + "---|" * 12]
 
     def paid(x: dict, name: str) -> float:
         return x["true_return"] if name == "true" else x["learned_return"][name]
@@ -1484,6 +1486,7 @@ def policy_rank_probe_summary() -> str:
         if not rs:
             continue
         sp, kd, still, demo, movers, above, agree, true_above = [], [], [], [], [], 0, 0, 0
+        demo_step, movers_step = [], []
         for r in rs:
             b = r["behaviours"]
             sp.append(stats.spearmanr([x["true_return"] for x in b], [paid(x, name) for x in b]).statistic)
@@ -1494,13 +1497,16 @@ def policy_rank_probe_summary() -> str:
             demo += [paid(x, name) / paid(best, name) for x in b if x["behaviour"] == "demonstrations (held out)"]
             ms = [x for x in b if x["behaviour"] != "demonstrations (held out)" and x["true_return"] >= 2 * x["length"]]
             movers += [paid(x, name) / paid(best, name) for x in ms]
+            per_step = lambda x: paid(x, name) / x["length"]  # noqa: E731
+            demo_step += [per_step(x) / per_step(best) for x in b if x["behaviour"] == "demonstrations (held out)"]
+            movers_step += [per_step(x) / per_step(best) for x in ms]
             above += sum(paid(x, name) > paid(best, name) for x in ms)
             best_true = max(x["true_return"] for x in standing)
             true_above += sum(x["true_return"] > best_true for x in ms)
             agree += sum(x["true_return"] > best_true and paid(x, name) > paid(best, name) for x in ms)
         lines.append(f"| {name} | {len(rs)} | {_fmt([len(r['behaviours']) for r in rs], 0)} | {_fmt(sp)} | {_fmt(kd)} | "
                      f"{_fmt(still, 0)} | {_fmt(demo)} | {_fmt(movers)} | {above} of {len(movers)} | "
-                     f"{agree} of {true_above} |")
+                     f"{agree} of {true_above} | {_fmt(demo_step)} | {_fmt(movers_step)} |")
     return "\n".join(lines)
 
 
