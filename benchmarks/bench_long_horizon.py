@@ -906,7 +906,8 @@ in ``policies/demo_sweep_ppo``."""
 
 
 def run_demo_sweep_ppo(env: str = "hopper") -> list[dict]:
-    """:data:`DEMO_SWEEP_PPO` for ``env`` and seeds :data:`SEEDS` (resumable per seed)."""
+    """:data:`DEMO_SWEEP_PPO` for ``env`` and seeds :data:`SEEDS` (resumable per seed; one process per seed may share
+    the file)."""
     from reirl_torch.features import AbsorbingFeatures
     from reirl_torch.fit import fit_reirl
     from reirl_torch.objectives import effective_sample_size
@@ -940,10 +941,13 @@ def run_demo_sweep_ppo(env: str = "hopper") -> list[dict]:
         rec.update(reward_metrics(res.theta, base, data, True))
         return {**rec, **_fresh_ppo(env, seed, res.theta, base, cfg, OUT.parent / "policies" / "demo_sweep_ppo")}
 
+    out = OUT.parent / f"demo_sweep_ppo_{env}.json"
+    header = {"demo_sweep_ppo": cfg, "settings": env_settings(env)}
+    summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
     return harness.run_grid(
-        list(SEEDS), one, OUT.parent / f"demo_sweep_ppo_{env}.json", key_of=lambda r: r["seed"],
-        summarize=lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]},
-        header={"demo_sweep_ppo": cfg, "settings": env_settings(env)},
+        list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=summarize, header=header,
+        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
+        write=harness.shared_writer(out, key_of=lambda r: r["seed"], summarize=summarize, **header),
         on_record=lambda k, r: print(f"[long_horizon] demo_sweep_ppo {env} seed {k}: {r['status']} "
                                      f"{r.get('final_normalized', float('nan')):.2f}", flush=True),
     )
@@ -979,7 +983,8 @@ def _gail_tag(cfg: dict) -> str:
 
 def run_gail(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     """:data:`GAIL_SCRATCH` (or ``cfg``, e.g. :data:`GAIL_SCRATCH_1M`) for ``env`` and seeds :data:`SEEDS`, into
-    ``long_horizon/gail_<env><tag>.json`` (resumable; the tag of :func:`_gail_tag`)."""
+    ``long_horizon/gail_<env><tag>.json`` (resumable; the tag of :func:`_gail_tag`; one process per seed may share
+    the file)."""
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_ppo_mujoco
 
@@ -997,10 +1002,13 @@ def run_gail(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
                 "final_normalized": _normalized(rec["final"], ref),
                 "curve_normalized": [_normalized(c["return"], ref) for c in rec["curve"]]}
 
+    out = OUT.parent / f"gail_{env}{_gail_tag(cfg)}.json"
+    header = {"gail": cfg, "settings": env_settings(env)}
+    summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
     return harness.run_grid(
-        list(SEEDS), one, OUT.parent / f"gail_{env}{_gail_tag(cfg)}.json", key_of=lambda r: r["seed"],
-        summarize=lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]},
-        header={"gail": cfg, "settings": env_settings(env)},
+        list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=summarize, header=header,
+        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
+        write=harness.shared_writer(out, key_of=lambda r: r["seed"], summarize=summarize, **header),
         on_record=lambda k, r: print(f"[long_horizon] gail {env} seed {k}: {r['final']:.1f} ({r['wall_time_s']} s)", flush=True),
     )
 
@@ -1426,7 +1434,8 @@ def _policy_rank_thetas(seed: int) -> dict[str, list[float] | None]:
 
 
 def run_policy_rank_probe(env: str = "hopper") -> list[dict]:
-    """:data:`POLICY_RANK_PROBE` for seeds :data:`SEEDS` (resumable per seed)."""
+    """:data:`POLICY_RANK_PROBE` for seeds :data:`SEEDS` (resumable per seed; one process per seed may share the
+    file)."""
     from reirl_torch import envs, keys
     from reirl_torch.collection import collect_episodes
     from reirl_torch.ppo import load_policy
@@ -1453,9 +1462,12 @@ def run_policy_rank_probe(env: str = "hopper") -> list[dict]:
                          "learned_return": {k: v["learned_return"] for k, v in m.items()}})
         return {"env": env, "seed": seed, "rewards": sorted(thetas), "behaviours": rows}
 
+    out = OUT.parent / f"policy_rank_probe_{env}.json"
+    header = {"policy_rank_probe": cfg, "settings": env_settings(env)}
     return harness.run_grid(
-        list(SEEDS), one, OUT.parent / f"policy_rank_probe_{env}.json", key_of=lambda r: r["seed"],
-        summarize=lambda recs: None, header={"policy_rank_probe": cfg, "settings": env_settings(env)},
+        list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=lambda recs: None, header=header,
+        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
+        write=harness.shared_writer(out, key_of=lambda r: r["seed"], summarize=lambda recs: None, **header),
         on_record=lambda key, r: print(f"[long_horizon] policy rank probe seed {key}: {len(r['behaviours'])} behaviours",
                                        flush=True))
 
