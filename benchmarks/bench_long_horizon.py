@@ -953,6 +953,30 @@ def run_demo_sweep_ppo(env: str = "hopper") -> list[dict]:
     )
 
 
+def demo_sweep_ppo_summary() -> str:
+    """Per env, :data:`DEMO_SWEEP_PPO`'s cell: BC (the sweep's record) against RE-IRL + PPO on the cell's frozen
+    reward, per seed and mean ± std, with the fits' statuses, tilted ESS and the reward's Pearson within expert states."""
+    lines = ["| env | demos n | every k-th step | state-action pairs | fits | tilted ESS: samples (% of N) | Pearson | "
+             "BC per seed | BC mean ± std | RE-IRL + PPO per seed | RE-IRL + PPO mean ± std | RE-IRL above BC | wall per run |",
+             "|" + "---|" * 13]
+    for env in ENV_FILES:
+        path = OUT.parent / f"demo_sweep_ppo_{env}.json"
+        rs = sorted(json.loads(path.read_text())["records"], key=lambda r: r["seed"]) if path.is_file() else []
+        if not rs:
+            continue
+        ok = [r for r in rs if r["status"] == "ok"]
+        per = lambda key: ", ".join("-" if r.get(key) is None else f"{r[key]:.2f}" for r in rs)  # noqa: E731
+        walls = [r["wall_time_s"] for r in ok]
+        lines.append(
+            f"| {env} | {rs[0]['num_demos']} | {rs[0]['subsample']} | {rs[0]['num_pairs']} | {', '.join(r['status'] for r in rs)} | "
+            f"{_fmt([r['fit_tilted_ess'] for r in rs], 1)} ({_fmt([r['tilted_ess_pct'] for r in rs], 2)} %) | "
+            f"{_fmt([r.get('pearson_expert') for r in ok])} | {per('bc_normalized')} | {_fmt([r['bc_normalized'] for r in rs])} | "
+            f"{per('final_normalized')} | {_fmt([r['final_normalized'] for r in ok])} | "
+            f"{sum(r['final_normalized'] > r['bc_normalized'] for r in ok)} of {len(rs)} | "
+            + (f"{min(walls):.0f}-{max(walls):.0f} s |" if walls else "- |"))
+    return "\n".join(lines)
+
+
 GAIL_SCRATCH: dict[str, Any] = {"frames": 500_000, "ppo_variant": "normalized", "eval_episodes": 10,
                                 "disc_steps": 10, "grad_penalty": 10.0}
 """Tuned GAIL from scratch (the baseline of the ``reirl_frozen`` row; declared before its runs): per env and seed, GAIL
@@ -2559,6 +2583,7 @@ MODES: dict[str, Any] = {
     "--gail": lambda env: run_gail(env),
     "--gail-1m": lambda env: run_gail(env, GAIL_SCRATCH_1M),
     "--demo-sweep-ppo": lambda env: run_demo_sweep_ppo(env),
+    "--demo-sweep-ppo-summary": lambda env: print(demo_sweep_ppo_summary()),
     "--policy-rank-probe": lambda env: run_policy_rank_probe(env),
     "--policy-rank-probe-summary": lambda env: print(policy_rank_probe_summary()),
     "--transfer": lambda env: run_transfer(),
