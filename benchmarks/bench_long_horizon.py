@@ -47,8 +47,9 @@ records already there with the same settings) and a summary table printed (``--s
 (:data:`ITERATED_CONTROL`, ``iterated_control.json``); ``--iterated-warm`` the warm-started projection and its
 control (:data:`ITERATED_WARM`, ``iterated_warm.json``, ``iterated_warm_control.json``).
 
-The frozen-reward PPO rows, the projection steps, GAIL, the demonstration sweep, the transfer test, the 1M curves and
-their tables are further modes (:data:`MODES`); ``--env=<env>`` picks the env and ``--seeds=<s,s>`` runs only these
+The frozen-reward PPO rows, the projection steps, GAIL (500k and 1M), the demonstration sweep and its RE-IRL + PPO
+cell, the transfer test, the online loops, the argmax and policy-rank probes, the 1M curves and their tables are
+further modes (:data:`MODES`); ``--env=<env>`` picks the env and ``--seeds=<s,s>`` runs only these
 seeds now (one process per seed may share a results file). An unknown argument is refused before any work.
 
 Run: ``PYTHONPATH=. OMP_NUM_THREADS=1 nice python benchmarks/bench_long_horizon.py [--summary | --iterated | ...]``
