@@ -550,6 +550,20 @@ the smallest change in the ablation that makes the maximizer finite; its fits we
 run. The final actors are saved (``long_horizon/policies/``)."""
 
 
+def _run_shared(keys: list, one: Any, out: Path, *, key_of: Any, summarize: Any, header: dict,
+                on_record: Any = None) -> list[dict]:
+    """``harness.run_grid`` of ``keys`` into ``out`` as every mode runs it: resuming only the records of seeds
+    :data:`SEEDS`, and writing through ``harness.shared_writer``, so one process per seed may share ``out`` (each
+    write keeps the records the other processes wrote)."""
+    from reirl_torch.reproduce import harness
+
+    return harness.run_grid(
+        keys, one, out, key_of=key_of, summarize=summarize, header=header, on_record=on_record,
+        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
+        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
+    )
+
+
 def _fresh_ppo(env: str, seed: int, theta: Any, base: Any, cfg: dict, policy_dir: Path) -> dict:
     """A fresh PPO from scratch on the frozen reward ``theta`` (:func:`ppo_reward`) with ``bench_ppo_mujoco``'s
     ``cfg["ppo_variant"]`` for ``cfg["frames"]``, its actor saved in ``policy_dir``: the run's record plus the
@@ -582,7 +596,6 @@ def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     """:data:`RECOVER` (or ``cfg``, e.g. :data:`RECOVER_PRIOR`) for ``env`` and seeds :data:`SEEDS`, into
     ``long_horizon/recover_<env>.json`` (``recover_<env>_l2_<l2>.json`` for another l2; resumable)."""
     cfg = cfg or RECOVER
-    from reirl_torch.reproduce import harness
 
     fits = json.loads(ENV_FILES[env]["out"].read_text())["records"]
     base = base_features(env)
@@ -598,9 +611,11 @@ def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     out = OUT.parent / f"recover_{env}{_recover_tag(cfg)}.json"
     header = {"recover": cfg, "settings": env_settings(env)}
     summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
-    return harness.run_grid(
-        list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=summarize, header=header,
-        write=harness.shared_writer(out, key_of=lambda r: r["seed"], summarize=summarize, **header),
+    return _run_shared(
+        list(SEEDS), one, out,
+        key_of=lambda r: r["seed"],
+        summarize=summarize,
+        header=header,
         on_record=lambda k, r: print(f"[long_horizon] recover {env} seed {k}: {r.get('final', r['status'])}", flush=True),
     )
 
@@ -627,7 +642,6 @@ def run_iterated_ppo(env: str = "hopper") -> list[dict]:
     from reirl_torch.fit import fit_reirl
     from reirl_torch.objectives import effective_sample_size
     from reirl_torch.ppo import load_policy
-    from reirl_torch.reproduce import harness
     from reirl_torch.seeding import derive
 
     torch.set_num_threads(1)
@@ -670,8 +684,9 @@ def run_iterated_ppo(env: str = "hopper") -> list[dict]:
         rec.update({k: v for k, v in run.items() if k not in ("env", "seed")})
         return rec
 
-    return harness.run_grid(
-        list(SEEDS), one, OUT.parent / f"iterated_ppo_{env}.json", key_of=lambda r: r["seed"],
+    return _run_shared(
+        list(SEEDS), one, OUT.parent / f"iterated_ppo_{env}.json",
+        key_of=lambda r: r["seed"],
         summarize=lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]},
         header={"iterated_ppo": cfg, "settings": env_settings(env)},
         on_record=lambda k, r: print(f"[long_horizon] iterated_ppo {env} seed {k}: {r.get('final', r['status'])}", flush=True),
@@ -787,14 +802,13 @@ def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
 
 def _run_steps(label: str, env: str, steps: list[int], one: Any, out: Path, header: dict) -> list[dict]:
     """``run_grid`` over (seed, step) for seeds :data:`SEEDS`, resumable, one process per seed sharing ``out``."""
-    from reirl_torch.reproduce import harness
-
     key_of = lambda r: (r["seed"], r["step"])  # noqa: E731
     summarize = lambda recs: {f"{r['seed']}/{r['step']}": r.get("final_normalized", r["status"]) for r in recs}  # noqa: E731
-    return harness.run_grid(
-        [(s, k) for s in SEEDS for k in steps], one, out, key_of=key_of, summarize=summarize, header=header,
-        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
-        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
+    return _run_shared(
+        [(s, k) for s in SEEDS for k in steps], one, out,
+        key_of=key_of,
+        summarize=summarize,
+        header=header,
         on_record=lambda k, r: print(f"[long_horizon] {label} {env} seed/step {k}: {r.get('final', r['status'])}", flush=True),
     )
 
@@ -838,7 +852,6 @@ def run_demo_sweep(env: str = "hopper") -> list[dict]:
     from reirl_torch.fit import fit_reirl
     from reirl_torch.objectives import effective_sample_size
     from reirl_torch.ppo import build_actor_critic, evaluate_policy
-    from reirl_torch.reproduce import harness
     from reirl_torch.seeding import derive
 
     torch.set_num_threads(1)
@@ -884,8 +897,9 @@ def run_demo_sweep(env: str = "hopper") -> list[dict]:
                 out.append(rec)
         return out
 
-    return harness.run_grid(
-        list(SEEDS), one, OUT.parent / f"demo_sweep_{env}.json", key_of=lambda r: r["seed"],
+    return _run_shared(
+        list(SEEDS), one, OUT.parent / f"demo_sweep_{env}.json",
+        key_of=lambda r: r["seed"],
         summarize=lambda recs: {f"n{n}_k{k}": {"bc_normalized": [r["bc_normalized"] for r in recs
                                                                  if (r["num_demos"], r["subsample"]) == (n, k)]}
                                 for n in cfg["num_demos"] for k in cfg["subsample"]},
@@ -912,7 +926,6 @@ def run_demo_sweep_ppo(env: str = "hopper") -> list[dict]:
     from reirl_torch.features import AbsorbingFeatures
     from reirl_torch.fit import fit_reirl
     from reirl_torch.objectives import effective_sample_size
-    from reirl_torch.reproduce import harness
 
     torch.set_num_threads(1)
     cfg, row = DEMO_SWEEP_PPO, ROWS[DEMO_SWEEP["row"]]
@@ -945,10 +958,11 @@ def run_demo_sweep_ppo(env: str = "hopper") -> list[dict]:
     out = OUT.parent / f"demo_sweep_ppo_{env}.json"
     header = {"demo_sweep_ppo": cfg, "settings": env_settings(env)}
     summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
-    return harness.run_grid(
-        list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=summarize, header=header,
-        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
-        write=harness.shared_writer(out, key_of=lambda r: r["seed"], summarize=summarize, **header),
+    return _run_shared(
+        list(SEEDS), one, out,
+        key_of=lambda r: r["seed"],
+        summarize=summarize,
+        header=header,
         on_record=lambda k, r: print(f"[long_horizon] demo_sweep_ppo {env} seed {k}: {r['status']} "
                                      f"{r.get('final_normalized', float('nan')):.2f}", flush=True),
     )
@@ -1013,7 +1027,6 @@ def run_gail(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_ppo_mujoco
 
-    from reirl_torch.reproduce import harness
 
     torch.set_num_threads(1)
     cfg = cfg or GAIL_SCRATCH
@@ -1030,10 +1043,11 @@ def run_gail(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
     out = OUT.parent / f"gail_{env}{_gail_tag(cfg)}.json"
     header = {"gail": cfg, "settings": env_settings(env)}
     summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
-    return harness.run_grid(
-        list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=summarize, header=header,
-        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
-        write=harness.shared_writer(out, key_of=lambda r: r["seed"], summarize=summarize, **header),
+    return _run_shared(
+        list(SEEDS), one, out,
+        key_of=lambda r: r["seed"],
+        summarize=summarize,
+        header=header,
         on_record=lambda k, r: print(f"[long_horizon] gail {env} seed {k}: {r['final']:.1f} ({r['wall_time_s']} s)", flush=True),
     )
 
@@ -1097,7 +1111,6 @@ def run_transfer(cfg: dict | None = None, out: Path | None = None) -> list[dict]
 
     from reirl_torch import envs
     from reirl_torch.ppo import evaluate_policy, load_policy
-    from reirl_torch.reproduce import harness
     from reirl_torch.seeding import derive
 
     src, tgt = cfg["source"], cfg["target"]
@@ -1147,8 +1160,9 @@ def run_transfer(cfg: dict | None = None, out: Path | None = None) -> list[dict]
                 "curve_normalized": [_normalized(c["return"], ref) for c in rec["curve"]], "probe_actor": probe}
 
     keys = [(k, s) for s in SEEDS for k in ("policies", "frozen_transfer", "true_target")]
-    return harness.run_grid(
-        keys, one, out, key_of=lambda r: (r["kind"], r["seed"]),
+    return _run_shared(
+        keys, one, out,
+        key_of=lambda r: (r["kind"], r["seed"]),
         summarize=lambda recs: {f"{r['kind']}/{r['seed']}": r.get("final_normalized") for r in recs},
         header={"transfer": cfg, "settings": env_settings(src)},
         on_record=lambda k, r: print(f"[long_horizon] transfer {k}: {r.get('final_normalized', r.get('policies', r['status']))}",
@@ -1372,7 +1386,6 @@ def run_argmax_probe(env: str = "hopper") -> list[dict]:
     from reirl_torch import envs, keys
     from reirl_torch.collection import collect_episodes
     from reirl_torch.ppo import load_policy
-    from reirl_torch.reproduce import harness
 
     torch.set_num_threads(1)
     cfg, base = ARGMAX_PROBE, base_features(env)
@@ -1406,10 +1419,13 @@ def run_argmax_probe(env: str = "hopper") -> list[dict]:
                          "expert": measures(data["held_demos"], theta), "policy": measures(traj, theta)})
         return recs
 
-    return harness.run_grid(
-        list(SEEDS), one, OUT.parent / f"argmax_probe_{env}.json", key_of=lambda r: r["seed"],
-        summarize=lambda recs: None, header={"argmax_probe": cfg, "settings": env_settings(env)},
-        on_record=lambda key, r: print(f"[long_horizon] argmax probe {env} seed {key}: {len(r)} rewards", flush=True))
+    return _run_shared(
+        list(SEEDS), one, OUT.parent / f"argmax_probe_{env}.json",
+        key_of=lambda r: r["seed"],
+        summarize=lambda recs: None,
+        header={"argmax_probe": cfg, "settings": env_settings(env)},
+        on_record=lambda key, r: print(f"[long_horizon] argmax probe {env} seed {key}: {len(r)} rewards", flush=True),
+    )
 
 
 def argmax_probe_summary() -> str:
@@ -1464,7 +1480,6 @@ def run_policy_rank_probe(env: str = "hopper") -> list[dict]:
     from reirl_torch import envs, keys
     from reirl_torch.collection import collect_episodes
     from reirl_torch.ppo import load_policy
-    from reirl_torch.reproduce import harness
 
     env = _hopper_only(env, "--policy-rank-probe")
     torch.set_num_threads(1)
@@ -1489,12 +1504,14 @@ def run_policy_rank_probe(env: str = "hopper") -> list[dict]:
 
     out = OUT.parent / f"policy_rank_probe_{env}.json"
     header = {"policy_rank_probe": cfg, "settings": env_settings(env)}
-    return harness.run_grid(
-        list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=lambda recs: None, header=header,
-        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
-        write=harness.shared_writer(out, key_of=lambda r: r["seed"], summarize=lambda recs: None, **header),
+    return _run_shared(
+        list(SEEDS), one, out,
+        key_of=lambda r: r["seed"],
+        summarize=lambda recs: None,
+        header=header,
         on_record=lambda key, r: print(f"[long_horizon] policy rank probe seed {key}: {len(r['behaviours'])} behaviours",
-                                       flush=True))
+                                       flush=True),
+    )
 
 
 def policy_rank_probe_summary() -> str:
@@ -1771,7 +1788,6 @@ def run_warm_projection(env: str = "hopper") -> list[dict]:
     from reirl_torch import envs, keys
     from reirl_torch.collection import collect_episodes
     from reirl_torch.ppo import load_policy
-    from reirl_torch.reproduce import harness
 
     cfg = WARM_PROJECTION
     if env != cfg["env"]:
@@ -1803,10 +1819,11 @@ def run_warm_projection(env: str = "hopper") -> list[dict]:
 
     header = {"warm_projection": cfg, "settings": env_settings(env)}
     summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
-    return harness.run_grid(
-        list(SEEDS), one, out, key_of=lambda r: r["seed"], summarize=summarize, header=header,
-        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
-        write=harness.shared_writer(out, key_of=lambda r: r["seed"], summarize=summarize, **header),
+    return _run_shared(
+        list(SEEDS), one, out,
+        key_of=lambda r: r["seed"],
+        summarize=summarize,
+        header=header,
         on_record=lambda k, r: print(f"[long_horizon] warm projection {env} seed {k}: {r.get('final', r['status'])}", flush=True),
     )
 
@@ -1860,7 +1877,6 @@ the held-out demonstrations'. Also how many of the radial bases' centers are on 
 def run_coverage(env: str = "halfcheetah") -> list[dict]:
     """:data:`COVERAGE` for seeds :data:`SEEDS`."""
     from reirl_torch import keys
-    from reirl_torch.reproduce import harness
 
     if env != COVERAGE["env"]:
         raise ValueError(f"the coverage diagnostic was declared for {COVERAGE['env']!r}, got {env!r}")
@@ -1914,10 +1930,13 @@ def run_coverage(env: str = "halfcheetah") -> list[dict]:
                                          for k, t in enumerate(chain)],
                 "centers_on_its_back": int((centers[:, 1].abs() > math.pi / 2).sum()), "num_centers": int(centers.shape[0])}
 
-    return harness.run_grid(
-        list(SEEDS), one, OUT.parent / f"coverage_{env}.json", key_of=lambda r: r["seed"], summarize=lambda recs: None,
+    return _run_shared(
+        list(SEEDS), one, OUT.parent / f"coverage_{env}.json",
+        key_of=lambda r: r["seed"],
+        summarize=lambda recs: None,
         header={"coverage": COVERAGE, "rbf_steps": RBF_STEPS, "settings": env_settings(env)},
-        on_record=lambda k, r: print(f"[long_horizon] coverage {env} seed {k}: {r['status']}", flush=True))
+        on_record=lambda k, r: print(f"[long_horizon] coverage {env} seed {k}: {r['status']}", flush=True),
+    )
 
 
 def coverage_summary() -> str:
@@ -1988,7 +2007,6 @@ def _seed_features(seed: int, env: str, feats: str) -> tuple[dict, Any, Any]:
 def run_cv_l2(env: str = "hopper") -> list[dict]:
     """:data:`CV_L2` for ``env`` and seeds :data:`SEEDS` (resumable; one process per seed may share the file)."""
     from reirl_torch.fit import fit_reirl
-    from reirl_torch.reproduce import harness
     from reirl_torch.selection import select_regularization
     from reirl_torch.seeding import derive
 
@@ -2036,10 +2054,11 @@ def run_cv_l2(env: str = "hopper") -> list[dict]:
 
     key_of = lambda r: (r["seed"], r["features"])  # noqa: E731
     summarize = lambda recs: {f"{r['seed']}/{r['features']}": r.get("final_normalized", r["status"]) for r in recs}  # noqa: E731
-    return harness.run_grid(
-        [(s, f) for s in SEEDS for f in cfg["features"]], one, out, key_of=key_of, summarize=summarize, header=header,
-        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
-        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
+    return _run_shared(
+        [(s, f) for s in SEEDS for f in cfg["features"]], one, out,
+        key_of=key_of,
+        summarize=summarize,
+        header=header,
         on_record=lambda k, r: print(f"[long_horizon] cv_l2 {env} seed/features {k}: {r.get('final', r['status'])}", flush=True),
     )
 
@@ -2181,7 +2200,6 @@ def run_online(env: str = "hopper", cfg: dict | None = None, tag: str = "") -> l
     from reirl_torch.adaptive import ppo_round_rebuild
     from reirl_torch.collection import collect_episodes
     from reirl_torch.fit import fit_reirl
-    from reirl_torch.reproduce import harness
     from reirl_torch.seeding import derive
 
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -2270,10 +2288,11 @@ def run_online(env: str = "hopper", cfg: dict | None = None, tag: str = "") -> l
     key_of = lambda r: (r["seed"], r["features"])  # noqa: E731
     summarize = lambda recs: {f"{r['seed']}/{r['features']}": [r.get(k, {}).get("final_normalized", r["status"])  # noqa: E731
                                                                for k in ("online", "frozen")] for r in recs}
-    return harness.run_grid(
-        [(s, f) for f in cfg["features"] for s in SEEDS], one, out, key_of=key_of, summarize=summarize, header=header,
-        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
-        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
+    return _run_shared(
+        [(s, f) for f in cfg["features"] for s in SEEDS], one, out,
+        key_of=key_of,
+        summarize=summarize,
+        header=header,
         on_record=lambda k, r: print(f"[long_horizon] online {env} seed/features {k}: {r['status']}", flush=True),
     )
 
@@ -2307,8 +2326,6 @@ def run_online_frozen(env: str = "halfcheetah") -> list[dict]:
     """:data:`ONLINE_FROZEN_HALFCHEETAH`: the fresh PPO on the last theta of each finished :data:`ONLINE_HALFCHEETAH`
     run, for seeds :data:`SEEDS` (resumable; one process per seed may share the file). A seed whose online run is
     missing is refused before any work; one whose online run failed gets a record saying so, and no PPO."""
-    from reirl_torch.reproduce import harness
-
     if env != "halfcheetah":
         raise SystemExit(f"bench_long_horizon --online-frozen: HalfCheetah only (Hopper's online runs have their "
                          f"frozen row), got --env={env}")
@@ -2339,10 +2356,11 @@ def run_online_frozen(env: str = "halfcheetah") -> list[dict]:
     key_of = lambda r: (r["seed"], r["features"])  # noqa: E731
     summarize = lambda recs: {f"{r['seed']}/{r['features']}": r.get("frozen", {}).get("final_normalized", r["status"])  # noqa: E731
                               for r in recs}
-    return harness.run_grid(
-        keys_, one, out, key_of=key_of, summarize=summarize, header=header,
-        records=[r for r in harness.finished_records(out, **header) if r["seed"] in SEEDS],
-        write=harness.shared_writer(out, key_of=key_of, summarize=summarize, **header),
+    return _run_shared(
+        keys_, one, out,
+        key_of=key_of,
+        summarize=summarize,
+        header=header,
         on_record=lambda k, r: print(f"[long_horizon] online frozen {env} seed/features {k}: {r['status']}", flush=True),
     )
 
