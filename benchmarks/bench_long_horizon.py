@@ -550,11 +550,21 @@ the smallest change in the ablation that makes the maximizer finite; its fits we
 run. The final actors are saved (``long_horizon/policies/``)."""
 
 
-def _run_shared(keys: list, one: Any, out: Path, *, key_of: Any, summarize: Any, header: dict,
+def _by_seed(record: dict) -> int:
+    """The grid key of a per-seed mode's record."""
+    return record["seed"]
+
+
+def _final_normalized(records: list[dict]) -> dict:
+    """The summary a PPO mode writes with its records: the normalized final returns, in record order."""
+    return {"final_normalized": [r.get("final_normalized") for r in records]}
+
+
+def _run_shared(keys: list, one: Any, out: Path, *, summarize: Any, header: dict, key_of: Any = _by_seed,
                 on_record: Any = None) -> list[dict]:
     """``harness.run_grid`` of ``keys`` into ``out`` as every mode runs it: resuming only the records of seeds
     :data:`SEEDS`, and writing through ``harness.shared_writer``, so one process per seed may share ``out`` (each
-    write keeps the records the other processes wrote)."""
+    write keeps the records the other processes wrote). ``key_of`` defaults to the record's seed."""
     from reirl_torch.reproduce import harness
 
     return harness.run_grid(
@@ -610,11 +620,9 @@ def run_recover(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
 
     out = OUT.parent / f"recover_{env}{_recover_tag(cfg)}.json"
     header = {"recover": cfg, "settings": env_settings(env)}
-    summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
     return _run_shared(
         list(SEEDS), one, out,
-        key_of=lambda r: r["seed"],
-        summarize=summarize,
+        summarize=_final_normalized,
         header=header,
         on_record=lambda k, r: print(f"[long_horizon] recover {env} seed {k}: {r.get('final', r['status'])}", flush=True),
     )
@@ -686,8 +694,7 @@ def run_iterated_ppo(env: str = "hopper") -> list[dict]:
 
     return _run_shared(
         list(SEEDS), one, OUT.parent / f"iterated_ppo_{env}.json",
-        key_of=lambda r: r["seed"],
-        summarize=lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]},
+        summarize=_final_normalized,
         header={"iterated_ppo": cfg, "settings": env_settings(env)},
         on_record=lambda k, r: print(f"[long_horizon] iterated_ppo {env} seed {k}: {r.get('final', r['status'])}", flush=True),
     )
@@ -899,7 +906,6 @@ def run_demo_sweep(env: str = "hopper") -> list[dict]:
 
     return _run_shared(
         list(SEEDS), one, OUT.parent / f"demo_sweep_{env}.json",
-        key_of=lambda r: r["seed"],
         summarize=lambda recs: {f"n{n}_k{k}": {"bc_normalized": [r["bc_normalized"] for r in recs
                                                                  if (r["num_demos"], r["subsample"]) == (n, k)]}
                                 for n in cfg["num_demos"] for k in cfg["subsample"]},
@@ -957,11 +963,9 @@ def run_demo_sweep_ppo(env: str = "hopper") -> list[dict]:
 
     out = OUT.parent / f"demo_sweep_ppo_{env}.json"
     header = {"demo_sweep_ppo": cfg, "settings": env_settings(env)}
-    summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
     return _run_shared(
         list(SEEDS), one, out,
-        key_of=lambda r: r["seed"],
-        summarize=summarize,
+        summarize=_final_normalized,
         header=header,
         on_record=lambda k, r: print(f"[long_horizon] demo_sweep_ppo {env} seed {k}: {r['status']} "
                                      f"{r.get('final_normalized', float('nan')):.2f}", flush=True),
@@ -1042,11 +1046,9 @@ def run_gail(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
 
     out = OUT.parent / f"gail_{env}{_gail_tag(cfg)}.json"
     header = {"gail": cfg, "settings": env_settings(env)}
-    summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
     return _run_shared(
         list(SEEDS), one, out,
-        key_of=lambda r: r["seed"],
-        summarize=summarize,
+        summarize=_final_normalized,
         header=header,
         on_record=lambda k, r: print(f"[long_horizon] gail {env} seed {k}: {r['final']:.1f} ({r['wall_time_s']} s)", flush=True),
     )
@@ -1421,7 +1423,6 @@ def run_argmax_probe(env: str = "hopper") -> list[dict]:
 
     return _run_shared(
         list(SEEDS), one, OUT.parent / f"argmax_probe_{env}.json",
-        key_of=lambda r: r["seed"],
         summarize=lambda recs: None,
         header={"argmax_probe": cfg, "settings": env_settings(env)},
         on_record=lambda key, r: print(f"[long_horizon] argmax probe {env} seed {key}: {len(r)} rewards", flush=True),
@@ -1506,7 +1507,6 @@ def run_policy_rank_probe(env: str = "hopper") -> list[dict]:
     header = {"policy_rank_probe": cfg, "settings": env_settings(env)}
     return _run_shared(
         list(SEEDS), one, out,
-        key_of=lambda r: r["seed"],
         summarize=lambda recs: None,
         header=header,
         on_record=lambda key, r: print(f"[long_horizon] policy rank probe seed {key}: {len(r['behaviours'])} behaviours",
@@ -1818,11 +1818,9 @@ def run_warm_projection(env: str = "hopper") -> list[dict]:
                           "expert": _learned_return_measures(demos[held], theta, base, env)}}
 
     header = {"warm_projection": cfg, "settings": env_settings(env)}
-    summarize = lambda recs: {"final_normalized": [r.get("final_normalized") for r in recs]}  # noqa: E731
     return _run_shared(
         list(SEEDS), one, out,
-        key_of=lambda r: r["seed"],
-        summarize=summarize,
+        summarize=_final_normalized,
         header=header,
         on_record=lambda k, r: print(f"[long_horizon] warm projection {env} seed {k}: {r.get('final', r['status'])}", flush=True),
     )
@@ -1932,7 +1930,6 @@ def run_coverage(env: str = "halfcheetah") -> list[dict]:
 
     return _run_shared(
         list(SEEDS), one, OUT.parent / f"coverage_{env}.json",
-        key_of=lambda r: r["seed"],
         summarize=lambda recs: None,
         header={"coverage": COVERAGE, "rbf_steps": RBF_STEPS, "settings": env_settings(env)},
         on_record=lambda k, r: print(f"[long_horizon] coverage {env} seed {k}: {r['status']}", flush=True),
