@@ -1514,6 +1514,65 @@ def run_policy_rank_probe(env: str = "hopper") -> list[dict]:
     )
 
 
+AS_IF_REWARD: dict[str, Any] = {"forward_weights": [0.2, 1.0], "alive": 1.0, "velocity_obs": 5, "frames": 500_000,
+                                "ppo_variant": "normalized", "eval_episodes": 10}
+"""A causal test of :data:`POLICY_RANK_PROBE`'s reading (declared after the probe, before any of its runs): that PPO
+stands because the learned rewards pay too small a premium per step for moving over a standing posture. PPO from
+scratch on hand-set rewards in the learned rewards' own class (a ``LinearReward`` on the same base features, paid on
+lived steps, 0 after death): ``alive + w * v_x`` (v_x: observation 5, the forward velocity), i.e. Hopper's true
+reward without its control cost and with the forward weight w. w = 1 is the control (the true reward's premium: the
+same class and pipeline must hop, as PPO on the true reward does). w = 0.2 gives the premium the probe measured under
+the online refits: a forward mover earns ~1.86 per step above the alive bonus at w = 1 (the probe's movers: 2.62
+times a standing step of ~1.09), so 0.2 * 1.86 = 0.37 standing steps, against the 0.29-0.37 measured. If PPO stands
+at w = 0.2 and hops at w = 1, the premium alone explains the standing policies. Seeds 0-2, the frozen-reward row's
+PPO, budget and evaluation (true-reward normalized return). Into ``as_if_reward_hopper.json``, actors in
+``policies/as_if_<w>``."""
+
+
+def run_as_if_reward(env: str = "hopper") -> list[dict]:
+    """:data:`AS_IF_REWARD` for seeds :data:`SEEDS` (resumable per (seed, w); one process per seed may share the file)."""
+    env = _hopper_only(env, "--as-if-reward")
+    torch.set_num_threads(1)
+    cfg, base = AS_IF_REWARD, base_features(env)
+    if base.feature_names[1 + cfg["velocity_obs"]] != f"x{cfg['velocity_obs']}":
+        raise ValueError(f"base feature {1 + cfg['velocity_obs']} is {base.feature_names[1 + cfg['velocity_obs']]!r}, "
+                         f"expected x{cfg['velocity_obs']} (the forward velocity)")
+    std_v = float(torch.as_tensor(base.scale).reshape(-1)[cfg["velocity_obs"]])
+
+    def one(key: tuple[int, float]) -> dict:
+        seed, w = key
+        theta = torch.zeros(base.num_features, dtype=torch.float64)
+        theta[0] = cfg["alive"]
+        theta[1 + cfg["velocity_obs"]] = w * std_v  # the features divide v_x by its demonstration std
+        run = _fresh_ppo(env, seed, theta, base, cfg, OUT.parent / "policies" / f"as_if_{w:g}")
+        return {**run, "env": env, "seed": seed, "forward_weight": w, "theta": theta.tolist(), "status": "ok"}
+
+    return _run_shared(
+        [(s, w) for s in SEEDS for w in cfg["forward_weights"]], one, OUT.parent / f"as_if_reward_{env}.json",
+        key_of=lambda r: (r["seed"], r["forward_weight"]), summarize=lambda recs: None,
+        header={"as_if_reward": cfg, "settings": env_settings(env)},
+        on_record=lambda k, r: print(f"[long_horizon] as-if reward {k}: {r['final_normalized']:.2f}", flush=True),
+    )
+
+
+def as_if_reward_summary() -> str:
+    """Per forward weight w of :data:`AS_IF_REWARD`: the normalized final return per seed, mean ± std, the curve's
+    mean at each evaluation, and the final policies' episode lengths."""
+    path = OUT.parent / "as_if_reward_hopper.json"
+    recs = json.loads(path.read_text())["records"] if path.is_file() else []
+    lines = ["| reward | seeds | normalized per seed | mean ± std | curve: mean at 100k ... 500k | wall per run |", "|---|---|---|---|---|---|"]
+    for w in AS_IF_REWARD["forward_weights"]:
+        rs = sorted((r for r in recs if r["forward_weight"] == w), key=lambda r: r["seed"])
+        if not rs:
+            continue
+        curve = [_fmt([r["curve_normalized"][i] for r in rs]) for i in range(1, len(rs[0]["curve_normalized"]), 2)]
+        walls = [r["wall_time_s"] for r in rs]
+        per_seed = ", ".join(f"{r['final_normalized']:.2f}" for r in rs)
+        lines.append(f"| 1 + {w:g} v_x | {', '.join(str(r['seed']) for r in rs)} | {per_seed} | "
+                     f"{_fmt([r['final_normalized'] for r in rs])} | {' / '.join(curve)} | {min(walls):.0f}-{max(walls):.0f} s |")
+    return "\n".join(lines)
+
+
 def policy_rank_probe_summary() -> str:
     """Per learned reward of :data:`POLICY_RANK_PROBE` (and the true reward, for reference), over seeds: Spearman and
     Kendall between its returns and the true returns across the seed's behaviours; the return of the best-paid
@@ -2602,6 +2661,8 @@ MODES: dict[str, Any] = {
     "--demo-sweep-ppo-summary": lambda env: print(demo_sweep_ppo_summary()),
     "--policy-rank-probe": lambda env: run_policy_rank_probe(env),
     "--policy-rank-probe-summary": lambda env: print(policy_rank_probe_summary()),
+    "--as-if-reward": lambda env: run_as_if_reward(env),
+    "--as-if-reward-summary": lambda env: print(as_if_reward_summary()),
     "--transfer": lambda env: run_transfer(),
     "--iterated": lambda env: run_iterated(),
     "--iterated-control": lambda env: run_iterated(ITERATED_CONTROL, ITERATED_CONTROL_OUT),
