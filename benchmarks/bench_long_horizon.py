@@ -195,6 +195,12 @@ def base_features(env: str = "hopper") -> Any:
                               scale=std.tolist(), bias=True)
 
 
+def _segment_counts(traj: Any, fm: Any, L: int) -> torch.Tensor:
+    """Float64 feature counts of ``traj``'s ``L``-step segments, gamma = 1, after completing each episode to the
+    horizon with absorbing steps (the ``mixU_abs_g1_seg20`` estimator's counts)."""
+    return traj.to_absorbing(SETTINGS["horizon"]).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+
+
 def _prepare(traj: Any, row: dict) -> Any:
     if row["horizon_handling"] == "absorbing":
         traj = traj.to_absorbing(SETTINGS["horizon"])
@@ -662,14 +668,14 @@ def run_iterated_ppo(env: str = "hopper") -> list[dict]:
         t0 = time.perf_counter()
         data = seed_data(seed, env)
         with torch.no_grad():
-            f_hat = data["fit_demos"].to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64).mean(0)
-            F0 = data["samples"].to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+            f_hat = _segment_counts(data["fit_demos"], fm, L).mean(0)
+            F0 = _segment_counts(data["samples"], fm, L)
         actor, _ = load_policy(OUT.parent / "policies" / cfg["start"] / f"{env}_{cfg['ppo_variant']}_{seed}.pt",
                                log_prob_key=keys.SAMPLING_LOG_PROB)
         env_fn = functools.partial(envs.make, env, batch_size=[25])
         pi1 = collect_episodes(env_fn, actor, cfg["episodes"], H, seed=derive(seed, 500))
         with torch.no_grad():
-            F1 = pi1.to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+            F1 = _segment_counts(pi1, fm, L)
             r_pi1 = base(pi1.td).to(torch.float64)[pi1.lived]
         F = torch.cat([F0, F1])
         res = fit_reirl(f_hat, F, None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"], max_iter=SETTINGS["max_iter"], warn=False)
@@ -762,7 +768,7 @@ def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
         actor, _ = load_policy(path, log_prob_key=keys.SAMPLING_LOG_PROB)
         tr = collect_episodes(env_fn, actor, cfg["episodes"], H, seed=derive(seed, 500 + j - 1))
         with torch.no_grad():
-            F = tr.to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+            F = _segment_counts(tr, fm, L)
             r = base(tr.td).to(torch.float64)[tr.lived]
         ret = float((tr.td.get((keys.NEXT, keys.REWARD)).reshape(tr.mask.shape) * tr.mask).sum(-1).double().mean())
         return {"F": F, "states": r, "length": float(tr.lengths.double().mean()), "return": ret}
@@ -776,8 +782,8 @@ def run_iterated_ppo_steps(env: str = "hopper") -> list[dict]:
             return {**rec, "status": f"no sampler (pi_{missing[0]} was never trained)"}
         data = seed_data(seed, env)
         with torch.no_grad():
-            f_hat = data["fit_demos"].to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64).mean(0)
-            F0 = data["samples"].to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+            f_hat = _segment_counts(data["fit_demos"], fm, L).mean(0)
+            F0 = _segment_counts(data["samples"], fm, L)
         samplers = [sampler(seed, j) for j in range(1, k + 1)]
         if seed in step1 and abs(samplers[0]["return"] - step1[seed]["sampler1_return"]) > 1e-3 * max(1.0, abs(step1[seed]["sampler1_return"])):
             raise RuntimeError(f"seed {seed}: pi_1's episodes return {samplers[0]['return']:.3f}, step 1's record "
@@ -863,14 +869,14 @@ def run_demo_sweep(env: str = "hopper") -> list[dict]:
 
     torch.set_num_threads(1)
     cfg, row = DEMO_SWEEP, ROWS[DEMO_SWEEP["row"]]
-    H, L = SETTINGS["horizon"], row["segment"]
+    L = row["segment"]
     base = base_features(env)
     fm = AbsorbingFeatures(base)
 
     def one(seed: int) -> list[dict]:
         data = seed_data(seed, env)
         with torch.no_grad():
-            F = data["samples"].to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+            F = _segment_counts(data["samples"], fm, L)
         ref = _reference_returns(env, seed, cfg["eval_episodes"])
         ev_env = envs.make(env, batch_size=[cfg["eval_episodes"]], seed=seed + 10_000)
         out = []
@@ -935,7 +941,7 @@ def run_demo_sweep_ppo(env: str = "hopper") -> list[dict]:
 
     torch.set_num_threads(1)
     cfg, row = DEMO_SWEEP_PPO, ROWS[DEMO_SWEEP["row"]]
-    H, L = SETTINGS["horizon"], row["segment"]
+    L = row["segment"]
     base = base_features(env)
     sweep_path = OUT.parent / f"demo_sweep_{env}.json"
     sweep = json.loads(sweep_path.read_text())["records"] if sweep_path.is_file() else []
@@ -944,7 +950,7 @@ def run_demo_sweep_ppo(env: str = "hopper") -> list[dict]:
         t0 = time.perf_counter()
         data = seed_data(seed, env)
         with torch.no_grad():
-            F = data["samples"].to_absorbing(H).segments(L).feature_counts(AbsorbingFeatures(base), 1.0).to(torch.float64)
+            F = _segment_counts(data["samples"], AbsorbingFeatures(base), L)
         steps = _sweep_steps(data, cfg["num_demos"], cfg["subsample"])
         res = fit_reirl(_sweep_f_hat(steps, base, L), F, None, 0.0, l2=cfg["l2"], tol=SETTINGS["tol"],
                         max_iter=SETTINGS["max_iter"], warn=False)
@@ -1745,7 +1751,7 @@ def run_rbf_steps(env: str = "hopper", cfg: dict | None = None) -> list[dict]:
 
     def counts(traj: Any, fm: Any) -> torch.Tensor:
         with torch.no_grad():
-            return traj.to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+            return _segment_counts(traj, fm, L)
 
     def one(key: tuple[int, int]) -> dict:
         seed, k = key
@@ -2275,7 +2281,7 @@ def run_online(env: str = "hopper", cfg: dict | None = None, tag: str = "") -> l
 
         def counts(traj: Any) -> torch.Tensor:
             with torch.no_grad():
-                return traj.to_absorbing(H).segments(L).feature_counts(fm, 1.0).to(torch.float64)
+                return _segment_counts(traj, fm, L)
 
         f_hat = counts(data["fit_demos"]).mean(0)
         Fs = [counts(data["samples"])]
