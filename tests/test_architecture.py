@@ -30,9 +30,9 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("core", (
         "reirl_torch.objectives.functional", "reirl_torch.objectives.distributed",
         "reirl_torch.objectives.diagnostics", "reirl_torch.envs.model", "reirl_torch.planning",
-        "reirl_torch.policies",
+        "reirl_torch.policies", "reirl_torch.reward_metrics", "reirl_torch.reward_verdict",
     )),
-    ("data and features", ("reirl_torch.data", "reirl_torch.features", "reirl_torch.rewards")),
+    ("data and features", ("reirl_torch.data", "reirl_torch.features", "reirl_torch.rewards", "reirl_torch.controls")),
     ("envs", (
         "reirl_torch.envs", "reirl_torch.ppo.networks", "reirl_torch.ppo.transform", "reirl_torch.ppo.loop",
         "reirl_torch.ppo.evaluate",
@@ -43,7 +43,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     )),
     ("loss and fit", ("reirl_torch.objectives", "reirl_torch.fit", "reirl_torch.selection")),
     ("lightning adapters", ("reirl_torch.lightning",)),
-    ("recovery and evaluation", ("reirl_torch.ppo", "reirl_torch.evaluation")),
+    ("recovery and evaluation", ("reirl_torch.ppo", "reirl_torch.evaluation", "reirl_torch.reward_stability")),
     ("applications", ("reirl_torch.reproduce", "reirl_torch.cli", "reirl_torch")),
 ]
 LAYER_NAMES = [name for name, _ in LAYERS]
