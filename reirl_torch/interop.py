@@ -379,67 +379,181 @@ def save_minari_dataset(traj: Any, dataset_id: str, *, env: Any = None, observat
     )
 
 
+_MINARI_FORMATS = ("hdf5", "arrow", "parquet")
+
+
+def _minari_metadata(dataset_id: str) -> tuple[Path, dict[str, Any]]:
+    """The dataset's ``data`` folder and its ``metadata.json``, read as plain JSON (nothing is built from it)."""
+    import json
+
+    MissingFileError, UserError = _errors()
+    parts = dataset_id.split("/")
+    if not dataset_id or dataset_id.startswith("/") or any(p in ("", ".", "..") for p in parts):
+        raise UserError(f"Minari dataset id {dataset_id!r} is not a dataset id; write [namespace/]name-v<k>, "
+                        "e.g. minari:cartpole/expert-v0.")
+    root = Path(os.environ.get("MINARI_DATASETS_PATH") or Path.home() / ".minari" / "datasets")  # (never created here)
+    data = root / dataset_id / "data"
+    if not data.is_dir():
+        local = sorted(str(p.parent.parent.relative_to(root)) for p in root.glob("**/data/metadata.json"))
+        raise MissingFileError(
+            f"Minari dataset {dataset_id!r} is not in the local datasets folder {root} (set MINARI_DATASETS_PATH to "
+            f"another folder); local datasets: {', '.join(local) or '(none)'}. Nothing is downloaded: fetch it "
+            "yourself (minari download ...) or write one with save_minari_dataset.")
+    file = data / "metadata.json"
+    try:
+        meta = json.loads(file.read_text())
+    except (OSError, ValueError) as e:
+        raise UserError(f"Minari dataset {dataset_id!r}: {file} is not readable JSON ({type(e).__name__}: {e}); the "
+                        "dataset is corrupt: write it again.") from None
+    if not isinstance(meta, dict):
+        raise UserError(f"Minari dataset {dataset_id!r}: {file} must hold a JSON object; write the dataset again.")
+    if meta.get("data_format") not in _MINARI_FORMATS:
+        raise UserError(f"Minari dataset {dataset_id!r}: {file} gives data_format {meta.get('data_format')!r}; "
+                        f"readable formats are {list(_MINARI_FORMATS)}.")
+    return data, meta
+
+
+def _minari_space(dataset_id: str, meta: dict[str, Any], name: str) -> Any:
+    """A space stored as JSON in the metadata (Box / Discrete only), or None when the file has none. The
+    dataset's ``env_spec`` is never used: building it would import its entry point and wrappers."""
+    from gymnasium import spaces
+    from minari.serialization import deserialize_space
+
+    _, UserError = _errors()
+    if name not in meta:
+        return None
+    try:
+        space = deserialize_space(meta[name])
+    except Exception as e:  # noqa: BLE001 - any malformed entry: name it
+        raise UserError(f"Minari dataset {dataset_id!r}: metadata {name} {str(meta[name])[:80]!r} is not a "
+                        f"readable space ({type(e).__name__}: {e}).") from None
+    if not isinstance(space, (spaces.Box, spaces.Discrete)):
+        raise UserError(f"Minari dataset {dataset_id!r}: {name} is {type(space).__name__}; only flat Box and "
+                        "Discrete spaces can be read (dict or image data need a loader of their own).")
+    return space
+
+
+def _minari_actions(dataset_id: str, ep_id: Any, acts: np.ndarray, space: Any) -> Any:
+    """Actions as a tensor, checked against the stored action space: a Discrete space takes integers in
+    ``[start, start + n)`` only (a float action is refused, never truncated)."""
+    import torch
+    from gymnasium import spaces
+
+    _, UserError = _errors()
+    where = f"Minari dataset {dataset_id!r} episode {ep_id}"
+    if acts.dtype.kind not in "biuf":
+        raise UserError(f"{where}: actions of dtype {acts.dtype} are not numbers.")
+    if acts.dtype.kind == "f" and not np.isfinite(acts).all():
+        raise UserError(f"{where}: actions hold NaN/inf.")
+    discrete = isinstance(space, spaces.Discrete) or (space is None and acts.dtype.kind in "biu")
+    if not discrete:
+        return torch.as_tensor(acts, dtype=torch.float32).reshape(acts.shape[0], -1)
+    flat = acts.reshape(acts.shape[0], -1)
+    if flat.shape[1] != 1:
+        raise UserError(f"{where}: a discrete action is one integer per step, got actions of shape {acts.shape}.")
+    if acts.dtype.kind == "f" and (flat != np.round(flat)).any():
+        bad = flat[flat != np.round(flat)][0]
+        raise UserError(f"{where}: action {bad} is not an integer, but the action space is {space}; a discrete "
+                        "action is never rounded. Store integer actions, or a Box action_space for continuous ones.")
+    if space is not None:
+        lo, hi = int(space.start), int(space.start) + int(space.n)
+        outside = (flat < lo) | (flat >= hi)
+        if outside.any():
+            raise UserError(f"{where}: action {flat[outside][0]} is outside the action space {space} (integers in "
+                            f"[{lo}, {hi})); write the dataset again with valid actions.")
+    return torch.as_tensor(flat.reshape(-1).astype(np.int64))
+
+
 def load_minari_dataset(dataset_id: str, num_episodes: int | None = None) -> Any:
     """Demonstrations ``[N, T]`` (masked, padded to the longest episode) from a local Minari dataset.
 
     Keys: ``observation``, ``action`` (``int64 [N, T]`` for a ``Discrete`` space, ``float32 [N, T, a]`` for a
     ``Box``), and under ``next``: ``observation``, ``reward``, ``terminated``, ``truncated``, ``done``.
 
+    Nothing named in the dataset is built or imported: its ``metadata.json`` is read as JSON, the spaces
+    come from its stored ``observation_space`` / ``action_space`` or, when those are absent, from the stored
+    arrays (integer actions: discrete; float: continuous). Its ``env_spec`` (an entry point and wrappers
+    that ``minari.load_dataset`` would import and call) is ignored; the env you fit on checks the actions.
+
     Args:
-        dataset_id: a dataset in ``MINARI_DATASETS_PATH`` (``minari.list_local_datasets()``); the
-            ``minari:`` prefix is accepted. Never downloaded.
+        dataset_id: a dataset in ``MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``); the ``minari:``
+            prefix is accepted. Never downloaded.
         num_episodes: read only the first this many episodes (default: all).
 
     Raises:
-        ValueError: for a dataset that is not local (naming the folder searched and how to make one), an
-            empty one, or observations/actions that are not flat arrays.
+        MissingFileError: for a dataset that is not local (naming the folder searched and how to make one).
+        UserError: naming the dataset, for a corrupt ``metadata.json``, an empty dataset, an episode with no
+            step, observations/actions that are not flat arrays, or actions outside the action space.
         ImportError: without the ``minari`` package.
 
     Example:
         >>> demos = load_minari_dataset("cartpole/expert-v0")  # doctest: +SKIP
     """
-    minari = _minari()
+    _minari()
     import torch
     from gymnasium import spaces
+    from minari.dataset._storages import get_minari_storage
     from tensordict import TensorDict
 
     from reirl_torch import keys
     from reirl_torch.data import Trajectories
 
+    _, UserError = _errors()
     dataset_id = dataset_id[len(MINARI_PREFIX):] if dataset_id.startswith(MINARI_PREFIX) else dataset_id
-    local = minari.list_local_datasets()
-    if dataset_id not in local:
-        from minari.storage.datasets_root_dir import get_dataset_path
-
-        raise ValueError(
-            f"Minari dataset {dataset_id!r} is not in the local datasets folder {get_dataset_path()} (set "
-            f"MINARI_DATASETS_PATH to another folder); local datasets: {', '.join(sorted(local)) or '(none)'}. "
-            "Nothing is downloaded: fetch it yourself (minari download ...) or write one with save_minari_dataset.")
-    dataset = minari.load_dataset(dataset_id, download=False)
-    discrete = isinstance(dataset.action_space, spaces.Discrete)
+    data, meta = _minari_metadata(dataset_id)
+    obs_space = _minari_space(dataset_id, meta, "observation_space")
+    act_space = _minari_space(dataset_id, meta, "action_space")
+    total = meta.get("total_episodes")
+    if not isinstance(total, int) or isinstance(total, bool) or total < 0:
+        raise UserError(f"Minari dataset {dataset_id!r}: metadata total_episodes {total!r} is not a count.")
+    n = total if num_episodes is None else min(int(num_episodes), total)
+    raw = spaces.Discrete(1)  # a space the storage decodes as the stored array itself
+    try:
+        storage = get_minari_storage(meta["data_format"])(
+            data, obs_space or raw, act_space or raw, jpeg_encoding=bool(meta.get("jpeg_encoding", True)))
+        stored = list(storage.get_episodes(range(n)))
+    except Exception as e:  # noqa: BLE001 - a missing or corrupt data file: name the dataset
+        raise UserError(f"Minari dataset {dataset_id!r}: its episodes in {data} could not be read "
+                        f"({type(e).__name__}: {' '.join(str(e).split())[:200]}); write the dataset again.") from None
     items = []
-    for i, ep in enumerate(dataset.iterate_episodes()):
-        if num_episodes is not None and i >= num_episodes:
-            break
-        obs, acts = ep.observations, ep.actions
-        if not isinstance(obs, np.ndarray) or obs.ndim != 2 or not isinstance(acts, np.ndarray):
-            raise ValueError(f"Minari dataset {dataset_id!r} episode {ep.id}: observations must be a flat array "
-                             f"[L + 1, d] and actions an array (got {type(obs).__name__} / {type(acts).__name__}); "
-                             "dict or image observations need a feature map of their own.")
+    for ep in stored:
+        obs, acts = _stacked(ep["observations"]), _stacked(ep["actions"])
+        where = f"Minari dataset {dataset_id!r} episode {ep['id']}"
+        if not isinstance(obs, np.ndarray) or obs.ndim != 2 or not isinstance(acts, np.ndarray) or acts.ndim < 1:
+            raise UserError(f"{where}: observations must be a flat array [L + 1, d] and actions an array (got "
+                            f"{type(obs).__name__} / {type(acts).__name__}); dict or image observations need a "
+                            "feature map of their own.")
         L = acts.shape[0]
-        term = torch.as_tensor(np.asarray(ep.terminations, dtype=bool)).reshape(L, 1)
-        trunc = torch.as_tensor(np.asarray(ep.truncations, dtype=bool)).reshape(L, 1)
-        action = torch.as_tensor(acts).long().reshape(L) if discrete else torch.as_tensor(acts, dtype=torch.float32).reshape(L, -1)
+        if L < 1 or obs.shape[0] != L + 1:
+            raise UserError(f"{where}: {L} actions and {obs.shape[0]} observations; an episode needs >= 1 step and "
+                            "one more observation than actions.")
+        if obs.dtype.kind not in "biuf" or not np.isfinite(obs.astype(np.float64)).all():
+            raise UserError(f"{where}: observations must be finite numbers (dtype {obs.dtype}).")
+        steps = {}
+        for name in ("rewards", "terminations", "truncations"):
+            steps[name] = np.asarray(ep[name]).reshape(-1)
+            if steps[name].shape[0] != L:
+                raise UserError(f"{where}: {name} has {steps[name].shape[0]} entries for {L} steps.")
+        action = _minari_actions(dataset_id, ep["id"], acts, act_space)
+        term = torch.as_tensor(steps["terminations"].astype(bool)).reshape(L, 1)
+        trunc = torch.as_tensor(steps["truncations"].astype(bool)).reshape(L, 1)
         o = torch.as_tensor(obs, dtype=torch.float32)
         items.append(TensorDict({
             keys.OBSERVATION: o[:-1], keys.ACTION: action,
             keys.NEXT: TensorDict({keys.OBSERVATION: o[1:], keys.TERMINATED: term, keys.TRUNCATED: trunc,
                                    keys.DONE: term | trunc,
-                                   keys.REWARD: torch.as_tensor(np.asarray(ep.rewards), dtype=torch.float32).reshape(L, 1)}, [L]),
+                                   keys.REWARD: torch.as_tensor(steps["rewards"], dtype=torch.float32).reshape(L, 1)}, [L]),
         }, [L]))
     if not items:
-        raise ValueError(f"Minari dataset {dataset_id!r} holds no episodes.")
+        raise UserError(f"Minari dataset {dataset_id!r} holds no episodes.")
     return Trajectories.from_sequence(items, pad=True)
+
+
+def _stacked(values: Any) -> Any:
+    """An arrow column of fixed-size lists decodes as an object array of rows: stack it."""
+    if isinstance(values, np.ndarray) and values.dtype == object and values.size and isinstance(values[0], np.ndarray):
+        return np.stack(list(values))
+    return values
 
 
 def load_demonstrations_from(path: str | os.PathLike, name: str = "demos_path") -> Any:

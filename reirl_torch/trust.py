@@ -26,14 +26,18 @@ Example:
 from __future__ import annotations
 
 import contextlib
+import importlib
+import importlib.abc
+import importlib.util
 import os
+import sys
 from collections.abc import Iterable, Iterator
 from typing import Any
 
 __all__ = [
     "TRUST_FLAG", "TRUSTED_ENV_VAR", "DEFAULT_TRUSTED_MODULES", "LIGHTNING_ALLOWED", "trusted_modules",
     "split_trust_values", "pop_trust_args", "trust_hint", "is_trusted", "check_class_paths", "collect_class_paths",
-    "check_fit_class_paths", "parser_guard", "trusting",
+    "check_fit_class_paths", "parser_guard", "trusting", "import_trusted",
 ]
 
 TRUST_FLAG = "--trust"
@@ -91,11 +95,38 @@ def trusting(modules: Iterable[str]) -> Iterator[tuple[str, ...]]:
     """Within the block, :func:`trusted_modules` includes ``modules`` (what ``--trust`` gave a command)."""
     added = [m for m in modules if m not in _session]
     _session.extend(added)
+    _install_local_finder()
     try:
         yield trusted_modules()
     finally:
         for m in added:
             _session.remove(m)
+
+
+class _WorkingFolderFinder(importlib.abc.MetaPathFinder):
+    """Finds a trusted top-level module in the working folder (``my_features.py`` or ``my_features/``) when
+    nothing on ``sys.path`` has it. Only names in :func:`trusted_modules` are served, so no other file of the
+    folder becomes importable, and an installed module of the same name still wins (this finder runs last)."""
+
+    def find_spec(self, fullname: str, path: Any = None, target: Any = None) -> Any:
+        if "." in fullname or fullname in DEFAULT_TRUSTED_MODULES:
+            return None
+        if fullname not in {t.split(".")[0] for t in trusted_modules()}:
+            return None
+        folder = os.getcwd()
+        package = os.path.join(folder, fullname, "__init__.py")
+        if os.path.isfile(package):
+            return importlib.util.spec_from_file_location(fullname, package,
+                                                          submodule_search_locations=[os.path.dirname(package)])
+        module = os.path.join(folder, fullname + ".py")
+        if os.path.isfile(module):
+            return importlib.util.spec_from_file_location(fullname, module)
+        return None
+
+
+def _install_local_finder() -> None:
+    if not any(isinstance(f, _WorkingFolderFinder) for f in sys.meta_path):
+        sys.meta_path.append(_WorkingFolderFinder())
 
 
 def pop_trust_args(argv: list[str]) -> tuple[list[str], list[str]]:
@@ -149,6 +180,55 @@ def check_class_paths(paths: Iterable[Any], trusted: Iterable[str], where: str) 
                 f"{where} names {path!r} from module {module!r}, outside the trusted modules {list(trusted)}; "
                 f"nothing was imported. {trust_hint(module)[0].upper()}{trust_hint(module)[1:]}."
             )
+
+
+def import_trusted(path: str, trusted: Iterable[str], where: str) -> Any:
+    """The object ``path`` (``"module.Class"``) names, imported only when it is trusted by its *home*.
+
+    The dotted path must lie under a trusted module (checked before anything is imported), walk from a
+    module to its attribute without passing through another module (``reirl_torch.trust.os.system`` is
+    refused), and the object's own ``__module__`` must be trusted: a trusted module that re-exports a
+    class of another package (``from torchrl.envs import StepCounter``) does not make that class trusted.
+
+    Raises:
+        ValueError: naming the path, the module it really comes from and ``--trust``.
+
+    Example:
+        >>> import_trusted("reirl_torch.policies.UniformPolicy", ("reirl_torch",), "example").__name__
+        'UniformPolicy'
+    """
+    trusted = tuple(trusted)
+    check_class_paths([path], trusted, where)
+    parts = path.split(".")
+    module = None
+    for k in range(len(parts) - 1, 0, -1):
+        name = ".".join(parts[:k])
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as e:
+            if e.name is not None and (name == e.name or name.startswith(e.name + ".")):
+                continue  # not a module: the attribute walk starts higher up
+            raise ValueError(f"{where}: {path!r}: module {name!r} cannot be imported ({e}).") from None
+        break
+    if module is None:
+        raise ValueError(f"{where}: {path!r} names no importable module; give 'module.Class'.")
+    obj: Any = module
+    for i, attr in enumerate(parts[k:], start=k):
+        if not hasattr(obj, attr):
+            raise ValueError(f"{where}: {path!r}: {'.'.join(parts[:i])} has no attribute {attr!r}.")
+        obj = getattr(obj, attr)
+        if isinstance(obj, type(sys)):
+            raise ValueError(f"{where} reaches module {obj.__name__!r} through {path!r}: a class path names a class "
+                             f"defined in a trusted module, not an attribute of a module it imports; nothing was built.")
+    home = getattr(obj, "__module__", None)
+    qualname = getattr(obj, "__qualname__", parts[-1])
+    if not isinstance(home, str) or not is_trusted(f"{home}.{qualname}", trusted):
+        shown = home if isinstance(home, str) else "no module"
+        raise ValueError(
+            f"{where} names {path!r}, which is defined in {shown!r}, outside the trusted modules {list(trusted)} "
+            f"(a trusted module that imports it does not make it trusted); nothing was built. "
+            f"{trust_hint(shown)[0].upper()}{trust_hint(shown)[1:]}.")
+    return obj
 
 
 def collect_class_paths(obj: Any, _seen: set | None = None) -> list[str]:
@@ -352,9 +432,24 @@ def _plain_names(value: Any) -> list[str]:
 
 def _check(paths: list[Any], allowed: tuple[str, ...], shown: tuple[str, ...], where: str) -> None:
     for path in paths:
-        if isinstance(path, str) and (is_trusted(path, allowed) or path.isidentifier()):
+        if isinstance(path, str) and path.isidentifier():
             continue  # (a bare class name is resolved by the parser among already imported subclasses)
+        if isinstance(path, str) and is_trusted(path, allowed):
+            _check_home(path, allowed, where)
+            continue
         check_class_paths([path], shown, where)
+
+
+def _check_home(path: str, allowed: tuple[str, ...], where: str) -> None:
+    """A path under a trusted module is followed to the object's own module (:func:`import_trusted`: only
+    trusted modules are imported). A path that does not resolve is left to the parser, which reports it."""
+    try:
+        import_trusted(path, allowed, where)
+    except ValueError as e:
+        if "outside the trusted modules" in str(e) or "reaches module" in str(e):
+            raise
+    except Exception:  # noqa: BLE001 - a trusted module that fails to import: the parser says so
+        pass
 
 
 @contextlib.contextmanager

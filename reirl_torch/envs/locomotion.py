@@ -119,8 +119,12 @@ class GymnasiumBatchEnv(EnvBase):
 
         import gymnasium as gym
 
-        from reirl_torch.validation import check_model_scale
+        from reirl_torch.validation import check_gym_id, check_model_scale
 
+        if not isinstance(env_id, str):
+            raise TypeError(f"GymnasiumBatchEnv: env_id must be a gymnasium id string (e.g. 'Hopper-v5'), got {env_id!r}.")
+        # an id of the 'module:Id' form imports its module: trusted modules only, checked before gymnasium runs
+        check_gym_id(env_id, where="GymnasiumBatchEnv")
         model_scale = check_model_scale(model_scale, f"GymnasiumBatchEnv({env_id!r}): model_scale")
 
         if isinstance(batch_size, int):

@@ -20,7 +20,6 @@ Example:
 
 from __future__ import annotations
 
-import importlib
 from typing import Any
 
 from reirl_torch import keys
@@ -115,12 +114,9 @@ def build_feature_map(spec: str | dict, model: TabularModel | None = None, trust
         raise ValueError(f"feature spec must be a string or a dict with 'class_path', got {spec!r}.")
     check_trusted(feature_class_paths(spec), trusted_modules)
     path = spec["class_path"]
-    module_name, _, cls_name = path.rpartition(".")
-    try:
-        mod = importlib.import_module(module_name)
-    except ImportError as e:
-        raise ValueError(f"feature class_path {path!r}: module {module_name!r} cannot be imported ({e}); is its package installed?") from e
-    cls = getattr(mod, cls_name, None)
+    from reirl_torch.trust import import_trusted
+
+    cls = import_trusted(path, _trusted(trusted_modules), "feature class_path")  # the class's own module is trusted
     if not (isinstance(cls, type) and issubclass(cls, FeatureMap)):
         raise ValueError(f"feature class_path {path!r} does not name a FeatureMap subclass.")
     kwargs = {}
@@ -152,7 +148,7 @@ def build_component(spec: dict, role: str = "component") -> Any:
     """
     import torch
 
-    from reirl_torch.trust import check_class_paths, collect_class_paths, trusted_modules
+    from reirl_torch.trust import check_class_paths, collect_class_paths, import_trusted, trusted_modules
 
     if not isinstance(spec, dict) or "class_path" not in spec or set(spec) - {"class_path", "init_args"}:
         raise ValueError(f"{role} spec must be a dict with 'class_path' (and 'init_args') only, got {spec!r}.")
@@ -162,11 +158,7 @@ def build_component(spec: dict, role: str = "component") -> Any:
     path = spec["class_path"]
     # the class and any class path nested in its arguments: trusted modules only, checked before any import
     check_class_paths([path, *collect_class_paths(init_args)], trusted_modules(), where=role)
-    module_name, _, cls_name = path.rpartition(".")
-    try:
-        cls = getattr(importlib.import_module(module_name), cls_name, None)
-    except ImportError as e:
-        raise ValueError(f"{role} class_path {path!r}: module {module_name!r} cannot be imported ({e}).") from None
+    cls = import_trusted(path, trusted_modules(), role)  # the class's own module is trusted, not just the path
     if not (isinstance(cls, type) and issubclass(cls, torch.nn.Module)):  # never a function (it would be called)
         raise ValueError(
             f"{role} class_path {path!r} must name a torch.nn.Module class (a policy / baseline module, e.g. "
