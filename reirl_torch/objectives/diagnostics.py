@@ -45,12 +45,17 @@ from reirl_torch.objectives.functional import (
 )
 
 __all__ = ["RESIDUAL_TOL", "FitDiagnostics", "fit_diagnostics", "hull_meets_epsilon_box", "hull_relative_interior_margin",
-           "INTERIOR_TOL", "HULL_LP_TIME_LIMIT", "FIT_STATUSES"]
+           "INTERIOR_TOL", "HULL_LP_TIME_LIMIT", "FIT_STATUSES", "TILTED_ESS_FLOOR"]
 
 RESIDUAL_TOL = 1e-6
 """Default tolerance on the relative Eq. (7) residual (``optimality_residual / count_scale``): a fit is
 ``converged`` when its residual is at most this. 1e-6 of the counts' unit is far below any sampling
 error of ``f_hat`` (which is ``O(1/sqrt(n))`` of it) and reachable in float64 by L-BFGS/FISTA."""
+
+TILTED_ESS_FLOOR = 0.05
+"""A trusted fit whose tilted ESS is below this fraction of N gets the verdict ``"ok, low ESS"``
+(:meth:`FitDiagnostics.verdict`). The same 5% as ``REIRLModule``'s training-time ESS report: below it, the
+fitted distribution's expectations and ln Z rest on a handful of the N trajectories (an ESS of 1: on one)."""
 
 FIT_STATUSES = ("ok", "unbounded", "unattained", "unconverged")
 """``FitDiagnostics.status``: a record whose status is not ``"ok"`` is a failed fit, not a result."""
@@ -125,13 +130,40 @@ class FitDiagnostics:
                 "it less), or drop the feature."
             )
         if self.status == "unconverged":
+            fix = ("use optimizer='lbfgs' (fixed features) or optimizer='bilevel' (a learnable feature map such as "
+                   "MLPFeatures), which solve theta exactly at every step; raise the iteration cap (max_iter / "
+                   "trainer.max_epochs); or use optimizer='proximal' when epsilon > 0")
+            if self.attained is not True:  # l2 > 0 makes the maximum attained: advise it only where it is not
+                fix += "; or add l2 > 0 when the optimum is at infinity (f_hat on the boundary of the sampled hull)"
             return (
                 f"the RE-IRL fit did not converge: its Eq. (7) optimality residual is {self.optimality_residual:.3g} "
                 f"of the counts' unit, above the tolerance {self.tolerance:g}, so theta is not the maximizer of the "
-                "dual. Raise the iteration cap (max_iter / max_epochs), use optimizer='proximal' when epsilon > 0, "
-                "or add l2 > 0 when the optimum is at infinity (f_hat on the boundary of the sampled hull)."
+                f"dual. To fix it, {fix}."
             )
         return None
+
+    def low_ess(self, floor: float = TILTED_ESS_FLOOR) -> bool:
+        """Whether the fitted distribution rests on few samples: ``tilted_ess < floor * num_samples``."""
+        return self.tilted_ess < floor * self.num_samples
+
+    def verdict(self, floor: float = TILTED_ESS_FLOOR) -> str:
+        """One word for the whole fit: :attr:`status`, or ``"ok, low ESS"`` for a trusted fit whose
+        :meth:`low_ess` holds (theta is the dual's maximizer on these samples, but ln Z rests on a few).
+
+        Example:
+            >>> F = torch.eye(2, dtype=torch.float64)
+            >>> fe = torch.tensor([0.982, 0.018], dtype=torch.float64)   # f_hat near one sample
+            >>> d = fit_diagnostics(torch.log(fe) - torch.log(fe).mean(), fe, F)
+            >>> d.status, round(d.tilted_ess, 2), d.verdict(floor=0.6)
+            ('ok', 1.04, 'ok, low ESS')
+        """
+        return "ok, low ESS" if self.status == "ok" and self.low_ess(floor) else self.status
+
+    def low_ess_advice(self, floor: float = TILTED_ESS_FLOOR) -> str:
+        """What a low tilted ESS means and what to change (for the verdict line)."""
+        return (f"tilted ESS {self.tilted_ess:.1f} < {100 * floor:g}% of N = {self.num_samples}: ln Z(theta) rests on "
+                "a few trajectories; sample more, sample closer to the expert (data.resample_every), shorten the "
+                "horizon, or raise l2")
 
 
 HULL_LP_TIME_LIMIT = 30.0
