@@ -77,6 +77,8 @@ def split_trust_values(values: Iterable[str] | str | None, name: str = TRUST_FLA
                 raise ValueError(f"{name} {t!r}: jsonargparse decides what is trusted and cannot be trusted itself.")
             if t not in out:
                 out.append(t)
+    if name in (TRUST_FLAG, TRUSTED_ENV_VAR):  # trusted on a command line: importable from the working folder
+        _serve_from_working_folder(out)
     return out
 
 
@@ -95,7 +97,7 @@ def trusting(modules: Iterable[str]) -> Iterator[tuple[str, ...]]:
     """Within the block, :func:`trusted_modules` includes ``modules`` (what ``--trust`` gave a command)."""
     added = [m for m in modules if m not in _session]
     _session.extend(added)
-    _install_local_finder()
+    _serve_from_working_folder(added)
     try:
         yield trusted_modules()
     finally:
@@ -103,15 +105,17 @@ def trusting(modules: Iterable[str]) -> Iterator[tuple[str, ...]]:
             _session.remove(m)
 
 
+_local_names: set[str] = set()  # top-level modules trusted on the command line (see _WorkingFolderFinder)
+
+
 class _WorkingFolderFinder(importlib.abc.MetaPathFinder):
-    """Finds a trusted top-level module in the working folder (``my_features.py`` or ``my_features/``) when
-    nothing on ``sys.path`` has it. Only names in :func:`trusted_modules` are served, so no other file of the
-    folder becomes importable, and an installed module of the same name still wins (this finder runs last)."""
+    """Finds a module trusted on the command line (``--trust my_features``) in the working folder
+    (``my_features.py`` or ``my_features/__init__.py``) when nothing on ``sys.path`` has it. Only those names are
+    served, so no other file of the folder becomes importable, and an installed module of the same name still
+    wins (this finder runs after the usual ones)."""
 
     def find_spec(self, fullname: str, path: Any = None, target: Any = None) -> Any:
-        if "." in fullname or fullname in DEFAULT_TRUSTED_MODULES:
-            return None
-        if fullname not in {t.split(".")[0] for t in trusted_modules()}:
+        if "." in fullname or fullname not in _local_names:
             return None
         folder = os.getcwd()
         package = os.path.join(folder, fullname, "__init__.py")
@@ -124,7 +128,8 @@ class _WorkingFolderFinder(importlib.abc.MetaPathFinder):
         return None
 
 
-def _install_local_finder() -> None:
+def _serve_from_working_folder(modules: Iterable[str]) -> None:
+    _local_names.update(m.split(".")[0] for m in modules if m.split(".")[0] not in DEFAULT_TRUSTED_MODULES)
     if not any(isinstance(f, _WorkingFolderFinder) for f in sys.meta_path):
         sys.meta_path.append(_WorkingFolderFinder())
 
