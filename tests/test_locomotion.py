@@ -176,47 +176,6 @@ def test_hopper_recipe_then_reirl_recover(tmp_path):
     assert (out / "policy.pt").is_file() and summary["frames"] >= 256  # whole PPO batches (the preset's 2048)
 
 
-@pytest.mark.slow
-def test_reproduce_locomotion_quick_runs_every_method(tmp_path):
-    """`reirl reproduce locomotion --quick`: every row's path at a few thousand frames (no performance claim)."""
-    import json
-
-    from reirl_torch.cli import main as cli_main
-
-    assert cli_main(["reproduce", "locomotion", "--quick", "--out", str(tmp_path)]) == 0
-    data = json.loads((tmp_path / "results.json").read_text())
-    assert sorted(r["method"] for r in data["records"]) == ["bc", "gail", "reirl"]
-    reirl = next(r for r in data["records"] if r["method"] == "reirl")
-    assert reirl["fit"]["rounds"] == 2 and len(reirl["fit"]["round_weight_mass"]) == 3
-    assert reirl["env_steps"] >= reirl["fit"]["fit_env_steps"] and (tmp_path / "locomotion.png").is_file()
-
-
-def test_reproduce_locomotion_refuses_unknown_methods(tmp_path):
-    from reirl_torch.reproduce.locomotion import reproduce_locomotion
-
-    with pytest.raises(ValueError, match="unknown methods.*airl"):
-        reproduce_locomotion(methods=("airl",), out=tmp_path)
-
-
-@pytest.mark.slow
-def test_reirl_fit_with_the_bc_policy_as_baseline(tmp_path):
-    """settings reirl.baseline='bc': U = pi_0 = the BC actor (baseline: sampling); round 0 has the BC episodes."""
-    from reirl_torch.ppo import build_actor_critic, save_policy
-    from reirl_torch.reproduce import control, locomotion
-
-    demos = control.load_demos("hopper", 2, seed=0)
-    demos.save(tmp_path / "demos.pt")
-    actor, _ = build_actor_critic(envs.make("hopper", batch_size=[1]))
-    save_policy(tmp_path / "bc.pt", actor, actor.policy_config)
-    settings = {**locomotion.QUICK, "reirl": {**locomotion.QUICK["reirl"], "baseline": "bc", "num_samples": 3}}
-    with pytest.raises(ValueError, match="needs init_policy"):
-        locomotion.reirl_fit("hopper", tmp_path / "demos.pt", seed=0, settings=settings)
-    _, dm, info = locomotion.reirl_fit("hopper", tmp_path / "demos.pt", seed=0, init_policy=tmp_path / "bc.pt",
-                                       root=tmp_path, settings=settings)
-    assert info["round_sizes"] == [3, 4, 4] and dm.baseline_spec == "sampling"
-    assert all(np.isfinite(info["round_mean_log_weight"]))
-
-
 def test_model_scale_changes_only_the_named_entries_and_the_dynamics():
     import mujoco
 

@@ -19,7 +19,7 @@ REPRODUCE_OPTIONS: dict[str, set[str]] = {
     "gridworld": _TABULAR_OPTIONS,
     "ball_in_cup": {"seeds", "samples", "seed", "out", "quick"},
     "control": {"seeds", "seed", "out", "quick", "methods"},
-    "locomotion": {"seeds", "seed", "out", "quick", "methods", "from_scratch"},
+    "locomotion": {"seeds", "seed", "out", "quick", "methods"},
 }
 """The options each benchmark of ``reirl reproduce`` uses; any other given option is an error."""
 
@@ -90,19 +90,11 @@ def _run_reproduction(a: argparse.Namespace, out: Path, samples) -> None:
         if records:  # the records of every (task, method, seed) the run holds
             print(format_normalized_summary(records, "control"))
     elif a.benchmark == "locomotion":
-        from reirl_torch.reproduce.locomotion import (
-            CONTROL_METHODS, LOCOMOTION_METHODS, QUICK, TUNED_METHODS, reproduce_locomotion)
+        from reirl_torch.reproduce.locomotion import METHODS as LOCOMOTION_METHODS, reproduce_locomotion
 
-        methods = (_methods(a.methods, LOCOMOTION_METHODS + CONTROL_METHODS + TUNED_METHODS, "locomotion") if a.methods
-                   else LOCOMOTION_METHODS)
-        settings = dict(QUICK) if a.quick else None
-        if a.from_scratch:
-            settings = {**(settings or {}), "warm_start": None}
-        with _lightning_silenced():
-            records = reproduce_locomotion(seeds=a.seeds or (1 if a.quick else 5), seed=a.seed, out=out,
-                                           methods=methods, settings=settings)
-        if records:  # the records of every (task, method, seed) the run holds
-            print(format_normalized_summary(records, "locomotion"))
+        methods = _methods(a.methods, LOCOMOTION_METHODS, "locomotion") if a.methods else LOCOMOTION_METHODS
+        with _lightning_silenced():  # prints its table (IQM with 95 % intervals per env and method)
+            reproduce_locomotion(seeds=a.seeds, seed=a.seed, out=out, methods=methods, quick=a.quick)
     elif a.benchmark == "ball_in_cup":
         from reirl_torch.reproduce.ball_in_cup import reproduce_ball_in_cup
 

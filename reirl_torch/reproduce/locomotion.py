@@ -1,415 +1,390 @@
-"""MuJoCo locomotion against the field: Hopper-v5, RE-IRL + PPO next to GAIL and BC.
+"""MuJoCo locomotion: one declared protocol for RE-IRL, its no-fit controls and its baselines (``reirl reproduce locomotion``).
 
-The task is registered into :data:`reirl_torch.reproduce.control.TASKS` (``"hopper"``), so the expert,
-demonstrations, references, records, summary and figure are the control harness's
-(:mod:`reirl_torch.reproduce.control`); only the RE-IRL row differs: an MLP reward fitted by Lightning
-with adaptive PPO rounds weighted as a mixture, as ``recipes/hopper.yaml``.
+Every method is one record per (env, method, seed), run by the shared harness
+(:func:`reirl_torch.reproduce.harness.run_grid`: resumable ``results.json``, seeds from the key alone), and is
+judged by one number: the normalized true return of its final policy, 0 = the uniform policy, 1 = the shipped
+expert, on evaluation episodes seeded apart from training. The table is the IQM over seeds with a 95 %
+stratified-bootstrap interval (:func:`reirl_torch.reproduce.harness.iqm_interval`); the figure draws it as bars.
 
-Protocol (declared before any run; :data:`HOPPER` holds the numbers):
+The protocol (:data:`PROTOCOL`, declared before its runs; every entry's reason is beside it):
 
-* **Expert**: PPO on the true reward, 1M frames (``RECOVERY_PRESETS["hopper"]``, seed 0), shipped as
-  ``reirl_torch/data/hopper_expert.pt``; 20 deterministic demonstrations in ``hopper_demos.pt``.
-* **Per seed**: 10 of the 20 demonstrations, drawn by the seed (:func:`~reirl_torch.reproduce.control.load_demos`).
-* **Budget**: ``budget`` env steps per PPO-based run (RE-IRL counts every step it takes: its uniform
-  samples, its rounds' PPO and samples, and the final PPO); BC takes none.
-* **Warm start** (both PPO methods alike): the seed's BC actor (the BC row), so that the comparison asks
-  what each reward adds to BC within the budget.
-* **RE-IRL**: ``REIRLModule`` with ``MLPFeatures`` on ``("next", "observation")`` (sigmoid outputs),
-  Adam, ``l2`` on theta, weight decay on the MLP; ``REIRLDataModule`` with ``num_samples`` uniform
-  episodes (pi = U, weights 1) and a PPO round every ``resample_every`` epochs (``resample_size``
-  episodes each, ``round_frames`` PPO frames, warm-started from the previous round, the first from BC),
-  weighted as the mixture ``ln U - ln sum_m (N_m/N) pi_m``; then PPO on the fitted reward (scale-only
-  standardization: Hopper terminates) from the last round's actor for the rest of the budget.
-* **GAIL**: ``reirl_torch.baselines.gail`` (TorchRL ``GAILLoss`` + the same PPO), the whole budget.
-* **From scratch** (``settings={"warm_start": None}``; rows ``reirl_scratch``, ``gail_scratch``,
-  ``ppo_true_scratch``; declared before their runs with 3 seeds for compute, seeds 3-4 added when compute
-  allowed, after seeds 0-2 had been seen; every seed run is reported): the same rows from a fresh actor
-  (RE-IRL's rounds too), the same budget. The warm-started rows ask what a reward adds to BC; these ask
-  whether it can teach PPO at all within the budget, with ``ppo_true_scratch`` as the budget's ceiling.
-* **Evaluation**: 10 deterministic episodes of the true reward, every ``budget / 8`` PPO frames and at
-  the end, on an evaluation env seeded apart from training.
+* **envs**: Hopper-v5 and HalfCheetah-v5 (``reirl_torch.envs.locomotion``). Walker2d-v5 is not in it: there is no
+  expert for it yet.
+* **estimator variants** (:data:`VARIANTS`): section 4.3's dual on 20-step segments of episodes completed to the
+  1000-step horizon by an absorbing state, counted undiscounted, with U = the samplers' mixture (every weight 1),
+  l2 = 1; one variant per reward class (``linear``, ``rbf``: :mod:`reirl_torch.reproduce.locomotion_estimator`).
+  The fitted reward is frozen and a fresh PPO learns on it.
+* **controls** (:data:`CONTROLS`): rewards that need no fit, through the same PPO, seeds and budget.
+* **baselines** (:data:`BASELINES`): BC on the fit demonstrations; GAIL with the same PPO and budget.
+* **budget**: every env step a method takes counts, its samplers' included; BC takes none.
 
 Example:
-    >>> from reirl_torch.reproduce.control import TASKS
-    >>> TASKS["hopper"]["env"], TASKS["hopper"]["budget"]
-    ('hopper', 250000)
+    >>> sorted(VARIANTS), CONTROLS[:2], BASELINES
+    (['reirl_linear', 'reirl_rbf'], ('no_fit', 'survival'), ('bc', 'gail'))
+    >>> check_methods(["reirl_linear", "gail"])
+    ('reirl_linear', 'gail')
 """
 
 from __future__ import annotations
 
+import copy
+import functools
 import json
-import math
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Sequence
 
 import torch
 
-from reirl_torch import envs, keys
-from reirl_torch.reproduce import control, harness
+from reirl_torch import envs
+from reirl_torch.reproduce import harness
+from reirl_torch.reproduce import locomotion_estimator as est
 
-__all__ = ["HOPPER", "QUICK", "LOCOMOTION_METHODS", "CONTROL_METHODS", "TUNED_METHODS", "SurvivalReward", "TrueReward", "row_name", "task_settings", "make_bc_policy", "reirl_fit", "ess_calibration", "run_one", "reproduce_locomotion", "load_records"]
+__all__ = ["PROTOCOL", "QUICK", "VARIANTS", "CONTROLS", "BASELINES", "METHODS", "protocol_settings", "methods_for", "check_methods", "run_seeds", "run_one", "summarize", "format_table", "plot",
+           "reproduce_locomotion", "make_bc_policy"]
 
-LOCOMOTION_METHODS = ("reirl", "gail", "bc")
-CONTROL_METHODS = ("ppo_alive", "ppo_true", "ppo_true_scaled")
-"""Control rows (not imitation methods; ``methods=CONTROL_METHODS``), the same BC warm start, PPO and budget:
+VARIANTS: dict[str, dict[str, Any]] = {
+    # linear: the reward class in which every fit is convex and its boundedness / attainment certifiable
+    "reirl_linear": {"features": "linear"},
+    # rbf: bounded features (a linear reward grows without bound off the data; Gaussian bases tend to the constant)
+    "reirl_rbf": {"features": "rbf"},
+}
+CONTROLS: tuple[str, ...] = ("no_fit", "survival", "progress", "random_theta", "true")
+"""The no-fit controls of :mod:`reirl_torch.controls`; an env runs those that apply to it
+(:func:`reirl_torch.controls.controls_for`: no ``survival`` on HalfCheetah, which never ends early)."""
+BASELINES: tuple[str, ...] = ("bc", "gail")
+METHODS: tuple[str, ...] = (*VARIANTS, *CONTROLS, *BASELINES)
 
-* ``ppo_alive``: PPO on a constant reward of 1 per step (:class:`SurvivalReward`). Hopper terminates when it
-  falls, so any positive reward is a survival bonus; a learned reward that only matches this row adds
-  nothing beyond "do not fall" to the warm start.
-* ``ppo_true``: PPO on the env's true reward: what the budget and the warm start allow with the right reward.
-* ``ppo_true_scaled``: the true reward through the learned-reward path (:class:`TrueReward`), so it gets the
-  same scale-only standardization as the learned rewards (``ppo_true`` trains on the raw reward, ~3.5 per
-  step for the expert, as the expert's own PPO did). Added after ``ppo_true``'s runs, as a diagnostic of
-  whether its collapse from the BC start is the reward's scale.
-"""
-TUNED_METHODS = ("gail_tuned",)
-"""Baseline rows with tuned settings (``methods=TUNED_METHODS``), declared before their runs:
-
-* ``gail_tuned``: GAIL with :data:`HOPPER` ``["gail_tuned"]``: 10 discriminator updates per PPO batch
-  instead of 1 (one update per 2048 frames leaves the discriminator ~120 updates in a 250k-step run; an
-  earlier measurement with 10 per batch raised one from-scratch seed from 0.28 to 0.39, still rising) and
-  the gradient penalty of WGAN-GP at its published weight lambda = 10, which keeps the discriminator's
-  reward smooth when it is updated that often. Same PPO, warm start and budget as ``gail``.
-"""
-CONTROL_FILE = "control_results.json"
-PLOT_LABELS = {"reirl": "RE-IRL + PPO (MLP reward, PPO rounds)", "reirl_scratch": "RE-IRL + PPO (MLP reward, PPO rounds), from scratch"}
-"""This harness's figure labels where they differ from :data:`reirl_torch.reproduce.control.PLOT_LABELS`."""
-
-
-class SurvivalReward(torch.nn.Module):
-    """The reward 1 on every step (``reward(step_td) -> ones[*batch]``): the ``ppo_alive`` control row.
-
-    Example:
-        >>> from tensordict import TensorDict
-        >>> SurvivalReward().reward(TensorDict({}, batch_size=[2, 3])).tolist()
-        [[1.0, 1.0, 1.0], [1.0, 1.0, 1.0]]
-    """
-
-    def reward(self, step_td: Any) -> torch.Tensor:
-        return torch.ones(step_td.batch_size)
-IMITATION_FILE = "imitation_results.json"
-
-HOPPER: dict[str, Any] = {
-    "env": "hopper",
-    "num_demos": 10,
+PROTOCOL: dict[str, Any] = {
+    # the envs with a shipped expert and 20 demonstrations; Walker2d-v5 waits for an expert
+    "envs": ["hopper", "halfcheetah"],
+    # IQM with a 95 % interval needs at least 3 runs per cell
+    "seeds": 3,
+    # the standard MuJoCo PPO budget, counted for every method with every sampler step included
+    "budget": 1_000_000,
+    # deterministic episodes of the true reward per evaluation, and evaluations per run (the curve's points)
     "eval_episodes": 10,
-    "bc_epochs": 200,
-    "budget": 250_000,
-    "warm_start": "bc",
-    "ppo_frames": 250_000,  # the control harness's name for the PPO budget (GAIL / the final RE-IRL PPO)
-    "gamma_counts": 0.99,
-    "features": {
-        "class_path": "reirl_torch.features.MLPFeatures",
-        "init_args": {"in_keys": [["next", "observation"]], "in_dims": [11], "num_features": 16, "hidden": [64]},
+    "evaluations": 10,
+    "data": {
+        # 10 of the 20 demonstrations per seed give f_hat and train BC and GAIL; the other 10 touch nothing
+        "num_demos_fit": 10,
+        # the envs' own horizon: the absorbing state completes shorter episodes to it
+        "horizon": 1000,
+        # uniform episodes (U itself; on Hopper ~22 steps each): the samples of a falling policy
+        "uniform_episodes": 100,
+        # noisy copies of the seed's BC actor, near-expert (0.1) to near-random (1.0): the samples' spread
+        "bc_sigmas": [0.1, 0.3, 1.0],
+        "bc_episodes": 25,
+        # BC epochs over the fit demonstrations (the BC row and the samplers' mean)
+        "bc_epochs": 200,
     },
-    "gail_tuned": {"disc_steps": 10, "grad_penalty": 10.0},
-    "reirl": {
-        "optimizer": "adam", "lr": 0.01, "l2": 1.0, "weight_decay": 1e-4,
-        "num_samples": 100, "resample_every": 40, "resample_size": 8, "rounds": 3, "round_frames": 25_000,
+    "estimator": {
+        "horizon": 1000,
+        # 20-step segments keep the tilted ESS a sizeable share of N where whole episodes give ~1
+        "segment_length": 20,
+        # the library's default prior: on Hopper the l2 = 0 maximum is not attained (f_hat on the hull's boundary)
+        "l2": 1.0,
+        # the fit-trust residual tolerance and L-BFGS's iteration cap
+        "tol": 1e-6,
+        "max_iter": 5000,
+        # Gaussian bases of the rbf class: about five times the linear map's features, not tuned
+        "rbf_centers": 64,
     },
+    # GAIL tuned before its runs: 10 discriminator updates per PPO batch (one is too few to keep up with PPO) and
+    # WGAN-GP's gradient penalty at its published lambda = 10
+    "gail": {"disc_steps": 10, "grad_penalty": 10.0},
+    # PPO: reirl_torch.ppo.RECOVERY_PRESETS[env] for every method (these entries override it; none in the protocol)
+    "ppo": {},
 }
-control.TASKS.setdefault("hopper", HOPPER)
-control.PINNED_PPO.setdefault("hopper", {"obs_norm": "first_batch", "reward_norm": "none", "loss_critic_type": "smooth_l1"})
-"""The reproduction's records (and the shipped expert) were made before Hopper's preset took
-:data:`reirl_torch.ppo.recover.MUJOCO_NORMALIZATION`: it keeps train_ppo's defaults for these three."""
-
 QUICK: dict[str, Any] = {
-    "budget": 8192, "eval_episodes": 2, "bc_epochs": 5,
-    "reirl": {"num_samples": 20, "resample_every": 5, "rounds": 2, "round_frames": 2048, "resample_size": 4},
+    "seeds": 1, "budget": 8192, "eval_episodes": 2, "evaluations": 1,
+    "data": {"uniform_episodes": 2, "bc_sigmas": [0.3], "bc_episodes": 2, "bc_epochs": 5},
+    "estimator": {"max_iter": 500, "rbf_centers": 8},
+    "gail": {"disc_steps": 2},
+    "ppo": {"frames_per_batch": 1024, "num_epochs": 2, "minibatch_size": 256},
 }
-"""A smoke run's settings (``reirl reproduce locomotion --quick``): it runs every path, it measures nothing."""
+"""``--quick``: every path of the protocol at a few thousand env steps per run (a smoke run: it measures nothing)."""
 
 
-class TrueReward(torch.nn.Module):
-    """The env's own reward read back from the step (``("next", keys.TRUE_REWARD)``), as a learned reward would be.
-
-    Through :class:`~reirl_torch.ppo.LearnedRewardTransform` it gets the learned rewards' standardization:
-    the ``ppo_true_scaled`` control row.
-    """
-
-    def reward(self, step_td: Any) -> torch.Tensor:
-        return step_td.get((keys.NEXT, keys.TRUE_REWARD)).squeeze(-1)
-
-
-def row_name(method: str, warm_start: str | None) -> str:
-    """The record's method name: a PPO row without the BC warm start is another row, ``<method>_scratch``.
+def protocol_settings(quick: bool = False, overrides: dict | None = None) -> dict[str, Any]:
+    """:data:`PROTOCOL`, with :data:`QUICK` merged in for ``quick`` and then ``overrides`` (blocks one level deep).
 
     Example:
-        >>> row_name("reirl", "bc"), row_name("reirl", None), row_name("bc", None)
-        ('reirl', 'reirl_scratch', 'bc')
+        >>> protocol_settings(quick=True)["data"]["num_demos_fit"], protocol_settings(quick=True)["budget"]
+        (10, 8192)
     """
-    return method if warm_start == "bc" or method == "bc" else f"{method}_scratch"
-
-
-def task_settings(task: str, settings: dict | None = None) -> dict:
-    """``TASKS[task]`` with ``settings`` merged in (one level deep for the ``"reirl"`` block)."""
-    cfg = {**control.TASKS[task], **{k: v for k, v in (settings or {}).items() if k != "reirl"}}
-    cfg["reirl"] = {**control.TASKS[task]["reirl"], **(settings or {}).get("reirl", {})}
+    cfg = copy.deepcopy(PROTOCOL)
+    for extra in ((QUICK if quick else {}), overrides or {}):
+        for k, v in extra.items():
+            if k not in cfg:
+                raise ValueError(f"locomotion protocol: unknown setting {k!r}; the settings are {sorted(cfg)}.")
+            cfg[k] = {**cfg[k], **v} if isinstance(cfg[k], dict) else copy.deepcopy(v)
     return cfg
 
 
-def _ppo_settings(task: str) -> tuple[dict, int, str]:
-    ppo = control.ppo_settings(task)
+def check_methods(methods: Sequence[str]) -> tuple[str, ...]:
+    """The methods, checked before any work: each a variant, a control or a baseline of the protocol.
+
+    Raises:
+        ValueError: naming the unknown methods and the known ones.
+    """
+    methods = tuple(methods)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown or not methods:
+        raise ValueError(f"locomotion: unknown methods {unknown or list(methods)}; the protocol's are: variants "
+                         f"{list(VARIANTS)}, controls {list(CONTROLS)}, baselines {list(BASELINES)}.")
+    return methods
+
+
+def methods_for(env: str, methods: Sequence[str]) -> list[str]:
+    """The methods of ``methods`` that apply to ``env`` (a control that does not apply is left out).
+
+    Example:
+        >>> methods_for("halfcheetah", ["reirl_linear", "survival", "progress"])
+        ['reirl_linear', 'progress']
+    """
+    from reirl_torch.controls import controls_for
+
+    applies = controls_for(env)
+    return [m for m in methods if m not in CONTROLS or m in applies]
+
+
+def kind_of(method: str) -> str:
+    """``"variant"``, ``"control"`` or ``"baseline"``."""
+    return "variant" if method in VARIANTS else "control" if method in CONTROLS else "baseline"
+
+
+def run_seeds(env: str, seed: int) -> dict[str, int]:
+    """The seed streams of run ``seed`` on ``env``: a hash of (env, seed, stream) only, so that a record never depends
+    on which other records ran (the demonstration split and the BC actor are shared by every method of a seed)."""
+    return {s: harness.derive_seed(f"locomotion/{env}", 0, seed, s) % (2**31)
+            for s in ("demos", "bc", "samples", "ppo", "eval", "theta")}
+
+
+def _ppo(env: str, cfg: dict) -> tuple[dict, int]:
+    from reirl_torch.ppo import RECOVERY_PRESETS
+
+    ppo = {**RECOVERY_PRESETS[env], **cfg["ppo"]}
     ppo.pop("total_frames")
-    return ppo, ppo.pop("num_envs"), ppo.pop("standardize")
+    return ppo, int(ppo.pop("num_envs"))
 
 
-def _ppo_frames(total: int, frames_per_batch: int, num_envs: int) -> int:
-    """Frames :func:`~reirl_torch.ppo.train_ppo` actually runs for ``total_frames=total``."""
-    fpb = int(math.ceil(frames_per_batch / num_envs) * num_envs)
-    return max(1, math.ceil(total / fpb)) * fpb
+@functools.lru_cache(maxsize=16)
+def _references(env: str, seed: int, episodes: int) -> dict[str, float]:
+    """The expert's and the uniform policy's mean true return on the evaluation episodes of ``seed`` (cached: every
+    method of a seed is measured against the same two numbers)."""
+    from reirl_torch.ppo import evaluate_policy, load_policy, random_policy_return
+
+    ev = envs.make(env, batch_size=[episodes], seed=seed)
+    expert, _ = load_policy(est._file(est.ENV_DATA[env]["expert"]))
+    return {"expert": evaluate_policy(ev, expert, episodes, seed=seed)["mean"],
+            "random": random_policy_return(ev, episodes, seed=seed)["mean"]}
 
 
-def _bc_actor(cfg: dict, demos: Any, seed: int) -> tuple[Any, list[float]]:
-    from reirl_torch.baselines.bc import behavioral_cloning
-    from reirl_torch.ppo import build_actor_critic
+def run_one(env: str, method: str, seed: int, cfg: dict | None = None) -> dict[str, Any]:
+    """One record of ``method`` on ``env`` with run seed ``seed`` under the protocol ``cfg`` (default :data:`PROTOCOL`).
 
-    torch.manual_seed(seed)
-    actor, _ = build_actor_critic(envs.make(cfg["env"], batch_size=[1]))
-    nll = behavioral_cloning(actor, demos, epochs=cfg["bc_epochs"], seed=seed)
-    return actor, nll
-
-
-def make_bc_policy(task: str = "hopper", *, seed: int = 0, out: str | Path | None = None) -> dict:
-    """Behaviour-clone all the shipped demonstrations of ``task`` and save ``<task>_bc.pt`` (the recipe's warm start).
-
-    Returns the info saved with it: the BC actor's true return over 20 deterministic evaluation episodes.
+    The record holds the references, the curve (env steps, true return, normalized), ``final_normalized``, the env
+    steps the fit's samplers took (``fit_env_steps``), and for a fitted reward its fit-trust ``status``: a failed
+    fit trains no PPO and is left out of the table (counted as failed).
     """
-    from reirl_torch.ppo import evaluate_policy, save_policy
+    from reirl_torch.ppo import evaluate_policy, train_ppo
 
-    from reirl_torch.data import Trajectories
-
-    out = Path(out) if out is not None else control.DATA
-    demos = Trajectories.load(out / f"{task}_demos.pt")
-    actor, nll = _bc_actor(control.TASKS[task], demos, seed)
-    ev = evaluate_policy(envs.make(control.TASKS[task]["env"], batch_size=[20], seed=123_457), actor, 20, seed=123_457)
-    info = {"task": task, "seed": seed, "num_demos": len(demos), "bc_epochs": control.TASKS[task]["bc_epochs"],
-            "final_nll": nll[-1], "bc_return_20": [ev["mean"], ev["std"]]}
-    save_policy(out / f"{task}_bc.pt", actor, actor.policy_config, extra=info)
-    return info
-
-
-def reirl_fit(task: str, demos_path: str | Path, *, seed: int, init_policy: str | Path | None = None,
-              root: str | Path | None = None, settings: dict | None = None) -> tuple[Any, Any, dict]:
-    """The RE-IRL fit of the harness (Lightning, MLP reward, adaptive PPO rounds) -> ``(module, datamodule, info)``.
-
-    ``info`` holds the env steps the fit used (uniform samples, round PPO frames, round samples) and the
-    final weight diagnostics (ESS, its fraction of N, the spread of ln w, the largest normalized weight).
-    ``settings={"reirl": {"baseline": "bc"}}`` makes U = pi_0 = the ``init_policy`` actor instead of the
-    uniform density (``baseline: sampling``; used by :func:`ess_calibration`).
-    """
-    import warnings
-
-    import lightning as L
-
-    from reirl_torch.lightning import REIRLDataModule, REIRLModule
-
-    cfg = task_settings(task, settings)
-    rc = cfg["reirl"]
-    ppo, B, standardize = _ppo_settings(task)
-    round_kwargs = {**ppo, "total_frames": rc["round_frames"], "num_envs": B, "standardize": standardize}
-    if init_policy is not None:
-        round_kwargs["init_policy"] = str(init_policy)
-    extra: dict[str, Any] = {}
-    if rc.get("baseline", "uniform") == "bc":  # U = pi_0 = the BC actor: round 0 weighs 1 and has the demos' length
-        if init_policy is None:
-            raise ValueError("reirl_fit: settings reirl.baseline='bc' needs init_policy (the BC actor's save_policy file).")
-        from reirl_torch.ppo import load_policy
-
-        extra = {"sampling_policy": load_policy(init_policy, log_prob_key=keys.SAMPLING_LOG_PROB)[0], "baseline": "sampling"}
-    from reirl_torch.seeding import derive
-
-    L.seed_everything(derive(seed), workers=False, verbose=False)
-    dm = REIRLDataModule(env=cfg["env"], demos_path=str(demos_path), num_samples=rc["num_samples"],
-                         num_envs=rc["num_samples"], seed=seed, resample_every=rc["resample_every"],
-                         resample_size=rc["resample_size"], round_trainer="ppo", round_kwargs=round_kwargs, **extra)
-    module = REIRLModule(env=cfg["env"], features=cfg["features"], gamma=cfg["gamma_counts"],
-                         optimizer=rc["optimizer"], lr=rc["lr"], l2=rc["l2"], weight_decay=rc["weight_decay"])
-    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        trainer = L.Trainer(max_epochs=rc["resample_every"] * rc["rounds"], logger=False, enable_checkpointing=False,
-                            enable_progress_bar=False, enable_model_summary=False,
-                            default_root_dir=str(root or tmp))
-        trainer.fit(module, datamodule=dm)
-    rounds = len(dm.sampled) - 1
-    sample_steps = int(sum(int(t.mask.sum()) for t in dm.sampled))
-    round_ppo = rounds * _ppo_frames(rc["round_frames"], ppo["frames_per_batch"], B)
-    with torch.no_grad():  # where the final tilted weights sit: per round, mean ln w and the share of the mass
-        counts = torch.cat([t.feature_counts(module.feature_map, cfg["gamma_counts"]).to(torch.float64) for t in dm.sampled])
-        log_w = dm.mixture_log_weights().to(torch.float64)
-        p = torch.softmax(counts @ module.theta.detach().to(torch.float64) + log_w, 0)
-    bounds = [0]
-    for n in dm.round_sizes():
-        bounds.append(bounds[-1] + n)
-    d = module.diagnostics
-    info = {
-        "rounds": rounds, "round_sizes": dm.round_sizes(), "sample_steps": sample_steps, "round_ppo_frames": round_ppo,
-        "fit_env_steps": sample_steps + round_ppo,
-        **{k: float(d[k]) for k in ("negative_dual", "ess", "ess_fraction", "log_weight_spread", "max_weight",
-                                    "feature_gap", "theta_norm") if k in d},
-        "min_ess_fraction": module.min_ess_fraction, "low_ess": bool(module.low_ess),
-        "round_mean_log_weight": [round(float(log_w[a:b].mean()), 2) for a, b in zip(bounds, bounds[1:])],
-        "round_weight_mass": [float(p[a:b].sum()) for a, b in zip(bounds, bounds[1:])],
-        "round_mean_length": [round(float(t.mask.sum(-1).double().mean()), 1) for t in dm.sampled],
-        # the trust diagnostics of the fit (theta's optimality for the final features; a failed fit is not a result)
-        "status": module.fit_diagnostics.status if module.fit_diagnostics is not None else "ok",
-        "fit_diagnostics": None if module.fit_diagnostics is None else module.fit_diagnostics.as_dict(),
-    }
-    return module, dm, info
-
-
-def ess_calibration(task: str = "hopper", seed: int = 100, *, bc_samples: int = 16) -> dict:
-    """The fit's weights on calibration seed ``seed`` with U uniform (the harness) and with U = pi_0 = BC.
-
-    Only the RE-IRL fit runs (no PPO after it); returns ``{"uniform": info, "bc": info}`` (:func:`reirl_fit`'s).
-    Round 0 of the BC variant has ``bc_samples`` episodes (BC episodes last ~1000 steps, uniform ones ~22).
-    """
-    from reirl_torch.ppo import save_policy
-
-    cfg = task_settings(task)
-    sd = control.run_seeds(seed)
-    demos = control.load_demos(task, cfg["num_demos"], seed=sd["demos"])
-    bc, _ = _bc_actor(cfg, demos, sd["bc"])
-    out = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        demos.save(Path(tmp) / "demos.pt")
-        save_policy(Path(tmp) / "bc.pt", bc, bc.policy_config)
-        for variant, settings in (("uniform", None), ("bc", {"reirl": {"baseline": "bc", "num_samples": bc_samples}})):
-            out[variant] = reirl_fit(task, Path(tmp) / "demos.pt", seed=sd["samples"], init_policy=Path(tmp) / "bc.pt",
-                                     root=tmp, settings=settings)[2]
-    return out
-
-
-def run_one(task: str, method: str, seed: int, *, budget: int | None = None, settings: dict | None = None,
-            progress: bool = False) -> dict:
-    """One record of ``method`` on ``task`` with run seed ``seed``: the control harness's record format.
-
-    ``settings`` overrides :data:`HOPPER`'s entries (e.g. :data:`QUICK`); ``budget`` overrides its budget.
-    """
-    from reirl_torch.ppo import save_policy, train_ppo
-
-    if method not in LOCOMOTION_METHODS + CONTROL_METHODS + TUNED_METHODS:
-        raise ValueError(f"locomotion run_one: unknown method {method!r}; known {LOCOMOTION_METHODS + CONTROL_METHODS + TUNED_METHODS}.")
-    cfg = task_settings(task, settings)
-    if cfg["warm_start"] not in ("bc", None):
-        raise ValueError(f"locomotion run_one: warm_start must be 'bc' or None (from scratch), got {cfg['warm_start']!r}.")
-    budget = int(budget or cfg["budget"])
-    sd = control.run_seeds(seed)
-    ref = control.references(task, seed, episodes=cfg["eval_episodes"])
-    demos = control.load_demos(task, cfg["num_demos"], seed=sd["demos"])
-    eval_fn = control._eval_fn(task, sd["eval"], ref["expert"], ref["random"], episodes=cfg["eval_episodes"])
-    eval_every = max(1, budget // 8)
-    ppo, B, standardize = _ppo_settings(task)
+    check_methods([method])
+    cfg = cfg or protocol_settings()
+    if env not in cfg["envs"]:
+        raise ValueError(f"locomotion: env {env!r} is not in the protocol's envs {cfg['envs']}.")
     t0 = time.perf_counter()
-    rec: dict[str, Any] = {"task": task, "method": row_name(method, cfg["warm_start"]), "seed": seed, "num_demos": cfg["num_demos"],
-                           "budget": budget, "warm_start": cfg["warm_start"], **ref}
-    bc, nll = _bc_actor(cfg, demos, sd["bc"])
-    bc_eval = eval_fn(bc)
-    if method == "bc":
-        rec.update(curve=[{"env_steps": 0, **bc_eval}], final=bc_eval["normalized"], env_steps=0, bc_final_nll=nll[-1])
-        rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
-        return rec
-    warm = bc if cfg["warm_start"] == "bc" else None
-    curve = [{"env_steps": 0, **bc_eval}] if warm is not None else []
-    with tempfile.TemporaryDirectory() as tmp:
-        if method == "reirl":
-            demos_path = Path(tmp) / "demos.pt"
-            demos.save(demos_path)
-            init = None
-            if warm is not None:
-                init = Path(tmp) / "bc.pt"
-                save_policy(init, warm, warm.policy_config)
-            module, dm, info = reirl_fit(task, demos_path, seed=sd["samples"], init_policy=init, root=tmp, settings=settings)
-            rec["fit"] = info
-            used = info["fit_env_steps"]
-            actor0 = warm
-            if info["rounds"]:  # continue from the last round's actor (trained on the reward of that epoch)
-                from reirl_torch.adaptive import _ppo_actor
+    torch.set_num_threads(1)
+    sd = run_seeds(env, seed)
+    n_eval = int(cfg["eval_episodes"])
+    ref = dict(_references(env, sd["eval"], n_eval))
+    ev_env = envs.make(env, batch_size=[n_eval], seed=sd["eval"])
+    budget = int(cfg["budget"])
 
-                state = dm.round_states[-1]
-                actor0 = _ppo_actor(state["config"], keys.PPO_LOG_PROB)
-                actor0.load_state_dict(state["weights"])
-            res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), module.reward(), seed=sd["ppo"],
-                            total_frames=max(1, budget - used), standardize=standardize, actor=actor0,
-                            eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
-        elif method in CONTROL_METHODS:
-            used = 0
-            reward = {"ppo_alive": SurvivalReward(), "ppo_true_scaled": TrueReward()}.get(method)
-            res = train_ppo(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), reward, seed=sd["ppo"],
-                            total_frames=budget, standardize=standardize, actor=warm,
-                            eval_fn=eval_fn, eval_every=eval_every, progress=progress, **ppo)
-        else:
+    def evaluate(actor: Any) -> dict:
+        r = evaluate_policy(ev_env, actor, n_eval, seed=sd["eval"])["mean"]
+        return {"return": r, "normalized": (r - ref["random"]) / (ref["expert"] - ref["random"])}
+
+    rec: dict[str, Any] = {"env": env, "method": method, "kind": kind_of(method), "seed": seed, "budget": budget,
+                           "reference": ref, "status": "ok", "fit_env_steps": 0}
+    needs_samples = method in VARIANTS or method == "no_fit"
+    data = None
+    if needs_samples or method in BASELINES:
+        data = est.seed_data(env, cfg["data"], sd, samplers=needs_samples)
+        rec["demo_fit_index"] = data["demo_fit_index"]
+        rec["fit_env_steps"] = data["sample_steps"]
+        if rec["fit_env_steps"] >= budget:
+            raise ValueError(f"locomotion {env} {method} seed {seed}: the samplers took {rec['fit_env_steps']} env steps, "
+                             f"the whole budget of {budget}; declare a larger budget or fewer sampler episodes.")
+    ppo, B = _ppo(env, cfg)
+    eval_every = max(1, budget // int(cfg["evaluations"]))
+    train_env = envs.make(env, batch_size=[B], seed=sd["ppo"])
+    if method == "bc":
+        res = None
+        curve = [{"env_steps": 0, **evaluate(data["bc"])}]
+    else:
+        if method == "gail":
             from reirl_torch.baselines.gail import gail
 
-            used = 0
-            tuned = cfg.get("gail_tuned", {}) if method == "gail_tuned" else {}
-            res = gail(envs.make(cfg["env"], batch_size=[B], seed=sd["ppo"]), demos, total_frames=budget,
-                       seed=sd["ppo"], ppo_kwargs={**ppo, "actor": warm}, eval_fn=eval_fn, eval_every=eval_every,
-                       progress=progress, **tuned)
-    curve += [{"env_steps": used + e["frames"], **{k: v for k, v in e.items() if k != "frames"}}
-              for e in res.evaluations]
-    rec.update(curve=curve, final=curve[-1]["normalized"], env_steps=curve[-1]["env_steps"],
-               ppo_frames=res.frames, bc_final_nll=nll[-1])
-    rec["status"] = rec.get("fit", {}).get("status", "ok")  # summarize leaves failed RE-IRL fits out of the means
-    rec["wall_time_s"] = round(time.perf_counter() - t0, 1)
+            res = gail(train_env, data["fit_demos"], total_frames=budget, seed=sd["ppo"], ppo_kwargs=ppo,
+                       eval_fn=evaluate, eval_every=eval_every, **cfg["gail"])
+        else:
+            if method in VARIANTS:
+                fm = est.feature_map(VARIANTS[method]["features"], env, data, cfg["estimator"], sd["theta"])
+                rec["fit"] = est.fit_segments(fm, data, cfg["estimator"])
+                rec["status"] = rec["fit"]["status"]
+                if rec["status"] != "ok":  # a failed fit is not a result: no PPO on it
+                    rec.update(curve=[], final_normalized=None, env_steps=rec["fit_env_steps"],
+                               wall_time_s=round(time.perf_counter() - t0, 1))
+                    return rec
+                reward = est.ppo_reward(fm, rec["fit"]["theta"])
+            else:
+                fm = est.feature_map("linear", env, data, cfg["estimator"], sd["theta"]) if method in ("no_fit", "random_theta") else None
+                reward, extra = est.control_reward(method, env, fm=fm, data=data, est=cfg["estimator"], seed=sd["theta"])
+                rec.update(extra)
+            res = train_ppo(train_env, reward, total_frames=max(1, budget - rec["fit_env_steps"]), seed=sd["ppo"],
+                            eval_fn=evaluate, eval_every=eval_every, **ppo)
+        used = rec["fit_env_steps"]
+        curve = [{"env_steps": used + e["frames"], **{k: v for k, v in e.items() if k != "frames"}}
+                 for e in res.evaluations]
+    rec.update(curve=curve, final_normalized=curve[-1]["normalized"], final_return=curve[-1]["return"],
+               env_steps=curve[-1]["env_steps"] if res is not None else 0,
+               wall_time_s=round(time.perf_counter() - t0, 1))
     return rec
 
 
-def load_records(out: str | Path, *, controls: bool = False) -> list[dict]:
-    """Records of ``out/results.json`` plus, when present, ``out/imitation_results.json`` (same schema), and
-    with ``controls`` those of ``out/control_results.json`` (the control and from-scratch rows)."""
-    out = Path(out)
-    records: list[dict] = []
-    for name in ("results.json", IMITATION_FILE) + ((CONTROL_FILE,) if controls else ()):
-        p = out / name
-        if p.is_file():
-            records += json.loads(p.read_text()).get("records", [])
-    return records
+def summarize(records: list[dict]) -> list[dict]:
+    """Per (env, method), in protocol order: the runs, the failed fits, and the IQM of the final normalized returns
+    with its 95 % stratified-bootstrap interval, and their mean and std."""
+    order = {m: i for i, m in enumerate(METHODS)}
+    cells: dict[tuple[str, str], list[dict]] = {}
+    for r in records:
+        cells.setdefault((r["env"], r["method"]), []).append(r)
+    out = []
+    for (env, method), rs in sorted(cells.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], len(order)), kv[0][1])):
+        vals = [float(r["final_normalized"]) for r in rs if harness.is_result(r) and r.get("final_normalized") is not None]
+        row = {"env": env, "method": method, "kind": rs[0].get("kind", kind_of(method)), "runs": len(rs),
+               "failed": len(rs) - len(vals), "budget": rs[0].get("budget"), "source": rs[0].get("source")}
+        if vals:
+            point, low, high = harness.iqm_interval({env: vals})
+            mean, std = harness.mean_std(vals)
+            row.update(iqm=point, low=low, high=high, mean=mean, std=std)
+        out.append(row)
+    return out
+
+
+def format_table(summary: list[dict]) -> str:
+    """The markdown table of :func:`summarize`'s rows."""
+    def cell(r: dict) -> str:
+        return "failed fit" if "iqm" not in r else f"{r['iqm']:.2f} [{r['low']:.2f}, {r['high']:.2f}]"
+
+    rows = [[r["env"], r["method"], r["kind"], f"{r['runs'] - r['failed']}/{r['runs']}", cell(r),
+             "" if "mean" not in r else f"{r['mean']:.2f} +- {r['std']:.2f}",
+             "" if r.get("budget") is None else f"{int(r['budget']) // 1000}k"] + ([r["source"]] if r.get("source") else [])
+            for r in summary]
+    header = ["env", "method", "kind", "results/runs", "IQM [95 % CI]", "mean +- std", "budget"]
+    if any(r.get("source") for r in summary):
+        header.append("record")
+    return "\n".join(harness.markdown_table(header, rows))
+
+
+KIND_COLORS = {"variant": "tab:blue", "control": "tab:gray", "baseline": "tab:orange"}
+
+
+def plot(summary: list[dict], path: str | Path, *, title: str = "") -> Path:
+    """One panel per env: a bar per method at its IQM with the 95 % interval, coloured by kind (RE-IRL variants,
+    no-fit controls, baselines); 0 = the uniform policy, 1 = the expert."""
+    env_names = list(dict.fromkeys(r["env"] for r in summary))
+    with harness.figure(Path(path), len(env_names), panel_size=(6.0, 3.6), dpi=110) as (fig, axes):
+        for ax, env in zip(axes, env_names):
+            rows = [r for r in summary if r["env"] == env and "iqm" in r]
+            xs = range(len(rows))
+            ax.bar(xs, [r["iqm"] for r in rows], color=[KIND_COLORS.get(r["kind"], "tab:green") for r in rows],
+                   yerr=[[r["iqm"] - r["low"] for r in rows], [r["high"] - r["iqm"] for r in rows]], capsize=3)
+            ax.set_xticks(list(xs), [r["method"] for r in rows], rotation=45, ha="right", fontsize=8)
+            ax.axhline(1.0, color="k", lw=0.8, ls="--")
+            ax.axhline(0.0, color="k", lw=0.5)
+            ax.set_ylabel("normalized return (IQM, 95 % CI)")
+            ax.set_title(f"{env}{title}")
+        if title == "" and summary:
+            from matplotlib.patches import Patch
+
+            axes[0].legend(handles=[Patch(color=c, label=k) for k, c in KIND_COLORS.items()], fontsize=7)
+    return Path(path)
 
 
 def reproduce_locomotion(
-    tasks: Sequence[str] = ("hopper",),
     *,
-    seeds: int = 5,
+    env_names: Sequence[str] | None = None,
+    methods: Sequence[str] = METHODS,
+    seeds: int | None = None,
     seed: int = 0,
-    methods: Sequence[str] = LOCOMOTION_METHODS,
-    budget: int | None = None,
-    settings: dict | None = None,
-    out: str | Path = "benchmarks/locomotion",
+    quick: bool = False,
+    out: str | Path = "runs/reproduce/locomotion",
     verbose: bool = True,
 ) -> list[dict]:
-    """Run every (task, method, seed) record; write ``out/results.json`` and ``out/locomotion.png``.
+    """Run the protocol's grid (env x seed x method); write ``out/results.json``, ``out/table.md`` and
+    ``out/locomotion.png``. A rerun with the same settings skips the records already there.
 
-    Records are written after each run; a rerun skips the records already there with the same budget.
-    The summary and the figure also take the records of ``out/imitation_results.json`` (imitation 1.0.1's
-    GAIL / AIRL, written by their own harness in their own virtual environment) when that file exists.
+    Raises:
+        ValueError: before any work, for an unknown method or env.
     """
-    unknown = [m for m in methods if m not in LOCOMOTION_METHODS + CONTROL_METHODS + TUNED_METHODS]
-    if unknown or not methods:
-        raise ValueError(f"reproduce_locomotion: unknown methods {unknown or list(methods)}; "
-                         f"known {LOCOMOTION_METHODS + CONTROL_METHODS + TUNED_METHODS}.")
-    missing = [t for t in tasks if t not in control.TASKS or "reirl" not in control.TASKS[t]]
-    if missing:
-        raise ValueError(f"reproduce_locomotion: no locomotion task {missing}; known: hopper.")
+    methods = check_methods(methods)
+    cfg = protocol_settings(quick)
+    env_names = list(env_names or cfg["envs"])
+    bad = [e for e in env_names if e not in cfg["envs"]]
+    if bad:
+        raise ValueError(f"locomotion: envs {bad} are not in the protocol; its envs are {cfg['envs']}.")
+    n_seeds = int(seeds or cfg["seeds"])
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / "results.json"
 
     def report(key: tuple, rec: dict) -> None:
         if verbose:
-            print(f"[locomotion] {key[0]} {key[1]} seed {key[2]}: final normalized {rec['final']:.3f} "
-                  f"({rec['env_steps']} env steps, {rec['wall_time_s']} s)", flush=True)
+            final = rec.get("final_normalized")
+            print(f"[locomotion] {key[0]} {key[2]} seed {key[1]}: " + (f"{final:.3f}" if final is not None else rec["status"])
+                  + f" ({rec.get('env_steps', 0)} env steps, {rec['wall_time_s']} s)", flush=True)
 
-    harness.run_grid(
-        [(task, method, s) for task in tasks for s in range(seed, seed + seeds) for method in methods],
-        lambda key: run_one(key[0], key[1], key[2], budget=budget, settings=settings), path,
-        key_of=lambda r: (r["task"], r["method"], r["seed"]), summarize=control.summarize,
-        header=dict(budget=budget, settings=settings, tasks={t: task_settings(t, settings) for t in tasks}),
-        resume_settings=dict(budget=budget, settings=settings), on_record=report,
-        skip=lambda key: (key[0], row_name(key[1], task_settings(key[0], settings)["warm_start"]), key[2]),
+    records = harness.run_grid(
+        [(e, s, m) for e in env_names for s in range(seed, seed + n_seeds) for m in methods_for(e, methods)],
+        lambda key: run_one(key[0], key[2], key[1], cfg), out / "results.json",
+        key_of=lambda r: (r["env"], r["seed"], r["method"]), summarize=summarize,
+        header={"protocol": cfg, "quick": quick}, on_record=report,
     )
-    everything = load_records(out)
-    control.plot(everything, out / "locomotion.png", labels=PLOT_LABELS)
-    return everything
+    summary = summarize(records)
+    harness.write_table(out / "table.md", format_table(summary), echo=verbose)
+    plot(summary, out / "locomotion.png")
+    return records
+
+
+def make_bc_policy(task: str = "hopper", *, seed: int = 0, epochs: int = 200, out: str | Path | None = None) -> dict:
+    """Behaviour-clone all 20 shipped demonstrations of ``task`` into ``<task>_bc.pt`` (the warm start and sampler mean
+    of ``recipes/hopper.yaml`` and ``recipes/hopper_segments.yaml``); returns the info saved with it."""
+    from reirl_torch.ppo import evaluate_policy, save_policy
+
+    demos = est.load_demos(task)
+    actor = est._bc_actor(task, demos, epochs, seed)
+    ev = evaluate_policy(envs.make(task, batch_size=[20], seed=123_457), actor, 20, seed=123_457)
+    info = {"task": task, "seed": seed, "num_demos": len(demos), "bc_epochs": epochs, "bc_return_20": [ev["mean"], ev["std"]]}
+    target = Path(out) if out is not None else Path(__file__).resolve().parent.parent / "data"
+    save_policy(target / f"{task}_bc.pt", actor, actor.policy_config, extra=info)
+    return info
+
+
+def _register_hopper_expert_task() -> None:
+    """``recipes/hopper/make_demos.py`` regenerates the shipped Hopper expert through the control harness's
+    ``make_demos``: the task entry it reads, and the PPO normalization the shipped expert was trained with (before
+    :data:`reirl_torch.ppo.recover.MUJOCO_NORMALIZATION`)."""
+    from reirl_torch.reproduce import control
+
+    control.TASKS.setdefault("hopper", {"env": "hopper", "eval_episodes": 10, "bc_epochs": 200})
+    control.PINNED_PPO.setdefault("hopper", {"obs_norm": "first_batch", "reward_norm": "none", "loss_critic_type": "smooth_l1"})
+
+
+_register_hopper_expert_task()
+
+
+def load_results(path: str | Path) -> list[dict]:
+    """The records of a ``results.json`` written by :func:`reproduce_locomotion`."""
+    return json.loads(Path(path).read_text()).get("records", [])
