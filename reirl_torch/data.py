@@ -26,7 +26,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDict, TensorDictBase  # noqa: F401 - TensorDict: the docstring examples
 from tensordict.utils import NestedKey
 
 from reirl_torch import keys
@@ -35,6 +35,7 @@ from reirl_torch.objectives.functional import (
     log_importance_weights,
     mixture_log_importance_weights,
 )
+from reirl_torch.trajectory_files import check_memmap_folder, read_trajectories, write_trajectory_file
 
 __all__ = ["Trajectories", "HORIZON_HANDLING", "check_horizon_handling", "load_demonstrations", "save_demonstrations", "check_memmap_folder"]
 
@@ -63,8 +64,6 @@ def check_horizon_handling(value: str, where: str = "horizon_handling") -> str:
 
 
 _LOG_PROB_KEYS = (keys.SAMPLING_LOG_PROB, keys.BASELINE_LOG_PROB, keys.COMPONENT_LOG_PROBS)
-
-_FORMAT = "reirl_torch.trajectories/v1"
 
 
 class Trajectories:
@@ -563,136 +562,29 @@ class Trajectories:
         starts = [0, *ends[:-1]]
         return cls.from_sequence([td[a:b] for a, b in zip(starts, ends) if b > a], pad=True)
 
-    # ------------------------------------------------------------------ I/O
+    # ------------------------------------------------------------------ I/O (the formats: reirl_torch.trajectory_files)
     def save(self, path: str | os.PathLike) -> Path:
         """Save as a plain dict of tensors (loadable with ``torch.load(weights_only=True)``)."""
-        from reirl_torch.checkpoints import atomic_save
-
-        return atomic_save({"format": _FORMAT, "batch_size": list(self.td.batch_size), "data": self.td.to_dict()}, path)
+        return write_trajectory_file(self.td, path)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Trajectories:
-        """Load a file written by :meth:`save` (``weights_only=True``) or a tensordict memmap folder.
-
-        A memmap folder is checked before it is opened (:func:`check_memmap_folder`: every entry of its
-        ``meta.json`` has its ``.memmap`` file at exactly the size its shape and dtype need, and no data
-        file is left out), so a missing or truncated file is refused instead of loading without the key
-        or as zeros, and the user's files are never extended or written.
+        """Load a file written by :meth:`save` (``weights_only=True``) or a tensordict memmap folder (of
+        ``[N, T]`` trajectories or a flat TED batch of steps), each checked whole first
+        (:func:`reirl_torch.trajectory_files.read_trajectories`).
 
         Raises:
             MissingFileError: when ``path`` does not exist.
             UserError: naming the file and what is wrong with it (corrupt, truncated, missing or
                 malformed keys, shapes).
         """
-        from reirl_torch.validation import MissingFileError, UserError, check_local_path
-
-        path = check_local_path(path, "demonstration file")
-        if path.is_dir():
-            check_memmap_folder(path)
-            try:
-                td = TensorDict.load_memmap(path).to_tensordict()  # read into memory: the folder stays untouched
-            except Exception as e:  # noqa: BLE001 - any failure to read is a bad folder
-                raise UserError(f"{path} is not a tensordict memmap folder of trajectories: {type(e).__name__}: {e}") from None
-            try:
-                if td.batch_dims == 1:  # a flat TED folder of steps
-                    return cls.from_ted(td)
-                return cls(td)
-            except (ValueError, TypeError, KeyError, RuntimeError) as e:
-                raise UserError(f"memmap folder {path}: {e}") from None
-        if not path.exists():
-            raise MissingFileError(f"demonstration file {path} does not exist; give the path of a file written by "
-                                   "Trajectories.save (or a tensordict memmap folder).")
-        if not path.is_file():
-            raise UserError(f"demonstration file {path} is not a regular file or folder.")
-        try:
-            obj = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as e:  # noqa: BLE001
-            first = str(e).splitlines()[0] if str(e) else ""
-            raise UserError(
-                f"{path} could not be loaded as a reirl_torch trajectory file with weights_only=True "
-                f"(corrupt, truncated or not ours): {type(e).__name__}: {first}"
-            ) from None
-        if not isinstance(obj, dict) or obj.get("format") != _FORMAT:
-            raise UserError(f"{path} is not a reirl_torch trajectory file (expected format {_FORMAT!r}); write one "
-                            "with Trajectories.save.")
-        data, size = obj.get("data"), obj.get("batch_size")
-        if not isinstance(data, dict) or not data:
-            raise UserError(f"trajectory file {path}: 'data' must be a non-empty dict of tensors, got {type(data).__name__}.")
-        if not (isinstance(size, (list, tuple)) and len(size) == 2 and all(isinstance(n, int) and n >= 0 for n in size)):
-            raise UserError(f"trajectory file {path}: 'batch_size' must be [N, T] (two integers), got {size!r}.")
-        try:
-            td = TensorDict.from_dict(data, batch_size=size)
-            return cls(td)
-        except (ValueError, TypeError, KeyError, RuntimeError) as e:
-            raise UserError(f"trajectory file {path}: {' '.join(str(e).split())}") from None
+        return read_trajectories(path, lambda td: cls.from_ted(td) if td.batch_dims == 1 else cls(td))
 
     def memmap(self, prefix: str | os.PathLike) -> Path:
         """Write as a tensordict memmap folder (fast, lazily loaded); read back with :meth:`load`."""
         self.td.memmap(prefix)
         return Path(prefix)
 
-
-def check_memmap_folder(path: str | os.PathLike) -> None:
-    """A tensordict memmap folder is whole: ``meta.json`` in it (and each sub-folder) parses, every tensor it
-    lists has its ``<key>.memmap`` file with exactly ``prod(shape) * itemsize`` bytes, and every
-    ``.memmap`` file is listed. Read-only: nothing is opened for writing.
-
-    Raises:
-        UserError: naming the folder, the file and what is wrong.
-    """
-    import json
-    import math
-
-    from reirl_torch.validation import UserError
-
-    root = Path(path)
-
-    def check(folder: Path) -> None:
-        meta_path = folder / "meta.json"
-        if not meta_path.is_file():
-            raise UserError(f"memmap folder {root}: {meta_path} is missing; the folder was not written by "
-                            "TensorDict.memmap (or is incomplete). Write it again.")
-        try:
-            meta = json.loads(meta_path.read_text())
-        except (OSError, ValueError) as e:
-            raise UserError(f"memmap folder {root}: {meta_path} is not valid JSON ({e}); write the folder again.") from None
-        if not isinstance(meta, dict):
-            raise UserError(f"memmap folder {root}: {meta_path} must hold a JSON object.")
-        listed: set[str] = set()
-        for key, entry in meta.items():
-            if not isinstance(entry, dict) or key.startswith("_") or key in ("shape", "device"):
-                continue
-            if "type" in entry:  # a nested tensordict: its own sub-folder
-                if not (folder / key).is_dir():
-                    raise UserError(f"memmap folder {root}: sub-folder {folder / key} listed in {meta_path} is missing.")
-                check(folder / key)
-                continue
-            if "shape" not in entry or "dtype" not in entry:
-                continue
-            file = folder / f"{key}.memmap"
-            listed.add(file.name)
-            if not file.is_file():
-                raise UserError(f"memmap folder {root}: {file} is missing (listed in {meta_path}); the data of "
-                                f"{key!r} would be lost. Restore the file or write the folder again.")
-            if entry.get("is_nested"):
-                continue
-            try:
-                dtype = getattr(torch, str(entry["dtype"]).removeprefix("torch."))
-                need = math.prod(int(n) for n in entry["shape"]) * torch.empty((), dtype=dtype).element_size()
-            except (AttributeError, TypeError, ValueError):
-                raise UserError(f"memmap folder {root}: {meta_path} gives {key!r} an unreadable shape/dtype "
-                                f"{entry.get('shape')!r} / {entry.get('dtype')!r}.") from None
-            have = file.stat().st_size
-            if have != need:
-                raise UserError(f"memmap folder {root}: {file} has {have} bytes, but shape {list(entry['shape'])} "
-                                f"{entry['dtype']} needs {need} ({'truncated' if have < need else 'extra bytes'}); "
-                                "it would load as padded or cut data. Write the folder again.")
-        stray = sorted(p.name for p in folder.glob("*.memmap") if p.name not in listed)
-        if stray:
-            raise UserError(f"memmap folder {root}: {', '.join(stray)} in {folder} not listed in {meta_path}; "
-                            "they would be dropped. Write the folder again.")
-
-    check(root)
 
 
 def save_demonstrations(trajectories: Trajectories, path: str | os.PathLike) -> Path:

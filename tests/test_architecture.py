@@ -32,7 +32,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
         "reirl_torch.objectives.diagnostics", "reirl_torch.envs.model", "reirl_torch.planning",
         "reirl_torch.policies", "reirl_torch.reward_metrics", "reirl_torch.reward_verdict",
     )),
-    ("data and features", ("reirl_torch.data", "reirl_torch.features", "reirl_torch.rewards", "reirl_torch.controls")),
+    ("data and features", ("reirl_torch.data", "reirl_torch.features", "reirl_torch.rewards", "reirl_torch.controls", "reirl_torch.trajectory_files")),
     ("envs", (
         "reirl_torch.envs", "reirl_torch.ppo.networks", "reirl_torch.ppo.transform", "reirl_torch.ppo.loop",
         "reirl_torch.ppo.evaluate",
