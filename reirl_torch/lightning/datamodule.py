@@ -247,6 +247,10 @@ class REIRLDataModule(L.LightningDataModule):
                 "episodes (e.g. demo_horizon: 200), or give demos_path."
             )
         self.sample_horizon = sample_horizon or self.demo_horizon
+        for count, horizon, name in ((None if demos_path else num_demos or 10, self.demo_horizon, "num_demos/demo_horizon"),
+                                     (num_samples, self.sample_horizon, "num_samples/sample_horizon"),
+                                     (self.resample_size if resample_every else None, self.sample_horizon, "resample_size")):
+            validation.check_trajectory_budget(count, horizon, name)  # horizons of the protocol included: before any work
         self.expert: Trajectories | None = None
         self.sampled: list[Trajectories] = []
         self.sampling_log_tables: list[torch.Tensor] = []  # exact-model rounds: ln pi_m(a|s), [S, A] / [H, S, A]
@@ -336,11 +340,24 @@ class REIRLDataModule(L.LightningDataModule):
         if self.expert is not None:
             return
         seed = _global_seed(self.seed)
+        self._check_memory()
         self.expert = self._demonstrations(seed)
         if self.demo_horizon is None:
             self.demo_horizon = self.expert.horizon
             self.sample_horizon = self.sample_horizon or self.demo_horizon
         self.weights.first_round(self, seed)
+
+    def _check_memory(self) -> None:
+        """The trajectories to collect, at what one step of this env records (its specs, the step and its
+        ``next``), must fit the free memory: refused with the figures before anything is collected."""
+        step = sum(leaf.shape[len(spec.shape):].numel() * leaf.dtype.itemsize
+                   for spec in (self.probe_env().full_observation_spec, self.probe_env().full_action_spec,
+                                self.probe_env().full_reward_spec, self.probe_env().full_done_spec)
+                   for leaf in spec.values(True, True))
+        collected = (((None if self.demos_path else self.num_demos or 10), self.demo_horizon, "num_demos/demo_horizon"),
+                     (None if self.samples_path else self.num_samples, self.sample_horizon, "num_samples/sample_horizon"))
+        for count, horizon, name in collected:
+            validation.check_trajectory_budget(count, horizon, name, bytes_per_step=2 * step + 1)  # + the mask
 
     def _demonstrations(self, seed: int) -> Trajectories:
         if self.demos_path:

@@ -46,6 +46,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
 import statistics
 from collections import defaultdict
 from collections.abc import Callable, Hashable, Iterable, Iterator, Sequence
@@ -53,21 +54,155 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
-    "finished_records", "write_records", "write_json", "shared_writer", "run_grid", "derive_seed", "mean_std", "group_stats",
+    "finished_records", "read_results", "claim_out", "out_choice", "OUT_CHOICES", "write_records", "write_json", "shared_writer", "run_grid", "derive_seed", "mean_std", "group_stats",
     "markdown_table", "markdown_row", "write_table", "is_result", "figure", "iqm", "iqm_interval",
 ]
+
+
+def read_results(path: Path, expect: type | None = None) -> Any:
+    """``results.json`` (or ``meta.json``) parsed, or None when there is no file.
+
+    Raises:
+        UserError: naming the file when it is not readable JSON (truncated by a full disk or a kill), or
+            does not hold an ``expect`` (a list of records, a dict of settings).
+    """
+    from reirl_torch.errors import UserError
+
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        value = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise UserError(f"{path} is not readable JSON ({type(e).__name__}: {e}); it was cut short or is not a "
+                        "reproduction's file. Move it away (or give --fresh) to start over.") from None
+    if expect is not None and not isinstance(value, expect):
+        raise UserError(f"{path} holds a JSON {type(value).__name__}, not the {expect.__name__} this reproduction "
+                        "writes (another benchmark's file?); give another --out, or --fresh to move it aside.")
+    return value
 
 
 def finished_records(path: Path, **settings: Any) -> list[dict]:
     """The records of an earlier harness run in ``path`` (a ``results.json``) if it ran with ``settings``, else none.
 
     A rerun skips those (a record depends only on its own (task, method, seed) and the settings).
+
+    Raises:
+        UserError: naming the file when it is not readable JSON or not a ``{header..., "records"}`` object.
     """
-    if path.is_file():
-        old = json.loads(path.read_text())
-        if all(old.get(k) == v for k, v in settings.items()):
-            return old.get("records", [])
+    from reirl_torch.errors import UserError
+
+    old = read_results(path, expect=dict)
+    if old is None:
+        return []
+    if not isinstance(old.get("records", []), list):
+        raise UserError(f"{path}: 'records' must be a list of records; give another --out, or move the file away.")
+    if all(old.get(k) == _plain(v) for k, v in settings.items()):
+        return old.get("records", [])
     return []
+
+
+def _plain(value: Any) -> Any:
+    """``value`` as JSON gives it back (tuples become lists), so settings compare with a file's header."""
+    return json.loads(json.dumps(value, default=str))
+
+
+OUT_CHOICES = ("resume", "fresh")
+"""What ``reirl reproduce --resume`` / ``--fresh`` choose for an ``--out`` folder that already holds a run."""
+
+_out_choice: list[str | None] = [None]
+
+
+@contextlib.contextmanager
+def out_choice(choice: str | None) -> Iterator[None]:
+    """Within the block, :func:`claim_out` acts on ``choice``: ``"resume"`` (keep the folder's records; its
+    settings must be the new ones), ``"fresh"`` (move the folder's files to ``replaced_<k>/`` and start over)
+    or None (resume a run of the same settings, refuse one of other settings)."""
+    if choice not in (None, *OUT_CHOICES):
+        raise ValueError(f"out_choice: {choice!r} is not one of {OUT_CHOICES} or None.")
+    before = _out_choice[0]
+    _out_choice[0] = choice
+    try:
+        yield
+    finally:
+        _out_choice[0] = before
+
+
+def claim_out(out: Path, settings: dict[str, Any], *, file: str = "meta.json") -> bool:
+    """Check a reproduction's ``out`` folder before anything runs, so that no finished record is lost.
+
+    ``out/<file>`` holds the settings of the run already there (``meta.json``, or the header of
+    ``results.json``). When they equal ``settings``, the folder's records are resumed. When they differ, the
+    reproduction is refused, naming each differing setting with both values, unless :func:`out_choice` is
+    ``"fresh"``: then every file of the folder moves to ``out/replaced_<k>/`` first (nothing is deleted).
+    ``"resume"`` refuses a folder with nothing to resume or with other settings.
+
+    Returns:
+        whether the folder's records may be kept (False: start over).
+
+    Raises:
+        UserError: one line naming ``out``, the settings there and now, and ``--resume`` / ``--fresh``.
+
+    Example:
+        >>> import tempfile
+        >>> out = Path(tempfile.mkdtemp())
+        >>> _ = write_json(out / "meta.json", {"seed": 0})
+        >>> claim_out(out, {"seed": 0})
+        True
+        >>> claim_out(out, {"seed": 1})
+        Traceback (most recent call last):
+        ...
+        reirl_torch.errors.UserError: ...
+    """
+    from reirl_torch.errors import UserError
+
+    out = Path(out)
+    choice = _out_choice[0]
+    meta_path, results = out / file, out / "results.json"
+    if choice == "fresh":
+        if out.is_dir() and any(p.is_file() and not p.name.endswith(".lock") for p in out.iterdir()):
+            _move_aside(out)
+        return False
+    old = read_results(meta_path, expect=dict)
+    if old is None and not results.is_file():
+        if choice == "resume":
+            raise UserError(f"--out {out}: --resume, but the folder holds no run to resume (no {file}); "
+                            "leave --resume out to start one.")
+        return False
+    new = _plain(settings)
+    differ = [k for k in new if old.get(k) != new[k]] if old is not None else []
+    if old is not None and not differ:
+        return True
+    if old is None:
+        shown = f"{results} without the {file} that says which settings made it"
+    else:
+        shown = "; ".join(f"{k}: {_short(old.get(k))} there, {_short(new.get(k))} now" for k in differ[:4])
+        shown += (f" (and {len(differ) - 4} more)" if len(differ) > 4 else "") + f"; {meta_path}"
+    how = ("--resume keeps a folder's records only under its own settings: rerun with those" if choice == "resume"
+           else "rerun with the folder's settings to resume it (--resume)")
+    raise UserError(f"--out {out} holds a run of other settings ({shown}); {how}, give --fresh to move its "
+                    "files to a replaced_<k>/ folder and start over, or another --out. Nothing was changed.")
+
+
+def _short(value: Any, width: int = 60) -> str:
+    text = json.dumps(value, default=str)
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def _move_aside(out: Path) -> Path:
+    """Every file of ``out`` (not its folders) into a new ``out/replaced_<k>/`` (reserved with an atomic mkdir)."""
+    k = 0
+    while True:
+        target = out / f"replaced_{k}"
+        try:
+            target.mkdir()
+            break
+        except FileExistsError:
+            k += 1
+    for p in sorted(out.iterdir()):
+        if p.is_file() and not p.is_symlink() and not p.name.endswith(".lock"):
+            p.replace(target / p.name)
+    return target
 
 
 def write_json(path: Path, payload: Any, **dump_kwargs: Any) -> Path:
@@ -107,17 +242,39 @@ def shared_writer(
     """
     import fcntl
 
+    from reirl_torch.errors import UserError
+
     path = Path(path)
 
     def write(records: list[dict]) -> None:
-        with open(path.with_suffix(path.suffix + ".lock"), "w") as lock:
+        fd = _open_lock(path.with_suffix(path.suffix + ".lock"))
+        with os.fdopen(fd, "r+b") as lock:
             fcntl.flock(lock, fcntl.LOCK_EX)
+            old = read_results(path)
+            if old is not None and not (isinstance(old, dict) and all(old.get(k) == _plain(v) for k, v in header.items())):
+                other = {k: old.get(k) for k in header} if isinstance(old, dict) else type(old).__name__
+                raise UserError(f"{path} holds records written under another header ({_short(other, 120)} there, "
+                                f"{_short(_plain(header), 120)} now); they are kept: write to another file, or move it away.")
             mine = {key_of(r) for r in records}
             merged = sorted([r for r in finished_records(path, **header) if key_of(r) not in mine] + list(records),
                             key=key_of)
             write_records(path, merged, summarize(merged), **header)
 
     return write
+
+
+def _open_lock(path: Path) -> int:
+    """The lock file, opened for reading and writing without truncating it and without following a link
+    (``O_NOFOLLOW``): a symlink planted at ``path`` is refused and its target is left as it was."""
+    from reirl_torch.errors import UserError
+
+    try:
+        return os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0), 0o666)
+    except OSError as e:
+        if os.path.islink(path):
+            raise UserError(f"{path} is a symbolic link; the lock file must be a plain file (nothing was written). "
+                            "Remove the link.") from None
+        raise UserError(f"cannot open the lock file {path} ({e.strerror}); check the folder's permissions.") from None
 
 
 def derive_seed(tag: str, base: int, run: int, stream: str, n: int | None = None) -> int:

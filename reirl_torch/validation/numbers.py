@@ -181,15 +181,25 @@ BYTES_PER_STEP = 8  # the least one recorded step costs (one float64 / int64 act
 
 
 def _memory_bytes() -> int:
+    """The memory a run may take now: ``MemAvailable`` of ``/proc/meminfo`` (on a machine others share, the
+    physical size overstates it), else the physical memory, else 1 TiB."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
     try:
         return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
     except (ValueError, OSError, AttributeError):
         return 2**40  # unknown: 1 TiB
 
 
-def check_trajectory_budget(count: Any, horizon: Any, name: str) -> None:
+def check_trajectory_budget(count: Any, horizon: Any, name: str, bytes_per_step: int = BYTES_PER_STEP) -> None:
     """Refuse a number of trajectories (times their horizon) that cannot fit this machine's memory even at
-    :data:`BYTES_PER_STEP` bytes per step, before any work (else: an allocation error or a run that never ends).
+    ``bytes_per_step`` (default :data:`BYTES_PER_STEP`, the least any step costs; a data module passes what one
+    step of its env records), before any work (else: an allocation error or a run that never ends).
 
     Example:
         >>> check_trajectory_budget(100, 50, "num_samples")
@@ -197,11 +207,11 @@ def check_trajectory_budget(count: Any, horizon: Any, name: str) -> None:
     if count is None or isinstance(count, bool) or not isinstance(count, numbers.Integral):
         return
     steps = int(count) * (int(horizon) if isinstance(horizon, numbers.Integral) and not isinstance(horizon, bool) else 1)
-    need, have = steps * BYTES_PER_STEP, _memory_bytes()
+    need, have = steps * int(bytes_per_step), _memory_bytes()
     if need > have:
         h = f" x horizon {int(horizon)}" if isinstance(horizon, numbers.Integral) and not isinstance(horizon, bool) else ""
         raise ValueError(f"{name}: {int(count)} trajectories{h} = {steps} steps need at least {need} bytes "
-                         f"({BYTES_PER_STEP} per step), more than this machine's {have} bytes of memory; use a smaller number.")
+                         f"({int(bytes_per_step)} per step), more than the {have} bytes of memory this machine has free; use a smaller number.")
 
 
 def check_reproduce_args(seeds: Any = 1, samples: Any = (1,), demos: Any = 1, seed: Any = 0) -> None:
