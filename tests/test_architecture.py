@@ -25,6 +25,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("foundation", (
         "reirl_torch.errors", "reirl_torch.keys", "reirl_torch.resources", "reirl_torch.trust",
         "reirl_torch.seeding", "reirl_torch.rounds", "reirl_torch.envs.registry", "reirl_torch.runs",
+        "reirl_torch.tensordict_shim",
     )),
     ("validation", ("reirl_torch.validation", "reirl_torch.checkpoints")),
     ("core", (
@@ -35,7 +36,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     ("data and features", ("reirl_torch.data", "reirl_torch.features", "reirl_torch.rewards", "reirl_torch.controls", "reirl_torch.trajectory_files")),
     ("envs", (
         "reirl_torch.envs", "reirl_torch.ppo.networks", "reirl_torch.ppo.transform", "reirl_torch.ppo.loop",
-        "reirl_torch.ppo.evaluate",
+        "reirl_torch.ppo.evaluate", "reirl_torch.ppo.rollout", "reirl_torch.ppo.update",
     )),
     ("collection and weights", (
         "reirl_torch.collection", "reirl_torch.protocol", "reirl_torch.tabular_eval", "reirl_torch.interop",

@@ -198,13 +198,17 @@ class GymnasiumBatchEnv(EnvBase):
             device=self.device,
         )
 
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get(keys.ACTION)
+    def check_action(self, action: torch.Tensor) -> None:
+        """Refuse a ``[B, d]`` action outside the box (or NaN), naming the first bad row and the fix."""
         if not bool(((action >= self._low - 1e-6) & (action <= self._high + 1e-6)).all()):
             bad = action[~((action >= self._low - 1e-6) & (action <= self._high + 1e-6)).all(-1)]
             raise ValueError(f"{self.env_id}: action outside the box [{self._low.tolist()}, {self._high.tolist()}] "
                              f"(or NaN), e.g. {bad[0].tolist()}; actors must act inside the action spec "
                              "(TanhNormal rescaled to the box), never clip a Gaussian sample.")
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(keys.ACTION)
+        self.check_action(action)
         reward, terminated = self._physics_step(action.detach().to(torch.float64).numpy())
         self._steps += 1
         term = torch.as_tensor(terminated)[:, None]

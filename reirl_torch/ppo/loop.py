@@ -20,8 +20,11 @@ from torch import nn
 from torchrl.envs import EnvBase, TransformedEnv
 
 from reirl_torch import keys
-from reirl_torch.ppo.networks import PolicyConfig, PolicyNet, _input_nets, build_actor_critic, policy_config_for, set_obs_stats
+from reirl_torch.ppo.networks import (PolicyConfig, PolicyNet, _input_nets, build_actor_critic, plain_actor, plain_critic,
+                                      policy_config_for, set_obs_stats)
+from reirl_torch.ppo.rollout import lean_rollout_for
 from reirl_torch.ppo.transform import LearnedRewardTransform
+from reirl_torch.ppo.update import LeanPPOUpdate
 
 __all__ = ["PPOResult", "train_ppo", "STANDARDIZE", "OBS_NORM", "REWARD_NORM", "resolve_device"]
 
@@ -213,6 +216,7 @@ def train_ppo(
     progress: bool = False,
     log_every: int = 0,
     num_threads: int | None = 1,
+    lean: bool = True,
 ) -> PPOResult:
     """PPO (TorchRL ``ClipPPOLoss`` + ``GAE`` + ``Collector``) on ``env``, on a learned reward or the env's.
 
@@ -262,6 +266,12 @@ def train_ppo(
         progress: show a tqdm progress bar (frames, learned and true reward).
         log_every: print a line every this many iterations (0: silent).
         num_threads: ``torch.set_num_threads`` during training (restored after).
+        lean: the plain-tensor paths (the same algorithm, fewer layers): PPO's update by
+            :class:`~reirl_torch.ppo.update.LeanPPOUpdate` (``ClipPPOLoss``'s loss without its per-call parameter
+            swap; fused Adam; KL, clip fraction and ESS once per epoch, in ``history``) for actors and critics
+            :func:`~reirl_torch.ppo.networks.plain_actor` / ``plain_critic`` can read, and the batches of the
+            built-in MuJoCo envs from :class:`~reirl_torch.ppo.rollout.LeanRollout` (the collector's batches,
+            value for value). False: TorchRL's ``Collector`` and ``ClipPPOLoss`` throughout.
 
     Returns:
         :class:`PPOResult`.
@@ -321,24 +331,36 @@ def train_ppo(
         B = int(env.batch_size.numel()) if len(env.batch_size) else 1
         frames_per_batch = int(math.ceil(frames_per_batch / B) * B)
         n_iters = max(1, math.ceil(total_frames / frames_per_batch))
-        collector = Collector(
-            tenv, actor, frames_per_batch=frames_per_batch, total_frames=n_iters * frames_per_batch,
-            auto_register_policy_transforms=False,
-            **({} if device is None else {"policy_device": device, "storing_device": device}),
-        )
-        collector.set_seed(seed)
+        collector = (lean_rollout_for(tenv, actor, frames_per_batch=frames_per_batch, seed=seed, device=device,
+                                      total_frames=n_iters * frames_per_batch) if lean else None)
+        if collector is None:
+            collector = Collector(
+                tenv, actor, frames_per_batch=frames_per_batch, total_frames=n_iters * frames_per_batch,
+                auto_register_policy_transforms=False,
+                **({} if device is None else {"policy_device": device, "storing_device": device}),
+            )
+            collector.set_seed(seed)
         # pinned key names shared by GAE and the PPO loss (TorchRL's defaults changed across releases)
         shared_keys = dict(advantage=keys.ADVANTAGE, value_target=keys.VALUE_TARGET, value=keys.STATE_VALUE,
                            reward=keys.REWARD, done=keys.DONE, terminated=keys.TERMINATED)
         advantage = GAE(gamma=gamma, lmbda=lmbda, value_network=critic, average_gae=False)
         advantage.set_keys(**shared_keys)
-        loss = ClipPPOLoss(
-            actor, critic, clip_epsilon=clip_epsilon, entropy_bonus=entropy_coeff > 0, entropy_coeff=entropy_coeff,
-            critic_coeff=critic_coeff, loss_critic_type=loss_critic_type, normalize_advantage=True,
-        )
-        loss.set_keys(sample_log_prob=config.log_prob_key, action=keys.ACTION, **shared_keys)
-        params = list(loss.parameters())
-        optim = torch.optim.Adam(params, lr=lr, eps=1e-5)
+        pa, value_net = (plain_actor(actor), plain_critic(critic)) if lean else (None, None)
+        updater = None
+        if pa is not None and value_net is not None and list(critic.in_keys) == pa.in_keys:
+            params = list(dict.fromkeys([*actor.parameters(), *critic.parameters()]))
+            optim = torch.optim.Adam(params, lr=lr, eps=1e-5, fused=True)
+            updater = LeanPPOUpdate(lambda *x: pa.dist(pa.params(*x)), value_net, params, optim,
+                                    clip_epsilon=clip_epsilon, critic_coeff=critic_coeff, entropy_coeff=entropy_coeff,
+                                    loss_critic_type=loss_critic_type, max_grad_norm=max_grad_norm)
+        else:
+            loss = ClipPPOLoss(
+                actor, critic, clip_epsilon=clip_epsilon, entropy_bonus=entropy_coeff > 0, entropy_coeff=entropy_coeff,
+                critic_coeff=critic_coeff, loss_critic_type=loss_critic_type, normalize_advantage=True,
+            )
+            loss.set_keys(sample_log_prob=config.log_prob_key, action=keys.ACTION, **shared_keys)
+            params = list(loss.parameters())
+            optim = torch.optim.Adam(params, lr=lr, eps=1e-5)
         gen = torch.Generator().manual_seed(seed)
         history: list[dict] = []
         evaluations: list[dict] = []
@@ -377,7 +399,13 @@ def train_ppo(
             n = flat.numel()
             stats = {"loss_objective": 0.0, "loss_critic": 0.0, "loss_entropy": 0.0}
             count = 0
-            for _ in range(num_epochs):
+            if updater is not None:  # plain tensors, flattened once per iteration
+                stats.update(updater.run(
+                    [flat.get(k) for k in pa.in_keys], flat.get(keys.ACTION), flat.get(config.log_prob_key),
+                    flat.get(keys.ADVANTAGE), flat.get(keys.VALUE_TARGET), num_epochs=num_epochs,
+                    minibatch_size=minibatch_size, generator=gen))
+                count = 1
+            for _ in range(num_epochs if updater is None else 0):
                 perm = torch.randperm(n, generator=gen)
                 for lo in range(0, n, minibatch_size):
                     out = loss(flat[perm[lo : lo + minibatch_size]])
@@ -403,7 +431,7 @@ def train_ppo(
                 "true_reward_per_step": float(batch["next", keys.TRUE_REWARD].mean()),
                 "episode_true_return": (sum(episodes) / len(episodes)) if episodes else float("nan"),
                 "episodes": len(episodes),
-                **{k: v / max(count, 1) for k, v in stats.items()},
+                **(stats if updater is not None else {k: v / max(count, 1) for k, v in stats.items()}),
             }
             history.append(rec)
             if eval_fn is not None and next_eval is not None and frames >= next_eval:

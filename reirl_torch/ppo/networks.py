@@ -29,10 +29,12 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.envs import EnvBase, TransformedEnv
 
-from reirl_torch import keys
+from reirl_torch import keys, tensordict_shim
 
 __all__ = ["PolicyConfig", "PolicyNet", "TabularPolicyNet", "policy_config_for", "build_actor_critic", "set_obs_stats",
-           "state_observations"]
+           "state_observations", "PlainActor", "plain_actor", "plain_critic"]
+
+tensordict_shim.apply()  # every actor and critic call writes its outputs through TensorDict.from_any
 
 KINDS = ("categorical", "tanh_normal")
 INPUTS = ("observation", "state", "both")
@@ -418,3 +420,98 @@ def set_obs_stats(modules: Sequence[Any], mean: torch.Tensor, std: torch.Tensor)
         for net in _input_nets(module):
             if not net.fixed_stats:
                 net.set_obs_stats(mean, std)
+
+
+class PlainActor:
+    """The tensor path of a two-module TorchRL actor (a ``TensorDictModule`` that writes the distribution's
+    parameters, then a ``ProbabilisticTensorDictModule``), as :func:`build_actor_critic` builds it.
+
+    :meth:`params` calls the parameter net on plain tensors (the actor's ``in_keys``, in order), :meth:`dist`
+    builds the same distribution as the actor's ``get_dist``, and :meth:`sample` draws as the actor does in
+    ``ExplorationType.RANDOM`` (torchrl's ``sample_and_log_prob``, reparameterized when the distribution
+    allows it), so the same torch RNG state gives the same action. No ``TensorDict`` is built on the way.
+
+    Example:
+        >>> from reirl_torch import envs
+        >>> actor, _ = build_actor_critic(envs.make("pendulum", batch_size=[2]))
+        >>> pa = plain_actor(actor)
+        >>> params, action, log_prob = pa.sample(torch.zeros(2, 3))
+        >>> pa.param_keys, tuple(action.shape), tuple(log_prob.shape)
+        (['loc', 'scale'], (2, 1), (2,))
+    """
+
+    def __init__(self, actor: Any) -> None:
+        net, prob = actor.module[0], actor.module[1]
+        self.net = net.module
+        self.in_keys = list(net.in_keys)
+        self.param_keys = list(net.out_keys)
+        self.dist_keys = [k[-1] if isinstance(k, tuple) else k for k in prob.dist_keys]
+        self.action_key = prob.dist_sample_keys[0]
+        self.log_prob_key = prob.log_prob_key
+        self.distribution_class = prob.distribution_class
+        self.distribution_kwargs = dict(prob.distribution_kwargs)
+
+    def params(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The distribution's parameters (``param_keys``) for the inputs (``in_keys``)."""
+        out = self.net(*inputs)
+        return tuple(out) if isinstance(out, (tuple, list)) else (out,)
+
+    def dist(self, params: Sequence[torch.Tensor]) -> torch.distributions.Distribution:
+        """The actor's distribution for these parameters."""
+        return self.distribution_class(**dict(zip(self.dist_keys, params)), **self.distribution_kwargs)
+
+    def sample(self, *inputs: torch.Tensor) -> tuple[tuple[torch.Tensor, ...], torch.Tensor, torch.Tensor]:
+        """``(params, action, ln pi(action))`` without gradients, drawn as the actor draws in RANDOM mode."""
+        from torchrl.modules.distributions.utils import sample_and_log_prob
+
+        with torch.no_grad():
+            params = self.params(*inputs)
+            d = self.dist(params)
+            action, log_prob = sample_and_log_prob(d, torch.Size(), reparameterize=d.has_rsample)
+        return params, action, log_prob
+
+
+def plain_actor(actor: Any) -> PlainActor | None:
+    """A :class:`PlainActor` for ``actor`` when it has the two-module form whose tensor path is exact, else None.
+
+    Recognised: a sequence of exactly a plain ``TensorDictModule`` (no ``method``) and a
+    ``ProbabilisticTensorDictModule`` that reads what the first writes, samples one action, with no
+    generator of its own, no sample count, and no safety projection. Anything else (a warm start of another
+    shape) gets None, and the caller keeps TorchRL's tensordict path.
+
+    Example:
+        >>> from reirl_torch import envs
+        >>> plain_actor(build_actor_critic(envs.make("racetrack", batch_size=[1]))[0]).param_keys
+        ['logits']
+        >>> plain_actor(torch.nn.Linear(2, 2)) is None
+        True
+    """
+    from tensordict.nn import ProbabilisticTensorDictModule
+
+    mods = getattr(actor, "module", None)
+    if not isinstance(mods, nn.ModuleList) or len(mods) != 2:
+        return None
+    net, prob = mods
+    if type(net) is not TensorDictModule or net.method is not None or net.method_kwargs:
+        return None
+    if not isinstance(prob, ProbabilisticTensorDictModule) or len(prob.dist_sample_keys) != 1:
+        return None
+    if (getattr(prob, "safe", False) or prob.num_samples is not None or getattr(prob, "_generator", None) is not None
+            or getattr(prob, "_generator_key", None) is not None or list(prob.in_keys) != list(net.out_keys)):
+        return None
+    return PlainActor(actor)
+
+
+def plain_critic(critic: Any) -> nn.Module | None:
+    """The plain module inside a value operator that reads its inputs and writes ``keys.STATE_VALUE`` only; else None.
+
+    Example:
+        >>> from reirl_torch import envs
+        >>> type(plain_critic(build_actor_critic(envs.make("pendulum", batch_size=[2]))[1])).__name__
+        'PolicyNet'
+    """
+    if not isinstance(critic, TensorDictModule) or type(critic).forward is not TensorDictModule.forward:
+        return None
+    if critic.method is not None or critic.method_kwargs or list(critic.out_keys) != [keys.STATE_VALUE]:
+        return None
+    return critic.module
