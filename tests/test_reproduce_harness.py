@@ -61,9 +61,10 @@ def test_shared_writer_keeps_the_records_of_a_process_that_wrote_meanwhile(tmp_p
     # the plain writer would have lost B's record: A's last write holds only what A knew
     harness.write_records(path, [{"seed": 0}, {"seed": 2}], None, budget=1)
     assert [r["seed"] for r in harness.finished_records(path, budget=1)] == [0, 2]
-    # records written with other settings are not carried over
-    harness.shared_writer(path, key_of=key_of, summarize=summ, budget=2)([{"seed": 5}])
-    assert [r["seed"] for r in harness.finished_records(path, budget=2)] == [5]
+    # records written with other settings are neither carried over nor dropped: the write is refused
+    with pytest.raises(ValueError, match="another header"):
+        harness.shared_writer(path, key_of=key_of, summarize=summ, budget=2)([{"seed": 5}])
+    assert [r["seed"] for r in harness.finished_records(path, budget=1)] == [0, 2]
 
 
 def test_seeds_depend_on_the_key_only():

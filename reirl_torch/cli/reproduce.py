@@ -12,8 +12,8 @@ from reirl_torch.errors import UserError
 
 __all__ = ["format_normalized_summary", "REPRODUCE_OPTIONS"]
 
-_TABULAR_OPTIONS = {"seeds", "samples", "demos", "seed", "out", "quick", "methods", "features", "reirl_optimizer",
-                    "reirl_steps", "reirl_step_size", "reirl_l2", "hoeffding_delta"}
+_TABULAR_OPTIONS = {"seeds", "samples", "demos", "seed", "out", "resume", "fresh", "quick", "methods", "features",
+                    "reirl_optimizer", "reirl_steps", "reirl_step_size", "reirl_l2", "hoeffding_delta"}
 REPRODUCE_OPTIONS: dict[str, set[str]] = {
     "racetrack": _TABULAR_OPTIONS - {"features"}, "racetrack_long": _TABULAR_OPTIONS - {"features"},
     "gridworld": _TABULAR_OPTIONS,
@@ -47,6 +47,9 @@ def _methods(text: str, known: tuple[str, ...], benchmark: str) -> tuple[str, ..
 
 def _reproduce(argv: list[str]) -> int:
     parser = build_parser("reproduce")
+    choice = parser.add_mutually_exclusive_group()  # what an --out folder that holds a run becomes (harness.claim_out)
+    choice.add_argument("--resume", action="store_true", help="continue the --out folder's run (its settings must be these)")
+    choice.add_argument("--fresh", action="store_true", help="move the --out folder's files to replaced_<k>/ and start over")
     a = parser.parse_args(argv)
     _check_out_arg(a.out)
     if a.benchmark not in REPRODUCIBLE:
@@ -61,7 +64,10 @@ def _reproduce(argv: list[str]) -> int:
 
     out = Path(a.out) if a.out else runs.run_dir("reproduce", a.benchmark, create=True)
     try:
-        _run_reproduction(a, out, samples)
+        from reirl_torch.reproduce.harness import out_choice
+
+        with out_choice("resume" if a.resume else "fresh" if a.fresh else None):
+            _run_reproduction(a, out, samples)
     except BaseException:
         if not a.out and out.is_dir() and not any(out.iterdir()):  # a failed start leaves no empty run folder
             out.rmdir()
