@@ -13,6 +13,7 @@ Example:
     (torch.Size([3]), True)
 """
 
+
 from __future__ import annotations
 
 import math
@@ -23,15 +24,20 @@ from dataclasses import dataclass
 import torch
 
 from reirl_torch import validation
+from reirl_torch.held_out import DEFAULT_FOLDS, DEFAULT_GRID, _check_groups, _folds, held_out_log_likelihood
 from reirl_torch.objectives.distributed import average_gradients, sharded_negative_dual
 from reirl_torch.objectives.diagnostics import RESIDUAL_TOL, FitDiagnostics, fit_diagnostics, hull_meets_epsilon_box
 from reirl_torch.objectives.functional import count_scale, negative_dual, optimality_residual, theta_zero_is_optimal
+from reirl_torch.optimizers import Eq8Subgradient, ProximalGradient
+from reirl_torch.proximal import _check_fit_args, _fista, fit_reirl_proximal
 
 __all__ = ["FitResult", "fit_reirl", "fit_reirl_proximal", "optimality_residual", "Eq8Subgradient", "ProximalGradient",
            "OPTIMIZERS", "DEFAULT_L2", "FitDiagnostics", "fit_diagnostics", "warn_if_untrusted",
            "DEFAULT_GRID", "DEFAULT_FOLDS", "select_regularization", "held_out_log_likelihood"]
 
 OPTIMIZERS = ("lbfgs", "subgradient", "proximal")
+"""``fit_reirl`` optimizers: ``"lbfgs"`` (converged maximizer of the dual) and ``"subgradient"`` (the
+paper's Eq. (8) ascent from theta = 0 with a fixed step size and a fixed number of steps)."""
 ZERO_THETA_WARNING = (
     "RE-IRL fit: theta = 0 is the optimum: every feature gap |f_hat_i - E_P f_i| at theta = 0 is within its "
     "threshold epsilon_i, so the learned reward is constant and no policy can be recovered from it. Lower "
@@ -39,164 +45,6 @@ ZERO_THETA_WARNING = (
     "features whose expert counts differ more from the samples'."
 )
 """The warning of :func:`fit_reirl` and ``REIRLModule`` when :func:`theta_zero_is_optimal` holds."""
-"""``fit_reirl`` optimizers: ``"lbfgs"`` (converged maximizer of the dual) and ``"subgradient"`` (the
-paper's Eq. (8) ascent from theta = 0 with a fixed step size and a fixed number of steps)."""
-
-
-class Eq8Subgradient(torch.optim.Optimizer):
-    """Plain (sub)gradient descent on ``-g(theta)`` with the paper's kink convention, section 4.2 / Eq. (8).
-
-    ``theta <- theta - lr * d(-g)/dtheta``, i.e. ascent on g along Eq. (8). Autograd differentiates
-    ``epsilon_i |theta_i|`` with ``sign(0) = 0``; the paper uses ``alpha_i = +1`` at ``theta_i = 0``, so
-    for parameters of a group with ``epsilon`` the optimizer adds ``epsilon_i`` to the gradient where
-    ``theta_i == 0`` (the loss must contain the ``epsilon_i |theta_i|`` term, as ``negative_dual`` and
-    ``REIRLLoss`` do). One :meth:`step` runs ``steps_per_call`` updates, re-evaluating ``closure``
-    before each (so a Lightning epoch of one batch can run many fixed steps, like L-BFGS's max_iter).
-
-    Args:
-        params: parameters or param groups (a group may carry its own ``epsilon``).
-        lr: fixed step size.
-        epsilon: ``[k]`` (or scalar) thresholds of constraint (3) for the default group (None: no kink
-            correction, e.g. for feature-map weights).
-        steps_per_call: updates per :meth:`step` call (needs a closure when > 1).
-
-    Example:
-        >>> theta = torch.zeros(2, requires_grad=True)
-        >>> fe, F = torch.tensor([1.0, 0.0]), torch.eye(2)
-        >>> from reirl_torch.objectives.functional import negative_dual
-        >>> opt = Eq8Subgradient([theta], lr=0.1, epsilon=torch.tensor([0.1, 0.1]))
-        >>> def closure():
-        ...     opt.zero_grad()
-        ...     loss = negative_dual(theta, fe, F, epsilon=torch.tensor([0.1, 0.1]))
-        ...     loss.backward()
-        ...     return loss
-        >>> _ = opt.step(closure)
-        >>> theta.detach()   # 0.1 * ([0.5, -0.5] - alpha * 0.1) with alpha = +1 at 0
-        tensor([ 0.0400, -0.0600])
-    """
-
-    def __init__(self, params, lr: float, epsilon: torch.Tensor | float | None = None, steps_per_call: int = 1) -> None:
-        if not lr > 0:
-            raise ValueError(f"Eq8Subgradient: lr must be > 0, got {lr}")
-        if steps_per_call < 1:
-            raise ValueError(f"Eq8Subgradient: steps_per_call must be >= 1, got {steps_per_call}")
-        super().__init__(params, {"lr": float(lr), "epsilon": epsilon, "steps_per_call": int(steps_per_call)})
-
-    @torch.no_grad()
-    def step(self, closure=None):  # type: ignore[override]
-        n = max(g["steps_per_call"] for g in self.param_groups)
-        if n > 1 and closure is None:
-            raise ValueError("Eq8Subgradient: steps_per_call > 1 needs a closure that recomputes the loss")
-        first = None
-        for _ in range(n):
-            loss = None
-            if closure is not None:
-                with torch.enable_grad():
-                    loss = closure()
-            if first is None:
-                first = loss
-            for group in self.param_groups:
-                eps = group["epsilon"]
-                for p in group["params"]:
-                    if p.grad is None:
-                        continue
-                    g = p.grad
-                    if eps is not None:
-                        e = torch.as_tensor(eps, dtype=p.dtype, device=p.device)
-                        g = g + e * (p == 0).to(p.dtype)  # alpha_i = +1 at theta_i = 0 (Eq. 7)
-                    p.add_(g, alpha=-group["lr"])
-        return first
-
-
-class ProximalGradient(torch.optim.Optimizer):
-    """Proximal gradient descent on ``-g(theta)`` (+ ``l2/2 |theta|^2``) with its L1 term exact (section 3, Eq. 6).
-
-    The closure must return the full loss, ``sum_i eps_i |theta_i|`` included (as ``REIRLLoss`` and
-    ``negative_dual`` do): the smooth part is that loss minus the L1 term, and its gradient the autograd
-    gradient minus ``eps * sign(theta)``. Each update is ``theta <- soft_threshold(theta - lr * grad, lr * eps)``
-    with a backtracking line search on the smooth part (the step halves until the quadratic upper bound
-    holds, then grows by 1.5 for the next update), so theta_i is exactly 0 wherever ``|gap_i| <= eps_i``.
-    One :meth:`step` runs up to ``steps_per_call`` updates (a Lightning epoch of one batch, like L-BFGS's
-    ``max_iter``) and stops early when the loss changes by less than ``tol`` (relative).
-
-    Args:
-        params: one parameter, theta (``[k]``).
-        epsilon: ``[k]`` (or scalar) thresholds of constraint (3).
-        lr: initial step size (adapted by the line search; kept between calls).
-        steps_per_call: updates per :meth:`step`.
-        tol: relative change of the loss that stops a call.
-
-    Example:
-        >>> from reirl_torch.objectives.functional import negative_dual
-        >>> theta = torch.zeros(2, dtype=torch.float64, requires_grad=True)
-        >>> fe, F, eps = torch.tensor([0.75, 0.25], dtype=torch.float64), torch.eye(2, dtype=torch.float64), 0.3
-        >>> opt = ProximalGradient([theta], epsilon=eps, steps_per_call=200)
-        >>> def closure():
-        ...     opt.zero_grad()
-        ...     loss = negative_dual(theta, fe, F, epsilon=eps)
-        ...     loss.backward()
-        ...     return loss
-        >>> _ = opt.step(closure)
-        >>> optimality_residual(theta, fe, F, None, eps) < 1e-6   # gap (0.25, -0.25) < 0.3: theta = 0
-        True
-    """
-
-    def __init__(self, params, epsilon: torch.Tensor | float, lr: float = 1.0, steps_per_call: int = 100,
-                 tol: float = 1e-12) -> None:
-        if not lr > 0:
-            raise ValueError(f"ProximalGradient: lr must be > 0, got {lr}")
-        if steps_per_call < 1:
-            raise ValueError(f"ProximalGradient: steps_per_call must be >= 1, got {steps_per_call}")
-        super().__init__(params, {"lr": float(lr), "epsilon": epsilon, "steps_per_call": int(steps_per_call),
-                                  "tol": float(tol)})
-        if len(self.param_groups) != 1 or len(self.param_groups[0]["params"]) != 1:
-            raise ValueError("ProximalGradient: optimizes theta alone (one parameter); a learnable feature map "
-                             "makes the dual non-convex: use optimizer='adam' or 'subgradient' for it.")
-
-    @torch.no_grad()
-    def step(self, closure=None):  # type: ignore[override]
-        if closure is None:
-            raise ValueError("ProximalGradient: step needs a closure that recomputes the loss and its gradient")
-        group = self.param_groups[0]
-        (p,) = group["params"]
-        state = self.state[p]
-        lr = float(state.get("lr", group["lr"]))
-        eps = torch.as_tensor(group["epsilon"], dtype=p.dtype, device=p.device).expand_as(p)
-
-        def evaluate() -> float:
-            with torch.enable_grad():
-                value = closure()
-            return float(value)
-
-        loss = evaluate()
-        first = torch.tensor(loss)
-        for _ in range(group["steps_per_call"]):
-            if p.grad is None or not math.isfinite(loss):
-                break
-            x = p.detach().clone()
-            smooth = loss - float((eps * x.abs()).sum())
-            g = p.grad.detach() - eps * torch.sign(x)
-            while True:
-                cand = x - lr * g
-                cand = torch.sign(cand) * (cand.abs() - lr * eps).clamp(min=0.0)
-                p.copy_(cand)
-                new = evaluate()
-                d = cand - x
-                bound = smooth + float((g * d).sum()) + float((d * d).sum()) / (2 * lr)
-                if math.isfinite(new) and new - float((eps * cand.abs()).sum()) <= bound + 1e-12 * (1 + abs(smooth)):
-                    break
-                lr *= 0.5
-                if lr < 1e-30:  # no decrease is representable: stay at x
-                    p.copy_(x)
-                    evaluate()
-                    state["lr"] = group["lr"]
-                    return first
-            done = abs(new - loss) <= group["tol"] * (1 + abs(loss))
-            loss, lr = new, lr * 1.5
-            if done:
-                break
-        state["lr"] = lr
-        return first
 
 
 @dataclass
@@ -231,17 +79,6 @@ class FitResult:
         """``"ok"``, ``"unbounded"``, ``"unattained"`` or ``"unconverged"`` (:attr:`FitDiagnostics.status`)."""
         return self.diagnostics.status if self.diagnostics is not None else ("ok" if self.converged else "unconverged")
 
-
-def _check_fit_args(expert_counts: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None, epsilon) -> None:
-    """Shapes, finiteness and epsilon >= 0, before any work (the objective re-checks per call)."""
-    validation.check_tensor(expert_counts, "expert_counts")
-    validation.check_tensor(sample_counts, "sample_counts")
-    if expert_counts.ndim != 1:
-        raise ValueError(f"expert_counts must be a [k] vector (mean expert counts f_hat), got shape {tuple(expert_counts.shape)}.")
-    if log_weights is not None:
-        validation.check_tensor(log_weights, "log_weights")
-    validation.check_epsilon(epsilon, "epsilon", k=expert_counts.shape[0])
-    negative_dual(torch.zeros(expert_counts.shape[0], dtype=torch.float64), expert_counts, sample_counts, log_weights, epsilon)
 
 
 def warn_if_untrusted(diagnostics: FitDiagnostics, where: str, stacklevel: int = 3) -> None:
@@ -517,210 +354,12 @@ def _sharded_diagnostics(th_n, fs_n, lw, eps_n, l2_n, tol, scale) -> FitDiagnost
                           theta_norm=float(t.norm() / scale))
 
 
-def _fista(fe, F, lw, eps, l2, theta0, iterations, residual_tol, objective_tol: float = 0.0, *,
-           distributed: bool = False, residual_fn: Callable[[torch.Tensor], float] | None = None) -> tuple[torch.Tensor, int]:
-    """FISTA with backtracking and adaptive restart on ``-theta . f_hat + ln Z(theta) + l2/2 |theta|^2``
-    plus ``sum_i eps_i |theta_i|`` (exact prox). Stops when the Eq. (7) residual of ``theta`` is
-    ``<= residual_tol`` (relative to :func:`count_scale`; checked every 10 iterations), when the objective
-    changes by less than ``objective_tol`` (relative; 0 disables it) or after ``iterations``.
-    ``distributed``: ``F``/``lw`` are this rank's shard (the loss is ``sharded_negative_dual``, the gradient
-    averaged over ranks, ``residual_fn`` the global residual). Returns ``(theta, iterations taken)``."""
-    scale = count_scale(fe, F)
-    dual = sharded_negative_dual if distributed else negative_dual
-    if residual_fn is None:
-        def residual_fn(th: torch.Tensor) -> float:
-            return optimality_residual(th, fe, F, lw, eps, l2=l2) / scale
-
-    def smooth(th: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        th = th.detach().requires_grad_(True)
-        val = dual(th, fe, F, lw, 0.0)
-        if l2:
-            val = val + 0.5 * l2 * (th * th).sum()
-        (g,) = torch.autograd.grad(val, th)
-        if distributed:
-            torch.distributed.all_reduce(g)
-            g = g / torch.distributed.get_world_size()
-        return val.detach(), g
-
-    def prox(v: torch.Tensor, step: float) -> torch.Tensor:
-        return torch.sign(v) * (v.abs() - step * eps).clamp(min=0.0)
-
-    spread = ((F - F.mean(0)) ** 2).sum(1).max().clamp(min=1e-300)
-    if distributed:
-        torch.distributed.all_reduce(spread, op=torch.distributed.ReduceOp.MAX)
-    step = 1.0 / (float(spread) + float(l2))
-    step *= 64.0  # optimistic start; backtracking below shrinks it when needed
-    theta = theta0.clone()
-    y, t_k = theta.clone(), 1.0
-    prev_obj = math.inf
-    it = 0
-    for it in range(1, iterations + 1):
-        if residual_tol is not None and it % 10 == 1 and it > 1 and residual_fn(theta) <= residual_tol:
-            return theta, it - 1
-        fy, gy = smooth(y)
-        while True:
-            cand = prox(y - step * gy, step)
-            fc, _ = smooth(cand)
-            d = cand - y
-            if fc <= fy + gy @ d + (d @ d) / (2 * step) + 1e-12 * (1 + abs(float(fy))):
-                break
-            step *= 0.5
-            if step < 1e-300:
-                return theta, it
-        obj = float(fc + (eps * cand.abs()).sum())
-        if obj > prev_obj:  # adaptive restart (O'Donoghue & Candes): momentum overshot, restart from theta
-            y, t_k = theta.clone(), 1.0
-            continue
-        t_next = (1 + math.sqrt(1 + 4 * t_k * t_k)) / 2
-        y = cand + ((t_k - 1) / t_next) * (cand - theta)
-        theta, t_k = cand, t_next
-        step *= 1.2  # let the step grow back after a backtrack
-        if objective_tol and abs(prev_obj - obj) < objective_tol * (1 + abs(obj)):
-            break
-        prev_obj = obj
-    return theta, it
-
-
-def fit_reirl_proximal(
-    expert_counts: torch.Tensor,
-    sample_counts: torch.Tensor,
-    log_weights: torch.Tensor | None = None,
-    epsilon: float | torch.Tensor = 0.05,
-    iterations: int = 300,
-    tol: float = 1e-7,
-    l2: float = 0.0,
-    residual_tol: float | None = None,
-) -> torch.Tensor:
-    """Maximize the RE-IRL dual g(theta) with its L1 term exactly: FISTA with backtracking.
-
-    Use it when ``epsilon > 0`` matters (many features, e.g. the 290 of ball-in-a-cup): L-BFGS
-    (:func:`fit_reirl`) treats ``sum_i eps_i |theta_i|`` as smooth and does not give exact zeros.
-
-    The smooth part ``-theta . f_hat + ln Z(theta)`` is ``negative_dual(..., epsilon=0)`` (its autograd
-    gradient is minus the sample-based subgradient of Eq. (8)); the ``sum_i eps_i |theta_i|`` term of the
-    dual is handled exactly by soft thresholding (the proximal step), which is what the subgradient
-    ascent of section 4.2 converges to. The step size starts at 1 / (largest per-sample squared feature
-    deviation) and backtracks, so any feature scale is stable (features should still be standardized
-    so that one eps fits all). ``l2 > 0`` adds ``l2/2 |theta|^2`` to the smooth part (as in
-    :func:`fit_reirl`). It stops when the objective changes by less than ``tol`` (relative), or, with
-    ``residual_tol``, when the relative Eq. (7) residual is below it; ``fit_reirl(optimizer="proximal")``
-    runs the same iteration to the residual tolerance and reports its diagnostics (prefer it).
-
-    Returns:
-        ``[k]`` theta.
-
-    Example:
-        >>> F = torch.tensor([[1.0, 0.0], [0.0, 1.0]], dtype=torch.float64)
-        >>> theta = fit_reirl_proximal(torch.tensor([0.75, 0.25], dtype=torch.float64), F, epsilon=0.0)
-        >>> torch.softmax(F @ theta, 0).round(decimals=3)
-        tensor([0.7500, 0.2500], dtype=torch.float64)
-    """
-    _check_fit_args(expert_counts, sample_counts, log_weights, epsilon)
-    iterations = validation.check_iterations(iterations, "iterations")
-    validation.check_real(tol, "tol", low=0.0)
-    validation.check_l2(l2)
-    fhat = expert_counts.to(torch.float64)
-    F = sample_counts.to(torch.float64)
-    lw = None if log_weights is None else log_weights.to(torch.float64)
-    eps = torch.as_tensor(epsilon, dtype=torch.float64)
-    theta, _ = _fista(fhat, F, lw, eps, float(l2), torch.zeros(F.shape[1], dtype=torch.float64), iterations,
-                      residual_tol, objective_tol=tol)
-    return theta
-
 
 # ------------------------------------------------------------------------------------------------------------
 # Regularization chosen from held-out demonstrations (``regularization="auto"``). It lives here, next to
-# ``fit_reirl``, because each calls the other (the rule fits every fold with ``fit_reirl``); its public
-# home is still :mod:`reirl_torch.selection` (the rule's description is there).
-
-DEFAULT_GRID: dict[str, list[float]] = {
-    "l2": [0.01, 0.1, 1.0, 10.0, 100.0, 1000.0],
-    "epsilon_scale": [0.0, 1.0],
-}
-"""The declared grid of ``regularization="auto"``: ``l2`` over six decades (the prior ``l2/2 |theta|^2``;
-1000 is where ball-in-a-cup's hand-tuned optimum was measured, 0.01 is close to the unregularized dual)
-times an epsilon scale (0: no slack; 1: the thresholds the user gave, e.g. Hoeffding's). When the given
-epsilon is 0 the scale is moot and only 0 is tried."""
-
-DEFAULT_FOLDS = 5
-"""K of the K-fold rule (fewer when there are fewer demonstrations)."""
-
-
-def held_out_log_likelihood(theta: torch.Tensor, demo_counts: torch.Tensor, sample_counts: torch.Tensor,
-                            log_weights: torch.Tensor | None = None, demo_log_weights: torch.Tensor | None = None,
-                            *, demo_in_normalizer: bool = True) -> torch.Tensor:
-    """``theta . f(tau_d) - ln Z_hat_d(theta)`` for each demonstration d, ``[n]``.
-
-    With ``demo_in_normalizer=True`` (the rule's score) demonstration d is one of the background samples
-    of its own normalizer, as in guided cost learning and noise-contrastive estimation:
-
-        ``Z_hat_d(theta) = (sum_j w_j exp(theta . f_j) + w_d exp(theta . f_d)) / (sum_j w_j + w_d)``
-
-    over the given (held-out) samples j = 1..M, computed with ``logsumexp``. ``w_j = U/pi`` of sample j
-    (``exp(log_weights)``, 1 when None: samples from U). ``w_d`` is the demonstration's own ``U/pi``:
-    ``exp(demo_log_weights)`` when the sampler's log-probability of the demonstration is known; when
-    ``log_weights`` is None the sampler is U itself, so ``w_d = 1`` exactly; otherwise (a sampler pi that
-    cannot score the demonstration) ``w_d`` is the mean sample weight ``(1/M) sum_j w_j`` (the weight an
-    average sample carries, so the demonstration counts as one more of the M samples). Because the
-    demonstration's own term is in ``Z_hat_d``, the score is at most ``ln((sum_j w_j + w_d) / w_d)``
-    (``ln(M + 1)`` with the mean weight) for every theta, including a demonstration outside the hull of
-    the samples' counts, where the plain estimate lets the score grow without bound along the separating
-    direction. As M grows the added term's share vanishes, so the estimate stays consistent.
-
-    With ``demo_in_normalizer=False`` it is the plain estimate ``ln Z_hat = logsumexp_j(theta . f_j + ln w_j)
-    - ln M`` of earlier versions (unbounded above when ``f_d`` is outside the samples' hull); it is kept for
-    comparison.
-
-    Example:
-        >>> held_out_log_likelihood(torch.zeros(2), torch.eye(2), torch.eye(2))
-        tensor([0., 0.], dtype=torch.float64)
-        >>> far = torch.tensor([[1.5, -0.5]])
-        >>> held_out_log_likelihood(torch.tensor([100.0, -100.0]), far, torch.eye(2), demo_in_normalizer=False)
-        tensor([100.6931], dtype=torch.float64)
-        >>> float(held_out_log_likelihood(torch.tensor([100.0, -100.0]), far, torch.eye(2))) <= math.log(3)
-        True
-    """
-    th = theta.detach().to(torch.float64)
-    F = sample_counts.to(torch.float64)
-    M = F.shape[0]
-    lw = torch.zeros(M, dtype=torch.float64) if log_weights is None else log_weights.detach().to(torch.float64)
-    logits = F @ th + lw
-    theta_f_d = demo_counts.to(torch.float64) @ th
-    if not demo_in_normalizer:
-        return theta_f_d - (torch.logsumexp(logits, 0) - math.log(M))
-    if demo_log_weights is not None:
-        lw_d = demo_log_weights.detach().to(torch.float64).expand_as(theta_f_d)
-    elif log_weights is None:
-        lw_d = torch.zeros_like(theta_f_d)
-    else:
-        lw_d = torch.full_like(theta_f_d, float(torch.logsumexp(lw, 0) - math.log(M)))
-    log_sum_w = torch.logsumexp(lw, 0)
-    log_num = torch.logaddexp(torch.logsumexp(logits, 0).expand_as(theta_f_d), theta_f_d + lw_d)
-    log_den = torch.logaddexp(log_sum_w.expand_as(lw_d), lw_d)
-    return theta_f_d - (log_num - log_den)
-
-
-def _folds(n: int, k: int, generator: torch.Generator, groups: torch.Tensor | None = None) -> list[torch.Tensor]:
-    """K folds of ``range(n)``; with ``groups`` (``[n]`` ids), whole groups are dealt out, so every row of a group
-    lands in the same fold (with ``groups = arange(n)`` the folds are exactly the ungrouped ones)."""
-    if groups is None:
-        perm = torch.randperm(n, generator=generator)
-        return [perm[i::k] for i in range(k)]
-    ids, inverse = torch.unique(groups, return_inverse=True)
-    perm = torch.randperm(len(ids), generator=generator)
-    members = [torch.nonzero(inverse == g).flatten() for g in range(len(ids))]
-    return [torch.cat([members[int(g)] for g in perm[i::k]]) for i in range(k)]
-
-
-def _check_groups(groups: torch.Tensor | None, rows: int, name: str, what: str) -> torch.Tensor | None:
-    if groups is None:
-        return None
-    groups = torch.as_tensor(groups)
-    if groups.shape != (rows,) or groups.is_floating_point() or groups.is_complex():
-        raise ValueError(f"select_regularization: {name} must be an integer tensor of shape [{rows}] (the {what} each "
-                         f"row belongs to, e.g. the source index of Trajectories.segments(L, return_source=True)), got "
-                         f"{groups.dtype} of shape {tuple(groups.shape)}; pass one id per row or None.")
-    return groups
+# ``fit_reirl``, because each calls the other (the rule fits every fold with ``fit_reirl``); what it scores
+# and splits is :mod:`reirl_torch.held_out`, and its public home is :mod:`reirl_torch.selection` (the rule's
+# description is there).
 
 
 def select_regularization(

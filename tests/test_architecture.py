@@ -42,7 +42,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
         "reirl_torch.collection", "reirl_torch.protocol", "reirl_torch.tabular_eval", "reirl_torch.interop",
         "reirl_torch.adaptive", "reirl_torch.baselines", "reirl_torch.samplers",
     )),
-    ("loss and fit", ("reirl_torch.objectives", "reirl_torch.fit", "reirl_torch.selection")),
+    ("loss and fit", ("reirl_torch.objectives", "reirl_torch.fit", "reirl_torch.selection", "reirl_torch.held_out", "reirl_torch.proximal", "reirl_torch.optimizers")),
     ("lightning adapters", ("reirl_torch.lightning",)),
     ("recovery and evaluation", ("reirl_torch.ppo", "reirl_torch.evaluation", "reirl_torch.reward_stability")),
     ("applications", ("reirl_torch.reproduce", "reirl_torch.cli", "reirl_torch")),
