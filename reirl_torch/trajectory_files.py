@@ -60,7 +60,8 @@ def read_trajectories(path: str | os.PathLike, build: Callable[[TensorDictBase],
     if path.is_dir():
         check_memmap_folder(path)
         try:
-            td = TensorDict.load_memmap(path).to_tensordict()  # read into memory: the folder stays untouched
+            # read into memory (the folder stays untouched); a pickled entry is never unpickled
+            td = TensorDict.load_memmap(path, allow_pickle=False).to_tensordict()
         except Exception as e:  # noqa: BLE001 - any failure to read is a bad folder
             raise UserError(f"{path} is not a tensordict memmap folder of trajectories: {type(e).__name__}: {e}") from None
         try:
@@ -98,7 +99,9 @@ def read_trajectories(path: str | os.PathLike, build: Callable[[TensorDictBase],
 def check_memmap_folder(path: str | os.PathLike) -> None:
     """A tensordict memmap folder is whole: ``meta.json`` in it (and each sub-folder) parses, every tensor it
     lists has its ``<key>.memmap`` file with exactly ``prod(shape) * itemsize`` bytes, and every
-    ``.memmap`` file is listed. Read-only: nothing is opened for writing.
+    ``.memmap`` file is listed, and no file anywhere in it is a pickle (tensordict pickles a non-tensor entry
+    to ``other.pickle``; unpickling it would run code of the file's choosing). Read-only: nothing is opened
+    for writing.
 
     Raises:
         UserError: naming the folder, the file and what is wrong.
@@ -109,6 +112,11 @@ def check_memmap_folder(path: str | os.PathLike) -> None:
     from reirl_torch.validation import UserError
 
     root = Path(path)
+    pickles = _pickle_files(root)
+    if pickles:
+        raise UserError(f"memmap folder {root}: {pickles[0]} is a pickle ({len(pickles)} in all), which is never "
+                        "loaded: unpickling runs code. Keep only tensors in the folder (write it again with "
+                        "tensor entries only).")
 
     def check(folder: Path) -> None:
         meta_path = folder / "meta.json"
@@ -156,3 +164,26 @@ def check_memmap_folder(path: str | os.PathLike) -> None:
                             "they would be dropped. Write the folder again.")
 
     check(root)
+
+
+_PICKLE_SUFFIXES = (".pickle", ".pkl", ".pck")
+
+
+def _pickle_files(root: Path) -> list[Path]:
+    """Every pickle file under ``root`` (by name, and by its first bytes for any file that is not ``meta.json``
+    or a ``.memmap``), sorted."""
+    found = []
+    for p in sorted(root.rglob("*")):
+        if not p.is_file() or p.name == "meta.json" or p.suffix == ".memmap":
+            continue
+        if p.suffix in _PICKLE_SUFFIXES:
+            found.append(p)
+            continue
+        try:
+            with open(p, "rb") as f:
+                head = f.read(2)
+        except OSError:
+            continue
+        if len(head) == 2 and head[0] == 0x80 and head[1] <= 5:  # the pickle protocol 2-5 opcode
+            found.append(p)
+    return found
