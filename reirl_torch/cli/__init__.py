@@ -68,7 +68,11 @@ def main(argv: list[str] | None = None) -> int:
     with its traceback). A fit stopped by SIGTERM / Ctrl-C exits 143 / 130 after saying how to resume.
     Argument errors are argparse's / LightningCLI's (exit status 2)."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
+    if not argv:  # a command is required: the usage, and argparse's status for a missing argument
+        print(f"usage: reirl {{{','.join(COMMANDS)}}} ...  (`reirl --help` for more, `reirl fit --help` for a fit)",
+              file=sys.stderr)
+        return 2
+    if argv[0] in ("-h", "--help"):
         print(__doc__)
         return 0
     cmd, rest = argv[0], argv[1:]

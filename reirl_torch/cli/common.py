@@ -13,7 +13,7 @@ from pathlib import Path
 
 from reirl_torch.errors import UserError
 
-__all__ = ["recipe_dirs", "known_recipes", "resolve_recipe"]
+__all__ = ["recipe_dirs", "known_recipes", "resolve_recipe", "check_checkpoint_arg", "format_metrics"]
 
 
 def recipe_dirs() -> list[Path]:
@@ -131,6 +131,38 @@ def _check_out_arg(out: str | None) -> None:
             if not parent.is_dir():
                 raise UserError(f"--out {out}: {parent} is a file, not a folder; give a folder path.")
             break
+
+
+def check_checkpoint_arg(ckpt: str, command: str) -> None:
+    """``--ckpt``: a local file that exists, checked before any framework is imported (a URL or a
+    ``package://`` name is left to the loader, which refuses or resolves it).
+
+    Raises:
+        MissingFileError: naming the path and where checkpoints come from.
+    """
+    from reirl_torch.errors import MissingFileError
+
+    if "://" in ckpt or Path(ckpt).expanduser().is_file():
+        return
+    raise MissingFileError(f"checkpoint {ckpt} does not exist (or is not a file); give a .ckpt written by "
+                           f"`reirl fit` (runs/fit/<name>/last.ckpt links the newest) or a shipped one "
+                           f"(checkpoints/racetrack.ckpt): reirl {command} --ckpt runs/fit/<name>/last.ckpt")
+
+
+def format_metrics(res: dict) -> str:
+    """``key: value`` lines with the keys right-aligned to the longest and numbers to 4 significant digits."""
+    width = max((len(str(k)) for k in res), default=0)
+
+    def show(v) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        if isinstance(v, dict):
+            return ", ".join(f"{k}={show(x)}" for k, x in v.items())
+        if isinstance(v, (list, tuple)) and all(isinstance(x, float) for x in v):
+            return "[" + ", ".join(f"{x:.4g}" for x in v) + "]"
+        return str(v)
+
+    return "\n".join(f"{str(k):>{width}}: {show(v)}" for k, v in res.items())
 
 
 def _remove_empty_parents(folder: Path) -> None:

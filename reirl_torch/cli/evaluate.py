@@ -6,11 +6,12 @@ import json
 import os
 import sys
 
-from reirl_torch.cli.common import _check_out_arg, _link_if_run, _out_folder, _trust_list
+from reirl_torch.cli.common import _check_out_arg, _link_if_run, _out_folder, _trust_list, check_checkpoint_arg, format_metrics
 from reirl_torch.cli.parsers import build_parser
 
 def _evaluate(argv: list[str]) -> int:
     a = build_parser("evaluate").parse_args(argv)
+    check_checkpoint_arg(a.ckpt, "evaluate")
     _check_out_arg(a.out)
     if a.trials is not None and a.horizon is not None:
         from reirl_torch.validation import check_trajectory_budget
@@ -32,7 +33,6 @@ def _evaluate(argv: list[str]) -> int:
         print(json.dumps(res))
         print(f"wrote {out / 'evaluate.json'}", file=sys.stderr)
     else:
-        for k, v in res.items():
-            print(f"{k:>20}: {v}")
+        print(format_metrics(res))
         print(f"wrote {out / 'evaluate.json'}")
     return 0

@@ -48,9 +48,13 @@ def _prepare_fit_argv(argv: list[str]) -> tuple[list[str], str | None, list[str]
     ``(argv, run name, trusted modules)``."""
     from reirl_torch import trust
 
+    from reirl_torch.cli.precheck import precheck_fit_argv
+
     argv, extra = trust.pop_trust_args(argv)
     trusted = list(trust.trusted_modules(extra))
     argv, name = _fit_argv(argv)
+    if "--help" not in argv:  # (--help-all: LightningCLI's own list, which parses nothing else)
+        precheck_fit_argv(argv)  # names, value types and files, before any framework is imported
     trust.check_fit_class_paths(argv, trusted)
     return [*argv, "--model.trusted_modules", json.dumps(trusted)], name, trusted
 
@@ -126,6 +130,12 @@ def _fit_parse_error(error: BaseException) -> BaseException:
 def _fit(argv: list[str]) -> int:
     from reirl_torch import trust
 
+    if "-h" in argv or "--help" in argv:  # the short help; the full LightningCLI list is --help-all
+        from reirl_torch.cli.precheck import fit_help
+
+        print(fit_help())
+        return 0
+    argv = ["--help" if a == "--help-all" else a for a in argv]
     _quiet_lightning()
     argv, name, trusted = _prepare_fit_argv(argv)
     try:

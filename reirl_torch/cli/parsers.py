@@ -36,9 +36,9 @@ def _arg(type_check):
 
 
 def _int_at_least(minimum: int, name: str, maximum: int | None = None):
-    from reirl_torch.validation import check_int, check_trajectory_budget
-
     def parse(text: str) -> int:
+        from reirl_torch.validation import check_int, check_trajectory_budget  # (on use: a parser loads no torch)
+
         try:
             value = int(text)
         except ValueError:
@@ -51,9 +51,9 @@ def _int_at_least(minimum: int, name: str, maximum: int | None = None):
 
 
 def _positive_real_arg(name: str):
-    from reirl_torch.validation import check_real
-
     def parse(text: str) -> float:
+        from reirl_torch.validation import check_real
+
         try:
             value = float(text)
         except ValueError:
@@ -131,7 +131,10 @@ def build_parser(command: str) -> argparse.ArgumentParser:
     if command == "reproduce":
         p = _Parser(prog="reirl reproduce", allow_abbrev=False, description="Regenerate the paper's figures.")
         p.add_argument("benchmark", help=f"one of {', '.join(REPRODUCIBLE)}")
-        from reirl_torch.validation import check_samples_list
+        def check_samples_list(text: str):
+            from reirl_torch.validation import check_samples_list as check
+
+            return check(text)
 
         p.add_argument("--seeds", type=_int_at_least(1, "--seeds"), default=None, help="number of seeds (default: 5 tabular, 5 ball_in_cup)")
         p.add_argument("--samples", type=_arg(check_samples_list), default=None, help="comma-separated numbers of sampled trajectories, e.g. 10,20,50")

@@ -5,11 +5,12 @@ from __future__ import annotations
 import json
 import sys
 
-from reirl_torch.cli.common import _check_out_arg, _link_if_run, _out_folder, _trust_list
+from reirl_torch.cli.common import _check_out_arg, _link_if_run, _out_folder, _trust_list, check_checkpoint_arg
 from reirl_torch.cli.parsers import build_parser
 
 def _recover(argv: list[str]) -> int:
     a = build_parser("recover").parse_args(argv)
+    check_checkpoint_arg(a.ckpt, "recover")
     _check_out_arg(a.out)
     from reirl_torch.ppo import recover_from_checkpoint
 
