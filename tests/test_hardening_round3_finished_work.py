@@ -133,3 +133,15 @@ def test_collection_is_sized_by_what_a_step_of_the_env_records(monkeypatch):
     monkeypatch.setattr(dm, "_demonstrations", lambda seed: pytest.fail("collection started before the memory check"))
     with pytest.raises(ValueError, match=r"10000000 trajectories x horizon 40 .* \(\d{2,} per step\), more than the \d+ bytes"):
         dm.setup()
+
+
+def test_locomotion_folder_of_other_settings_is_refused_before_any_run(tmp_path, monkeypatch):
+    from reirl_torch.reproduce import locomotion
+
+    harness.write_records(tmp_path / "results.json", [{"env": "hopper", "seed": 0, "method": "reirl"}], None,
+                          protocol={"envs": ["hopper"]}, quick=False)
+    before = (tmp_path / "results.json").read_bytes()
+    monkeypatch.setattr(locomotion, "run_one", lambda *a, **k: pytest.fail("a run started"))
+    with pytest.raises(UserError, match="quick: false there, true now"):
+        locomotion.reproduce_locomotion(quick=True, out=tmp_path, verbose=False)
+    assert (tmp_path / "results.json").read_bytes() == before

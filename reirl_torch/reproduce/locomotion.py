@@ -346,11 +346,12 @@ def reproduce_locomotion(
             print(f"[locomotion] {key[0]} {key[2]} seed {key[1]}: " + (f"{final:.3f}" if final is not None else rec["status"])
                   + f" ({rec.get('env_steps', 0)} env steps, {rec['wall_time_s']} s)", flush=True)
 
+    header = {"protocol": cfg, "quick": quick}
+    harness.claim_out(out, header, file="results.json")  # a folder of other settings: refused, nothing lost
     records = harness.run_grid(
         [(e, s, m) for e in env_names for s in range(seed, seed + n_seeds) for m in methods_for(e, methods)],
         lambda key: run_one(key[0], key[2], key[1], cfg), out / "results.json",
-        key_of=lambda r: (r["env"], r["seed"], r["method"]), summarize=summarize,
-        header={"protocol": cfg, "quick": quick}, on_record=report,
+        key_of=lambda r: (r["env"], r["seed"], r["method"]), summarize=summarize, header=header, on_record=report,
     )
     summary = summarize(records)
     harness.write_table(out / "table.md", format_table(summary), echo=verbose)
