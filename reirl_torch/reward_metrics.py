@@ -52,7 +52,7 @@ from reirl_torch.errors import UserError
 __all__ = [
     "Batch", "TransitionReward", "state_reward", "module_reward", "canonicalize", "pearson", "epic_from_canonical",
     "epic_distance", "TabularReward", "TabularCoverage", "tabular_coverage", "linear_tabular_reward",
-    "canonicalize_tabular", "epic_distance_tabular",
+    "canonicalize_tabular", "epic_distance_tabular", "LinearTabularRewards", "outcome_tabular_reward",
 ]
 
 Batch = Union[torch.Tensor, TensorDictBase]
@@ -366,15 +366,59 @@ def _support(model: Any) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torc
     return uniq // S // A, (uniq // S) % A, uniq % S, p, inv
 
 
-def linear_tabular_reward(model: Any, theta: torch.Tensor, feature_table: torch.Tensor | None = None) -> TabularReward:
-    """The reward ``theta . f`` of a :class:`~reirl_torch.envs.model.TabularModel`'s outcome features, as a
-    :class:`TabularReward`.
+class LinearTabularRewards:
+    """The rewards ``theta . f`` of a :class:`~reirl_torch.envs.model.TabularModel`'s outcome features, as
+    :class:`TabularReward` s: the support is found once, each ``theta`` then costs a few gathers.
 
-    On the support (the model's outcomes; duplicate outcomes of one ``(s, a, s'')`` averaged by probability) it
-    is ``theta . feature_table[feature_index]``. Off the support (a triple the dynamics never produce) the rule,
-    declared here: when every outcome's feature row is its next state (a reward on states, the gridworld),
+    On the support (the model's outcomes; duplicate outcomes of one ``(s, a, s'')`` averaged by probability) the
+    reward is ``theta . feature_table[feature_index]``. Off the support (a triple the dynamics never produce) the
+    rule, declared here: when every outcome's feature row is its next state (a reward on states, the gridworld),
     ``theta . f(s'')``; otherwise (the racetrack's events) the reward of the model's most frequent outcome row
     (the ordinary move: no finish, no crash).
+
+    Args:
+        model: the MDP.
+        feature_table: ``[F, k]`` rows indexed like ``model.feature_table`` (default: the model's own).
+
+    Example:
+        >>> from reirl_torch.envs import make_gridworld_model
+        >>> m = make_gridworld_model(size=4)
+        >>> LinearTabularRewards(m)(m.true_theta).off_next.shape
+        torch.Size([16])
+    """
+
+    def __init__(self, model: Any, feature_table: torch.Tensor | None = None) -> None:
+        self.table = (model.feature_table if feature_table is None else feature_table).to(torch.float64)
+        if self.table.ndim != 2 or self.table.shape[0] != model.feature_table.shape[0]:
+            raise UserError(f"feature_table must be [F, k] with F = {model.feature_table.shape[0]} rows (indexed like the "
+                            f"model's), got {tuple(self.table.shape)}.")
+        s, a, n, p, self._inv = _support(model)
+        self._keep = p > 0
+        self._s, self._a, self._n, self._p = s[self._keep], a[self._keep], n[self._keep], p
+        self._rows = model.feature_index.reshape(-1).long()
+        self._w = model.prob.reshape(-1).to(torch.float64)
+        S = model.num_states
+        self._state_rows = self.table.shape[0] == S and torch.equal(model.feature_index, model.next_state)
+        self._ordinary = int(torch.bincount(self._rows[self._w > 0]).argmax())
+        self.num_states, self.num_actions = S, model.num_actions
+
+    def __call__(self, theta: torch.Tensor) -> TabularReward:
+        theta = torch.as_tensor(theta, dtype=torch.float64).reshape(-1)
+        if theta.shape != (self.table.shape[1],):
+            raise UserError(f"linear_tabular_reward: theta has shape {tuple(theta.shape)}, the feature table "
+                            f"{tuple(self.table.shape)} needs ({self.table.shape[1]},).")
+        _check_finite(theta, "theta")
+        row_r = self.table @ theta
+        num = torch.zeros_like(self._p).index_add_(0, self._inv, self._w * row_r[self._rows])
+        value = (num / self._p.clamp_min(1e-300))[self._keep]
+        S = self.num_states
+        off_next = row_r if self._state_rows else torch.full((S,), float(row_r[self._ordinary]), dtype=torch.float64)
+        return TabularReward(self._s, self._a, self._n, value, torch.zeros(S, dtype=torch.float64), off_next,
+                             self.num_actions)
+
+
+def linear_tabular_reward(model: Any, theta: torch.Tensor, feature_table: torch.Tensor | None = None) -> TabularReward:
+    """The reward ``theta . f`` of a tabular model's outcome features (:class:`LinearTabularRewards`, one theta).
 
     Example:
         >>> from reirl_torch.envs import make_gridworld_model
@@ -383,27 +427,48 @@ def linear_tabular_reward(model: Any, theta: torch.Tensor, feature_table: torch.
         >>> R.off_next.shape
         torch.Size([16])
     """
-    table = (model.feature_table if feature_table is None else feature_table).to(torch.float64)
-    theta = torch.as_tensor(theta, dtype=torch.float64).reshape(-1)
-    if theta.shape != (table.shape[1],):
-        raise UserError(f"linear_tabular_reward: theta has shape {tuple(theta.shape)}, the feature table "
-                        f"{tuple(table.shape)} needs ({table.shape[1]},).")
-    _check_finite(theta, "theta")
-    row_r = table @ theta
+    return LinearTabularRewards(model, feature_table)(theta)
+
+
+def outcome_tabular_reward(model: Any, table: torch.Tensor) -> TabularReward:
+    """Any reward given on a tabular model's outcomes, ``[S, A, K]`` (e.g.
+    :func:`reirl_torch.rewards.outcome_reward_table` of a learned feature map), as a :class:`TabularReward`.
+
+    The off-support rule of :class:`LinearTabularRewards`, read off the table: on a model whose outcome rows are
+    its next states, a triple entering s'' gets the mean reward of the model's transitions into s'' (the reward of
+    s'' for a state reward; the overall mean for a state nothing enters); otherwise the mean reward of the
+    outcomes of the model's most frequent row (the ordinary move). For ``theta . f`` over the model's rows both
+    give :class:`LinearTabularRewards`' reward.
+
+    Example:
+        >>> from reirl_torch.envs import make_gridworld_model
+        >>> m = make_gridworld_model(size=4)
+        >>> R = outcome_tabular_reward(m, m.outcome_reward())
+        >>> bool(torch.allclose(R.off_next, linear_tabular_reward(m, m.true_theta).off_next))
+        True
+    """
+    S, A, K = model.next_state.shape
+    table = torch.as_tensor(table, dtype=torch.float64)
+    if tuple(table.shape) != (S, A, K):
+        raise UserError(f"outcome_tabular_reward: the table must be [S, A, K] = {(S, A, K)}, got {tuple(table.shape)}.")
+    _check_finite(table, "the outcome reward table")
     s, a, n, p, inv = _support(model)
-    r_out = row_r[model.feature_index.reshape(-1).long()]
     w = model.prob.reshape(-1).to(torch.float64)
-    num = torch.zeros_like(p).index_add_(0, inv, w * r_out)
-    value = num / p.clamp_min(1e-300)
-    S = model.num_states
-    z = torch.zeros(S, dtype=torch.float64)
-    if table.shape[0] == S and torch.equal(model.feature_index, model.next_state):
-        off_next = row_r
+    flat = table.reshape(-1)
+    value = torch.zeros_like(p).index_add_(0, inv, w * flat) / p.clamp_min(1e-300)
+    rows, nxt = model.feature_index.reshape(-1).long(), model.next_state.reshape(-1).long()
+    live = w > 0
+    if torch.equal(model.feature_index, model.next_state):
+        tot = torch.zeros(S, dtype=torch.float64).index_add_(0, nxt[live], w[live] * flat[live])
+        mass = torch.zeros(S, dtype=torch.float64).index_add_(0, nxt[live], w[live])
+        mean = float((w[live] * flat[live]).sum() / w[live].sum())
+        off_next = torch.where(mass > 0, tot / mass.clamp_min(1e-300), torch.full((S,), mean, dtype=torch.float64))
     else:
-        live = model.feature_index.reshape(-1)[model.prob.reshape(-1) > 0]
-        off_next = torch.full((S,), float(row_r[torch.bincount(live).argmax()]), dtype=torch.float64)
+        ordinary = int(torch.bincount(rows[live]).argmax())
+        sel = live & (rows == ordinary)
+        off_next = torch.full((S,), float((w[sel] * flat[sel]).sum() / w[sel].sum()), dtype=torch.float64)
     keep = p > 0
-    return TabularReward(s[keep], a[keep], n[keep], value[keep], z, off_next, model.num_actions)
+    return TabularReward(s[keep], a[keep], n[keep], value[keep], torch.zeros(S, dtype=torch.float64), off_next, A)
 
 
 @dataclass(frozen=True)

@@ -34,7 +34,8 @@ NO_FIT_CONTROLS = ("no_fit", "survival", "progress", "random_theta")
 """The controls a fit must beat (the true reward is the ceiling, not a control to beat)."""
 HOLDS, DOES_NOT_HOLD = "holds", "does not hold"
 VERDICT_RULE = (
-    "RE-IRL recovers the task's reward when the 95 % bootstrap interval (percentile, over seeds) of its score lies "
+    "RE-IRL recovers the task's reward when, over at least 2 seeds per row, the 95 % bootstrap interval (percentile, "
+    "over seeds) of its score lies "
     "entirely above that of the best no-fit control (the one of highest mean among no_fit, survival, progress, "
     "random_theta), and, where an EPIC distance to the true reward is measured, its mean EPIC is below every "
     "no-fit control's; otherwise the claim does not hold."
@@ -182,5 +183,6 @@ def verdict(method_scores: Sequence[float], control_scores: Mapping[str, Sequenc
         epic.update({k: _mean(v) for k, v in control_epic.items()})
         rival_epic = [epic[k] for k in control_epic if k in NO_FIT_CONTROLS and math.isfinite(epic[k])]
         below = math.isfinite(epic["method"]) and all(epic["method"] < e for e in rival_epic)
-    ok = separate and (below is None or below)
+    enough = len(list(method_scores)) >= 2 and best is not None and len(list(control_scores[best])) >= 2
+    ok = separate and enough and (below is None or below)
     return Verdict(HOLDS if ok else DOES_NOT_HOLD, m, ctrl, best, bool(separate), epic, below)

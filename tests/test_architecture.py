@@ -32,6 +32,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
         "reirl_torch.objectives.functional", "reirl_torch.objectives.distributed",
         "reirl_torch.objectives.diagnostics", "reirl_torch.envs.model", "reirl_torch.planning",
         "reirl_torch.policies", "reirl_torch.reward_metrics", "reirl_torch.reward_verdict",
+        "reirl_torch.objectives.counts", "reirl_torch.objectives.hoeffding",
     )),
     ("data and features", ("reirl_torch.data", "reirl_torch.features", "reirl_torch.rewards", "reirl_torch.controls", "reirl_torch.trajectory_files")),
     ("envs", (
@@ -44,7 +45,8 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     )),
     ("loss and fit", ("reirl_torch.objectives", "reirl_torch.fit", "reirl_torch.selection", "reirl_torch.held_out", "reirl_torch.proximal", "reirl_torch.optimizers")),
     ("lightning adapters", ("reirl_torch.lightning",)),
-    ("recovery and evaluation", ("reirl_torch.ppo", "reirl_torch.evaluation", "reirl_torch.reward_stability")),
+    ("recovery and evaluation", ("reirl_torch.ppo", "reirl_torch.evaluation", "reirl_torch.reward_stability",
+                                 "reirl_torch.reward_report")),
     ("applications", ("reirl_torch.reproduce", "reirl_torch.cli", "reirl_torch")),
 ]
 LAYER_NAMES = [name for name, _ in LAYERS]
