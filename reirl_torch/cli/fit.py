@@ -21,6 +21,11 @@ from reirl_torch.errors import UserError
 
 __all__ = ["check_fit_args"]
 
+VERDICT_COVERS = (r"RE-IRL fit: effective sample size", r"REIRLModule: the RE-IRL (dual|fit) ")
+"""The fit warnings whose content the ``fit: ...`` verdict line carries (a low ESS, a fit that is not a
+result): ``reirl fit`` does not print them a second time."""
+
+
 def _fit_argv(argv: list[str]) -> tuple[list[str], str | None]:
     """``reirl fit NAME ...`` -> ``--config recipes/NAME.yaml ...``; pops ``--name RUN`` (the run folder name)."""
     argv = list(argv)
@@ -137,6 +142,8 @@ def _fit(argv: list[str]) -> int:
         return 0
     argv = ["--help" if a == "--help-all" else a for a in argv]
     _quiet_lightning()
+    for covered in VERDICT_COVERS:  # said once, in the fit's verdict line, instead of from Lightning's frames
+        warnings.filterwarnings("ignore", message=covered, category=RuntimeWarning)
     argv, name, trusted = _prepare_fit_argv(argv)
     try:
         with trust.trusting(trusted), trust.parser_guard(trusted):

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from reirl_torch.errors import UserError
 
-__all__ = ["check_resume_checkpoint"]
+__all__ = ["check_resume_checkpoint", "verdict_line"]
 
 def check_resume_checkpoint(path: str | None, trusted_modules: list[str] | None = None) -> dict | None:
     """``reirl fit --ckpt_path``: refuse URLs and corrupt/truncated files and check the stored hparams,
@@ -170,6 +170,7 @@ def _fit_cli_class():
                 )
 
         def instantiate_trainer(self, **kwargs):
+            from lightning.pytorch.callbacks.progress.progress_bar import ProgressBar
             from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
             trainer_cfg = self._get(self.config_init, "trainer", default={})
@@ -184,6 +185,8 @@ def _fit_cli_class():
                 ]
             extra = [self._get(self.config_init, c) for c in self._parser(self.subcommand).callback_keys]
             extra.append(RunCheckpoint(dirpath=str(folder), save_top_k=0, save_last=True, enable_version_counter=False))
+            if trainer_cfg.get("enable_progress_bar") is not False and not any(isinstance(c, ProgressBar) for c in extra):
+                extra.append(_short_progress_bar())
             from lightning.fabric.utilities.exceptions import MisconfigurationException
 
             try:
@@ -216,6 +219,25 @@ def _fit_cli_class():
                 _report_fit(self.run_folder, model)
 
     return ReirlCLI
+
+
+PROGRESS_METRICS = ("negative_dual", "ess", "theta_norm")
+"""What the fit's progress bar shows (every diagnostic is in metrics.csv): few and short, so that the bar
+stays on one line of an 80-column terminal instead of wrapping its metrics into a column."""
+
+
+def _short_progress_bar():
+    """Lightning's tqdm bar showing :data:`PROGRESS_METRICS` only, each to 4 significant digits, without the
+    logger's ``v_num``. (Not Rich's: it gives its metrics the ~20 columns its bar leaves on an 80-column
+    terminal and wraps them into a one-word column; tqdm keeps one line and trims to the terminal's width.)"""
+    from lightning.pytorch.callbacks import TQDMProgressBar
+
+    class ShortProgressBar(TQDMProgressBar):
+        def get_metrics(self, trainer, pl_module):
+            items = super().get_metrics(trainer, pl_module)
+            return {k: f"{float(items[k]):.4g}" for k in PROGRESS_METRICS if k in items}
+
+    return ShortProgressBar()
 
 
 def _check_trainer_settings(trainer) -> None:
@@ -328,26 +350,56 @@ def _report_fit(folder: Path, model) -> None:
     print(f"wrote {folder}/ ({', '.join(written)}); {link} -> {folder.name}/last.ckpt")
     from reirl_torch.evaluation import CHECKPOINT_EVALUATORS
 
+    trust = "".join(f" --trust {m}" for m in _extra_trusted(model))  # the modules this checkpoint needs again
     if getattr(model, "model", None) is not None or model.hparams.env in CHECKPOINT_EVALUATORS:
-        print(f"next: reirl evaluate --ckpt {link}")  # an exact (tabular) model to plan with, or the env's own test
+        print(f"next: reirl evaluate --ckpt {link}{trust}")  # an exact (tabular) model to plan with, or the env's own test
     else:  # no model to plan with: recover a policy with PPO, scored by the true return
-        print(f"next: reirl recover --ckpt {link}")
+        print(f"next: reirl recover --ckpt {link}{trust}")
+
+
+def _extra_trusted(model) -> list[str]:
+    """The modules beyond reirl_torch that this fit trusted (a ``next:`` command needs them again)."""
+    from reirl_torch.features.factory import DEFAULT_TRUSTED_MODULES
+
+    given = model.hparams.get("trusted_modules") or []
+    return [m for m in given if m not in DEFAULT_TRUSTED_MODULES]
 
 
 def _print_trust(model) -> None:
     """The fit's trust diagnostics (reirl_torch.objectives.diagnostics) and the auto-regularization choice."""
     d = getattr(model, "fit_diagnostics", None)
     if d is not None:
-        print(f"fit: {d.status} (bounded={d.bounded}, attained={d.attained}, optimality_residual={d.optimality_residual:.3g} "
-              f"<= {d.tolerance:g}: converged={d.converged}, tilted_ess={d.tilted_ess:.1f} of {d.num_samples}, "
-              f"max_weight={d.max_weight:.3g})")
-        if d.problem():
-            print(f"warning: not a result: {d.problem()}")
+        print(verdict_line(d, model.hparams.get("ess_warn_fraction")))
     sel = getattr(model, "selection", None)
     if sel:
         c = sel["choice"]
         print(f"regularization=auto: l2={c['l2']:g}, epsilon_scale={c['epsilon_scale']:g} "
               f"(held-out score {c['mean']:.4g} +- {c['se']:.2g}; {sel['folds']}-fold, {len(sel['grid'])} settings)")
+
+
+def verdict_line(d, floor: float | None = None) -> str:
+    """The one ``fit: ...`` line of a fit: its verdict (:meth:`FitDiagnostics.verdict`), the figures behind it,
+    and, when it is not a plain ``ok``, what is wrong and what to change, on the same line.
+
+    Example:
+        >>> from reirl_torch.objectives.diagnostics import FitDiagnostics
+        >>> d = FitDiagnostics(bounded=True, hull_feasible=True, optimality_residual=0.694, tolerance=1e-5,
+        ...                    converged=False, tilted_ess=40.0, max_weight=0.1, num_samples=200, theta_norm=1.0, attained=True)
+        >>> verdict_line(d)[:86]
+        'fit: unconverged (bounded=True, attained=True, optimality_residual=0.694 > 1e-05 (not '
+    """
+    from reirl_torch.objectives.diagnostics import TILTED_ESS_FLOOR
+
+    floor = TILTED_ESS_FLOOR if floor is None else float(floor)  # (the fit's ess_warn_fraction when it has one)
+    relation = f"<= {d.tolerance:g} (converged)" if d.converged else f"> {d.tolerance:g} (not converged)"
+    line = (f"fit: {d.verdict(floor)} (bounded={d.bounded}, attained={d.attained}, optimality_residual="
+            f"{d.optimality_residual:.3g} {relation}, tilted_ess={d.tilted_ess:.1f} of {d.num_samples}, "
+            f"max_weight={d.max_weight:.3g})")
+    if d.problem():
+        return f"{line}: not a result: {d.problem()}"
+    if d.low_ess(floor):
+        return f"{line}: {d.low_ess_advice(floor)}."
+    return line
 
 
 class _ParsedOK(Exception):
