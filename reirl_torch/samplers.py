@@ -47,7 +47,8 @@ class TrajectoryWeights:
         if dm.samples_path:
             from reirl_torch.resources import resolve_path
 
-            traj = Trajectories.load(resolve_path(dm.samples_path, "samples_path"))
+            traj = dm.check_loaded(Trajectories.load(resolve_path(dm.samples_path, "samples_path")),
+                                   f"samples_path {dm.samples_path}")
             if keys.SAMPLING_LOG_PROB not in traj.td.keys():
                 raise ValueError(
                     f"samples file {dm.samples_path} has no {keys.SAMPLING_LOG_PROB!r}: importance weights need "

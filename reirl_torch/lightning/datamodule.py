@@ -240,6 +240,7 @@ class REIRLDataModule(L.LightningDataModule):
         from reirl_torch.protocol import PAPER_PROTOCOL
 
         proto = PAPER_PROTOCOL.get(env, {})
+        self._given_demo_horizon = demo_horizon  # what a demonstrations file must match (not the protocol's default)
         self.demo_horizon = demo_horizon or proto.get("demo_horizon")
         if self.demo_horizon is None and demos_path is None:
             raise ValueError(
@@ -347,6 +348,20 @@ class REIRLDataModule(L.LightningDataModule):
             self.sample_horizon = self.sample_horizon or self.demo_horizon
         self.weights.first_round(self, seed)
 
+    def check_loaded(self, traj: Trajectories, where: str, horizon: int | None = None,
+                     horizon_name: str = "demo_horizon") -> Trajectories:
+        """Trajectories read from a file are trajectories of this env: every real step's action within its
+        action spec (:func:`~reirl_torch.validation.check_recorded_actions`), and ``horizon`` steps when the
+        user gave ``horizon`` (a file of 40-step demonstrations is not fitted against 50-step samples)."""
+        env = self.probe_env()
+        validation.check_recorded_actions(env.action_spec, traj.td.get(keys.ACTION, None), traj.mask,
+                                          f"{where} (env {self.env!r})")
+        if horizon is not None and traj.horizon != horizon:
+            raise validation.UserError(
+                f"{where} holds {traj.horizon}-step trajectories, but {horizon_name} is {horizon}; give "
+                f"{horizon_name}: {traj.horizon} (or leave it out to use the file's), or a file of {horizon}-step ones.")
+        return traj
+
     def _check_memory(self) -> None:
         """The trajectories to collect, at what one step of this env records (its specs, the step and its
         ``next``), must fit the free memory: refused with the figures before anything is collected."""
@@ -363,7 +378,9 @@ class REIRLDataModule(L.LightningDataModule):
         if self.demos_path:
             from reirl_torch.interop import load_demonstrations_from
 
-            return _subsample_demos(load_demonstrations_from(self.demos_path), self.num_demos, seed, self.demos_path)
+            demos = self.check_loaded(load_demonstrations_from(self.demos_path), f"demos_path {self.demos_path}",
+                                      self._given_demo_horizon, "demo_horizon")
+            return _subsample_demos(demos, self.num_demos, seed, self.demos_path)
         num_demos = 10 if self.num_demos is None else self.num_demos  # the paper's 10
         exact = self.sampler.expert_demonstrations(num_demos, self.demo_horizon, seed)
         if exact is not None:

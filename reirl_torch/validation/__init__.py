@@ -30,7 +30,7 @@ from __future__ import annotations
 from reirl_torch.errors import MissingFileError, UserError
 from reirl_torch.validation.actions import (
     _event_dims, check_action, check_actions_in_spec, check_categorical_action, check_continuous_action,
-    check_rollout_actions,
+    check_recorded_actions, check_rollout_actions,
 )
 from reirl_torch.validation.config import (
     _CLASS_PATH, _URL, LIGHTNING_CKPT_ALIASES, check_feature_spec, check_local_path, check_plain_data,
@@ -71,7 +71,7 @@ __all__ = [
     "check_log_probs",
     "check_samples_list",
     "check_reproduce_args",
-    "check_rollout_actions",
+    "check_rollout_actions", "check_recorded_actions",
     "check_features_for_env",
     "check_local_path",
     "check_plain_data",

@@ -183,3 +183,55 @@ def check_actions_in_spec(spec: Any, action: torch.Tensor, batch_dims: int, key:
         high = spec.space.high.reshape(-1, *event)[0].to(action.dtype)
         if (action < low).any() or (action > high).any():
             raise ValueError(f"the policy wrote {key!r} outside the action spec bounds [{low.min().item()}, {high.max().item()}]; clip or fix the policy.")
+
+
+def check_recorded_actions(spec: Any, action: Any, mask: Any, where: str, key: Any = "action") -> None:
+    """Actions read from a file or a dataset (``[N, T, *event]``, real steps where ``mask`` ``[N, T]``) must be
+    actions of the env whose ``action_spec`` is ``spec`` (batch ``[1]``): for ``Categorical(n)`` integers in
+    ``[0, n)`` (a float action is refused, never rounded), for a box the env's event shape, finite and within
+    its bounds. Checked before any work, so that a demonstration the env could not have produced is an error.
+
+    Raises:
+        UserError: naming ``where``, the offending value and the env's range.
+
+    Example:
+        >>> from torchrl.data import Categorical
+        >>> check_recorded_actions(Categorical(5, shape=(1,)), torch.tensor([[9]]), None, "demos.pt")
+        Traceback (most recent call last):
+        ...
+        reirl_torch.errors.UserError: demos.pt: action 9 under 'action' is outside the env's actions [0, 5) ...
+    """
+    from torchrl.data import Bounded, Categorical
+
+    from reirl_torch.errors import UserError
+
+    if not isinstance(action, torch.Tensor):
+        raise UserError(f"{where}: no tensor under {key!r}; demonstrations need the actions taken.")
+    event = tuple(spec.shape[1:])
+    real = action if mask is None else action[mask.bool()]  # [S, *event] (or [S, 1] for a trailing 1)
+    if isinstance(spec, Categorical):
+        if action.is_floating_point() or action.dtype == torch.bool:
+            raise UserError(f"{where}: {key!r} holds {action.dtype} actions, but the env's actions are integers in "
+                            f"[0, {spec.n}); a discrete action is never rounded. Write the file with integer actions.")
+        if real.numel():
+            lo, hi = (int(v) for v in torch.aminmax(real))
+            if lo < 0 or hi >= spec.n:
+                bad = hi if hi >= spec.n else lo
+                raise UserError(f"{where}: action {bad} under {key!r} is outside the env's actions [0, {spec.n}) "
+                                "(those demonstrations are of another env or corrupt); fix the file.")
+        return
+    if not action.is_floating_point():
+        raise UserError(f"{where}: {key!r} holds {action.dtype} actions, but the env's actions are continuous "
+                        f"(event shape {list(event)}).")
+    if tuple(real.shape[1:]) != event and not (not event and tuple(real.shape[1:]) == (1,)):
+        raise UserError(f"{where}: {key!r} has actions of shape {list(real.shape[1:])} per step, but the env's are "
+                        f"{list(event)}; these demonstrations are of another env.")
+    if not torch.isfinite(real).all():
+        raise UserError(f"{where}: {key!r} holds NaN/inf actions; fix the file.")
+    if isinstance(spec, Bounded) and real.numel():
+        low = spec.space.low.reshape(-1, *event)[0].to(real.dtype)
+        high = spec.space.high.reshape(-1, *event)[0].to(real.dtype)
+        outside = ((real < low) | (real > high)).reshape(real.shape[0], -1).any(-1)
+        if outside.any():
+            raise UserError(f"{where}: action {real[outside][0].tolist()} under {key!r} is outside the env's box "
+                            f"[{low.min().item():g}, {high.max().item():g}]; an action is never clipped. Fix the file.")
