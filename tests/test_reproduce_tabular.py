@@ -44,7 +44,7 @@ def test_records_do_not_depend_on_the_samples_list(tmp_path, small_gridworld):
                 if r["method"] in ("expert", "random") or 12 in (r["num_samples"], r["num_demos"])}
 
     sa, sb = shared(a), shared(b)
-    assert set(sa) == set(sb) and len(sa) == 2 * (2 + 6)
+    assert set(sa) == set(sb) and len(sa) == 2 * (2 + 8)
     for k in sa:
         assert json.dumps(sa[k]) == json.dumps(sb[k]), k
 
@@ -57,13 +57,15 @@ def test_reproduce_quick_writes_results_and_figure(tmp_path, env_name, small_gri
     assert on_disk == json.loads(json.dumps(records))
     assert (tmp_path / "figure.png").stat().st_size > 10_000
     methods = {r["method"] for r in on_disk}
-    assert methods == {"reirl", "reirl_auto", "maxent", "mmp", "mmp_sarsa", "knn", "expert", "random"}
+    assert methods == {"reirl", "reirl_auto", "maxent", "mmp", "mmp_sarsa", "knn", "no_fit", "random_theta", "expert",
+                       "random"}
     for r in on_disk:
         assert {"method", "num_samples", "num_demos", "seed", *METRICS} <= set(r)
         assert isinstance(r["reward_per_step"], float) and isinstance(r["expected_return"], float)
         assert r["offtrack_rate"] is None  # gridworld has no off-track feature
-        if r["method"] in ("reirl", "reirl_auto", "maxent", "mmp", "mmp_sarsa"):
+        if r["method"] in ("reirl", "reirl_auto", "maxent", "mmp", "mmp_sarsa", "no_fit", "random_theta"):
             assert -1.0 <= r["reward_correlation"] <= 1.0
+            assert 0.0 <= r["epic_to_true"] <= 1.0  # the exact EPIC distance of the record's reward
         if r["method"] in ("reirl", "reirl_auto"):  # every RE-IRL record says whether it is a result
             assert r["status"] in ("ok", "unbounded", "unconverged") and r["fit_diagnostics"]["status"] == r["status"]
     auto = [r for r in on_disk if r["method"] == "reirl_auto"]
@@ -79,6 +81,7 @@ def test_reproduce_quick_writes_results_and_figure(tmp_path, env_name, small_gri
     table = format_table(on_disk, env_name)
     for m in methods:
         assert m in table
+    assert "Verdict rule (declared before the runs)" in table and "Task verdict (at the largest N = 10)" in table
 
 
 def test_an_interrupted_reproduction_resumes_to_the_same_bytes(tmp_path, small_gridworld, monkeypatch):
@@ -114,8 +117,14 @@ def test_an_interrupted_reproduction_resumes_to_the_same_bytes(tmp_path, small_g
     assert calls == [5, 12]  # only run 1's groups were run again
     assert (tmp_path / "cut" / "results.json").read_bytes() == whole
     calls.clear()
-    reproduce_tabular(out=tmp_path / "cut", **{**kw, "eval_trials": 21})  # other settings: no resume
+    with pytest.raises(ValueError, match="eval_trials: 20 there, 21 now"):  # other settings: refused, nothing lost
+        reproduce_tabular(out=tmp_path / "cut", **{**kw, "eval_trials": 21})
+    from reirl_torch.reproduce import harness
+
+    with harness.out_choice("fresh"):  # the old run moves to replaced_0/, the new one runs whole
+        reproduce_tabular(out=tmp_path / "cut", **{**kw, "eval_trials": 21})
     assert calls == [5, 12, 5, 12]
+    assert (tmp_path / "cut" / "replaced_0" / "results.json").read_bytes() == whole
 
 
 def test_reproduce_rejects_unknown_env(tmp_path):

@@ -50,21 +50,17 @@ from reirl_torch.envs.model import TabularModel
 from reirl_torch.features import TabularFeatures
 from reirl_torch.policies import TabularPolicy
 from reirl_torch.reproduce import harness
+from reirl_torch.reproduce.tabular_tables import (  # noqa: F401  (re-exported: the tables of the figure)
+    FAILED, IRL_METHODS, LABELS, METHODS, METRICS, REFERENCES, STYLE, TITLES, YLABELS, _metrics_for, _x, failed_counts,
+    format_table, markdown_tables, plot_figure, summarize,
+)
+from reirl_torch.reproduce.tabular_recovery import CONTROL_METHODS, EpicScorer
 
 __all__ = [
     "reproduce_tabular", "run_seeds", "fit_reirl_theta", "summarize", "plot_figure", "format_table",
     "METHODS", "FIGURE2_REIRL", "ENVS", "GRIDWORLD_FEATURES", "learner_view",
 ]
 
-METHODS = ("reirl", "reirl_auto", "maxent", "mmp", "mmp_sarsa", "knn")
-"""``reirl``: the figure's declared settings (:data:`FIGURE2_REIRL`); ``reirl_auto``: the same fit with ``l2``
-(and the epsilon scale, when ``hoeffding_delta`` is set) chosen by the held-out rule
-(``fit_reirl(regularization="auto")``, :mod:`reirl_torch.selection`), declared before any run."""
-IRL_METHODS = ("reirl", "reirl_auto", "maxent", "mmp")
-FAILED = "failed"
-"""Table cell of a (method, N) whose every fit failed (unbounded, unattained or unconverged: not a result)."""
-REFERENCES = ("expert", "random")
-METRICS = ("expected_return", "reward_per_step", "steps_to_goal", "offtrack_rate")
 QUICK = {"seeds": 2, "samples": (10, 20), "eval_trials": 100, "mmp_steps": 3, "maxent_iter": 30}
 ENVS = ("racetrack", "racetrack_long", "gridworld")
 GRIDWORLD_FEATURES = ("classes", "onehot", "spatial")
@@ -91,7 +87,7 @@ def _derive(base: int, run: int, stream: str, n: int | None = None) -> int:
 def run_seeds(base: int, run: int, n: int | None = None) -> dict[str, int]:
     """The one place where seeds are derived: distinct streams for run ``run`` of base seed ``base``.
 
-    ``demos`` and ``eval`` depend on ``(base, run)``; ``samples`` (the N uniform trajectories, shared
+    ``demos``, ``eval`` and ``controls`` (the random theta) depend on ``(base, run)``; ``samples`` (the N uniform trajectories, shared
     by RE-IRL and MaxEnt), ``mmp`` (SARSA) and ``knn`` (its N expert demonstrations) also on ``n``. So a
     record depends only on its own (method, N, seed), never on the other N of the list.
 
@@ -101,7 +97,7 @@ def run_seeds(base: int, run: int, n: int | None = None) -> dict[str, int]:
         >>> run_seeds(0, 0, 10)["samples"] == run_seeds(0, 0, 20)["samples"]
         False
     """
-    out = {"demos": _derive(base, run, "demos"), "eval": _derive(base, run, "eval")}
+    out = {"demos": _derive(base, run, "demos"), "eval": _derive(base, run, "eval"), "controls": _derive(base, run, "controls")}
     for stream in ("samples", "mmp", "knn"):
         out[stream] = _derive(base, run, stream, n)
     return out
@@ -293,14 +289,11 @@ def _settings(env_name, seeds, samples, demos, seed, quick, eval_trials, eval_h,
 
 
 def _finished(out: Path, settings: dict[str, Any], methods: Sequence[str]) -> list[dict]:
-    """The records of an interrupted (or finished) run in ``out`` with the same settings and methods, else none."""
-    meta_p, res_p = out / "meta.json", out / "results.json"
-    if not (meta_p.is_file() and res_p.is_file()):
+    """The records of an interrupted (or finished) run in ``out`` with the same settings and methods; a folder
+    of other settings is refused (:func:`harness.claim_out`), so that no finished record is replaced."""
+    if not harness.claim_out(out, {**settings, "methods": list(methods)}):
         return []
-    meta = json.loads(meta_p.read_text())
-    same = json.loads(json.dumps(settings)) == {k: meta.get(k) for k in settings} and meta.get("methods") == list(methods)
-    recs = json.loads(res_p.read_text())
-    return recs if same and isinstance(recs, list) else []
+    return harness.read_results(out / "results.json", expect=list) or []
 
 
 def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progress, methods, eval_trials,
@@ -351,6 +344,14 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
         return {"demo": demo, "demo_counts": demo_counts, "expert_counts": demo_counts.mean(0), "epsilon": epsilon,
                 "ev_kw": {"num_trials": eval_trials, "horizon": eval_h, "seed": sd["eval"]}}
 
+    scorer: list[EpicScorer] = []
+
+    def epic(theta: torch.Tensor) -> float:
+        """Exact EPIC distance of ``theta . f`` (the learner's features) to the true reward (built once)."""
+        if not scorer:
+            scorer.append(EpicScorer(model, view.feature_table))
+        return scorer[0](theta)
+
     def references(run: int) -> list[dict]:
         ev_kw = run_data(run)["ev_kw"]
         records = []
@@ -370,9 +371,9 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
         demo, demo_counts, expert_counts, epsilon, ev_kw = (
             d["demo"], d["demo_counts"], d["expert_counts"], d["epsilon"], d["ev_kw"])
         records = []
-        sdn = run_seeds(seed, run, n)
+        sdn, sd_run = run_seeds(seed, run, n), run_seeds(seed, run)
         sub = None
-        if "reirl" in methods or "reirl_auto" in methods or "maxent" in methods:
+        if {"reirl", "reirl_auto", "maxent", "no_fit"} & set(methods):
             sub = protocol.uniform_samples(model, n, H, seed=sdn["samples"])
         for method in ("reirl", "reirl_auto"):
             if method not in methods:
@@ -388,7 +389,20 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
             ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
             records.append(_record(method, n, demos, run, ev, theta=_list(theta), features=features,
                                    reward_correlation=_reward_correlation(model, view, theta), **reirl_extra,
-                                   **fit_reirl_record(fit)))
+                                   **fit_reirl_record(fit), epic_to_true=timed("epic", epic, theta)))
+            tick(f"{method} N={n}")
+        for method in CONTROL_METHODS:
+            if method not in methods:
+                continue
+            from reirl_torch.controls import control_theta
+
+            theta = control_theta(method, env_name, num_features=view.num_features, seed=sd_run["controls"],
+                                  expert_counts=expert_counts, sample_counts=None if sub is None else _counts(view, sub))
+            actions = timed("plan", protocol.plan_reward, view, theta)
+            ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
+            records.append(_record(method, n, demos, run, ev, theta=_list(theta), features=features,
+                                   reward_correlation=_reward_correlation(model, view, theta),
+                                   epic_to_true=timed("epic", epic, theta)))
             tick(f"{method} N={n}")
         if "maxent" in methods:
             t0 = time.perf_counter()
@@ -400,6 +414,7 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
             ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
             records.append(_record("maxent", n, demos, run, ev, theta=_list(theta), features=features,
                                    reward_correlation=_reward_correlation(model, view, theta),
+                                   epic_to_true=timed("epic", epic, theta),
                                    evaluations=irl.num_evaluations, l2_fallback=irl.regularized))
             tick(f"maxent N={n}")
         if "mmp" in methods or "mmp_sarsa" in methods:
@@ -407,17 +422,17 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
             mmp = MMP(view, demo, num_trials=n, horizon=H, num_steps=mmp_steps, seed=sdn["mmp"])
             theta = mmp.fit()
             timings["mmp_fit"] += time.perf_counter() - t0
-            corr = _reward_correlation(model, view, theta)
+            corr, epic_mmp = _reward_correlation(model, view, theta), timed("epic", epic, theta)
             if "mmp" in methods:
                 actions = timed("plan", protocol.plan_reward, view, theta)
                 ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
                 records.append(_record("mmp", n, demos, run, ev, theta=_list(theta), features=features,
-                                       reward_correlation=corr, loss_scale=mmp.loss_scale))
+                                       reward_correlation=corr, loss_scale=mmp.loss_scale, epic_to_true=epic_mmp))
             if "mmp_sarsa" in methods:
                 actions = timed("mmp_sarsa_policy", mmp.sarsa_policy)
                 ev = timed("evaluate", _evaluate_actions, model, actions, ev_kw)
                 records.append(_record("mmp_sarsa", n, demos, run, ev, theta=_list(theta), features=features,
-                                       reward_correlation=corr, loss_scale=mmp.loss_scale))
+                                       reward_correlation=corr, loss_scale=mmp.loss_scale, epic_to_true=epic_mmp))
             tick(f"mmp N={n}")
         if "knn" in methods:
             knn_demos = protocol.expert_demonstrations(model, n, H, seed=sdn["knn"])
@@ -453,141 +468,6 @@ def _run(model, view, env_name, seeds, samples, demos, seed, out, quick, progres
 def _list(theta: torch.Tensor) -> list[float] | None:
     t = torch.as_tensor(theta).reshape(-1)
     return [float(x) for x in t] if t.numel() <= 100 else None  # one-hot: 2500 weights are not stored
-
-
-# ------------------------------------------------------------------------------------------- summary
-def _x(rec: dict) -> int | None:
-    return rec["num_demos"] if rec["method"] == "knn" else rec["num_samples"]
-
-
-def failed_counts(records: list[dict]) -> dict[tuple[str, int | None], tuple[int, int]]:
-    """``{(method, x): (failed fits, all fits)}``: a record whose ``status`` is not ``"ok"`` is a failed fit."""
-    out: dict[tuple[str, int | None], list[int]] = defaultdict(lambda: [0, 0])
-    for r in records:
-        k = (r["method"], None if r["method"] in REFERENCES else _x(r))
-        out[k][1] += 1
-        out[k][0] += int(r.get("status", "ok") != "ok")
-    return {k: (v[0], v[1]) for k, v in out.items()}
-
-
-def summarize(records: list[dict], metric: str = "reward_per_step") -> dict[tuple[str, int | None], tuple[float, float, int]]:
-    """``{(method, x): (mean, std, n_seeds)}`` of ``metric`` (x = num_samples, or num_demos for k-NN) over
-    the fits that are results: failed fits (``status != "ok"``) are left out (see :func:`failed_counts`)."""
-    return harness.group_stats(records, lambda r: (r["method"], None if r["method"] in REFERENCES else _x(r)),
-                               lambda r: r.get(metric))
-
-
-def _metrics_for(env_name: str) -> tuple[str, ...]:
-    return METRICS if env_name.startswith("racetrack") else ("expected_return", "reward_per_step")
-
-
-def format_table(records: list[dict], env_name: str) -> str:
-    """Plain-text table: one row per (method, x), mean +- std over seeds of the share of the expert's expected
-    return (the README's headline: J / J_expert per seed) and of each metric."""
-    expert = {r["seed"]: r["expected_return"] for r in records if r["method"] == "expert"}
-    share = [dict(r, share_of_expert=r["expected_return"] / expert[r["seed"]]) for r in records
-             if r.get("expected_return") is not None and expert.get(r["seed"])]
-    metrics = (("share_of_expert",) if share else ()) + tuple(_metrics_for(env_name))
-    sums = {m: summarize(share if m == "share_of_expert" else records, m) for m in metrics}
-    failed = failed_counts(records)
-    order = list(REFERENCES) + list(METHODS)
-    keys_ = sorted(set(sums["reward_per_step"]) | {k for k, v in failed.items() if v[0]}, key=lambda k: (
-        order.index(k[0]) if k[0] in order else len(order), -1 if k[1] is None else k[1]))
-    head = f"{'method':10s} {'x':>6s} " + " ".join(f"{m:>22s}" for m in metrics) + "  seeds  failed"
-    lines = [f"Figure 2 ({env_name}); x = sampled trajectories (k-NN: demonstrations)", head, "-" * len(head)]
-    for k in keys_:
-        cells = []
-        for m in metrics:
-            v = sums[m].get(k)
-            cells.append(f"{v[0]:>11.4f} +- {v[1]:<7.4f}" if v else f"{'-':>22s}")
-            if not v and failed.get(k, (0, 0))[0]:
-                cells[-1] = f"{FAILED:>22s}"
-        x = "-" if k[1] is None else str(k[1])
-        n_ok = sums["reward_per_step"][k][2] if k in sums["reward_per_step"] else 0
-        f = failed.get(k, (0, 0))
-        lines.append(f"{k[0]:10s} {x:>6s} " + " ".join(cells) + f"  {n_ok:5d}  {f[0]}/{f[1]}")
-    return "\n".join(lines)
-
-
-TITLES = {"expected_return": "expected return d0 . V^pi (exact)", "reward_per_step": "average reward per step",
-          "steps_to_goal": "steps to reach the finish", "offtrack_rate": "off-track frequency"}
-YLABELS = {"expected_return": "J = d0 . V^pi (true reward, gamma 0.99)", "reward_per_step": "reward / step",
-           "steps_to_goal": "steps (horizon if never)", "offtrack_rate": "off-track steps / steps"}
-STYLE = {  # color, marker, line style: every method stays visible where lines overlap
-    "reirl": ("C0", "o", "-"), "reirl_auto": ("C5", "P", "-"), "maxent": ("C1", "s", "-"), "mmp": ("C2", "^", "--"),
-    "mmp_sarsa": ("C4", "v", ":"), "knn": ("C3", "D", "-."),
-}
-LABELS = {"reirl": "RE-IRL (model-free)", "reirl_auto": "RE-IRL, l2 from held-out demos", "maxent": "MaxEnt (learned model)", "mmp": "MMP reward, planned with true model",
-          "mmp_sarsa": "MMP's own SARSA policy (model-free)", "knn": "k-NN (x = expert demos)",
-          "expert": "expert", "random": "uniform random"}
-
-
-def plot_figure(records: list[dict], env_name: str, path: str | Path) -> Path:
-    """Figure 2 panels: expected return (first), reward/step, and on the racetrack steps to finish and
-    off-track frequency; every method with its own marker and a small x offset (log axis)."""
-    metrics = _metrics_for(env_name)
-    present = [m for m in METHODS if any(r["method"] == m for r in records)]
-    with harness.figure(path, len(metrics), panel_size=(4.6, 4.2), dpi=110, layout={"rect": (0, 0.1, 1, 1)}) as (fig, axes):
-        _draw_figure2(fig, axes, records, env_name, metrics, present)
-    return Path(path)
-
-
-def _draw_figure2(fig, axes, records, env_name, metrics, present) -> None:
-    for ax, metric in zip(axes, metrics):
-        summ = summarize(records, metric)
-        for i, method in enumerate(present):
-            pts = sorted((k[1], v) for k, v in summ.items() if k[0] == method and k[1] is not None)
-            if not pts:
-                continue
-            off = 1.0 + 0.06 * (i - (len(present) - 1) / 2)  # multiplicative offset on the log axis
-            x = [p[0] * off for p in pts]
-            mu = torch.tensor([p[1][0] for p in pts])
-            sd = torch.tensor([p[1][1] for p in pts])
-            color, marker, ls = STYLE[method]
-            ax.errorbar(x, mu, yerr=sd, color=color, marker=marker, ls=ls, ms=5, lw=1.3, capsize=2,
-                        label=LABELS[method], mfc="none" if method in ("mmp", "mmp_sarsa") else color)
-        for ref, (color, ls) in {"expert": ("k", "--"), "random": ("0.5", ":")}.items():
-            v = summ.get((ref, None))
-            if v is not None:
-                ax.axhline(v[0], color=color, ls=ls, lw=1, label=LABELS[ref])
-        ax.set_xscale("log")
-        ax.set_xlabel("sampled trajectories N (k-NN: expert demonstrations)")
-        ax.set_ylabel(YLABELS[metric])
-        ax.set_title(TITLES[metric], fontsize=10)
-        ax.grid(alpha=0.3)
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8, frameon=False)
-    fig.suptitle(f"Figure 2 reproduction: {env_name} (mean +- std over seeds)")
-
-
-def markdown_tables(records: list[dict], env_name: str) -> str:
-    """Markdown tables (method x N, mean ± std over seeds) of every metric, plus the per-seed share of
-    the expert's expected return (``python -m reirl_torch.reproduce.tabular runs/<env>/results.json``)."""
-    metrics = _metrics_for(env_name)
-    xs = sorted({_x(r) for r in records if r["method"] not in REFERENCES and _x(r) is not None})
-    expert = {r["seed"]: r["expected_return"] for r in records if r["method"] == "expert"}
-    share = [dict(r, share_of_expert=r["expected_return"] / expert[r["seed"]]) for r in records
-             if r.get("expected_return") is not None and expert.get(r["seed"])]
-    blocks = []
-    extra = ["share_of_expert"] + (["reward_correlation"] if any(r.get("reward_correlation") is not None for r in records) else [])
-    for metric in list(metrics) + extra:
-        summ = summarize(share if metric == "share_of_expert" else records, metric)
-        lines = [f"**{metric}** (mean ± std over seeds; k-NN: x = expert demonstrations)", "",
-                 *harness.markdown_table(["method", *xs], [])]
-        failed = failed_counts(records)
-        for m in METHODS:
-            if any(k[0] == m for k in summ) or any(k[0] == m and v[0] for k, v in failed.items()):
-                cells = []
-                for x in xs:
-                    nf, nall = failed.get((m, x), (0, 0))
-                    cell = "{:.4f} ± {:.4f}".format(*summ[(m, x)][:2]) if (m, x) in summ else (FAILED if nf else "-")
-                    cells.append(cell + (f" ({nf}/{nall} failed)" if nf and (m, x) in summ else ""))
-                lines.append(harness.markdown_row([m, *cells]))
-        for ref in REFERENCES:
-            if (ref, None) in summ:
-                lines.append(f"| {ref} (reference) | " + "{:.4f} ± {:.4f}".format(*summ[(ref, None)][:2]) + " |" * len(xs))
-        blocks.append("\n".join(lines))
-    return "\n\n".join(blocks)
 
 
 if __name__ == "__main__":
