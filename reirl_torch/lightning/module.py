@@ -1,6 +1,9 @@
 """The Lightning model adapter: :class:`REIRLModule` (theta and the feature map, fitted by the negative dual
 of :class:`reirl_torch.objectives.REIRLLoss`) and its safe loader :func:`load_reirl_checkpoint`.
 
+How theta is solved and judged on the data is :class:`~reirl_torch.lightning.theta_solve.ThetaSolve` (a
+mixin of the module), the checks of a checkpoint before it is loaded :mod:`reirl_torch.lightning.loading`.
+
 Part of the Lightning adapters (:mod:`reirl_torch.lightning` re-exports every name).
 
 Example:
@@ -9,11 +12,9 @@ Example:
     torch.Size([3])
 """
 
+
 from __future__ import annotations
 
-import dataclasses
-import inspect
-import math
 import warnings
 from pathlib import Path
 from typing import Any
@@ -23,17 +24,18 @@ import torch
 from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from tensordict import TensorDict
 
-from reirl_torch import keys
+from reirl_torch import keys, validation
 from reirl_torch.data import Trajectories
 from reirl_torch.features import LinearReward, MLPFeatures, StandardizedFeatures
 from reirl_torch.features.factory import DEFAULT_TRUSTED_MODULES, build_feature_map, check_trusted, feature_class_paths
 from reirl_torch.fit import DEFAULT_L2, ZERO_THETA_WARNING, warn_if_untrusted
+from reirl_torch.lightning.checkpoint_io import CLASS_PATHS_KEY, DIAGNOSTICS_KEY, SELECTION_KEY, AtomicCheckpointIO, _restore_selection
+from reirl_torch.lightning.datamodule import REIRLDataModule, env_model
+from reirl_torch.lightning.loading import read_reirl_checkpoint
+from reirl_torch.lightning.theta_solve import ThetaSolve, UnboundedDualError
 from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon, hoeffding_epsilon_of_counts, optimality_residual, theta_zero_is_optimal
-from reirl_torch.objectives.diagnostics import RESIDUAL_TOL, FitDiagnostics, fit_diagnostics
+from reirl_torch.objectives.diagnostics import RESIDUAL_TOL, FitDiagnostics
 from reirl_torch.objectives.distributed import global_mean
-from reirl_torch import validation
-from reirl_torch.lightning.checkpoint_io import CLASS_PATHS_KEY, DIAGNOSTICS_KEY, SELECTION_KEY, AtomicCheckpointIO, _restore_selection, loader_trusted_modules
-from reirl_torch.lightning.datamodule import REIRLDataModule, _global_seed, env_model
 
 __all__ = ["REIRLModule", "UnboundedDualError", "load_reirl_checkpoint", "ESS_WARN_FRACTION", "MODULE_RESIDUAL_TOL"]
 
@@ -47,16 +49,7 @@ leaves a relative Eq. (7) residual of ~1e-6 when |theta| is ~50 (measured on the
 :func:`reirl_torch.fit.fit_reirl` works in float64 and uses 1e-6."""
 
 
-_UNBOUNDED_FIX = ("Change one of: add or raise l2 (model.l2, e.g. 1.0), sample more trajectories (data.num_samples), "
-                  "sample closer to the expert (adaptive rounds: data.resample_every), use a baseline U / sampling "
-                  "policy that covers the expert's behaviour, or use fewer / bounded features.")
-
-
-class UnboundedDualError(ValueError):
-    """The RE-IRL dual is unbounded on these samples: theta runs off to infinity (-g(theta) -> -inf)."""
-
-
-class REIRLModule(L.LightningModule):
+class REIRLModule(ThetaSolve, L.LightningModule):
     """RE-IRL fit of theta (and of a learnable feature map's weights) by minimizing ``REIRLLoss``.
 
     Args:
@@ -289,129 +282,6 @@ class REIRLModule(L.LightningModule):
             elif self.hparams.hoeffding_delta is not None:  # resumed: epsilon was just recomputed from delta
                 self.loss.epsilon.mul_(float(self.selection["choice"]["epsilon_scale"]))
 
-    def _select_regularization(self, dm: REIRLDataModule) -> None:
-        """``regularization="auto"``: the held-out rule on this data, then ``l2``/``epsilon`` set to its choice."""
-        from reirl_torch.selection import select_regularization
-
-        if self._learnable_features() or self.loss.distributed:
-            raise ValueError("REIRLModule(regularization='auto') needs a fixed feature map on one process (it refits "
-                             "theta for every fold and setting); set model.l2 by hand for learnable features or DDP.")
-        batch = dm.batch()
-        with torch.no_grad():
-            demos = self.loss.counts(batch[keys.EXPERT])
-            sampled = Trajectories(batch[keys.SAMPLED], validate=False)
-            counts = self.loss.counts(sampled)
-            lw = batch.get(keys.LOG_WEIGHTS, None)
-            if lw is None:
-                lw = sampled.log_importance_weights()
-        # with segments, a fold holds out whole demonstrations and whole sampled episodes
-        demo_groups = dm.dual_view(dm.expert, return_source=True)[1]
-        sample_groups = dm.dual_view(Trajectories.cat(dm.sampled), return_source=True)[1]
-        table = select_regularization(demos, counts, lw, self.loss.epsilon.detach(), seed=_global_seed(dm.seed),
-                                      demo_groups=demo_groups, sample_groups=sample_groups)
-        self.selection = table
-        self.loss.l2 = float(table["choice"]["l2"])
-        self.loss.epsilon.mul_(float(table["choice"]["epsilon_scale"]))
-
-    def current_diagnostics(self, hull_test: bool = True) -> FitDiagnostics | None:
-        """:func:`~reirl_torch.objectives.diagnostics.fit_diagnostics` of theta on the current data (None off a
-        single process or before any batch); ``hull_test=False`` skips the LP where ``l2 > 0`` makes it
-        informational only (checkpoints written during the fit)."""
-        cache = self._counts_cache
-        if self.loss.distributed:
-            return None
-        if self.hparams.l2_on == "reward" and getattr(self, "_last_batch", None) is not None and self._reward_prior is not None:
-            # the prior is the plain l2 in the whitened basis (RewardPrior): Eq. (7) there
-            prior = self._reward_prior[1]
-            fe, fs, R, S = prior.whitened_counts(self.feature_map)
-            lw = self._batch_counts(self._last_batch)[2]
-            theta = S * (R.T @ self.theta.detach().to(torch.float64))
-            return fit_diagnostics(theta, fe, fs, None if lw is None else lw.detach(), 0.0, l2=float(self.loss.l2),
-                                   tolerance=self.hparams.residual_tol, hull_test=hull_test)
-        if cache is None:
-            batch = getattr(self, "_last_batch", None)
-            if batch is None:
-                return None
-            fe, fs, lw = self._batch_counts(batch)
-        else:
-            inputs = cache[1]
-            fe, fs, lw = inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS], inputs.get(keys.LOG_WEIGHTS, None)
-        return fit_diagnostics(self.theta.detach(), fe.detach(), fs.detach(), None if lw is None else lw.detach(),
-                               self.loss.epsilon.detach(), l2=float(self.loss.l2), tolerance=self.hparams.residual_tol,
-                               hull_test=hull_test)
-
-    def check_bounded(self, loss: torch.Tensor | None = None) -> None:
-        """Raise :class:`UnboundedDualError` when theta has run off (|theta| > max_theta_norm) or the loss
-        is not finite: the dual is unbounded on these samples."""
-        limit = self.hparams.max_theta_norm
-        norm = float(self.theta.detach().norm())
-        if self.hparams.l2_on == "reward" and self._reward_prior is not None:
-            # the prior bounds the reward, not theta (nearly collinear features need a large theta for a finite
-            # reward): the check is on the root mean squared reward over the inputs
-            with torch.no_grad():
-                norm = float(self._reward_prior[1].mean_squared_reward(self.feature_map, self.theta.detach()).sqrt())
-        bad_loss = loss is not None and not bool(torch.isfinite(loss.detach()))
-        if bad_loss or (limit is not None and norm > limit) or not math.isfinite(norm):
-            l2 = self.loss.l2
-            raise UnboundedDualError(
-                f"the RE-IRL dual looks unbounded on these samples: "
-                + ("the RMS reward on the inputs" if self.hparams.l2_on == "reward" else "|theta|") + f" = {norm:.3g}"
-                + (f" > max_theta_norm = {limit:g}" if limit is not None and norm > limit else "")
-                + (f", loss = {float(loss.detach()):.3g}" if bad_loss else "")
-                + f" (epoch {self.current_epoch}, l2 = {l2:g}). The expert's feature counts lie outside the convex hull "
-                "of the sampled counts, so -g(theta) -> -inf as theta grows. " + _UNBOUNDED_FIX
-            )
-
-    def _batch_counts(self, batch: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``(f_hat [k], sample counts [N, k], ln U/pi [N])`` of a batch under the current feature map."""
-        with torch.no_grad():
-            fe = self.loss.counts(batch[keys.EXPERT]).mean(0)
-            sampled = Trajectories(batch[keys.SAMPLED], validate=False)
-            fs = self.loss.counts(sampled)
-            lw = batch.get(keys.LOG_WEIGHTS, None)
-            if lw is None:
-                lw = sampled.log_importance_weights()
-        return fe, fs, lw
-
-    def _solve_theta(self, batch: TensorDict) -> None:
-        """theta*(phi) for the current feature weights (bilevel inner problem; for fixed features the whole
-        fit), exactly: :func:`reirl_torch.fit.fit_reirl` to ``residual_tol``, warm-started from theta."""
-        from reirl_torch.fit import fit_reirl
-
-        fe, fs, lw = self._batch_counts(batch)
-        theta0 = self.theta.detach().to(torch.float64)
-        if self.hparams.l2_on == "reward":  # l2/2 mean_u r(u)^2: the plain l2 on the whitened counts (RewardPrior)
-            from reirl_torch.features.mlp import RewardPrior
-
-            if self._reward_prior is None or self._reward_prior[0] != id(batch):
-                self._reward_prior = (id(batch), RewardPrior.from_trajectories(
-                    self.feature_map, Trajectories(batch[keys.EXPERT], validate=False),
-                    Trajectories(batch[keys.SAMPLED], validate=False), self.loss.gamma))
-            prior = self._reward_prior[1]
-            fe_w, fs_w, R, S = prior.whitened_counts(self.feature_map)
-            init = S * (R.T @ theta0) if bool(torch.isfinite(theta0).all()) else None
-            res = fit_reirl(fe_w, fs_w, lw, 0.0, l2=float(self.loss.l2), tol=self.hparams.residual_tol, theta_init=init,
-                            warn=False, hull_test=False)
-            theta = R @ (res.theta / S)
-            with torch.no_grad():
-                self.loss.theta.copy_(theta.to(self.loss.theta.dtype))
-            self._inner_status = res.status
-            self.outer_residual = prior.outer_residual(self.feature_map, theta, lw, float(self.loss.l2))
-            return
-        fs, lw = self._all_sample_counts(fs, lw)
-        res = fit_reirl(fe, fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2), tol=self.hparams.residual_tol,
-                        theta_init=theta0 if bool(torch.isfinite(theta0).all()) else None, warn=False,
-                        optimizer="proximal" if bool((self.loss.epsilon > 0).any()) else "lbfgs", hull_test=False)
-        if res.status == "unbounded":  # the exact LP test (fit_reirl), before any step: not a result
-            raise UnboundedDualError(
-                f"the RE-IRL dual is unbounded on these samples (epoch {self.current_epoch}, l2 = {float(self.loss.l2):g}): "
-                f"the expert's feature counts (within the epsilon box) lie outside the convex hull of the "
-                f"{fs.shape[0]} sampled counts (exact LP test), so -g(theta) -> -inf as theta grows. " + _UNBOUNDED_FIX)
-        with torch.no_grad():
-            self.loss.theta.copy_(res.theta.to(self.loss.theta.dtype))
-        self._inner_status = res.status
-        self._inner_converged = res.diagnostics is not None and bool(res.diagnostics.converged)
-
     def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor:
         # |theta| is checked after each optimizer step (on_train_epoch_end), not here: an L-BFGS line search
         # may try (and reject) far points
@@ -534,23 +404,6 @@ class REIRLModule(L.LightningModule):
         dm.adaptive_round(self)  # the data module's kind of round (exact-model or model-free)
         self._counts_cache = None
 
-    def _exact_theta_solve(self) -> bool:
-        """Whether every epoch solves theta exactly (``lbfgs`` / ``proximal`` on a fixed feature map)."""
-        return self.hparams.optimizer in ("lbfgs", "proximal") and not self._learnable_features()
-
-    def _all_sample_counts(self, fs: torch.Tensor, lw: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """Under DDP: every rank's sample counts and ln U/pi, concatenated in rank order, which is the one-process
-        order (rank r holds the consecutive chunks r takes), so every rank solves the same problem as one process."""
-        if not self.loss.distributed:
-            return fs, lw
-        import torch.distributed as dist
-
-        parts: list[Any] = [None] * dist.get_world_size()
-        dist.all_gather_object(parts, (fs.cpu(), None if lw is None else lw.cpu()))
-        fs = torch.cat([q[0] for q in parts]).to(fs.device)
-        lw = None if parts[0][1] is None else torch.cat([q[1] for q in parts]).to(fs.device)
-        return fs, lw
-
     def configure_optimizers(self):
         if self._exact_theta_solve():  # theta is set by fit_reirl in training_step: no torch optimizer step
             warnings.filterwarnings("ignore", message=r".*configure_optimizers.*returned.*None.*")
@@ -586,17 +439,6 @@ class REIRLModule(L.LightningModule):
             ],
             lr=self.hparams.lr,
         )
-
-    def current_diagnostics_residual(self) -> float | None:
-        """The relative Eq. (7) residual of theta on the cached counts (cheap: no LP); None without them."""
-        cache = self._counts_cache
-        if cache is None:
-            d = self.current_diagnostics() if getattr(self, "_last_batch", None) is not None else None
-            return None if d is None else d.optimality_residual
-        inputs = cache[1]
-        fe, fs, lw = inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS], inputs.get(keys.LOG_WEIGHTS, None)
-        return optimality_residual(self.theta.detach(), fe, fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2),
-                                   relative=True)
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """Record the class paths the checkpoint needs (checked against trusted modules on load), the held-out
@@ -634,76 +476,15 @@ class REIRLModule(L.LightningModule):
         return load_reirl_checkpoint(checkpoint_path, map_location=map_location, trusted_modules=trusted_modules, **kwargs)
 
 
+
 def load_reirl_checkpoint(
     path: str | Path, map_location: Any = "cpu", trusted_modules: list[str] | None = None, **overrides: Any
 ) -> REIRLModule:
-    """Load a ``REIRLModule`` checkpoint safely; nothing in it is executed or imported before it is checked.
-
-    Order: refuse URLs (only local files), check every zip record's CRC-32 (corrupt/truncated files),
-    ``torch.load(weights_only=True)``, check the class paths it needs (recorded ones and those of its feature
-    spec) against :func:`loader_trusted_modules` (the loader's list, never one saved in the file), check the
-    hyperparameters by the constructors' rules (:func:`reirl_torch.validation.check_hparams`, class paths
-    without importing), check theta/epsilon (finite, shape), then build the module.
+    """Load a ``REIRLModule`` checkpoint safely; nothing in it is executed or imported before it is checked
+    (:func:`reirl_torch.lightning.loading.read_reirl_checkpoint`: local files only, CRC-checked,
+    ``weights_only=True``, class paths against :func:`loader_trusted_modules`, never the file's own list).
 
     Raises:
         ValueError: naming the file and what is wrong with it (for an untrusted module: how to trust it).
     """
-    from reirl_torch.checkpoints import read_checkpoint
-
-    ckpt = read_checkpoint(path, map_location=map_location)
-    where = f"checkpoint {path}: "
-    if "state_dict" not in ckpt or "hyper_parameters" not in ckpt:
-        raise ValueError(f"{where}not a Lightning checkpoint (no 'state_dict'/'hyper_parameters').")
-    state = ckpt["state_dict"]
-    if not isinstance(state, dict) or not isinstance(state.get("loss.theta"), torch.Tensor):
-        raise ValueError(f"{where}not a REIRLModule checkpoint (no 'loss.theta' tensor in its state_dict).")
-    raw = ckpt["hyper_parameters"]
-    if not isinstance(raw, dict):
-        raise ValueError(f"{where}hyper_parameters must be a dict, got {type(raw).__name__}.")
-    hp = {k: v for k, v in raw.items() if not (isinstance(k, str) and k.startswith("_"))}
-    hp.update(overrides)
-    trusted = loader_trusted_modules(trusted_modules)
-    recorded = ckpt.get(CLASS_PATHS_KEY) or []
-    if not isinstance(recorded, list):
-        raise ValueError(f"{where}{CLASS_PATHS_KEY!r} must be a list of class paths, got {type(recorded).__name__}.")
-    check_trusted([*recorded, *feature_class_paths(hp.get("features"))], trusted, where=f"checkpoint {path}")
-    hp["trusted_modules"] = trusted  # the loader's list, never the file's
-    hp = validation.check_hparams(hp, REIRLModule.__init__, where=where, trusted=tuple(trusted))
-    theta = state["loss.theta"]
-    try:
-        validation.check_theta(theta, "theta (loss.theta)")
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{where}{e} The file is damaged or was written by a diverged fit; refit.") from None
-    limit = hp.get("max_theta_norm", inspect.signature(REIRLModule.__init__).parameters["max_theta_norm"].default)
-    norm = float(theta.detach().double().norm())
-    if limit is not None and not norm <= float(limit):  # a fit stops (UnboundedDualError) before |theta| gets here
-        raise ValueError(f"{where}|theta| = {norm:g} exceeds the module's max_theta_norm = {float(limit):g}, which no "
-                         "fit of it can produce: the dual was unbounded or the file was edited; refit.")
-    validation.check_state_finite(state, where=f"checkpoint {path}")  # feature tables, weights
-    eps = state.get("loss.epsilon")
-    if isinstance(eps, torch.Tensor):
-        if eps.ndim == 0:  # files written before epsilon was stored as [k]
-            state = {**state, "loss.epsilon": eps.expand(theta.shape).clone()}
-        try:
-            validation.check_epsilon(state["loss.epsilon"], "epsilon (loss.epsilon)", k=theta.shape[0])
-        except (TypeError, ValueError) as e:
-            raise ValueError(f"{where}{e}") from None
-    try:
-        module = REIRLModule(**hp)
-        module.load_state_dict(state)
-    except (TypeError, RuntimeError, ValueError, KeyError) as e:
-        raise ValueError(f"{where}does not match REIRLModule({hp}): {e}") from None
-    try:
-        _restore_selection(module, ckpt)
-    except ValueError as e:
-        raise ValueError(f"{where}{e}") from None
-    diag = ckpt.get(DIAGNOSTICS_KEY)
-    if isinstance(diag, dict):
-        fields = {k: diag[k] for k in FitDiagnostics.__dataclass_fields__ if k in diag}
-        required = [k for k, f in FitDiagnostics.__dataclass_fields__.items() if f.default is dataclasses.MISSING]
-        if all(k in fields for k in required):  # a checkpoint written before a field was added keeps its default
-            module.fit_diagnostics = FitDiagnostics(**fields)
-    module.eval()
-    return module
-
-
+    return read_reirl_checkpoint(REIRLModule, path, map_location=map_location, trusted_modules=trusted_modules, **overrides)
