@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import errno as _errno
 import os
+import signal
 import sys
 
 from reirl_torch.cli.common import known_recipes, recipe_dirs, resolve_recipe
@@ -60,6 +61,14 @@ def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split()) or type(e).__name__
 
 
+class _Terminated(BaseException):
+    """SIGTERM outside a fit (a scheduler stopping ``reirl recover`` / ``evaluate`` / ``reproduce``)."""
+
+
+def _terminated(signum: int, frame: object) -> None:
+    raise _Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``reirl``. A user error (:class:`reirl_torch.validation.UserError`, and ``ValueError`` /
     ``TypeError`` from validation; a disk that is full, read-only or not writable) becomes one line,
@@ -78,8 +87,20 @@ def main(argv: list[str] | None = None) -> int:
     cmd, rest = argv[0], argv[1:]
     if cmd not in COMMANDS:
         raise SystemExit(f"reirl: unknown command {cmd!r}; commands: {', '.join(COMMANDS)}")
+    import threading
+
+    # SIGTERM outside a fit (a fit stops at an epoch boundary through Lightning's own handling); restored after
+    handle = cmd != "fit" and threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _terminated) if handle else None
     try:
         return COMMANDS[cmd](rest)
+    except (KeyboardInterrupt, _Terminated) as e:  # Ctrl-C / SIGTERM outside a fit: one line, 130 / 143
+        if os.environ.get("REIRL_TRACEBACK"):
+            raise
+        name = "SIGTERM" if isinstance(e, _Terminated) else "SIGINT (Ctrl-C)"
+        print(f"reirl {cmd}: stopped by {name}; what it had not written yet is not on disk (rerun the command).",
+              file=sys.stderr)
+        raise SystemExit(128 + (signal.SIGTERM if isinstance(e, _Terminated) else signal.SIGINT)) from None
     except _Interrupted as e:
         print(f"reirl {cmd}: {e}", file=sys.stderr)
         raise SystemExit(e.status) from None
@@ -102,3 +123,6 @@ def main(argv: list[str] | None = None) -> int:
             raise
         raise SystemExit(f"reirl {cmd}: internal error ({type(e).__name__}: {_one_line(e)}); this is a bug: rerun "
                          "with REIRL_TRACEBACK=1 for the traceback and report it.") from None
+    finally:
+        if handle:
+            signal.signal(signal.SIGTERM, previous)
