@@ -4,8 +4,8 @@
 # theta and weight decay on the MLP, 100 episodes of the uniform policy (pi = U, weights 1), then a PPO round every 40
 # epochs on the current reward (8 episodes each, 25k PPO frames, warm-started from the previous round; the first from the
 # behaviour-cloned actor reirl_torch/data/hopper_bc.pt), weighted as the mixture ln U - ln sum_m (N_m/N) pi_m.
-# The same settings as the locomotion benchmark (reirl_torch.reproduce.locomotion.HOPPER, which draws 10 of the 20
-# demonstrations and clones its own BC actor per seed).
+# The settings of the Hopper harness that ran before the locomotion protocol (its records: benchmarks/records/locomotion/;
+# docs/beyond_the_paper.md). The protocol's estimator is recipes/hopper_segments.yaml's (docs/long_horizon.md).
 #   reirl fit --config recipes/hopper.yaml   # writes runs/fit/hopper/version_<k>/ (last.ckpt, metrics.csv, config.yaml); runs/fit/hopper/last.ckpt -> the newest
 #   reirl recover --ckpt runs/fit/hopper/last.ckpt --out runs/hopper_recover --frames 150000
 seed_everything: 0

@@ -254,22 +254,27 @@ def run_one(env: str, method: str, seed: int, cfg: dict | None = None) -> dict[s
     return rec
 
 
-def summarize(records: list[dict]) -> list[dict]:
+def summarize(records: list[dict], *, intervals: bool = True) -> list[dict]:
     """Per (env, method), in protocol order: the runs, the failed fits, and the IQM of the final normalized returns
-    with its 95 % stratified-bootstrap interval, and their mean and std."""
+    with its 95 % stratified-bootstrap interval (``intervals``; the summary written after every record leaves the
+    bootstrap out), and their mean and std."""
     order = {m: i for i, m in enumerate(METHODS)}
     cells: dict[tuple[str, str], list[dict]] = {}
     for r in records:
         cells.setdefault((r["env"], r["method"]), []).append(r)
     out = []
-    for (env, method), rs in sorted(cells.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], len(order)), kv[0][1])):
+    envs_order = {e: i for i, e in enumerate(PROTOCOL["envs"])}
+    for (env, method), rs in sorted(cells.items(), key=lambda kv: (envs_order.get(kv[0][0], len(envs_order)), kv[0][0],
+                                                                   order.get(kv[0][1], len(order)), kv[0][1])):
         vals = [float(r["final_normalized"]) for r in rs if harness.is_result(r) and r.get("final_normalized") is not None]
         row = {"env": env, "method": method, "kind": rs[0].get("kind", kind_of(method)), "runs": len(rs),
                "failed": len(rs) - len(vals), "budget": rs[0].get("budget"), "source": rs[0].get("source")}
         if vals:
-            point, low, high = harness.iqm_interval({env: vals})
             mean, std = harness.mean_std(vals)
-            row.update(iqm=point, low=low, high=high, mean=mean, std=std)
+            row.update(mean=mean, std=std)
+            if intervals:
+                point, low, high = harness.iqm_interval({env: vals})
+                row.update(iqm=point, low=low, high=high)
         out.append(row)
     return out
 
@@ -277,11 +282,13 @@ def summarize(records: list[dict]) -> list[dict]:
 def format_table(summary: list[dict]) -> str:
     """The markdown table of :func:`summarize`'s rows."""
     def cell(r: dict) -> str:
-        return "failed fit" if "iqm" not in r else f"{r['iqm']:.2f} [{r['low']:.2f}, {r['high']:.2f}]"
+        if "mean" not in r:
+            return "failed fit"
+        return f"{r['iqm']:.2f} [{r['low']:.2f}, {r['high']:.2f}]" if "iqm" in r else "-"
 
     rows = [[r["env"], r["method"], r["kind"], f"{r['runs'] - r['failed']}/{r['runs']}", cell(r),
              "" if "mean" not in r else f"{r['mean']:.2f} +- {r['std']:.2f}",
-             "" if r.get("budget") is None else f"{int(r['budget']) // 1000}k"] + ([r["source"]] if r.get("source") else [])
+             "" if r.get("budget") is None else "0" if r["method"] == "bc" else f"{int(r['budget']) // 1000}k"] + ([r["source"]] if r.get("source") else [])
             for r in summary]
     header = ["env", "method", "kind", "results/runs", "IQM [95 % CI]", "mean +- std", "budget"]
     if any(r.get("source") for r in summary):
@@ -351,7 +358,7 @@ def reproduce_locomotion(
     records = harness.run_grid(
         [(e, s, m) for e in env_names for s in range(seed, seed + n_seeds) for m in methods_for(e, methods)],
         lambda key: run_one(key[0], key[2], key[1], cfg), out / "results.json",
-        key_of=lambda r: (r["env"], r["seed"], r["method"]), summarize=summarize, header=header, on_record=report,
+        key_of=lambda r: (r["env"], r["seed"], r["method"]), summarize=lambda rs: summarize(rs, intervals=False), header=header, on_record=report,
     )
     summary = summarize(records)
     harness.write_table(out / "table.md", format_table(summary), echo=verbose)
