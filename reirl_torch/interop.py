@@ -51,7 +51,6 @@ __all__ = [
     "MINARI_PREFIX",
     "save_minari_dataset",
     "load_minari_dataset",
-    "load_demonstrations_from",
 ]
 
 TRANSITIONS_FORMAT = "reirl_torch.transitions_npz/v1"
@@ -554,20 +553,3 @@ def _stacked(values: Any) -> Any:
     if isinstance(values, np.ndarray) and values.dtype == object and values.size and isinstance(values[0], np.ndarray):
         return np.stack(list(values))
     return values
-
-
-def load_demonstrations_from(path: str | os.PathLike, name: str = "demos_path") -> Any:
-    """Demonstrations named the way ``demos_path`` names them: ``minari:<dataset_id>`` (a local Minari
-    dataset), ``package://reirl_torch/...`` (a shipped file) or a local ``Trajectories.save`` file / memmap
-    folder.
-
-    Example:
-        >>> load_demonstrations_from("package://reirl_torch/data/cartpole_demos.pt").num_trajectories
-        20
-    """
-    from reirl_torch.data import Trajectories
-    from reirl_torch.resources import resolve_path
-
-    if isinstance(path, str) and path.startswith(MINARI_PREFIX):
-        return load_minari_dataset(path)
-    return Trajectories.load(resolve_path(path, name))

@@ -41,7 +41,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     )),
     ("collection and weights", (
         "reirl_torch.collection", "reirl_torch.protocol", "reirl_torch.tabular_eval", "reirl_torch.interop",
-        "reirl_torch.adaptive", "reirl_torch.baselines", "reirl_torch.samplers",
+        "reirl_torch.adaptive", "reirl_torch.baselines", "reirl_torch.samplers", "reirl_torch.demo_files",
     )),
     ("loss and fit", ("reirl_torch.objectives", "reirl_torch.fit", "reirl_torch.selection", "reirl_torch.held_out", "reirl_torch.proximal", "reirl_torch.optimizers")),
     ("lightning adapters", ("reirl_torch.lightning",)),

@@ -63,6 +63,21 @@ def _positive_real_arg(name: str):
     return _arg(parse)
 
 
+def _finite_arg(name: str):
+    def parse(text: str) -> float:
+        import math
+
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"{name} must be a number, got {text!r}.") from None
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be a finite number, got {text!r}.")
+        return value
+
+    return _arg(parse)
+
+
 def _choice_arg(name: str, choices: tuple[str, ...]):
     def parse(text: str) -> str:
         if text not in choices:
@@ -104,6 +119,8 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--regime", action="append", metavar="NAME", default=None,
                        help="ball_in_cup: the test regime(s) of the reproduction (slight, hard; repeatable; default: both)")
         p.add_argument("--trust", action="append", metavar="MODULE", help=TRUST_HELP)
+        p.add_argument("--against", default=None, metavar="CKPT2",
+                       help="another fit of the same env: also print the EPIC distance between the two learned rewards")
         p.add_argument("--out", default=None,
                        help="folder for evaluate.json (default: runs/evaluate/<name>/version_<k>, a new k per run)")
         p.add_argument("--json", action="store_true", help="print JSON only")
@@ -120,6 +137,9 @@ def build_parser(command: str) -> argparse.ArgumentParser:
                             "summary) (default: runs/recover/<name>/version_<k>, a new k per run)")
         p.add_argument("--frames", type=_int_at_least(1, "--frames"), default=None, help="PPO budget in env steps (default: the env's preset)")
         p.add_argument("--episodes", type=_int_at_least(1, "--episodes"), default=None, help="evaluation episodes (default: 10; 100 where the env has an exact model)")
+        p.add_argument("--expert-return", type=_finite_arg("--expert-return"), default=None, metavar="R",
+                       help="the expert's mean return, to normalize by (default: the env's expert policy, else the "
+                            "mean return of the fit's demonstrations when they carry rewards)")
         p.add_argument("--seed", type=_seed_arg, default=0)
         p.add_argument("--device", default=None, help="where PPO's networks and updates run: cpu or cuda (default: cpu)")
         p.add_argument("--init-policy", default=None, metavar="last_round|POLICY",

@@ -23,15 +23,10 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from reirl_torch.demo_files import DEMO_FORMATS
 from reirl_torch.errors import MissingFileError, UserError
 
-__all__ = ["precheck_fit_argv", "fit_help", "suggest", "signature_of", "DEMO_FORMATS"]
-
-DEMO_FORMATS = (
-    "a Trajectories.save file (.pt), a tensordict memmap folder, an .npz of transitions (obs, acts, next_obs, "
-    "lengths; optional rews, terminated), a local Minari dataset (minari:<dataset_id>) or a shipped file "
-    "(package://reirl_torch/data/<file>)")
-"""What ``demos_path`` accepts: every loader error and the missing-file answer list it."""
+__all__ = ["precheck_fit_argv", "fit_help", "suggest", "signature_of"]
 
 _TOP_LEVEL = ("config", "ckpt_path", "seed_everything", "print_config", "weights_only", "optimizer", "lr_scheduler")
 _SECTIONS = {"model": ("REIRLModule", "lightning"), "data": ("REIRLDataModule", "lightning"), "trainer": ("Trainer", None)}

@@ -28,6 +28,8 @@ def _recover(argv: list[str]) -> int:
 
     if a.init_policy is not None:
         kwargs["init_policy"] = a.init_policy
+    if a.expert_return is not None:
+        kwargs["expert_return"] = a.expert_return
     out = _out_folder("recover", a.ckpt, a.out)  # made when the policy is saved: a failed run leaves none
     try:
         with trusting(_trust_list(a.trust)):

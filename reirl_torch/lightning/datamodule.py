@@ -376,7 +376,7 @@ class REIRLDataModule(L.LightningDataModule):
 
     def _demonstrations(self, seed: int) -> Trajectories:
         if self.demos_path:
-            from reirl_torch.interop import load_demonstrations_from
+            from reirl_torch.demo_files import load_demonstrations_from
 
             demos = self.check_loaded(load_demonstrations_from(self.demos_path), f"demos_path {self.demos_path}",
                                       self._given_demo_horizon, "demo_horizon")

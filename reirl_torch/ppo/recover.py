@@ -103,14 +103,16 @@ class RecoveryResult:
             for name, rec in (("recovered (PPO)", self.true_return), ("expert", self.expert_return),
                               ("random", self.random_return)):
                 if rec is not None:
-                    lines.append(f"  {name:>16}: {rec['mean']:10.3f} +- {rec['std']:.3f}")
+                    source = f"   ({rec['source']})" if rec.get("source") else ""
+                    lines.append(f"  {name:>16}: {rec['mean']:10.3f} +- {rec['std']:.3f}{source}")
             if math.isfinite(self.normalized_return):
                 lines.append(f"  {'normalized':>16}: {self.normalized_return:10.3f}   (0 = random, 1 = expert)")
             elif self.expert_return is None:
                 env = getattr(self.config, "env", None) or "<env>"
-                lines.append(f"  {'normalized':>16}: not computed: no expert policy for env {env!r} to compare with "
-                             f"(give recover_any_env(expert_policy=...) a save_policy file, or ship "
-                             f"reirl_torch/data/{env}_expert.pt)")
+                lines.append(f"  {'normalized':>16}: not computed: no expert return for env {env!r} to compare with "
+                             "(give reirl recover --expert-return R, the expert's mean return, or fit from "
+                             "demonstrations that carry the env's reward: an .npz with rews, a file with "
+                             "('next', 'reward'))")
             else:
                 lines.append(f"  {'normalized':>16}: not computed: the expert's and random's returns are equal")
         if self.action_table is not None and math.isfinite(self.ratio):
@@ -670,7 +672,7 @@ def initial_actor(ckpt_path: str | os.PathLike, init_policy: str | os.PathLike |
 
 def recover_from_checkpoint(
     ckpt_path: str, *, out: str | os.PathLike | None = None, eval_episodes: int | None = None,
-    init_policy: str | os.PathLike | None = None, **ppo_kwargs: Any
+    init_policy: str | os.PathLike | None = None, expert_return: float | None = None, **ppo_kwargs: Any
 ) -> RecoveryResult:
     """Recover a policy from a RE-IRL Lightning checkpoint (``reirl recover --ckpt CKPT [--out DIR]``).
 
@@ -684,6 +686,10 @@ def recover_from_checkpoint(
     ``init_policy`` (:func:`initial_actor`): PPO starts from a saved policy or from the fit's last PPO
     round (``"last_round"``) instead of a fresh actor; it is read before any training.
 
+    ``expert_return`` (``--expert-return``) normalizes the true return by that number; without it and
+    without an expert policy for the env, by the mean return of the fit's demonstrations when they carry
+    rewards (:mod:`reirl_torch.ppo.expert_return`).
+
     With ``out``, writes ``out/policy.pt`` (:func:`save_policy`: weights-only, with its config) and
     ``out/recover.json`` (the summary, the settings and the training history).
 
@@ -691,6 +697,7 @@ def recover_from_checkpoint(
         ValueError: when the checkpoint is missing/corrupt or names no env.
     """
     from reirl_torch.lightning import REIRLModule  # the lead's module
+    from reirl_torch.ppo import expert_return as expert_return_mod
 
     from reirl_torch.validation import check_local_path
 
@@ -710,8 +717,14 @@ def recover_from_checkpoint(
             k: v for k, v in dict(hp["env_kwargs"]).items() if k not in ("batch_size", "seed", "max_steps")
         }
     actor0 = initial_actor(ckpt_path, init_policy)
+    given = None if expert_return is None else expert_return_mod.given_expert_return(expert_return)  # (before any work)
     res = recover_any_env(env_name, _reward_of_module(module), eval_episodes=eval_episodes, init_actor=actor0,
                           **ppo_kwargs)
+    if res.true_return is not None and (given is not None or res.expert_return is None):
+        record = given if given is not None else expert_return_mod.checkpoint_demos_return(ckpt_path)
+        if record is not None and res.random_return is not None:
+            res.expert_return = record
+            res.normalized_return = normalized_return(res.true_return["mean"], record["mean"], res.random_return["mean"])
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
