@@ -37,7 +37,7 @@ def _batch(name: str, seed: int = 0):
 
 @pytest.mark.parametrize("name, entropy_coeff, loss_critic_type", [
     ("pendulum", 0.0, "smooth_l1"), ("cartpole", 0.01, "l2"), ("cartpole", 0.0, "smooth_l1"),
-    ("pendulum", 0.02, "l2"),
+    ("pendulum", 0.02, "l2"), ("hopper", 0.0, "smooth_l1"), ("hopper", 0.01, "l2"),
 ])
 def test_lean_loss_equals_clip_ppo_loss_in_value_and_gradient(name, entropy_coeff, loss_critic_type):
     actor, critic, mb = _batch(name)
@@ -57,7 +57,7 @@ def test_lean_loss_equals_clip_ppo_loss_in_value_and_gradient(name, entropy_coef
     pa, vnet = plain_actor(actor), plain_critic(critic)
     upd = LeanPPOUpdate(lambda *x: pa.dist(pa.params(*x)), vnet, params, torch.optim.Adam(params),
                         clip_epsilon=0.2, critic_coeff=0.5, entropy_coeff=entropy_coeff,
-                        loss_critic_type=loss_critic_type)
+                        loss_critic_type=loss_critic_type, log_prob=pa.log_prob)
     torch.manual_seed(5)
     lean = upd.losses([mb.get(k) for k in pa.in_keys], mb.get(keys.ACTION), mb.get(config.log_prob_key),
                       mb.get(keys.ADVANTAGE), mb.get(keys.VALUE_TARGET))
@@ -110,3 +110,20 @@ def test_lean_and_torchrl_paths_train_the_same_policy(name):
     assert {"kl_approx", "clip_fraction", "ESS", "kl_approx_max"} <= set(h)
     assert h["kl_approx_max"] >= h["kl_approx"] and 0 < h["ESS"] <= 1
     assert h["true_reward_per_step"] == pytest.approx(runs[1].history[-1]["true_reward_per_step"], abs=1e-5)
+
+
+def test_the_plain_tanh_normal_is_torchrl_s_bit_for_bit():
+    """PlainActor's own TanhNormal (Hopper's box [-1, 1]) against torchrl's distribution object."""
+    actor, _, mb = _batch("hopper", seed=2)
+    pa, ref = plain_actor(actor), plain_actor(actor)
+    ref.unit_tanh_normal = False
+    assert pa.unit_tanh_normal
+    obs, action = mb.get(keys.OBSERVATION), mb.get(keys.ACTION)
+    for seed in range(3):
+        torch.manual_seed(seed)
+        _, a1, lp1 = pa.sample(obs)
+        torch.manual_seed(seed)
+        _, a2, lp2 = ref.sample(obs)
+        assert torch.equal(a1, a2) and torch.equal(lp1, lp2)
+    torch.testing.assert_close(pa.log_prob([obs], action), ref.log_prob([obs], action), atol=1e-6, rtol=0)
+    assert not plain_actor(build_actor_critic(envs.make("pendulum", batch_size=[2]))[0]).unit_tanh_normal  # box [-2, 2]

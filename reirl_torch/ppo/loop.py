@@ -352,7 +352,8 @@ def train_ppo(
             optim = torch.optim.Adam(params, lr=lr, eps=1e-5, fused=True)
             updater = LeanPPOUpdate(lambda *x: pa.dist(pa.params(*x)), value_net, params, optim,
                                     clip_epsilon=clip_epsilon, critic_coeff=critic_coeff, entropy_coeff=entropy_coeff,
-                                    loss_critic_type=loss_critic_type, max_grad_norm=max_grad_norm)
+                                    loss_critic_type=loss_critic_type, max_grad_norm=max_grad_norm,
+                                    log_prob=pa.log_prob)
         else:
             loss = ClipPPOLoss(
                 actor, critic, clip_epsilon=clip_epsilon, entropy_bonus=entropy_coeff > 0, entropy_coeff=entropy_coeff,

@@ -450,6 +450,7 @@ class PlainActor:
         self.log_prob_key = prob.log_prob_key
         self.distribution_class = prob.distribution_class
         self.distribution_kwargs = dict(prob.distribution_kwargs)
+        self.unit_tanh_normal = _is_unit_tanh_normal(self.distribution_class, self.distribution_kwargs, self.dist_keys)
 
     def params(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """The distribution's parameters (``param_keys``) for the inputs (``in_keys``)."""
@@ -466,9 +467,56 @@ class PlainActor:
 
         with torch.no_grad():
             params = self.params(*inputs)
+            if self.unit_tanh_normal:
+                loc, scale = params
+                preimage = loc + torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_() * scale
+                lim = 1.0 - torch.finfo(loc.dtype).resolution
+                action = preimage.tanh().clamp(-lim, lim)
+                return params, action, _normal_log_prob(preimage, loc, scale) - _tanh_log_det(preimage)
             d = self.dist(params)
             action, log_prob = sample_and_log_prob(d, torch.Size(), reparameterize=d.has_rsample)
         return params, action, log_prob
+
+    def log_prob(self, inputs: Sequence[torch.Tensor], action: torch.Tensor) -> torch.Tensor:
+        """``[m]`` ln pi(action | inputs) under the current parameters, differentiable in them."""
+        params = self.params(*inputs)
+        if self.unit_tanh_normal:
+            loc, scale = params
+            lim = 1.0 - torch.finfo(action.dtype).resolution
+            preimage = action.clamp(-lim, lim).atanh()
+            return -_tanh_log_det(preimage) + _normal_log_prob(preimage, loc, scale)
+        return self.dist(params).log_prob(action)
+
+
+TORCHRL_TANH_NORMAL_CHECKED = ("0.14.1",)
+"""torchrl releases whose ``TanhNormal`` on the box [-1, 1] (``tanh_loc=False``, safe tanh) :class:`PlainActor`
+computes in plain torch: the draw ``tanh(loc + eps scale)`` clamped at 1 - float resolution, and ln pi = the
+Normal's log-density of the pre-image minus the tanh's log-Jacobian ``2 (ln 2 - x - softplus(-2x))``, summed
+over the action, in the order torchrl computes them (``tests/test_ppo_rollout.py`` checks the draws bit for
+bit against the collector, ``tests/test_ppo_update.py`` the loss against ``ClipPPOLoss``). Other versions and
+other boxes take torchrl's distribution object."""
+
+
+def _is_unit_tanh_normal(cls: Any, kwargs: dict, dist_keys: list) -> bool:
+    import torchrl
+    from torchrl.modules import TanhNormal
+
+    if cls is not TanhNormal or torchrl.__version__ not in TORCHRL_TANH_NORMAL_CHECKED or dist_keys != ["loc", "scale"]:
+        return False
+    if set(kwargs) - {"low", "high", "tanh_loc"} or kwargs.get("tanh_loc", False):
+        return False
+    low, high = (torch.as_tensor(kwargs.get(k, d)) for k, d in (("low", -1.0), ("high", 1.0)))
+    return bool((low == -1).all() and (high == 1).all())
+
+
+def _normal_log_prob(x: torch.Tensor, loc: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """``sum_i ln N(x_i; loc_i, scale_i)`` as ``torch.distributions.Normal.log_prob`` computes each term."""
+    return (-((x - loc) ** 2) / (2 * scale**2) - scale.log() - math.log(math.sqrt(2 * math.pi))).sum(-1)
+
+
+def _tanh_log_det(x: torch.Tensor) -> torch.Tensor:
+    """``sum_i ln |d tanh(x_i) / dx_i|`` as ``torch.distributions.TanhTransform`` computes each term."""
+    return (2.0 * (math.log(2.0) - x - torch.nn.functional.softplus(-2.0 * x))).sum(-1)
 
 
 def plain_actor(actor: Any) -> PlainActor | None:

@@ -122,12 +122,14 @@ class LeanPPOUpdate:
     gradient-norm clipping and Adam, with the diagnostics once per epoch.
 
     Args:
-        policy: ``(*inputs) -> Distribution`` for rows of the inputs (e.g. a :class:`~reirl_torch.ppo.networks.PlainActor`'s
-            ``params`` then ``dist``).
+        policy: ``(*inputs) -> Distribution`` for rows of the inputs (its entropy is taken when
+            ``entropy_coeff > 0``; and its ``log_prob`` unless ``log_prob`` is given).
         value_net: ``(*inputs) -> [m, 1]`` state value.
         params: every trained parameter (actor's and critic's), in the order the optimizer holds them.
         optim: the optimizer.
         clip_epsilon, critic_coeff, entropy_coeff, loss_critic_type, max_grad_norm: PPO's settings.
+        log_prob: ``(inputs, action) -> [m]`` ln pi(a|s), differentiable (e.g.
+            :meth:`~reirl_torch.ppo.networks.PlainActor.log_prob`); default ``policy(*inputs).log_prob(action)``.
 
     Example:
         >>> net, v = nn.Linear(2, 3), nn.Linear(2, 1)
@@ -144,8 +146,10 @@ class LeanPPOUpdate:
     def __init__(self, policy: Callable[..., torch.distributions.Distribution], value_net: Callable[..., torch.Tensor],
                  params: Sequence[nn.Parameter], optim: torch.optim.Optimizer, *, clip_epsilon: float,
                  critic_coeff: float, entropy_coeff: float = 0.0, loss_critic_type: str = "smooth_l1",
-                 max_grad_norm: float = 0.5) -> None:
+                 max_grad_norm: float = 0.5,
+                 log_prob: Callable[[Sequence[torch.Tensor], torch.Tensor], torch.Tensor] | None = None) -> None:
         self.policy, self.value_net = policy, value_net
+        self.log_prob = log_prob or (lambda inputs, action: policy(*inputs).log_prob(action))
         self.params, self.optim = list(params), optim
         self.clip_epsilon, self.critic_coeff = float(clip_epsilon), float(critic_coeff)
         self.entropy_coeff, self.loss_critic_type = float(entropy_coeff), loss_critic_type
@@ -155,9 +159,12 @@ class LeanPPOUpdate:
     def losses(self, inputs: Sequence[torch.Tensor], action: torch.Tensor, prev_log_prob: torch.Tensor,
                advantage: torch.Tensor, value_target: torch.Tensor) -> dict[str, torch.Tensor]:
         """:func:`clip_ppo_loss` of one minibatch under the current networks."""
-        dist = self.policy(*inputs)
-        entropy = entropy_of(dist) if self.entropy_coeff > 0 else None
-        return clip_ppo_loss(dist.log_prob(action), prev_log_prob, advantage, self.value_net(*inputs), value_target,
+        if self.entropy_coeff > 0:
+            dist = self.policy(*inputs)
+            log_prob, entropy = dist.log_prob(action), entropy_of(dist)
+        else:
+            log_prob, entropy = self.log_prob(inputs, action), None
+        return clip_ppo_loss(log_prob, prev_log_prob, advantage, self.value_net(*inputs), value_target,
                              clip_epsilon=self.clip_epsilon, critic_coeff=self.critic_coeff,
                              loss_critic_type=self.loss_critic_type, entropy=entropy, entropy_coeff=self.entropy_coeff)
 
@@ -190,7 +197,7 @@ class LeanPPOUpdate:
                     sums[k] = sums[k] + v.detach() if k in sums else v.detach()
                 count += 1
             with torch.no_grad():
-                diag = epoch_diagnostics(self.policy(*inputs).log_prob(action), prev_log_prob, self.clip_epsilon)
+                diag = epoch_diagnostics(self.log_prob(inputs, action), prev_log_prob, self.clip_epsilon)
             for k, v in diag.items():
                 epochs[k].append(v)
         stats: dict[str, float] = {k: float(v) / max(count, 1) for k, v in sums.items()}
