@@ -47,7 +47,7 @@ def _fit_argv(argv: list[str]) -> tuple[list[str], str | None]:
     return argv, name
 
 
-def _prepare_fit_argv(argv: list[str]) -> tuple[list[str], str | None, list[str]]:
+def _prepare_fit_argv(argv: list[str], check_files: bool = True) -> tuple[list[str], str | None, list[str]]:
     """``--trust`` popped, the recipe resolved, every class path checked (nothing imported), and the trusted
     modules passed on as ``--model.trusted_modules`` (the only way that argument is set): returns
     ``(argv, run name, trusted modules)``."""
@@ -59,20 +59,21 @@ def _prepare_fit_argv(argv: list[str]) -> tuple[list[str], str | None, list[str]
     trusted = list(trust.trusted_modules(extra))
     argv, name = _fit_argv(argv)
     if "--help" not in argv:  # (--help-all: LightningCLI's own list, which parses nothing else)
-        precheck_fit_argv(argv)  # names, value types and files, before any framework is imported
+        precheck_fit_argv(argv, check_files)  # names, value types and files, before any framework is imported
     trust.check_fit_class_paths(argv, trusted)
     return [*argv, "--model.trusted_modules", json.dumps(trusted)], name, trusted
 
 
 def check_fit_args(argv: list[str]) -> None:
-    """Parse and validate ``reirl fit`` arguments as ``reirl fit`` would, building and running nothing.
+    """Parse and validate ``reirl fit`` arguments as ``reirl fit`` would, building and running nothing (the
+    files it names need not exist yet).
 
     Raises:
         SystemExit: with LightningCLI's message when an argument is wrong.
     """
     from reirl_torch import trust
 
-    argv, name, trusted = _prepare_fit_argv(argv)
+    argv, name, trusted = _prepare_fit_argv(argv, check_files=False)  # (the files may not be made yet)
     try:
         with trust.trusting(trusted), trust.parser_guard(trusted):
             _run_fit_cli(argv, run_name=name, check_only=True)

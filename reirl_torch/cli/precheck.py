@@ -217,10 +217,11 @@ def _pairs(argv: list[str]) -> list[tuple[str, str | None]]:
     return out
 
 
-def precheck_fit_argv(argv: list[str]) -> None:
+def precheck_fit_argv(argv: list[str], check_files: bool = True) -> None:
     """Check ``reirl fit``'s LightningCLI arguments (recipe already resolved to ``--config FILE``) without
     importing any framework: option names, simple value types, the recipe's keys, and the local files named
-    by ``--config``, ``--ckpt_path`` and ``data.demos_path`` / ``data.samples_path``.
+    by ``--config``, ``--ckpt_path`` and ``data.demos_path`` / ``data.samples_path`` (``check_files=False``:
+    all but the last, for a command line checked before its files are made).
 
     Raises:
         SystemExit: exit status 2 for an unknown option (one line on stderr, with the closest name).
@@ -252,7 +253,8 @@ def precheck_fit_argv(argv: list[str]) -> None:
         else:
             near = suggest(head, [*_TOP_LEVEL, *_SECTIONS])
             raise _unrecognized(flag, f"--{near}{'.' + rest if rest and near in _SECTIONS else ''}" if near else None)
-    _check_files(files)
+    if check_files:
+        _check_files(files)
 
 
 def _check_files(files: dict[str, Any]) -> None:
