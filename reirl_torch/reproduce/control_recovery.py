@@ -16,6 +16,9 @@ Declared before any run (2026-12-25), with the reasons:
 * **The score** is the ``final`` normalized return of each record (10 deterministic evaluation episodes after the
   PPO budget), the control benchmark's own score; the verdict compares the ``reirl`` row (the paper's setting)
   with the best no-fit control by 95 % percentile bootstrap intervals over seeds 0-4.
+* **Seeds** (declared 2026-12-25 at 15:47 UTC, when seed 0 alone had finished: on the shared 2-core machine one
+  PPO run took 230-560 s, not the records' 50-150 s): seeds run in order 0, 1, 2, ...; the table reports the seeds
+  whose every control row finished by 16:35 UTC, and never picks among them.
 * **EPIC coverage** (:data:`EPIC_COVERAGE`): D = up to 4000 transitions drawn uniformly (seeded) from the seed's
   10 demonstrations and the ``reirl`` row's uniform samples (their valid steps); D_S = 1000 states drawn from the
   same steps' observations; D_A = the uniform policy's actions (CartPole {0, 1}, Pendulum U[-2, 2]); gamma 0.99
