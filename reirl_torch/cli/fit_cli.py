@@ -124,6 +124,11 @@ def _fit_cli_class():
             hp = check_resume_checkpoint(str(path), self.config[sub].model.get("trusted_modules"))
             if hp:
                 _check_same_env(str(path), hp, self.config[sub].data)
+                from reirl_torch.lightning.module import check_resumed_settings
+
+                given = self.config[sub].model  # a changed --model.* is refused, not replaced by the file's value
+                check_resumed_settings(hp, given.as_dict() if hasattr(given, "as_dict") else dict(given),
+                                       f"--ckpt_path {path}")
                 self.config = self.parser.parse_object({sub: {"model": hp}}, self.config)
 
         def before_instantiate_classes(self) -> None:

@@ -17,7 +17,6 @@ Example:
 from __future__ import annotations
 
 import dataclasses
-import inspect
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -70,16 +69,10 @@ def read_reirl_checkpoint(
     hp["trusted_modules"] = trusted  # the loader's list, never the file's
     hp = validation.check_hparams(hp, cls.__init__, where=where, trusted=tuple(trusted))
     theta = state["loss.theta"]
-    try:
-        validation.check_theta(theta, "theta (loss.theta)")
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{where}{e} The file is damaged or was written by a diverged fit; refit.") from None
-    limit = hp.get("max_theta_norm", inspect.signature(cls.__init__).parameters["max_theta_norm"].default)
-    norm = float(theta.detach().double().norm())
-    if limit is not None and not norm <= float(limit):  # a fit stops (UnboundedDualError) before |theta| gets here
-        raise ValueError(f"{where}|theta| = {norm:g} exceeds the module's max_theta_norm = {float(limit):g}, which no "
-                         "fit of it can produce: the dual was unbounded or the file was edited; refit.")
-    validation.check_state_finite(state, where=f"checkpoint {path}")  # feature tables, weights
+    # the package's |theta| limit, not the file's (a file's max_theta_norm: null or 1e30 does not raise it); a
+    # caller's own max_theta_norm= does
+    limit = overrides.get("max_theta_norm", validation.MAX_THETA_NORM)
+    validation.check_loaded_state(state, f"checkpoint {path}", max_theta_norm=limit)
     eps = state.get("loss.epsilon")
     if isinstance(eps, torch.Tensor):
         if eps.ndim == 0:  # files written before epsilon was stored as [k]

@@ -37,7 +37,7 @@ from reirl_torch.objectives import REIRLLoss, hoeffding_epsilon, hoeffding_epsil
 from reirl_torch.objectives.diagnostics import RESIDUAL_TOL, FitDiagnostics
 from reirl_torch.objectives.distributed import global_mean
 
-__all__ = ["REIRLModule", "UnboundedDualError", "load_reirl_checkpoint", "ESS_WARN_FRACTION", "MODULE_RESIDUAL_TOL"]
+__all__ = ["REIRLModule", "UnboundedDualError", "load_reirl_checkpoint", "check_resumed_settings", "ESS_WARN_FRACTION", "MODULE_RESIDUAL_TOL"]
 
 ESS_WARN_FRACTION = 0.05
 """A fit whose effective sample size falls below this fraction of N is reported (warning + ``low_ess``)."""
@@ -453,7 +453,16 @@ class REIRLModule(ThetaSolve, L.LightningModule):
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """A resumed fit (``--ckpt_path``) refuses a state with NaN / inf tensors before loading it, then restores
         the selection (and with it the chosen l2; epsilon is in the state dict)."""
-        validation.check_state_finite(checkpoint.get("state_dict"), where="--ckpt_path checkpoint")
+        where = "--ckpt_path checkpoint"
+        # the same check of loaded state as load_reirl_checkpoint, here where every resume passes (also
+        # --ckpt_path last / hpc, which Lightning resolves itself): finite, |theta| within the package's limit
+        validation.check_loaded_state(checkpoint.get("state_dict"), where)
+        check_resumed_settings(checkpoint.get("hyper_parameters"), dict(self.hparams), where)
+        dm = getattr(getattr(self, "_trainer", None), "datamodule", None)
+        if dm is not None and hasattr(dm, "hparams"):
+            saved = checkpoint.get("datamodule_hyper_parameters") or {}
+            check_resumed_settings({k: saved.get(k) for k in ("env", "env_kwargs") if k in saved},
+                                    {k: dm.hparams.get(k) for k in ("env", "env_kwargs") if k in saved}, where)
         _restore_selection(self, checkpoint)
 
     @classmethod
@@ -475,6 +484,24 @@ class REIRLModule(ThetaSolve, L.LightningModule):
         """
         return load_reirl_checkpoint(checkpoint_path, map_location=map_location, trusted_modules=trusted_modules, **kwargs)
 
+
+
+def check_resumed_settings(saved: Any, given: dict[str, Any], where: str) -> None:
+    """A resumed fit continues the fit the checkpoint holds: a setting given now that differs from the saved
+    one (``--model.l2 5``, ``--model.features onehot``, another env) is refused, never silently replaced by
+    the file's value."""
+    import json
+
+    if not isinstance(saved, dict):
+        return
+    plain = lambda v: json.loads(json.dumps(v, default=str))  # noqa: E731 - as a checkpoint stores it
+    differ = [k for k in given if not str(k).startswith("_") and k != "trusted_modules" and k in saved
+              and plain(saved[k]) != plain(given[k])]
+    if differ:
+        shown = "; ".join(f"{k}: {plain(saved[k])!r} in the checkpoint, {plain(given[k])!r} now" for k in differ[:3])
+        raise validation.UserError(
+            f"{where} was written with other settings ({shown}); a resumed fit continues that fit: drop the changed "
+            "options to resume it, or start a new fit without --ckpt_path.")
 
 
 def load_reirl_checkpoint(

@@ -49,7 +49,9 @@ from reirl_torch.validation.numbers import (
     check_gamma, check_gamma_representable, check_int, check_iterations, check_l2, check_real, check_reproduce_args,
     check_samples_list, check_trajectory_budget,
 )
-from reirl_torch.validation.tensors import check_finite, check_log_probs, check_state_finite, check_tensor, check_theta
+from reirl_torch.validation.tensors import (
+    MAX_THETA_NORM, check_finite, check_loaded_state, check_log_probs, check_state_finite, check_tensor, check_theta,
+)
 
 __all__ = [
     "UserError",
@@ -67,7 +69,7 @@ __all__ = [
     "check_theta",
     "check_gym_id",
     "check_action",
-    "check_state_finite",
+    "check_state_finite", "check_loaded_state", "MAX_THETA_NORM",
     "check_log_probs",
     "check_samples_list",
     "check_reproduce_args",

@@ -58,6 +58,44 @@ def check_state_finite(state: Any, where: str = "checkpoint") -> None:
                 "written by a diverged fit. Refit, or resume from an earlier checkpoint.")
 
 
+MAX_THETA_NORM = 1e4
+"""The package's limit on |theta| for loaded state (``REIRLModule``'s default ``max_theta_norm``): a fit stops
+(``UnboundedDualError``) before theta gets there, so a file beyond it is damaged, edited or diverged. A file's
+own ``max_theta_norm`` (even ``null``) never raises it; only the caller can, by passing ``max_theta_norm``."""
+
+
+def check_loaded_state(state: Any, where: str, max_theta_norm: float | None = MAX_THETA_NORM) -> None:
+    """The one check of state read from a file, the same on load, resume, evaluate and ``--init-policy``:
+    every floating tensor finite (:func:`check_state_finite`) and, where the state holds ``loss.theta``, a
+    finite ``[k]`` theta with ``|theta| <= max_theta_norm`` (the package's :data:`MAX_THETA_NORM`).
+
+    Raises:
+        ValueError: naming ``where``, the key and the value.
+
+    Example:
+        >>> check_loaded_state({"loss.theta": torch.full((2,), 1e30)}, "x.ckpt")
+        Traceback (most recent call last):
+        ...
+        ValueError: x.ckpt: |theta| = 1.41421e+30 exceeds the package's limit max_theta_norm = 10000, which no fit ...
+    """
+    if not isinstance(state, Mapping):
+        raise ValueError(f"{where}: state_dict must be a dict of tensors, got {type(state).__name__}.")
+    theta = state.get("loss.theta")
+    if theta is None:
+        check_state_finite(state, where)
+        return
+    try:
+        check_theta(theta, "theta (loss.theta)")
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{where}: {e} The file is damaged or was written by a diverged fit; refit.") from None
+    norm = float(theta.detach().double().norm())
+    if max_theta_norm is not None and not norm <= float(max_theta_norm):
+        raise ValueError(f"{where}: |theta| = {norm:g} exceeds the package's limit max_theta_norm = "
+                         f"{float(max_theta_norm):g}, which no fit can produce (it stops first): the dual was "
+                         "unbounded or the file was edited; refit.")
+    check_state_finite(state, where)  # feature tables, network weights
+
+
 def check_theta(theta: Any, name: str = "theta", k: int | None = None) -> torch.Tensor:
     """Reward weights: a floating ``[k]`` tensor with finite entries (integer theta is refused: it would
     truncate the counts it multiplies)."""

@@ -1,0 +1,82 @@
+"""Class 3 of the third hardening round: one validation of loaded state, the same on load, resume and
+evaluate: theta finite and within the package's |theta| limit (not the file's), every weight finite, and
+settings given on resume refused when they differ from the checkpoint's (never silently replaced)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from reirl_torch import cli, validation
+from reirl_torch.checkpoints import atomic_save
+from reirl_torch.lightning import load_reirl_checkpoint
+
+FIT = ["fit", "gridworld", "--data.env_kwargs", "{size: 5}", "--data.num_demos", "3", "--data.num_samples", "16",
+       "--data.demo_horizon", "8", "--data.num_envs", "8", "--model.optimizer", "adam", "--model.lr", "0.05",
+       "--model.features", "model", "--trainer.max_epochs", "2", "--trainer.enable_progress_bar", "false",
+       "--trainer.enable_model_summary", "false"]
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    cwd = tmp_path_factory.mktemp("fit")
+    mp = pytest.MonkeyPatch()
+    mp.chdir(cwd)
+    try:
+        assert cli.main([*FIT, "--name", "base"]) in (0, None)
+    finally:
+        mp.undo()
+    return cwd / "runs" / "fit" / "base" / "version_0" / "last.ckpt"
+
+
+def _crafted(src, dst, theta=None, **hparams):
+    ck = torch.load(src, weights_only=True)
+    if theta is not None:
+        ck["state_dict"]["loss.theta"] = theta
+    ck["hyper_parameters"].update(hparams)
+    atomic_save(ck, dst)
+    return dst
+
+
+def test_theta_is_checked_against_the_packages_limit_not_the_files(fitted, tmp_path):
+    k = torch.load(fitted, weights_only=True)["state_dict"]["loss.theta"].shape[0]
+    for name, hp in (("null", {"max_theta_norm": None}), ("huge", {"max_theta_norm": 1e40})):
+        path = _crafted(fitted, tmp_path / f"{name}.ckpt", theta=torch.full((k,), 1e30), **hp)
+        with pytest.raises(ValueError, match="exceeds the package's limit max_theta_norm = 10000"):
+            load_reirl_checkpoint(path)
+        with pytest.raises(SystemExit) as e:
+            cli.main(["evaluate", "--ckpt", str(path), "--trials", "2"])
+        assert "package's limit" in str(e.value.code)
+    # the caller (not the file) may raise the limit
+    path = _crafted(fitted, tmp_path / "mid.ckpt", theta=torch.full((k,), 7e4 / k ** 0.5))
+    assert float(load_reirl_checkpoint(path, max_theta_norm=1e5).theta.norm()) == pytest.approx(7e4, rel=1e-5)
+
+
+def _resume(tmp_path, monkeypatch, ckpt, *extra):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        cli.main([*FIT, "--name", "again", "--trainer.max_epochs", "3", "--ckpt_path", str(ckpt), *extra])
+    return str(e.value.code)
+
+
+def test_resume_refuses_theta_beyond_the_limit(fitted, tmp_path, monkeypatch):
+    k = torch.load(fitted, weights_only=True)["state_dict"]["loss.theta"].shape[0]
+    path = _crafted(fitted, tmp_path / "big.ckpt", theta=torch.full((k,), 7e4 / k ** 0.5))
+    msg = _resume(tmp_path, monkeypatch, path)
+    assert "|theta| = 70000" in msg and "package's limit" in msg
+    left = tmp_path / "runs" / "fit" / "again"
+    assert not left.exists() and not (tmp_path / "runs").exists(), sorted(map(str, tmp_path.rglob("*")))  # nothing left behind
+
+
+@pytest.mark.parametrize("option, value", [("--model.l2", "5"), ("--model.features", "onehot")])
+def test_resume_refuses_changed_hyperparameters(fitted, tmp_path, monkeypatch, option, value):
+    msg = _resume(tmp_path, monkeypatch, fitted, option, value)
+    name = option.removeprefix("--model.")
+    assert f"{name}:" in msg and "in the checkpoint" in msg and "--ckpt_path" in msg and "\n" not in msg.strip()
+
+
+def test_loaded_state_check_is_one_function():
+    state = {"loss.theta": torch.zeros(3), "feature_map.net.weight": torch.tensor([float("nan")])}
+    with pytest.raises(ValueError, match="'feature_map.net.weight' has 1 NaN/inf"):
+        validation.check_loaded_state(state, "round_states[0]")
+    validation.check_loaded_state({"actor.weight": torch.ones(2)}, "policy")  # state without theta: finite is enough
