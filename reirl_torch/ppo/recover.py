@@ -8,300 +8,40 @@ exact expert and the uniform policy); any other env gets :class:`ReturnEvaluator
 the recovered actor, the expert of a policy file and the uniform policy). The PPO settings come from the
 caller, or per env name from :data:`RECOVERY_PRESETS`.
 
+The result type is :mod:`reirl_torch.ppo.recovery_result`, the evaluators :mod:`reirl_torch.ppo.evaluators`, the
+presets :mod:`reirl_torch.ppo.presets`; every name is re-exported here.
+
 Example:
     >>> sorted(RECOVERY_PRESETS)
-    ['cartpole', 'gridworld', 'hopper', 'pendulum', 'racetrack', 'racetrack_long']
+    ['cartpole', 'gridworld', 'halfcheetah', 'hopper', 'pendulum', 'racetrack', 'racetrack_long']
 """
+
 
 from __future__ import annotations
 
 import json
-import math
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import EnvBase
 
 from reirl_torch import keys
 from reirl_torch.features import FeatureMap, LinearReward
-from reirl_torch.ppo.evaluate import evaluate_policy, load_policy, random_policy_return, save_policy
+from reirl_torch.ppo.evaluate import load_policy, save_policy
+from reirl_torch.ppo.evaluators import (  # noqa: F401 - re-exported
+    ExactModelEvaluator, ReturnEvaluator, _exact_model, _expert_policy_path, evaluator_for,
+)
 from reirl_torch.ppo.loop import train_ppo
-from reirl_torch.ppo.networks import PolicyConfig, build_actor_critic
-from reirl_torch.tabular_eval import evaluate_action_table, evaluate_planner, greedy_action_table
+from reirl_torch.ppo.networks import build_actor_critic
+from reirl_torch.ppo.presets import _MUJOCO_PPO, _PLANNER_COMPARISON, MUJOCO_NORMALIZATION, RECOVERY_PRESETS  # noqa: F401
+from reirl_torch.ppo.recovery_result import RecoveryResult, normalized_return
 
 __all__ = ["RecoveryResult", "normalized_return", "recover_and_evaluate", "evaluator_for", "ReturnEvaluator",
            "ExactModelEvaluator", "recover_policy", "recover_from_reward", "recover_any_env", "recover_from_checkpoint",
            "RECOVERY_PRESETS"]
-
-
-@dataclass(repr=False)
-class RecoveryResult:
-    """Outcome of :func:`recover_and_evaluate` (and of :func:`recover_policy` / :func:`recover_from_checkpoint`).
-
-    Attributes:
-        actor: the trained stochastic PPO actor (``ProbabilisticActor``).
-        policy: with an exact model (:class:`ExactModelEvaluator`): the greedy policy as a
-            :class:`~reirl_torch.policies.TabularPolicy` (or the ``[S]`` tensor without the protocol);
-            otherwise the actor.
-        action_table: ``[S]`` greedy actions (exact model; None otherwise).
-        ppo_true_reward_per_step, planner_true_reward_per_step, ratio: paper-protocol figures of the greedy
-            PPO policy and of the exact planner under the same theta (exact model; NaN otherwise).
-        ppo_eval, planner_eval: the protocol's full records (exact model).
-        frames, wall_time_s, cpu_time_s, history: from :class:`PPOResult`.
-        true_return, expert_return, random_return: :func:`evaluate_policy` records (mean, std, returns)
-            of the recovered policy, the expert and the uniform policy on the same evaluation episodes.
-        normalized_return: ``(R - R_random) / (R_expert - R_random)`` of the mean true returns.
-        config: the actor's :class:`PolicyConfig`.
-    """
-
-    actor: Any
-    policy: Any
-    action_table: torch.Tensor | None
-    ppo_true_reward_per_step: float = float("nan")
-    planner_true_reward_per_step: float = float("nan")
-    ratio: float = float("nan")
-    ppo_eval: Any = None
-    planner_eval: Any = None
-    frames: int = 0
-    wall_time_s: float = 0.0
-    cpu_time_s: float = 0.0
-    history: list[dict] = field(default_factory=list)
-    true_return: dict | None = None
-    expert_return: dict | None = None
-    random_return: dict | None = None
-    normalized_return: float = float("nan")
-    config: PolicyConfig | None = None
-
-    def summary(self) -> dict[str, Any]:
-        """The headline figures as a flat dict (what ``reirl recover`` prints and saves)."""
-        out: dict[str, Any] = {}
-        if self.action_table is not None:
-            out.update(ppo_true_reward_per_step=self.ppo_true_reward_per_step,
-                       planner_true_reward_per_step=self.planner_true_reward_per_step, ratio=self.ratio)
-        for name, rec in (("ppo", self.true_return), ("expert", self.expert_return), ("random", self.random_return)):
-            if rec is not None:
-                out[f"{name}_return_mean"] = rec["mean"]
-                out[f"{name}_return_std"] = rec["std"]
-        if self.true_return is not None:  # None (JSON null) without an expert to normalize by
-            out["normalized_return"] = self.normalized_return if math.isfinite(self.normalized_return) else None
-            out["eval_episodes"] = self.true_return["num_episodes"]
-        out.update(frames=self.frames, wall_time_s=round(self.wall_time_s, 2), cpu_time_s=round(self.cpu_time_s, 2))
-        if isinstance(self.ppo_eval, dict):
-            for k in ("steps_to_goal", "goal_reached_fraction", "offtrack_rate"):
-                out[f"ppo_{k}"] = self.ppo_eval.get(k)
-        return out
-
-    def report(self) -> str:
-        """Human-readable lines: true return mean +- std next to the expert's and random's."""
-        lines = []
-        if self.true_return is not None:
-            n = self.true_return["num_episodes"]
-            lines.append(f"true return over {n} evaluation episodes (mean +- std):")
-            for name, rec in (("recovered (PPO)", self.true_return), ("expert", self.expert_return),
-                              ("random", self.random_return)):
-                if rec is not None:
-                    source = f"   ({rec['source']})" if rec.get("source") else ""
-                    lines.append(f"  {name:>16}: {rec['mean']:10.3f} +- {rec['std']:.3f}{source}")
-            if math.isfinite(self.normalized_return):
-                lines.append(f"  {'normalized':>16}: {self.normalized_return:10.3f}   (0 = random, 1 = expert)")
-            elif self.expert_return is None:
-                env = getattr(self.config, "env", None) or "<env>"
-                lines.append(f"  {'normalized':>16}: not computed: no expert return for env {env!r} to compare with "
-                             "(give reirl recover --expert-return R, the expert's mean return, or fit from "
-                             "demonstrations that carry the env's reward: an .npz with rews, a file with "
-                             "('next', 'reward'))")
-            else:
-                lines.append(f"  {'normalized':>16}: not computed: the expert's and random's returns are equal")
-        if self.action_table is not None and math.isfinite(self.ratio):
-            lines.append(f"paper protocol: PPO {self.ppo_true_reward_per_step:.4f} / planner "
-                         f"{self.planner_true_reward_per_step:.4f} true reward per step = {self.ratio:.3f}")
-        lines.append(f"PPO frames {self.frames}, wall {self.wall_time_s:.1f} s")
-        return "\n".join(lines)
-
-    def __repr__(self) -> str:
-        body = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in self.summary().items())
-        return f"RecoveryResult({body})"
-
-
-def normalized_return(r: float, expert: float, random: float) -> float:
-    """``(r - random) / (expert - random)`` (NaN when expert == random)."""
-    return (r - random) / (expert - random) if expert != random else float("nan")
-
-
-def _expert_policy_path(env_name: str) -> Path:
-    return Path(__file__).resolve().parent.parent / "data" / f"{env_name}_expert.pt"
-
-
-def _exact_model(env: Any) -> Any | None:
-    """The env's exact model (``env.model``, also through a ``TransformedEnv``), or None."""
-    model = getattr(env, "model", None)
-    if model is None and isinstance(env, TransformedEnv):
-        model = getattr(env.base_env, "model", None)
-    return model
-
-
-class ReturnEvaluator:
-    """Scores a recovered policy by its true (env) return over rollouts, next to the expert's and random's.
-
-    On ``episodes`` evaluation episodes of a fresh env ``envs.make(env_name, ...)`` (at most 1000 in
-    parallel, seed ``seed + 10_000``, truncated at ``horizon`` when given): :func:`evaluate_policy` of
-    :meth:`policy` (deterministic), of :meth:`expert` when there is one, and of the uniform policy; then
-    the normalized return. Nothing is rolled out with ``episodes=0`` or without an env name.
-
-    Args:
-        env_name: the registry name of the env (None: no rollouts).
-        episodes: evaluation episodes (default :attr:`default_episodes`).
-        horizon: ``max_steps`` of the evaluation env (default: the env's own).
-        env_kwargs: extra kwargs of ``reirl_torch.envs.make``.
-        expert_policy: a :func:`save_policy` file of the expert (default: the shipped
-            ``reirl_torch/data/<env>_expert.pt`` when it exists).
-
-    Example:
-        >>> ReturnEvaluator("cartpole").episodes, ReturnEvaluator("cartpole").discount is None
-        (10, True)
-    """
-
-    default_episodes = 10
-    discount: float | None = None
-    """The discount of the reference the evaluation compares with (None: none); :func:`recover_and_evaluate`
-    trains PPO with it unless told otherwise, so that both optimize the same objective."""
-
-    def __init__(self, env_name: str | None, *, episodes: int | None = None, horizon: int | None = None,
-                 env_kwargs: dict[str, Any] | None = None, expert_policy: str | os.PathLike | None = None) -> None:
-        self.env_name = env_name
-        self.episodes = self.default_episodes if episodes is None else int(episodes)
-        if self.episodes < 0:
-            raise ValueError(f"{type(self).__name__}: episodes must be >= 0, got {episodes}.")
-        self.horizon = horizon
-        self.env_kwargs = dict(env_kwargs or {})
-        self.expert_policy = expert_policy
-
-    def policy(self, out: RecoveryResult) -> Any:
-        """The policy rolled out: the recovered actor."""
-        return out.actor
-
-    def expert(self) -> Any | None:
-        """The expert to compare with: the ``expert_policy`` file, else the env's shipped one, else None."""
-        if self.expert_policy is not None:
-            path = Path(self.expert_policy)
-        elif self.env_name is not None:
-            path = _expert_policy_path(self.env_name)
-        else:
-            return None
-        return load_policy(path)[0] if path.is_file() else None
-
-    def __call__(self, out: RecoveryResult, reward: Any, seed: int) -> None:
-        """Fill ``out``'s evaluation fields for the learned ``reward`` (in place)."""
-        self.true_returns(out, seed)
-
-    def true_returns(self, out: RecoveryResult, seed: int) -> None:
-        """``out.true_return``, ``expert_return``, ``random_return`` and ``normalized_return`` by rollouts."""
-        if self.episodes < 1 or self.env_name is None:
-            return
-        from reirl_torch import envs
-
-        kw = dict(self.env_kwargs)
-        if self.horizon is not None:
-            kw["max_steps"] = self.horizon
-        eval_env = envs.make(self.env_name, batch_size=[min(self.episodes, 1000)], seed=seed + 10_000, **kw)
-        out.true_return = evaluate_policy(eval_env, self.policy(out), self.episodes, seed=seed + 10_000)
-        out.random_return = random_policy_return(eval_env, self.episodes, seed=seed + 10_000)
-        expert = self.expert()
-        if expert is not None:
-            out.expert_return = evaluate_policy(eval_env, expert, self.episodes, seed=seed + 10_000)
-            out.normalized_return = normalized_return(out.true_return["mean"], out.expert_return["mean"],
-                                                      out.random_return["mean"])
-
-
-class ExactModelEvaluator(ReturnEvaluator):
-    """Scores a recovered policy with the env's exact model: the paper's protocol beside the exact planner.
-
-    The actor is read out as its ``[S]`` greedy action table (:func:`greedy_action_table`); with
-    ``protocol``, that table and the exact planner under the same theta are scored by the paper's protocol
-    (:func:`evaluate_action_table`, :func:`evaluate_planner`; ``ratio`` = PPO / planner true reward per
-    step). The rollouts of :class:`ReturnEvaluator` then run the greedy table, next to the exact expert
-    (the model's optimal policy; an ``expert_policy`` file replaces it) and the uniform policy. The
-    reference discount is the model's gamma.
-
-    Args:
-        model: the env's exact model (``env.model``).
-        env_name: registry name for the rollouts (default: the model's ``name``).
-        protocol: run the paper's protocol (otherwise its figures stay NaN).
-        protocol_kwargs: extra kwargs of :func:`reirl_torch.protocol.evaluate` (``num_trials``, ``horizon``).
-        episodes, horizon, env_kwargs, expert_policy: as for :class:`ReturnEvaluator` (100 episodes by default).
-
-    Example:
-        >>> from reirl_torch import envs
-        >>> ev = ExactModelEvaluator(envs.make("racetrack", batch_size=[1]).model)
-        >>> ev.env_name, ev.episodes, ev.discount
-        ('racetrack', 100, 0.99)
-    """
-
-    default_episodes = 100
-
-    def __init__(self, model: Any, env_name: str | None = None, *, protocol: bool = True,
-                 protocol_kwargs: dict[str, Any] | None = None, **kwargs: Any) -> None:
-        super().__init__(env_name or getattr(model, "name", None), **kwargs)
-        self.model = model
-        self.discount = float(model.gamma)
-        self.protocol = bool(protocol)
-        self.protocol_kwargs = dict(protocol_kwargs or {})
-
-    def policy(self, out: RecoveryResult) -> Any:
-        """The policy rolled out: the greedy action table."""
-        from reirl_torch.policies import TabularPolicy
-
-        return TabularPolicy(out.action_table.long(), num_actions=self.model.num_actions)
-
-    def expert(self) -> Any:
-        """The model's optimal policy under the true reward (or the ``expert_policy`` file)."""
-        from reirl_torch import protocol
-
-        return super().expert() if self.expert_policy is not None else protocol.expert_policy(self.model)
-
-    def __call__(self, out: RecoveryResult, reward: Any, seed: int) -> None:
-        actions = greedy_action_table(out.actor, self.model)
-        out.action_table, out.policy = actions, actions
-        if self.protocol:
-            out.ppo_eval, out.policy = evaluate_action_table(self.model, actions, seed=seed, **self.protocol_kwargs)
-            out.planner_eval = evaluate_planner(self.model, reward.theta.detach(), seed=seed, **self.protocol_kwargs)
-            out.ppo_true_reward_per_step = float(out.ppo_eval["reward_per_step"])
-            out.planner_true_reward_per_step = float(out.planner_eval["reward_per_step"])
-            planner_r = out.planner_true_reward_per_step
-            out.ratio = out.ppo_true_reward_per_step / planner_r if planner_r != 0 else float("nan")
-        self.true_returns(out, seed)
-
-
-def evaluator_for(
-    env: Any,
-    *,
-    env_name: str | None = None,
-    episodes: int | None = None,
-    horizon: int | None = None,
-    env_kwargs: dict[str, Any] | None = None,
-    expert_policy: str | os.PathLike | None = None,
-    protocol: bool = True,
-    protocol_kwargs: dict[str, Any] | None = None,
-) -> ReturnEvaluator:
-    """The evaluator of a recovered policy on ``env``: :class:`ExactModelEvaluator` when the env exposes
-    its exact model (``env.model``), else :class:`ReturnEvaluator`. ``protocol`` / ``protocol_kwargs``
-    only concern the exact one.
-
-    Example:
-        >>> from reirl_torch import envs
-        >>> type(evaluator_for(envs.make("gridworld", batch_size=[1], size=5))).__name__
-        'ExactModelEvaluator'
-        >>> type(evaluator_for(envs.make("cartpole", batch_size=[1]), env_name="cartpole")).__name__
-        'ReturnEvaluator'
-    """
-    kw = dict(episodes=episodes, horizon=horizon, env_kwargs=env_kwargs, expert_policy=expert_policy)
-    model = _exact_model(env)
-    if model is not None:
-        return ExactModelEvaluator(model, env_name, protocol=protocol, protocol_kwargs=protocol_kwargs, **kw)
-    return ReturnEvaluator(env_name, **kw)
 
 
 def _make_env(env_name_or_env: Any, num_envs: int, horizon: int | None, seed: int, env_kwargs: dict | None) -> EnvBase:
@@ -522,50 +262,6 @@ def recover_policy(
         eval_episodes=eval_episodes, evaluate=evaluate, protocol_kwargs=protocol_kwargs, **ppo,
     )
 
-
-_PLANNER_COMPARISON = dict(total_frames=2_000_000, num_envs=500, horizon=50, num_epochs=4, minibatch_size=4096,
-                           lr=1e-3, entropy_coeff=0.01, standardize="none", normalize_reward=True)
-
-MUJOCO_NORMALIZATION: dict[str, Any] = dict(obs_norm="running", reward_norm="return", loss_critic_type="l2")
-"""What the MuJoCo presets add to the usual MuJoCo PPO settings: running observation statistics, the reward divided
-by the running std of the discounted return, an MSE value loss (as CleanRL's and SB3's MuJoCo PPO). Chosen on
-2026-12-23 from ``benchmarks/bench_ppo_mujoco.py`` (PPO on the true reward from scratch, 250k steps: Hopper 1159 +- 262
-against 596 +- 67 without it on 3 of 3 seeds, HalfCheetah 1643 against 1296 on seed 0), declared before its 1M-step
-validation; the reproductions that ran before it keep their settings (``reirl_torch.reproduce.control.PINNED_PPO``).
-A warm-started actor keeps the input statistics it was trained with (``obs_norm`` falls back to ``"first_batch"``)."""
-
-_MUJOCO_PPO = dict(total_frames=1_000_000, num_envs=16, frames_per_batch=2048, num_epochs=10, minibatch_size=128,
-                   lr=3e-4, gamma=0.99, lmbda=0.95, entropy_coeff=0.0, standardize="scale", **MUJOCO_NORMALIZATION)
-
-RECOVERY_PRESETS: dict[str, dict[str, Any]] = {
-    "cartpole": dict(total_frames=100_000, num_envs=8, frames_per_batch=256, num_epochs=20, minibatch_size=256,
-                     lr=1e-3, gamma=0.98, lmbda=0.8, entropy_coeff=0.0, standardize="scale"),
-    "pendulum": dict(total_frames=400_000, num_envs=32, frames_per_batch=4096, num_epochs=5, minibatch_size=512,
-                     lr=1e-3, gamma=0.95, lmbda=0.95, entropy_coeff=0.0, standardize="center"),
-    "hopper": dict(_MUJOCO_PPO),
-    "halfcheetah": dict(_MUJOCO_PPO),
-    **{name: dict(_PLANNER_COMPARISON) for name in ("racetrack", "racetrack_long", "gridworld")},
-}
-"""PPO settings of ``reirl recover`` per built-in env (:func:`recover_and_evaluate` arguments: ``num_envs``,
-``horizon``, ``normalize_reward`` and any :func:`train_ppo` argument).
-The tabular tasks (racetrack, racetrack_long, gridworld) share :func:`recover_policy`'s defaults, the
-settings of ``benchmarks/bench_ppo.py`` (declared there before its runs: 500 envs x 50 steps per batch, 4
-epochs of 4096, lr 1e-3, entropy 0.01, the reward scaled to unit largest weight, gamma the model's);
-the gridworld runs them as they are, not retuned. The continuous envs' settings were declared before the
-control benchmarks;
-the same settings train the experts on the true reward in ``recipes/<task>/make_demos.py``). Pendulum:
-gamma 0.95 (a 20-step effective horizon; the swing-up is short) and a higher lr are the usual PPO
-settings for it. CartPole: rl-baselines3-zoo's tuned PPO for CartPole-v1 (8 envs x 32 steps, 20 epochs,
-gamma 0.98, lambda 0.8, lr 1e-3 annealed), chosen on 2026-12-18 by a rule declared before the runs, on
-the true reward and seeds 100-104 (``benchmarks/bench_control_ppo_calibration.py``): the earlier
-standard defaults (16 envs, 2048 frames per batch, 10 epochs of 256, gamma 0.99, lambda 0.95, lr 3e-4)
-ended at 0.44 / 0.47 / 0.38 of the expert on 3 of 5 evaluation seeds on the true reward itself; they
-trained the shipped CartPole expert and stay in ``reirl_torch.reproduce.control.EXPERT_PPO``. CartPole
-never centres its reward (it terminates).
-Hopper and HalfCheetah (gymnasium ``Hopper-v5`` / ``HalfCheetah-v5``, ``reirl_torch.envs.locomotion``): the
-usual MuJoCo PPO settings (lr 3e-4, 2048 frames per batch, 10 epochs, gamma 0.99, lambda 0.95) with minibatches
-of 128 instead of 64 (half the update cost on 2 cores) and 16 envs, plus :data:`MUJOCO_NORMALIZATION`; 1M frames
-is the standard MuJoCo PPO budget. The learned reward is only ever scaled (Hopper terminates when it falls)."""
 
 
 def recover_from_reward(
