@@ -143,3 +143,13 @@ def test_minari_episode_without_a_step_is_named(cartpole_dataset):
         g.create_dataset("observations", data=obs)
     with pytest.raises(UserError, match=r"'cartpole/wrong-v0' episode 0: 0 actions .* needs >= 1 step"):
         interop.load_minari_dataset("cartpole/wrong-v0")
+
+
+def test_auto_regularization_with_learnable_features_is_refused_by_the_constructor():
+    from reirl_torch.lightning import REIRLModule
+
+    mlp = {"class_path": "reirl_torch.features.MLPFeatures",
+           "init_args": {"in_keys": [["next", "observation"]], "in_dims": [4], "num_features": 3}}
+    with pytest.raises(ValueError, match=r"regularization='auto'\) needs a fixed feature map.*MLPFeatures"):
+        REIRLModule(env="cartpole", features=mlp, regularization="auto", optimizer="adam")
+    REIRLModule(env="cartpole", features=mlp, optimizer="adam")  # the same without auto is fine

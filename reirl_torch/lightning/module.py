@@ -165,6 +165,11 @@ class REIRLModule(ThetaSolve, L.LightningModule):
                 "REIRLModule(optimizer='proximal') fits theta alone (the dual is convex in theta only); these "
                 f"features have learnable weights ({type(self.feature_map).__name__}). Use optimizer='adam' "
                 "(or 'subgradient') for a learnable feature map.")
+        if regularization == "auto" and self._learnable_features():  # refused here, as the CLI does, not at fit start
+            raise ValueError(
+                f"REIRLModule(regularization='auto') needs a fixed feature map (it refits theta for every fold and "
+                f"setting); these features have learnable weights ({type(self.feature_map).__name__}). Set l2 by hand "
+                "(regularization=None).")
         gamma = gamma if gamma is not None else (model.gamma if model is not None else 0.99)
         if l2 is None:
             l2 = 0.0 if optimizer == "subgradient" else DEFAULT_L2
