@@ -19,7 +19,7 @@ from reirl_torch.reproduce.ball_in_cup_crn import (
     stream_generator,
     swing_starts,
 )
-from reirl_torch.reproduce.ball_in_cup_scores import catch_auc, near_misses, trajectory_epic
+from reirl_torch.reproduce.ball_in_cup_scores import catch_auc, near_misses, search_check, trajectory_epic
 
 SMALL = {"population": 8, "elites": 2, "iterations": 3, "std_floor_fraction": 0.25, "refine_stages": 2,
          "refine_population": 5, "refine_elites": 2, "refine_iterations": 2, "refine_std_fraction": 0.25,
@@ -109,6 +109,15 @@ def test_catch_auc_hand_case():
         catch_auc(torch.tensor([1.0]), [])
     sets = near_misses({"caught": torch.tensor([False, True, False, False])}, torch.tensor([0, 0, 1, 1]), 3)
     assert [s.tolist() for s in sets] == [[0], [2, 3], []]
+
+
+def test_search_check_compares_in_float64_and_counts_only_starts_with_a_positive():
+    x = 0.1 + 1e-12  # not a float32 number: a tie must stay a tie (the reference row reaches its own catch)
+    best = torch.tensor([x, x, 5.0], dtype=torch.float64)
+    pos = [torch.tensor([x], dtype=torch.float64), torch.tensor([x + 1e-12], dtype=torch.float64), torch.tensor([])]
+    assert search_check(best, pos, torch.tensor([True, True, False])) == (0.5, 0.0)
+    assert search_check(best, pos, torch.tensor([False, True, False])) == (0.5, 0.5)
+    assert search_check(best, [torch.tensor([])] * 3, torch.tensor([True, True, True])) == (None, None)
 
 
 def test_trajectory_epic_is_invariant_to_scale_and_shift_and_one_for_the_negation():

@@ -29,7 +29,7 @@ import torch
 from reirl_torch.reward_metrics import epic_from_canonical
 from reirl_torch.reward_verdict import DOES_NOT_HOLD, VERDICT_RULE, bootstrap_interval, verdict
 
-__all__ = ["catch_auc", "near_misses", "trajectory_epic", "ROW_ORDER", "ROW_LABELS", "CONTROL_NAMES",
+__all__ = ["catch_auc", "search_check", "near_misses", "trajectory_epic", "ROW_ORDER", "ROW_LABELS", "CONTROL_NAMES",
            "verdict_rows", "markdown_verdict_table"]
 
 ROW_ORDER = ("reirl_auto", "reirl", "mean_difference", "random_theta", "true_objective")
@@ -61,6 +61,30 @@ def catch_auc(catch_scores: torch.Tensor, miss_scores: Sequence[torch.Tensor]) -
         if m.numel():
             out[s] = ((c[s] > m).double().mean() + 0.5 * (c[s] == m).double().mean())
     return out
+
+
+def search_check(best_scores: torch.Tensor, positive_scores: Sequence[torch.Tensor],
+                 caught: torch.Tensor) -> tuple[float | None, float | None]:
+    """``(search_reaches, reward_misses)`` over the starts that have a positive (float64 throughout).
+
+    ``search_reaches``: the share of those starts whose best movement scores at least the best positive (the
+    held-out catch, or the catches a reference search found) under the same reward; ``reward_misses``: the
+    share whose best movement misses the cup and still scores that high (the reward's own error). None
+    where no start has a positive.
+
+    Example:
+        >>> search_check(torch.tensor([0.1, 2.0], dtype=torch.float64),
+        ...              [torch.tensor([0.1], dtype=torch.float64), torch.tensor([3.0])], torch.tensor([False, True]))
+        (0.5, 0.5)
+    """
+    has = torch.tensor([p.numel() > 0 for p in positive_scores], dtype=torch.bool)
+    if not bool(has.any()):
+        return None, None
+    best_pos = torch.stack([torch.as_tensor(p, dtype=torch.float64).max() if p.numel() else
+                            torch.tensor(math.inf, dtype=torch.float64) for p in positive_scores])
+    reached = (torch.as_tensor(best_scores, dtype=torch.float64) >= best_pos)[has]
+    missed = (~torch.as_tensor(caught, dtype=torch.bool))[has]
+    return round(float(reached.double().mean()), 4), round(float((reached & missed).double().mean()), 4)
 
 
 def near_misses(visited: dict[str, torch.Tensor], start_of: torch.Tensor, num_starts: int) -> list[torch.Tensor]:

@@ -47,7 +47,13 @@ from reirl_torch.reproduce.ball_in_cup_crn import (
     perturbed_starts,
     swing_starts,
 )
-from reirl_torch.reproduce.ball_in_cup_scores import catch_auc, markdown_verdict_table, near_misses, trajectory_epic
+from reirl_torch.reproduce.ball_in_cup_scores import (
+    catch_auc,
+    markdown_verdict_table,
+    near_misses,
+    search_check,
+    trajectory_epic,
+)
 
 __all__ = ["VERDICT_RUN", "QUICK_RUN", "CONDITIONS", "reproduce_ball_in_cup_verdict"]
 
@@ -210,7 +216,6 @@ def reproduce_ball_in_cup_verdict(
             else:
                 r_pos = [r.reshape(1) for r in reward.score({k: catch_eval[k][ids] for k in catch_eval})]
             has = [p.numel() > 0 for p in r_pos]
-            best_pos = torch.tensor([float(p.max()) if h else float("inf") for p, h in zip(r_pos, has)])
             auc = [catch_auc(p, [r_vis[m]] * p.numel()).mean() if h else torch.tensor(float("nan"))
                    for p, m, h in zip(r_pos, misses, has)]
             auc_t = torch.stack(auc)
@@ -230,12 +235,10 @@ def reproduce_ball_in_cup_verdict(
                     before = ctask.num_rollouts
                     res = _searched(ctask, reward.score, starts, norm, rs, cond, ids, search, stream, keep=False)
                     cost = ctask.num_rollouts - before
-                reached = (res["s_best"] >= best_pos)[torch.tensor(has, dtype=torch.bool)]
-                missed = (~res["caught"])[torch.tensor(has, dtype=torch.bool)]
+                reaches, misses_cup = search_check(res["s_best"], r_pos, res["caught"])
                 rec.update(success_rate=round(float(res["caught"].double().mean()), 4),
-                           successes=int(res["caught"].sum()), test_rollouts=cost,
-                           search_reaches=round(float(reached.double().mean()), 4) if reached.numel() else None,
-                           reward_misses=round(float((reached & missed).double().mean()), 4) if reached.numel() else None)
+                           successes=int(res["caught"].sum()), test_rollouts=cost, search_reaches=reaches,
+                           reward_misses=misses_cup)
                 group.append(rec)
                 log(f"seed {rs} {cond} {method} stream {stream}: success {rec['success_rate']:.3f} reaches "
                     f"{rec['search_reaches']} AUC {rec['auc']} EPIC {rec['epic']} ({cost} rollouts)")
