@@ -145,3 +145,18 @@ def test_locomotion_folder_of_other_settings_is_refused_before_any_run(tmp_path,
     with pytest.raises(UserError, match="quick: false there, true now"):
         locomotion.reproduce_locomotion(quick=True, out=tmp_path, verbose=False)
     assert (tmp_path / "results.json").read_bytes() == before
+
+
+def test_control_folder_of_other_settings_or_shape_is_refused_before_any_run(tmp_path, monkeypatch):
+    from reirl_torch.reproduce import control
+
+    monkeypatch.setattr(control, "run_one", lambda *a, **k: pytest.fail("a run started"))
+    harness.write_records(tmp_path / "results.json", [{"task": "cartpole", "method": "reirl", "seed": 0}], None,
+                          frames=4096, tasks=json.loads(json.dumps(control.task_settings(), default=str)))
+    before = (tmp_path / "results.json").read_bytes()
+    with pytest.raises(UserError, match="frames: 4096 there, 8192 now"):
+        control.reproduce_control(out=tmp_path, frames=8192, verbose=False)
+    assert (tmp_path / "results.json").read_bytes() == before
+    (tmp_path / "results.json").write_text("[]")  # a list-form results.json (another benchmark's) is named
+    with pytest.raises(UserError, match="holds a JSON list"):
+        control.reproduce_control(out=tmp_path, frames=8192, verbose=False)

@@ -190,8 +190,15 @@ def test_rerun_reuses_records_only_while_their_task_settings_are_unchanged(tmp_p
     changed = copy.deepcopy(control.TASKS)
     changed["cartpole"]["ppo_overrides"] = {"gamma": 0.5}
     monkeypatch.setattr(control, "TASKS", changed)
-    control.reproduce_control(["cartpole", "pendulum"], **kw)  # only the task whose settings changed reruns
-    assert calls[2:] == [("cartpole", "reirl", 0)]
+    with pytest.raises(ValueError, match="tasks: .* there, .* now"):  # other settings: refused, nothing is lost
+        control.reproduce_control(["cartpole", "pendulum"], **kw)
+    assert len(calls) == 2
+    from reirl_torch.reproduce import harness
+
+    with harness.out_choice("fresh"):  # the old records move to replaced_0/, every task reruns
+        control.reproduce_control(["cartpole", "pendulum"], **kw)
+    assert calls[2:] == [("cartpole", "reirl", 0), ("pendulum", "reirl", 0)]
+    assert (tmp_path / "replaced_0" / "results.json").is_file()
     saved = json.loads((tmp_path / "results.json").read_text())
     assert sorted((r["task"], r["method"]) for r in saved["records"]) == [("cartpole", "reirl"), ("pendulum", "reirl")]
     assert saved["tasks"]["cartpole"]["ppo_overrides"] == {"gamma": 0.5}

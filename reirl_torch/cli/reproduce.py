@@ -18,7 +18,7 @@ REPRODUCE_OPTIONS: dict[str, set[str]] = {
     "racetrack": _TABULAR_OPTIONS - {"features"}, "racetrack_long": _TABULAR_OPTIONS - {"features"},
     "gridworld": _TABULAR_OPTIONS,
     "ball_in_cup": {"seeds", "samples", "seed", "out", "quick"},
-    "control": {"seeds", "seed", "out", "quick", "methods"},
+    "control": {"seeds", "seed", "out", "resume", "fresh", "quick", "methods"},
     "locomotion": {"seeds", "seed", "out", "resume", "fresh", "quick", "methods"},
 }
 """The options each benchmark of ``reirl reproduce`` uses; any other given option is an error."""

@@ -383,15 +383,16 @@ def reproduce_control(
     """Run every (task, method, seed) record, write ``out/results.json`` and ``out/control.png``.
 
     Records are written after each run (an interrupted harness keeps what it finished, and a rerun skips
-    records already in ``results.json`` with the same ``frames`` and the same :data:`TASKS` entry for
-    their task; a task whose settings changed is rerun, and its old records are dropped: use another
-    ``out`` to keep them).
+    records already in ``results.json`` with the same ``frames`` and :data:`TASKS`; a folder written with other
+    settings is refused before any run, naming both, unless ``harness.out_choice("fresh")`` (``--fresh``)
+    moves its files aside).
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "results.json"
     current = json.loads(json.dumps(task_settings(), default=str))  # as the header stores it
-    old_tasks = (json.loads(path.read_text()).get("tasks") or {}) if path.is_file() else {}
+    harness.claim_out(out, dict(frames=frames, tasks=current), file="results.json")  # nothing finished is lost
+    old_tasks = (harness.read_results(path, expect=dict) or {}).get("tasks") or {}
     records = [r for r in finished_records(path, frames=frames) if old_tasks.get(r["task"]) == current[r["task"]]]
 
     def report(key: tuple, rec: dict) -> None:
