@@ -32,7 +32,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
         "reirl_torch.objectives.functional", "reirl_torch.objectives.distributed",
         "reirl_torch.objectives.diagnostics", "reirl_torch.envs.model", "reirl_torch.planning",
         "reirl_torch.policies", "reirl_torch.reward_metrics", "reirl_torch.reward_verdict",
-        "reirl_torch.objectives.counts", "reirl_torch.objectives.hoeffding",
+        "reirl_torch.objectives.counts", "reirl_torch.objectives.hoeffding", "reirl_torch.objectives.logmeanexp",
     )),
     ("data and features", ("reirl_torch.data", "reirl_torch.features", "reirl_torch.rewards", "reirl_torch.controls", "reirl_torch.trajectory_files")),
     ("envs", (

@@ -29,6 +29,7 @@ from reirl_torch.objectives.counts import (
     mixture_log_importance_weights,
 )
 from reirl_torch.objectives.hoeffding import hoeffding_epsilon, hoeffding_epsilon_of_counts
+from reirl_torch.objectives.logmeanexp import log_mean_exp_tilt
 from reirl_torch.validation import check_epsilon, check_tensor, check_theta
 
 __all__ = [
@@ -50,8 +51,14 @@ __all__ = [
 
 
 
-def _check_counts(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None) -> int:
-    """Checks shared by every function of ``(theta, sample_counts, log_weights)``; returns k."""
+def _check_counts(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None, *,
+                  finite_counts: bool = True) -> int:
+    """Checks shared by every function of ``(theta, sample_counts, log_weights)``; returns k.
+
+    ``finite_counts=False`` leaves the counts' finiteness to the caller: the dual's functions see a NaN/inf
+    count in their logits ``theta . f^tau`` (a product with any theta carries it) and only then locate it
+    (:func:`_logits`), so they do not read the ``[N, k]`` matrix once more per call for it.
+    """
     check_theta(theta, "theta")
     k = theta.shape[0]
     check_tensor(sample_counts, "sample_counts")
@@ -64,7 +71,7 @@ def _check_counts(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights:
         raise ValueError("sample_counts is empty (N = 0): ln Z(theta) needs at least one sampled trajectory.")
     # sample_counts can be [10^6, 290]: an elementwise isfinite would allocate a 290M-entry mask, so it is
     # checked with one reduction (any NaN/inf makes the sum non-finite) and only then located.
-    if sample_counts.is_floating_point() and not torch.isfinite(sample_counts.sum()):
+    if finite_counts and sample_counts.is_floating_point() and not torch.isfinite(sample_counts.sum()):
         _check_finite("sample_counts", sample_counts)
     if log_weights is not None:
         check_tensor(log_weights, "log_weights")
@@ -95,7 +102,7 @@ def _check_dual_inputs(
             f"expert_counts must be the [k] = [{k}] mean expert feature counts (f_hat) matching theta, "
             f"got shape {tuple(expert_counts.shape)}."
         )
-    _check_counts(theta, sample_counts, log_weights)
+    _check_counts(theta, sample_counts, log_weights, finite_counts=False)
     _check_finite("expert_counts", expert_counts)
     check_epsilon(epsilon, "epsilon", k=k)
     eps = torch.as_tensor(epsilon, dtype=theta.dtype, device=theta.device)
@@ -119,18 +126,41 @@ def _logits(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch
     dtype = _matmul_dtype(theta, sample_counts)
     logits = (sample_counts.to(dtype) @ theta.to(dtype)).to(theta.dtype)
     if not torch.isfinite(logits).all():
-        raise ValueError(
+        _raise_nonfinite_logits(theta, sample_counts)
+    if log_weights is not None:
+        logits = logits + log_weights.to(logits.dtype)
+        if torch.isnan(logits).any():
+            raise ValueError("theta . f^tau + ln w is NaN for some sampled trajectories; check log_weights.")
+    return logits
+
+
+def _raise_nonfinite_logits(theta: torch.Tensor, sample_counts: torch.Tensor) -> None:
+    """A non-finite ``theta . f^tau``: a NaN/inf count (located and named), else an overflow of theta."""
+    if sample_counts.is_floating_point():
+        _check_finite("sample_counts", sample_counts)
+    raise ValueError(
             "theta . f^tau overflowed to inf for some sampled trajectories "
             f"(|theta|_max = {theta.abs().max().item():.3g}). If an optimizer drove theta there, the dual is "
             "unbounded (the expert counts lie outside the convex hull of the sampled counts): regularize "
             "(fit_reirl(l2=...), REIRLModule(l2=...)), sample more trajectories, or sample closer to the expert "
             "(adaptive rounds, REIRLDataModule(resample_every=...)); otherwise rescale the features."
         )
-    if log_weights is not None:
-        logits = logits + log_weights.to(logits.dtype)
-        if torch.isnan(logits).any():
-            raise ValueError("theta . f^tau + ln w is NaN for some sampled trajectories; check log_weights.")
-    return logits
+
+
+ONE_PASS_MIN_ROWS: int | None = None
+"""From this many sampled trajectories on (on the CPU, theta needing a gradient, the counts none),
+:func:`negative_dual` takes ln Z and its gradient in one pass over the counts
+(:func:`~reirl_torch.objectives.logmeanexp.log_mean_exp_tilt`); None (the default): never. Off because it did
+not measure faster: at one thread, N = 10^6, k = 290 (``benchmarks/bench_dual_speed.py``), the two
+matrix-vector products are bound by the core, not by memory, so reading each chunk once saves nothing
+(one pass and two reads both ~0.3 s on a quiet moment of the 2 shared cores). Set it where memory is the
+bottleneck (several threads, larger k)."""
+
+
+def _one_pass(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None) -> bool:
+    return (ONE_PASS_MIN_ROWS is not None and torch.is_grad_enabled() and theta.requires_grad
+            and not sample_counts.requires_grad and sample_counts.shape[0] >= ONE_PASS_MIN_ROWS and sample_counts.device.type == "cpu"
+            and sample_counts.dtype in (torch.float32, torch.float64) and theta.dtype in (torch.float32, torch.float64))
 
 
 _OVERFLOW_FIX = "rescale the features or bound theta (l2 > 0)."
@@ -169,8 +199,13 @@ def negative_dual(
         tensor([-0.5000,  0.5000])
     """
     eps = _check_dual_inputs(theta, expert_counts, sample_counts, log_weights, epsilon)
-    logits = _logits(theta, sample_counts, log_weights)
-    log_z = torch.logsumexp(logits, dim=0) - math.log(sample_counts.shape[0])
+    if _one_pass(theta, sample_counts, log_weights):
+        log_z, finite = log_mean_exp_tilt(theta, sample_counts, log_weights)
+        if not finite:
+            _raise_nonfinite_logits(theta, sample_counts)
+    else:
+        logits = _logits(theta, sample_counts, log_weights)
+        log_z = torch.logsumexp(logits, dim=0) - math.log(sample_counts.shape[0])
     g = theta @ expert_counts.to(theta.dtype) - log_z - (theta.abs() * eps).sum()
     return _check_result("negative_dual", -g, _OVERFLOW_FIX)
 
@@ -188,7 +223,7 @@ def normalized_log_weights(
         >>> normalized_log_weights(torch.zeros(2), torch.eye(2)).exp()
         tensor([0.5000, 0.5000])
     """
-    _check_counts(theta, sample_counts, log_weights)
+    _check_counts(theta, sample_counts, log_weights, finite_counts=False)
     return torch.log_softmax(_logits(theta, sample_counts, log_weights), dim=0)
 
 
