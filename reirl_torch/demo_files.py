@@ -40,7 +40,7 @@ from typing import Any
 from reirl_torch.errors import MissingFileError, UserError
 
 __all__ = ["DEMO_FORMATS", "NPZ_REQUIRED", "load_demonstrations_from", "load_npz_demonstrations", "is_npz_file",
-           "with_formats"]
+           "npz_key_problem", "with_formats"]
 
 DEMO_FORMATS = (
     "a Trajectories.save file (.pt), a tensordict memmap folder, an .npz of transitions (obs, acts, next_obs, "
@@ -73,6 +73,28 @@ def is_npz_file(path: str | os.PathLike) -> bool:
     return bool(names) and all(n.endswith(".npy") for n in names)
 
 
+def npz_key_problem(path: str | os.PathLike) -> str | None:
+    """What is missing from an ``.npz`` of demonstrations, read from its member names alone (no numpy, no
+    array read: the CLI asks before any framework loads); None when the required keys are there or the file
+    is not a readable zip (the loader then says why)."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = {n.removesuffix(".npy") for n in z.namelist()}
+    except (OSError, zipfile.BadZipFile):
+        return None
+    return _missing_keys(names, f"demonstration file {path}")
+
+
+def _missing_keys(names: Any, where: str) -> str | None:
+    missing = [k for k in NPZ_REQUIRED if k not in names]
+    if "lengths" not in names and "dones" not in names:
+        missing.append("lengths (or dones)")
+    if not missing:
+        return None
+    return (f"{where}: missing array(s) {', '.join(missing)} (it has {', '.join(sorted(names)) or 'none'}); "
+            "an .npz of demonstrations needs obs, acts, next_obs and lengths or dones")
+
+
 def _read(path: Path) -> dict[str, Any]:
     import numpy as np
 
@@ -96,12 +118,9 @@ def _complete(arrays: dict[str, Any], where: str) -> dict[str, Any]:
     if fmt is not None and str(fmt) != TRANSITIONS_FORMAT:
         raise UserError(f"{where}: its 'format' entry is {str(fmt)!r}; an .npz of demonstrations has none or "
                         f"{TRANSITIONS_FORMAT!r}.")
-    missing = [k for k in NPZ_REQUIRED if k not in arrays]
-    if "lengths" not in arrays and "dones" not in arrays:
-        missing.append("lengths (or dones)")
-    if missing:
-        raise UserError(f"{where}: missing array(s) {', '.join(missing)} (it has {', '.join(sorted(arrays)) or 'none'}); "
-                        f"an .npz of demonstrations needs obs, acts, next_obs and lengths or dones.")
+    problem = _missing_keys(arrays, where)
+    if problem:
+        raise UserError(problem + ".")
     S = int(np.shape(arrays["obs"])[0]) if np.ndim(arrays["obs"]) else 0
     if "lengths" not in arrays:
         dones = np.asarray(arrays["dones"]).reshape(-1).astype(bool)

@@ -23,7 +23,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from reirl_torch.demo_files import DEMO_FORMATS
+from reirl_torch.demo_files import DEMO_FORMATS, is_npz_file, npz_key_problem
 from reirl_torch.errors import MissingFileError, UserError
 
 __all__ = ["precheck_fit_argv", "fit_help", "suggest", "signature_of"]
@@ -263,6 +263,10 @@ def _check_files(files: dict[str, Any]) -> None:
             continue
         if name == "ckpt_path" and "/" not in value and not value.endswith(".ckpt"):
             continue  # last / best / hpc: names Lightning resolves itself
+        if name == "demos_path" and Path(value).is_file() and is_npz_file(value):
+            problem = npz_key_problem(value)
+            if problem:
+                raise UserError(f"{problem}. demos_path accepts {DEMO_FORMATS}.")
         if not Path(value).expanduser().exists():
             what = {"demos_path": f"demonstration file {value} does not exist; give one of: {DEMO_FORMATS}",
                     "samples_path": f"sample file {value} does not exist; give a Trajectories.save file or memmap folder",
