@@ -555,6 +555,8 @@ class Trajectories:
             raise ValueError(f"from_ted expects a flat [L] TensorDict of steps, got batch_size {tuple(td.batch_size)}.")
         if done_key not in td.keys(include_nested=True):
             raise ValueError(f"from_ted: the TED batch has no {done_key!r} entry marking the last step of each trajectory.")
+        if td.batch_size[0] == 0:
+            raise ValueError("from_ted: the TED batch is empty (0 steps), so it holds no trajectory; give at least one step.")
         done = td.get(done_key).reshape(td.batch_size[0], -1).any(-1)
         ends = (done.nonzero().squeeze(-1) + 1).tolist()
         if not ends or ends[-1] != td.batch_size[0]:

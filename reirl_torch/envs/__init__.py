@@ -115,7 +115,11 @@ def make(name: str, **kwargs: Any) -> Any:
         ValueError: for an unknown name (the message lists the known ones).
     """
     from reirl_torch.envs.action_check import with_action_check
+    from reirl_torch.validation import check_batch_size, check_env
 
+    if kwargs.get("batch_size") is not None:  # [B], B >= 1: before a constructor meets [-1] or [0]
+        kwargs["batch_size"] = check_batch_size(kwargs["batch_size"], f"env {name!r} batch_size")
+    check_env(name, {k: v for k, v in kwargs.items() if k not in ("batch_size", "seed", "device")} or None)
     if name.startswith(GYM_PREFIX):
         return with_action_check(make_gym(name[len(GYM_PREFIX):], **kwargs), name)
     return with_action_check(_resolve(name)[0](**kwargs), name)

@@ -125,9 +125,7 @@ class REIRLLoss(LossModule):
         super().__init__()
         self.distributed = bool(distributed)
         self.process_group = process_group
-        if not (float(l2) >= 0.0 and torch.isfinite(torch.tensor(float(l2)))):
-            raise ValueError(f"l2 must be finite and >= 0, got {l2}.")
-        self.l2 = float(l2)
+        self.l2 = float(validation.check_l2(l2, "l2"))  # the constructors' rule: a real >= 0 (True is refused)
         self.feature_map = feature_map
         self.gamma = validation.check_gamma(gamma)
         k = feature_map.num_features

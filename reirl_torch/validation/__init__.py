@@ -36,7 +36,8 @@ from reirl_torch.validation.config import (
     _CLASS_PATH, _URL, LIGHTNING_CKPT_ALIASES, check_feature_spec, check_local_path, check_plain_data,
 )
 from reirl_torch.validation.envs import (
-    MAX_GRID_SIZE, MODEL_SCALE_FIELDS, _check_env_kwarg, _factory_params, check_env, check_features_for_env,
+    MAX_GRID_SIZE, MODEL_SCALE_FIELDS, _check_env_kwarg, _factory_params, check_batch_size, check_env,
+    check_features_for_env,
     check_gym_id, check_model_scale,
 )
 from reirl_torch.validation.hparams import (
@@ -69,7 +70,7 @@ __all__ = [
     "check_theta",
     "check_gym_id",
     "check_action",
-    "check_state_finite", "check_loaded_state", "MAX_THETA_NORM",
+    "check_state_finite", "check_loaded_state", "MAX_THETA_NORM", "check_batch_size",
     "check_log_probs",
     "check_samples_list",
     "check_reproduce_args",

@@ -12,6 +12,8 @@ import inspect
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import torch
+
 from reirl_torch.errors import UserError
 from reirl_torch.validation.config import check_plain_data
 from reirl_torch.validation.numbers import _MAX_SEED, check_gamma, check_int, check_real
@@ -77,6 +79,26 @@ def _check_env_kwarg(env: str, key: str, value: Any) -> None:
                   fix=f"a {value}x{value} grid needs ~{1e-9 * 1024 * float(value) ** 2:.1f} GB of tables" if isinstance(value, int) else "")
     elif key == "batch_size":
         raise ValueError(f"{where}: batch_size is set by the data module (num_envs), not through env_kwargs.")
+
+
+def check_batch_size(batch_size: Any, where: str = "batch_size") -> list[int]:
+    """An env's batch size: a list of integers, each >= 1 (``[B]``; an int B is ``[B]``). Returns it as a list.
+
+    Example:
+        >>> check_batch_size([4])
+        [4]
+    """
+    import numbers
+
+    dims = [batch_size] if isinstance(batch_size, numbers.Integral) and not isinstance(batch_size, bool) else batch_size
+    if isinstance(dims, torch.Size):
+        dims = list(dims)
+    if not isinstance(dims, (list, tuple)) or not all(isinstance(d, numbers.Integral) and not isinstance(d, bool)
+                                                      for d in dims):
+        raise ValueError(f"{where} must be a list of integers like [8], got {batch_size!r}.")
+    for d in dims:
+        check_int(d, f"{where} {list(dims)}", minimum=1, fix="an env needs at least one copy: give e.g. batch_size=[8].")
+    return [int(d) for d in dims]
 
 
 def check_env(env: Any, env_kwargs: Any = None) -> None:

@@ -102,10 +102,21 @@ def _load_centres(demos_path: str) -> tuple[torch.Tensor, int, float]:
     except FileNotFoundError:
         raise FileNotFoundError(f"MovementPrimitivePolicy: demos_path {demos_path!r} does not exist; give the movements "
                                 "file written by recipes/ball_in_cup/make_demos.py (default: the shipped one).") from None
-    if not isinstance(demos, dict) or "params" not in demos or "expert_index" not in demos:
-        raise ValueError(f"MovementPrimitivePolicy: demos_path {demos_path!r} must hold a dict with 'params' [M, 42] and "
-                         "'expert_index' (the file of recipes/ball_in_cup/make_demos.py).")
-    centres = demos["params"][demos["expert_index"]].to(torch.float64)
+    except Exception as e:  # noqa: BLE001 - a pickle (refused by weights_only), a corrupt or foreign file
+        raise ValueError(f"MovementPrimitivePolicy: demos_path {demos_path!r} is not a movements file of plain tensors "
+                         f"({type(e).__name__}; a pickled object is never loaded); write it with "
+                         "recipes/ball_in_cup/make_demos.py.") from None
+    params, index = (demos.get("params"), demos.get("expert_index")) if isinstance(demos, dict) else (None, None)
+    if not (isinstance(params, torch.Tensor) and params.ndim == 2 and params.is_floating_point()
+            and isinstance(index, torch.Tensor) and not index.is_floating_point() and index.numel()):
+        raise ValueError(f"MovementPrimitivePolicy: demos_path {demos_path!r} must hold a dict with 'params' [M, 42] "
+                         "(float) and 'expert_index' (integers) (the file of recipes/ball_in_cup/make_demos.py).")
+    if int(index.min()) < 0 or int(index.max()) >= params.shape[0]:
+        raise ValueError(f"MovementPrimitivePolicy: demos_path {demos_path!r}: expert_index {index.tolist()} is outside "
+                         f"the {params.shape[0]} movements of 'params'.")
+    if not bool(torch.isfinite(params).all()):
+        raise ValueError(f"MovementPrimitivePolicy: demos_path {demos_path!r}: 'params' has NaN/inf entries.")
+    centres = params[index].to(torch.float64)
     num_bases = int(demos.get("num_bases", 15))
     duration = float(demos.get("duration", 1.5))
     return centres, num_bases, duration

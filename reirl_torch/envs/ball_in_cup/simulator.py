@@ -73,6 +73,9 @@ class BallInCupSimulator:
             ball_velocity: optional ``[B, 3]`` (or ``[3]``) initial ball velocity.
             qpos: optional ``[B, nq]`` initial positions (float32 values, as BallInCupEnv uses).
         """
+        for name, value in (("ball_velocity", ball_velocity), ("qpos", qpos)):
+            if value is not None and not bool(torch.isfinite(torch.as_tensor(value, dtype=torch.float64)).all()):
+                raise ValueError(f"initial_state: {name} has NaN/inf entries, got {value}; give finite values.")
         m = self.model
         s = np.zeros((batch, self.nstate))
         q = self.qpos0 if qpos is None else qpos.to(torch.float32)
@@ -105,6 +108,10 @@ class BallInCupSimulator:
         s0 = self.initial_state(B) if initial_state is None else np.asarray(initial_state, dtype=np.float64)
         if s0.shape != (B, self.nstate):
             raise ValueError(f"initial_state must be [B={B}, nstate={self.nstate}], got {s0.shape}.")
+        if not np.isfinite(s0).all():  # MuJoCo would only warn and simulate NaN
+            row = int(np.argwhere(~np.isfinite(s0))[0, 0])
+            raise ValueError(f"initial_state row {row} has NaN/inf entries; give finite positions and velocities "
+                             "(e.g. from initial_state(B) with finite ball_velocity / qpos).")
         shape = (B, T * FRAME_SKIP)
         if getattr(self, "_buf_shape", None) != shape:  # reuse output buffers (page faults cost ~10%)
             self._buf_shape = shape
