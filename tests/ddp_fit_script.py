@@ -2,8 +2,9 @@
 
 With DEVICES > 1 the fits run under ``Trainer(strategy="ddp", accelerator="cpu", devices=DEVICES)`` (gloo;
 Lightning re-launches this script for the other ranks); each rank writes ``OUT/rank<r>.json`` with its
-fitted theta and the loss of every training step (every L-BFGS closure evaluation). After the fits, the
-ranks also check the plain-torch ``sharded_negative_dual`` against ``negative_dual`` on the full data.
+fitted theta, the loss of every training step (every L-BFGS closure evaluation) and the fit's ``fit: ...``
+trust line. After the fits, the ranks also check the plain-torch ``sharded_negative_dual`` against
+``negative_dual`` on the full data.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from reirl_torch.cli.fit_cli import verdict_line
 from reirl_torch.lightning import REIRLDataModule, REIRLModule, fit_reward
 
 ENV_KWARGS = {"size": 5}
@@ -55,6 +57,9 @@ def fits(devices: int) -> dict:
             "losses": module.step_losses,
             "epsilon": module.loss.epsilon.tolist(),
             "local_samples": sum(len(t) for t in dm.sampled),
+            # the `fit: ...` line `reirl fit` prints (on rank 0 only) from every rank's samples
+            "trust_line": None if module.fit_diagnostics is None else verdict_line(
+                module.fit_diagnostics, module.hparams.get("ess_warn_fraction")),
         }
     return out
 

@@ -117,6 +117,8 @@ def test_two_process_ddp_fit_equals_the_one_process_fit(tmp_path):
         assert max(abs(x - y) for x, y in zip(r0["losses"], one["losses"])) < 1e-6
         assert r0["epsilon"] == pytest.approx(one["epsilon"], abs=1e-12)  # Hoeffding ranges over all ranks
         assert r0["feature_params"] == r1["feature_params"]
+        # the trust line of a DDP fit is the one-process fit's: diagnostics from every rank's samples, on every rank
+        assert one["trust_line"].startswith("fit: ") and r0["trust_line"] == r1["trust_line"] == one["trust_line"], name
         assert r0["feature_params"] == pytest.approx(one["feature_params"], rel=1e-9)
     assert single["lbfgs"]["epsilon"][0] > 0 and single["subgradient"]["epsilon"][0] > 0  # Hoeffding exercised
     for r in ranks:  # plain torch: value and averaged gradient of the sharded dual on random data
@@ -167,6 +169,12 @@ def test_cli_fit_under_ddp_writes_one_run_folder_and_reports_once(tmp_path):
     p = subprocess.run(cmd, env=env, cwd=str(tmp_path), capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, (p.stdout + p.stderr)[-4000:]
     assert p.stdout.count("theta = [") == 1, p.stdout
+    # the trust line, from rank 0 only, is the one a one-process fit of the same recipe prints
+    single = subprocess.run([*cmd[:5], *cmd[9:], "--name", "single"], env=env, cwd=str(tmp_path), capture_output=True,
+                            text=True, timeout=300)
+    assert single.returncode == 0, (single.stdout + single.stderr)[-4000:]
+    lines = [ln for ln in p.stdout.splitlines() if ln.startswith("fit: ")]
+    assert len(lines) == 1 and lines == [ln for ln in single.stdout.splitlines() if ln.startswith("fit: ")], p.stdout
     run = tmp_path / "runs" / "fit" / "racetrack"
     assert sorted(x.name for x in run.iterdir() if x.name.startswith("version_")) == ["version_0"]
     assert (run / "last.ckpt").resolve() == (run / "version_0" / "last.ckpt").resolve()

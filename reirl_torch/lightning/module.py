@@ -356,8 +356,8 @@ class REIRLModule(ThetaSolve, L.LightningModule):
                         "(the paper's Eq. 8 ascent).", RuntimeWarning, stacklevel=2)
         if self.hparams.optimizer == "bilevel" and getattr(self, "_last_batch", None) is not None:
             self._solve_theta(self._last_batch)  # theta*(phi) for the final feature weights
-        self.fit_diagnostics = self.current_diagnostics()
-        if self.fit_diagnostics is not None:
+        self.fit_diagnostics = self.current_diagnostics(gather=True)  # (DDP: every rank's samples, on every rank)
+        if self.fit_diagnostics is not None and self.global_rank == 0:
             warn_if_untrusted(self.fit_diagnostics, "REIRLModule", stacklevel=2)
         if self.hparams.l2_on == "reward" and self.outer_residual is not None and self.outer_residual > self.hparams.residual_tol:
             warnings.warn(

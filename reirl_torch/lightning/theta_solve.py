@@ -25,6 +25,7 @@ from reirl_torch.data import Trajectories
 from reirl_torch.lightning.datamodule import _global_seed
 from reirl_torch.objectives import optimality_residual
 from reirl_torch.objectives.diagnostics import FitDiagnostics, fit_diagnostics
+from reirl_torch.objectives.distributed import global_mean
 
 if TYPE_CHECKING:
     from reirl_torch.lightning.datamodule import REIRLDataModule
@@ -68,13 +69,18 @@ class ThetaSolve:
         self.loss.l2 = float(table["choice"]["l2"])
         self.loss.epsilon.mul_(float(table["choice"]["epsilon_scale"]))
 
-    def current_diagnostics(self, hull_test: bool = True) -> FitDiagnostics | None:
-        """:func:`~reirl_torch.objectives.diagnostics.fit_diagnostics` of theta on the current data (None off a
-        single process or before any batch); ``hull_test=False`` skips the LP where ``l2 > 0`` makes it
-        informational only (checkpoints written during the fit)."""
+    def current_diagnostics(self, hull_test: bool = True, gather: bool = False) -> FitDiagnostics | None:
+        """:func:`~reirl_torch.objectives.diagnostics.fit_diagnostics` of theta on the current data (None before any
+        batch); ``hull_test=False`` skips the LP where ``l2 > 0`` makes it informational only (checkpoints written
+        during the fit).
+
+        Under DDP each rank holds a shard of the samples: with ``gather`` every rank's sample counts are gathered
+        in the one-process order (:meth:`_all_sample_counts`, a collective: every rank must call it, as
+        ``on_fit_end`` does), so the diagnostics are the one-process fit's; without it the answer is None.
+        """
         cache = self._counts_cache
         if self.loss.distributed:
-            return None
+            return self._gathered_diagnostics(hull_test) if gather else None
         if self.hparams.l2_on == "reward" and getattr(self, "_last_batch", None) is not None and self._reward_prior is not None:
             # the prior is the plain l2 in the whitened basis (RewardPrior): Eq. (7) there
             prior = self._reward_prior[1]
@@ -94,6 +100,23 @@ class ThetaSolve:
         return fit_diagnostics(self.theta.detach(), fe.detach(), fs.detach(), None if lw is None else lw.detach(),
                                self.loss.epsilon.detach(), l2=float(self.loss.l2), tolerance=self.hparams.residual_tol,
                                hull_test=hull_test)
+
+    def _gathered_diagnostics(self, hull_test: bool) -> FitDiagnostics | None:
+        """Under DDP: the diagnostics on the expert counts averaged over ranks and every rank's samples."""
+        cache = self._counts_cache
+        if cache is not None:  # (the cached expert counts are already the mean over every rank's demonstrations)
+            inputs = cache[1]
+            fe, fs, lw = inputs[keys.EXPERT_COUNTS], inputs[keys.SAMPLE_COUNTS], inputs.get(keys.LOG_WEIGHTS, None)
+        else:
+            batch = getattr(self, "_last_batch", None)
+            if batch is None:
+                return None
+            with torch.no_grad():
+                fe = global_mean(self.loss.counts(batch[keys.EXPERT]))
+            fs, lw = self._batch_counts(batch)[1:]
+        fs, lw = self._all_sample_counts(fs.detach(), None if lw is None else lw.detach())
+        return fit_diagnostics(self.theta.detach(), fe.detach(), fs, lw, self.loss.epsilon.detach(), l2=float(self.loss.l2),
+                               tolerance=self.hparams.residual_tol, hull_test=hull_test)
 
     def check_bounded(self, loss: torch.Tensor | None = None) -> None:
         """Raise :class:`UnboundedDualError` when theta has run off (|theta| > max_theta_norm) or the loss
