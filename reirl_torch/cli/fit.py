@@ -128,9 +128,9 @@ def _fit_parse_error(error: BaseException) -> BaseException:
     (:class:`SystemExit`), a value of the wrong type or out of range is a :class:`UserError` (exit 1)."""
     text = " ".join(str(error).split())
     if re.search(r"unrecognized arguments|unrecognized option|ambiguous option", text, re.I):
-        print(f"reirl fit: {text}. Check the spelling; `reirl fit --help` lists every option.", file=sys.stderr)
+        print(f"reirl fit: {text}. Check the spelling; `reirl fit --help-all` lists every option.", file=sys.stderr)
         return SystemExit(2)
-    return UserError(f"{text}. Give a value of that type (`reirl fit --help` lists every option with its type).")
+    return UserError(f"{text}. Give a value of that type (`reirl fit --help-all` lists every option with its type).")
 
 
 def _fit(argv: list[str]) -> int:

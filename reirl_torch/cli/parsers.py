@@ -174,4 +174,4 @@ def build_parser(command: str) -> argparse.ArgumentParser:
         p.add_argument("--hoeffding-delta", type=float, default=None, help="tabular RE-IRL: epsilon from Hoeffding with this delta")
         return p
     raise ValueError(f"no argparse parser for command {command!r}; commands with one: evaluate, recover, reproduce "
-                     "(fit's parser is LightningCLI's: `reirl fit --help`)")
+                     "(fit's parser is LightningCLI's: `reirl fit --help-all`)")

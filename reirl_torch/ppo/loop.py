@@ -367,6 +367,7 @@ def train_ppo(
         evaluations: list[dict] = []
         tracker = _EpisodeTracker()
         bar = _progress_bar(progress, n_iters * frames_per_batch)
+        last_return: float | None = None  # the bar shows the latest finished episodes' return, never a nan
         frames, next_eval = 0, (eval_every if eval_every else None)
         running_obs = _RunningMoments() if (fresh_actor and obs_norm == "running") else None
         return_scale = _ReturnScale(gamma) if reward_norm == "return" else None
@@ -441,9 +442,10 @@ def train_ppo(
                     next_eval += eval_every
             if bar is not None:
                 bar.update(batch.numel())
+                last_return = rec["episode_true_return"] if episodes else last_return
+                shown = {} if last_return is None else {"ep_return": f"{last_return:.1f}"}
                 bar.set_postfix(learned=f"{rec['learned_reward_per_step']:+.3f}",
-                                true=f"{rec['true_reward_per_step']:+.3f}",
-                                ep_return=f"{rec['episode_true_return']:.1f}")
+                                true=f"{rec['true_reward_per_step']:+.3f}", **shown)
             if log_every and (it % log_every == 0 or it == n_iters - 1):
                 print(
                     f"[ppo] it {it:4d} frames {frames:9d} learned r/step {rec['learned_reward_per_step']:+.4f} "
