@@ -9,9 +9,9 @@ the noise floor (how far a row moves when only the streams change).
 
 Contents:
 
-- :func:`crn_noise`, :func:`cem_with_noise`: the cross-entropy search of the reproduction driven by
-  pre-drawn per-start noise (the same update as
-  :func:`reirl_torch.reproduce.ball_in_cup.cem_search`, whose draws come from one shared generator);
+- :func:`crn_noise`, :func:`cem_with_noise`: the cross-entropy search of the reproduction
+  (:func:`reirl_torch.reproduce.ball_in_cup_search.cem_core`) driven by pre-drawn per-start noise, where
+  :func:`~reirl_torch.reproduce.ball_in_cup_search.cem_search` draws from one shared generator;
 - :data:`STRONG_SEARCH`, :func:`crn_search`, :func:`crn_search_rollouts`: the broad stage of the
   reproduction's search followed by a declared number of elitist refinement stages of decaying std;
 - :data:`SWING`, :class:`SwingTask`, :func:`swing_starts`: a test condition declared before its runs in
@@ -34,14 +34,14 @@ from collections.abc import Callable, Sequence
 
 import torch
 
-from reirl_torch.reproduce.ball_in_cup import BallInCupTask, perturb_movements
+from reirl_torch.reproduce.ball_in_cup_protocol import BallInCupTask
+from reirl_torch.reproduce.ball_in_cup_search import cem_core, perturb_movements
 
 __all__ = [
     "STRONG_SEARCH",
     "SWING",
     "stream_generator",
     "crn_noise",
-    "cem_core",
     "cem_with_noise",
     "crn_search",
     "crn_search_rollouts",
@@ -118,92 +118,6 @@ def crn_noise(seed: int, condition: str, start_ids: Sequence[int], shape: tuple[
     """
     return torch.stack([torch.randn(shape, generator=stream_generator(seed, condition, s, stream, stage),
                                     dtype=torch.float64) for s in start_ids])
-
-
-def cem_core(
-    score: Callable[[torch.Tensor], torch.Tensor],
-    z0: torch.Tensor,
-    std0: float | torch.Tensor,
-    draw: Callable[[int], torch.Tensor],
-    *,
-    iterations: int,
-    elites: int,
-    std_floor: float | torch.Tensor = 0.0,
-    smoothing: float = 0.0,
-    keep_elites: bool = False,
-    incumbent: tuple[torch.Tensor, torch.Tensor] | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Cross-entropy search from S starts; ``draw(it)`` gives iteration ``it``'s ``[S, population, P]`` noise.
-
-    Iteration ``it`` scores ``mu_s + std_s * draw(it)[s]`` (the first iteration re-evaluates the mean when
-    there is no incumbent; without ``keep_elites`` every iteration does), refits mean/std to the ``elites``
-    best (with ``keep_elites``, among the new candidates and the previous elites, which are not re-scored:
-    the score is deterministic), smooths the mean (``mu <- smoothing * mu + (1 - smoothing) * elite mean``)
-    and floors the std at ``std_floor``. The result per start is the best candidate seen. Where the noise
-    comes from is the caller's: one generator shared by the starts
-    (:func:`reirl_torch.reproduce.ball_in_cup.cem_search`), or one stream per start (:func:`cem_with_noise`).
-
-    Args:
-        score: ``[M, P]`` parameters -> ``[M]`` scores (higher is better).
-        z0: ``[S, P]`` start means.
-        std0: initial std (scalar, ``[P]``, ``[S, 1]`` or ``[S, P]``).
-        draw: ``it -> [S, population, P]`` standard normal noise.
-        iterations: iterations.
-        elites: candidates the mean/std are refit to.
-        std_floor: lower bound on the std.
-        smoothing: weight of the old mean in the new one.
-        keep_elites: elitist CEM.
-        incumbent: already-scored ``(z [S, P], score [S])`` (no rollout is spent on them).
-
-    Returns:
-        ``(best_z [S, P], best_score [S])``.
-
-    Example:
-        >>> f = lambda z: -(z - 1.0).pow(2).sum(1)
-        >>> g = torch.Generator().manual_seed(0)
-        >>> z, s = cem_core(f, torch.zeros(2, 3, dtype=torch.float64), 1.0,
-        ...                 lambda it: torch.randn(2, 20, 3, generator=g, dtype=torch.float64), iterations=10, elites=5)
-        >>> bool((s > -0.05).all())
-        True
-    """
-    S, P = z0.shape
-    mu = z0.to(torch.float64).clone()
-    std = torch.as_tensor(std0, dtype=torch.float64).expand(S, P).clone()
-    floor = torch.as_tensor(std_floor, dtype=torch.float64).expand(S, P)
-    best_z, best_s = mu.clone(), torch.full((S,), -math.inf, dtype=torch.float64)
-    el_z = el_s = None
-    if incumbent is not None:
-        best_z, best_s = incumbent[0].to(torch.float64).clone(), incumbent[1].to(torch.float64).clone()
-        if best_z.shape != (S, P) or best_s.shape != (S,):
-            raise ValueError(f"cem_core: incumbent must be (z [{S}, {P}], score [{S}]), got "
-                             f"({tuple(best_z.shape)}, {tuple(best_s.shape)}).")
-        if keep_elites:
-            el_z, el_s = best_z[:, None], best_s[:, None]
-    rows = torch.arange(S)
-    for it in range(iterations):
-        eps = draw(it).to(torch.float64).clone()
-        if eps.ndim != 3 or eps.shape[0] != S or eps.shape[2] != P or not 1 <= elites <= eps.shape[1]:
-            raise ValueError(f"cem_core: iteration {it}'s noise must be [S={S}, population >= elites={elites}, "
-                             f"P={P}], got {tuple(eps.shape)}.")
-        population = eps.shape[1]
-        if incumbent is None and (it == 0 or not keep_elites):
-            eps[:, 0] = 0.0
-        cand = mu.unsqueeze(1) + std.unsqueeze(1) * eps  # [S, pop, P]
-        sc = score(cand.reshape(S * population, P)).reshape(S, population).to(torch.float64)
-        top = sc.argmax(1)
-        top_s = sc[rows, top]
-        improved = top_s > best_s
-        best_z = torch.where(improved[:, None], cand[rows, top], best_z)
-        best_s = torch.where(improved, top_s, best_s)
-        if keep_elites and el_z is not None:
-            cand, sc = torch.cat([cand, el_z], 1), torch.cat([sc, el_s], 1)
-        idx = sc.argsort(1, descending=True)[:, :elites]
-        el = cand.gather(1, idx.unsqueeze(-1).expand(S, elites, P))
-        if keep_elites:
-            el_z, el_s = el, sc.gather(1, idx)
-        mu = smoothing * mu + (1 - smoothing) * el.mean(1)
-        std = torch.maximum(el.std(1), floor) if elites > 1 else floor.clone()
-    return best_z, best_s
 
 
 def cem_with_noise(
@@ -340,7 +254,8 @@ class SwingTask(BallInCupTask):
         0.30000001192092896
     """
 
-    def __init__(self, ball_velocity: Sequence[float] = SWING["ball_velocity"], **kwargs) -> None:  # type: ignore[assignment]
+    def __init__(self, ball_velocity: Sequence[float] = SWING["ball_velocity"],  # type: ignore[assignment]
+                 **kwargs) -> None:
         super().__init__(**kwargs)
         v = torch.as_tensor(ball_velocity, dtype=torch.float64)
         if v.shape != (3,) or not bool(torch.isfinite(v).all()):

@@ -252,6 +252,7 @@ def reproduce_ball_in_cup_verdict(
     harness.write_table(out / "table.md", table)
     if verbose:
         print(table)
-    log(f"done: {task.num_rollouts + swing_task.num_rollouts} rollouts; wrote {out / 'results.json'}, {out / 'table.md'}")
+    log(f"done: {task.num_rollouts + swing_task.num_rollouts} rollouts; wrote {out / 'results.json'}, "
+        f"{out / 'table.md'}")
     return records
 
