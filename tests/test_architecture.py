@@ -29,12 +29,15 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
     )),
     ("validation", ("reirl_torch.validation", "reirl_torch.checkpoints")),
     ("core", (
-        "reirl_torch.objectives.functional", "reirl_torch.objectives.distributed",
+        "reirl_torch.objectives.functional", "reirl_torch.objectives.counts", "reirl_torch.objectives.hoeffding",
+        "reirl_torch.objectives.logmeanexp", "reirl_torch.objectives.distributed",
         "reirl_torch.objectives.diagnostics", "reirl_torch.envs.model", "reirl_torch.planning",
         "reirl_torch.policies", "reirl_torch.reward_metrics", "reirl_torch.reward_verdict",
-        "reirl_torch.objectives.counts", "reirl_torch.objectives.hoeffding", "reirl_torch.objectives.logmeanexp",
     )),
-    ("data and features", ("reirl_torch.data", "reirl_torch.features", "reirl_torch.rewards", "reirl_torch.controls", "reirl_torch.trajectory_files")),
+    ("data and features", (
+        "reirl_torch.data", "reirl_torch.trajectory_files", "reirl_torch.features", "reirl_torch.rewards",
+        "reirl_torch.controls",
+    )),
     ("envs", (
         "reirl_torch.envs", "reirl_torch.ppo.networks", "reirl_torch.ppo.transform", "reirl_torch.ppo.loop",
         "reirl_torch.ppo.evaluate", "reirl_torch.ppo.rollout", "reirl_torch.ppo.update",
@@ -43,10 +46,14 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
         "reirl_torch.collection", "reirl_torch.protocol", "reirl_torch.tabular_eval", "reirl_torch.interop",
         "reirl_torch.adaptive", "reirl_torch.baselines", "reirl_torch.samplers", "reirl_torch.demo_files",
     )),
-    ("loss and fit", ("reirl_torch.objectives", "reirl_torch.fit", "reirl_torch.selection", "reirl_torch.held_out", "reirl_torch.proximal", "reirl_torch.optimizers")),
+    ("loss and fit", (
+        "reirl_torch.objectives", "reirl_torch.optimizers", "reirl_torch.proximal", "reirl_torch.fit",
+        "reirl_torch.held_out", "reirl_torch.selection",
+    )),
     ("lightning adapters", ("reirl_torch.lightning",)),
-    ("recovery and evaluation", ("reirl_torch.ppo", "reirl_torch.evaluation", "reirl_torch.reward_stability",
-                                 "reirl_torch.reward_report")),
+    ("recovery and evaluation", (
+        "reirl_torch.ppo", "reirl_torch.evaluation", "reirl_torch.reward_stability", "reirl_torch.reward_report",
+    )),
     ("applications", ("reirl_torch.reproduce", "reirl_torch.cli", "reirl_torch")),
 ]
 LAYER_NAMES = [name for name, _ in LAYERS]
@@ -184,11 +191,63 @@ def test_no_import_circle():
     assert cycle is None, "import circle: " + " -> ".join(cycle)
 
 
+DOC = ROOT / "docs" / "architecture.md"
+
+
+def doc_sections(text: str) -> dict[str, str]:
+    """``## <heading>`` (lower case, numbering dropped) -> the text of its section, up to the next ``##``."""
+    parts = re.split(r"^##\s+(.+)$", text, flags=re.M)
+    return {re.sub(r"^\d+\.?\s*", "", h).strip().lower(): body for h, body in zip(parts[1::2], parts[2::2])}
+
+
+def documented_modules(section: str, modules) -> set[str]:
+    """The modules a section names in backticks, as ``reirl_torch.x.y`` or ``x.y`` (``reirl_torch`` itself too)."""
+    named = set()
+    for token in re.findall(r"`([A-Za-z_][\w.]*)`", section):
+        full = token if token == PACKAGE or token.startswith(PACKAGE + ".") else f"{PACKAGE}.{token}"
+        if full in modules:
+            named.add(full)
+    return named
+
+
+def layer_doc_problems(text: str, modules) -> list[str]:
+    """What docs/architecture.md leaves out of :data:`LAYERS`: a layer with no section, an entry of a layer that its
+    section does not name (a section may still name modules of other layers, as the prose needs)."""
+    sections = doc_sections(text)
+    problems = []
+    for layer, entries in LAYERS:
+        if layer not in sections:
+            problems.append(f"no section '## {layer}'")
+            continue
+        named = documented_modules(sections[layer], modules)
+        problems += [f"'## {layer}' does not name `{e.removeprefix(PACKAGE + '.') if e != PACKAGE else e}`"
+                     for e in entries if e not in named and e in modules]
+    return problems
+
+
 def test_the_layers_are_described_in_the_docs():
-    text = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    text = DOC.read_text(encoding="utf-8")
     headings = {h.strip().lower() for h in re.findall(r"^#+\s*\d*\.?\s*(.+)$", text, flags=re.M)}
     missing = [name for name in LAYER_NAMES if name not in headings]
     assert not missing, f"docs/architecture.md has no section for the layers {missing}"
+
+
+def test_every_module_is_in_a_documented_layer():
+    """Every module has a layer (above), and each LAYERS entry (a module, or a package with what it holds) is named
+    in its layer's section of docs/architecture.md: a new module is placed and described in the same change."""
+    problems = layer_doc_problems(DOC.read_text(encoding="utf-8"), module_files())
+    assert not problems, "docs/architecture.md and LAYERS disagree (fix the doc's section, or LAYERS):\n" + \
+        "\n".join(problems)
+
+
+def test_the_doc_checker_sees_a_missing_module_and_a_missing_section():
+    modules = module_files()
+    text = DOC.read_text(encoding="utf-8")
+    sections = doc_sections(text)
+    assert "foundation" in sections and "reirl_torch.keys" in documented_modules(sections["foundation"], modules)
+    without_keys = text.replace("`keys`", "keys")
+    assert "'## foundation' does not name `keys`" in layer_doc_problems(without_keys, modules)
+    assert "no section '## foundation'" in layer_doc_problems(text.replace("## foundation", "## base"), modules)
 
 
 # The checker itself must see what it is meant to see: a circle through a function-local import, a relative
