@@ -80,3 +80,38 @@ def test_loaded_state_check_is_one_function():
     with pytest.raises(ValueError, match="'feature_map.net.weight' has 1 NaN/inf"):
         validation.check_loaded_state(state, "round_states[0]")
     validation.check_loaded_state({"actor.weight": torch.ones(2)}, "policy")  # state without theta: finite is enough
+
+
+# ---------------------------------------------------------------------------------------- --init-policy
+def test_init_policy_round_with_nan_weights_is_refused(tmp_path):
+    from reirl_torch.ppo.recover import initial_actor
+
+    path = atomic_save({"state_dict": {}, "datamodule_state": {"round_states": [
+        {"trainer": "ppo", "config": {}, "weights": {"net.0.weight": torch.tensor([[float("nan")]])}}]}},
+        tmp_path / "rounds.ckpt")
+    with pytest.raises(ValueError, match=r"last PPO round: 'net.0.weight' has 1 NaN/inf"):
+        initial_actor(path, "last_round")
+
+
+def test_init_policy_of_another_env_is_refused_before_training(monkeypatch):
+    import os
+
+    from reirl_torch.ppo import recover
+
+    monkeypatch.setattr(recover, "recover_any_env", lambda *a, **k: pytest.fail("PPO started"))
+    ckpt = os.path.join(os.path.dirname(__file__), os.pardir, "checkpoints", "racetrack.ckpt")
+    with pytest.raises(ValueError, match="tanh_normal actor with 3 actions on 11-wide observations, but env 'racetrack' needs categorical"):
+        recover.recover_from_checkpoint(ckpt, init_policy="package://reirl_torch/data/hopper_bc.pt")
+
+
+def test_pickled_init_policy_is_one_line(tmp_path):
+    import pickle
+
+    from reirl_torch.ppo import load_policy
+
+    path = tmp_path / "policy.pt"
+    path.write_bytes(pickle.dumps({"format": object()}))
+    with pytest.raises(ValueError) as e:
+        load_policy(path)
+    msg = str(e.value)
+    assert "\n" not in msg and "never loaded" in msg and "weights_only=False" not in msg

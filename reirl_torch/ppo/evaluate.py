@@ -138,15 +138,27 @@ def load_policy(path: str | os.PathLike, *, log_prob_key: str | None = None) -> 
         raise ValueError(f"load_policy: {path} does not exist.")
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001
-        raise ValueError(f"load_policy: {path} is not a loadable policy file ({type(e).__name__}: {e}).") from e
+    except Exception as e:  # noqa: BLE001 - one line: a pickle is refused by weights_only and never retried
+        first = str(e).splitlines()[0][:160] if str(e) else ""
+        raise ValueError(f"load_policy: {path} is not a policy file of plain tensors ({type(e).__name__}: {first}); a "
+                         "pickled object is never loaded. Write it with save_policy.") from None
     if not isinstance(obj, dict) or obj.get("format") != _POLICY_FORMAT:
         raise ValueError(f"load_policy: {path} is not a reirl_torch policy file (expected format {_POLICY_FORMAT!r}).")
-    config = PolicyConfig(**obj["config"])
-    if log_prob_key is not None:
-        config.log_prob_key = log_prob_key
-    actor, _ = build_actor_critic(config)
-    actor.load_state_dict(obj["state_dict"])
+    from reirl_torch.validation import check_loaded_state
+
+    state = obj.get("state_dict")
+    if not isinstance(state, dict) or not isinstance(obj.get("config"), dict):
+        raise ValueError(f"load_policy: {path} needs a 'config' dict and a 'state_dict' of tensors; write it with save_policy.")
+    check_loaded_state(state, f"load_policy: {path}")  # finite weights
+    try:
+        config = PolicyConfig(**obj["config"])
+        if log_prob_key is not None:
+            config.log_prob_key = log_prob_key
+        actor, _ = build_actor_critic(config)
+        actor.load_state_dict(state)
+    except (TypeError, KeyError, RuntimeError, ValueError) as e:
+        raise ValueError(f"load_policy: {path}: its config and weights do not rebuild an actor ({type(e).__name__}: "
+                         f"{' '.join(str(e).split())[:200]}); write it with save_policy.") from None
     return actor, config
 
 

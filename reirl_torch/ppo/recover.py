@@ -363,7 +363,45 @@ def initial_actor(ckpt_path: str | os.PathLike, init_policy: str | os.PathLike |
             "model-free 'ppo' round: data.resample_every / round_trainer: ppo); pass a save_policy file instead "
             "(e.g. package://reirl_torch/data/hopper_bc.pt) or no --init-policy."
         )
-    return ppo_round_actor(states[-1])
+    from reirl_torch.validation import check_loaded_state
+
+    weights = states[-1]["weights"]
+    if not isinstance(weights, dict):
+        raise ValueError(f"init_policy={INIT_POLICY_LAST_ROUND!r}: checkpoint {ckpt_path}: the last PPO round's weights "
+                         f"are not a dict of tensors ({type(weights).__name__}); refit.")
+    check_loaded_state(weights, f"init_policy={INIT_POLICY_LAST_ROUND!r}: checkpoint {ckpt_path}, the last PPO round")
+    try:
+        return ppo_round_actor(states[-1])
+    except (TypeError, KeyError, RuntimeError, ValueError) as e:
+        raise ValueError(f"init_policy={INIT_POLICY_LAST_ROUND!r}: checkpoint {ckpt_path}: the last PPO round does not "
+                         f"rebuild ({type(e).__name__}: {' '.join(str(e).split())[:200]}); refit.") from None
+
+
+def check_init_actor(actor: Any, env_name: str, env_kwargs: dict | None, where: str) -> None:
+    """An initial actor must act in ``env_name``: the env it was saved for (when its config names one) and its
+    observation width and actions (number or box size) against the env's specs.
+
+    Raises:
+        ValueError: naming ``where``, both envs or both sizes, and the fix.
+    """
+    config = getattr(actor, "policy_config", None)
+    if config is None:
+        return
+    if config.env and config.env != env_name:
+        raise ValueError(f"{where} was saved for env {config.env!r}, but the checkpoint fits {env_name!r}; give a policy of "
+                         f"{env_name!r} or no --init-policy.")
+    from reirl_torch.envs import make as make_env
+
+    env = make_env(env_name, batch_size=[1], **{k: v for k, v in (env_kwargs or {}).items() if k != "batch_size"})
+    spec = env.action_spec
+    n = getattr(getattr(spec, "space", None), "n", None)
+    width = env.observation_spec[keys.OBSERVATION].shape[-1] if keys.OBSERVATION in env.observation_spec.keys() else None
+    have = (config.kind, config.action_dim, config.obs_dim if config.input != "state" else None)
+    want = ("categorical" if n is not None else "tanh_normal", n if n is not None else spec.shape[-1],
+            width if config.input != "state" else None)
+    if have != want:
+        raise ValueError(f"{where} is a {have[0]} actor with {have[1]} actions on {have[2]}-wide observations, but env "
+                         f"{env_name!r} needs {want[0]} with {want[1]} on {want[2]}; give a policy of {env_name!r}.")
 
 
 def recover_from_checkpoint(
@@ -413,6 +451,8 @@ def recover_from_checkpoint(
             k: v for k, v in dict(hp["env_kwargs"]).items() if k not in ("batch_size", "seed", "max_steps")
         }
     actor0 = initial_actor(ckpt_path, init_policy)
+    if actor0 is not None:
+        check_init_actor(actor0, env_name, ppo_kwargs.get("env_kwargs"), f"--init-policy {init_policy}")
     given = None if expert_return is None else expert_return_mod.given_expert_return(expert_return)  # (before any work)
     res = recover_any_env(env_name, _reward_of_module(module), eval_episodes=eval_episodes, init_actor=actor0,
                           **ppo_kwargs)
