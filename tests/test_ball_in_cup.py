@@ -410,9 +410,15 @@ def test_interrupted_reproduction_resumes_its_finished_groups(tmp_path):
     assert [r.get("marker") for r in resumed] == [1, 1, None, None] and strip(resumed) == strip(full)
     assert json.loads((tmp_path / "results.json").read_text())[0]["marker"] == 1
     assert "elapsed_s" not in resumed[0] and resumed[2]["elapsed_s"] >= 0  # each record: its own process's cost
-    # other settings (here the regimes) are another experiment: nothing is kept
-    other = reproduce_ball_in_cup(**kw, regimes={"hard": 8.0})
+    # other settings (here the regimes) are another experiment: refused, nothing lost; --fresh moves it aside
+    from reirl_torch.reproduce import harness
+
+    with pytest.raises(ValueError, match="regimes: .* there, .* now"):
+        reproduce_ball_in_cup(**kw, regimes={"hard": 8.0})
+    with harness.out_choice("fresh"):
+        other = reproduce_ball_in_cup(**kw, regimes={"hard": 8.0})
     assert all("marker" not in r for r in other) and {r["regime"] for r in other} == {"hard"}
+    assert json.loads((tmp_path / "replaced_0" / "results.json").read_text())[0]["marker"] == 1
 
 
 def _synthetic_samples(n: int, k: int = 12, seed: int = 0) -> tuple[dict, torch.Tensor]:

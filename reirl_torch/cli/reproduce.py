@@ -17,7 +17,7 @@ _TABULAR_OPTIONS = {"seeds", "samples", "demos", "seed", "out", "resume", "fresh
 REPRODUCE_OPTIONS: dict[str, set[str]] = {
     "racetrack": _TABULAR_OPTIONS - {"features"}, "racetrack_long": _TABULAR_OPTIONS - {"features"},
     "gridworld": _TABULAR_OPTIONS,
-    "ball_in_cup": {"seeds", "samples", "seed", "out", "quick"},
+    "ball_in_cup": {"seeds", "samples", "seed", "out", "resume", "fresh", "quick"},
     "control": {"seeds", "seed", "out", "resume", "fresh", "quick", "methods"},
     "locomotion": {"seeds", "seed", "out", "resume", "fresh", "quick", "methods"},
 }

@@ -48,7 +48,6 @@ Example:
 from __future__ import annotations
 
 import functools
-import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -314,11 +313,8 @@ def _record_key(record: dict) -> tuple:
 
 
 def _finished(out: Path, settings: dict) -> list[dict]:
-    """The records of an interrupted (or finished) run in ``out`` with the same settings, else none."""
-    meta_p, res_p = out / "meta.json", out / "results.json"
-    if not (meta_p.is_file() and res_p.is_file()):
+    """The records of an interrupted (or finished) run in ``out`` with the same settings; a folder of other
+    settings is refused (:func:`harness.claim_out`), so that no finished record is replaced."""
+    if not harness.claim_out(out, settings):
         return []
-    meta = json.loads(meta_p.read_text())
-    same = json.loads(json.dumps(settings)) == {k: meta.get(k) for k in settings}
-    recs = json.loads(res_p.read_text())
-    return recs if same and isinstance(recs, list) else []
+    return harness.read_results(out / "results.json", expect=list) or []
