@@ -115,3 +115,23 @@ def test_pickled_init_policy_is_one_line(tmp_path):
         load_policy(path)
     msg = str(e.value)
     assert "\n" not in msg and "never loaded" in msg and "weights_only=False" not in msg
+
+
+def test_every_resume_passes_the_check_also_one_lightning_resolves(fitted, tmp_path):
+    """``trainer.fit(ckpt_path=...)`` outside the CLI (as with ``--ckpt_path last`` and a ModelCheckpoint of
+    another dirpath) runs the same checks in ``on_load_checkpoint``."""
+    import lightning as L
+
+    from reirl_torch.lightning import REIRLDataModule, REIRLModule
+
+    hp = torch.load(fitted, weights_only=True)
+    model_hp = {k: v for k, v in hp["hyper_parameters"].items() if not k.startswith("_") and k != "trusted_modules"}
+    data_hp = {k: v for k, v in hp["datamodule_hyper_parameters"].items() if not k.startswith("_")}
+    trainer = L.Trainer(max_epochs=3, default_root_dir=tmp_path, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False)
+    with pytest.raises(ValueError, match=r"l2: 1.0 in the checkpoint, 5.0 now"):
+        trainer.fit(REIRLModule(**{**model_hp, "l2": 5.0}), REIRLDataModule(**data_hp), ckpt_path=str(fitted))
+    k = hp["state_dict"]["loss.theta"].shape[0]
+    big = _crafted(fitted, tmp_path / "big.ckpt", theta=torch.full((k,), 7e4 / k ** 0.5))
+    with pytest.raises(ValueError, match="package's limit"):
+        trainer.fit(REIRLModule(**model_hp), REIRLDataModule(**data_hp), ckpt_path=str(big))
