@@ -76,6 +76,24 @@ def _save_target(path: Path) -> tuple[Path, int]:
     return target, stat.S_IMODE(st.st_mode)
 
 
+class _WriteErrors:
+    """The file ``torch.save`` writes through, keeping the ``OSError`` of a failed write (``ENOSPC``, ``EDQUOT``)
+    that torch would report as a ``RuntimeError`` without its errno."""
+
+    def __init__(self, f: Any, name: str) -> None:
+        self.f, self.name, self.error = f, name, None
+
+    def write(self, data: Any) -> int:
+        try:
+            return self.f.write(data)
+        except OSError as e:
+            self.error = OSError(e.errno, e.strerror, self.name)
+            raise
+
+    def flush(self) -> None:
+        self.f.flush()
+
+
 def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
     """``torch.save(obj, path)`` atomically (temp file in the same directory, fsync, ``os.replace``).
 
@@ -85,6 +103,8 @@ def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
 
     Raises:
         ValueError: for a URL or a destination that is not a regular file.
+        OSError: when a write fails (a full disk: ``ENOSPC``), with its errno; the file already at ``path``
+            stays whole and no temporary file is left.
     """
     if isinstance(path, (str, os.PathLike)) and os.fspath(path).endswith(("/", os.sep)):  # "out/" names a folder
         raise ValueError(f"checkpoint path {os.fspath(path)} ends in '/', so it names a directory; checkpoints are "
@@ -96,7 +116,13 @@ def atomic_save(obj: Any, path: str | os.PathLike) -> Path:
     try:
         os.fchmod(fd, mode)  # mkstemp makes 0600; the saved file honours the umask like any other
         with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
+            out = _WriteErrors(f, tmp)
+            try:
+                torch.save(obj, out)
+            except RuntimeError:
+                if out.error is not None:  # torch turns a failed write (a full disk) into a RuntimeError without errno
+                    raise out.error from None
+                raise
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

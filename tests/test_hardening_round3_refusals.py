@@ -48,3 +48,34 @@ def test_a_stopped_reproduce_leaves_no_empty_run_folder(tmp_path, monkeypatch, c
         cli.main(["reproduce", "racetrack", "--quick"])
     assert e.value.code == 130
     assert not any((tmp_path / "runs").rglob("*")) if (tmp_path / "runs").exists() else True
+
+
+def test_full_disk_during_a_checkpoint_save_keeps_the_previous_one(tmp_path, monkeypatch):
+    import errno
+
+    import torch
+
+    from reirl_torch import checkpoints
+
+    path = tmp_path / "last.ckpt"
+    checkpoints.atomic_save({"state_dict": {"w": torch.ones(3)}}, path)
+    before = path.read_bytes()
+
+    class Full(checkpoints._WriteErrors):
+        written = 0
+
+        def write(self, data):
+            Full.written += len(data)
+            if Full.written > 64:
+                try:
+                    raise OSError(errno.ENOSPC, "No space left on device")
+                except OSError as e:
+                    self.error = OSError(e.errno, e.strerror, self.name)
+                    raise
+            return self.f.write(data)
+
+    monkeypatch.setattr(checkpoints, "_WriteErrors", Full)
+    with pytest.raises(OSError) as e:
+        checkpoints.atomic_save({"state_dict": {"w": torch.zeros(10_000)}}, path)
+    assert e.value.errno == errno.ENOSPC  # not torch's RuntimeError: the CLI says "the disk is full"
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["last.ckpt"]
