@@ -79,3 +79,11 @@ def test_full_disk_during_a_checkpoint_save_keeps_the_previous_one(tmp_path, mon
         checkpoints.atomic_save({"state_dict": {"w": torch.zeros(10_000)}}, path)
     assert e.value.errno == errno.ENOSPC  # not torch's RuntimeError: the CLI says "the disk is full"
     assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["last.ckpt"]
+
+
+def test_segment_length_that_does_not_divide_the_horizon_is_refused_before_collection():
+    from reirl_torch.lightning import REIRLDataModule
+
+    with pytest.raises(ValueError, match=r"segment_length=7 does not divide sample_horizon = 20; .* \(e.g. 5\)"):
+        REIRLDataModule(env="gym:CartPole-v1", demo_horizon=20, num_samples=4, segment_length=7)
+    REIRLDataModule(env="gym:CartPole-v1", demo_horizon=20, num_samples=4, segment_length=5)

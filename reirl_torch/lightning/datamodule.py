@@ -248,6 +248,11 @@ class REIRLDataModule(L.LightningDataModule):
                 "episodes (e.g. demo_horizon: 200), or give demos_path."
             )
         self.sample_horizon = sample_horizon or self.demo_horizon
+        hs = {"sample_horizon": self.sample_horizon, "demo_horizon": self.demo_horizon}
+        if horizon_handling == "absorbing":  # every trajectory is completed to the longest horizon, then cut
+            hs = {"the longest horizon": max(hs.values())} if None not in hs.values() else {}
+        for name, horizon in hs.items():
+            _check_segments(self.segment_length, horizon, name)  # before any sample is collected
         for count, horizon, name in ((None if demos_path else num_demos or 10, self.demo_horizon, "num_demos/demo_horizon"),
                                      (num_samples, self.sample_horizon, "num_samples/sample_horizon"),
                                      (self.resample_size if resample_every else None, self.sample_horizon, "resample_size")):
@@ -348,14 +353,14 @@ class REIRLDataModule(L.LightningDataModule):
             self.sample_horizon = self.sample_horizon or self.demo_horizon
         self.weights.first_round(self, seed)
 
-    def check_loaded(self, traj: Trajectories, where: str, horizon: int | None = None,
-                     horizon_name: str = "demo_horizon") -> Trajectories:
+    def check_loaded(self, traj: Trajectories, where: str, horizon: int | None = None, horizon_name: str = "demo_horizon") -> Trajectories:
         """Trajectories read from a file are trajectories of this env: every real step's action within its
         action spec (:func:`~reirl_torch.validation.check_recorded_actions`), and ``horizon`` steps when the
         user gave ``horizon`` (a file of 40-step demonstrations is not fitted against 50-step samples)."""
-        env = self.probe_env()
-        validation.check_recorded_actions(env.action_spec, traj.td.get(keys.ACTION, None), traj.mask,
+        validation.check_recorded_actions(self.probe_env().action_spec, traj.td.get(keys.ACTION, None), traj.mask,
                                           f"{where} (env {self.env!r})")
+        if self.horizon_handling != "absorbing":
+            _check_segments(self.segment_length, traj.horizon, f"the horizon of {where}")
         if horizon is not None and traj.horizon != horizon:
             raise validation.UserError(
                 f"{where} holds {traj.horizon}-step trajectories, but {horizon_name} is {horizon}; give "
@@ -363,8 +368,8 @@ class REIRLDataModule(L.LightningDataModule):
         return traj
 
     def _check_memory(self) -> None:
-        """The trajectories to collect, at what one step of this env records (its specs, the step and its
-        ``next``), must fit the free memory: refused with the figures before anything is collected."""
+        """The trajectories to collect, at what one step of this env records (its specs, the step and its ``next``),
+        must fit the free memory: refused with the figures before anything is collected."""
         step = sum(leaf.shape[len(spec.shape):].numel() * leaf.dtype.itemsize
                    for spec in (self.probe_env().full_observation_spec, self.probe_env().full_action_spec,
                                 self.probe_env().full_reward_spec, self.probe_env().full_done_spec)
@@ -588,3 +593,8 @@ class REIRLDataModule(L.LightningDataModule):
         self._batch = None
 
 
+def _check_segments(length: int | None, horizon: int | None, name: str) -> None:
+    """``segment_length`` must divide each horizon it cuts (:meth:`Trajectories.segments`), checked up front."""
+    if length is not None and horizon is not None and int(horizon) % int(length):
+        raise ValueError(f"segment_length={length} does not divide {name} = {horizon}; choose a divisor of {horizon} "
+                         f"(e.g. {max(d for d in range(1, int(length) + 1) if int(horizon) % d == 0)}) or segment_length: null.")
