@@ -82,7 +82,8 @@ def test_recover_report_without_an_expert_says_what_is_missing():
                          random_return={**rec, "mean": -1200.0}, config=PolicyConfig(kind="tanh_normal", obs_dim=3, action_dim=1, action_low=[-2.0],
                                                          action_high=[2.0], env="gym:Pendulum-v1"))
     text = res.report()
-    assert "nan" not in text.lower() and "no expert policy for env 'gym:Pendulum-v1'" in text and "expert_policy" in text
+    assert "nan" not in text.lower() and "no expert return for env 'gym:Pendulum-v1'" in text
+    assert "--expert-return" in text and "reirl_torch/data" not in text  # a flag to give, not a file to ship
     assert res.summary()["normalized_return"] is None
     json.dumps(res.summary(), allow_nan=False)  # valid JSON
 
