@@ -114,7 +114,7 @@ def test_pickled_init_policy_is_one_line(tmp_path):
     with pytest.raises(ValueError) as e:
         load_policy(path)
     msg = str(e.value)
-    assert "\n" not in msg and "never loaded" in msg and "weights_only=False" not in msg
+    assert "\n" not in msg and "never loaded" in msg and "weights_only" not in msg
 
 
 def test_every_resume_passes_the_check_also_one_lightning_resolves(fitted, tmp_path):

@@ -79,4 +79,4 @@ def test_crafted_movements_file_is_one_line(tmp_path, content, match):
         torch.save(content, path)
     with pytest.raises(ValueError, match=match) as e:
         MovementPrimitivePolicy(demos_path=str(path))
-    assert "\n" not in str(e.value) and "weights_only=False" not in str(e.value)
+    assert "\n" not in str(e.value) and "weights_only" not in str(e.value)

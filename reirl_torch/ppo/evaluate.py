@@ -139,9 +139,11 @@ def load_policy(path: str | os.PathLike, *, log_prob_key: str | None = None) -> 
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - one line: a pickle is refused by weights_only and never retried
-        first = str(e).splitlines()[0][:160] if str(e) else ""
-        raise ValueError(f"load_policy: {path} is not a policy file of plain tensors ({type(e).__name__}: {first}); a "
-                         "pickled object is never loaded. Write it with save_policy.") from None
+        import pickle
+
+        why = "a pickle" if isinstance(e, pickle.UnpicklingError) else f"{type(e).__name__}: {str(e).splitlines()[0][:120]}"
+        raise ValueError(f"load_policy: {path} is not a loadable policy file of plain tensors ({why}); a pickled object "
+                         "is never loaded. Write it with save_policy.") from None
     if not isinstance(obj, dict) or obj.get("format") != _POLICY_FORMAT:
         raise ValueError(f"load_policy: {path} is not a reirl_torch policy file (expected format {_POLICY_FORMAT!r}).")
     from reirl_torch.validation import check_loaded_state
