@@ -26,7 +26,7 @@ import numpy as np
 from reirl_torch.errors import UserError
 
 __all__ = ["spearman", "policy_ranking_correlation", "bootstrap_interval", "Verdict", "verdict", "VERDICT_RULE",
-           "CONFIDENCE", "BOOTSTRAP_RESAMPLES", "NO_FIT_CONTROLS", "HOLDS", "DOES_NOT_HOLD"]
+           "CONFIDENCE", "BOOTSTRAP_RESAMPLES", "NO_FIT_CONTROLS", "HOLDS", "DOES_NOT_HOLD", "TIE_TOLERANCE"]
 
 CONFIDENCE = 0.95
 BOOTSTRAP_RESAMPLES = 10_000
@@ -41,6 +41,10 @@ VERDICT_RULE = (
     "no-fit control's; otherwise the claim does not hold."
 )
 """The declared verdict rule (stated in every table that prints a verdict)."""
+TIE_TOLERANCE = 1e-6
+"""Intervals closer than this (relative to the scores' size, at least 1) tie. Added after the first racetrack run,
+where RE-IRL's and no_fit's planned policies differ in a few states and their exact returns by 5e-8 of 41.64 on
+every seed (zero-width intervals): compared bit for bit, the rule said "holds" on a difference of 1.3e-9."""
 
 
 def _values(x: Sequence[float] | np.ndarray, name: str) -> np.ndarray:
@@ -168,10 +172,10 @@ def verdict(method_scores: Sequence[float], control_scores: Mapping[str, Sequenc
     best = max(rivals, key=lambda k: sign * rivals[k][0]) if rivals else None
     if best is None:
         separate = False
-    elif higher_is_better:
-        separate = m[1] > rivals[best][2]
-    else:
-        separate = m[2] < rivals[best][1]
+    else:  # "entirely above": by more than TIE_TOLERANCE of the scores' size (see there)
+        b = rivals[best]
+        gap = (m[1] - b[2]) if higher_is_better else (b[1] - m[2])
+        separate = gap > TIE_TOLERANCE * max(1.0, abs(b[2]), abs(m[1]))
     epic: dict[str, float] = {}
     below = None
     if method_epic is not None and control_epic is not None:

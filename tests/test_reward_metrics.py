@@ -239,3 +239,7 @@ def test_verdict_follows_the_declared_rule():
     assert epic.intervals_separate and epic.epic_below_controls is False and epic.outcome == DOES_NOT_HOLD
     lower = verdict([1.0, 1.1], {"no_fit": [5.0, 6.0]}, higher_is_better=False)
     assert lower.outcome == HOLDS
+    # two rows of one policy (the planner's expert under both rewards) tie, whatever the last bits say
+    tie = verdict([41.64091797553577] * 5, {"no_fit": [41.640917922050456] * 5})
+    assert tie.outcome == DOES_NOT_HOLD and not tie.intervals_separate
+    assert verdict([0.9], {"no_fit": [0.1]}).outcome == DOES_NOT_HOLD  # one seed is no interval

@@ -70,7 +70,7 @@ def format_table(records: list[dict], env_name: str) -> str:
     order = list(REFERENCES) + list(METHODS)
     keys_ = sorted(set(sums["reward_per_step"]) | {k for k, v in failed.items() if v[0]}, key=lambda k: (
         order.index(k[0]) if k[0] in order else len(order), -1 if k[1] is None else k[1]))
-    head = f"{'method':10s} {'x':>6s} " + " ".join(f"{m:>22s}" for m in metrics) + "  seeds  failed"
+    head = f"{'method':12s} {'x':>6s} " + " ".join(f"{m:>22s}" for m in metrics) + "  seeds  failed"
     lines = [f"Figure 2 ({env_name}); x = sampled trajectories (k-NN: demonstrations)", head, "-" * len(head)]
     for k in keys_:
         cells = []
@@ -82,7 +82,7 @@ def format_table(records: list[dict], env_name: str) -> str:
         x = "-" if k[1] is None else str(k[1])
         n_ok = sums["reward_per_step"][k][2] if k in sums["reward_per_step"] else 0
         f = failed.get(k, (0, 0))
-        lines.append(f"{k[0]:10s} {x:>6s} " + " ".join(cells) + f"  {n_ok:5d}  {f[0]}/{f[1]}")
+        lines.append(f"{k[0]:12s} {x:>6s} " + " ".join(cells) + f"  {n_ok:5d}  {f[0]}/{f[1]}")
     block = verdict_block(records, env_name)
     return "\n".join(lines) + ("\n\n" + block if block else "")
 
