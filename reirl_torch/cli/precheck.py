@@ -146,6 +146,9 @@ def _read_yaml(text: str) -> Any:
         return yaml.safe_load(text)
     except yaml.YAMLError:
         return text  # LightningCLI reads it as a string then
+    except RecursionError:  # the same one-line refusal as the trust scan's (reirl_torch.trust.check_fit_class_paths)
+        raise UserError("a config or command-line value is nested too deeply to check (hundreds of levels); "
+                        "write it flat.") from None
 
 
 def _unrecognized(flag: str, near: str | None) -> SystemExit:
