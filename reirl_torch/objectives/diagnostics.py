@@ -130,15 +130,15 @@ class FitDiagnostics:
                 "it less), or drop the feature."
             )
         if self.status == "unconverged":
-            fix = ("use optimizer='lbfgs' (fixed features) or optimizer='bilevel' (a learnable feature map such as "
-                   "MLPFeatures), which solve theta exactly at every step; raise the iteration cap (max_iter / "
-                   "trainer.max_epochs); or use optimizer='proximal' when epsilon > 0")
+            fix = ("Raise the iteration cap (max_iter / trainer.max_epochs); after a step optimizer (sgd, adam), use "
+                   "optimizer='lbfgs' (fixed features) or optimizer='bilevel' (a learnable feature map such as "
+                   "MLPFeatures), which solve theta exactly at every step; or use optimizer='proximal' when epsilon > 0")
             if self.attained is not True:  # l2 > 0 makes the maximum attained: advise it only where it is not
                 fix += "; or add l2 > 0 when the optimum is at infinity (f_hat on the boundary of the sampled hull)"
             return (
                 f"the RE-IRL fit did not converge: its Eq. (7) optimality residual is {self.optimality_residual:.3g} "
                 f"of the counts' unit, above the tolerance {self.tolerance:g}, so theta is not the maximizer of the "
-                f"dual. To fix it, {fix}."
+                f"dual. {fix}."
             )
         return None
 
