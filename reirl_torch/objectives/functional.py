@@ -151,10 +151,10 @@ ONE_PASS_MIN_ROWS: int | None = None
 """From this many sampled trajectories on (on the CPU, theta needing a gradient, the counts none),
 :func:`negative_dual` takes ln Z and its gradient in one pass over the counts
 (:func:`~reirl_torch.objectives.logmeanexp.log_mean_exp_tilt`); None (the default): never. Off because it did
-not measure faster: at one thread, N = 10^6, k = 290 (``benchmarks/bench_dual_speed.py``), the two
-matrix-vector products are bound by the core, not by memory, so reading each chunk once saves nothing
-(one pass and two reads both ~0.3 s on a quiet moment of the 2 shared cores). Set it where memory is the
-bottleneck (several threads, larger k)."""
+not measure reliably faster: at one thread, N = 10^6, k = 290 (``benchmarks/bench_dual_speed.py``, interleaved,
+shared cores) its median took 1.10x the two-read dual's in one run and 0.93x in another; the two
+matrix-vector products are bound by the core about as much as by memory there, so reading each chunk once
+saves little. Set it where memory is the bottleneck (several threads, larger k)."""
 
 
 def _one_pass(theta: torch.Tensor, sample_counts: torch.Tensor, log_weights: torch.Tensor | None) -> bool:
