@@ -228,34 +228,35 @@ def run(seeds: list[int], methods: list[str], budget: int, out: Path, demos: Pat
 
 LONG_HORIZON: dict = {"envs": {"hopper": "Hopper-v4", "halfcheetah": "HalfCheetah-v4"}, "budget": 500_000,
                       "seeds": [0, 1, 2], "eval_episodes": 10}
-"""The imitation rows of the long-horizon protocol (``bench_long_horizon.py``; declared before their runs): per env and
-run seed, GAIL and AIRL from the seed's 10 fit demonstrations (``bench_long_horizon.demo_split``, the demonstrations
-RE-IRL's f_hat and the tuned GAIL row use), for the frozen-reward rows' 500k env steps, with imitation's tuned seals
+"""The imitation rows of the locomotion protocol (``reirl reproduce locomotion``; declared before their runs): per env
+and run seed, GAIL and AIRL from the seed's 10 fit demonstrations (the protocol's ``demo_split`` with the run's
+``"demos"`` stream, the demonstrations RE-IRL's f_hat, BC and GAIL use; the 10 held-out ones are used by nothing), for the frozen-reward rows' 500k env steps, with imitation's tuned seals
 config of the task (``run_imitation.py``), PPO seeded with the run seed, evaluated on 10 deterministic episodes reset
 with seed + 10000 + k (the long-horizon rows' evaluation seeds) and normalized with the env's expert and the uniform
 policy on the same episodes. imitation runs the v4 envs (gymnasium 0.29); the demonstrations were recorded on v5.
 HalfCheetah-v4 and -v5 share the model, the reward and the observation; for Hopper ``--check-versions`` measures
-the difference. Records go to ``benchmarks/long_horizon/imitation_<env>.json`` (resumable)."""
+the difference. Records go to ``benchmarks/locomotion/imitation_protocol_<env>.json`` (resumable); the rows of the
+pre-protocol split (its code at commit 05d0a74) are archived in ``benchmarks/records/long_horizon/``."""
 
 
 def run_long_horizon(envs: list[str], methods: list[str], seeds: list[int] | None = None) -> dict[str, list[dict]]:
     """:data:`LONG_HORIZON` for ``envs`` and ``methods``: every finished record is written at once, resumable."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    import bench_long_horizon as lh
-
     from reirl_torch import interop
     from reirl_torch.ppo import load_policy
+    from reirl_torch.reproduce import locomotion_estimator as est
+    from reirl_torch.reproduce.locomotion import protocol_settings, run_seeds
+
+    num_fit = int(protocol_settings()["data"]["num_demos_fit"])
 
     cfg = LONG_HORIZON
     files: dict[str, tuple[Path, dict, Path]] = {}
     for env in envs:
-        path = ROOT / "benchmarks" / "long_horizon" / f"imitation_{env}.json"
+        path = ROOT / "benchmarks" / "locomotion" / f"imitation_protocol_{env}.json"
         data = _load(path)
         settings = {**{k: v for k, v in cfg.items() if k != "envs"}, "env": cfg["envs"][env]}
         if data.get("settings") != settings:
             data = {"settings": settings, "records": []}
-        expert = (lh._file("package://reirl_torch/data/hopper_expert.pt") if env == "hopper"
-                  else lh.HALFCHEETAH_DIR / "expert.pt")
+        expert = est._file(est.ENV_DATA[env]["expert"])
         files[env] = (path, data, interop.save_policy_arrays(load_policy(expert)[0], WORK / f"expert_{env}.npz"))
     for seed in seeds or cfg["seeds"]:  # seed-major: a partial run covers every (env, method) alike
         for env in envs:
@@ -265,7 +266,7 @@ def run_long_horizon(envs: list[str], methods: list[str], seeds: list[int] | Non
                 name = f"imitation_{method}"
                 if any(r["method"] == name and r["seed"] == seed for r in records):
                     continue
-                demos, fit_idx, _ = lh.demo_split(seed, env)
+                demos, fit_idx, _ = est.demo_split(env, run_seeds(env, seed)["demos"], num_fit)
                 d = interop.save_transitions(demos[fit_idx], WORK / f"lh_demos_{env}_seed{seed}.npz", source="long_horizon split")
                 res = WORK / f"lh_{env}_{method}_seed{seed}.json"
                 _helper(["--method", method, "--demos", str(d), "--expert", str(expert_npz), "--seed", str(seed),
@@ -289,7 +290,8 @@ def long_horizon_table(envs: tuple[str, ...] = ("hopper", "halfcheetah")) -> str
     lines = ["| env | method | seeds | final normalized per seed | mean ± std | best point of each curve | wall per run |",
              "|---|---|---|---|---|---|---|"]
     for env in envs:
-        path = ROOT / "benchmarks" / "long_horizon" / f"imitation_{env}.json"
+        live = ROOT / "benchmarks" / "locomotion" / f"imitation_protocol_{env}.json"
+        path = live if live.exists() else ROOT / "benchmarks" / "records" / "long_horizon" / f"imitation_{env}.json"
         for s in summarize(_load(path).get("records", [])):
             recs = sorted((r for r in _load(path)["records"] if r["method"] == s["method"]), key=lambda r: r["seed"])
             best = ", ".join(f"{max(c['normalized'] for c in r['curve']):.2f}" for r in recs)

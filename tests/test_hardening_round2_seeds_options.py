@@ -59,13 +59,10 @@ UNUSED = [
     (["reproduce", "control", "--samples", "10,20"], "--samples"),
     (["reproduce", "control", "--demos", "5"], "--demos"),
     (["reproduce", "control", "--features", "onehot"], "--features"),
-    (["reproduce", "control", "--from-scratch"], "--from-scratch"),
     (["reproduce", "ball_in_cup", "--methods", "reirl"], "--methods"),
     (["reproduce", "ball_in_cup", "--reirl-l2", "1"], "--reirl-l2"),
     (["reproduce", "locomotion", "--samples", "10"], "--samples"),
     (["reproduce", "racetrack", "--features", "onehot"], "--features"),
-    (["reproduce", "racetrack", "--from-scratch"], "--from-scratch"),
-    (["reproduce", "gridworld", "--from-scratch"], "--from-scratch"),
 ]
 
 

@@ -34,8 +34,9 @@ def test_cli_refuses_an_unknown_variant_and_the_old_options(tmp_path):
 
     with pytest.raises(BaseException, match="airl"):
         cli_main(["reproduce", "locomotion", "--methods", "reirl_linear,airl", "--out", str(tmp_path / "x")])
-    with pytest.raises(BaseException, match="does not use --from-scratch"):
+    with pytest.raises(SystemExit):  # the pre-protocol BC-start option is gone: argparse refuses it by name
         cli_main(["reproduce", "locomotion", "--from-scratch", "--out", str(tmp_path / "y")])
+    assert not (tmp_path / "y").exists()
 
 
 def test_cli_hands_the_protocol_its_methods_seeds_and_quick(monkeypatch, tmp_path):

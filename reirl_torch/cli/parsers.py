@@ -164,8 +164,6 @@ def build_parser(command: str) -> argparse.ArgumentParser:
                        help="output folder (default: runs/reproduce/<benchmark>/version_<k>, a new k per run)")
         p.add_argument("--quick", action="store_true", help="tiny smoke run")
         p.add_argument("--methods", type=str, default=None, help="tabular, control, locomotion: comma-separated subset of the methods")
-        p.add_argument("--from-scratch", action="store_true",
-                       help="locomotion: PPO rows start from a fresh actor instead of the BC actor (rows <method>_scratch)")
         p.add_argument("--features", type=_choice_arg("--features", ("classes", "onehot", "spatial")), default="classes", help="gridworld learner features: classes|onehot|spatial")
         p.add_argument("--reirl-optimizer", type=_choice_arg("--reirl-optimizer", ("lbfgs", "subgradient")), default=None, help="tabular RE-IRL: lbfgs|subgradient")
         p.add_argument("--reirl-steps", type=_int_at_least(1, "--reirl-steps", maximum=10**7), default=None, help="tabular RE-IRL subgradient: number of Eq. 8 steps")

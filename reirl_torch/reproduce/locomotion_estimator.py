@@ -33,7 +33,7 @@ import torch
 
 from reirl_torch import envs, keys
 
-__all__ = ["ENV_DATA", "REWARD_CLASSES", "seed_data",
+__all__ = ["ENV_DATA", "REWARD_CLASSES", "seed_data", "demo_split",
            "feature_map", "segment_counts", "fit_segments", "ppo_reward", "control_reward", "load_demos"]
 
 ENV_DATA: dict[str, dict[str, Any]] = {
@@ -60,6 +60,20 @@ def load_demos(env: str) -> Any:
     if env not in ENV_DATA:
         raise ValueError(f"locomotion: no data for env {env!r}; known {sorted(ENV_DATA)}.")
     return Trajectories.load(_file(ENV_DATA[env]["demos"]))
+
+
+def demo_split(env: str, demos_seed: int, num_fit: int) -> tuple[Any, torch.Tensor, torch.Tensor]:
+    """The shipped demonstrations of ``env`` and their split: ``num_fit`` for f_hat, the samplers and the baselines,
+    the rest held out and used by nothing (a permutation seeded by ``demos_seed``, the run's ``"demos"`` stream).
+
+    Example:
+        >>> _, fit, held = demo_split("hopper", 0, 10)
+        >>> len(fit), len(held), sorted(set(fit.tolist()) & set(held.tolist()))
+        (10, 10, [])
+    """
+    demos = load_demos(env)
+    perm = torch.randperm(len(demos), generator=torch.Generator().manual_seed(demos_seed))
+    return demos, perm[:num_fit].sort().values, perm[num_fit:].sort().values
 
 
 def _bc_actor(env: str, demos: Any, epochs: int, seed: int) -> Any:
@@ -90,10 +104,7 @@ def seed_data(env: str, cfg: dict, seeds: dict[str, int], *, samplers: bool = Tr
     from reirl_torch.policies import UniformActionPolicy
     from reirl_torch.ppo import SavedPolicy, save_policy
 
-    demos = load_demos(env)
-    perm = torch.randperm(len(demos), generator=torch.Generator().manual_seed(seeds["demos"]))
-    n = int(cfg["num_demos_fit"])
-    fit_idx, held_idx = perm[:n].sort().values, perm[n:].sort().values
+    demos, fit_idx, held_idx = demo_split(env, seeds["demos"], int(cfg["num_demos_fit"]))
     fit_demos = demos[fit_idx]
     bc = _bc_actor(env, fit_demos, int(cfg["bc_epochs"]), seeds["bc"])
     out = {"fit_demos": fit_demos, "held_demos": demos[held_idx], "bc": bc, "samples": None, "sizes": [],
