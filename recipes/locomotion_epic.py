@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     settings = {**le.EPIC_COVERAGE, **(le.EPIC_QUICK if a.quick else {})}
-    header = {"epic_coverage": settings, "protocol": loco.protocol_settings(a.quick), "quick": a.quick}
+    header = {"epic_coverage": settings, "true_reward": le.TRUE_REWARD, "protocol": loco.protocol_settings(a.quick), "quick": a.quick}
     path = out / "results.json"
     records = harness.finished_records(path, **header) if harness.claim_out(out, header, file="results.json") else []
     done = {(r["env"], r["seed"]) for r in records}

@@ -13,8 +13,8 @@ declared in :data:`EPIC_COVERAGE`. No PPO runs.
 The true reward as a function of ``(s, a, s')`` (:func:`true_reward`): the ``true`` control trains PPO on the env's
 own recorded reward, which exists only on transitions the env produced, while the canonicalization reads ``R`` on
 independent ``(s, A, S')``. It is gymnasium's v5 formula on the observation (:data:`TRUE_REWARD`), with the torso's
-x velocity after the step (``qvel[0]`` in the next observation) in place of gymnasium's position difference over
-``dt`` (x is not observed); each record states how far it is from the recorded reward on the coverage.
+x velocities before and after the step (``qvel[0]`` in the observations) in place of gymnasium's position difference
+over ``dt`` (x is not observed); each record states how far it is from the recorded reward on the coverage.
 
 A reward constant on the coverage (``survival`` pays +1 on every lived step) has no EPIC distance: NaN, undefined.
 
@@ -60,10 +60,15 @@ TRUE_REWARD: dict[str, dict[str, Any]] = {
     # gymnasium Hopper-v5's defaults: forward weight 1, healthy reward 1 (paid on healthy steps only in v5),
     # ctrl cost 1e-3; healthy: z = obs[0] > 0.7, |angle = obs[1]| < 0.2, every obs[1:] in (-100, 100)
     "hopper": {"speed_index": 5, "forward": 1.0, "ctrl": 1e-3, "healthy": 1.0, "z_min": 0.7, "angle_max": 0.2,
-               "state_max": 100.0},
+               "state_max": 100.0, "prev_weight": 0.5},
     # gymnasium HalfCheetah-v5's defaults: forward weight 1, ctrl cost 0.1, no healthy term
-    "halfcheetah": {"speed_index": 8, "forward": 1.0, "ctrl": 0.1},
+    "halfcheetah": {"speed_index": 8, "forward": 1.0, "ctrl": 0.1, "prev_weight": 0.3},
 }
+"""The true reward's formula per env. The speed paid is ``(1 - w) v_x(s') + w v_x(s)``, ``w = prev_weight``: the
+displacement over the step's physics substeps, which the observation does not hold, read from the x velocities at
+both ends. ``w`` was chosen among 0, 0.3, 0.4, 0.5 by the match to the recorded reward on 3 shipped
+demonstrations, before any reward under test was measured (correlation with the recorded reward: Hopper 0.996 at
+``w = 0``, 0.9999 at 0.5; HalfCheetah 0.925 at 0, 0.987 at 0.3, 0.962 at 0.5); every record states its match."""
 
 
 def true_reward(env: str) -> TransitionReward:
@@ -82,7 +87,9 @@ def true_reward(env: str) -> TransitionReward:
 
     def R(s: Any, a: Any, s2: Any) -> torch.Tensor:
         o = s2.get(keys.OBSERVATION)
-        r = c["forward"] * o[:, c["speed_index"]] - c["ctrl"] * a.pow(2).sum(-1)
+        i, w = c["speed_index"], c["prev_weight"]
+        speed = (1.0 - w) * o[:, i] + w * s.get(keys.OBSERVATION)[:, i]
+        r = c["forward"] * speed - c["ctrl"] * a.pow(2).sum(-1)
         if "healthy" in c:
             ok = ((o[:, 0] > c["z_min"]) & (o[:, 1].abs() < c["angle_max"]) & (o[:, 1:].abs() < c["state_max"]).all(-1))
             r = r + c["healthy"] * ok.to(r.dtype)
@@ -178,7 +185,8 @@ def seed_epic(env: str, seed: int, *, quick: bool = False, settings: Mapping[str
 
     Returns:
         Records with ``env``, ``seed``, ``method``, ``kind``, ``status``, ``epic``, and the coverage's sizes, gamma and
-        the true formula's mean absolute error against the recorded reward on D (``true_formula_mae``).
+        the true formula's mean absolute error and correlation against the recorded reward on D
+        (``true_formula_mae``, ``true_formula_corr``).
 
     Example:
         >>> recs = seed_epic("hopper", 0, quick=True)   # doctest: +SKIP
@@ -203,9 +211,11 @@ def seed_epic(env: str, seed: int, *, quick: bool = False, settings: Mapping[str
     c_true = canon(R_true, "true")
     rec_r = cov["recorded"]
     ok = torch.isfinite(rec_r)
-    mae = float((R_true(*cov["coverage"]).to(torch.float64)[ok] - rec_r[ok]).abs().mean()) if ok.any() else None
+    formula = R_true(*cov["coverage"]).to(torch.float64)[ok]
+    mae = float((formula - rec_r[ok]).abs().mean()) if ok.any() else None
+    corr = float(torch.corrcoef(torch.stack([formula, rec_r[ok]]))[0, 1]) if int(ok.sum()) > 1 else None
     base = {"env": env, "seed": seed, "gamma": gamma, "coverage": cov["sizes"], "num_states": settings["num_states"],
-            "true_formula_mae": mae, "sample_steps": data["sample_steps"]}
+            "true_formula_mae": mae, "true_formula_corr": corr, "sample_steps": data["sample_steps"]}
     out = []
     for name, R in rewards.items():
         epic = None if R is None else epic_from_canonical(canon(R, name), c_true)
