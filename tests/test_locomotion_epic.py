@@ -53,6 +53,16 @@ def test_seed_epic_quick_hopper(tmp_path):
     table = le.format_table(rows)
     assert "undefined (constant on D)" in table and "| hopper | negated | check | 1.000 [1.000, 1.000] | 1/1 |" in table
     json.dumps(recs, allow_nan=False)  # strict JSON: no NaN in a record
+    assert "hopper, reirl_linear: mean EPIC below that of every no-fit control" in table
+
+
+def test_epic_verdict_reads_the_best_defined_control():
+    rows = [{"env": "e", "method": "reirl_rbf", "mean": 0.2}, {"env": "e", "method": "no_fit", "mean": 0.4},
+            {"env": "e", "method": "survival", "undefined": 3}, {"env": "e", "method": "true", "mean": 0.0}]
+    assert le.epic_verdicts(rows) == ["- e, reirl_rbf: mean EPIC below that of every no-fit control holds "
+                                      "(0.200; best control no_fit 0.400)."]
+    rows.append({"env": "e", "method": "progress", "mean": 0.1})
+    assert "does not hold (0.200; best control progress 0.100)" in le.epic_verdicts(rows)[0]
 
 
 def test_recipe_writes_results_and_resumes(tmp_path):

@@ -38,7 +38,7 @@ from reirl_torch.reproduce import locomotion as loco
 from reirl_torch.reproduce import locomotion_estimator as est
 from reirl_torch.reward_metrics import TransitionReward, canonicalize, epic_from_canonical, module_reward
 
-__all__ = ["EPIC_COVERAGE", "EPIC_QUICK", "TRUE_REWARD", "true_reward", "epic_coverage", "seed_epic", "summarize", "format_table"]
+__all__ = ["EPIC_COVERAGE", "EPIC_QUICK", "TRUE_REWARD", "true_reward", "epic_coverage", "seed_epic", "summarize", "format_table", "epic_verdicts"]
 
 EPIC_COVERAGE: dict[str, Any] = {
     # D: equal shares of the seed's fit demonstrations, its held-out demonstrations and its sampler episodes (uniform
@@ -257,5 +257,28 @@ def format_table(rows: list[dict]) -> str:
 
     body = [[r["env"], r["method"], r["kind"], cell(r), f"{r['seeds'] - r['failed'] - r['undefined']}/{r['seeds']}"]
             for r in rows]
-    return "\n".join(harness.markdown_table(["env", "reward", "kind", "EPIC to true [95 % CI over seeds]", "seeds"],
-                                            body))
+    lines = harness.markdown_table(["env", "reward", "kind", "EPIC to true [95 % CI over seeds]", "seeds"], body)
+    return "\n".join(lines + [""] + epic_verdicts(rows))
+
+
+def epic_verdicts(rows: list[dict]) -> list[str]:
+    """Per (env, variant), the EPIC clause of :data:`reirl_torch.reward_verdict.VERDICT_RULE`: the variant's mean EPIC
+    is below every no-fit control's (undefined distances left out), "holds" or "does not hold", with the best control.
+
+    Example:
+        >>> print(*epic_verdicts([{"env": "e", "method": "reirl_linear", "mean": 0.3},
+        ...                        {"env": "e", "method": "progress", "mean": 0.1}]))
+        - e, reirl_linear: mean EPIC below that of every no-fit control does not hold (0.300; best control progress 0.100).
+    """
+    from reirl_torch.reward_verdict import DOES_NOT_HOLD, HOLDS, NO_FIT_CONTROLS
+
+    out = []
+    for v in (r for r in rows if r["method"] in loco.VARIANTS):
+        rivals = [r for r in rows if r["env"] == v["env"] and r["method"] in NO_FIT_CONTROLS and "mean" in r]
+        if "mean" not in v or not rivals:
+            continue
+        best = min(rivals, key=lambda r: r["mean"])
+        ok = v["mean"] < best["mean"]
+        out.append(f"- {v['env']}, {v['method']}: mean EPIC below that of every no-fit control {HOLDS if ok else DOES_NOT_HOLD} "
+                   f"({v['mean']:.3f}; best control {best['method']} {best['mean']:.3f}).")
+    return out
