@@ -43,7 +43,7 @@ def test_seed_epic_quick_hopper(tmp_path):
     for m in (*loco.VARIANTS, "no_fit", "progress", "random_theta"):
         r = by[m]
         assert r["status"] != "ok" or (r["epic_defined"] and 0.0 <= r["epic"] <= 1.0), r
-    assert by["true"]["gamma"] == loco._ppo("hopper", loco.protocol_settings(True))[0]["gamma"]
+    assert by["true"]["gamma"] == loco.ppo_settings("hopper", loco.protocol_settings(True))[0]["gamma"]
     assert by["true"]["coverage"] == {s: le.EPIC_QUICK["per_source"] for s in le.EPIC_COVERAGE["sources"]}
     assert by["true"]["true_formula_corr"] > 0.98
     # a record depends on its own (env, seed) only: the same seed gives the same distances

@@ -40,7 +40,7 @@ from reirl_torch import envs
 from reirl_torch.reproduce import harness
 from reirl_torch.reproduce import locomotion_estimator as est
 
-__all__ = ["PROTOCOL", "QUICK", "VARIANTS", "CONTROLS", "BASELINES", "METHODS", "protocol_settings", "methods_for", "check_methods", "run_seeds", "run_one", "summarize", "format_table", "plot",
+__all__ = ["PROTOCOL", "QUICK", "VARIANTS", "CONTROLS", "BASELINES", "METHODS", "protocol_settings", "methods_for", "check_methods", "run_seeds", "ppo_settings", "run_one", "summarize", "format_table", "plot",
            "reproduce_locomotion", "make_bc_policy"]
 
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -161,7 +161,9 @@ def run_seeds(env: str, seed: int) -> dict[str, int]:
             for s in ("demos", "bc", "samples", "ppo", "eval", "theta")}
 
 
-def _ppo(env: str, cfg: dict) -> tuple[dict, int]:
+def ppo_settings(env: str, cfg: dict) -> tuple[dict, int]:
+    """The PPO keyword arguments every PPO row of ``env`` trains with (the env's recovery preset under the
+    protocol's ``ppo`` block; ``total_frames`` left to each row's budget) and the number of parallel envs."""
     from reirl_torch.ppo import RECOVERY_PRESETS
 
     ppo = {**RECOVERY_PRESETS[env], **cfg["ppo"]}
@@ -217,7 +219,7 @@ def run_one(env: str, method: str, seed: int, cfg: dict | None = None) -> dict[s
         if rec["fit_env_steps"] >= budget:
             raise ValueError(f"locomotion {env} {method} seed {seed}: the samplers took {rec['fit_env_steps']} env steps, "
                              f"the whole budget of {budget}; declare a larger budget or fewer sampler episodes.")
-    ppo, B = _ppo(env, cfg)
+    ppo, B = ppo_settings(env, cfg)
     eval_every = max(1, budget // int(cfg["evaluations"]))
     train_env = envs.make(env, batch_size=[B], seed=sd["ppo"])
     if method == "bc":

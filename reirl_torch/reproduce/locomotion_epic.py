@@ -144,7 +144,7 @@ def epic_coverage(env: str, data: Mapping[str, Any], settings: Mapping[str, Any]
 
 def _gamma(env: str, cfg: dict, settings: Mapping[str, Any]) -> float:
     if settings["gamma"] == "ppo":
-        return float(loco._ppo(env, cfg)[0]["gamma"])
+        return float(loco.ppo_settings(env, cfg)[0]["gamma"])
     return float(settings["gamma"])
 
 
