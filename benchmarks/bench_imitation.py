@@ -47,7 +47,6 @@ import json
 import os
 import statistics
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -82,26 +81,9 @@ def setup_venv() -> Path:
     A dry run with ``--report`` is checked before installing: it must not replace torch nor bring ``nvidia-*``
     packages.
     """
-    import torch
+    from side_venv import build_side_venv
 
-    py = _python()
-    if py.exists() and subprocess.run([py, "-c", "import imitation, torch"], capture_output=True).returncode == 0:
-        print(f"[setup] {VENV} is ready")
-        return py
-    subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
-    pin = f"torch=={torch.__version__}"
-    subprocess.run([py, "-m", "pip", "install", "-q", pin], check=True)
-    report = WORK / "pip_report.json"
-    report.parent.mkdir(parents=True, exist_ok=True)
-    subprocess.run([py, "-m", "pip", "install", "--dry-run", "-q", "--report", str(report), *REQUIREMENTS, pin],
-                   check=True)
-    planned = [item["metadata"]["name"].lower() for item in json.loads(report.read_text())["install"]]
-    bad = [n for n in planned if n == "torch" or n.startswith("nvidia")]
-    if bad:
-        raise RuntimeError(f"[setup] pip would install {bad} into {VENV} (a CUDA torch); stopped. Planned: {planned}")
-    subprocess.run([py, "-m", "pip", "install", "-q", *REQUIREMENTS, pin], check=True)
-    print(f"[setup] {VENV}: installed {len(planned)} packages")
-    return py
+    return build_side_venv(VENV, REQUIREMENTS, "import imitation, torch", WORK / "pip_report.json")
 
 
 def _check_protocol(budget: int) -> None:

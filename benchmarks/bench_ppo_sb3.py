@@ -44,26 +44,9 @@ def setup_venv() -> Path:
 
     A dry run is checked first: it must neither replace torch nor bring ``nvidia-*`` packages.
     """
-    import torch
+    from side_venv import build_side_venv
 
-    py = _sb3_python()
-    if py.exists() and subprocess.run([py, "-c", "import stable_baselines3, torch, mujoco"],
-                                      capture_output=True).returncode == 0:
-        print(f"[setup] {VENV} is ready")
-        return py
-    subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
-    pin = f"torch=={torch.__version__.split('+')[0]}"
-    subprocess.run([py, "-m", "pip", "install", "-q", pin], check=True)
-    report = VENV / "pip_report.json"
-    subprocess.run([py, "-m", "pip", "install", "--dry-run", "-q", "--report", str(report), *REQUIREMENTS, pin],
-                   check=True)
-    planned = [item["metadata"]["name"].lower() for item in json.loads(report.read_text())["install"]]
-    bad = [n for n in planned if n == "torch" or n.startswith("nvidia")]
-    if bad:
-        raise RuntimeError(f"[setup] pip would install {bad} into {VENV}; stopped. Planned: {planned}")
-    subprocess.run([py, "-m", "pip", "install", "-q", *REQUIREMENTS, pin], check=True)
-    print(f"[setup] {VENV}: installed {planned}")
-    return py
+    return build_side_venv(VENV, REQUIREMENTS, "import stable_baselines3, torch, mujoco", VENV / "pip_report.json")
 
 
 _OURS = r"""
